@@ -1,0 +1,55 @@
+# oca_bench — common commands. Everything runs inside the repo's own .venv.
+PY      := .venv/bin/python
+PIP     := .venv/bin/pip
+STAMP   := .venv/.installed
+TORCH   ?= torch==2.13.0
+OUT     ?= $(CURDIR)/outputs
+PYTEST_ARGS ?=
+
+.PHONY: install test test-full lint format run ui bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@# open3d needs the system library libusb-1.0; install it when missing and we are root.
+	@if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then \
+	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0) || \
+	      echo "warning: could not install libusb-1.0-0; open3d may fail to import"; \
+	  else echo "warning: libusb-1.0 missing; install libusb-1.0-0 (needed by open3d)"; fi; \
+	fi
+	test -x $(PY) || python3 -m venv .venv
+	$(PIP) install -q --upgrade pip
+	@# torch first: $(TORCH) is the CPU build lying on disk here; GPU users: make install TORCH=torch
+	$(PIP) install -q "$(TORCH)"
+	$(PIP) install -q -e ".[dev,launchers]"
+	touch $(STAMP)
+
+test: install
+	OMP_NUM_THREADS=2 $(PY) -m pytest -q $(PYTEST_ARGS)
+
+test-full: install
+	OMP_NUM_THREADS=2 $(PY) -m pytest -q -m "slow or not slow" $(PYTEST_ARGS)
+
+lint: install
+	.venv/bin/ruff check oca_bench tests
+	.venv/bin/ruff format --check oca_bench tests
+
+format: install
+	.venv/bin/ruff check --fix oca_bench tests
+	.venv/bin/ruff format oca_bench tests
+
+run: install
+	$(PY) -m oca_bench +experiment=zero_shot paths.outputs=$(OUT)
+
+ui: install
+	.venv/bin/mlflow server --backend-store-uri sqlite:///$(OUT)/mlflow.db \
+	  --default-artifact-root $(OUT)/mlartifacts --host 127.0.0.1 --port 5000
+
+bench: install
+	$(PY) -m oca_bench.bench oca
+	$(PY) -m oca_bench.bench data
+	$(PY) -m oca_bench.bench model
+
+clean:
+	rm -rf outputs .pytest_cache .ruff_cache

@@ -1,0 +1,21 @@
+"""Baseline adapters on the shared skeleton: one module per baseline (see base.py).
+
+``build_adapter(name, **kwargs)`` finds the adapter whose class attribute ``name`` matches in the
+module ``oca_bench/models/baselines/<name>.py`` (imported on demand).
+"""
+
+from .base import (
+    BaselineAdapter,
+    adapter_class,
+    available_adapters,
+    build_adapter,
+    register_adapter,
+)
+
+__all__ = [
+    "BaselineAdapter",
+    "adapter_class",
+    "available_adapters",
+    "build_adapter",
+    "register_adapter",
+]

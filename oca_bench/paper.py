@@ -1,0 +1,381 @@
+"""The OCA paper's published numbers, as data.
+
+Every table of the paper (`reference/oca_paper.tex`) is one YAML file `experiments/<name>.yaml`
+at the repository root. A file says which oca_bench experiment regenerates the table, with which
+command, protocol, source and target datasets, which metric columns it has (unit, direction) and
+the published cells, copied as printed (IR / RR are fractions in [0, 1] in Tables 1-12 and
+percent in Table 13: see each file's `units`).
+
+    list_paper_tables() -> ["ablation_T", ..., "zero_shot"]
+    load_paper_table("zero_shot") -> dict        # the validated YAML content
+    paper_values("zero_shot") -> pandas.DataFrame  # long format, one row per published number
+    paper_tables_for("fine_tuning") -> ["fine_tuning_rgbd_v2", "fine_tuning_scannet", ...]
+
+A table file (keys; `?` = optional):
+
+    name            str, equal to the file stem
+    caption         str, short
+    paper_label     str, "Table 5"
+    tex_label?      str, the \\label in the tex
+    experiment      one of EXPERIMENTS, or null when oca_bench does not regenerate the table
+    command         str containing "+experiment=<experiment>", or null with experiment null
+    alt_commands?   list of str
+    protocol        standard | fine_tuning | zero_shot
+    source, target  dataset keys (DATASETS, or extra_names.datasets)
+    metrics         list of {name (METRICS), unit, better: higher | lower, description?}
+    units           {metric: unit}, the same units as `metrics`
+    param?          {name, config_key, default, values}: the swept parameter of an ablation
+    rows            {baselines: [...], variants: [...]}: the table's row keys
+    extra_names?    {baselines, variants, datasets}: names outside ours, only for tables with
+                    experiment null (Top-I2P, Diff-Reg, GeoTransformer, 3DMatch, ...)
+    values          list of records {baseline, variant, [<param name>], [scene], [method],
+                    <metric>: number, ...}; scene absent = the paper's mean over scenes
+    printed_gains?  list of {baseline, variant, metric, relative_to, gain_pct}: the paper's
+                    blue superscripts (percentage points over `relative_to`)
+    notes?          str: ambiguities and typos of the paper
+
+Any problem (unparsable YAML, a missing or unknown key, an unknown baseline / variant / dataset /
+metric name, a missing grid cell, a non-numeric value) raises `PaperTableError` naming the file.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import yaml
+
+from oca_bench import REPO_ROOT
+
+BASELINES = ("matr", "flow_i2p", "bridge", "ca_i2p", "ldf_i2p")
+VARIANTS = ("base", "ref", "oca", "zero_oca")
+DATASETS = ("seven_scenes", "rgbd_v2", "tum", "scannet")
+PROTOCOLS = ("standard", "fine_tuning", "zero_shot")
+EXPERIMENTS = (
+    "standard",
+    "fine_tuning",
+    "zero_shot",
+    "ablation_T",
+    "ablation_tau",
+    "ablation_gamma",
+    "ablation_omega",
+    "runtime",
+)
+METRICS = ("IR", "RR", "RRE", "RTE", "PIR", "FMR", "time_s")
+DIRECTIONS = ("higher", "lower")
+
+BASELINE_LABELS = {
+    "matr": "Matr",
+    "flow_i2p": "Flow-I2P",
+    "bridge": "Bridge",
+    "ca_i2p": "CA-I2P",
+    "ldf_i2p": "LDF-I2P",
+}
+VARIANT_SUFFIXES = {"base": "", "ref": "+Ref", "oca": "+OCA", "zero_oca": "+Zero-OCA"}
+
+REQUIRED_KEYS = (
+    "name",
+    "caption",
+    "paper_label",
+    "experiment",
+    "command",
+    "protocol",
+    "source",
+    "target",
+    "metrics",
+    "units",
+    "rows",
+    "values",
+)
+OPTIONAL_KEYS = ("tex_label", "alt_commands", "param", "extra_names", "printed_gains", "notes")
+PARAM_KEYS = ("name", "config_key", "default", "values")
+EXTRA_NAME_KEYS = ("baselines", "variants", "datasets")
+GAIN_KEYS = ("baseline", "variant", "metric", "relative_to", "gain_pct")
+LONG_COLUMNS = [
+    "baseline",
+    "variant",
+    "param",
+    "scene",
+    "metric",
+    "value",
+    "unit",
+    "param_name",
+    "method",
+    "table",
+    "paper_label",
+    "experiment",
+    "protocol",
+    "source",
+    "target",
+]
+
+
+class PaperTableError(ValueError):
+    """A paper table file that cannot be read or does not validate (the message names the file)."""
+
+
+def experiments_dir(root: str | Path | None = None) -> Path:
+    """The folder holding the paper tables: `<root>/experiments` (root defaults to the repo)."""
+    return Path(REPO_ROOT if root is None else root) / "experiments"
+
+
+def list_paper_tables(root: str | Path | None = None) -> list[str]:
+    """Names (file stems) of all `experiments/*.yaml`, sorted."""
+    return sorted(p.stem for p in experiments_dir(root).glob("*.yaml"))
+
+
+def table_path(name: str, root: str | Path | None = None) -> Path:
+    """Path of the table file `name`; FileNotFoundError listing the known tables if absent."""
+    path = experiments_dir(root) / f"{name}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no paper table {name!r}: {path} does not exist "
+            f"(known: {', '.join(list_paper_tables(root)) or 'none'})"
+        )
+    return path
+
+
+def load_paper_table(name: str, root: str | Path | None = None) -> dict:
+    """Read and validate `experiments/<name>.yaml`; returns its content as a dict."""
+    path = table_path(name, root)
+    try:
+        table = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise PaperTableError(f"{path}: malformed YAML: {err}") from err
+    return validate_paper_table(table, where=str(path), stem=path.stem)
+
+
+def paper_tables_for(experiment: str, root: str | Path | None = None) -> list[str]:
+    """Names of the tables regenerated by `experiment` (e.g. fine_tuning -> its 3 tables)."""
+    if experiment not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {experiment!r} (known: {', '.join(EXPERIMENTS)})")
+    return [
+        name
+        for name in list_paper_tables(root)
+        if load_paper_table(name, root)["experiment"] == experiment
+    ]
+
+
+def method_label(baseline: str, variant: str) -> str:
+    """The paper's row label, e.g. ("flow_i2p", "zero_oca") -> "Flow-I2P+Zero-OCA"."""
+    base = BASELINE_LABELS.get(baseline, baseline)
+    return base + VARIANT_SUFFIXES.get(variant, f"+{variant}")
+
+
+def paper_values(name: str, root: str | Path | None = None, as_fraction: bool = False):
+    """The published numbers of table `name` in long format.
+
+    Returns a pandas.DataFrame, one row per number, columns `LONG_COLUMNS`: baseline, variant,
+    param (the swept value, None outside ablations), scene (None = mean over scenes), metric,
+    value, unit, param_name, method (the paper's row label), table, paper_label, experiment,
+    protocol, source, target. `as_fraction=True` divides percent values by 100 (unit fraction).
+    """
+    table = load_paper_table(name, root)
+    param = table.get("param")
+    param_name = param["name"] if param else None
+    units = table["units"]
+    rows = []
+    for record in table["values"]:
+        for metric in (m["name"] for m in table["metrics"]):
+            if metric not in record:
+                continue
+            value, unit = float(record[metric]), units[metric]
+            if as_fraction and unit == "percent":
+                value, unit = value / 100.0, "fraction"
+            rows.append(
+                {
+                    "baseline": record["baseline"],
+                    "variant": record["variant"],
+                    "param": record.get(param_name) if param_name else None,
+                    "scene": record.get("scene"),
+                    "metric": metric,
+                    "value": value,
+                    "unit": unit,
+                    "param_name": param_name,
+                    "method": record.get("method")
+                    or method_label(record["baseline"], record["variant"]),
+                    "table": table["name"],
+                    "paper_label": table["paper_label"],
+                    "experiment": table["experiment"],
+                    "protocol": table["protocol"],
+                    "source": table["source"],
+                    "target": table["target"],
+                }
+            )
+    return pd.DataFrame(rows, columns=LONG_COLUMNS)
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _fail(where: str, message: str) -> None:
+    raise PaperTableError(f"{where}: {message}")
+
+
+def _check_name(where: str, what: str, value: Any, allowed: tuple | list | set) -> None:
+    if value not in allowed:
+        _fail(where, f"unknown {what} {value!r} (known: {', '.join(map(str, allowed))})")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _str_list(where: str, key: str, value: Any) -> list[str]:
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        _fail(where, f"{key} must be a non-empty list of strings, got {value!r}")
+    if len(set(value)) != len(value):
+        _fail(where, f"{key} has duplicates: {value!r}")
+    return value
+
+
+def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = None) -> dict:
+    """Check a parsed table file (see the module docstring); returns it or raises
+    PaperTableError whose message starts with `where` (the file path)."""
+    if not isinstance(table, dict):
+        _fail(where, f"top level must be a mapping, got {type(table).__name__}")
+    missing = [k for k in REQUIRED_KEYS if k not in table]
+    if missing:
+        _fail(where, f"missing key(s): {', '.join(missing)}")
+    unknown = [k for k in table if k not in REQUIRED_KEYS + OPTIONAL_KEYS]
+    if unknown:
+        _fail(where, f"unknown key(s): {', '.join(map(str, unknown))}")
+    for key in ("name", "caption", "paper_label"):
+        if not isinstance(table[key], str) or not table[key].strip():
+            _fail(where, f"{key} must be a non-empty string")
+    if stem is not None and table["name"] != stem:
+        _fail(where, f"name {table['name']!r} differs from the file name {stem!r}")
+
+    # experiment, command, extra names
+    experiment = table["experiment"]
+    if experiment is not None:
+        _check_name(where, "experiment", experiment, EXPERIMENTS)
+        command = table["command"]
+        if not isinstance(command, str) or f"+experiment={experiment}" not in command.split():
+            _fail(where, f"command must be a string with '+experiment={experiment}'")
+    elif table["command"] is not None:
+        _fail(where, "command must be null when experiment is null")
+    for alt in table.get("alt_commands") or []:
+        if not isinstance(alt, str):
+            _fail(where, f"alt_commands must be strings, got {alt!r}")
+    extra = table.get("extra_names") or {}
+    if not isinstance(extra, dict):
+        _fail(where, "extra_names must be a mapping")
+    if extra and experiment is not None:
+        _fail(where, "extra_names is only allowed in tables that oca_bench does not regenerate")
+    for key in extra:
+        _check_name(where, "extra_names key", key, EXTRA_NAME_KEYS)
+        _str_list(where, f"extra_names.{key}", extra[key])
+    baselines = BASELINES + tuple(extra.get("baselines", ()))
+    variants = VARIANTS + tuple(extra.get("variants", ()))
+    datasets = DATASETS + tuple(extra.get("datasets", ()))
+
+    _check_name(where, "protocol", table["protocol"], PROTOCOLS)
+    _check_name(where, "source dataset", table["source"], datasets)
+    _check_name(where, "target dataset", table["target"], datasets)
+
+    # metrics and units
+    metrics = table["metrics"]
+    if not isinstance(metrics, list) or not metrics:
+        _fail(where, "metrics must be a non-empty list")
+    metric_names = []
+    for i, metric in enumerate(metrics):
+        if not isinstance(metric, dict) or not {"name", "unit", "better"} <= set(metric):
+            _fail(where, f"metrics[{i}] must be a mapping with name, unit, better")
+        _check_name(where, f"metrics[{i}] name", metric["name"], METRICS)
+        _check_name(where, f"metrics[{i}] direction", metric["better"], DIRECTIONS)
+        metric_names.append(metric["name"])
+    if len(set(metric_names)) != len(metric_names):
+        _fail(where, f"duplicate metrics: {metric_names}")
+    units = table["units"]
+    expected_units = {m["name"]: m["unit"] for m in metrics}
+    if units != expected_units:
+        _fail(where, f"units {units!r} disagree with the metrics' units {expected_units!r}")
+
+    # swept parameter
+    param = table.get("param")
+    param_name = None
+    if param is not None:
+        if not isinstance(param, dict) or set(param) != set(PARAM_KEYS):
+            _fail(where, f"param must be a mapping with exactly {', '.join(PARAM_KEYS)}")
+        param_name = param["name"]
+        if not isinstance(param_name, str) or param_name in metric_names:
+            _fail(where, f"param name {param_name!r} must be a string that is not a metric")
+        if not isinstance(param["values"], list) or not all(map(_is_number, param["values"])):
+            _fail(where, f"param values must be a list of numbers, got {param['values']!r}")
+        if param["default"] is not None and param["default"] not in param["values"]:
+            _fail(where, f"param default {param['default']!r} is not one of its values")
+
+    # rows
+    rows = table["rows"]
+    if not isinstance(rows, dict) or set(rows) != {"baselines", "variants"}:
+        _fail(where, "rows must be a mapping with exactly baselines and variants")
+    for b in _str_list(where, "rows.baselines", rows["baselines"]):
+        _check_name(where, "baseline in rows", b, baselines)
+    for v in _str_list(where, "rows.variants", rows["variants"]):
+        _check_name(where, "variant in rows", v, variants)
+
+    # values
+    records = table["values"]
+    if not isinstance(records, list) or not records:
+        _fail(where, "values must be a non-empty list of records")
+    allowed_keys = {"baseline", "variant", "scene", "method", *metric_names}
+    if param_name:
+        allowed_keys.add(param_name)
+    seen = set()
+    for i, record in enumerate(records):
+        at = f"values[{i}]"
+        if not isinstance(record, dict):
+            _fail(where, f"{at} must be a mapping, got {record!r}")
+        for key in ("baseline", "variant") + ((param_name,) if param_name else ()):
+            if key not in record:
+                _fail(where, f"{at} is missing {key!r}")
+        extra_keys = set(record) - allowed_keys
+        if extra_keys:
+            _fail(
+                where,
+                f"{at} has unknown key(s) {sorted(map(str, extra_keys))} "
+                f"(metrics of this table: {', '.join(metric_names)})",
+            )
+        _check_name(where, f"{at} baseline", record["baseline"], rows["baselines"])
+        _check_name(where, f"{at} variant", record["variant"], rows["variants"])
+        if param_name and record[param_name] not in param["values"]:
+            _fail(where, f"{at} {param_name}={record[param_name]!r} not in param values")
+        present = [m for m in metric_names if m in record]
+        if not present:
+            _fail(where, f"{at} has no metric value")
+        for m in present:
+            if not _is_number(record[m]):
+                _fail(where, f"{at} {m} must be a finite number, got {record[m]!r}")
+        if "scene" in record and not isinstance(record["scene"], str):
+            _fail(where, f"{at} scene must be a string")
+        key = (record["baseline"], record["variant"], record.get(param_name), record.get("scene"))
+        if key in seen:
+            _fail(where, f"{at} duplicates the cell {key}")
+        seen.add(key)
+
+    # a regenerated table is a full grid: every baseline x variant (x param value) appears
+    if experiment is not None:
+        cells = {k[:3] for k in seen}
+        for b in rows["baselines"]:
+            for v in rows["variants"]:
+                for p in param["values"] if param_name else [None]:
+                    if (b, v, p) not in cells:
+                        suffix = f", {param_name}={p}" if param_name else ""
+                        _fail(where, f"values has no record for {b}+{v}{suffix}")
+
+    for i, gain in enumerate(table.get("printed_gains") or []):
+        at = f"printed_gains[{i}]"
+        if not isinstance(gain, dict) or set(gain) != set(GAIN_KEYS):
+            _fail(where, f"{at} must be a mapping with exactly {', '.join(GAIN_KEYS)}")
+        _check_name(where, f"{at} baseline", gain["baseline"], rows["baselines"])
+        _check_name(where, f"{at} variant", gain["variant"], rows["variants"])
+        _check_name(where, f"{at} relative_to", gain["relative_to"], rows["variants"])
+        _check_name(where, f"{at} metric", gain["metric"], metric_names)
+        if not _is_number(gain["gain_pct"]):
+            _fail(where, f"{at} gain_pct must be a number")
+    if "notes" in table and not isinstance(table["notes"], str):
+        _fail(where, "notes must be a string")
+    return table

@@ -1,0 +1,331 @@
+"""The paper's published numbers (experiments/*.yaml) against the paper's tex, and the loader's
+validation. The tex is parsed here with its own regexes, independently of the YAML files."""
+
+from __future__ import annotations
+
+import itertools
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from oca_bench import REPO_ROOT
+from oca_bench.paper import (
+    BASELINES,
+    EXPERIMENTS,
+    LONG_COLUMNS,
+    PaperTableError,
+    list_paper_tables,
+    load_paper_table,
+    paper_tables_for,
+    paper_values,
+)
+
+TEX_CANDIDATES = [
+    REPO_ROOT.parent / "shared" / "reference" / "oca_paper.tex",
+    REPO_ROOT / "shared" / "reference" / "oca_paper.tex",
+    REPO_ROOT / "reference" / "oca_paper.tex",
+]
+LABEL_TO_KEY = {
+    "Matr": "matr",
+    "Flow-I2P": "flow_i2p",
+    "Bridge": "bridge",
+    "CA-I2P": "ca_i2p",
+    "LDF-I2P": "ldf_i2p",
+}
+
+
+@pytest.fixture(scope="module")
+def tex() -> str:
+    for path in TEX_CANDIDATES:
+        if path.is_file():
+            return path.read_text()
+    pytest.skip("reference/oca_paper.tex not found next to the repository")
+
+
+def tabular_before(tex: str, label: str) -> str:
+    """The tabular body of the table whose \\label is `label`."""
+    end = tex.index(f"\\label{{{label}}}")
+    start = tex.rindex("\\begin{tabular}", 0, end)
+    return tex[start : tex.index("\\end{tabular}", start)]
+
+
+def cell(table: dict, metric: str, **keys) -> float:
+    hits = [
+        r[metric]
+        for r in table["values"]
+        if all(r.get(k) == v for k, v in keys.items()) and metric in r
+    ]
+    assert len(hits) == 1, (table["name"], metric, keys, hits)
+    return hits[0]
+
+
+# ------------------------------------------------------------------ every file parses
+
+
+def test_every_table_loads_and_validates():
+    names = list_paper_tables()
+    expected = {
+        "standard",
+        "fine_tuning_rgbd_v2",
+        "fine_tuning_tum",
+        "fine_tuning_scannet",
+        "zero_shot",
+        "propagation_methods",
+        "ablation_T",
+        "ablation_tau",
+        "ablation_gamma",
+        "ablation_omega",
+        "runtime",
+        "prior_knowledge",
+        "geotransformer_3dmatch",
+    }
+    assert expected <= set(names)
+    labels = set()
+    for name in names:
+        table = load_paper_table(name)
+        assert table["name"] == name
+        labels.add(table["paper_label"])
+        df = paper_values(name)
+        assert list(df.columns) == LONG_COLUMNS
+        assert len(df) > 0 and df["value"].notna().all()
+    # the paper has 13 table environments, each recorded once
+    assert labels == {f"Table {i}" for i in range(1, 14)}
+    # every experiment the paper has a table for is mapped
+    for experiment in EXPERIMENTS:
+        assert paper_tables_for(experiment), experiment
+    assert paper_tables_for("fine_tuning") == [
+        "fine_tuning_rgbd_v2",
+        "fine_tuning_scannet",
+        "fine_tuning_tum",
+    ]
+
+
+def test_zero_shot_grid():
+    table = load_paper_table("zero_shot")
+    assert table["experiment"] == "zero_shot"
+    assert (table["source"], table["target"]) == ("seven_scenes", "scannet")
+    df = paper_values("zero_shot")
+    cells = set(zip(df["baseline"], df["variant"]))
+    want = set(
+        itertools.product(["matr", "flow_i2p", "bridge", "ldf_i2p"], ["ref", "oca", "zero_oca"])
+    )
+    assert cells == want
+    assert sorted(df["metric"].unique()) == ["IR", "RR"]
+    assert len(df) == 4 * 3 * 2
+
+
+def test_spot_values_literal():
+    """A few cells as read from the tex by hand."""
+    assert cell(load_paper_table("standard"), "RR", baseline="matr", variant="oca") == 0.552
+    zs = load_paper_table("zero_shot")
+    assert cell(zs, "RR", baseline="flow_i2p", variant="zero_oca") == 0.414
+    assert cell(load_paper_table("ablation_T"), "RR", T=4) == 0.575
+    assert cell(load_paper_table("runtime"), "time_s", variant="oca") == 0.138
+
+
+# ------------------------------------------------------------------ against the tex
+
+
+ROW_RE = re.compile(
+    r"^(Matr|Flow-I2P|Bridge|CA-I2P|LDF-I2P)\\cite\{[^}]*\}(\+\\texttt\{Ref\}|\+OCA)?\s*&"
+    r"\s*(?:\\textbf\{)?([0-9.]+)\}?\s*&\s*(?:\\textbf\{)?([0-9.]+)",
+    re.M,
+)
+
+
+@pytest.mark.parametrize(
+    "name, label",
+    [
+        ("standard", "table:exp_1"),
+        ("fine_tuning_rgbd_v2", "table:exp_2"),
+        ("fine_tuning_tum", "table:exp_3"),
+        ("fine_tuning_scannet", "table:exp_4"),
+    ],
+)
+def test_row_tables_match_tex(tex, name, label):
+    rows = ROW_RE.findall(tabular_before(tex, label))
+    assert len(rows) == 15
+    table = load_paper_table(name)
+    assert table["tex_label"] == label
+    suffix_to_variant = {"": "base", "+\\texttt{Ref}": "ref", "+OCA": "oca"}
+    for base_label, suffix, ir, rr in rows:
+        keys = {"baseline": LABEL_TO_KEY[base_label], "variant": suffix_to_variant[suffix]}
+        assert cell(table, "IR", **keys) == float(ir), keys
+        assert cell(table, "RR", **keys) == float(rr), keys
+    assert len(table["values"]) == 15
+
+
+@pytest.mark.parametrize(
+    "name, label, symbol",
+    [
+        ("ablation_T", "table:exp_ab_1", r"$T$"),
+        ("ablation_tau", "table:exp_ab_2", r"$\tau$"),
+        ("ablation_gamma", "table:exp_ab_3", r"$\gamma$"),
+        ("ablation_omega", "table:exp_ab_4", r"$\omega$"),
+    ],
+)
+def test_ablation_tables_match_tex(tex, name, label, symbol):
+    body = tabular_before(tex, label)
+
+    def numbers(head: str) -> list[float]:
+        line = next(ln for ln in body.splitlines() if ln.strip().startswith(head))
+        return [float(x) for x in re.findall(r"[0-9]+(?:\.[0-9]+)?", line.split("&", 1)[1])]
+
+    grid, ir, rr = numbers(symbol), numbers("IR"), numbers("RR")
+    table = load_paper_table(name)
+    param = table["param"]
+    assert param["values"] == grid
+    for value, ir_v, rr_v in zip(grid, ir, rr):
+        assert cell(table, "IR", **{param["name"]: value}) == ir_v
+        assert cell(table, "RR", **{param["name"]: value}) == rr_v
+    assert len(table["values"]) == len(grid)
+    # the shaded default column is the Matr+OCA cell of Table 1
+    std = load_paper_table("standard")
+    for metric in ("IR", "RR"):
+        assert cell(table, metric, **{param["name"]: param["default"]}) == cell(
+            std, metric, baseline="matr", variant="oca"
+        )
+
+
+def test_zero_shot_matches_tex(tex):
+    body = tabular_before(tex, "table:exp_5")
+    lines = [ln for ln in body.splitlines() if re.match(r"^(IR|RR) &", ln.strip())]
+    assert len(lines) == 4  # two blocks, each with an IR and an "RR" row
+    table = load_paper_table("zero_shot")
+    blocks = [("matr", "flow_i2p"), ("bridge", "ldf_i2p")]
+    for (ir_line, rr_line), (left, right) in zip([lines[0:2], lines[2:4]], blocks):
+        for line, metric in ((ir_line, "IR"), (rr_line, "RR")):
+            # drop the gain superscripts ($^\mathbf{+3\%}$), keep the cells
+            cells = re.sub(r"\$\^\\mathbf\{\+[0-9]+\\%\}\$", "", line)
+            nums = [float(x) for x in re.findall(r"0\.[0-9]+", cells)]
+            assert len(nums) == 6
+            for baseline, chunk in ((left, nums[:3]), (right, nums[3:])):
+                for variant, value in zip(["ref", "oca", "zero_oca"], chunk):
+                    assert cell(table, metric, baseline=baseline, variant=variant) == value
+    # the typo: the LDF-I2P block's second row is labelled IR in the tex
+    assert lines[3].split("&")[4].strip() == "IR"
+    assert "IR" in table["notes"] and "typo" in table["notes"].lower()
+
+
+def test_runtime_and_appendix_match_tex(tex):
+    body = tabular_before(tex, "table:exp_ab_5")
+    times = dict(re.findall(r"^(Matr\S*)\s*&\s*([0-9.]+)", body, re.M))
+    runtime = load_paper_table("runtime")
+    assert cell(runtime, "time_s", variant="base") == float(times["Matr\\cite{2d3d-matr}"])
+    assert cell(runtime, "time_s", variant="oca") == float(times["Matr+OCA"])
+
+    body = tabular_before(tex, "tab:ape_1")
+    pct = [
+        [float(x) for x in re.findall(r"([0-9]+\.[0-9])\}?\\%", ln)]
+        for ln in body.splitlines()
+        if "GeoTransformer" in ln
+    ]
+    geo = load_paper_table("geotransformer_3dmatch")
+    grid = geo["param"]["values"]
+    for (metric, variant), row in zip(
+        [("IR", "base"), ("IR", "oca"), ("RR", "base"), ("RR", "oca")], pct
+    ):
+        assert [cell(geo, metric, variant=variant, num_points=n) for n in grid] == row
+
+    for name, label in (
+        ("propagation_methods", "table:exp_6"),
+        ("prior_knowledge", "table:exp_extend_1"),
+    ):
+        body = tabular_before(tex, label)
+        table = load_paper_table(name)
+        for metric in ("IR", "RR"):
+            line = next(ln for ln in body.splitlines() if ln.strip().startswith(metric))
+            nums = [float(x) for x in re.findall(r"0\.[0-9]+", line)]
+            assert [r[metric] for r in table["values"]] == nums
+
+
+def test_printed_gains_are_ocas_margin_over_ref():
+    """Every blue superscript is RR(variant) - RR(ref) in points, except the one the notes flag."""
+    mismatches = []
+    for name in list_paper_tables():
+        table = load_paper_table(name)
+        for g in table.get("printed_gains") or []:
+            new = cell(table, g["metric"], baseline=g["baseline"], variant=g["variant"])
+            old = cell(table, g["metric"], baseline=g["baseline"], variant=g["relative_to"])
+            if abs(100 * (new - old) - g["gain_pct"]) > 0.7:
+                mismatches.append((name, g["baseline"]))
+    assert mismatches == [("fine_tuning_tum", "matr")]
+    assert "8" in load_paper_table("fine_tuning_tum")["notes"]
+
+
+def test_as_fraction_converts_percent_only():
+    geo = paper_values("geotransformer_3dmatch", as_fraction=True)
+    assert set(geo["unit"]) == {"fraction"} and geo["value"].max() < 1
+    std = paper_values("standard", as_fraction=True)
+    assert std["value"].tolist() == paper_values("standard")["value"].tolist()
+
+
+def test_regenerated_tables_use_our_names():
+    for name in list_paper_tables():
+        table = load_paper_table(name)
+        if table["experiment"] is None:
+            continue
+        assert table["command"].startswith("python -m oca_bench ")
+        assert set(table["rows"]["baselines"]) <= set(BASELINES)
+        assert "extra_names" not in table
+
+
+# ------------------------------------------------------------------ validation errors
+
+
+@pytest.fixture
+def fake_root(tmp_path: Path) -> Path:
+    (tmp_path / "experiments").mkdir()
+    shutil.copy(REPO_ROOT / "experiments" / "zero_shot.yaml", tmp_path / "experiments")
+    return tmp_path
+
+
+def _edit(root: Path, old: str, new: str) -> None:
+    path = root / "experiments" / "zero_shot.yaml"
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("caption:", "captions:", "missing key(s): caption"),
+        (
+            "{baseline: matr, variant: ref,",
+            "{baseline: mat, variant: ref,",
+            "unknown values[0] baseline 'mat'",
+        ),
+        (
+            "{baseline: matr, variant: ref,",
+            "{baseline: matr, variant: reff,",
+            "unknown values[0] variant 'reff'",
+        ),
+        ("RR: 0.184}", "RR: 0.184", "malformed YAML"),
+        ("RR: 0.184}", "RR: high}", "RR must be a finite number"),
+        ("IR: 0.259,", "IRR: 0.259,", "unknown key(s) ['IRR']"),
+        ("target: scannet", "target: scannett", "unknown target dataset 'scannett'"),
+        (
+            "  - {baseline: matr, variant: zero_oca, IR: 0.215, RR: 0.276}\n",
+            "",
+            "no record for matr+zero_oca",
+        ),
+        ("experiment: zero_shot", "experiment: zeroshot", "unknown experiment 'zeroshot'"),
+        ("name: zero_shot", "name: zero", "differs from the file name"),
+    ],
+)
+def test_bad_files_raise_naming_the_file(fake_root, old, new, message):
+    load_paper_table("zero_shot", root=fake_root)  # the copy itself is valid
+    _edit(fake_root, old, new)
+    with pytest.raises(PaperTableError) as err:
+        load_paper_table("zero_shot", root=fake_root)
+    text = str(err.value)
+    assert str(fake_root / "experiments" / "zero_shot.yaml") in text
+    assert message in text
+
+
+def test_missing_table_lists_known(fake_root):
+    with pytest.raises(FileNotFoundError, match="known: zero_shot"):
+        load_paper_table("table_99", root=fake_root)

@@ -97,7 +97,9 @@ def slerp(q0: np.ndarray, q1: np.ndarray, alpha: float) -> np.ndarray:
 
 def axis_angle_to_R(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     """Rodrigues' formula."""
-    R, _ = cv2.Rodrigues(np.asarray(axis, dtype=np.float64).reshape(3) / np.linalg.norm(axis) * angle_rad)
+    R, _ = cv2.Rodrigues(
+        np.asarray(axis, dtype=np.float64).reshape(3) / np.linalg.norm(axis) * angle_rad
+    )
     return R
 
 

@@ -1,0 +1,228 @@
+"""ODE-driven cross-attention (OCA): a non-parametric refinement of coarse I2P features.
+
+Paper form (``form="paper"``; OCA paper Eqs. 6-9, DESIGN.md):
+
+    x̂, ŷ = row-normalised x, y
+    A[0] = x̂[0] ŷ[0]ᵀ                                   (N, M)
+    ρ(A) = row softmax of γ·A                            ρ(Aᵀ) = row softmax of γ·Aᵀ
+    for k = 0 .. T-1:
+        A[k+1] = A[k] + τ (ρ(A[k]) Ŷ[k] + X̂[k] ρ(A[k]))     X̂[k] = x̂[k]x̂[k]ᵀ, Ŷ[k] = ŷ[k]ŷ[k]ᵀ
+        x[k+1] = x[k] + τ ρ(A[k+1]) y[k]
+        y[k+1] = y[k] + τ ρ(A[k+1]ᵀ) x[k]
+    out = (1-ω) x[0] + ω x[T],  (1-ω) y[0] + ω y[T]
+
+X̂ and Ŷ are never formed: ``ρ Ŷ = (ρ ŷ) ŷᵀ`` and ``X̂ ρ = x̂ (x̂ᵀ ρ)`` cost O(NMc) instead of
+O(N²M + NM²), and ρ(A[k+1]) is computed once and reused as the next step's ρ(A[k]).
+
+Reference form (``form="reference"``; the authors' released layer, reference/matr.md §6.3-6.4):
+the feature updates aggregate with the raw A[k+1] (not its softmax), the x update of y uses the
+raw A[k+1]ᵀ, and the output is ``x[0] + ω x[T]``. Both forms recompute X̂, Ŷ from the updated,
+row-normalised features at every step.
+
+Masks: ``x_mask`` (N,) / ``y_mask`` (M,) bool; invalid nodes are excluded from both softmaxes
+and from every aggregation, and their features are returned unchanged. ``tau = 0`` (or ``T = 0``)
+returns the inputs themselves (the identity), which is how stage 1 of the two-stage recipe trains.
+
+Shapes: (N, c) and (M, c), or batched (B, N, c) and (B, M, c) with masks (B, N) / (B, M).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+FORMS = ("paper", "reference")
+
+
+def masked_softmax(logits: Tensor, row_mask: Tensor | None, col_mask: Tensor | None) -> Tensor:
+    """Row softmax of (..., R, C) logits over valid columns; invalid rows come out all zero."""
+    if col_mask is not None:
+        logits = logits.masked_fill(~col_mask.unsqueeze(-2), torch.finfo(logits.dtype).min)
+    prob = torch.softmax(logits, dim=-1)
+    if col_mask is not None:
+        prob = prob * col_mask.unsqueeze(-2)  # rows with no valid column become zero
+    if row_mask is not None:
+        prob = prob * row_mask.unsqueeze(-1)
+    return prob
+
+
+def _zero_invalid(t: Tensor, mask: Tensor | None) -> Tensor:
+    return t if mask is None else t * mask.unsqueeze(-1)
+
+
+@torch.no_grad()
+def attention_stats(
+    rho: Tensor,
+    y_hat: Tensor,
+    x_mask: Tensor | None = None,
+    y_mask: Tensor | None = None,
+    sample_rows: int = 64,
+    sparsity_eps: float = 0.1,
+) -> dict[str, float]:
+    """Per-step trace numbers (the paper's Fig. 7 kind of plot).
+
+    Returns:
+        entropy: mean row entropy of ρ(A[k]) over valid rows (nats);
+        top1: mean top-1 mass of those rows;
+        y_sparsity: fraction of entries of Ŷ[k] = ŷŷᵀ with |value| < sparsity_eps, estimated on
+            up to ``sample_rows`` evenly spaced valid rows (Ŷ is never materialised).
+    """
+    rho2 = rho.reshape(-1, rho.shape[-1])
+    valid = (rho2.sum(-1) > 0) if x_mask is None else x_mask.reshape(-1)
+    p = rho2[valid]
+    ent = -(p * torch.log(p.clamp_min(1e-30))).sum(-1)
+    y2 = y_hat.reshape(-1, y_hat.shape[-2], y_hat.shape[-1])[0]
+    ym = None if y_mask is None else y_mask.reshape(-1, y_hat.shape[-2])[0]
+    rows = y2 if ym is None else y2[ym]
+    cols = rows
+    if len(rows) > sample_rows:
+        idx = torch.linspace(0, len(rows) - 1, sample_rows, device=rows.device).long()
+        rows = rows[idx]
+    block = rows @ cols.T  # (s, M) rows of Ŷ
+    return {
+        "entropy": float(ent.mean()) if len(p) else float("nan"),
+        "top1": float(p.max(-1).values.mean()) if len(p) else float("nan"),
+        "y_sparsity": float((block.abs() < sparsity_eps).double().mean())
+        if len(cols)
+        else float("nan"),
+    }
+
+
+class OCA(nn.Module):
+    """ODE-driven cross-attention; no learnable parameters.
+
+    Args:
+        T: number of Euler steps.
+        tau: step size (0 = identity).
+        gamma: softmax sharpness, ρ(A) = softmax(γA) (the released code's temperature 0.5 = γ 2).
+        omega: output weight of the propagated features.
+        form: "paper" (the equations) or "reference" (the authors' released layer).
+        trace: record per-step attention statistics into ``self.last_trace`` on each forward.
+    """
+
+    def __init__(
+        self,
+        T: int = 3,
+        tau: float = 0.1,
+        gamma: float = 2.0,
+        omega: float = 0.1,
+        form: str = "paper",
+        trace: bool = False,
+    ):
+        super().__init__()
+        if form not in FORMS:
+            raise ValueError(f"OCA form must be one of {FORMS}, got {form!r}")
+        if int(T) < 0 or tau < 0:
+            raise ValueError(f"OCA needs T >= 0 and tau >= 0, got T={T}, tau={tau}")
+        self.T, self.tau, self.gamma, self.omega = int(T), float(tau), float(gamma), float(omega)
+        self.form, self.trace = form, trace
+        self.last_trace: list[dict[str, float]] | None = None
+
+    def extra_repr(self) -> str:
+        return (
+            f"T={self.T}, tau={self.tau}, gamma={self.gamma}, omega={self.omega}, form={self.form}"
+        )
+
+    @property
+    def is_identity(self) -> bool:
+        return self.tau == 0.0 or self.T == 0
+
+    def forward(
+        self, x: Tensor, y: Tensor, x_mask: Tensor | None = None, y_mask: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """x (N, c) or (B, N, c), y (M, c) or (B, M, c) -> refined (x_out, y_out), same shapes."""
+        out = self.propagate(x, y, x_mask, y_mask)
+        return out["x"], out["y"]
+
+    def propagate(
+        self,
+        x: Tensor,
+        y: Tensor,
+        x_mask: Tensor | None = None,
+        y_mask: Tensor | None = None,
+        return_attention: bool = False,
+    ) -> dict:
+        """The integration with its by-products.
+
+        Returns a dict: "x", "y" (the outputs); with ``return_attention`` also "rho0" = ρ(A[0])
+        and "rhoT" = ρ(A[T]) (N, M); "trace" (list over k = 0..T) when tracing.
+        """
+        if x.shape[-1] != y.shape[-1] or x.dim() != y.dim() or x.dim() not in (2, 3):
+            raise ValueError(
+                "OCA expects (N, c)/(M, c) or (B, N, c)/(B, M, c), "
+                f"got {tuple(x.shape)}, {tuple(y.shape)}"
+            )
+        want_trace = self.trace
+        if self.is_identity and not (return_attention or want_trace):
+            self.last_trace = None
+            return {"x": x, "y": y}
+
+        g, tau = self.gamma, self.tau
+        xk, yk = x, y
+        xh, yh = F.normalize(xk, dim=-1), F.normalize(yk, dim=-1)
+        A = xh @ yh.transpose(-1, -2)  # (N, M)
+        rho = masked_softmax(g * A, x_mask, y_mask)
+        trace = [attention_stats(rho, yh, x_mask, y_mask)] if want_trace else None
+        out = {"rho0": rho} if return_attention else {}
+
+        for _ in range(self.T if not self.is_identity else 0):
+            xh_v, yh_v = _zero_invalid(xh, x_mask), _zero_invalid(yh, y_mask)
+            # ρ Ŷ = (ρ ŷ) ŷᵀ and X̂ ρ = x̂ (x̂ᵀ ρ): never N x N or M x M.
+            dA = (rho @ yh_v) @ yh_v.transpose(-1, -2) + xh_v @ (xh_v.transpose(-1, -2) @ rho)
+            A = A + tau * dA
+            rho = masked_softmax(g * A, x_mask, y_mask)  # ρ(A[k+1]), reused next step
+            if self.form == "paper":
+                rho_t = masked_softmax(g * A.transpose(-1, -2), y_mask, x_mask)  # ρ(A[k+1]ᵀ)
+                x_new = xk + tau * (rho @ yk)
+                y_new = yk + tau * (rho_t @ xk)
+            else:
+                # raw A[k+1]; invalid partners are zeroed so they add nothing
+                x_new = xk + tau * (A @ _zero_invalid(yk, y_mask))
+                y_new = yk + tau * (A.transpose(-1, -2) @ _zero_invalid(xk, x_mask))
+            if x_mask is not None:
+                x_new = torch.where(x_mask.unsqueeze(-1), x_new, xk)
+            if y_mask is not None:
+                y_new = torch.where(y_mask.unsqueeze(-1), y_new, yk)
+            xk, yk = x_new, y_new
+            xh, yh = F.normalize(xk, dim=-1), F.normalize(yk, dim=-1)
+            if want_trace:
+                trace.append(attention_stats(rho, yh, x_mask, y_mask))
+
+        if self.is_identity:
+            x_out, y_out = x, y
+        elif self.form == "paper":
+            w = self.omega
+            x_out, y_out = (1 - w) * x + w * xk, (1 - w) * y + w * yk
+        else:
+            x_out, y_out = x + self.omega * xk, y + self.omega * yk
+        if x_mask is not None:
+            x_out = torch.where(x_mask.unsqueeze(-1), x_out, x)
+        if y_mask is not None:
+            y_out = torch.where(y_mask.unsqueeze(-1), y_out, y)
+        self.last_trace = trace
+        out.update({"x": x_out, "y": y_out})
+        if return_attention:
+            out["rhoT"] = rho
+        if trace is not None:
+            out["trace"] = trace
+        return out
+
+
+def oca_literal(x, y, T=3, tau=0.1, gamma=2.0, omega=0.1):
+    """The paper's equations transcribed literally, materialising X̂ and Ŷ (benchmarks only).
+
+    Unbatched, no masks. The tests carry their own independent transcription.
+    """
+    x0, y0 = x, y
+    A = F.normalize(x, dim=-1) @ F.normalize(y, dim=-1).T
+    for _ in range(T):
+        xh, yh = F.normalize(x, dim=-1), F.normalize(y, dim=-1)
+        X_hat, Y_hat = xh @ xh.T, yh @ yh.T
+        rho = torch.softmax(gamma * A, dim=1)
+        A = A + tau * (rho @ Y_hat + X_hat @ rho)
+        x, y = (
+            x + tau * torch.softmax(gamma * A, dim=1) @ y,
+            y + tau * torch.softmax(gamma * A.T, dim=1) @ x,
+        )
+    return (1 - omega) * x0 + omega * x, (1 - omega) * y0 + omega * y

@@ -1,0 +1,188 @@
+"""OCA layer: exact equality with literal transcriptions, gradients, masks, batching, behaviour."""
+
+import pytest
+import torch
+
+from oca_bench.oca import OCA
+
+torch.set_default_dtype(torch.float32)
+
+
+# --- independent literal transcriptions (materialise every matrix, loop over entries where cheap)
+
+
+def _rownorm(t):
+    return t / torch.sqrt((t * t).sum(1, keepdim=True))
+
+
+def _softmax_rows(m):
+    e = torch.exp(m - m.max(1, keepdim=True).values)
+    return e / e.sum(1, keepdim=True)
+
+
+def literal_paper(x, y, T, tau, gamma, omega):
+    """OCA paper Eqs. (mat_a_new), (att_prop_1), (att_prop_2) and the weighted output."""
+    x0, y0 = x.clone(), y.clone()
+    A = _rownorm(x) @ _rownorm(y).T
+    for _k in range(T):
+        Xn = _rownorm(x) @ _rownorm(x).T  # X_norm[k], N x N
+        Yn = _rownorm(y) @ _rownorm(y).T  # Y_norm[k], M x M
+        R = _softmax_rows(gamma * A)
+        A_next = A + tau * (R @ Yn + Xn @ R)
+        x_next = x + tau * _softmax_rows(gamma * A_next) @ y
+        y_next = y + tau * _softmax_rows(gamma * A_next.T) @ x
+        A, x, y = A_next, x_next, y_next
+    return (1 - omega) * x0 + omega * x, (1 - omega) * y0 + omega * y
+
+
+def literal_reference(X, Y, T, tau, gamma, omega):
+    """reference/matr.md §6.3 as written (the authors' released layer)."""
+    X0, Y0 = X.clone(), Y.clone()
+    Xn, Yn = _rownorm(X), _rownorm(Y)
+    SX, SY, A = Xn @ Xn.T, Yn @ Yn.T, Xn @ Yn.T
+    R = _softmax_rows(A / (1.0 / gamma))
+    for _ in range(T):
+        A_new = A + tau * (SX @ R + R @ SY)
+        X_new = X + tau * (A_new @ Y)
+        Y_new = Y + tau * (A_new.T @ X)
+        SX = _rownorm(X_new) @ _rownorm(X_new).T
+        SY = _rownorm(Y_new) @ _rownorm(Y_new).T
+        R = _softmax_rows(A_new / (1.0 / gamma))
+        A, X, Y = A_new, X_new, Y_new
+    return X0 + omega * X, Y0 + omega * Y
+
+
+def _inputs(n=7, m=5, c=4, seed=0, batch=None):
+    g = torch.Generator().manual_seed(seed)
+    shape_x = (n, c) if batch is None else (batch, n, c)
+    shape_y = (m, c) if batch is None else (batch, m, c)
+    return (
+        torch.randn(*shape_x, generator=g, dtype=torch.float64),
+        torch.randn(*shape_y, generator=g, dtype=torch.float64),
+    )
+
+
+PARAMS = [(3, 0.1, 2.0, 0.1), (1, 0.5, 1.0, 0.3), (5, 0.2, 4.0, 0.9)]
+
+
+@pytest.mark.parametrize("T,tau,gamma,omega", PARAMS)
+def test_paper_form_equals_literal(T, tau, gamma, omega):
+    x, y = _inputs(11, 6, 8)
+    got = OCA(T, tau, gamma, omega)(x, y)
+    want = literal_paper(x, y, T, tau, gamma, omega)
+    for g_, w_ in zip(got, want):
+        assert torch.allclose(g_, w_, atol=1e-10, rtol=0)
+
+
+@pytest.mark.parametrize("T,tau,gamma,omega", PARAMS)
+def test_reference_form_equals_literal(T, tau, gamma, omega):
+    x, y = _inputs(9, 13, 5, seed=1)
+    got = OCA(T, tau, gamma, omega, form="reference")(x, y)
+    want = literal_reference(x, y, T, tau, gamma, omega)
+    for g_, w_ in zip(got, want):
+        assert torch.allclose(g_, w_, atol=1e-10, rtol=1e-12)
+
+
+def test_forms_differ_and_unknown_form_rejected():
+    x, y = _inputs()
+    a = OCA()(x, y)[0]
+    b = OCA(form="reference")(x, y)[0]
+    assert not torch.allclose(a, b)
+    with pytest.raises(ValueError, match="form"):
+        OCA(form="sparse")
+
+
+def test_tau_zero_is_identity_and_no_parameters():
+    x, y = _inputs()
+    layer = OCA(tau=0.0)
+    xo, yo = layer(x, y)
+    assert torch.equal(xo, x) and torch.equal(yo, y)
+    assert list(OCA().parameters()) == []
+    assert OCA(T=0).is_identity
+
+
+@pytest.mark.parametrize("form", ["paper", "reference"])
+def test_gradcheck(form):
+    x, y = _inputs(5, 4, 3, seed=2)
+    x.requires_grad_(True)
+    y.requires_grad_(True)
+    layer = OCA(T=2, tau=0.3, gamma=1.5, omega=0.4, form=form)
+    assert torch.autograd.gradcheck(lambda a, b: layer(a, b), (x, y), eps=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("form", ["paper", "reference"])
+def test_masks_equal_running_on_the_valid_subset(form):
+    x, y = _inputs(10, 8, 4, seed=3)
+    x_mask = torch.tensor([1, 1, 0, 1, 0, 1, 1, 1, 0, 1], dtype=torch.bool)
+    y_mask = torch.tensor([0, 1, 1, 1, 0, 1, 1, 1], dtype=torch.bool)
+    layer = OCA(T=3, tau=0.2, gamma=3.0, omega=0.5, form=form)
+    xo, yo = layer(x, y, x_mask, y_mask)
+    xs, ys = layer(x[x_mask], y[y_mask])
+    assert torch.allclose(xo[x_mask], xs, atol=1e-10)
+    assert torch.allclose(yo[y_mask], ys, atol=1e-10)
+    assert torch.equal(xo[~x_mask], x[~x_mask]) and torch.equal(yo[~y_mask], y[~y_mask])
+
+
+def test_all_invalid_partner_mask_is_finite():
+    x, y = _inputs(4, 3, 2)
+    xo, yo = OCA()(x, y, None, torch.zeros(3, dtype=torch.bool))
+    assert torch.isfinite(xo).all() and torch.equal(yo, y)
+
+
+@pytest.mark.parametrize("form", ["paper", "reference"])
+def test_batched_equals_looped(form):
+    x, y = _inputs(6, 9, 5, seed=4, batch=3)
+    x_mask = torch.rand(3, 6, generator=torch.Generator().manual_seed(0)) > 0.3
+    y_mask = torch.rand(3, 9, generator=torch.Generator().manual_seed(1)) > 0.3
+    layer = OCA(T=3, tau=0.15, form=form)
+    xb, yb = layer(x, y, x_mask, y_mask)
+    for b in range(3):
+        xl, yl = layer(x[b], y[b], x_mask[b], y_mask[b])
+        assert torch.allclose(xb[b], xl, atol=1e-12) and torch.allclose(yb[b], yl, atol=1e-12)
+
+
+def test_shape_errors_are_clear():
+    with pytest.raises(ValueError, match="OCA expects"):
+        OCA()(torch.randn(3, 4), torch.randn(3, 5))
+
+
+def _pyramid_permutation_case(seed, m=32, c=256, levels=8, sigma=2.0):
+    """Point nodes = latent regions; each region is seen by several image nodes (pyramid levels,
+    neighbouring cells) with independent noise; point features are a shuffled noisy copy."""
+    g = torch.Generator().manual_seed(seed)
+    z = torch.randn(m, c, generator=g, dtype=torch.float64)
+    perm = torch.randperm(m, generator=g)
+    x = torch.cat(
+        [z + sigma * torch.randn(m, c, generator=g, dtype=torch.float64) for _ in range(levels)]
+    )
+    y = z[perm] + sigma * torch.randn(m, c, generator=g, dtype=torch.float64)
+    inverse = torch.empty(m, dtype=torch.long)
+    inverse[perm] = torch.arange(m)
+    return x, y, inverse.repeat(levels)  # gt point index of each image node
+
+
+def test_attention_sharpens_and_recovers_more_of_the_permutation():
+    acc0, accT = [], []
+    for seed in range(4):
+        x, y, gt = _pyramid_permutation_case(seed)
+        out = OCA(T=3, tau=0.1, gamma=10.0, trace=True).propagate(x, y, return_attention=True)
+        entropy = [s["entropy"] for s in out["trace"]]
+        top1 = [s["top1"] for s in out["trace"]]
+        assert len(entropy) == 4
+        assert all(a > b for a, b in zip(entropy, entropy[1:])), entropy
+        assert top1[-1] > top1[0]
+        acc0.append((out["rho0"].argmax(1) == gt).double().mean())
+        accT.append((out["rhoT"].argmax(1) == gt).double().mean())
+    acc0, accT = torch.stack(acc0), torch.stack(accT)
+    assert (accT >= acc0).all()
+    assert accT.mean() > acc0.mean() + 0.03, (acc0, accT)
+
+
+def test_trace_sparsity_matches_materialised_y_hat():
+    x, y = _inputs(20, 30, 6, seed=5)
+    layer = OCA(T=2, trace=True)
+    layer(x, y)
+    assert layer.last_trace is not None and len(layer.last_trace) == 3
+    yh = _rownorm(y)
+    want = float(((yh @ yh.T).abs() < 0.1).double().mean())  # 30 rows < sample size: exact
+    assert layer.last_trace[0]["y_sparsity"] == pytest.approx(want, abs=1e-12)

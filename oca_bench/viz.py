@@ -1,0 +1,634 @@
+"""Pictures for the dashboard: ablation curves, correspondence overlays, OCA attention evolution.
+
+Every function here is pure: explicit arguments in (numpy arrays, pandas frames, plain dicts),
+one PNG file out, written atomically (temporary file in the target folder, then ``os.replace``),
+so a reader never sees a half-written picture and a crash leaves no temporary file behind.
+
+Figures are built with ``matplotlib.figure.Figure`` and rendered by the Agg canvas directly:
+no pyplot state, no screen, no global backend switch; the figure is dropped after saving.
+
+- ``plot_ablation(df, param, metrics=("IR", "RR"), paper=None, path=...)``: one panel per metric
+  against the swept parameter; the paper's published values as a dashed line beside ours;
+  missing / failed cells (NaN) marked with a cross at the panel's bottom edge.
+- ``plot_correspondences(image, corr_uv, inlier, path, points_uv=None, title=None)``: the image
+  with its 2D-3D correspondence pixels, inliers green, outliers red (as the paper's figures), and
+  optionally a line from each correspondence to the ground-truth projection of its 3D point.
+  The image is drawn at an integer upscale ``s = out_width // W``, so image pixel (u, v)
+  (column, row; pixel centres at integers, as OpenCV) lands on output pixel
+  ``((u + 0.5) s, (v + 0.5) s)``.
+- ``plot_attention_evolution(trace, path, title=None)``: per-step entropy, top-1 mass and Ŷ
+  sparsity of OCA (the paper's Fig. 7 shows Ŷ[k] getting sparser over the steps); a list of
+  traces is drawn as mean ± std over the pairs.
+- ``plot_table_heatmap(df, path, paper=None, title=None)``: a cells heatmap of our values (or,
+  with ``paper``, our-minus-paper deltas), missing cells grey and labelled "n/a".
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+__all__ = [
+    "plot_ablation",
+    "plot_correspondences",
+    "plot_attention_evolution",
+    "plot_table_heatmap",
+    "TRACE_KEYS",
+]
+
+INLIER_RGB = (0.0, 0.85, 0.0)  # green
+OUTLIER_RGB = (0.95, 0.0, 0.0)  # red
+OURS_RGB = "#1f77b4"
+PAPER_RGB = "#7f7f7f"
+MISSING_RGB = "#d62728"
+
+#: per-step quantities of an OCA trace, with their axis labels
+TRACE_KEYS = {
+    "entropy": "mean row entropy of ρ(A[k]) (nats)",
+    "top1": "mean top-1 mass of ρ(A[k])",
+    "y_sparsity": "sparsity of Ŷ[k]",
+}
+
+
+# ----------------------------------------------------------------------------- saving
+
+
+def _save(fig: Figure, path: str | os.PathLike, dpi: float | None = None, tight: bool = True):
+    """Render ``fig`` as PNG to ``path`` atomically; returns the ``Path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            kwargs = {"format": "png", "dpi": dpi if dpi is not None else fig.dpi}
+            if tight:
+                kwargs["bbox_inches"] = "tight"
+                kwargs["pad_inches"] = 0.1
+            fig.savefig(f, **kwargs)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    finally:
+        fig.clear()  # drop artists; the Figure is not registered with pyplot
+    return path
+
+
+def _as_float(v) -> float:
+    """A scalar (python, numpy, 0-d torch tensor) or None as float; None -> NaN."""
+    if v is None:
+        return math.nan
+    if hasattr(v, "detach"):  # torch tensor without importing torch
+        v = v.detach().cpu()
+    try:
+        arr = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"expected a number, got {type(v).__name__}: {v!r}") from e
+    if arr.size != 1:
+        raise ValueError(f"expected a scalar, got an array of shape {arr.shape}")
+    return float(arr.reshape(()))
+
+
+# ----------------------------------------------------------------------------- ablation
+
+
+def _param_table(df: pd.DataFrame, param: str, metrics: Sequence[str], what: str) -> pd.DataFrame:
+    """``df`` as columns [param, *metrics, status]; param from a column or the index."""
+    if not isinstance(df, pd.DataFrame):
+        raise TypeError(f"{what}: expected a pandas DataFrame, got {type(df).__name__}")
+    if param not in df.columns:
+        if df.index.name == param or (
+            isinstance(df.index, pd.MultiIndex) and param in (df.index.names or [])
+        ):
+            df = df.reset_index()
+        else:
+            raise ValueError(
+                f"{what}: swept parameter {param!r} is neither a column nor the index "
+                f"(columns: {list(df.columns)})"
+            )
+    out = pd.DataFrame({param: df[param].to_numpy()})
+    for m in metrics:
+        if m in df.columns:
+            out[m] = pd.to_numeric(df[m], errors="coerce").to_numpy(dtype=np.float64)
+        else:
+            out[m] = np.nan
+    if "status" in df.columns:
+        out["status"] = df["status"].astype("string").fillna("").to_numpy()
+    else:
+        out["status"] = ""
+    return out
+
+
+def _x_positions(values: list) -> tuple[dict, bool]:
+    """Map each parameter value to an x position; numeric values keep their value."""
+    num = pd.to_numeric(pd.Series(values, dtype=object), errors="coerce")
+    if len(values) and num.notna().all():
+        return {v: float(n) for v, n in zip(values, num)}, True
+    return {v: float(i) for i, v in enumerate(values)}, False
+
+
+def plot_ablation(
+    df: pd.DataFrame,
+    param: str,
+    metrics: Sequence[str] = ("IR", "RR"),
+    paper: pd.DataFrame | None = None,
+    path: str | os.PathLike | None = None,
+    title: str | None = None,
+) -> Path:
+    """Our metrics against the swept parameter, the paper's values beside them.
+
+    df:     one row per cell, a column (or the index) named ``param`` and one column per metric;
+            NaN = no value; an optional ``status`` column ("failed", "missing", ...) names why.
+            Repeated parameter values (seeds) are averaged, their std drawn as error bars.
+    paper:  same layout, the published numbers (dashed grey, hollow markers), or None.
+    path:   the PNG to write (required; after ``paper`` only to keep the documented order).
+    Returns ``Path(path)``.
+    """
+    if path is None:
+        raise TypeError("plot_ablation: path is required")
+    metrics = list(metrics)
+    if not metrics:
+        raise ValueError("plot_ablation: metrics is empty")
+    ours = _param_table(df, param, metrics, "plot_ablation(df)")
+    pap = _param_table(paper, param, metrics, "plot_ablation(paper)") if paper is not None else None
+
+    values: list = []
+    for t in (ours, pap):
+        if t is not None:
+            for v in t[param].tolist():
+                if v not in values and not (isinstance(v, float) and math.isnan(v)):
+                    values.append(v)
+    pos, numeric = _x_positions(values)
+
+    n = len(metrics)
+    fig = Figure(figsize=(4.2 * n, 3.4), dpi=100)
+    axes = fig.subplots(1, n, squeeze=False)[0]
+    for ax, m in zip(axes, metrics):
+        handles = []
+        if len(ours):
+            valid = ours[ours[param].isin(pos.keys())]
+            g = valid.groupby(param, sort=False)[m]
+            mean, std, cnt = g.mean(), g.std(), g.count()
+            xs = np.array([pos[v] for v in mean.index])
+            order = np.argsort(xs)
+            xs, ys = xs[order], mean.to_numpy()[order]
+            es = np.nan_to_num(std.to_numpy()[order])
+            ok = np.isfinite(ys)
+            if ok.any():
+                ax.errorbar(
+                    xs[ok],
+                    ys[ok],
+                    yerr=es[ok] if (cnt > 1).any() else None,
+                    color=OURS_RGB,
+                    marker="o",
+                    lw=1.8,
+                    capsize=3,
+                )
+            handles.append(Line2D([], [], color=OURS_RGB, marker="o", lw=1.8, label="ours"))
+            bad = ~ok
+            if bad.any():
+                st = valid.groupby(param, sort=False)["status"].agg(
+                    lambda s: next((x for x in s if x), "")
+                )
+                st = st.reindex(mean.index).to_numpy()[order]
+                ax.plot(
+                    xs[bad],
+                    np.zeros(bad.sum()),
+                    linestyle="none",
+                    marker="X",
+                    ms=11,
+                    color=MISSING_RGB,
+                    transform=ax.get_xaxis_transform(),
+                    clip_on=False,
+                )
+                for x, s in zip(xs[bad], st[bad]):
+                    ax.annotate(
+                        s or "missing",
+                        (x, 0.0),
+                        xycoords=ax.get_xaxis_transform(),
+                        xytext=(0, 9),
+                        textcoords="offset points",
+                        ha="center",
+                        fontsize=7,
+                        color=MISSING_RGB,
+                    )
+                handles.append(
+                    Line2D(
+                        [],
+                        [],
+                        linestyle="none",
+                        marker="X",
+                        ms=9,
+                        color=MISSING_RGB,
+                        label="failed / missing",
+                    )
+                )
+        if pap is not None and len(pap):
+            pv = pap[pap[param].isin(pos.keys())].groupby(param, sort=False)[m].mean()
+            xs = np.array([pos[v] for v in pv.index])
+            order = np.argsort(xs)
+            xs, ys = xs[order], pv.to_numpy()[order]
+            ok = np.isfinite(ys)
+            if ok.any():
+                ax.plot(
+                    xs[ok],
+                    ys[ok],
+                    color=PAPER_RGB,
+                    linestyle="--",
+                    marker="s",
+                    ms=7,
+                    mfc="none",
+                    lw=1.4,
+                )
+                handles.append(
+                    Line2D(
+                        [],
+                        [],
+                        color=PAPER_RGB,
+                        linestyle="--",
+                        marker="s",
+                        mfc="none",
+                        label="paper",
+                    )
+                )
+        if not values:
+            ax.text(0.5, 0.5, "no cells", transform=ax.transAxes, ha="center", va="center")
+        if not numeric and values:
+            ax.set_xticks([pos[v] for v in values], [str(v) for v in values])
+        elif values:
+            ax.set_xticks(sorted(pos.values()))
+        ax.set_xlabel(param)
+        ax.set_ylabel(m)
+        ax.set_title(m)
+        ax.grid(alpha=0.3)
+        if handles:
+            ax.legend(handles=handles, fontsize=8, loc="best")
+    fig.suptitle(title or f"ablation of {param}")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+# ----------------------------------------------------------------------------- correspondences
+
+
+def _check_image(image) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] not in (3, 4) or img.shape[0] < 1 or img.shape[1] < 1:
+        raise ValueError(f"plot_correspondences: image must be (H, W, 3), got shape {img.shape}")
+    img = img[..., :3]
+    if img.dtype != np.uint8:
+        f = img.astype(np.float64)
+        if not np.isfinite(f).all():
+            raise ValueError("plot_correspondences: image has non-finite values")
+        if f.max(initial=0.0) <= 1.0:
+            f = f * 255.0
+        img = np.clip(np.rint(f), 0, 255).astype(np.uint8)
+    return img
+
+
+def plot_correspondences(
+    image: np.ndarray,
+    corr_uv: np.ndarray,
+    inlier: np.ndarray,
+    path: str | os.PathLike,
+    points_uv: np.ndarray | None = None,
+    title: str | None = None,
+    min_width: int = 640,
+    marker_px: float | None = None,
+) -> Path:
+    """The image with correspondence pixels: inliers green, outliers red.
+
+    image:     (H, W, 3) uint8 (float in [0, 1] and (H, W) grey are accepted too)
+    corr_uv:   (C, 2) float, the correspondences' pixels (u, v) = (column, row)
+    inlier:    (C,) bool
+    points_uv: (C, 2) float or None, the ground-truth projections of the correspondences' 3D
+               points; drawn as a thin line from each correspondence to its projection
+    min_width: the output is the image upscaled by the smallest integer s with W s >= min_width
+    marker_px: marker diameter in output pixels (default: about 1 % of the output width)
+    The legend states the inlier count and ratio; C = 0 gives a picture saying "no correspondences".
+    Returns ``Path(path)``.
+    """
+    img = _check_image(image)
+    H, W = img.shape[:2]
+    uv = np.asarray(corr_uv, dtype=np.float64)
+    if uv.size == 0:
+        uv = uv.reshape(0, 2)
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise ValueError(f"plot_correspondences: corr_uv must be (C, 2), got shape {uv.shape}")
+    C = uv.shape[0]
+    inl = np.asarray(inlier)
+    if inl.size == 0:
+        inl = inl.reshape(0)
+    if inl.shape != (C,):
+        raise ValueError(
+            f"plot_correspondences: inlier must be ({C},) to match corr_uv, got shape {inl.shape}"
+        )
+    if inl.dtype != np.bool_:
+        if not np.isin(inl, (0, 1)).all():
+            raise ValueError("plot_correspondences: inlier must be boolean (or 0/1)")
+        inl = inl.astype(bool)
+    if not np.isfinite(uv).all():
+        raise ValueError("plot_correspondences: corr_uv has non-finite entries")
+    gt = None
+    if points_uv is not None:
+        gt = np.asarray(points_uv, dtype=np.float64)
+        if gt.size == 0:
+            gt = gt.reshape(0, 2)
+        if gt.shape != (C, 2):
+            raise ValueError(
+                f"plot_correspondences: points_uv must be ({C}, 2) to match corr_uv, "
+                f"got shape {gt.shape}"
+            )
+
+    s = max(1, math.ceil(min_width / W))
+    dpi = 100.0
+    fig = Figure(figsize=(W * s / dpi, H * s / dpi), dpi=dpi)
+    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+    ax.imshow(img, interpolation="nearest", extent=(-0.5, W - 0.5, H - 0.5, -0.5))
+    ax.set_xlim(-0.5, W - 0.5)
+    ax.set_ylim(H - 0.5, -0.5)
+    ax.set_axis_off()
+
+    diam_px = marker_px if marker_px is not None else max(5.0, 0.01 * W * s)
+    ms_pt = diam_px * 72.0 / dpi  # marker diameter in points
+    if gt is not None and C:
+        finite = np.isfinite(gt).all(axis=1)
+        for mask, col in ((~inl & finite, OUTLIER_RGB), (inl & finite, INLIER_RGB)):
+            if mask.any():
+                segs = np.stack([uv[mask], gt[mask]], axis=1)  # (c, 2, 2)
+                xs = np.concatenate([segs[:, :, 0], np.full((len(segs), 1), np.nan)], 1).ravel()
+                ys = np.concatenate([segs[:, :, 1], np.full((len(segs), 1), np.nan)], 1).ravel()
+                ax.plot(xs, ys, color=col, lw=max(1.0, ms_pt / 4), alpha=0.7)
+    # outliers first, inliers on top
+    for mask, col in ((~inl, OUTLIER_RGB), (inl, INLIER_RGB)):
+        if mask.any():
+            ax.plot(
+                uv[mask, 0],
+                uv[mask, 1],
+                linestyle="none",
+                marker="o",
+                ms=ms_pt,
+                mfc=col,
+                mec="none",
+                alpha=1.0,
+            )
+
+    if C:
+        n_in = int(inl.sum())
+        handles = [
+            Line2D(
+                [],
+                [],
+                linestyle="none",
+                marker="o",
+                mfc=INLIER_RGB,
+                mec="none",
+                label=f"inliers {n_in}",
+            ),
+            Line2D(
+                [],
+                [],
+                linestyle="none",
+                marker="o",
+                mfc=OUTLIER_RGB,
+                mec="none",
+                label=f"outliers {C - n_in}",
+            ),
+        ]
+        leg = ax.legend(
+            handles=handles,
+            loc="lower right",
+            fontsize=9,
+            title=f"IR = {n_in / C:.3f} ({n_in}/{C})",
+            title_fontsize=9,
+            framealpha=0.8,
+        )
+        leg.set_zorder(5)
+    else:
+        ax.text(
+            0.5,
+            0.5,
+            "no correspondences",
+            transform=ax.transAxes,
+            ha="center",
+            va="center",
+            fontsize=14,
+            color="white",
+            bbox={"facecolor": "black", "alpha": 0.6, "boxstyle": "round"},
+        )
+    if title:
+        ax.text(
+            0.01,
+            0.99,
+            title,
+            transform=ax.transAxes,
+            ha="left",
+            va="top",
+            fontsize=10,
+            color="white",
+            bbox={"facecolor": "black", "alpha": 0.6, "pad": 2},
+        )
+    return _save(fig, path, dpi=dpi, tight=False)
+
+
+# ----------------------------------------------------------------------------- attention
+
+
+def _trace_array(trace: Sequence[Mapping], key: str, where: str) -> np.ndarray:
+    """(K,) values of ``key`` over the steps of one trace; missing/None -> NaN."""
+    out = np.full(len(trace), np.nan)
+    for i, step in enumerate(trace):
+        if not isinstance(step, Mapping):
+            raise TypeError(f"{where}: step {i} must be a dict, got {type(step).__name__}")
+        try:
+            out[i] = _as_float(step.get(key))
+        except ValueError as e:
+            raise ValueError(f"{where}: step {i} key {key!r}: {e}") from None
+    return out
+
+
+def _steps(trace: Sequence[Mapping]) -> np.ndarray:
+    if all(isinstance(s, Mapping) and s.get("k") is not None for s in trace):
+        return np.array([_as_float(s["k"]) for s in trace])
+    return np.arange(len(trace), dtype=np.float64)
+
+
+def plot_attention_evolution(
+    trace: Sequence[Mapping] | Sequence[Sequence[Mapping]],
+    path: str | os.PathLike,
+    title: str | None = None,
+) -> Path:
+    """OCA's attention over the steps k = 0..T, one panel per quantity of ``TRACE_KEYS``.
+
+    trace: one trace, a list over steps of dicts with keys "entropy", "top1", "y_sparsity"
+           (floats, numpy or 0-d torch scalars; a key missing or None is drawn as a gap) and
+           optionally "k" (the step index; default the list position) and "y_hat", a small
+           (m, m) array of Ŷ[k] drawn as a row of heatmaps under the curves (the paper's Fig. 7);
+           or a list of such traces (several pairs): drawn as mean ± std over the pairs at each
+           step, with the number of pairs in the title.
+    Returns ``Path(path)``.
+    """
+    if isinstance(trace, Mapping):
+        raise TypeError("plot_attention_evolution: trace must be a list of per-step dicts")
+    trace = list(trace)
+    multi = bool(trace) and all(not isinstance(t, Mapping) for t in trace)
+    traces = [list(t) for t in trace] if multi else [trace]
+    traces = [t for t in traces if len(t)]
+
+    keys = list(TRACE_KEYS)
+    K = max((len(t) for t in traces), default=0)
+    vals = {key: np.full((len(traces), K), np.nan) for key in keys}
+    steps = np.arange(K, dtype=np.float64)
+    for i, t in enumerate(traces):
+        where = f"plot_attention_evolution: trace {i}" if multi else "plot_attention_evolution"
+        for key in keys:
+            vals[key][i, : len(t)] = _trace_array(t, key, where)
+        if len(t) == K:
+            steps = _steps(t)
+
+    y_hats = []
+    if not multi and traces:
+        for i, st in enumerate(traces[0]):
+            yh = st.get("y_hat")
+            if yh is not None:
+                if hasattr(yh, "detach"):
+                    yh = yh.detach().cpu().numpy()
+                yh = np.asarray(yh, dtype=np.float64)
+                if yh.ndim != 2:
+                    raise ValueError(
+                        f"plot_attention_evolution: step {i} 'y_hat' must be 2-D, got {yh.shape}"
+                    )
+                y_hats.append((steps[i], yh))
+
+    n = len(keys)
+    fig = Figure(figsize=(4.0 * n, 3.4 * (2 if y_hats else 1)), dpi=100, layout="constrained")
+    if y_hats:
+        top, bottom = fig.subfigures(2, 1, height_ratios=(1.3, 1.0))
+    else:
+        top, bottom = fig, None
+    axes = top.subplots(1, n, squeeze=False)[0]
+    for ax, key in zip(axes, keys):
+        v = vals[key]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", category=RuntimeWarning)  # all-NaN steps
+            mean = np.nanmean(v, axis=0)
+            std = np.nanstd(v, axis=0)
+        cnt = np.isfinite(v).sum(axis=0)
+        ok = np.isfinite(mean)
+        if ok.any():
+            ax.plot(steps[ok], mean[ok], marker="o", color=OURS_RGB, lw=1.8)
+            if multi:
+                band = ok & (cnt > 1)
+                ax.fill_between(
+                    steps[band],
+                    (mean - std)[band],
+                    (mean + std)[band],
+                    color=OURS_RGB,
+                    alpha=0.25,
+                    lw=0,
+                )
+        else:
+            ax.text(
+                0.5,
+                0.5,
+                "not recorded",
+                transform=ax.transAxes,
+                ha="center",
+                va="center",
+                color="0.4",
+            )
+        if K:
+            ax.set_xticks(steps)
+        ax.set_xlabel("OCA step k")
+        ax.set_title(TRACE_KEYS[key], fontsize=9)
+        ax.grid(alpha=0.3)
+    if y_hats:
+        maps = bottom.subplots(1, len(y_hats), squeeze=False)[0]
+        for ax, (k, yh) in zip(maps, y_hats):
+            ax.imshow(
+                np.abs(yh),
+                cmap="viridis",
+                vmin=0.0,
+                vmax=max(1e-12, np.abs(yh).max()),
+                interpolation="nearest",
+            )
+            ax.set_title(f"|Ŷ[{k:g}]|", fontsize=9)
+            ax.set_axis_off()
+    head = title or "OCA attention evolution"
+    if multi:
+        head += f" (mean ± std over {len(traces)} pairs)"
+    if not traces:
+        head += " (empty trace)"
+    fig.suptitle(head)
+    return _save(fig, path)
+
+
+# ----------------------------------------------------------------------------- tables
+
+
+def plot_table_heatmap(
+    df: pd.DataFrame,
+    path: str | os.PathLike,
+    paper: pd.DataFrame | None = None,
+    title: str | None = None,
+    fmt: str = "{:+.3f}",
+) -> Path:
+    """A heatmap of a table's cells: our values, or with ``paper`` our-minus-paper deltas.
+
+    df, paper: rows x columns of numbers (e.g. rows "matr+oca", columns "IR", "RR"); ``paper`` is
+               aligned to ``df`` by labels; a cell missing on either side is grey with "n/a".
+    Deltas use a diverging map centred on 0 (green = above the paper), values a sequential one.
+    Returns ``Path(path)``.
+    """
+    if not isinstance(df, pd.DataFrame):
+        raise TypeError(f"plot_table_heatmap: expected a DataFrame, got {type(df).__name__}")
+    ours = df.apply(pd.to_numeric, errors="coerce").astype(np.float64)
+    if paper is not None:
+        pap = paper.apply(pd.to_numeric, errors="coerce").astype(np.float64)
+        vals = ours - pap.reindex(index=ours.index, columns=ours.columns)
+    else:
+        vals = ours
+    a = vals.to_numpy(dtype=np.float64)
+    R, Cn = a.shape
+    fig = Figure(figsize=(1.2 + 1.1 * max(Cn, 1), 1.0 + 0.45 * max(R, 1)), dpi=100)
+    ax = fig.add_subplot()
+    finite = np.isfinite(a)
+    if paper is not None:
+        lim = float(np.abs(a[finite]).max()) if finite.any() else 1.0
+        lim = lim or 1.0
+        cmap, vmin, vmax = "RdYlGn", -lim, lim
+    else:
+        cmap = "viridis"
+        vmin = float(a[finite].min()) if finite.any() else 0.0
+        vmax = float(a[finite].max()) if finite.any() else 1.0
+        fmt = fmt if fmt != "{:+.3f}" else "{:.3f}"
+    if R and Cn:
+        import matplotlib as mpl
+
+        cm = mpl.colormaps[cmap].with_extremes(bad="0.8")
+        im = ax.imshow(np.ma.masked_invalid(a), cmap=cm, vmin=vmin, vmax=vmax, aspect="auto")
+        fig.colorbar(im, ax=ax, fraction=0.05, label="ours − paper" if paper is not None else "")
+        for i in range(R):
+            for j in range(Cn):
+                txt = fmt.format(a[i, j]) if finite[i, j] else "n/a"
+                ax.text(j, i, txt, ha="center", va="center", fontsize=8)
+        ax.set_xticks(range(Cn), [str(c) for c in vals.columns], rotation=30, ha="right")
+        ax.set_yticks(range(R), [str(r) for r in vals.index])
+    else:
+        ax.text(0.5, 0.5, "empty table", transform=ax.transAxes, ha="center", va="center")
+        ax.set_axis_off()
+    ax.set_title(title or ("ours − paper" if paper is not None else "ours"))
+    fig.tight_layout()
+    return _save(fig, path)

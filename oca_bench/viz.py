@@ -381,7 +381,8 @@ def plot_correspondences(
                 marker="o",
                 ms=ms_pt,
                 mfc=col,
-                mec="none",
+                mec="white",
+                mew=max(0.5, ms_pt / 12),
                 alpha=1.0,
             )
 
@@ -623,7 +624,17 @@ def plot_table_heatmap(
         for i in range(R):
             for j in range(Cn):
                 txt = fmt.format(a[i, j]) if finite[i, j] else "n/a"
-                ax.text(j, i, txt, ha="center", va="center", fontsize=8)
+                r, g, b, _ = im.cmap(im.norm(a[i, j])) if finite[i, j] else (0.8, 0.8, 0.8, 1)
+                dark = 0.299 * r + 0.587 * g + 0.114 * b < 0.45
+                ax.text(
+                    j,
+                    i,
+                    txt,
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                    color="white" if dark else "black",
+                )
         ax.set_xticks(range(Cn), [str(c) for c in vals.columns], rotation=30, ha="right")
         ax.set_yticks(range(R), [str(r) for r in vals.index])
     else:

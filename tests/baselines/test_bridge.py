@@ -17,7 +17,7 @@ from oca_bench.models.baselines.bridge import (
 )
 from oca_bench.models.baselines.common import merge_levels
 
-DIMS = dict(fine_dim=8, coarse_dim=16, coarse_grid=(6, 8), num_levels=3)
+DIMS = dict(fine_dim=8, coarse_dim=16, coarse_grid=(4, 8), num_levels=3)
 
 
 @pytest.mark.parametrize("lam", [0.01, 0.003, 1.0])
@@ -91,7 +91,7 @@ def test_cross_only_transformer_shares_each_block_across_directions():
 
 def _out(seed=4):
     torch.manual_seed(seed)
-    levels = [torch.randn(1, 16, 6, 8), torch.randn(1, 16, 3, 4), torch.randn(1, 16, 2, 2)]
+    levels = [torch.randn(1, 16, 4, 8), torch.randn(1, 16, 2, 4), torch.randn(1, 16, 1, 2)]
     img_c = merge_levels(levels).requires_grad_(True)
     pcd_c = torch.randn(11, 16, requires_grad=True)
     return {"img_feats_c": img_c, "pcd_feats_c": pcd_c, "img_levels": levels}

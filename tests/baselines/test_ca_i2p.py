@@ -17,7 +17,7 @@ from oca_bench.models.baselines.ca_i2p import (
 )
 from oca_bench.models.baselines.common import merge_levels
 
-DIMS = dict(fine_dim=8, coarse_dim=16, coarse_grid=(6, 8), num_levels=3)
+DIMS = dict(fine_dim=8, coarse_dim=16, coarse_grid=(4, 8), num_levels=3)
 
 
 def _gate(pooled, gate):
@@ -157,7 +157,7 @@ def test_adapter_forward_backward():
     torch.manual_seed(6)
     ad = build_adapter("ca_i2p", **DIMS)
     assert isinstance(ad, CAI2PAdapter) and ad.label == "CA-I2P"
-    levels = [torch.randn(1, 16, 6, 8), torch.randn(1, 16, 3, 4), torch.randn(1, 16, 2, 2)]
+    levels = [torch.randn(1, 16, 4, 8), torch.randn(1, 16, 2, 4), torch.randn(1, 16, 1, 2)]
     img = merge_levels(levels).requires_grad_(True)
     pcd = torch.randn(11, 16, requires_grad=True)
     out = ad.coarse_features({"img_feats_c": img, "pcd_feats_c": pcd, "img_levels": levels})

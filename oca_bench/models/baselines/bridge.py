@@ -28,8 +28,8 @@ Deviations and guesses: L_d weight 1 (unstated; the GRL lambda already scales it
 ``"mean"`` uses z = mu without dropout (deterministic). ``real_levels`` appends stages fed with a
 real pyramid level instead of samples (the RGB-D V2 code's q4 from level 2), off by default. The
 version q1 seen by the distance is the skeleton's final point feature (after OCA when it is on),
-while q2, q3 are computed from the pre-OCA features. The attention layer is torch's
-``nn.MultiheadAttention`` (4 heads) + 2x ReLU FFN, each post-LN (vision3d ``TransformerLayer``).
+while q2, q3 are computed from the pre-OCA features. T' uses the skeleton's
+``TransformerLayer`` (the vision3d layer of MATR's fusion transformer, 4 heads).
 """
 
 from __future__ import annotations
@@ -42,6 +42,8 @@ from torch import nn
 
 from oca_bench.models.baselines.base import BaselineAdapter, register_adapter
 from oca_bench.models.baselines.common import split_levels
+from oca_bench.models.pyramid import level_grids
+from oca_bench.models.transformer import TransformerLayer
 
 
 class _GradReverse(torch.autograd.Function):
@@ -74,27 +76,12 @@ class DomainClassifier(nn.Module):
         return self.mlp(grad_reverse(feats, self.grl_lambda))
 
 
-class AttentionLayer(nn.Module):
-    """Post-LN attention + FFN (vision3d TransformerLayer): (n, c) <- (m, c) -> (n, c)."""
-
-    def __init__(self, dim: int = 256, num_heads: int = 4) -> None:
-        super().__init__()
-        self.attn = nn.MultiheadAttention(dim, num_heads, batch_first=True)
-        self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
-        self.ffn = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(), nn.Linear(2 * dim, dim))
-
-    def forward(self, x: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
-        h, _ = self.attn(x[None], memory[None], memory[None], need_weights=False)
-        x = self.norm1(x + h[0])
-        return self.norm2(x + self.ffn(x))
-
-
 class CrossOnlyTransformer(nn.Module):
     """T': ``num_blocks`` cross blocks; forward(tokens (m, c), pcd (n, c)) -> pcd (n, c)."""
 
     def __init__(self, dim: int = 256, num_heads: int = 4, num_blocks: int = 6) -> None:
         super().__init__()
-        self.blocks = nn.ModuleList(AttentionLayer(dim, num_heads) for _ in range(num_blocks))
+        self.blocks = nn.ModuleList(TransformerLayer(dim, num_heads) for _ in range(num_blocks))
         self.out_proj = nn.Linear(dim, dim)
 
     def forward(self, tokens: torch.Tensor, pcd: torch.Tensor) -> torch.Tensor:
@@ -184,9 +171,7 @@ class BridgeAdapter(BaselineAdapter):
         for lv in (*levels, *real_levels):
             if not 0 <= lv < self.num_levels:
                 raise ValueError(f"BridgeAdapter: level {lv} outside 0..{self.num_levels - 1}")
-        c, hw = self.coarse_dim, [self.coarse_grid]
-        for _ in range(1, self.num_levels):  # stride-2 convs with padding 1: ceil(h / 2)
-            hw.append(((hw[-1][0] + 1) // 2, (hw[-1][1] + 1) // 2))
+        c, hw = self.coarse_dim, level_grids(self.coarse_grid, self.num_levels)
         self.levels, self.real_levels = tuple(levels), tuple(real_levels)
         self.gamma, self.domain_weight = float(gamma), float(domain_weight)
         self.eval_sampling, self.eval_seed = eval_sampling, int(eval_seed)

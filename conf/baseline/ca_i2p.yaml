@@ -1,0 +1,14 @@
+# CA-I2P (Cheng et al., ICCV 2025): IME (triplet + point self-attention), CMCF channel filtering
+# with its covariance loss, GOS Sinkhorn selection of coarse matches.
+# oca_bench/models/baselines/ca_i2p.py; reference/baselines.md §3. No public code: most values
+# below are guesses (see the module docstring).
+name: ca_i2p
+label: CA-I2P
+schedule: one_stage
+adapter:
+  kernel: 7                 # triplet-attention conv (guess: Triplet Attention's 7)
+  repeats: 1                # CAA repeats X (unknown)
+  cmcf_weight: 1.0          # lambda_1 (unknown)
+  sinkhorn_eps: 0.1         # OT temperature (unknown)
+  sinkhorn_iters: 10
+  num_correspondences: 96

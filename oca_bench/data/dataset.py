@@ -1,0 +1,475 @@
+"""Pair datasets, the point-pyramid collate, neighbour calibration and the LightningDataModule.
+
+``PairDataset[i]`` (numpy, batch size 1 as 2D3D-MATR) returns a dict:
+
+- ``"scene"`` str, ``"pair_id"`` str, ``"overlap"`` float
+- ``"image"`` float32 (3, H, W) RGB in [0, 1]; ``"depth_m"`` float32 (H, W), 0 = invalid
+  (values > ``max_depth_m`` = 6 m set to 0); ``"K"`` float32 (3, 3) for that size
+- ``"points"`` float32 (N, 3) in the cloud's own frame, N <= ``max_points`` (a random subset
+  taken first); ``"feats"`` float32 (N, 1) ones
+- ``"T_cam_cloud"`` float32 (4, 4) (cloud -> camera)
+- ``"gt_corr_uv"`` int64 (C, 2) pixels (u, v) and ``"gt_corr_idx"`` int64 (C,) point indices:
+  mutual nearest neighbours in 3D between the back-projected valid depth pixels and the cloud
+  moved by the ground truth, kept when the 3D distance < ``corr_radius_3d_m`` and the pixel is
+  within ``corr_radius_2d_px`` of the point's (truncated) projection (matr.md 1.3; the
+  fractional-row quirk of vision3d's back-projection is not reproduced).
+
+Training augmentation (``augment=True``, matr.md 1.2): a rotation about the cloud centroid by
+an angle uniform in [0, ``aug_rotation_rad``] (axis from phi, theta uniform), a Gaussian
+translation (std ``aug_translation_std_m`` per axis), then uniform jitter of
++-``aug_jitter_m``/2; the ground truth becomes ``T_cam_cloud @ inv(T_aug)``.
+
+``PyramidCollate`` turns a one-sample list into torch tensors plus the KPConv pyramid
+(``points_list``, ``neighbors_list``, ``subsampling_list``, ``upsampling_list``; see
+:func:`oca_bench.data.pyramid.build_pyramid`). ``calibrate_neighbors`` picks the neighbour
+limits (matr.md 2.3). ``build_pair_datasets`` is the entry point for the experiment layer.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from lightning.pytorch import LightningDataModule
+from scipy.spatial import cKDTree
+from torch.utils.data import DataLoader, Dataset
+
+from oca_bench.geometry import invert_T, make_T, transform
+
+from .errors import SkipCounter, check_on_bad_frame
+from .frames import FrameRef, load_frame, scale_K
+from .pyramid import build_pyramid, grid_subsample, neighbor_counts
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def resize_depth_nearest(depth: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """Nearest-neighbour resize that samples the source pixel under each target pixel centre
+    (consistent with :func:`oca_bench.data.frames.scale_K`)."""
+    H, W = depth.shape
+    h, w = hw
+    if (h, w) == (H, W):
+        return depth
+    rows = np.clip(np.rint((np.arange(h) + 0.5) * H / h - 0.5).astype(int), 0, H - 1)
+    cols = np.clip(np.rint((np.arange(w) + 0.5) * W / w - 0.5).astype(int), 0, W - 1)
+    return depth[rows[:, None], cols[None, :]]
+
+
+def gt_correspondences(
+    points: np.ndarray,
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    T_cam_cloud: np.ndarray,
+    radius_3d_m: float = 0.0375,
+    radius_2d_px: float = 8.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """GT pixel-point pairs (module doc). Returns uv (C, 2) int64 (u, v) and idx (C,) int64."""
+    v, u = np.nonzero(depth_m > 0)
+    if len(u) == 0 or len(points) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    z = depth_m[v, u].astype(np.float64)
+    pix3d = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], 1)
+    cam = transform(np.asarray(T_cam_cloud, np.float64), np.asarray(points, np.float64))
+    d_pix, nn_pix = cKDTree(cam).query(pix3d, k=1)  # pixel -> nearest point
+    _, nn_pt = cKDTree(pix3d).query(cam, k=1)  # point -> nearest pixel
+    mutual = nn_pt[nn_pix] == np.arange(len(pix3d))
+    keep = mutual & (d_pix < radius_3d_m)
+    pi = np.nonzero(keep)[0]
+    qi = nn_pix[pi]
+    q = cam[qi]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        proj = np.stack(
+            [q[:, 0] / q[:, 2] * K[0, 0] + K[0, 2], q[:, 1] / q[:, 2] * K[1, 1] + K[1, 2]], 1
+        )
+    proj = np.trunc(proj)
+    pix = np.stack([u[pi], v[pi]], 1).astype(np.float64)
+    ok = (q[:, 2] > 0) & (np.linalg.norm(pix - proj, axis=1) < radius_2d_px)
+    return np.stack([u[pi[ok]], v[pi[ok]]], 1).astype(np.int64), qi[ok].astype(np.int64)
+
+
+def random_rigid(rng: np.random.Generator, rotation_rad: float, translation_std_m: float):
+    """(3, 3) rotation and (3,) translation as 2D3D-MATR's augmentation draws them."""
+    phi, theta = rng.uniform(0, 2 * np.pi), rng.uniform(0, np.pi)
+    axis = np.array([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
+    angle = rng.uniform(0, rotation_rad)
+    R, _ = cv2.Rodrigues(axis * angle)
+    return R, rng.normal(0, translation_std_m, 3)
+
+
+# ----------------------------------------------------------------------------- dataset
+
+
+class PairDataset(Dataset):
+    """Image / point-cloud pairs from pair records (:mod:`oca_bench.data.pairs` or
+    :mod:`oca_bench.data.matr_pkl`). See the module doc for the sample dict."""
+
+    def __init__(
+        self,
+        records: list[dict],
+        *,
+        fragment_dir: str | Path | None = None,
+        image_hw: tuple[int, int] | None = (120, 160),
+        max_points: int | None = 4096,
+        augment: bool = False,
+        corr_radius_3d_m: float = 0.0375,
+        corr_radius_2d_px: float = 8.0,
+        max_depth_m: float = 6.0,
+        aug_rotation_rad: float = 0.1 * math.pi / math.sqrt(3),
+        aug_translation_std_m: float = 0.1 / math.sqrt(3),
+        aug_jitter_m: float = 0.005,
+        seed: int = 0,
+        split: str = "",
+        skip_counter: SkipCounter | None = None,
+    ):
+        self.records = list(records)
+        self.fragment_dir = Path(fragment_dir) if fragment_dir is not None else None
+        self.image_hw = tuple(int(v) for v in image_hw) if image_hw is not None else None
+        self.max_points = max_points
+        self.augment = augment
+        self.corr_radius_3d_m, self.corr_radius_2d_px = corr_radius_3d_m, corr_radius_2d_px
+        self.max_depth_m = max_depth_m
+        self.aug = (aug_rotation_rad, aug_translation_std_m, aug_jitter_m)
+        self.seed = seed
+        self.split = split
+        self.skip_counter = skip_counter if skip_counter is not None else SkipCounter()
+        self._calls = 0
+
+    @property
+    def skips(self) -> dict[str, int]:
+        """Skipped items per reason while building this dataset (all splits of one build)."""
+        return self.skip_counter.as_dict()
+
+    @property
+    def scenes(self) -> list[str]:
+        return sorted({r["scene"] for r in self.records})
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def _rng(self, i: int) -> np.random.Generator:
+        if not self.augment:
+            return np.random.default_rng([self.seed, i])
+        self._calls += 1
+        info = torch.utils.data.get_worker_info()
+        wseed = int(info.seed % (2**32)) if info is not None else 0
+        return np.random.default_rng([self.seed, i, self._calls, wseed])
+
+    def cloud_path(self, i: int) -> Path:
+        f = self.records[i]["cloud_file"]
+        return self.fragment_dir / f if self.fragment_dir is not None else Path(f)
+
+    def load_points(self, i: int, rng: np.random.Generator | None = None):
+        """(points (N, 3) float64 after subset + augmentation, T_cam_cloud (4, 4))."""
+        rng = rng if rng is not None else self._rng(i)
+        points = np.load(self.cloud_path(i)).astype(np.float64)
+        if self.max_points is not None and len(points) > self.max_points:
+            points = points[rng.choice(len(points), self.max_points, replace=False)]
+        T = np.asarray(self.records[i]["T_cam_cloud"], np.float64)
+        if self.augment:
+            R, t = random_rigid(rng, self.aug[0], self.aug[1])
+            c = points.mean(0)
+            T_aug = make_T(R, c - R @ c + t)
+            points = transform(T_aug, points)
+            T = T @ invert_T(T_aug)
+            points = points + (rng.random(points.shape) - 0.5) * self.aug[2]
+        return points, T
+
+    def __getitem__(self, i: int) -> dict:
+        rec = self.records[i]
+        rng = self._rng(i)
+        frame = load_frame(FrameRef.from_dict(rec["image"]))
+        rgb, depth, K = frame.rgb, frame.depth_m, frame.K
+        if self.image_hw is not None and rgb.shape[:2] != self.image_hw:
+            h, w = self.image_hw
+            H, W = depth.shape
+            interp = cv2.INTER_AREA if w < W else cv2.INTER_LINEAR
+            rgb = cv2.resize(rgb, (w, h), interpolation=interp)
+            depth = resize_depth_nearest(depth, (h, w))
+            K = scale_K(K, w / W, h / H)
+        depth = np.where(depth > self.max_depth_m, 0, depth).astype(np.float32)
+        points, T = self.load_points(i, rng)
+        uv, idx = gt_correspondences(
+            points, depth, K, T, self.corr_radius_3d_m, self.corr_radius_2d_px
+        )
+        return {
+            "scene": rec["scene"],
+            "pair_id": rec["pair_id"],
+            "overlap": float(rec["overlap"]),
+            "image": np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0,
+            "depth_m": depth,
+            "K": K.astype(np.float32),
+            "points": points.astype(np.float32),
+            "feats": np.ones((len(points), 1), np.float32),
+            "T_cam_cloud": T.astype(np.float32),
+            "gt_corr_uv": uv,
+            "gt_corr_idx": idx,
+        }
+
+
+# ----------------------------------------------------------------------------- collate
+
+
+class PyramidCollate:
+    """Batch of ONE sample -> torch tensors + the point pyramid (module doc)."""
+
+    def __init__(
+        self,
+        num_stages: int = 4,
+        base_voxel_m: float = 0.025,
+        radius_factor: float = 2.5,
+        neighbor_limits: list[int] | None = None,
+    ):
+        self.num_stages = int(num_stages)
+        self.base_voxel_m = float(base_voxel_m)
+        self.radius_factor = float(radius_factor)
+        self.neighbor_limits = list(neighbor_limits) if neighbor_limits is not None else None
+
+    def __call__(self, batch: list[dict]) -> dict:
+        if len(batch) != 1:
+            raise ValueError(f"PyramidCollate takes batches of one sample, got {len(batch)}")
+        s = batch[0]
+        pyr = build_pyramid(
+            s["points"],
+            self.num_stages,
+            self.base_voxel_m,
+            self.radius_factor,
+            self.neighbor_limits,
+        )
+        out = {
+            "image": torch.from_numpy(s["image"]).unsqueeze(0),
+            "depth_m": torch.from_numpy(s["depth_m"]).unsqueeze(0),
+            "K": torch.from_numpy(s["K"]),
+            "points": torch.from_numpy(s["points"]),
+            "feats": torch.from_numpy(s["feats"]),
+            "T_cam_cloud": torch.from_numpy(s["T_cam_cloud"]),
+            "gt_corr_uv": torch.from_numpy(s["gt_corr_uv"]),
+            "gt_corr_idx": torch.from_numpy(s["gt_corr_idx"]),
+            "scene": s["scene"],
+            "pair_id": s["pair_id"],
+            "overlap": float(s["overlap"]),
+        }
+        for key, arrs in pyr.items():
+            out[key] = [torch.from_numpy(np.ascontiguousarray(a)) for a in arrs]
+        out["points_list"][0] = out["points"]
+        return out
+
+
+def calibrate_neighbors(
+    dataset,
+    collate_kwargs: Mapping,
+    keep_ratio: float = 0.8,
+    sample_threshold: int = 2000,
+    max_samples: int | None = None,
+) -> list[int]:
+    """Neighbour limits per stage (matr.md 2.3, GeoTransformer's rule): histograms of the
+    radius-neighbour counts (capped at ceil(4/3 pi (radius_factor + 1)^3)) over samples of
+    ``dataset`` (its augmentation on) until every stage has more than ``sample_threshold``
+    entries; the limit is the count covering ``keep_ratio`` of the neighbourhoods."""
+    num_stages = int(collate_kwargs.get("num_stages", 4))
+    base = float(collate_kwargs.get("base_voxel_m", 0.025))
+    rf = float(collate_kwargs.get("radius_factor", 2.5))
+    hist_n = int(math.ceil(4 / 3 * math.pi * (rf + 1) ** 3))
+    hists = np.zeros((num_stages, hist_n), np.int64)
+    n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
+    for i in range(n):
+        if hasattr(dataset, "load_points"):
+            points = dataset.load_points(i)[0]
+        else:
+            points = np.asarray(dataset[i]["points"])
+        pts = [np.asarray(points, np.float64)]
+        for s in range(1, num_stages):
+            pts.append(grid_subsample(pts[-1], base * 2**s).astype(np.float64))
+        for s in range(num_stages):
+            c = np.minimum(neighbor_counts(pts[s], pts[s], base * rf * 2**s), hist_n)
+            hists[s] += np.bincount(c, minlength=hist_n)[:hist_n]
+        if np.min(hists.sum(1)) > sample_threshold:
+            break
+    cum = np.cumsum(hists.T, axis=0)
+    limits = np.sum(cum < (keep_ratio * cum[hist_n - 1, :]), axis=0)
+    return [int(v) for v in limits]
+
+
+# ----------------------------------------------------------------------------- datamodule
+
+
+class I2PDataModule(LightningDataModule):
+    """Batch-size-1 loaders over ``datasets`` ({"train", "val", "test"} -> Dataset) with one
+    collate function (usually a calibrated :class:`PyramidCollate`)."""
+
+    def __init__(
+        self,
+        datasets: Mapping[str, Dataset],
+        collate_fn,
+        num_workers: int = 0,
+        shuffle_train: bool = True,
+        seed: int = 0,
+    ):
+        super().__init__()
+        self.datasets = dict(datasets)
+        self.collate_fn = collate_fn
+        self.num_workers = int(num_workers)
+        self.shuffle_train = shuffle_train
+        self.seed = int(seed)
+
+    def _loader(self, split: str, shuffle: bool) -> DataLoader:
+        if split not in self.datasets:
+            raise KeyError(f"I2PDataModule has no {split!r} dataset (has {sorted(self.datasets)})")
+        g = torch.Generator()
+        g.manual_seed(self.seed)
+        return DataLoader(
+            self.datasets[split],
+            batch_size=1,
+            shuffle=shuffle,
+            num_workers=self.num_workers,
+            collate_fn=self.collate_fn,
+            generator=g,
+            persistent_workers=self.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", self.shuffle_train)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", False)
+
+
+# ----------------------------------------------------------------------------- entry points
+
+
+def build_pair_datasets(
+    fmt: str,
+    root: str | Path,
+    *,
+    split_protocol: str = "official",
+    image_hw: tuple[int, int] | None = (120, 160),
+    max_points: int | None = 4096,
+    fragment_frames: int = 25,
+    fragment_stride: int | None = None,
+    fragment_voxel_m: float = 0.01,
+    image_stride: int = 5,
+    max_image_offset: int = 25,
+    overlap_threshold: float = 0.5,
+    overlap_radius_m: float = 0.05,
+    max_pairs_per_fragment: int = 4,
+    min_fragment_points: int = 200,
+    max_depth_m: float = 6.0,
+    corr_radius_3d_m: float = 0.0375,
+    corr_radius_2d_px: float = 8.0,
+    augment_train: bool = True,
+    val_fraction: float = 0.1,
+    finetune_ratio: int = 10,
+    cache_dir: str | Path,
+    on_bad_frame: str = "skip",
+    seed: int = 0,
+) -> dict[str, PairDataset]:
+    """``{"train", "val", "test"}`` -> :class:`PairDataset` for a raw dataset (``fmt`` in
+    seven_scenes / tum / scannet / rgbd_v2, pairs built and cached by :mod:`.pairs`) or for
+    2D3D-MATR's preprocessed pairs (``fmt="matr_pkl"``; the fragment parameters are then unused
+    and ``overlap_threshold`` filters the metadata). All splits share one skip counter
+    (``dataset.skips``). Only ``train`` is augmented."""
+    check_on_bad_frame(on_bad_frame)
+    skips = SkipCounter()
+    common = dict(
+        image_hw=image_hw,
+        max_points=max_points,
+        corr_radius_3d_m=corr_radius_3d_m,
+        corr_radius_2d_px=corr_radius_2d_px,
+        max_depth_m=max_depth_m,
+        seed=seed,
+        skip_counter=skips,
+    )
+    if fmt == "matr_pkl":
+        from .matr_pkl import read_splits
+
+        splits = read_splits(
+            root, split_protocol, on_bad_frame, skips, overlap_threshold, finetune_ratio
+        )
+        return {
+            s: PairDataset(recs, augment=augment_train and s == "train", split=s, **common)
+            for s, recs in splits.items()
+        }
+    from .pairs import PairParams, build_pair_index
+
+    params = PairParams(
+        fragment_frames=fragment_frames,
+        fragment_stride=fragment_stride,
+        fragment_voxel_m=fragment_voxel_m,
+        min_fragment_points=min_fragment_points,
+        image_stride=image_stride,
+        max_image_offset=max_image_offset,
+        overlap_threshold=overlap_threshold,
+        overlap_radius_m=overlap_radius_m,
+        max_pairs_per_fragment=max_pairs_per_fragment,
+        max_depth_m=max_depth_m,
+    )
+    index = build_pair_index(
+        fmt,
+        root,
+        split_protocol=split_protocol,
+        params=params,
+        cache_dir=cache_dir,
+        on_bad_frame=on_bad_frame,
+        val_fraction=val_fraction,
+        finetune_ratio=finetune_ratio,
+    )
+    for reason, n in index["skips"].items():
+        skips.counts[reason] += n
+    skips.examples.update(index.get("skip_examples", {}))
+    frag_dir = Path(index["dir"]) / "fragments"
+    out = {}
+    for s in ("train", "val", "test"):
+        recs = [r for r in index["records"] if r["split"] == s]
+        out[s] = PairDataset(
+            recs, fragment_dir=frag_dir, augment=augment_train and s == "train", split=s, **common
+        )
+    return out
+
+
+def build_source_datasets(
+    source: Mapping,
+    scale_data: Mapping,
+    *,
+    cache_dir: str | Path,
+    split_protocol: str | None = None,
+    seed: int = 0,
+) -> dict[str, PairDataset]:
+    """Datasets from plain config dicts: ``source`` = a ``conf/data/*.yaml`` node (``format``,
+    ``root``, ``synthetic`` (bool), ``domain``, ``scenes``, ``frames``, ``sequences_per_scene``,
+    ``seed``, ``split_protocol``, ``on_bad_frame``, ``pairs: {...}``) and ``scale_data`` = the
+    scale's ``data`` section. Keys of ``scale_data`` that are parameters of
+    :func:`build_pair_datasets` (``image_hw``, ``max_points``, ``fragment_frames``,
+    ``fragment_voxel_m``, ``corr_radius_3d_m``, ...) are used, ``source["pairs"]`` overrides
+    them and ``split_protocol`` (when given) overrides the source's. Synthetic sources are
+    generated first (:func:`oca_bench.data.synthetic.ensure_synthetic`)."""
+    import inspect
+
+    fmt, root = source["format"], source["root"]
+    names = set(inspect.signature(build_pair_datasets).parameters) - {"fmt", "root", "cache_dir"}
+    kwargs = {k: v for k, v in dict(scale_data).items() if k in names}
+    kwargs.update(dict(source.get("pairs", {}) or {}))
+    if kwargs.get("image_hw") is not None:
+        kwargs["image_hw"] = tuple(int(v) for v in kwargs["image_hw"])
+    kwargs["split_protocol"] = split_protocol or source.get("split_protocol", "official")
+    kwargs["on_bad_frame"] = source.get("on_bad_frame", "skip")
+    kwargs["seed"] = seed
+    if source.get("synthetic", False):
+        from .synthetic import ensure_synthetic
+
+        root = ensure_synthetic(
+            root,
+            fmt,
+            domain=source["domain"],
+            scenes=int(source["scenes"]),
+            frames=int(source["frames"]),
+            seed=int(source.get("seed", 0)),
+            image_hw=tuple(int(v) for v in scale_data["image_hw"]),
+            sequences_per_scene=int(source.get("sequences_per_scene", 2)),
+        )
+    return build_pair_datasets(fmt, root, cache_dir=cache_dir, **kwargs)

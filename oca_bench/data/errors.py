@@ -1,0 +1,110 @@
+"""Bad input: named errors that say which file and what is wrong, and the skip counter.
+
+Every problem found in raw data is a :class:`DatasetError` subclass carrying ``path`` (the file)
+and ``problem`` (a sentence). With ``on_bad_frame="skip"`` the readers do not raise: they record
+the problem in a :class:`SkipCounter` (counts per ``reason``, the file logged through
+``logging``) and leave the frame out, so a run can report how much it skipped and why.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from pathlib import Path
+
+log = logging.getLogger("oca_bench.data")
+
+ON_BAD_FRAME = ("skip", "raise")
+
+
+class DatasetError(Exception):
+    """A problem with one file of a dataset. ``reason`` is the short key used for skip counts."""
+
+    reason = "bad_input"
+
+    def __init__(self, path: str | Path, problem: str):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+class MissingFileError(DatasetError):
+    reason = "missing_file"
+
+
+class CorruptImageError(DatasetError):
+    reason = "corrupt_image"
+
+
+class ImageSizeError(DatasetError):
+    reason = "wrong_size"
+
+
+class InvalidPoseError(DatasetError):
+    reason = "invalid_pose"
+
+
+class ParseError(DatasetError):
+    reason = "parse_error"
+
+
+class EmptyFragmentError(DatasetError):
+    reason = "empty_fragment"
+
+
+def check_on_bad_frame(on_bad_frame: str) -> str:
+    if on_bad_frame not in ON_BAD_FRAME:
+        raise ValueError(f"on_bad_frame must be one of {ON_BAD_FRAME}, got {on_bad_frame!r}")
+    return on_bad_frame
+
+
+class SkipCounter:
+    """Counts skipped frames per reason and logs each one (file and problem).
+
+    ``counts`` maps reason -> number of skipped items; ``examples`` keeps the first few messages
+    per reason so a run can show them. ``as_dict()`` is what an experiment logs.
+    """
+
+    def __init__(self, max_examples: int = 5):
+        self.counts: Counter[str] = Counter()
+        self.examples: dict[str, list[str]] = {}
+        self.max_examples = max_examples
+
+    def add(
+        self, reason: str, path: str | Path, problem: str, n: int = 1, level: int = logging.WARNING
+    ) -> None:
+        self.counts[reason] += n
+        ex = self.examples.setdefault(reason, [])
+        msg = f"{path}: {problem}"
+        if len(ex) < self.max_examples:
+            ex.append(msg)
+        log.log(level, "skipped (%s): %s", reason, msg)
+
+    def add_error(self, err: DatasetError) -> None:
+        self.add(err.reason, err.path, err.problem)
+
+    def update(self, other: SkipCounter) -> None:
+        for reason, n in other.counts.items():
+            self.counts[reason] += n
+            ex = self.examples.setdefault(reason, [])
+            ex.extend(other.examples.get(reason, [])[: max(0, self.max_examples - len(ex))])
+
+    @property
+    def total(self) -> int:
+        return int(sum(self.counts.values()))
+
+    def as_dict(self) -> dict[str, int]:
+        return {k: int(v) for k, v in sorted(self.counts.items())}
+
+    def __repr__(self) -> str:
+        return f"SkipCounter({self.as_dict()})"
+
+
+def handle(err: DatasetError, on_bad_frame: str, skips: SkipCounter | None) -> None:
+    """Raise ``err`` (``on_bad_frame="raise"``) or count and log it as a skip."""
+    if on_bad_frame == "raise":
+        raise err
+    if skips is None:
+        log.warning("skipped (%s): %s", err.reason, err)
+    else:
+        skips.add_error(err)

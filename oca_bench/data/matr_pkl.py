@@ -1,0 +1,124 @@
+"""2D3D-MATR's preprocessed benchmark read as pairs (reference/matr.md 1.1).
+
+Layout: ``<root>/metadata/{train,val,test}.pkl`` (RGB-D v2) or ``{subset}-full.pkl`` (7-Scenes),
+each a pickled list of dicts with ``scene_name``, ``image_file``, ``depth_file``, ``cloud_file``
+(paths relative to ``<root>/data``), ``overlap`` and ``cloud_to_image`` (4x4, cloud -> camera);
+``<root>/data/<scene_name>/camera-intrinsics.txt`` (3x3). Depth PNGs are millimetres; clouds are
+``.npy`` (N, 3). The records returned use the schema of :mod:`oca_bench.data.pairs`, so
+:class:`~oca_bench.data.dataset.PairDataset` serves the official pairs unchanged.
+
+The metadata files are pickles: only read downloads you trust.
+"""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DatasetError, MissingFileError, ParseError, SkipCounter, handle
+from .frames import FrameRef, check_pose, read_K_file
+
+FIELDS = ("scene_name", "image_file", "depth_file", "cloud_file", "overlap", "cloud_to_image")
+
+
+def metadata_file(root: Path, subset: str) -> Path:
+    for name in (f"{subset}.pkl", f"{subset}-full.pkl"):
+        p = Path(root) / "metadata" / name
+        if p.is_file():
+            return p
+    raise MissingFileError(
+        Path(root) / "metadata" / f"{subset}.pkl", "2D3D-MATR metadata is missing"
+    )
+
+
+def read_records(
+    root: str | Path,
+    subset: str,
+    on_bad_frame: str = "skip",
+    skips: SkipCounter | None = None,
+    overlap_threshold: float | None = None,
+) -> list[dict]:
+    """Pair records of one metadata subset (``train`` / ``val`` / ``test`` / ``trainval``)."""
+    root = Path(root)
+    path = metadata_file(root, subset)
+    try:
+        with open(path, "rb") as f:
+            entries = pickle.load(f)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a corrupt file
+        raise ParseError(path, f"cannot be unpickled ({type(e).__name__}: {e})") from e
+    if not isinstance(entries, list):
+        raise ParseError(path, f"holds a {type(entries).__name__}, expected a list of dicts")
+    K_cache: dict[str, np.ndarray] = {}
+    records = []
+    for n, e in enumerate(entries):
+        try:
+            if not isinstance(e, dict) or any(k not in e for k in FIELDS):
+                missing = [k for k in FIELDS if not isinstance(e, dict) or k not in e]
+                raise ParseError(path, f"entry {n} lacks {missing}")
+            scene = str(e["scene_name"])
+            if scene not in K_cache:
+                K_cache[scene] = read_K_file(root / "data" / scene / "camera-intrinsics.txt")
+            T = check_pose(np.asarray(e["cloud_to_image"], np.float64), f"{path} entry {n}")
+            overlap = float(e["overlap"])
+            if overlap_threshold is not None and overlap < overlap_threshold:
+                continue
+            for key in ("image_file", "depth_file", "cloud_file"):
+                if not (root / "data" / e[key]).is_file():
+                    raise MissingFileError(root / "data" / e[key], f"{key} of entry {n} is missing")
+        except DatasetError as err:
+            handle(err, on_bad_frame, skips)
+            continue
+        image_id = Path(e["image_file"]).stem
+        cloud_id = Path(e["cloud_file"]).stem
+        ref = FrameRef(
+            frame_id=image_id,
+            rgb_path=str(root / "data" / e["image_file"]),
+            depth_path=str(root / "data" / e["depth_file"]),
+            K=K_cache[scene],
+            T_world_cam=np.eye(4),
+            depth_scale=1000.0,
+            depth_invalid=(0, 65535),
+        )
+        records.append(
+            {
+                "split": subset,
+                "scene": scene,
+                "sequence": scene,
+                "pair_id": f"{scene}_{image_id}_{cloud_id}".replace("/", "-"),
+                "image": ref.to_dict(),
+                "cloud_file": str(root / "data" / e["cloud_file"]),
+                "T_cam_cloud": T.tolist(),
+                "overlap": overlap,
+            }
+        )
+    return records
+
+
+def read_splits(
+    root: str | Path,
+    split_protocol: str = "official",
+    on_bad_frame: str = "skip",
+    skips: SkipCounter | None = None,
+    overlap_threshold: float | None = None,
+    finetune_ratio: int = 10,
+) -> dict[str, list[dict]]:
+    """``{"train", "val", "test"}`` records: the metadata's own splits (``official``) or, for
+    ``finetune``, each scene's test pairs cut 1 : ``finetune_ratio`` in file order."""
+    kw = dict(on_bad_frame=on_bad_frame, skips=skips, overlap_threshold=overlap_threshold)
+    if split_protocol == "official":
+        return {s: read_records(root, s, **kw) for s in ("train", "val", "test")}
+    if split_protocol != "finetune":
+        raise ValueError(f"split protocol must be official or finetune, got {split_protocol!r}")
+    test = read_records(root, "test", **kw)
+    by_scene: dict[str, list[dict]] = {}
+    for r in test:
+        by_scene.setdefault(r["scene"], []).append(r)
+    out = {"train": [], "val": [], "test": []}
+    for recs in by_scene.values():
+        k = int(round(len(recs) / (finetune_ratio + 1)))
+        out["train"] += [{**r, "split": "train"} for r in recs[:k]]
+        out["test"] += recs[k:]
+    out["val"] = [{**r, "split": "val"} for r in out["train"]]
+    return out

@@ -1,0 +1,430 @@
+"""2D3D-MATR-style image / point-cloud pairs from RGB-D sequences, with splits and a disk cache.
+
+Fragments: ``fragment_frames`` (F) consecutive good frames of a sequence, every
+``fragment_stride`` frames, are back-projected (depth <= ``max_depth_m``), fused in the
+**camera frame of the fragment's first frame** and grid-subsampled to ``fragment_voxel_m``
+(voxel barycentres). A fragment with fewer than ``min_fragment_points`` points is an
+:class:`EmptyFragmentError`.
+
+Pairs: each fragment is paired with images of the same split segment taken every
+``image_stride`` frames within ``max_image_offset`` frames of the fragment's window (the
+window's own frames left out when ``exclude_fragment_frames``). **Overlap** of an image with a
+fragment = the fraction of the image's valid-depth pixels (sampled every
+``overlap_pixel_stride`` pixels in both directions) whose back-projected 3D point lies within
+``overlap_radius_m`` of a fragment point, i.e. the part of the visible surface that the
+cloud covers. Pairs with overlap >= ``overlap_threshold`` are kept, at most
+``max_pairs_per_fragment`` per fragment (evenly spread in time). The ground truth is
+``T_cam_cloud = inv(T_world_cam[image]) @ T_world_cam[fragment's first frame]``.
+
+Splits (:func:`split_segments`) cut every sequence into frame ranges ("segments"); fragments and
+their images never cross a segment:
+
+- ``official``: with an official sequence split (7-Scenes TrainSplit / TestSplit) train
+  sequences give train (first ``1 - val_fraction`` of their frames) and val (the rest), test
+  sequences give test. Without one and with >= 3 sequences: sorted sequences, the last
+  ``round(0.3 n)`` test, the ``round(0.15 n)`` before them val (n >= 6) or val taken from the tail
+  of the train sequences. With 1-2 sequences: frames 0-70 % train, 70-80 % val, 80-100 % test.
+- ``finetune``: every sequence's first ``1 / (finetune_ratio + 1)`` frames train, the rest test
+  (train : test = 1 : 10 by default); val = the train segments (no held-out data is spent).
+  Before a test segment that follows another segment of the same sequence ``fragment_frames``
+  frames are left out (train / val cuts have no gap: val only monitors training).
+
+The pair index (records + build-time skip counts) lives in
+``<cache_dir>/pairs-<fmt>-<key>/`` (``index.json`` + ``fragments/*.npy``), ``key`` a SHA-256 of
+the format, root, a fingerprint of every file under the root (path, size, mtime), the split
+protocol and all parameters. It is built in a temporary folder, renamed into place (atomic) under
+a file lock, and rebuilt when stale or incomplete; older indexes of the same inputs are removed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+from collections import deque
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from oca_bench.geometry import back_project, invert_T, transform
+
+from .errors import DatasetError, EmptyFragmentError, SkipCounter, check_on_bad_frame, handle
+from .frames import Frame, FrameRef, format_module, index_sequence, iter_frames, list_sequences
+from .pyramid import grid_subsample
+
+log = logging.getLogger("oca_bench.data")
+
+INDEX_VERSION = 1
+PROTOCOLS = ("official", "finetune")
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class PairParams:
+    fragment_frames: int = 25
+    fragment_stride: int | None = None  # None = fragment_frames (no shared frames)
+    fragment_voxel_m: float = 0.01
+    fragment_pixel_stride: int = 1
+    min_fragment_points: int = 200
+    image_stride: int = 5
+    max_image_offset: int = 25
+    exclude_fragment_frames: bool = True
+    overlap_threshold: float = 0.5
+    overlap_radius_m: float = 0.05
+    overlap_pixel_stride: int = 4
+    max_pairs_per_fragment: int = 4
+    max_depth_m: float = 6.0
+
+    @property
+    def stride(self) -> int:
+        return int(self.fragment_stride or self.fragment_frames)
+
+
+# ----------------------------------------------------------------------------- splits
+
+
+def split_segments(
+    seq_lengths: dict[str, int],
+    protocol: str,
+    official: dict[str, str] | None = None,
+    val_fraction: float = 0.1,
+    finetune_ratio: int = 10,
+    gap: int = 0,
+) -> dict[str, list[tuple[str, int, int]]]:
+    """split -> [(sequence, first frame, end frame)] (frame positions in the sequence's index)."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"split protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    out: dict[str, list[tuple[str, int, int]]] = {s: [] for s in SPLITS}
+    seqs = sorted(seq_lengths)
+
+    def cut(seq, parts):  # parts: [(split, fraction_end)], fractions increasing
+        n, lo = seq_lengths[seq], 0
+        for k, (split, f_end) in enumerate(parts):
+            hi = n if k == len(parts) - 1 else int(round(n * f_end))
+            start = lo + (gap if k > 0 and split == "test" else 0)
+            if hi > start:
+                out[split].append((seq, start, hi))
+            lo = hi
+
+    if protocol == "finetune":
+        f = 1.0 / (finetune_ratio + 1)
+        for s in seqs:
+            cut(s, [("train", f), ("test", 1.0)])
+        out["val"] = list(out["train"])
+        return out
+    official = official or {}
+    if official:
+        for s in seqs:
+            kind = official.get(s)
+            if kind == "test":
+                out["test"].append((s, 0, seq_lengths[s]))
+            elif kind == "train":
+                cut(s, [("train", 1 - val_fraction), ("val", 1.0)])
+            else:
+                log.info("sequence %s is in neither official split file; not used", s)
+        return out
+    n = len(seqs)
+    if n >= 3:
+        n_test = max(1, int(round(0.3 * n)))
+        n_val = int(round(0.15 * n)) if n >= 6 else 0
+        train = seqs[: n - n_test - n_val]
+        for s in seqs[n - n_test :]:
+            out["test"].append((s, 0, seq_lengths[s]))
+        for s in seqs[n - n_test - n_val : n - n_test]:
+            out["val"].append((s, 0, seq_lengths[s]))
+        for s in train:
+            if n_val:
+                out["train"].append((s, 0, seq_lengths[s]))
+            else:
+                cut(s, [("train", 1 - val_fraction), ("val", 1.0)])
+        return out
+    for s in seqs:
+        cut(s, [("train", 0.7), ("val", 0.8), ("test", 1.0)])
+    return out
+
+
+# ----------------------------------------------------------------------------- geometry
+
+
+def frame_points(frame: Frame, max_depth_m: float, pixel_stride: int = 1) -> np.ndarray:
+    """(P, 3) camera-frame points of the valid depth pixels on a ``pixel_stride`` grid."""
+    depth = frame.depth_m
+    if pixel_stride > 1:
+        mask = np.zeros_like(depth, dtype=bool)
+        mask[::pixel_stride, ::pixel_stride] = True
+        depth = np.where(mask, depth, 0)
+    depth = np.where(depth <= max_depth_m, depth, 0)
+    return back_project(depth, frame.K)
+
+
+def overlap_ratio(image_points_cloud: np.ndarray, cloud_tree: cKDTree, radius_m: float) -> float:
+    """Fraction of the image's points (already in the cloud frame) within ``radius_m`` of the
+    cloud (see module doc)."""
+    if len(image_points_cloud) == 0:
+        return 0.0
+    d, _ = cloud_tree.query(image_points_cloud, k=1, distance_upper_bound=radius_m)
+    return float(np.mean(np.isfinite(d)))
+
+
+# ----------------------------------------------------------------------------- building
+
+
+def _safe(name: str) -> str:
+    return name.replace("/", "-").replace(os.sep, "-")
+
+
+def build_segment(
+    refs: list[FrameRef],
+    lo: int,
+    hi: int,
+    *,
+    sequence: str,
+    scene: str,
+    split: str,
+    params: PairParams,
+    fragment_dir: Path,
+    on_bad_frame: str,
+    skips: SkipCounter,
+) -> list[dict]:
+    """Fragments and pairs of frames ``refs[lo:hi]`` (see module doc). Returns pair records."""
+    F, stride = params.fragment_frames, params.stride
+    good: list[FrameRef] = []  # good frames, in order
+    poses: list[np.ndarray] = []
+    samples: list[np.ndarray] = []  # overlap samples, world frame
+    window: deque = deque(maxlen=F)
+    fragments = []  # (first good index, T_world_frag, path)
+    for pos, frame in iter_frames(refs[lo:hi], on_bad_frame, skips):
+        good.append(refs[lo + pos])
+        T = frame.T_world_cam
+        poses.append(T)
+        pts = frame_points(frame, params.max_depth_m, params.overlap_pixel_stride)
+        samples.append(transform(T, pts).astype(np.float32))
+        fused = frame_points(frame, params.max_depth_m, params.fragment_pixel_stride)
+        window.append(grid_subsample(transform(T, fused), params.fragment_voxel_m / 2))
+        start = len(good) - F
+        if start >= 0 and start % stride == 0:
+            T_world_frag = poses[start]
+            cloud = transform(invert_T(T_world_frag), np.concatenate(list(window)))
+            cloud = grid_subsample(cloud, params.fragment_voxel_m)
+            first, last = good[start].frame_id, good[-1].frame_id
+            try:
+                if len(cloud) < params.min_fragment_points:
+                    raise EmptyFragmentError(
+                        good[start].depth_path,
+                        f"fragment of frames {first}..{last} of {sequence} has {len(cloud)} "
+                        f"points (< {params.min_fragment_points})",
+                    )
+            except DatasetError as err:
+                handle(err, on_bad_frame, skips)
+                continue
+            path = fragment_dir / f"{_safe(sequence)}_{_safe(first)}.npy"
+            np.save(path, cloud.astype(np.float32))
+            fragments.append((start, T_world_frag, path, first, last))
+    records = []
+    n = len(good)
+    for start, T_world_frag, path, first, last in fragments:
+        cloud = np.load(path)
+        tree = cKDTree(cloud)
+        T_frag_world = invert_T(T_world_frag)
+        cands = []
+        for j in range(start - params.max_image_offset, start + F + params.max_image_offset):
+            if j < 0 or j >= n or (j - start) % params.image_stride:
+                continue
+            if params.exclude_fragment_frames and start <= j < start + F:
+                continue
+            ov = overlap_ratio(transform(T_frag_world, samples[j]), tree, params.overlap_radius_m)
+            if ov >= params.overlap_threshold:
+                cands.append((j, ov))
+        if len(cands) > params.max_pairs_per_fragment:
+            pick = np.linspace(0, len(cands) - 1, params.max_pairs_per_fragment)
+            cands = [cands[int(round(p))] for p in pick]
+        for j, ov in cands:
+            T_cam_cloud = invert_T(poses[j]) @ T_world_frag
+            records.append(
+                {
+                    "split": split,
+                    "scene": scene,
+                    "sequence": sequence,
+                    "pair_id": f"{_safe(sequence)}_{good[j].frame_id}_{first}",
+                    "image": good[j].to_dict(),
+                    "cloud_file": path.name,
+                    "T_cam_cloud": T_cam_cloud.tolist(),
+                    "overlap": ov,
+                    "fragment": [first, last],
+                    "num_cloud_points": int(len(cloud)),
+                }
+            )
+    return records
+
+
+# ----------------------------------------------------------------------------- cache
+
+
+def fingerprint(root: Path) -> str:
+    """SHA-256 over (relative path, size, mtime) of every file under ``root``."""
+    h = hashlib.sha256()
+    root = Path(root)
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames.sort()
+        for name in sorted(filenames):
+            p = Path(dirpath) / name
+            try:
+                st = p.stat()
+            except OSError:
+                continue
+            h.update(f"{p.relative_to(root)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()
+
+
+def _inputs(fmt, root, protocol, params, on_bad_frame, val_fraction, finetune_ratio) -> dict:
+    return {
+        "version": INDEX_VERSION,
+        "fmt": fmt,
+        "root": str(Path(root).resolve()),
+        "protocol": protocol,
+        "params": asdict(params),
+        "on_bad_frame": on_bad_frame,
+        "val_fraction": val_fraction,
+        "finetune_ratio": finetune_ratio,
+    }
+
+
+def _hash(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()
+
+
+def build_pair_index(
+    fmt: str,
+    root: str | Path,
+    *,
+    split_protocol: str = "official",
+    params: PairParams = PairParams(),
+    cache_dir: str | Path,
+    on_bad_frame: str = "skip",
+    val_fraction: float = 0.1,
+    finetune_ratio: int = 10,
+) -> dict:
+    """The (cached) pair index: ``{"key", "records": [...], "skips": {reason: n},
+    "skip_examples", "dir"}``; each record holds ``split``, ``scene``, ``sequence``, ``pair_id``,
+    ``image`` (a FrameRef dict), ``cloud_file`` (relative to ``dir/fragments``), ``T_cam_cloud``
+    (4x4 list), ``overlap``."""
+    from filelock import FileLock
+
+    check_on_bad_frame(on_bad_frame)
+    root = Path(root)
+    inputs = _inputs(fmt, root, split_protocol, params, on_bad_frame, val_fraction, finetune_ratio)
+    inputs_id = _hash(inputs)
+    key = _hash({**inputs, "fingerprint": fingerprint(root)})
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    final = cache_dir / f"pairs-{fmt}-{key[:16]}"
+    index = _load_index(final, key)
+    if index is not None:
+        return index
+    with FileLock(str(final) + ".lock"):
+        index = _load_index(final, key)
+        if index is not None:
+            return index
+        if final.exists():  # incomplete or corrupt
+            shutil.rmtree(final, ignore_errors=True)
+        tmp = cache_dir / f".tmp-pairs-{fmt}-{key[:16]}-{os.getpid()}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        (tmp / "fragments").mkdir(parents=True)
+        skips = SkipCounter()
+        records = _build(
+            fmt,
+            root,
+            split_protocol,
+            params,
+            tmp / "fragments",
+            on_bad_frame,
+            skips,
+            val_fraction,
+            finetune_ratio,
+        )
+        meta = {
+            "key": key,
+            "inputs_id": inputs_id,
+            "inputs": inputs,
+            "records": records,
+            "skips": skips.as_dict(),
+            "skip_examples": skips.examples,
+        }
+        (tmp / "index.json").write_text(json.dumps(meta))
+        os.rename(tmp, final)
+        log.info("pair index %s: %d pairs, skips %s", final, len(records), skips.as_dict())
+        _remove_stale(cache_dir, fmt, inputs_id, keep=final)
+    index = _load_index(final, key)
+    assert index is not None
+    return index
+
+
+def _load_index(d: Path, key: str) -> dict | None:
+    try:
+        meta = json.loads((d / "index.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if meta.get("key") != key:
+        return None
+    frag = d / "fragments"
+    if not all((frag / r["cloud_file"]).is_file() for r in meta["records"]):
+        return None
+    meta["dir"] = str(d)
+    return meta
+
+
+def _remove_stale(cache_dir: Path, fmt: str, inputs_id: str, keep: Path) -> None:
+    for d in cache_dir.glob(f"pairs-{fmt}-*"):
+        if d == keep or not d.is_dir():
+            continue
+        try:
+            meta = json.loads((d / "index.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if meta.get("inputs_id") == inputs_id:
+            log.info("removing stale pair index %s", d)
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def _build(fmt, root, protocol, params, fragment_dir, on_bad_frame, skips, val_fraction, ratio):
+    mod = format_module(fmt)
+    seqs = list_sequences(fmt, root)
+    refs = {}
+    for s in seqs:
+        try:
+            refs[s] = index_sequence(fmt, root, s, on_bad_frame, skips)
+        except DatasetError as err:
+            handle(err, on_bad_frame, skips)
+    segments = split_segments(
+        {s: len(r) for s, r in refs.items() if r},
+        protocol,
+        official=mod.official_split(root),
+        val_fraction=val_fraction,
+        finetune_ratio=ratio,
+        gap=params.fragment_frames,
+    )
+    records, done = [], {}
+    for split in SPLITS:
+        for seq, lo, hi in segments[split]:
+            if (seq, lo, hi) in done:  # finetune: val = train
+                records.extend({**r, "split": split} for r in done[(seq, lo, hi)])
+                continue
+            recs = build_segment(
+                refs[seq],
+                lo,
+                hi,
+                sequence=seq,
+                scene=mod.scene_of(seq),
+                split=split,
+                params=params,
+                fragment_dir=fragment_dir,
+                on_bad_frame=on_bad_frame,
+                skips=skips,
+            )
+            done[(seq, lo, hi)] = recs
+            records.extend(recs)
+    return records

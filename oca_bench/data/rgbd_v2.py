@@ -1,0 +1,170 @@
+"""RGB-D Scenes Dataset v2 (University of Washington) raw format.
+
+Layout: ``<root>/imgs/scene_XX/NNNNN-color.png`` and ``NNNNN-depth.png`` (5-digit frame numbers
+from 00000) and ``<root>/pc/XX.pose``: one line per frame, ``qw qx qy qz tx ty tz`` (quaternion
+scalar-first, then translation), the camera -> scene-cloud transform, i.e. ``T_world_cam``.
+Sequences are ``scene_XX``; each is its own scene.
+
+- depth: 16-bit PNG in millimetres, 0 = missing.
+- intrinsics: Kinect fx = fy = 570.3, cx = 320, cy = 240 at 640x480 (secondary sources, see
+  reference/datasets.md 4.4; verify the pose direction on a real scene by reprojecting
+  ``pc/XX.ply``). ``imgs/scene_XX/camera-intrinsics.txt`` (3x3) overrides them.
+- frame k uses line k of the pose file; a frame without a line is a missing pose.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from oca_bench.geometry import R_to_quat, make_T, quat_to_R
+
+from .errors import (
+    DatasetError,
+    InvalidPoseError,
+    MissingFileError,
+    ParseError,
+    SkipCounter,
+    handle,
+)
+from .frames import (
+    INTRINSICS_FILE,
+    Frame,
+    FrameRef,
+    check_pose,
+    encode_depth,
+    image_size,
+    make_K,
+    nominal_K,
+    optional_K,
+    write_K_file,
+    write_png,
+)
+
+K_640 = make_K(570.3, 570.3, 320.0, 240.0)
+DEPTH_SCALE = 1000.0
+_SEQ_RE = re.compile(r"^scene_(\d+)$")
+_FRAME_RE = re.compile(r"^(\d{5})-(color|depth)\.png$")
+
+
+def list_sequences(root: Path) -> list[str]:
+    imgs = Path(root) / "imgs"
+    if not imgs.is_dir():
+        raise MissingFileError(imgs, "RGB-D Scenes v2 'imgs' folder is missing")
+    return sorted(p.name for p in imgs.iterdir() if p.is_dir() and _SEQ_RE.match(p.name))
+
+
+def scene_of(sequence: str) -> str:
+    return sequence
+
+
+def official_split(root: Path) -> dict[str, str]:
+    return {}
+
+
+def parse_pose_file(text: str, path: str | Path = "<pose>") -> np.ndarray:
+    """``XX.pose`` -> (N, 7) array of ``qw qx qy qz tx ty tz`` rows (blank lines ignored)."""
+    rows = []
+    for n, line in enumerate(text.splitlines(), 1):
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) != 7:
+            raise ParseError(path, f"line {n} has {len(parts)} numbers, expected 7")
+        try:
+            rows.append([float(v) for v in parts])
+        except ValueError as e:
+            raise ParseError(path, f"line {n} holds a non-number ({e})") from e
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 7)
+
+
+def format_pose_file(T_world_cam: list[np.ndarray]) -> str:
+    lines = []
+    for T in T_world_cam:
+        qx, qy, qz, qw = R_to_quat(T[:3, :3])
+        lines.append(" ".join(f"{v:.10f}" for v in (qw, qx, qy, qz, *T[:3, 3])))
+    return "\n".join(lines) + "\n"
+
+
+def pose_from_row(row: np.ndarray, path: str | Path, line: int) -> np.ndarray:
+    if not np.all(np.isfinite(row)):
+        raise InvalidPoseError(path, f"line {line} holds nan/inf")
+    q_wxyz = row[:4]
+    if np.linalg.norm(q_wxyz) < 1e-6:
+        raise InvalidPoseError(path, f"line {line}: quaternion has zero norm")
+    T = make_T(quat_to_R(np.r_[q_wxyz[1:], q_wxyz[0]]), row[4:7])
+    return check_pose(T, f"{path} line {line}")
+
+
+def index_sequence(
+    root: Path, sequence: str, on_bad_frame: str = "skip", skips: SkipCounter | None = None
+) -> list[FrameRef]:
+    m = _SEQ_RE.match(sequence)
+    if m is None:
+        raise ValueError(f"RGB-D Scenes v2 sequences are named scene_XX, got {sequence!r}")
+    seq_dir = Path(root) / "imgs" / sequence
+    pose_file = Path(root) / "pc" / f"{m.group(1)}.pose"
+    if not seq_dir.is_dir():
+        raise MissingFileError(seq_dir, "RGB-D Scenes v2 sequence folder is missing")
+    try:
+        if not pose_file.is_file():
+            raise MissingFileError(pose_file, "RGB-D Scenes v2 pose file is missing")
+        poses = parse_pose_file(pose_file.read_text(), pose_file)
+    except DatasetError as err:
+        handle(err, on_bad_frame, skips)
+        return []
+    files: dict[int, set[str]] = {}
+    for p in seq_dir.iterdir():
+        fm = _FRAME_RE.match(p.name)
+        if fm:
+            files.setdefault(int(fm.group(1)), set()).add(fm.group(2))
+    K, refs = None, []
+    for k in sorted(files):
+        stem = seq_dir / f"{k:05d}"
+        try:
+            for kind in ("color", "depth"):
+                if kind not in files[k]:
+                    raise MissingFileError(f"{stem}-{kind}.png", f"{kind} image file is missing")
+            if k >= len(poses):
+                raise MissingFileError(
+                    pose_file, f"has {len(poses)} lines, no pose for frame {k:05d}"
+                )
+            T = pose_from_row(poses[k], pose_file, k + 1)
+            if K is None:
+                hw = image_size(f"{stem}-depth.png")
+                K = optional_K(seq_dir / INTRINSICS_FILE, nominal_K(K_640, hw))
+        except DatasetError as err:
+            handle(err, on_bad_frame, skips)
+            continue
+        refs.append(
+            FrameRef(
+                frame_id=f"{k:05d}",
+                rgb_path=f"{stem}-color.png",
+                depth_path=f"{stem}-depth.png",
+                K=K,
+                T_world_cam=T,
+                depth_scale=DEPTH_SCALE,
+                depth_invalid=(0,),
+            )
+        )
+    return refs
+
+
+def write_sequence(root: Path, sequence: str, frames: list[Frame]) -> None:
+    m = _SEQ_RE.match(sequence)
+    if m is None:
+        raise ValueError(f"RGB-D Scenes v2 sequences are named scene_XX, got {sequence!r}")
+    seq_dir = Path(root) / "imgs" / sequence
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    for k, f in enumerate(frames):
+        write_png(seq_dir / f"{k:05d}-color.png", f.rgb)
+        write_png(seq_dir / f"{k:05d}-depth.png", encode_depth(f.depth_m, DEPTH_SCALE))
+    pc = Path(root) / "pc"
+    pc.mkdir(parents=True, exist_ok=True)
+    (pc / f"{m.group(1)}.pose").write_text(format_pose_file([f.T_world_cam for f in frames]))
+    if frames and not np.allclose(
+        frames[0].K, nominal_K(K_640, frames[0].depth_m.shape), atol=1e-9
+    ):
+        write_K_file(seq_dir / INTRINSICS_FILE, frames[0].K)

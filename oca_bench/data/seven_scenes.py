@@ -1,0 +1,153 @@
+"""Microsoft 7-Scenes raw format.
+
+Layout: ``<root>/<scene>/seq-XX/frame-NNNNNN.{color.png,depth.png,pose.txt}`` plus
+``<root>/<scene>/TrainSplit.txt`` / ``TestSplit.txt`` (lines ``sequence1``, ``sequence2`` ... =
+``seq-01``, ``seq-02`` ...). Sequences are named ``<scene>/seq-XX``.
+
+- depth: 16-bit PNG in millimetres; 0 and 65535 mean "no depth".
+- pose: 4x4 camera-to-world (``T_world_cam``) as text.
+- intrinsics: fx = fy = 585, cx = 320, cy = 240 at 640x480 -- the **depth** camera's. 7-Scenes'
+  colour images are *not registered* to the depth (a second camera with a visible horizontal
+  offset). oca_bench, like the published 2D3D-MATR pairs it follows, uses the depth camera's
+  intrinsics for both images and accepts the small misregistration of the raw colour; users with
+  RGB-registered rendered depth can drop a ``<scene>/camera-intrinsics.txt`` (3x3) next to the
+  sequences and it overrides the default (the synthetic generator writes one when its camera
+  differs).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DatasetError, MissingFileError, ParseError, SkipCounter, handle
+from .frames import (
+    INTRINSICS_FILE,
+    Frame,
+    FrameRef,
+    check_pose,
+    encode_depth,
+    image_size,
+    make_K,
+    nominal_K,
+    optional_K,
+    read_matrix,
+    write_K_file,
+    write_png,
+)
+
+K_640 = make_K(585.0, 585.0, 320.0, 240.0)
+DEPTH_SCALE = 1000.0
+INVALID = (0, 65535)
+_FRAME_RE = re.compile(r"^frame-(\d+)\.(color\.png|depth\.png|pose\.txt)$")
+_SPLIT_RE = re.compile(r"^sequence(\d+)$")
+
+
+def list_sequences(root: Path) -> list[str]:
+    out = []
+    for scene in sorted(p for p in Path(root).iterdir() if p.is_dir()):
+        for seq in sorted(p for p in scene.iterdir() if p.is_dir() and p.name.startswith("seq-")):
+            out.append(f"{scene.name}/{seq.name}")
+    return out
+
+
+def scene_of(sequence: str) -> str:
+    return sequence.split("/")[0]
+
+
+def parse_split_file(text: str, path: str | Path = "<split>") -> list[int]:
+    """``sequence1\\nsequence3`` -> [1, 3]. Blank lines are ignored; anything else is an error."""
+    ids = []
+    for n, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if not s:
+            continue
+        m = _SPLIT_RE.match(s)
+        if m is None:
+            raise ParseError(path, f"line {n} is {s!r}, expected 'sequence<number>'")
+        ids.append(int(m.group(1)))
+    return ids
+
+
+def format_split_file(ids: list[int]) -> str:
+    return "".join(f"sequence{i}\n" for i in ids)
+
+
+def official_split(root: Path) -> dict[str, str]:
+    """sequence -> "train" | "test" from the scenes' TrainSplit.txt / TestSplit.txt ({} if none)."""
+    out: dict[str, str] = {}
+    for scene in sorted(p for p in Path(root).iterdir() if p.is_dir()):
+        for fname, split in (("TrainSplit.txt", "train"), ("TestSplit.txt", "test")):
+            f = scene / fname
+            if f.is_file():
+                for i in parse_split_file(f.read_text(), f):
+                    out[f"{scene.name}/seq-{i:02d}"] = split
+    return out
+
+
+def index_sequence(
+    root: Path, sequence: str, on_bad_frame: str = "skip", skips: SkipCounter | None = None
+) -> list[FrameRef]:
+    seq_dir = Path(root) / sequence
+    if not seq_dir.is_dir():
+        raise MissingFileError(seq_dir, "7-Scenes sequence folder is missing")
+    files: dict[int, set[str]] = {}
+    for p in seq_dir.iterdir():
+        m = _FRAME_RE.match(p.name)
+        if m:
+            files.setdefault(int(m.group(1)), set()).add(m.group(2))
+    K = None
+    refs = []
+    for idx in sorted(files):
+        stem = seq_dir / f"frame-{idx:06d}"
+        try:
+            for kind, what in (("color.png", "colour image"), ("depth.png", "depth image")):
+                if kind not in files[idx]:
+                    raise MissingFileError(f"{stem}.{kind}", f"{what} file is missing")
+            pose_file = f"{stem}.pose.txt"
+            T = check_pose(read_matrix(pose_file, (4, 4), "7-Scenes pose"), pose_file)
+            if K is None:
+                hw = image_size(f"{stem}.depth.png")
+                K = optional_K(seq_dir.parent / INTRINSICS_FILE, nominal_K(K_640, hw))
+        except DatasetError as err:
+            handle(err, on_bad_frame, skips)
+            continue
+        refs.append(
+            FrameRef(
+                frame_id=f"{idx:06d}",
+                rgb_path=f"{stem}.color.png",
+                depth_path=f"{stem}.depth.png",
+                K=K,
+                T_world_cam=T,
+                depth_scale=DEPTH_SCALE,
+                depth_invalid=INVALID,
+            )
+        )
+    return refs
+
+
+def write_sequence(root: Path, sequence: str, frames: list[Frame]) -> None:
+    """Write frames as a 7-Scenes sequence ``<scene>/seq-XX`` (invalid depth stored as 65535).
+
+    Writes ``<scene>/camera-intrinsics.txt`` when the frames' camera is not the 7-Scenes one.
+    """
+    seq_dir = Path(root) / sequence
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    for i, f in enumerate(frames):
+        stem = seq_dir / f"frame-{i:06d}"
+        write_png(f"{stem}.color.png", f.rgb)
+        write_png(f"{stem}.depth.png", encode_depth(f.depth_m, DEPTH_SCALE, invalid_value=65535))
+        np.savetxt(f"{stem}.pose.txt", f.T_world_cam, fmt="%.12g")
+    if frames:
+        hw = frames[0].depth_m.shape
+        if not np.allclose(frames[0].K, nominal_K(K_640, hw), atol=1e-9):
+            write_K_file(seq_dir.parent / INTRINSICS_FILE, frames[0].K)
+
+
+def write_split(root: Path, scene: str, train_ids: list[int], test_ids: list[int]) -> None:
+    d = Path(root) / scene
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "TrainSplit.txt").write_text(format_split_file(train_ids))
+    (d / "TestSplit.txt").write_text(format_split_file(test_ids))

@@ -1,0 +1,756 @@
+"""Synthetic indoor RGB-D sequences, written in a real dataset's raw format.
+
+``generate(root, fmt, domain=..., scenes=..., frames=..., seed=0)`` builds ``scenes`` procedural
+rooms (walls, floor, ceiling, furniture along the walls, clutter, posters), flies
+``sequences_per_scene`` smooth hand-held camera trajectories of ``frames`` frames through each,
+renders colour and depth with Open3D's CPU ray casting and writes them with the format's writer,
+so that :func:`oca_bench.data.frames.read_sequence` reads them back. Deterministic for a seed.
+
+Appearance: every object carries a procedural texture (value noise, checkers, stripes, tiles,
+wood, posters with shapes) looked up by box projection in the object's own frame, so a surface
+point keeps its colour from every view; Lambertian shading from ceiling lights; per-domain
+tint, exposure jitter, blur and sensor noise. Depth: the rendered z with a Kinect-like noise
+model (sigma = a + b (z - 0.4)^2), holes at grazing angles and depth edges, dropout, a range cut.
+
+Domains (:data:`DOMAINS`): ``seven_scenes_like`` (the source: rich texture, 585 px focal at 640),
+``scannet_like`` (bigger rooms, more furniture, wood / noise textures, warm tint, JPEG colour),
+``tum_like`` (office, cool tint, motion blur, 525 px focal, noisier depth), ``rgbd_v2_like``
+(a table with objects seen from an orbit, low texture contrast, sparse noisy depth) and
+``textureless`` (source geometry with flat colours: the paper's failure case).
+
+``ensure_synthetic`` generates a dataset once per parameter set: into a temporary folder renamed
+into place, with a completion marker holding the parameters.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+import zlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from oca_bench.geometry import R_to_quat, make_T, quat_to_R
+
+from . import rgbd_v2, scannet, seven_scenes, tum
+from .frames import FORMATS, Frame, make_K, nominal_K
+
+log = logging.getLogger("oca_bench.data")
+
+MARKER = ".oca_bench_synthetic.json"
+GENERATOR_VERSION = 1
+TEX = 128  # texture resolution (texels per tile side)
+
+
+@dataclass(frozen=True)
+class Domain:
+    K640: tuple[float, float, float, float]  # fx, fy, cx, cy at 640x480
+    room_xy: tuple[float, float] = (4.0, 6.0)  # room side lengths, m
+    room_h: tuple[float, float] = (2.4, 3.0)
+    layout: str = "room"  # "room" (camera in the middle) | "tabletop" (orbit a table)
+    n_furniture: tuple[int, int] = (4, 8)
+    n_clutter: tuple[int, int] = (8, 16)
+    n_posters: tuple[int, int] = (4, 8)
+    textures: tuple[str, ...] = ("noise", "checker", "stripes", "tiles", "wood", "poster", "blobs")
+    contrast: float = 1.0  # 0 = flat colours
+    saturation: tuple[float, float] = (0.25, 0.8)
+    ambient: float = 0.35
+    light: float = 0.9
+    tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    exposure_jitter: float = 0.05
+    image_noise: float = 0.01
+    blur_prob: float = 0.0
+    depth_noise: tuple[float, float] = (0.0012, 0.0019)  # sigma = a + b (z - 0.4)^2
+    depth_dropout: float = 0.01  # random invalid pixels
+    depth_block_dropout: float = 0.0  # fraction of coarse blocks dropped
+    grazing_cos: float = 0.08  # |cos| below which depth is dropped
+    edge_drop: float = 0.5  # probability of dropping a depth-edge pixel
+    depth_max_m: float = 5.5
+    yaw_deg_per_frame: tuple[float, float] = (1.2, 2.0)
+    extra: dict = field(default_factory=dict)
+
+
+DOMAINS: dict[str, Domain] = {
+    "seven_scenes_like": Domain(K640=(585.0, 585.0, 320.0, 240.0)),
+    "scannet_like": Domain(
+        K640=(577.87, 577.87, 319.5, 239.5),
+        room_xy=(4.5, 7.0),
+        n_furniture=(7, 12),
+        n_clutter=(12, 24),
+        n_posters=(1, 3),
+        textures=("noise", "wood", "tiles", "noise", "stripes"),
+        contrast=0.8,
+        saturation=(0.15, 0.5),
+        ambient=0.3,
+        tint=(1.08, 1.0, 0.86),
+        exposure_jitter=0.12,
+        image_noise=0.015,
+        blur_prob=0.2,
+        depth_noise=(0.0015, 0.0025),
+        depth_dropout=0.03,
+        yaw_deg_per_frame=(1.0, 1.8),
+    ),
+    "tum_like": Domain(
+        K640=(525.0, 525.0, 319.5, 239.5),
+        room_xy=(4.0, 6.5),
+        n_furniture=(5, 9),
+        n_clutter=(10, 18),
+        n_posters=(2, 5),
+        textures=("noise", "checker", "poster", "tiles", "stripes"),
+        contrast=0.9,
+        saturation=(0.1, 0.45),
+        ambient=0.45,
+        light=0.7,
+        tint=(0.9, 1.0, 1.1),
+        exposure_jitter=0.1,
+        image_noise=0.02,
+        blur_prob=0.5,
+        depth_noise=(0.002, 0.004),
+        depth_dropout=0.04,
+        depth_max_m=5.0,
+        yaw_deg_per_frame=(1.4, 2.4),
+    ),
+    "rgbd_v2_like": Domain(
+        K640=(570.3, 570.3, 320.0, 240.0),
+        room_xy=(6.0, 7.5),
+        layout="tabletop",
+        n_furniture=(3, 6),
+        n_clutter=(6, 12),
+        n_posters=(0, 2),
+        textures=("noise", "wood", "stripes"),
+        contrast=0.45,
+        saturation=(0.1, 0.4),
+        ambient=0.4,
+        tint=(1.0, 0.97, 0.94),
+        image_noise=0.02,
+        depth_noise=(0.003, 0.005),
+        depth_dropout=0.1,
+        depth_block_dropout=0.15,
+        grazing_cos=0.15,
+        edge_drop=0.8,
+        yaw_deg_per_frame=(1.0, 1.8),
+    ),
+    "textureless": Domain(
+        K640=(585.0, 585.0, 320.0, 240.0),
+        textures=("flat",),
+        contrast=0.0,
+        saturation=(0.05, 0.25),
+        n_posters=(0, 0),
+    ),
+}
+
+# ----------------------------------------------------------------------------- textures
+
+
+def _hsv_colour(rng, sat: tuple[float, float]) -> np.ndarray:
+    hsv = np.uint8([[[rng.integers(0, 180), int(255 * rng.uniform(*sat)), rng.integers(90, 250)]]])
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0].astype(np.float32) / 255.0
+
+
+def _noise(rng, octaves=(4, 8, 16, 32)) -> np.ndarray:
+    out = np.zeros((TEX, TEX), np.float32)
+    amp, total = 1.0, 0.0
+    for s in octaves:
+        g = rng.random((s, s)).astype(np.float32)
+        g = np.pad(g, 1, mode="wrap")  # tile-able
+        up = cv2.resize(g, (TEX + 2 * TEX // s, TEX + 2 * TEX // s), interpolation=cv2.INTER_CUBIC)
+        off = TEX // s
+        out += amp * up[off : off + TEX, off : off + TEX]
+        total += amp
+        amp *= 0.6
+    out /= total
+    return (out - out.min()) / max(1e-6, out.max() - out.min())
+
+
+def make_texture(kind: str, rng, dom: Domain) -> np.ndarray:
+    """(TEX, TEX, 3) float32 albedo in [0, 1]."""
+    c0, c1 = _hsv_colour(rng, dom.saturation), _hsv_colour(rng, dom.saturation)
+    if kind == "flat":
+        tex = np.broadcast_to(c0, (TEX, TEX, 3)).copy()
+        tex += (rng.random((TEX, TEX, 1)).astype(np.float32) - 0.5) * 0.02
+        return np.clip(tex, 0, 1)
+    i, j = np.mgrid[0:TEX, 0:TEX].astype(np.float32)
+    if kind == "noise":
+        m = _noise(rng)
+    elif kind == "checker":
+        k = int(rng.choice([8, 16, 32]))
+        m = (((i // k) + (j // k)) % 2).astype(np.float32) * 0.8 + 0.2 * _noise(rng)
+    elif kind == "stripes":
+        k = int(rng.choice([1, 2, 4, 8]))
+        a = rng.choice([0.0, np.pi / 2, np.pi / 4])
+        m = 0.5 + 0.5 * np.sin(2 * np.pi * k * (i * np.cos(a) + j * np.sin(a)) / TEX)
+        m = 0.75 * (m > 0.5) + 0.25 * _noise(rng)
+    elif kind == "tiles":
+        k = int(rng.choice([16, 32]))
+        mortar = ((i % k) < 2) | ((j % k) < 2)
+        per = rng.random((TEX // k + 1, TEX // k + 1)).astype(np.float32)
+        m = 0.3 + 0.6 * per[(i // k).astype(int), (j // k).astype(int)]
+        m = np.where(mortar, 0.05, m) + 0.1 * _noise(rng)
+    elif kind == "wood":
+        n = _noise(rng, (4, 8))
+        f = rng.uniform(6, 14)
+        m = 0.5 + 0.5 * np.sin(2 * np.pi * (f * j / TEX + 2.0 * n))
+    elif kind == "blobs":
+        img = np.zeros((TEX, TEX), np.float32)
+        for _ in range(int(rng.integers(6, 14))):
+            cv2.circle(
+                img,
+                (int(rng.integers(0, TEX)), int(rng.integers(0, TEX))),
+                int(rng.integers(4, 20)),
+                float(rng.uniform(0.4, 1.0)),
+                -1,
+            )
+        m = 0.8 * img + 0.2 * _noise(rng)
+    elif kind == "poster":
+        img = np.broadcast_to(c0, (TEX, TEX, 3)).copy()
+        for _ in range(int(rng.integers(5, 12))):
+            col = tuple(float(v) for v in _hsv_colour(rng, (0.3, 1.0)))
+            x0, y0 = (int(v) for v in rng.integers(0, TEX, 2))
+            if rng.random() < 0.5:
+                x1, y1 = (int(v) for v in rng.integers(0, TEX, 2))
+                cv2.rectangle(img, (x0, y0), (x1, y1), col, -1)
+            else:
+                cv2.circle(img, (x0, y0), int(rng.integers(5, 30)), col, -1)
+        for _ in range(int(rng.integers(2, 6))):  # text-like lines
+            y = int(rng.integers(5, TEX - 5))
+            x0 = int(rng.integers(0, TEX // 2))
+            cv2.line(img, (x0, y), (x0 + int(rng.integers(20, 60)), y), (0.05, 0.05, 0.05), 2)
+        return _apply_contrast(img, dom.contrast)
+    else:
+        raise ValueError(f"unknown texture kind {kind!r}")
+    tex = c0[None, None] * (1 - m[..., None]) + c1[None, None] * m[..., None]
+    return _apply_contrast(tex, dom.contrast)
+
+
+def _apply_contrast(tex: np.ndarray, contrast: float) -> np.ndarray:
+    mean = tex.reshape(-1, 3).mean(0)
+    return np.clip(mean + contrast * (tex - mean), 0, 1).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- scene
+
+
+@dataclass
+class Obj:
+    mesh: o3d.geometry.TriangleMesh  # in world coordinates
+    R: np.ndarray  # (3, 3) object -> world rotation
+    c: np.ndarray  # (3,) object centre in world
+    tex: np.ndarray  # (TEX, TEX, 3)
+    scale_m: float  # metres per texture tile
+    offset: np.ndarray  # (2,) texture offset in tiles
+
+
+def _Rz(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def _box(size, c, yaw=0.0) -> tuple[o3d.geometry.TriangleMesh, np.ndarray]:
+    m = o3d.geometry.TriangleMesh.create_box(*size)
+    m.translate(-np.asarray(size) / 2)
+    R = _Rz(yaw)
+    m.rotate(R, center=(0, 0, 0))
+    m.translate(c)
+    return m, R
+
+
+class Scene:
+    """A procedural room: objects with textures, light positions, the camera's free zone."""
+
+    def __init__(self, dom: Domain, rng: np.random.Generator):
+        self.dom, self.rng = dom, rng
+        self.objects: list[Obj] = []
+        Lx, Ly = (float(v) for v in rng.uniform(*dom.room_xy, size=2))
+        H = float(rng.uniform(*dom.room_h))
+        self.size = np.array([Lx, Ly, H])
+        self._room(Lx, Ly, H)
+        self._furniture(Lx, Ly)
+        if dom.layout == "tabletop":
+            self._table_with_objects(Lx, Ly)
+        self._clutter()
+        self._posters(Lx, Ly)
+        nl = 2 if Lx * Ly > 20 else 1
+        self.lights = np.array(
+            [[Lx * (k + 1) / (nl + 1), Ly / 2 + rng.uniform(-0.5, 0.5), H - 0.1] for k in range(nl)]
+        )
+        self.raycast = o3d.t.geometry.RaycastingScene()
+        for o in self.objects:
+            self.raycast.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(o.mesh))
+        self.atlas = np.stack([o.tex for o in self.objects])  # (n_obj, TEX, TEX, 3)
+        self.R_all = np.stack([o.R for o in self.objects])
+        self.c_all = np.stack([o.c for o in self.objects])
+        self.scale_all = np.array([o.scale_m for o in self.objects])
+        self.offset_all = np.stack([o.offset for o in self.objects])
+
+    def _tex(self, kinds=None) -> np.ndarray:
+        kinds = kinds or self.dom.textures
+        return make_texture(str(self.rng.choice(kinds)), self.rng, self.dom)
+
+    def _add(self, mesh_R, c, tex, scale_m):
+        mesh, R = mesh_R
+        self.objects.append(Obj(mesh, R, np.asarray(c, float), tex, scale_m, self.rng.random(2)))
+
+    def _room(self, Lx, Ly, H):
+        t = 0.1
+        rng = self.rng
+        specs = [
+            ((Lx, Ly, t), (Lx / 2, Ly / 2, -t / 2)),  # floor
+            ((Lx, Ly, t), (Lx / 2, Ly / 2, H + t / 2)),  # ceiling
+            ((t, Ly, H), (-t / 2, Ly / 2, H / 2)),
+            ((t, Ly, H), (Lx + t / 2, Ly / 2, H / 2)),
+            ((Lx, t, H), (Lx / 2, -t / 2, H / 2)),
+            ((Lx, t, H), (Lx / 2, Ly + t / 2, H / 2)),
+        ]
+        for size, c in specs:
+            self._add(_box(size, c), c, self._tex(), float(rng.uniform(1.5, 3.0)))
+        self.wall_used = {k: [] for k in range(4)}
+
+    def _wall_frame(self, wall, Lx, Ly):
+        """(origin, along-wall direction, inward normal, wall length) for walls 0..3."""
+        return [
+            (np.array([0.0, 0.0]), np.array([1.0, 0.0]), np.array([0.0, 1.0]), Lx),
+            (np.array([Lx, Ly]), np.array([-1.0, 0.0]), np.array([0.0, -1.0]), Lx),
+            (np.array([0.0, Ly]), np.array([0.0, -1.0]), np.array([1.0, 0.0]), Ly),
+            (np.array([Lx, 0.0]), np.array([0.0, 1.0]), np.array([-1.0, 0.0]), Ly),
+        ][wall]
+
+    def _place_on_wall(self, width, Lx, Ly, tries=20):
+        for _ in range(tries):
+            wall = int(self.rng.integers(0, 4))
+            o, a, n, L = self._wall_frame(wall, Lx, Ly)
+            if width > L - 0.4:
+                continue
+            s = float(self.rng.uniform(0.2, L - 0.2 - width))
+            if all(s + width < u0 or s > u1 for u0, u1 in self.wall_used[wall]):
+                self.wall_used[wall].append((s - 0.05, s + width + 0.05))
+                return o, a, n, s
+        return None
+
+    def _furniture(self, Lx, Ly):
+        rng = self.rng
+        self.tops = []  # (centre xy, size xy, height) surfaces for clutter
+        for _ in range(int(rng.integers(*self.dom.n_furniture, endpoint=True))):
+            kind = rng.choice(["cabinet", "table", "shelf", "chair"], p=[0.35, 0.3, 0.2, 0.15])
+            w = float(rng.uniform(0.5, 1.6)) if kind != "chair" else 0.45
+            d = float(rng.uniform(0.35, 0.75)) if kind != "chair" else 0.45
+            place = self._place_on_wall(w, Lx, Ly)
+            if place is None:
+                continue
+            o, a, n, s = place
+            cxy = o + a * (s + w / 2) + n * (d / 2 + 0.02)
+            yaw = float(np.arctan2(a[1], a[0]))
+            tex, sc = self._tex(), float(rng.uniform(0.6, 1.5))
+            if kind == "cabinet":
+                h = float(rng.uniform(0.5, 1.2))
+                c = [*cxy, h / 2]
+                self._add(_box((w, d, h), c, yaw), c, tex, sc)
+                self.tops.append((cxy, (w, d), h, yaw))
+            elif kind == "shelf":
+                h = float(rng.uniform(1.4, 2.1))
+                c = [*cxy, h / 2]
+                self._add(
+                    _box((w, d, h), c, yaw),
+                    c,
+                    self._tex(("stripes", "poster", "tiles"))
+                    if "poster" in self.dom.textures
+                    else tex,
+                    sc,
+                )
+            elif kind == "table":
+                h = 0.74
+                c = [*cxy, h - 0.02]
+                self._add(_box((w, d, 0.04), c, yaw), c, tex, sc)
+                R = _Rz(yaw)
+                for sx in (-1, 1):
+                    for sy in (-1, 1):
+                        lc = np.r_[
+                            cxy + (R[:2, :2] @ [sx * (w / 2 - 0.05), sy * (d / 2 - 0.05)]),
+                            (h - 0.04) / 2,
+                        ]
+                        self._add(_box((0.05, 0.05, h - 0.04), lc, yaw), lc, tex, sc)
+                self.tops.append((cxy, (w, d), h, yaw))
+            else:  # chair: seat + back
+                c = [*cxy, 0.45]
+                self._add(_box((w, d, 0.05), c, yaw), c, tex, sc)
+                bc = np.r_[cxy - n * (d / 2 - 0.03), 0.75]
+                self._add(_box((w, 0.05, 0.6), bc, yaw), bc, tex, sc)
+
+    def _table_with_objects(self, Lx, Ly):
+        rng = self.rng
+        cxy = np.array([Lx / 2, Ly / 2]) + rng.uniform(-0.2, 0.2, 2)
+        w, d, h = float(rng.uniform(1.0, 1.5)), float(rng.uniform(0.7, 1.0)), 0.74
+        yaw = float(rng.uniform(0, np.pi))
+        tex, sc = self._tex(), 1.0
+        c = [*cxy, h - 0.02]
+        self._add(_box((w, d, 0.04), c, yaw), c, tex, sc)
+        R = _Rz(yaw)
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                lc = np.r_[
+                    cxy + (R[:2, :2] @ [sx * (w / 2 - 0.05), sy * (d / 2 - 0.05)]), (h - 0.04) / 2
+                ]
+                self._add(_box((0.05, 0.05, h - 0.04), lc, yaw), lc, tex, sc)
+        self.centre_table = (cxy, h)
+        for _ in range(int(rng.integers(5, 10))):
+            self._clutter_item(cxy, (w, d), h, yaw)
+
+    def _clutter_item(self, cxy, wd, h, yaw):
+        rng = self.rng
+        R = _Rz(yaw)
+        off = R[:2, :2] @ (rng.uniform(-0.4, 0.4, 2) * np.asarray(wd))
+        kind = rng.choice(["box", "cyl", "sphere"], p=[0.5, 0.35, 0.15])
+        tex, sc = self._tex(), float(rng.uniform(0.2, 0.5))
+        if kind == "box":
+            size = rng.uniform([0.08, 0.08, 0.05], [0.35, 0.3, 0.35])
+            c = np.r_[cxy + off, h + size[2] / 2]
+            self._add(_box(tuple(size), c, float(rng.uniform(0, np.pi))), c, tex, sc)
+        elif kind == "cyl":
+            r, hh = float(rng.uniform(0.03, 0.12)), float(rng.uniform(0.08, 0.35))
+            m = o3d.geometry.TriangleMesh.create_cylinder(r, hh, resolution=16)
+            c = np.r_[cxy + off, h + hh / 2]
+            m.translate(c)
+            self._add((m, np.eye(3)), c, tex, sc)
+        else:
+            r = float(rng.uniform(0.05, 0.15))
+            m = o3d.geometry.TriangleMesh.create_sphere(r, resolution=10)
+            c = np.r_[cxy + off, h + r]
+            m.translate(c)
+            self._add((m, np.eye(3)), c, tex, sc)
+
+    def _clutter(self):
+        rng = self.rng
+        n = int(rng.integers(*self.dom.n_clutter, endpoint=True))
+        for _ in range(n):
+            if self.tops and rng.random() < 0.7:
+                cxy, wd, h, yaw = self.tops[int(rng.integers(0, len(self.tops)))]
+                self._clutter_item(np.asarray(cxy), wd, h, yaw)
+            else:  # on the floor near a wall
+                Lx, Ly = self.size[:2]
+                place = self._place_on_wall(0.4, Lx, Ly, tries=5)
+                if place is None:
+                    continue
+                o, a, nrm, s = place
+                cxy = o + a * (s + 0.2) + nrm * 0.3
+                self._clutter_item(cxy, (0.3, 0.3), 0.0, 0.0)
+
+    def _posters(self, Lx, Ly):
+        rng = self.rng
+        H = self.size[2]
+        for _ in range(int(rng.integers(*self.dom.n_posters, endpoint=True))):
+            w, h = float(rng.uniform(0.4, 1.2)), float(rng.uniform(0.4, 1.0))
+            wall = int(rng.integers(0, 4))
+            o, a, n, L = self._wall_frame(wall, Lx, Ly)
+            s = float(rng.uniform(0.2, max(0.3, L - 0.2 - w)))
+            zc = float(rng.uniform(1.3, min(H - 0.3, 2.1)))
+            cxy = o + a * (s + w / 2) + n * 0.006
+            yaw = float(np.arctan2(a[1], a[0]))
+            c = [*cxy, zc]
+            kinds = ("poster",) if "poster" in self.dom.textures else self.dom.textures
+            obj_tex = self._tex(kinds)
+            self._add(_box((w, 0.01, h), c, yaw), c, obj_tex, max(w, h))
+
+    # ------------------------------------------------------------------------- rendering
+
+    def render(self, K: np.ndarray, hw: tuple[int, int], T_world_cam: np.ndarray, rng) -> Frame:
+        dom = self.dom
+        H, W = hw
+        v, u = np.mgrid[0:H, 0:W]
+        d_cam = np.stack(
+            [(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1
+        )
+        d_cam = d_cam.reshape(-1, 3)
+        Rwc, o = T_world_cam[:3, :3], T_world_cam[:3, 3]
+        d_w = d_cam @ Rwc.T
+        rays = np.concatenate([np.broadcast_to(o, d_w.shape), d_w], 1).astype(np.float32)
+        hit = self.raycast.cast_rays(o3d.core.Tensor(rays))
+        t = hit["t_hit"].numpy().astype(np.float64)
+        gid = hit["geometry_ids"].numpy().astype(np.int64)
+        nrm = hit["primitive_normals"].numpy().astype(np.float64)
+        ok = np.isfinite(t)
+        gid = np.where(ok, gid, 0)
+        t = np.where(ok, t, 0.0)
+        p = o + d_w * t[:, None]
+        # texture: box projection in the object's frame
+        Rm, cm = self.R_all[gid], self.c_all[gid]
+        local = np.einsum("nji,nj->ni", Rm, p - cm)
+        nl = np.einsum("nji,nj->ni", Rm, nrm)
+        ax = np.argmax(np.abs(nl), 1)
+        ia = np.where(ax == 0, 1, 0)
+        ib = np.where(ax == 2, 1, 2)
+        rows = np.arange(len(p))
+        st = np.stack([local[rows, ia], local[rows, ib]], 1) / self.scale_all[gid, None]
+        st = st + self.offset_all[gid] + 0.31 * ax[:, None]
+        tij = np.floor(st * TEX).astype(np.int64) % TEX
+        albedo = self.atlas[gid, tij[:, 1], tij[:, 0]]
+        # shading
+        dn = d_w / np.linalg.norm(d_w, axis=1, keepdims=True)
+        flip = np.sum(nrm * dn, 1) > 0
+        nrm = np.where(flip[:, None], -nrm, nrm)
+        light = np.full(len(p), dom.ambient)
+        for L in self.lights:
+            vec = L - p
+            dist = np.linalg.norm(vec, axis=1) + 1e-9
+            lam = np.clip(np.sum(nrm * vec, 1) / dist, 0, None)
+            light += dom.light * lam / (1.0 + 0.08 * dist**2)
+        exposure = 1.0 + rng.normal(0, dom.exposure_jitter)
+        rgb = albedo * light[:, None] * np.asarray(dom.tint) * exposure
+        rgb = rgb.reshape(H, W, 3)
+        if dom.blur_prob > 0 and rng.random() < dom.blur_prob:
+            k = int(rng.integers(2, 4))
+            rgb = cv2.blur(rgb, (k, 1) if rng.random() < 0.5 else (1, k))
+        rgb = rgb + rng.normal(0, dom.image_noise, rgb.shape)
+        rgb8 = (np.clip(rgb, 0, 1) ** (1 / 1.1) * 255 + 0.5).astype(np.uint8)
+        # depth: z = t since the ray directions have unit z in the camera frame
+        z = t.copy()
+        cosg = np.abs(np.sum(nrm * dn, 1))
+        sigma = dom.depth_noise[0] + dom.depth_noise[1] * (z - 0.4) ** 2
+        z = z + rng.normal(0, 1, z.shape) * sigma
+        drop = ~ok | (cosg < dom.grazing_cos) | (rng.random(z.shape) < dom.depth_dropout)
+        z = z.reshape(H, W)
+        drop = drop.reshape(H, W)
+        zp = np.pad(t.reshape(H, W), 1, mode="edge")
+        jump = np.maximum.reduce(
+            [
+                np.abs(zp[1:-1, 1:-1] - zp[:-2, 1:-1]),
+                np.abs(zp[1:-1, 1:-1] - zp[2:, 1:-1]),
+                np.abs(zp[1:-1, 1:-1] - zp[1:-1, :-2]),
+                np.abs(zp[1:-1, 1:-1] - zp[1:-1, 2:]),
+            ]
+        )
+        edge = jump > 0.06 * np.maximum(zp[1:-1, 1:-1], 0.1)
+        drop |= edge & (rng.random((H, W)) < dom.edge_drop)
+        if dom.depth_block_dropout > 0:
+            bh, bw = max(1, H // 8), max(1, W // 8)
+            blocks = rng.random((bh, bw)) < dom.depth_block_dropout
+            drop |= cv2.resize(blocks.astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0
+        drop |= (z > dom.depth_max_m) | (z <= 0.1)
+        depth = np.where(drop, 0.0, z).astype(np.float32)
+        return Frame(rgb=rgb8, depth_m=depth, K=K, T_world_cam=T_world_cam, frame_id="")
+
+
+# ----------------------------------------------------------------------------- trajectories
+
+
+def _look_R(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Camera -> world rotation (OpenCV camera: x right, y down, z forward; world z up)."""
+    f = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
+    right = np.cross(f, [0, 0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(f, right)
+    c, s = np.cos(roll), np.sin(roll)
+    r2, d2 = c * right + s * down, -s * right + c * down
+    return np.stack([r2, d2, f], 1)
+
+
+def trajectory(scene: Scene, frames: int, rng) -> list[np.ndarray]:
+    """Smooth hand-held camera poses (T_world_cam) in the room's free zone."""
+    Lx, Ly, H = scene.size
+    s = np.arange(frames, dtype=np.float64)
+    P = rng.uniform([120, 45, 60, 70, 90], [220, 90, 110, 130, 160])
+    ph = rng.uniform(0, 2 * np.pi, 8)
+
+    def wiggle(k: int, a: float, b: float) -> np.ndarray:
+        slow = np.sin(2 * np.pi * s / P[k] + ph[k])
+        fast = np.sin(2 * np.pi * s / P[(k + 1) % 5] + ph[k + 3])
+        return a * slow + b * fast
+
+    direction = rng.choice([-1.0, 1.0])
+    omega = np.deg2rad(rng.uniform(*scene.dom.yaw_deg_per_frame)) * direction
+    if scene.dom.layout == "tabletop":
+        cxy, th = scene.centre_table
+        ang = rng.uniform(0, 2 * np.pi) + omega * s + 0.15 * np.sin(2 * np.pi * s / P[1] + ph[1])
+        rad = 1.5 + wiggle(2, 0.2, 0.1)
+        pos = np.stack(
+            [cxy[0] + rad * np.cos(ang), cxy[1] + rad * np.sin(ang), 1.35 + wiggle(3, 0.12, 0.05)],
+            1,
+        )
+        target = np.stack(
+            [
+                cxy[0] + wiggle(0, 0.15, 0.05),
+                cxy[1] + wiggle(4, 0.15, 0.05),
+                np.full_like(s, th + 0.1),
+            ],
+            1,
+        )
+        vec = target - pos
+        yaw = np.arctan2(vec[:, 1], vec[:, 0])
+        pitch = np.arctan2(vec[:, 2], np.linalg.norm(vec[:, :2], axis=1))
+    else:
+        m = 1.45
+        ax, ay = max(0.05, Lx / 2 - m), max(0.05, Ly / 2 - m)
+        pos = np.stack(
+            [
+                Lx / 2 + ax * wiggle(0, 0.65, 0.35),
+                Ly / 2 + ay * wiggle(1, 0.65, 0.35),
+                1.45 + wiggle(2, 0.12, 0.06),
+            ],
+            1,
+        )
+        yaw = rng.uniform(0, 2 * np.pi) + omega * s + 0.3 * np.sin(2 * np.pi * s / P[3] + ph[5])
+        pitch = -0.3 + 0.12 * np.sin(2 * np.pi * s / P[4] + ph[6])
+    roll = 0.06 * np.sin(2 * np.pi * s / P[2] + ph[7])
+    return [make_T(_look_R(yaw[k], pitch[k], roll[k]), pos[k]) for k in range(frames)]
+
+
+# ----------------------------------------------------------------------------- writers
+
+
+def sequence_names(fmt: str, scene: int, seqs: int) -> list[str]:
+    if fmt == "seven_scenes":
+        return [f"scene{scene:02d}/seq-{q + 1:02d}" for q in range(seqs)]
+    if fmt == "tum":
+        return [f"rgbd_dataset_synthetic_s{scene:02d}_{q + 1:02d}" for q in range(seqs)]
+    if fmt == "scannet":
+        return [f"scene{scene:04d}_{q:02d}" for q in range(seqs)]
+    if fmt == "rgbd_v2":
+        return [f"scene_{scene * seqs + q + 1:02d}" for q in range(seqs)]
+    raise ValueError(f"unknown raw format {fmt!r}; expected one of {FORMATS}")
+
+
+def _write(fmt: str, root: Path, name: str, frames: list[Frame], rng) -> None:
+    if fmt == "seven_scenes":
+        seven_scenes.write_sequence(root, name, frames)
+    elif fmt == "scannet":
+        scannet.write_sequence(root, name, frames)
+    elif fmt == "rgbd_v2":
+        rgbd_v2.write_sequence(root, name, frames)
+    elif fmt == "tum":
+        t0 = 1305031100.0 + float(rng.uniform(0, 1000))
+        times = t0 + np.arange(len(frames)) / 30.0
+        # ground truth at twice the frame rate: the frame poses and midpoints between them
+        from oca_bench.geometry import slerp
+
+        gt_t, gt_p, gt_q = [], [], []
+        for k, f in enumerate(frames):
+            q0 = R_to_quat(f.T_world_cam[:3, :3])
+            gt_t.append(times[k])
+            gt_p.append(f.T_world_cam[:3, 3])
+            gt_q.append(q0)
+            if k + 1 < len(frames):
+                g = frames[k + 1].T_world_cam
+                gt_t.append((times[k] + times[k + 1]) / 2)
+                gt_p.append((f.T_world_cam[:3, 3] + g[:3, 3]) / 2)
+                gt_q.append(slerp(q0, R_to_quat(g[:3, :3]), 0.5))
+        tum.write_sequence(
+            root, name, frames, times, gt=(np.array(gt_t), np.array(gt_p), np.array(gt_q))
+        )
+    else:
+        raise ValueError(f"unknown raw format {fmt!r}")
+
+
+def _seed(*parts) -> list[int]:
+    return [
+        int(p) if isinstance(p, int | np.integer) else zlib.crc32(str(p).encode()) for p in parts
+    ]
+
+
+def generate(
+    root: str | Path,
+    fmt: str,
+    domain: str = "seven_scenes_like",
+    scenes: int = 2,
+    frames: int = 100,
+    seed: int = 0,
+    image_hw: tuple[int, int] = (120, 160),
+    sequences_per_scene: int = 2,
+) -> dict:
+    """Write ``scenes`` x ``sequences_per_scene`` sequences of ``frames`` frames in format
+    ``fmt`` under ``root``. Returns a summary dict (sequence names, frame count, seconds)."""
+    if domain not in DOMAINS:
+        raise ValueError(f"unknown synthetic domain {domain!r}; expected one of {sorted(DOMAINS)}")
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown raw format {fmt!r}; expected one of {FORMATS}")
+    dom = DOMAINS[domain]
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    hw = (int(image_hw[0]), int(image_hw[1]))
+    K = nominal_K(make_K(*dom.K640), hw)
+    t_start = time.perf_counter()
+    names = []
+    for sc in range(scenes):
+        rng = np.random.default_rng(_seed(seed, sc, domain, "scene"))
+        scene = Scene(dom, rng)
+        # an arbitrary world frame per scene, as real datasets have
+        G = make_T(quat_to_R(rng.normal(size=4) * [0.05, 0.05, 1, 1]), rng.uniform(-2, 2, 3))
+        seq_names = sequence_names(fmt, sc, sequences_per_scene)
+        for q, name in enumerate(seq_names):
+            srng = np.random.default_rng(_seed(seed, sc, q, domain, "seq"))
+            poses = trajectory(scene, frames, srng)
+            out = []
+            for k, T in enumerate(poses):
+                f = scene.render(K, hw, T, srng)
+                f.T_world_cam = G @ T
+                f.frame_id = str(k)
+                out.append(f)
+            _write(fmt, root, name, out, srng)
+            names.append(name)
+        if fmt == "seven_scenes" and sequences_per_scene >= 2:
+            ids = list(range(1, sequences_per_scene + 1))
+            seven_scenes.write_split(root, f"scene{sc:02d}", ids[:-1], ids[-1:])
+    return {
+        "sequences": names,
+        "frames": scenes * sequences_per_scene * frames,
+        "seconds": time.perf_counter() - t_start,
+    }
+
+
+def ensure_synthetic(
+    root: str | Path,
+    fmt: str,
+    domain: str = "seven_scenes_like",
+    scenes: int = 2,
+    frames: int = 100,
+    seed: int = 0,
+    image_hw: tuple[int, int] = (120, 160),
+    sequences_per_scene: int = 2,
+) -> Path:
+    """Generate the dataset at ``root`` unless a completion marker with the same parameters is
+    there. Generation goes to a temporary sibling folder, renamed into place when complete; a
+    dataset with other parameters at ``root`` is replaced (under a file lock). Returns ``root``."""
+    from filelock import FileLock
+
+    root = Path(root)
+    params = {
+        "version": GENERATOR_VERSION,
+        "format": fmt,
+        "domain": domain,
+        "scenes": int(scenes),
+        "frames": int(frames),
+        "seed": int(seed),
+        "image_hw": [int(image_hw[0]), int(image_hw[1])],
+        "sequences_per_scene": int(sequences_per_scene),
+        "domain_params": asdict(DOMAINS[domain]) if domain in DOMAINS else None,
+    }
+
+    def current() -> dict | None:
+        try:
+            return json.loads((root / MARKER).read_text())["params"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+
+    if current() == json.loads(json.dumps(params)):
+        return root
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(root) + ".lock"):
+        if current() == json.loads(json.dumps(params)):
+            return root
+        tmp = root.parent / f".{root.name}.tmp-{os.getpid()}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        log.info("generating synthetic %s data (%s) at %s", domain, fmt, root)
+        summary = generate(tmp, fmt, domain, scenes, frames, seed, image_hw, sequences_per_scene)
+        (tmp / MARKER).write_text(json.dumps({"params": params, "seconds": summary["seconds"]}))
+        if root.exists():
+            stale = root.parent / f".{root.name}.stale-{os.getpid()}"
+            os.rename(root, stale)
+            os.rename(tmp, root)
+            shutil.rmtree(stale, ignore_errors=True)
+        else:
+            os.rename(tmp, root)
+    return root

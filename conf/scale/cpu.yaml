@@ -10,4 +10,29 @@ train:
   epochs_finetune: 2
   max_train_pairs: null
   max_test_pairs: null
-model: {}
+model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
+  grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
+  image_channels: [16, 32, 64]
+  fine_dim: 32
+  point_init_dim: 16        # point channels 16..256
+  base_voxel_m: ${oc.select:..data.base_voxel_m,0.05}   # must equal the data pyramid's
+  radius_factor: ${oc.select:..data.radius_factor,2.5}
+  transformer_dim: 64
+  transformer_heads: 4
+  transformer_blocks: [self, cross, self, cross, self, cross]
+  coarse_grid: [12, 16]     # as the OCA demo; 10x10 px blocks on 120x160
+  num_levels: 3             # 192 + 48 + 12 = 252 image nodes
+  patch_stride: 2
+  points_per_patch: 64
+  min_node_size: 5
+  gt_radius_3d: 0.0375
+  gt_radius_2d: 4.0         # 8 px at 640 wide, scaled (x2 for the coarser pixel grid)
+  coarse_topk: 3
+  coarse_threshold: 0.75
+  num_correspondences: 96
+  fine_topk: 1
+  fine_threshold: 0.75
+  loss:
+    coarse: {matr_overlap_bug: false}
+    fine: {max_correspondences: 256, positive_radius_2d: 4.0, negative_radius_2d: 6.0}
+  pnp_iterations: 5000

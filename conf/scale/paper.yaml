@@ -9,4 +9,29 @@ train:
   epochs_finetune: 7
   max_train_pairs: null
   max_test_pairs: null
-model: {}
+model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
+  grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
+  image_channels: [128, 256, 512]
+  fine_dim: 128
+  point_init_dim: 64        # point channels 64..1024
+  base_voxel_m: ${oc.select:..data.base_voxel_m,0.025}   # must equal the data pyramid's
+  radius_factor: ${oc.select:..data.radius_factor,2.5}
+  transformer_dim: 256
+  transformer_heads: 4
+  transformer_blocks: [self, cross, self, cross, self, cross]
+  coarse_grid: [24, 32]
+  num_levels: 3             # 768 + 192 + 48 = 1008 image nodes
+  patch_stride: 2
+  points_per_patch: 128
+  min_node_size: 5
+  gt_radius_3d: 0.0375
+  gt_radius_2d: 8.0
+  coarse_topk: 3            # 7-Scenes config (RGB-D V2 config: 5)
+  coarse_threshold: 0.75    # 7-Scenes config (RGB-D V2 config: 0.85)
+  num_correspondences: 96
+  fine_topk: 1              # 7-Scenes config (RGB-D V2 config: 2)
+  fine_threshold: 0.75
+  loss:
+    coarse: {matr_overlap_bug: false}
+    fine: {max_correspondences: 256, positive_radius_2d: 8.0, negative_radius_2d: 12.0}
+  pnp_iterations: 50000

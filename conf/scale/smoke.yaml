@@ -9,4 +9,29 @@ train:
   epochs_finetune: 1
   max_train_pairs: 4
   max_test_pairs: 3
-model: {}
+model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
+  grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
+  image_channels: [8, 16, 32]
+  fine_dim: 16
+  point_init_dim: 8         # point channels 8..128
+  base_voxel_m: ${oc.select:..data.base_voxel_m,0.05}   # must equal the data pyramid's
+  radius_factor: ${oc.select:..data.radius_factor,2.5}
+  transformer_dim: 32
+  transformer_heads: 4
+  transformer_blocks: [self, cross, self, cross, self, cross]
+  coarse_grid: [6, 8]       # 8x8 px blocks on 48x64
+  num_levels: 2             # 6x8 + 3x4 = 60 image nodes
+  patch_stride: 2
+  points_per_patch: 32
+  min_node_size: 5
+  gt_radius_3d: 0.0375
+  gt_radius_2d: 2.0         # 8 px at 640 wide, scaled
+  coarse_topk: 3
+  coarse_threshold: 0.75
+  num_correspondences: 96
+  fine_topk: 1
+  fine_threshold: 0.75
+  loss:
+    coarse: {matr_overlap_bug: false}
+    fine: {max_correspondences: 256, positive_radius_2d: 2.0, negative_radius_2d: 3.0}
+  pnp_iterations: 1000

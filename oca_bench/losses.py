@@ -1,0 +1,215 @@
+"""Circle losses of 2D3D-MATR (reference/matr.md §3).
+
+``circle_loss(D, pos, neg, ...)`` (vision3d's weighted circle loss), for a distance matrix D:
+    wp = relu(D - O_p) * pos_scales on positives, 0 elsewhere; wn = relu(O_n - D) on negatives,
+    0 elsewhere (both detached)
+    row_pos = logsumexp_j(gamma (D - Delta_p) wp); row_neg = logsumexp_j(gamma (Delta_n - D) wn)
+    row = softplus(row_pos + row_neg) / gamma   (the same per column)
+    loss = (mean over rows with >= 1 positive and >= 1 negative + the same over columns) / 2
+(the logsumexp runs over all entries, so non-positive entries each add exp(0) = 1, as in
+vision3d). A side without any such row contributes 0.
+
+``CoarseCircleLoss``: D = the coarse distance (N_img_nodes, Nc) over all nodes; positives: GT
+node pairs with min overlap > 0.3 (scale sqrt(min overlap)); negatives: max overlap < 0.2, where
+non-GT pairs have overlap 0. ``matr_overlap_bug=True`` reproduces the released code, which fills
+the "max overlap" matrix with the min overlaps. gamma = 40, O_p = Delta_p = 0.1,
+O_n = Delta_n = 1.4.
+
+``FineCircleLoss``: at most 256 of the batch's GT pixel-point pairs; S x S positives: 3D < 0.0375 m
+and 2D < 8 px; negatives: 3D > 0.1 m or 2D > 12 px (pixel 3D from the depth, point 3D from the GT
+pose; pixel 2D integer, point 2D its float projection); D = squared distance of the normalised
+fine features; gamma = 24.
+
+``MatrLoss(out, batch) -> {"loss", "coarse_loss", "fine_loss", "fine_recall"}`` (weights 1, 1).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def circle_loss(
+    dist: torch.Tensor,
+    pos_mask: torch.Tensor,
+    neg_mask: torch.Tensor,
+    log_scale: float,
+    pos_margin: float = 0.1,
+    neg_margin: float = 1.4,
+    pos_optimal: float = 0.1,
+    neg_optimal: float = 1.4,
+    pos_scales: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Weighted circle loss on an (N, M) distance matrix with bool (N, M) masks -> scalar."""
+    pos_w = torch.relu(dist - pos_optimal) * pos_mask
+    if pos_scales is not None:
+        pos_w = pos_w * pos_scales
+    neg_w = torch.relu(neg_optimal - dist) * neg_mask
+    pos_w, neg_w = pos_w.detach(), neg_w.detach()
+    pos_logits = log_scale * (dist - pos_margin) * pos_w
+    neg_logits = log_scale * (neg_margin - dist) * neg_w
+    total = dist.sum() * 0.0
+    terms = []
+    for dim in (1, 0):
+        valid = (pos_mask.sum(dim) > 0) & (neg_mask.sum(dim) > 0)
+        if bool(valid.any()):
+            lse = torch.logsumexp(pos_logits, dim=dim) + torch.logsumexp(neg_logits, dim=dim)
+            terms.append((F.softplus(lse) / log_scale)[valid].mean())
+        else:
+            terms.append(total)
+    return (terms[0] + terms[1]) / 2 + total
+
+
+class CoarseCircleLoss(nn.Module):
+    def __init__(
+        self,
+        positive_overlap: float = 0.3,
+        negative_overlap: float = 0.2,
+        log_scale: float = 40.0,
+        pos_margin: float = 0.1,
+        neg_margin: float = 1.4,
+        matr_overlap_bug: bool = False,
+    ):
+        super().__init__()
+        self.positive_overlap, self.negative_overlap = positive_overlap, negative_overlap
+        self.log_scale, self.pos_margin, self.neg_margin = log_scale, pos_margin, neg_margin
+        self.matr_overlap_bug = bool(matr_overlap_bug)
+
+    def forward(
+        self,
+        dist: torch.Tensor,
+        gt_img: torch.Tensor,
+        gt_pcd: torch.Tensor,
+        overlap_min: torch.Tensor,
+        overlap_max: torch.Tensor,
+    ) -> torch.Tensor:
+        """dist (Ni, Nc); GT node pairs (G,) with overlaps (G,) -> scalar."""
+        omin = torch.zeros_like(dist.detach())
+        omin[gt_img, gt_pcd] = overlap_min.to(dist.dtype)
+        omax = torch.zeros_like(omin)
+        omax[gt_img, gt_pcd] = (overlap_min if self.matr_overlap_bug else overlap_max).to(
+            dist.dtype
+        )
+        pos = omin > self.positive_overlap
+        neg = omax < self.negative_overlap
+        return circle_loss(
+            dist,
+            pos,
+            neg,
+            self.log_scale,
+            self.pos_margin,
+            self.neg_margin,
+            self.pos_margin,
+            self.neg_margin,
+            pos_scales=torch.sqrt(omin),
+        )
+
+
+class FineCircleLoss(nn.Module):
+    def __init__(
+        self,
+        max_correspondences: int = 256,
+        positive_radius_3d: float = 0.0375,
+        negative_radius_3d: float = 0.1,
+        positive_radius_2d: float = 8.0,
+        negative_radius_2d: float = 12.0,
+        log_scale: float = 24.0,
+        pos_margin: float = 0.1,
+        neg_margin: float = 1.4,
+    ):
+        super().__init__()
+        self.max_correspondences = int(max_correspondences)
+        self.pos_3d, self.neg_3d = positive_radius_3d, negative_radius_3d
+        self.pos_2d, self.neg_2d = positive_radius_2d, negative_radius_2d
+        self.log_scale, self.pos_margin, self.neg_margin = log_scale, pos_margin, neg_margin
+
+    def forward(
+        self,
+        img_feats_f: torch.Tensor,
+        pcd_feats_f: torch.Tensor,
+        gt_corr_uv: torch.Tensor,
+        gt_corr_idx: torch.Tensor,
+        depth_m: torch.Tensor,
+        K: torch.Tensor,
+        points: torch.Tensor,
+        T_cam_cloud: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(1, C, H, W), (N, C), (G, 2) (u, v), (G,) -> (loss, recall) scalars."""
+        S = gt_corr_uv.shape[0]
+        if S == 0:
+            zero = img_feats_f.sum() * 0.0 + pcd_feats_f.sum() * 0.0
+            return zero, zero.detach()
+        if S > self.max_correspondences:
+            sel = torch.randperm(S, device=gt_corr_uv.device)[: self.max_correspondences]
+            gt_corr_uv, gt_corr_idx = gt_corr_uv[sel], gt_corr_idx[sel]
+        u, v = gt_corr_uv[:, 0].long(), gt_corr_uv[:, 1].long()
+        H, W = depth_m.shape[-2:]
+        z = depth_m.reshape(H, W)[v, u].to(points.dtype)
+        uf, vf = u.to(points.dtype), v.to(points.dtype)
+        pix_3d = torch.stack([(uf - K[0, 2]) * z / K[0, 0], (vf - K[1, 2]) * z / K[1, 1], z], 1)
+        pix_2d = torch.stack([uf, vf], dim=1)
+        pts = points[gt_corr_idx] @ T_cam_cloud[:3, :3].t() + T_cam_cloud[:3, 3]
+        pts_2d = pts[:, :2] / pts[:, 2:3] * torch.stack([K[0, 0], K[1, 1]]) + torch.stack(
+            [K[0, 2], K[1, 2]]
+        )
+        d3 = torch.cdist(pix_3d, pts)
+        d2 = torch.cdist(pix_2d, pts_2d)
+        pos = (d3 < self.pos_3d) & (d2 < self.pos_2d)
+        neg = (d3 > self.neg_3d) | (d2 > self.neg_2d)
+        f_img = F.normalize(img_feats_f[0][:, v, u].t(), dim=1)  # (S, C)
+        f_pcd = F.normalize(pcd_feats_f[gt_corr_idx], dim=1)
+        dist = torch.clamp(2.0 - 2.0 * f_img @ f_pcd.t(), min=0.0)  # squared distance
+        loss = circle_loss(
+            dist,
+            pos,
+            neg,
+            self.log_scale,
+            self.pos_margin,
+            self.neg_margin,
+            self.pos_margin,
+            self.neg_margin,
+        )
+        with torch.no_grad():
+            nearest = dist.argmin(dim=1)
+            recall = pos[torch.arange(len(nearest), device=dist.device), nearest].float().mean()
+        return loss, recall
+
+
+class MatrLoss(nn.Module):
+    """coarse_weight * CoarseCircleLoss + fine_weight * FineCircleLoss."""
+
+    def __init__(
+        self,
+        coarse_weight: float = 1.0,
+        fine_weight: float = 1.0,
+        coarse: dict | None = None,
+        fine: dict | None = None,
+    ):
+        super().__init__()
+        self.coarse_weight, self.fine_weight = float(coarse_weight), float(fine_weight)
+        self.coarse = CoarseCircleLoss(**(coarse or {}))
+        self.fine = FineCircleLoss(**(fine or {}))
+
+    def forward(self, out: dict, batch: dict) -> dict[str, torch.Tensor]:
+        if "gt_node_img" not in out:
+            raise KeyError("MatrLoss: out has no GT node pairs; run the skeleton with compute_gt")
+        coarse = self.coarse(
+            out["coarse_dist"],
+            out["gt_node_img"],
+            out["gt_node_pcd"],
+            out["gt_node_overlap_min"],
+            out["gt_node_overlap_max"],
+        )
+        fine, recall = self.fine(
+            out["img_feats_f"],
+            out["pcd_feats_f"],
+            batch["gt_corr_uv"],
+            batch["gt_corr_idx"],
+            batch["depth_m"],
+            batch["K"],
+            batch["points"],
+            batch["T_cam_cloud"],
+        )
+        loss = self.coarse_weight * coarse + self.fine_weight * fine
+        return {"loss": loss, "coarse_loss": coarse, "fine_loss": fine, "fine_recall": recall}

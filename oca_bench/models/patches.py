@@ -1,0 +1,210 @@
+"""Image patches, point patches and the ground-truth patch correspondences (matr.md §2.6-§2.7).
+
+- ``image_patches(image_hw, grid_hw, num_levels, stride)``: level l splits the image into a
+  (Gh/2^l) x (Gw/2^l) grid of blocks and keeps every ``stride``-th pixel of a block in each
+  direction -> per level an int64 (N_l, P_l) tensor of flat pixel ids ``v * W + u``.
+- ``image_node_mask(depth_m, patches)``: (N_img_nodes,) bool, a node is valid when one of its
+  kept pixels has depth.
+- ``point_to_node_partition(points, nodes, points_per_patch)``: nearest-node assignment; each node
+  keeps its ``points_per_patch`` nearest assigned points (padding index N, mask False).
+- ``gt_node_correspondences(...)``: image/point node pairs whose patches overlap (both ratios > 0)
+  with their overlap ratios; computed per image level. A pixel (with depth) overlaps a point
+  patch when the patch point nearest to it in 3D is closer than ``radius_3d`` and its projection
+  is closer than ``radius_2d`` px; symmetrically for points. Exactly MATR's per-pair test, but
+  computed from the sparse set of pixel-point pairs closer than ``radius_3d`` (a pair of patches
+  cannot overlap without such a pair), so no dense (pairs x P x 128) tensor is built.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from .pyramid import level_grids
+
+
+@lru_cache(maxsize=16)
+def _image_patches_np(
+    image_hw: tuple[int, int], grid_hw: tuple[int, int], num_levels: int, stride: int
+) -> tuple[np.ndarray, ...]:
+    H, W = image_hw
+    out = []
+    for gh, gw in level_grids(grid_hw, num_levels):
+        if H % gh or W % gw:
+            raise ValueError(f"image {H}x{W} is not divisible by the patch grid {gh}x{gw}")
+        bh, bw = H // gh, W // gw
+        dr, dc = np.arange(0, bh, stride), np.arange(0, bw, stride)
+        rows = (np.arange(gh) * bh)[:, None, None, None] + dr[None, None, :, None]  # gh,1,r,1
+        cols = (np.arange(gw) * bw)[None, :, None, None] + dc[None, None, None, :]  # 1,gw,1,c
+        ids = rows * W + cols  # (gh, gw, r, c)
+        out.append(ids.reshape(gh * gw, -1).astype(np.int64))
+    return tuple(out)
+
+
+def image_patches(
+    image_hw: tuple[int, int],
+    grid_hw: tuple[int, int],
+    num_levels: int = 3,
+    stride: int = 2,
+    device: torch.device | str | None = None,
+) -> list[torch.Tensor]:
+    """Per level an int64 (N_l, P_l) tensor of flat pixel ids (v * W + u), nodes row-major."""
+    arrs = _image_patches_np(
+        (int(image_hw[0]), int(image_hw[1])),
+        (int(grid_hw[0]), int(grid_hw[1])),
+        int(num_levels),
+        int(stride),
+    )
+    return [torch.from_numpy(a).to(device) for a in arrs]
+
+
+def image_node_mask(depth_m: torch.Tensor, patches: list[torch.Tensor]) -> torch.Tensor:
+    """(H, W) depth, per-level (N_l, P_l) pixel ids -> (sum N_l,) bool: a kept pixel has depth."""
+    valid = depth_m.reshape(-1) > 0
+    return torch.cat([valid[p].any(dim=1) for p in patches])
+
+
+def point_to_node_partition(
+    points: torch.Tensor, nodes: torch.Tensor, points_per_patch: int = 128
+) -> dict[str, torch.Tensor]:
+    """Assign each point to its nearest node; keep each node's nearest ``points_per_patch``.
+
+    Returns {"node_of_point": (N,) int64, "patch_idx": (Nc, k) int64 padded with N,
+    "patch_mask": (Nc, k) bool, "node_size": (Nc,) int64 number of assigned points}.
+    """
+    N, Nc = points.shape[0], nodes.shape[0]
+    k = min(int(points_per_patch), N)
+    with torch.no_grad():
+        dist = torch.cdist(nodes, points)  # (Nc, N)
+        node_of_point = dist.argmin(dim=0)  # (N,)
+        assigned = node_of_point[None, :] == torch.arange(Nc, device=points.device)[:, None]
+        masked = torch.where(assigned, dist, torch.full_like(dist, float("inf")))
+        d_k, idx_k = masked.topk(k, dim=1, largest=False)
+        mask = torch.isfinite(d_k)
+        idx_k = torch.where(mask, idx_k, torch.full_like(idx_k, N))
+        node_size = assigned.sum(dim=1)
+    return {
+        "node_of_point": node_of_point,
+        "patch_idx": idx_k,
+        "patch_mask": mask,
+        "node_size": node_size,
+    }
+
+
+def _group_first(keys_a: np.ndarray, keys_b: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Indices of the smallest ``dist`` per unique (keys_a, keys_b) group."""
+    order = np.lexsort((dist, keys_b, keys_a))
+    a, b = keys_a[order], keys_b[order]
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = (a[1:] != a[:-1]) | (b[1:] != b[:-1])
+    return order[first]
+
+
+def gt_node_correspondences(
+    patches: list[torch.Tensor],
+    depth_m: torch.Tensor,
+    K: torch.Tensor,
+    points: torch.Tensor,
+    patch_idx: torch.Tensor,
+    patch_mask: torch.Tensor,
+    pcd_node_mask: torch.Tensor,
+    T_cam_cloud: torch.Tensor,
+    radius_3d: float = 0.0375,
+    radius_2d: float = 8.0,
+) -> dict[str, torch.Tensor]:
+    """Ground-truth image-node / point-node pairs with both overlap ratios > 0.
+
+    Args:
+        patches: per level (N_l, P_l) flat pixel ids (``image_patches``); global image node ids
+            are level offsets + row in the level.
+        depth_m: (H, W) metres, 0 = invalid. K: (3, 3). points: (N, 3) cloud frame.
+        patch_idx / patch_mask: (Nc, k) point patches; pcd_node_mask: (Nc,) valid point nodes.
+        T_cam_cloud: (4, 4) ground truth.
+    Returns (device of ``points``): {"img_idx": (G,) int64 global image node ids, "pcd_idx": (G,)
+        int64, "overlap_img": (G,), "overlap_pcd": (G,), "overlap_min": (G,), "overlap_max": (G,)}
+        sorted by (img_idx, pcd_idx).
+    """
+    device = points.device
+    H, W = depth_m.shape[-2:]
+    depth = depth_m.detach().reshape(-1).cpu().double().numpy()
+    Kn = K.detach().cpu().double().numpy()
+    T = T_cam_cloud.detach().cpu().double().numpy()
+    pts = points.detach().cpu().double().numpy()
+    pidx = patch_idx.detach().cpu().numpy()
+    pmask = patch_mask.detach().cpu().numpy() & pcd_node_mask.detach().cpu().numpy()[:, None]
+    Nc = pidx.shape[0]
+
+    # valid patch points in the camera frame with their node and projection
+    node_rows, slot = np.nonzero(pmask)
+    q_ids = pidx[node_rows, slot]
+    q_cam = pts[q_ids] @ T[:3, :3].T + T[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q_uv = q_cam[:, :2] / q_cam[:, 2:3] * Kn[[0, 1], [0, 1]] + Kn[[0, 1], [2, 2]]
+    q_uv[q_cam[:, 2] <= 0] = np.inf
+    valid_points_per_node = np.bincount(node_rows, minlength=Nc)
+
+    empty = {
+        k: torch.zeros(0, dtype=torch.int64 if k.endswith("idx") else torch.float32, device=device)
+        for k in ("img_idx", "pcd_idx", "overlap_img", "overlap_pcd", "overlap_min", "overlap_max")
+    }
+    if len(q_ids) == 0:
+        return empty
+
+    patches_np = [p.detach().cpu().numpy() for p in patches]
+    offsets = np.cumsum([0] + [len(p) for p in patches_np])
+    out_img, out_pcd, out_oi, out_op = [], [], [], []
+    tree_q = cKDTree(q_cam)
+    for level, pl in enumerate(patches_np):
+        n_l, p_l = pl.shape
+        flat = pl.reshape(-1)
+        node_of_pix = np.repeat(np.arange(n_l), p_l)
+        z = depth[flat]
+        ok = z > 0
+        flat, node_of_pix, z = flat[ok], node_of_pix[ok], z[ok]
+        if len(flat) == 0:
+            continue
+        u, v = (flat % W).astype(np.float64), (flat // W).astype(np.float64)
+        pix_cam = np.stack(
+            [(u - Kn[0, 2]) * z / Kn[0, 0], (v - Kn[1, 2]) * z / Kn[1, 1], z], axis=1
+        )
+        pix_uv = np.stack([u, v], axis=1)
+        valid_pixels_per_node = np.bincount(node_of_pix, minlength=n_l)
+        pairs = cKDTree(pix_cam).sparse_distance_matrix(tree_q, radius_3d, output_type="ndarray")
+        if len(pairs) == 0:
+            continue
+        pi, qi, d = pairs["i"], pairs["j"], pairs["v"]
+        keep = d < radius_3d
+        pi, qi, d = pi[keep], qi[keep], d[keep]
+        if len(pi) == 0:
+            continue
+        img_node, pcd_node = node_of_pix[pi], node_rows[qi]
+        d2 = np.linalg.norm(pix_uv[pi] - q_uv[qi], axis=1)
+        # pixel side: nearest point of each point patch for every pixel
+        sel = _group_first(pi, pcd_node, d)
+        sel = sel[d2[sel] < radius_2d]
+        keys_i, cnt_i = np.unique(img_node[sel] * Nc + pcd_node[sel], return_counts=True)
+        # point side: nearest pixel of each image patch for every point
+        sel = _group_first(qi, img_node, d)
+        sel = sel[d2[sel] < radius_2d]
+        keys_p, cnt_p = np.unique(img_node[sel] * Nc + pcd_node[sel], return_counts=True)
+        keys, ii, ip = np.intersect1d(keys_i, keys_p, assume_unique=True, return_indices=True)
+        a, b = keys // Nc, keys % Nc
+        out_img.append(offsets[level] + a)
+        out_pcd.append(b)
+        out_oi.append(cnt_i[ii] / valid_pixels_per_node[a])
+        out_op.append(cnt_p[ip] / valid_points_per_node[b])
+    if not out_img or sum(len(x) for x in out_img) == 0:
+        return empty
+    oi = torch.from_numpy(np.concatenate(out_oi)).float().to(device)
+    op = torch.from_numpy(np.concatenate(out_op)).float().to(device)
+    return {
+        "img_idx": torch.from_numpy(np.concatenate(out_img).astype(np.int64)).to(device),
+        "pcd_idx": torch.from_numpy(np.concatenate(out_pcd).astype(np.int64)).to(device),
+        "overlap_img": oi,
+        "overlap_pcd": op,
+        "overlap_min": torch.minimum(oi, op),
+        "overlap_max": torch.maximum(oi, op),
+    }

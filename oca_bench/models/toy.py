@@ -1,0 +1,252 @@
+"""A tiny analytic scene -> one batch in the data->model contract (tests and benchmarks only).
+
+The scene is the inside of a textured box room with two solid boxes in it, ray-cast exactly:
+the image and its depth come from camera 1, the point cloud is the back-projected depth of a
+nearby camera 2 (in camera 2's frame), so ``T_cam_cloud = T_cam1_world @ T_world_cam2``.
+GT pixel-point pairs are mutual 3D nearest neighbours (< ``radius_3d`` and < ``radius_2d`` px),
+as matr.md §1.3. The point pyramid is built here with numpy/scipy (grid barycentres with origin
+floor(min / vs) * vs, cKDTree radius neighbours sorted by distance, padded with N_i), the same
+convention as ``oca_bench.data.dataset.PyramidCollate``; use the data layer for real data.
+
+``toy_batch(seed, image_hw, max_points, ...) -> dict`` returns torch tensors as PyramidCollate does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from ..geometry import axis_angle_to_R, invert_T, make_T
+
+ROOM = (np.array([-2.0, -1.2, -1.5]), np.array([2.0, 1.4, 3.0]))
+BOXES = [
+    (np.array([-0.7, 0.3, 1.2]), np.array([0.1, 1.4, 1.9])),
+    (np.array([0.5, -0.4, 2.0]), np.array([1.3, 0.5, 2.6])),
+]
+
+
+def _ray_cast(K: np.ndarray, T_world_cam: np.ndarray, H: int, W: int) -> np.ndarray:
+    """(H, W) depth (camera z, metres) of the room + boxes seen from ``T_world_cam``."""
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    d_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    d = d_cam.reshape(-1, 3) @ T_world_cam[:3, :3].T  # t along d = camera depth
+    o = T_world_cam[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        lo, hi = (ROOM[0] - o) * inv, (ROOM[1] - o) * inv
+        t = np.nanmin(np.maximum(lo, hi), axis=1)  # exit of the room
+        for bmin, bmax in BOXES:
+            lo, hi = (bmin - o) * inv, (bmax - o) * inv
+            t_in = np.max(np.minimum(lo, hi), axis=1)
+            t_out = np.min(np.maximum(lo, hi), axis=1)
+            hit = (t_in <= t_out) & (t_in > 1e-3)
+            t = np.where(hit & (t_in < t), t_in, t)
+    t[~np.isfinite(t) | (t <= 0) | (t > 6.0)] = 0.0
+    return t.reshape(H, W).astype(np.float32)
+
+
+def _texture(p_world: np.ndarray) -> np.ndarray:
+    """(P, 3) world points -> (P, 3) RGB in [0, 1]: checker + stripes, varies over every face."""
+    x, y, z = p_world[:, 0], p_world[:, 1], p_world[:, 2]
+    checker = (np.floor(x / 0.35) + np.floor(y / 0.35) + np.floor(z / 0.35)) % 2
+    r = 0.35 + 0.4 * checker + 0.2 * np.sin(7.0 * x + 3.0 * z)
+    g = 0.5 + 0.35 * np.sin(5.0 * y + 2.0 * x) * np.cos(3.0 * z)
+    b = 0.4 + 0.3 * np.cos(4.0 * z - 6.0 * y) + 0.2 * checker
+    return np.clip(np.stack([r, g, b], 1), 0.0, 1.0)
+
+
+def _back_project(depth: np.ndarray, K: np.ndarray):
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    pts = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], 1)
+    return pts, np.stack([u, v], 1)
+
+
+def grid_subsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Voxel barycentres, grid origin floor(min / voxel) * voxel."""
+    origin = np.floor(points.min(0) / voxel) * voxel
+    keys = np.floor((points - origin) / voxel).astype(np.int64)
+    _, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    sums = np.zeros((inv.max() + 1, 3))
+    np.add.at(sums, inv, points)
+    return (sums / np.bincount(inv)[:, None]).astype(np.float32)
+
+
+def radius_neighbors(q: np.ndarray, s: np.ndarray, radius: float, limit: int) -> np.ndarray:
+    """(Nq, limit) int64 neighbours of q in s within radius, sorted, padded with len(s)."""
+    limit = max(1, min(int(limit), len(s)))
+    _, idx = cKDTree(s).query(q, k=limit, distance_upper_bound=radius)
+    return np.asarray(idx, dtype=np.int64).reshape(len(q), limit)
+
+
+def build_pyramid(
+    points: np.ndarray,
+    base_voxel_m: float,
+    radius_factor: float = 2.5,
+    neighbor_limits: list[int] | None = None,
+    num_stages: int = 4,
+) -> dict[str, list[torch.Tensor]]:
+    """points_list / neighbors_list / subsampling_list / upsampling_list as PyramidCollate."""
+    pts = [points.astype(np.float32)]
+    for i in range(1, num_stages):
+        pts.append(grid_subsample(pts[-1], base_voxel_m * 2**i))
+    radii = [base_voxel_m * radius_factor * 2**i for i in range(num_stages)]
+    if neighbor_limits is None:  # 80% of the neighbourhoods fit (matr.md §2.3), on this sample
+        neighbor_limits = [
+            int(np.ceil(np.quantile(cKDTree(p).query_ball_point(p, r, return_length=True), 0.8)))
+            for p, r in zip(pts, radii)
+        ]
+    nb = [radius_neighbors(p, p, r, lim) for p, r, lim in zip(pts, radii, neighbor_limits)]
+    sub = [
+        radius_neighbors(pts[i + 1], pts[i], radii[i], neighbor_limits[i])
+        for i in range(num_stages - 1)
+    ]
+    up = [
+        radius_neighbors(pts[i], pts[i + 1], 2 * radii[i], neighbor_limits[i + 1])
+        for i in range(num_stages - 1)
+    ]
+    return {
+        "points_list": [torch.from_numpy(p) for p in pts],
+        "neighbors_list": [torch.from_numpy(n) for n in nb],
+        "subsampling_list": [torch.from_numpy(s) for s in sub],
+        "upsampling_list": [torch.from_numpy(u) for u in up],
+        "neighbor_limits": list(neighbor_limits),
+    }
+
+
+def toy_sample(
+    seed: int = 0,
+    image_hw: tuple[int, int] = (120, 160),
+    max_points: int = 4096,
+    radius_3d: float = 0.0375,
+    radius_2d: float = 8.0,
+    baseline_m: float = 0.25,
+) -> dict:
+    """One pair as PairDataset.__getitem__ returns it (numpy arrays), seeded."""
+    rng = np.random.default_rng(seed)
+    H, W = image_hw
+    f = 585.0 * W / 640.0
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
+    R1 = axis_angle_to_R(rng.normal(size=3), np.deg2rad(rng.uniform(5, 20)))
+    T_world_cam1 = make_T(R1, rng.uniform([-0.6, -0.3, -0.8], [0.6, 0.3, -0.2]))
+    R12 = axis_angle_to_R(rng.normal(size=3), np.deg2rad(rng.uniform(5, 15)))
+    T_world_cam2 = T_world_cam1 @ make_T(R12, rng.normal(size=3) * baseline_m / np.sqrt(3))
+    depth1 = _ray_cast(K, T_world_cam1, H, W)
+    pix_cam, pix_uv = _back_project(depth1, K)
+    rgb = np.zeros((H * W, 3))
+    pix_world = pix_cam @ T_world_cam1[:3, :3].T + T_world_cam1[:3, 3]
+    rgb[pix_uv[:, 1] * W + pix_uv[:, 0]] = _texture(pix_world)
+    image = rgb.reshape(H, W, 3).transpose(2, 0, 1).astype(np.float32)
+
+    K2 = K.copy()
+    K2[:2] *= 2.0  # the fragment is rendered at twice the resolution
+    depth2 = _ray_cast(K2, T_world_cam2, 2 * H, 2 * W)
+    cloud, _ = _back_project(depth2, K2)
+    if len(cloud) > max_points:
+        cloud = cloud[rng.choice(len(cloud), max_points, replace=False)]
+    cloud = cloud.astype(np.float32)
+    T_cam_cloud = invert_T(T_world_cam1) @ T_world_cam2
+
+    # GT pixel-point pairs: mutual nearest neighbours in 3D (camera frame)
+    cloud_cam = cloud @ T_cam_cloud[:3, :3].T + T_cam_cloud[:3, 3]
+    d_pc, nn_pc = cKDTree(cloud_cam).query(pix_cam)
+    _, nn_cp = cKDTree(pix_cam).query(cloud_cam)
+    mutual = nn_cp[nn_pc] == np.arange(len(pix_cam))
+    proj = cloud_cam[nn_pc, :2] / cloud_cam[nn_pc, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    d2 = np.linalg.norm(pix_uv - proj.astype(np.int64), axis=1)
+    keep = mutual & (d_pc < radius_3d) & (d2 < radius_2d)
+    return {
+        "scene": f"toy{seed % 2}",
+        "pair_id": f"toy-{seed}",
+        "image": image,
+        "depth_m": depth1,
+        "K": K.astype(np.float32),
+        "points": cloud,
+        "feats": np.ones((len(cloud), 1), np.float32),
+        "T_cam_cloud": T_cam_cloud.astype(np.float32),
+        "gt_corr_uv": pix_uv[keep].astype(np.int64),
+        "gt_corr_idx": nn_pc[keep].astype(np.int64),
+        "overlap": float(keep.mean()),
+    }
+
+
+def collate_one(
+    sample: dict,
+    base_voxel_m: float = 0.05,
+    radius_factor: float = 2.5,
+    neighbor_limits: list[int] | None = None,
+) -> dict:
+    """A numpy sample -> the batch of the contract (torch tensors + the point pyramid)."""
+    batch = {
+        "scene": sample["scene"],
+        "pair_id": sample["pair_id"],
+        "overlap": float(sample["overlap"]),
+        "image": torch.from_numpy(sample["image"])[None],
+        "depth_m": torch.from_numpy(sample["depth_m"])[None],
+    }
+    for key in ("K", "points", "feats", "T_cam_cloud", "gt_corr_uv", "gt_corr_idx"):
+        batch[key] = torch.from_numpy(np.ascontiguousarray(sample[key]))
+    pyr = build_pyramid(sample["points"], base_voxel_m, radius_factor, neighbor_limits)
+    batch.update(pyr)
+    return batch
+
+
+def toy_batch(
+    seed: int = 0,
+    image_hw: tuple[int, int] = (120, 160),
+    max_points: int = 4096,
+    base_voxel_m: float = 0.05,
+    radius_factor: float = 2.5,
+    neighbor_limits: list[int] | None = None,
+    radius_3d: float = 0.0375,
+    radius_2d: float = 8.0,
+) -> dict:
+    """toy_sample + collate_one."""
+    return collate_one(
+        toy_sample(seed, image_hw, max_points, radius_3d, radius_2d),
+        base_voxel_m,
+        radius_factor,
+        neighbor_limits,
+    )
+
+
+# ----------------------------------------------------------------------------- scale configs
+
+LIT_ONLY_KEYS = ("pnp_iterations", "pnp_reprojection_px", "pnp_confidence", "lr", "weight_decay")
+
+
+def scale_config(name: str) -> dict:
+    """``conf/scale/<name>.yaml`` resolved as Hydra places it (under ``scale``), plain dict."""
+    from omegaconf import OmegaConf
+
+    from .. import REPO_ROOT
+
+    path = REPO_ROOT / "conf" / "scale" / f"{name}.yaml"
+    if not path.exists():
+        raise FileNotFoundError(f"no scale config {path}")
+    cfg = OmegaConf.create({"scale": OmegaConf.load(path)})
+    return OmegaConf.to_container(cfg.scale, resolve=True)
+
+
+def skeleton_kwargs(name: str) -> dict:
+    """The ``model:`` section of a scale config without the LightningModule-only keys."""
+    model = dict(scale_config(name)["model"])
+    for k in LIT_ONLY_KEYS:
+        model.pop(k, None)
+    return model
+
+
+def toy_batch_for_scale(name: str, seed: int = 0) -> dict:
+    """A toy batch sized by a scale config (image size, max points, voxel, GT radii)."""
+    cfg = scale_config(name)
+    model = cfg["model"]
+    return toy_batch(
+        seed,
+        image_hw=tuple(cfg["data"]["image_hw"]),
+        max_points=cfg["data"]["max_points"],
+        base_voxel_m=model["base_voxel_m"],
+        radius_factor=model["radius_factor"],
+        radius_2d=model["gt_radius_2d"],
+    )

@@ -1,0 +1,102 @@
+"""Circle losses against their formulas, written out with loops."""
+
+import math
+
+import torch
+
+from oca_bench.losses import CoarseCircleLoss, FineCircleLoss, circle_loss
+
+
+def literal_circle(D, P, Q, gamma, dp=0.1, dn=1.4, op=0.1, on=1.4, scales=None):
+    N, M = D.shape
+    D, P, Q = D.tolist(), P.tolist(), Q.tolist()
+    S = scales.tolist() if scales is not None else [[1.0] * M for _ in range(N)]
+
+    def side(rows):
+        losses = []
+        for idx in rows:
+            lp, ln, has_p, has_n = [], [], False, False
+            for d, p, q, s in idx:
+                wp = max(0.0, d - op) * s if p else 0.0
+                wn = max(0.0, on - d) if q else 0.0
+                lp.append(gamma * (d - dp) * wp)
+                ln.append(gamma * (dn - d) * wn)
+                has_p |= bool(p)
+                has_n |= bool(q)
+            if has_p and has_n:
+                lse = math.log(sum(map(math.exp, lp))) + math.log(sum(map(math.exp, ln)))
+                losses.append(math.log1p(math.exp(lse)) / gamma)
+        return sum(losses) / len(losses) if losses else 0.0
+
+    rows = [[(D[i][j], P[i][j], Q[i][j], S[i][j]) for j in range(M)] for i in range(N)]
+    cols = [[(D[i][j], P[i][j], Q[i][j], S[i][j]) for i in range(N)] for j in range(M)]
+    return (side(rows) + side(cols)) / 2
+
+
+def test_circle_loss_matches_formula():
+    g = torch.Generator().manual_seed(0)
+    D = torch.rand(6, 5, generator=g, dtype=torch.float64) * 2
+    P = torch.rand(6, 5, generator=g) < 0.3
+    Q = (torch.rand(6, 5, generator=g) < 0.6) & ~P
+    scales = torch.rand(6, 5, generator=g, dtype=torch.float64)
+    for gamma, sc in ((40.0, None), (24.0, scales)):
+        got = circle_loss(D, P, Q, gamma, pos_scales=sc)
+        ref = literal_circle(D, P, Q, gamma, scales=sc)
+        assert abs(float(got) - ref) < 1e-9
+
+
+def test_circle_loss_gradients_pull_and_push():
+    D = torch.tensor([[0.5, 1.0], [1.2, 0.4]], requires_grad=True)
+    P = torch.tensor([[True, False], [False, True]])
+    loss = circle_loss(D, P, ~P, 40.0)
+    loss.backward()
+    assert (D.grad[P] > 0).all()  # positives: decreasing D lowers the loss
+    assert (D.grad[~P] < 0).all()  # negatives: increasing D lowers the loss
+
+
+def test_circle_loss_without_valid_rows_is_zero_with_graph():
+    D = torch.rand(3, 3, requires_grad=True)
+    none, every = torch.zeros(3, 3, dtype=torch.bool), torch.ones(3, 3, dtype=torch.bool)
+    loss = circle_loss(D, none, every, 40)
+    assert float(loss.detach()) == 0.0 and loss.requires_grad
+
+
+def test_coarse_loss_masks_and_matr_bug_flag():
+    D = torch.rand(4, 3, dtype=torch.float64)
+    gi, gp = torch.tensor([0, 1, 2, 1]), torch.tensor([0, 1, 2, 0])
+    omin = torch.tensor([0.5, 0.1, 0.25, 0.5])
+    omax = torch.tensor([0.9, 0.6, 0.3, 0.7])
+    fixed = CoarseCircleLoss()(D, gi, gp, omin, omax)
+    Omin = torch.zeros(4, 3, dtype=torch.float64)
+    Omax = torch.zeros(4, 3, dtype=torch.float64)
+    Omin[gi, gp], Omax[gi, gp] = omin.double(), omax.double()
+    ref = literal_circle(D, Omin > 0.3, Omax < 0.2, 40.0, scales=Omin.sqrt())
+    assert abs(float(fixed) - ref) < 1e-9
+    bug = CoarseCircleLoss(matr_overlap_bug=True)(D, gi, gp, omin, omax)
+    ref_bug = literal_circle(D, Omin > 0.3, Omin < 0.2, 40.0, scales=Omin.sqrt())
+    assert abs(float(bug) - ref_bug) < 1e-9
+    assert abs(float(bug) - float(fixed)) > 1e-6  # pair (1, 1) is a negative only with the bug
+
+
+def test_fine_loss_positive_negative_construction():
+    # 3 GT pairs at pixels far apart in 2D and 3D; features identical for pair 0 only
+    H, W = 20, 20
+    K = torch.tensor([[10.0, 0, 9.5], [0, 10.0, 9.5], [0, 0, 1]])
+    depth = torch.ones(1, H, W)
+    uv = torch.tensor([[2, 2], [10, 10], [17, 3]])
+    pts = torch.stack([(uv[:, 0] - 9.5) / 10.0, (uv[:, 1] - 9.5) / 10.0, torch.ones(3)], 1)
+    img_f = torch.randn(1, 4, H, W)
+    pcd_f = torch.randn(3, 4)
+    pcd_f[0] = img_f[0, :, 2, 2]
+    loss, recall = FineCircleLoss(positive_radius_2d=8.0, negative_radius_2d=12.0)(
+        img_f, pcd_f, uv, torch.arange(3), depth, K, pts, torch.eye(4)
+    )
+    fi = torch.nn.functional.normalize(img_f[0][:, uv[:, 1], uv[:, 0]].t(), dim=1)
+    fp = torch.nn.functional.normalize(pcd_f, dim=1)
+    Dsq = ((fi[:, None] - fp[None]) ** 2).sum(-1)
+    P = torch.eye(3, dtype=torch.bool)  # only the diagonal is close in 3D and 2D
+    d3 = torch.cdist(pts, pts)
+    Q = d3 > 0.1
+    ref = literal_circle(Dsq.double(), P, Q, 24.0)
+    assert abs(float(loss) - ref) < 1e-5
+    assert 0.0 <= float(recall) <= 1.0

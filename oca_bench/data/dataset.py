@@ -40,7 +40,13 @@ from torch.utils.data import DataLoader, Dataset
 
 from oca_bench.geometry import invert_T, make_T, transform
 
-from .errors import SkipCounter, check_on_bad_frame
+from .errors import (
+    EmptyFragmentError,
+    MissingFileError,
+    ParseError,
+    SkipCounter,
+    check_on_bad_frame,
+)
 from .frames import FrameRef, load_frame, scale_K
 from .pyramid import build_pyramid, grid_subsample, neighbor_counts
 
@@ -89,6 +95,23 @@ def gt_correspondences(
     pix = np.stack([u[pi], v[pi]], 1).astype(np.float64)
     ok = (q[:, 2] > 0) & (np.linalg.norm(pix - proj, axis=1) < radius_2d_px)
     return np.stack([u[pi[ok]], v[pi[ok]]], 1).astype(np.int64), qi[ok].astype(np.int64)
+
+
+def load_cloud(path: str | Path) -> np.ndarray:
+    """(N, 3) float64 from a ``.npy`` cloud, with named errors for missing or bad files."""
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path, "point cloud file is missing")
+    try:
+        pts = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise ParseError(path, f"point cloud cannot be read ({e})") from e
+    if pts.ndim != 2 or pts.shape[1] < 3 or len(pts) == 0:
+        raise EmptyFragmentError(path, f"point cloud has shape {pts.shape}, expected (N>0, 3)")
+    pts = pts[:, :3].astype(np.float64)
+    if not np.all(np.isfinite(pts)):
+        raise ParseError(path, "point cloud holds nan/inf coordinates")
+    return pts
 
 
 def random_rigid(rng: np.random.Generator, rotation_rad: float, translation_std_m: float):
@@ -165,7 +188,7 @@ class PairDataset(Dataset):
     def load_points(self, i: int, rng: np.random.Generator | None = None):
         """(points (N, 3) float64 after subset + augmentation, T_cam_cloud (4, 4))."""
         rng = rng if rng is not None else self._rng(i)
-        points = np.load(self.cloud_path(i)).astype(np.float64)
+        points = load_cloud(self.cloud_path(i))
         if self.max_points is not None and len(points) > self.max_points:
             points = points[rng.choice(len(points), self.max_points, replace=False)]
         T = np.asarray(self.records[i]["T_cam_cloud"], np.float64)

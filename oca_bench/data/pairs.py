@@ -335,26 +335,30 @@ def build_pair_index(
         shutil.rmtree(tmp, ignore_errors=True)
         (tmp / "fragments").mkdir(parents=True)
         skips = SkipCounter()
-        records = _build(
-            fmt,
-            root,
-            split_protocol,
-            params,
-            tmp / "fragments",
-            on_bad_frame,
-            skips,
-            val_fraction,
-            finetune_ratio,
-        )
-        meta = {
-            "key": key,
-            "inputs_id": inputs_id,
-            "inputs": inputs,
-            "records": records,
-            "skips": skips.as_dict(),
-            "skip_examples": skips.examples,
-        }
-        (tmp / "index.json").write_text(json.dumps(meta))
+        try:
+            records = _build(
+                fmt,
+                root,
+                split_protocol,
+                params,
+                tmp / "fragments",
+                on_bad_frame,
+                skips,
+                val_fraction,
+                finetune_ratio,
+            )
+            meta = {
+                "key": key,
+                "inputs_id": inputs_id,
+                "inputs": inputs,
+                "records": records,
+                "skips": skips.as_dict(),
+                "skip_examples": skips.examples,
+            }
+            (tmp / "index.json").write_text(json.dumps(meta))
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
         os.rename(tmp, final)
         log.info("pair index %s: %d pairs, skips %s", final, len(records), skips.as_dict())
         _remove_stale(cache_dir, fmt, inputs_id, keep=final)

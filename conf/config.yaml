@@ -9,11 +9,17 @@ defaults:
   - variant: base
   - oca: default
   - data@source: synthetic
-  - data@target: synthetic
   - trainer: cpu
   - tracking: mlflow
   - _self_
 
 seed: 7351
-# Set by the experiment files; `python -m oca_bench` without one exits with a clear message.
+# Set by the experiment files (conf/experiment/); `python -m oca_bench` without one exits with a
+# clear message. `targets` (name -> data config) are added by the experiments that test on other
+# datasets; `source` is the training dataset (synthetic 7-Scenes-like scenes by default).
 experiment: null
+targets: {}
+
+# Test hooks (used by the test-suite; leave empty): make one stage's loss non-finite.
+debug:
+  nan_stage: null     # a stage name such as "matr/pretrain" -> its weights are poisoned with NaN

@@ -13,3 +13,7 @@ run:
 sweep:
   dir: ${paths.outputs}/multirun/${now:%Y-%m-%d_%H-%M-%S}
   subdir: ${hydra.job.num}
+callbacks:
+  # creates the MLflow store + the sweep's parent run before jobs start; builds tables at the end
+  mlflow_parent:
+    _target_: oca_bench.tracking.MultirunCallback

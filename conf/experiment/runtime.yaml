@@ -1,0 +1,9 @@
+# @package _global_
+# Table 11: inference time per pair of Matr and Matr+OCA (forward + matching; PnP timed apart).
+experiment:
+  name: runtime
+  protocol: standard
+  baselines: [matr]
+  variants: [base, oca]
+  targets: [source]
+  tables: [runtime]

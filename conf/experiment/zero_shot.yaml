@@ -1,0 +1,19 @@
+# @package _global_
+# Table 5: zero-shot generalisation. Train on the source (7-Scenes; synthetic 7-Scenes-like scenes
+# by default) and test on ScanNet without any fine-tuning.
+#   python -m oca_bench +experiment=zero_shot [source.root=/data/7scenes targets.scannet.root=/data/scannet]
+defaults:
+  - /data@targets.scannet: synthetic
+
+targets:
+  scannet:
+    format: scannet
+    domain: scannet_like
+
+experiment:
+  name: zero_shot
+  protocol: zero_shot
+  baselines: [matr, flow_i2p, bridge, ldf_i2p]
+  variants: [ref, oca, zero_oca]
+  targets: [scannet]
+  tables: [zero_shot]

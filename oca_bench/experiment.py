@@ -1,0 +1,548 @@
+"""Experiment -> cells -> stage chains -> evaluation runs -> table.
+
+``run_experiment(cfg)`` is what ``python -m oca_bench +experiment=NAME`` calls. The experiment
+node lists baselines, variants and targets; their product is the set of cells
+(``matr+oca@scannet``).
+Each cell's variant becomes a stage chain (DESIGN.md):
+
+| variant  | stages                                                   | evaluated with |
+|----------|----------------------------------------------------------|----------------|
+| base     | pretrain(source, E1, tau = 0)                            | no OCA         |
+| ref      | pretrain -> continue(source, E2, tau = 0)                | no OCA         |
+| oca      | pretrain -> continue(source, E2, OCA on)                 | OCA            |
+| zero_oca | the ref chain                                            | OCA at test    |
+
+Two-stage baselines (Flow-I2P, the LDF-I2P proxy) split the pretraining into a plain-Matr part
+and a part with their module on. The fine-tuning protocol appends ``finetune(target train split,
+E_ft)``. Stages are trained once per content key (:mod:`oca_bench.stages`); evaluations are keyed
+the same way and reused when an identical one already finished in MLflow, so a rerun of an
+interrupted experiment finishes it without duplicating anything.
+
+This is the one module (with ``__main__`` and ``lit``) that reads DictConfig; it turns config
+into plain dicts for the library code.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import os
+import statistics
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from oca_bench import REPO_ROOT
+from oca_bench.stages import StageCache, StageFailed, StageRunner, StageSpec, content_key, flatten
+from oca_bench.tracking import TAG, Tracker, git_revision
+
+log = logging.getLogger(__name__)
+
+CONF = REPO_ROOT / "conf"
+VARIANTS = ("base", "ref", "oca", "zero_oca")
+PROTOCOLS = ("standard", "fine_tuning", "zero_shot")
+
+
+def available(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+def plain(node) -> Any:
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+
+def load_option(group: str, name: str, composed: DictConfig | None = None) -> dict:
+    """Config of ``conf/<group>/<name>.yaml``; the composed node when it is that option (so
+    command-line overrides such as ``baseline.adapter.tau=0.3`` apply)."""
+    if composed is not None and composed.get("name") == name:
+        return plain(composed)
+    path = CONF / group / f"{name}.yaml"
+    if not path.is_file():
+        raise ValueError(f"unknown {group} {name!r}: no {path} (have {available(group)})")
+    return plain(OmegaConf.load(path))
+
+
+@dataclass(frozen=True)
+class Cell:
+    baseline: str
+    variant: str
+    target: str  # "source" or a key of cfg.targets
+
+    def name(self, suffix: str, target_name: str) -> str:
+        return f"{self.baseline}{suffix.lower()}@{target_name}"
+
+
+class Experiment:
+    """A resolved experiment: its cells, datasets, stage runner and tracker."""
+
+    def __init__(self, cfg: DictConfig):
+        exp = cfg.experiment
+        if exp is None:
+            raise ValueError(no_experiment_message())
+        self.cfg = cfg
+        self.name = str(exp.name)
+        self.protocol = str(exp.protocol)
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(
+                f"experiment {self.name}: protocol {self.protocol!r} not in {PROTOCOLS}"
+            )
+        self.scale = plain(cfg.scale)
+        self.oca = plain(cfg.oca)
+        self.source = plain(cfg.source)
+        self.targets = plain(cfg.targets) or {}
+        for t in exp.targets:
+            if t != "source" and t not in self.targets:
+                raise ValueError(f"experiment {self.name}: target {t!r} has no data config")
+        self.baselines = {b: load_option("baseline", b, cfg.baseline) for b in exp.baselines}
+        self.variants = {v: load_option("variant", v, cfg.variant) for v in exp.variants}
+        self.cells = [
+            Cell(b, v, t) for t in exp.targets for b in exp.baselines for v in exp.variants
+        ]
+        paths = plain(cfg.paths)
+        self.cache_dir = Path(paths["cache"])
+        self.tracker = Tracker(cfg.tracking.uri, cfg.tracking.artifact_root, self.name)
+        self._datasets: dict[str, dict] = {}
+        self._neighbor_limits: list[int] | None = None
+        self.skips: dict[str, dict] = {}
+
+    # ------------------------------------------------------------------ data
+
+    def data_config(self, role: str) -> dict:
+        cfg = copy.deepcopy(self.source if role == "source" else self.targets[role])
+        if cfg.get("synthetic") and not cfg.get("root"):
+            cfg["root"] = str(
+                Path(plain(self.cfg.paths)["data"])
+                / f"{cfg['domain']}-{cfg['format']}-{self.scale['name']}"
+            )
+        return cfg
+
+    def data_identity(self, role: str, split_protocol: str) -> dict:
+        return {
+            "data": self.data_config(role),
+            "scale_data": self.scale["data"],
+            "split": split_protocol,
+        }
+
+    def datasets(self, role: str, split_protocol: str) -> dict:
+        key = f"{role}:{split_protocol}"
+        if key not in self._datasets:
+            from oca_bench.data.dataset import build_source_datasets
+
+            ds = build_source_datasets(
+                self.data_config(role),
+                self.scale["data"],
+                cache_dir=self.cache_dir / "pairs",
+                split_protocol=split_protocol,
+                seed=int(self.cfg.seed),
+            )
+            self._datasets[key] = ds
+            skips = getattr(ds["train"], "skips", None)
+            if skips is not None:
+                self.skips[key] = dict(getattr(skips, "counts", {}))
+            sizes = {s: len(d) for s, d in ds.items()}
+            log.info("data %s (%s): %s", role, split_protocol, sizes)
+            if not sizes.get("test") and not sizes.get("train"):
+                raise ValueError(
+                    f"data {role}: no pairs at all in {self.data_config(role)['root']}"
+                )
+        return self._datasets[key]
+
+    def _split_protocol(self, role: str) -> str:
+        if self.protocol == "fine_tuning" and role != "source":
+            return "finetune"
+        return self.data_config(role).get("split_protocol", "official")
+
+    def collate(self):
+        from oca_bench.data.dataset import PyramidCollate, calibrate_neighbors
+
+        d = self.scale["data"]
+        kw = {
+            "num_stages": int(d.get("num_stages", 4)),
+            "base_voxel_m": float(d.get("base_voxel_m", 0.025)),
+            "radius_factor": float(d.get("radius_factor", 2.5)),
+        }
+        if self._neighbor_limits is None:
+            import json
+
+            ident = self.data_identity("source", self._split_protocol("source"))
+            path = self.cache_dir / "neighbors" / f"{content_key(ident)}.json"
+            if path.is_file():
+                self._neighbor_limits = json.loads(path.read_text())
+            else:
+                train = self.datasets("source", self._split_protocol("source"))["train"]
+                self._neighbor_limits = calibrate_neighbors(train, kw, max_samples=200)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                from oca_bench.stages import atomic_write_text
+
+                atomic_write_text(path, json.dumps(self._neighbor_limits))
+        return PyramidCollate(neighbor_limits=self._neighbor_limits, **kw)
+
+    def loader(self, role: str, split_protocol: str, split: str, shuffle: bool, limit: int | None):
+        import torch
+        from torch.utils.data import DataLoader, Subset
+
+        ds = self.datasets(role, split_protocol)[split]
+        if limit is not None and len(ds) > limit:
+            step = len(ds) / limit
+            ds = Subset(ds, [int(i * step) for i in range(limit)])
+        if len(ds) == 0:
+            raise ValueError(f"data {role} ({split_protocol}): the {split} split is empty")
+        g = torch.Generator().manual_seed(int(self.cfg.seed))
+        return DataLoader(
+            ds,
+            batch_size=1,
+            shuffle=shuffle,
+            collate_fn=self.collate(),
+            num_workers=int(self.cfg.trainer.num_workers),
+            generator=g,
+        )
+
+    # ------------------------------------------------------------------ stages
+
+    def oca_settings(self, trace: bool = False) -> dict:
+        o = {k: self.oca[k] for k in ("T", "tau", "gamma", "omega", "form")}
+        return {**o, "trace": trace} if trace else o
+
+    def _stage_config(
+        self, baseline: str, role: str, split_protocol: str, epochs: int, oca, active=True
+    ):
+        b = self.baselines[baseline]
+        t = self.scale["train"]
+        return {
+            "baseline": baseline,
+            "adapter": b.get("adapter", {}) or {},
+            "adapter_active": bool(active),
+            "model": self.scale["model"],
+            "optim": {
+                "lr": float(t.get("lr", 1e-4)),
+                "weight_decay": float(t.get("weight_decay", 1e-6)),
+                "lr_decay": float(t.get("lr_decay", 0.95)),
+            },
+            "train": {"epochs": int(epochs), "max_pairs": t.get("max_train_pairs"), "role": role},
+            "data": self.data_identity(role, split_protocol),
+            "oca": oca,
+            "seed": int(self.cfg.seed),
+        }
+
+    def chain(self, cell: Cell) -> StageSpec:
+        """The last stage of the cell's chain (its parents hang off it)."""
+        b, v = cell.baseline, self.variants[cell.variant]
+        t = self.scale["train"]
+        e1, e2 = int(t["epochs_pretrain"]), int(t["epochs_continue"])
+        sp = self._split_protocol("source")
+        tags = {"baseline": b, "protocol": self.protocol, "source": self.source.get("format")}
+        spec: StageSpec | None = None
+        if self.baselines[b].get("schedule") == "two_stage":
+            e_plain = max(1, math.ceil(e1 / 2))
+            spec = StageSpec(
+                f"{b}/pretrain_plain",
+                "pretrain_plain",
+                self._stage_config(b, "source", sp, e_plain, None, active=False),
+                None,
+                tags,
+            )
+            e1 = max(1, e1 - e_plain)
+        spec = StageSpec(
+            f"{b}/pretrain", "pretrain", self._stage_config(b, "source", sp, e1, None), spec, tags
+        )
+        train_oca = self.oca_settings() if v["train_oca"] else None
+        if v["continue_stage"]:
+            label = "+oca" if v["train_oca"] else "+ref"
+            spec = StageSpec(
+                f"{b}{label}/continue",
+                "continue",
+                self._stage_config(b, "source", sp, e2, train_oca),
+                spec,
+                tags,
+            )
+        if self.protocol == "fine_tuning" and cell.target != "source":
+            e_ft = int(t.get("epochs_finetune", e2))
+            label = "+oca" if v["train_oca"] else ("+ref" if v["continue_stage"] else "")
+            spec = StageSpec(
+                f"{b}{label}/finetune@{cell.target}",
+                "finetune",
+                self._stage_config(b, cell.target, "finetune", e_ft, train_oca),
+                spec,
+                {**tags, "target": cell.target},
+            )
+        return spec
+
+    def make_module(self, stage_cfg: dict, oca: dict | None = None):
+        from oca_bench.lit import I2PLitModule
+
+        return I2PLitModule(
+            model=stage_cfg["model"],
+            baseline=stage_cfg["baseline"],
+            baseline_kwargs=stage_cfg["adapter"],
+            oca=oca if oca is not None else stage_cfg["oca"],
+            adapter_active=stage_cfg["adapter_active"],
+            pnp_iterations=int(self.scale["model"].get("pnp_iterations", 50000)),
+            num_examples=int(self.cfg.tracking.get("overlay_pairs", 3)),
+            **stage_cfg["optim"],
+        )
+
+    def make_loaders(self, stage_cfg: dict):
+        role = stage_cfg["train"]["role"]
+        sp = stage_cfg["data"]["split"]
+        train = self.loader(role, sp, "train", True, stage_cfg["train"].get("max_pairs"))
+        return train, None
+
+    def trainer_kwargs(self) -> dict:
+        t = plain(self.cfg.trainer)
+        kw = {
+            "accelerator": t["accelerator"],
+            "devices": t["devices"],
+            "strategy": t["strategy"],
+            "precision": t["precision"],
+            "log_every_n_steps": int(t["log_every_n_steps"]),
+            "enable_progress_bar": bool(t["enable_progress_bar"]),
+            "deterministic": bool(t.get("deterministic", False)),
+        }
+        if t.get("gradient_clip_val") is not None:
+            kw["gradient_clip_val"] = float(t["gradient_clip_val"])
+        return kw
+
+    # ------------------------------------------------------------------ evaluation
+
+    def eval_identity(self, cell: Cell, last: StageSpec) -> dict:
+        v = self.variants[cell.variant]
+        role = cell.target
+        return {
+            "stage": last.key,
+            "oca": self.oca_settings() if v["eval_oca"] else None,
+            "test": self.data_identity(role, self._split_protocol(role)),
+            "max_test_pairs": self.scale["train"].get("max_test_pairs"),
+            "model": self.scale["model"],
+        }
+
+    def cell_tags(self, cell: Cell) -> dict:
+        return {
+            TAG + "kind": "eval",
+            TAG + "baseline": cell.baseline,
+            TAG + "baseline_label": self.baselines[cell.baseline].get("label", cell.baseline),
+            TAG + "variant": cell.variant,
+            TAG + "protocol": self.protocol,
+            TAG + "source": self.source.get("format"),
+            TAG + "target": self.target_name(cell),
+            TAG + "experiment": self.name,
+            TAG + "scale": self.scale["name"],
+        }
+
+    def target_name(self, cell: Cell) -> str:
+        return self.source.get("format") if cell.target == "source" else cell.target
+
+    def cell_name(self, cell: Cell) -> str:
+        return cell.name(self.variants[cell.variant].get("suffix", ""), self.target_name(cell))
+
+    def evaluate(
+        self, cell: Cell, last: StageSpec, ckpt: Path, parent: str, runner: StageRunner
+    ) -> str:
+        import lightning as L
+
+        ident = self.eval_identity(cell, last)
+        eval_key = content_key(ident)
+        tags = {**self.cell_tags(cell), TAG + "eval_key": eval_key, TAG + "stage_key": last.key}
+        run_id = self.tracker.create_run(self.cell_name(cell), tags, parent)
+        try:
+            v = self.variants[cell.variant]
+            module = self.make_module(last.config, oca=None)
+            module.load_state_dict(runner.cache.load(last.key)["state_dict"])
+            module.set_oca(
+                {**self.oca_settings(trace=True), "enabled": True} if v["eval_oca"] else None
+            )
+            role = cell.target
+            loader = self.loader(
+                role, self._split_protocol(role), "test", False, ident["max_test_pairs"]
+            )
+            trainer = L.Trainer(
+                logger=False,
+                enable_checkpointing=False,
+                enable_model_summary=False,
+                default_root_dir=str(self.cache_dir / "eval"),
+                **self.trainer_kwargs(),
+            )
+            trainer.test(module, loader, verbose=False)
+            self.log_eval(run_id, cell, ident, module)
+        except Exception as e:
+            self.tracker.end_run(run_id, "FAILED", f"evaluation failed: {type(e).__name__}: {e}")
+            raise
+        except BaseException:
+            self.tracker.end_run(run_id, "KILLED", "interrupted")
+            raise
+        self.tracker.end_run(run_id, "FINISHED")
+        return run_id
+
+    def log_eval(self, run_id: str, cell: Cell, ident: dict, module) -> None:
+        from oca_bench import viz
+
+        m = {f"test/{k}": float(v) for k, v in module.test_metrics.items() if _is_number(v)}
+        recs = module.test_records
+        if recs:
+            m["test/time_s"] = statistics.median(r["time_model_s"] for r in recs)
+            m["test/time_pnp_s"] = statistics.median(r["time_pnp_s"] for r in recs)
+        self.tracker.log_metrics(run_id, m)
+        params = {
+            "baseline": cell.baseline,
+            "variant": cell.variant,
+            "target": self.target_name(cell),
+            "protocol": self.protocol,
+            "scale": self.scale["name"],
+            "eval_oca": bool(ident["oca"]),
+            "num_test_pairs": len(recs),
+            **{f"oca.{k}": v for k, v in self.oca_settings().items()},
+        }
+        self.tracker.log_params(run_id, params)
+        self.tracker.log_dict(run_id, plain(self.cfg), "config/resolved.json")
+        self.tracker.log_dict(run_id, ident, "config/eval_identity.json")
+        self.tracker.log_dict(run_id, [_jsonable(r) for r in recs], "records/pairs.json")
+        self.tracker.client.set_tag(run_id, TAG + "git", git_revision())
+        with tempfile.TemporaryDirectory() as tmp:
+            for i, ex in enumerate(module.test_examples):
+                p = viz.plot_correspondences(
+                    ex["image"],
+                    ex["corr_uv"],
+                    ex["inliers"],
+                    Path(tmp) / f"corr_{i}_{_safe(ex['pair_id'])}.png",
+                    title=f"{self.cell_name(cell)} {ex['pair_id']} IR={ex['IR']:.2f}",
+                )
+                self.tracker.log_file(run_id, p, "plots")
+            traces = [ex["oca_trace"] for ex in module.test_examples if ex.get("oca_trace")]
+            if traces:
+                p = viz.plot_attention_evolution(
+                    traces, Path(tmp) / "oca_attention.png", title=self.cell_name(cell)
+                )
+                self.tracker.log_file(run_id, p, "plots")
+                self.tracker.log_dict(run_id, traces, "records/oca_trace.json")
+
+    # ------------------------------------------------------------------ the whole run
+
+    def invocation_key(self) -> str:
+        c = plain(self.cfg)
+        c.pop("hydra", None)
+        return content_key({"cfg": c, "cells": [str(x) for x in self.cells]})
+
+    def run(self) -> dict:
+        from tqdm.auto import tqdm
+
+        t0 = time.time()
+        tags = {
+            TAG + "experiment": self.name,
+            TAG + "protocol": self.protocol,
+            TAG + "scale": self.scale["name"],
+            TAG + "git": git_revision(),
+        }
+        in_sweep = bool(os.environ.get("OCA_BENCH_PARENT_RUN_ID"))
+        parent = self.tracker.parent_for_invocation(self.name, self.invocation_key(), tags)
+        runner = StageRunner(
+            cache=StageCache(self.cache_dir / "stages"),
+            tracker=self.tracker,
+            parent_run_id=parent,
+            make_module=self.make_module,
+            make_loaders=self.make_loaders,
+            trainer_kwargs=self.trainer_kwargs(),
+            nan_stages=tuple(str(s) for s in _as_list(self.cfg.debug.get("nan_stage"))),
+        )
+        results: dict[str, dict] = {}
+        bar = tqdm(self.cells, desc=f"{self.name} cells", unit="cell", disable=None)
+        for cell in bar:
+            name = self.cell_name(cell)
+            bar.set_postfix_str(name)
+            last = self.chain(cell)
+            eval_key = content_key(self.eval_identity(cell, last))
+            done = self.tracker.find_finished(TAG + "eval_key", eval_key)
+            if done is not None:
+                results[name] = {"run_id": done.info.run_id, "status": "reused"}
+                continue
+            try:
+                ckpt = runner.ensure(last)
+                run_id = self.evaluate(cell, last, ckpt, parent, runner)
+                results[name] = {"run_id": run_id, "status": "finished"}
+            except StageFailed as e:
+                log.error("cell %s: %s", name, e)
+                run_id = self.tracker.create_run(
+                    name, {**self.cell_tags(cell), TAG + "eval_key": eval_key}, parent
+                )
+                self.tracker.end_run(run_id, "FAILED", str(e))
+                results[name] = {"run_id": run_id, "status": "failed", "reason": str(e)}
+        cells_file = f"cells/{content_key(results)}.json"  # one file per job of a sweep
+        self.tracker.log_dict(parent, results, cells_file)
+        self.tracker.log_dict(parent, {k: v for k, v in self.skips.items()}, "data/skips.json")
+        self.tracker.log_metrics(
+            parent,
+            {
+                "run/stages_trained": len(runner.trained),
+                "run/stages_reused": len(set(runner.reused)),
+                "run/wall_time_s": time.time() - t0,
+                **{
+                    f"data/skipped/{k.replace(':', '_')}": sum(v.values())
+                    for k, v in self.skips.items()
+                },
+            },
+        )
+        summary = {
+            "parent_run_id": parent,
+            "cells": results,
+            "stages_trained": list(runner.trained),
+            "stages_reused": sorted(set(runner.reused)),
+            "skips": self.skips,
+            "wall_time_s": time.time() - t0,
+        }
+        if not in_sweep:
+            from oca_bench.tables import regenerate
+
+            text = regenerate(self.tracker, parent, list(self.cfg.experiment.tables))
+            summary["table"] = text
+            if text:
+                print(text)
+            failed = [n for n, r in results.items() if r["status"] == "failed"]
+            self.tracker.end_run(parent, "FINISHED")
+            if failed:
+                log.warning("%d cell(s) failed: %s", len(failed), ", ".join(failed))
+        return summary
+
+
+def _as_list(v) -> list:
+    if v is None:
+        return []
+    if isinstance(v, str):
+        return [v]
+    return list(v)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def _safe(s: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in str(s))[:60]
+
+
+def _jsonable(r: dict) -> dict:
+    out = {}
+    for k, v in r.items():
+        if hasattr(v, "tolist"):
+            v = v.tolist()
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        out[k] = v
+    return out
+
+
+def no_experiment_message() -> str:
+    names = ", ".join(available("experiment"))
+    return (
+        "no experiment given: run `python -m oca_bench +experiment=NAME` with NAME one of "
+        f"{names} (e.g. `python -m oca_bench +experiment=zero_shot scale=smoke`)"
+    )
+
+
+def run_experiment(cfg: DictConfig) -> dict:
+    return Experiment(cfg).run()
+
+
+__all__ = ["Cell", "Experiment", "run_experiment", "flatten"]

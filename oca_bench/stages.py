@@ -1,0 +1,329 @@
+"""Training stages: content-addressed specs, an atomic checkpoint cache, file locks, training.
+
+A variant is a chain of stages (DESIGN.md "Variants are stage chains"); each :class:`StageSpec`
+is keyed by a hash of its own config and its parent's key, so shared prefixes (the tau = 0
+pretraining of X, X+Ref, X+OCA and every ablation job) are trained once and reused across
+cells, sweeps and invocations. :class:`StageRunner.ensure` trains a stage unless its checkpoint
+exists; a per-stage file lock makes parallel jobs that need the same stage wait for the one
+that trains it. Checkpoints are written to a temp file and renamed, so a killed stage leaves no
+checkpoint and is retrained on the next run; its dangling MLflow run is marked KILLED.
+
+Library code: everything arrives as explicit arguments and plain dicts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from filelock import FileLock
+
+from oca_bench.tracking import TAG, Tracker
+
+log = logging.getLogger(__name__)
+
+STAGE_KINDS = ("pretrain_plain", "pretrain", "continue", "finetune")
+
+
+class StageFailed(RuntimeError):
+    """A stage could not be trained (non-finite / exploding loss, ...); carries the reason."""
+
+    def __init__(self, stage: str, reason: str):
+        super().__init__(f"stage {stage} failed: {reason}")
+        self.stage, self.reason = stage, reason
+
+
+def canonical_json(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
+
+
+def content_key(obj: Any, length: int = 16) -> str:
+    return hashlib.sha256(canonical_json(obj).encode()).hexdigest()[:length]
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One training stage.
+
+    Attributes:
+        name: readable, e.g. ``matr/pretrain`` or ``matr+oca/continue``.
+        kind: one of STAGE_KINDS.
+        config: everything that determines the weights (JSON-able): model, baseline, adapter,
+            training data identity, epochs, optimiser, OCA during training, seed.
+        parent: the stage whose weights this one starts from.
+        tags: extra MLflow tags (not part of the key).
+    """
+
+    name: str
+    kind: str
+    config: dict
+    parent: StageSpec | None = None
+    tags: dict = field(default_factory=dict, compare=False, hash=False)
+
+    def __post_init__(self):
+        if self.kind not in STAGE_KINDS:
+            raise ValueError(f"stage {self.name}: kind {self.kind!r} not in {STAGE_KINDS}")
+
+    @property
+    def key(self) -> str:
+        parent = self.parent.key if self.parent is not None else None
+        return content_key({"kind": self.kind, "config": self.config, "parent": parent})
+
+    def chain(self) -> list[StageSpec]:
+        out, s = [], self
+        while s is not None:
+            out.append(s)
+            s = s.parent
+        return out[::-1]
+
+
+class StageCache:
+    """``<root>/<key>/model.pt`` + ``meta.json``; ``<root>/<key>.lock`` guards training."""
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    def dir(self, key: str) -> Path:
+        return self.root / key
+
+    def ckpt(self, key: str) -> Path:
+        return self.dir(key) / "model.pt"
+
+    def done(self, key: str) -> bool:
+        return self.ckpt(key).is_file() and (self.dir(key) / "meta.json").is_file()
+
+    def lock(self, key: str, timeout: float = -1) -> FileLock:
+        return FileLock(str(self.root / f"{key}.lock"), timeout=timeout)
+
+    def save(self, key: str, state_dict: dict, meta: dict) -> Path:
+        d = self.dir(key)
+        d.mkdir(parents=True, exist_ok=True)
+        atomic_torch_save({"state_dict": state_dict, "meta": meta}, self.ckpt(key))
+        atomic_write_text(d / "meta.json", json.dumps(meta, indent=2, default=str))
+        return self.ckpt(key)
+
+    def load(self, key: str) -> dict:
+        path = self.ckpt(key)
+        try:
+            return torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as e:  # noqa: BLE001 - name the file
+            raise RuntimeError(f"stage checkpoint {path} is unreadable: {e}") from e
+
+    def meta(self, key: str) -> dict:
+        return json.loads((self.dir(key) / "meta.json").read_text())
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_torch_save(obj: Any, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+# ---------------------------------------------------------------------------- Lightning glue
+
+
+def _callbacks(nan_at_step: int | None, max_loss: float):
+    import lightning as L
+
+    class EpochClock(L.Callback):
+        """Logs the wall time of every training epoch (``train/epoch_time_s``)."""
+
+        def on_train_epoch_start(self, trainer, pl_module):
+            self.t0 = time.perf_counter()
+
+        def on_train_epoch_end(self, trainer, pl_module):
+            pl_module.log("train/epoch_time_s", time.perf_counter() - self.t0)
+
+    class LossGuard(L.Callback):
+        """Fails the stage when the loss explodes (non-finite losses raise in the module)."""
+
+        def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+            loss = outputs["loss"] if isinstance(outputs, dict) else outputs
+            if loss is not None:
+                v = float(loss.detach())
+                if not math.isfinite(v) or abs(v) > max_loss:
+                    raise StageFailed(
+                        "?",
+                        f"exploding loss {v:.3g} at step {trainer.global_step} (> {max_loss:g})",
+                    )
+
+    class PoisonWeights(L.Callback):
+        """Test hook: fills the weights with NaN at a given step (a real non-finite loss)."""
+
+        def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+            if trainer.global_step == nan_at_step:
+                with torch.no_grad():
+                    for p in pl_module.parameters():
+                        p.fill_(float("nan"))
+
+    cbs = [EpochClock(), LossGuard(), L.pytorch.callbacks.LearningRateMonitor("epoch")]
+    if nan_at_step is not None:
+        cbs.append(PoisonWeights())
+    return cbs
+
+
+@dataclass
+class StageRunner:
+    """Trains stages on demand.
+
+    Args:
+        cache: the checkpoint cache.
+        tracker: MLflow tracker; each trained stage gets a child run of ``parent_run_id``.
+        make_module: stage config -> a fresh LightningModule (``I2PLitModule``).
+        make_loaders: stage config -> (train DataLoader, val DataLoader | None).
+        trainer_kwargs: extra ``lightning.Trainer`` arguments (accelerator, devices, ...).
+        nan_stages: stage names whose weights get poisoned (tests of failure handling).
+        max_loss: a training loss above this fails the stage as exploding.
+    """
+
+    cache: StageCache
+    tracker: Tracker
+    parent_run_id: str | None
+    make_module: Callable[[dict], Any]
+    make_loaders: Callable[[dict], tuple]
+    trainer_kwargs: dict = field(default_factory=dict)
+    nan_stages: tuple[str, ...] = ()
+    max_loss: float = 1e6
+    trained: list[str] = field(default_factory=list)
+    reused: list[str] = field(default_factory=list)
+
+    def ensure(self, spec: StageSpec) -> Path:
+        """Checkpoint path of ``spec``, training it (and its parents) first when needed."""
+        if spec.parent is not None:
+            self.ensure(spec.parent)
+        key = spec.key
+        if self.cache.done(key):
+            self.reused.append(key)
+            return self.cache.ckpt(key)
+        with self.cache.lock(key):
+            if self.cache.done(key):  # trained meanwhile by a parallel job
+                self.reused.append(key)
+                return self.cache.ckpt(key)
+            # no checkpoint, so any earlier run of this stage died before saving it
+            killed = self.tracker.kill_stale(TAG + "stage_key", key, ("RUNNING", "FINISHED"))
+            if killed:
+                log.warning(
+                    "stage %s: %d interrupted run(s) marked KILLED; retraining", spec.name, killed
+                )
+            self._train(spec)
+            self.trained.append(key)
+            return self.cache.ckpt(key)
+
+    def _train(self, spec: StageSpec) -> None:
+        import lightning as L
+        from lightning.pytorch.loggers import MLFlowLogger
+
+        cfg = spec.config
+        tags = {
+            TAG + "kind": "train",
+            TAG + "stage_key": spec.key,
+            TAG + "stage": spec.name,
+            TAG + "stage_kind": spec.kind,
+            TAG + "parent_stage_key": spec.parent.key if spec.parent else "",
+            **{TAG + k: v for k, v in spec.tags.items()},
+        }
+        run_id = self.tracker.create_run(spec.name, tags, self.parent_run_id)
+        self.tracker.log_params(run_id, flatten(cfg))
+        t0 = time.time()
+        try:
+            module = self.make_module(cfg)
+            if spec.parent is not None:
+                state = self.cache.load(spec.parent.key)["state_dict"]
+                module.load_state_dict(state)
+            train_loader, val_loader = self.make_loaders(cfg)
+            logger = MLFlowLogger(
+                experiment_name=self.tracker.experiment_name,
+                tracking_uri=self.tracker.uri,
+                run_id=run_id,
+            )
+            stage_dir = self.cache.dir(spec.key)
+            stage_dir.mkdir(parents=True, exist_ok=True)
+            nan_at = 1 if spec.name in self.nan_stages else None
+            trainer = L.Trainer(
+                max_epochs=int(cfg["train"]["epochs"]),
+                logger=logger,
+                callbacks=_callbacks(nan_at, self.max_loss),
+                enable_checkpointing=False,
+                default_root_dir=str(stage_dir),
+                num_sanity_val_steps=0,
+                enable_model_summary=False,
+                **self.trainer_kwargs,
+            )
+            trainer.fit(module, train_loader, val_loader)
+            if trainer.interrupted:
+                raise KeyboardInterrupt(f"stage {spec.name} interrupted")
+            bad = [
+                n
+                for n, p in module.state_dict().items()
+                if p.is_floating_point() and not torch.isfinite(p).all()
+            ]
+            if bad:
+                raise StageFailed(spec.name, f"non-finite weights after training: {bad[:3]}")
+        except StageFailed as e:
+            self.tracker.end_run(run_id, "FAILED", e.reason)
+            raise StageFailed(spec.name, e.reason) from None
+        except Exception as e:
+            from oca_bench.lit import NonFiniteLossError
+
+            reason = f"{type(e).__name__}: {e}"
+            self.tracker.end_run(run_id, "FAILED", reason)
+            if isinstance(e, NonFiniteLossError):
+                raise StageFailed(spec.name, reason) from e
+            raise
+        except BaseException:
+            self.tracker.end_run(run_id, "KILLED", "interrupted")
+            raise
+        meta = {
+            "key": spec.key,
+            "name": spec.name,
+            "kind": spec.kind,
+            "parent": spec.parent.key if spec.parent else None,
+            "config": cfg,
+            "run_id": run_id,
+            "train_time_s": time.time() - t0,
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        }
+        self.cache.save(spec.key, module.state_dict(), meta)
+        self.tracker.log_metrics(run_id, {"train/stage_time_s": meta["train_time_s"]})
+        self.tracker.end_run(run_id, "FINISHED")
+        log.info("stage %s (%s) trained in %.1f s", spec.name, spec.key, meta["train_time_s"])

@@ -1,0 +1,269 @@
+"""MLflow glue: one SQLite store, parent runs per invocation or sweep, child runs per stage/cell.
+
+Layout (DESIGN.md "MLflow layout"): the store is ``sqlite:///<outputs>/mlflow.db`` with
+artifacts under ``<outputs>/mlartifacts/<experiment>`` (absolute paths, never the file store).
+One MLflow experiment per paper experiment; one parent run per invocation (or per Hydra sweep,
+created by :class:`MultirunCallback` in the launching process before any job starts); child runs
+carry ``mlflow.parentRunId`` and the ``oca_bench.*`` tags.
+
+The parent's id travels to sweep jobs in ``OCA_BENCH_PARENT_RUN_ID`` (never ``MLFLOW_RUN_ID``,
+which would hijack fluent calls) and in ``<sweep dir>/parent_run.json`` for remote launchers.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import mlflow
+from filelock import FileLock
+from mlflow.entities import RunStatus
+from mlflow.tracking import MlflowClient
+
+from oca_bench import REPO_ROOT
+
+log = logging.getLogger(__name__)
+
+PARENT_ENV = "OCA_BENCH_PARENT_RUN_ID"
+PARENT_FILE = "parent_run.json"
+TAG = "oca_bench."
+PARENT_TAG = "mlflow.parentRunId"
+NAME_TAG = "mlflow.runName"
+
+
+def git_revision() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        rev = out.stdout.strip() or "unknown"
+        dirty = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+        return rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def sqlite_path(uri: str) -> Path | None:
+    return Path(uri[len("sqlite:///") :]) if uri.startswith("sqlite:///") else None
+
+
+class Tracker:
+    """A thin, explicit wrapper over ``MlflowClient`` for one MLflow experiment.
+
+    Args:
+        uri: tracking URI (``sqlite:////abs/path/mlflow.db`` or ``http://host:port``).
+        artifact_root: absolute folder for artifacts (used when the experiment is created).
+        experiment_name: the MLflow experiment (the paper experiment's name).
+    """
+
+    def __init__(self, uri: str, artifact_root: str | os.PathLike, experiment_name: str):
+        if uri.startswith("file:") or "://" not in uri:
+            raise ValueError(
+                f"tracking uri {uri!r}: use sqlite:////abs/mlflow.db or a server URL "
+                "(MLflow >= 3.13 refuses the file store)"
+            )
+        self.uri = uri
+        self.artifact_root = Path(artifact_root).resolve()
+        self.experiment_name = experiment_name
+        db = sqlite_path(uri)
+        if db is not None:
+            db.parent.mkdir(parents=True, exist_ok=True)
+            # Schema creation/migration must never run in two processes at once.
+            with FileLock(str(db) + ".init.lock"):
+                self.client = MlflowClient(tracking_uri=uri)
+                self.experiment_id = self._ensure_experiment()
+        else:
+            self.client = MlflowClient(tracking_uri=uri)
+            self.experiment_id = self._ensure_experiment()
+
+    def _ensure_experiment(self) -> str:
+        exp = self.client.get_experiment_by_name(self.experiment_name)
+        if exp is not None:
+            return exp.experiment_id
+        location = (self.artifact_root / self.experiment_name).as_uri()
+        try:
+            return self.client.create_experiment(self.experiment_name, artifact_location=location)
+        except mlflow.exceptions.MlflowException:  # created concurrently
+            return self.client.get_experiment_by_name(self.experiment_name).experiment_id
+
+    # ------------------------------------------------------------------ runs
+
+    def create_run(self, name: str, tags: dict[str, Any], parent_id: str | None = None) -> str:
+        tags = {k: str(v) for k, v in tags.items() if v is not None}
+        tags[NAME_TAG] = name
+        if parent_id:
+            tags[PARENT_TAG] = parent_id
+        run = self.client.create_run(self.experiment_id, tags=tags, run_name=name)
+        return run.info.run_id
+
+    def end_run(self, run_id: str, status: str = "FINISHED", reason: str | None = None) -> None:
+        if reason:
+            self.client.set_tag(run_id, TAG + "failure_reason", reason[:5000])
+        self.client.set_terminated(run_id, status=status)
+
+    def search(self, filters: dict[str, str], statuses: tuple[str, ...] | None = None) -> list:
+        """Runs of this experiment whose tags equal ``filters`` (newest first)."""
+        clauses = [f"tags.`{k}` = '{v}'" for k, v in filters.items()]
+        runs = self.client.search_runs(
+            [self.experiment_id],
+            filter_string=" AND ".join(clauses),
+            max_results=10000,
+            order_by=["attributes.start_time DESC"],
+        )
+        if statuses:
+            runs = [r for r in runs if r.info.status in statuses]
+        return runs
+
+    def find_finished(self, tag: str, value: str):
+        runs = self.search({tag: value}, statuses=("FINISHED",))
+        return runs[0] if runs else None
+
+    def kill_stale(self, tag: str, value: str, statuses: tuple[str, ...] = ("RUNNING",)) -> int:
+        """Mark runs with ``tag = value`` in ``statuses`` KILLED: their process died before the
+        work they stand for was saved (the caller holds the lock for that work)."""
+        stale = self.search({tag: value}, statuses=statuses)
+        for r in stale:
+            self.end_run(r.info.run_id, "KILLED", "process died before the run ended")
+        return len(stale)
+
+    def log_params(self, run_id: str, params: dict[str, Any]) -> None:
+        from mlflow.entities import Param
+
+        items = [Param(k, str(v)[:6000]) for k, v in params.items()]
+        for i in range(0, len(items), 100):
+            self.client.log_batch(run_id, params=items[i : i + 100])
+
+    def log_metrics(self, run_id: str, metrics: dict[str, float], step: int = 0) -> None:
+        import math
+        import time
+
+        from mlflow.entities import Metric
+
+        ts = int(time.time() * 1000)
+        items = [
+            Metric(k, float(v), ts, step)
+            for k, v in metrics.items()
+            if v is not None and not (isinstance(v, float) and math.isnan(v))
+        ]
+        for i in range(0, len(items), 1000):
+            self.client.log_batch(run_id, metrics=items[i : i + 1000])
+
+    def log_dict(self, run_id: str, data: Any, artifact_file: str) -> None:
+        self.client.log_dict(run_id, data, artifact_file)
+
+    def log_text(self, run_id: str, text: str, artifact_file: str) -> None:
+        self.client.log_text(run_id, text, artifact_file)
+
+    def log_file(self, run_id: str, path: str | os.PathLike, artifact_dir: str | None) -> None:
+        self.client.log_artifact(run_id, str(path), artifact_dir)
+
+    def load_dict(self, run_id: str, artifact_file: str) -> Any | None:
+        with tempfile.TemporaryDirectory() as tmp:
+            try:
+                p = self.client.download_artifacts(run_id, artifact_file, tmp)
+            except Exception:  # noqa: BLE001 - missing artifact
+                return None
+            return json.loads(Path(p).read_text())
+
+    def list_artifacts(self, run_id: str, path: str) -> list[str]:
+        try:
+            return [a.path for a in self.client.list_artifacts(run_id, path)]
+        except Exception:  # noqa: BLE001
+            return []
+
+    # ------------------------------------------------------------------ parents
+
+    def parent_for_invocation(self, name: str, invocation_key: str, tags: dict) -> str:
+        """The parent run of this invocation: a new one, or the unfinished one that an
+        interrupted invocation with the same key left (so a rerun finishes it in place)."""
+        env = os.environ.get(PARENT_ENV)
+        if env:
+            return env
+        for r in self.search({TAG + "invocation_key": invocation_key, TAG + "kind": "table"}):
+            if r.info.status != "FINISHED":
+                self.client.update_run(r.info.run_id, status="RUNNING")
+                log.info("resuming parent run %s (%s)", r.info.run_id, name)
+                return r.info.run_id
+        tags = {**tags, TAG + "kind": "table", TAG + "invocation_key": invocation_key}
+        return self.create_run(name, tags)
+
+
+def run_status(client: MlflowClient, run_id: str) -> str:
+    return client.get_run(run_id).info.status
+
+
+def is_terminal(status: str) -> bool:
+    return RunStatus.is_terminated(RunStatus.from_string(status))
+
+
+# ---------------------------------------------------------------------------- Hydra callback
+
+try:
+    from hydra.experimental.callback import Callback
+except ImportError:  # pragma: no cover
+    Callback = object
+
+
+class MultirunCallback(Callback):
+    """Creates the store, the experiment and the sweep's parent run once, in the launching
+    process, before any job starts; regenerates the sweep's tables when it ends."""
+
+    def on_multirun_start(self, config, **kwargs) -> None:
+        from omegaconf import OmegaConf
+
+        if config.get("experiment") is None:
+            return
+        name = str(config.experiment.name)
+        tracker = Tracker(config.tracking.uri, config.tracking.artifact_root, name)
+        sweep_dir = Path(config.hydra.sweep.dir)
+        overrides = list(config.hydra.overrides.task)
+        parent = tracker.create_run(
+            f"{name} sweep",
+            {
+                TAG + "kind": "table",
+                TAG + "experiment": name,
+                TAG + "sweep_dir": str(sweep_dir),
+                TAG + "overrides": " ".join(overrides)[:5000],
+                TAG + "git": git_revision(),
+            },
+        )
+        os.environ[PARENT_ENV] = parent
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        (sweep_dir / PARENT_FILE).write_text(json.dumps({"run_id": parent, "uri": tracker.uri}))
+        tracker.log_dict(
+            parent,
+            OmegaConf.to_container(config.hydra.sweeper, resolve=False) or {},
+            "config/sweeper.json",
+        )
+        log.info("MLflow parent run %s for the sweep of %s", parent, name)
+
+    def on_multirun_end(self, config, **kwargs) -> None:
+        parent = os.environ.pop(PARENT_ENV, None)
+        if not parent or config.get("experiment") is None:
+            return
+        from oca_bench.tables import regenerate
+
+        tracker = Tracker(
+            config.tracking.uri, config.tracking.artifact_root, str(config.experiment.name)
+        )
+        try:
+            text = regenerate(tracker, parent, list(config.experiment.tables))
+            if text:
+                print(text)
+            tracker.end_run(parent, "FINISHED")
+        except Exception as e:  # noqa: BLE001 - report, mark, re-raise
+            tracker.end_run(parent, "FAILED", f"table regeneration failed: {e}")
+            raise

@@ -171,3 +171,12 @@ def test_adapter_forward_backward():
     mask_i, mask_p = torch.ones(len(img), dtype=torch.bool), torch.ones(11, dtype=torch.bool)
     ii, pp, sc = ad.coarse_matcher(d, mask_i, mask_p, out)
     assert len(ii) == min(96, len(img) * 11) and ii.dtype == torch.long
+
+
+def test_triplet_attention_trains_on_a_one_by_one_level():
+    ice = ImageChannelEnhance().train()
+    x = torch.randn(1, 4, 1, 1, requires_grad=True)
+    y = ice(x)  # the channel-pooled gate is 1 x 1: running statistics instead of batch ones
+    assert y.shape == x.shape and torch.isfinite(y).all()
+    y.sum().backward()
+    assert x.grad is not None

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from oca_bench.models.baselines.base import BaselineAdapter, register_adapter
@@ -50,7 +51,15 @@ class _ZPoolGate(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         pooled = torch.cat([x.amax(dim=1, keepdim=True), x.mean(dim=1, keepdim=True)], dim=1)
-        return x * torch.sigmoid(self.bn(self.conv(pooled)))
+        y = self.conv(pooled)
+        if self.training and y.numel() == 1:  # a 1 x 1 map has no batch statistics
+            bn = self.bn
+            y = F.batch_norm(
+                y, bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0, bn.eps
+            )
+        else:
+            y = self.bn(y)
+        return x * torch.sigmoid(y)
 
 
 class ImageChannelEnhance(nn.Module):

@@ -11,4 +11,5 @@ adapter:
   cmcf_weight: 1.0          # lambda_1 (unknown)
   sinkhorn_eps: 0.1         # OT temperature (unknown)
   sinkhorn_iters: 10
-  num_correspondences: 96
+  min_correspondences: 0     # > 0: top the one-to-one pairs up with the best entries of T*
+                            # (the reference's fallback to 96; brings back many-to-one pairs)

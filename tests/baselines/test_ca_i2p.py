@@ -134,20 +134,27 @@ def test_gos_recovers_a_permutation_and_respects_masks():
     img_mask = torch.ones(n, dtype=torch.bool)
     img_mask[[0, 5]] = False
     pcd_mask = torch.ones(n, dtype=torch.bool)
-    ii, pp, sc = gos_match(_dist(img, pcd), img_mask, pcd_mask, eps=0.05, iters=50, k_out=4)
+    ii, pp, sc = gos_match(_dist(img, pcd), img_mask, pcd_mask, eps=0.05, iters=50)
     assert len(ii) == 10  # every valid image node has a mutual partner; no top-up needed
     assert torch.equal(pp, perm[ii]) and img_mask[ii].all() and pcd_mask[pp].all()
     assert len(set(pp.tolist())) == len(pp)  # one-to-one
     assert (sc[:-1] >= sc[1:]).all() and (sc > 0).all() and (sc <= 1 + 1e-6).all()
 
 
-def test_gos_tops_up_to_k_out():
+def test_gos_tops_up_to_min_correspondences():
     torch.manual_seed(5)
     img, pcd = F.normalize(torch.randn(6, 8), dim=1), F.normalize(torch.randn(5, 8), dim=1)
     ones = torch.ones
-    ii, pp, sc = gos_match(_dist(img, pcd), ones(6, dtype=bool), ones(5, dtype=bool), k_out=20)
+    mi, mp, _ = gos_match(_dist(img, pcd), ones(6, dtype=bool), ones(5, dtype=bool))
+    assert 1 <= len(mi) <= 5 and len(set(mi.tolist())) == len(set(mp.tolist())) == len(mi)
+    ii, pp, sc = gos_match(
+        _dist(img, pcd), ones(6, dtype=bool), ones(5, dtype=bool), min_correspondences=20
+    )
     assert len(ii) == 20 and len({(a, b) for a, b in zip(ii.tolist(), pp.tolist())}) == 20
-    ii, pp, sc = gos_match(_dist(img, pcd), ones(6, dtype=bool), ones(5, dtype=bool), k_out=96)
+    assert torch.equal(ii[: len(mi)], mi) and torch.equal(pp[: len(mp)], mp)  # mutual pairs first
+    ii, pp, sc = gos_match(
+        _dist(img, pcd), ones(6, dtype=bool), ones(5, dtype=bool), min_correspondences=96
+    )
     assert len(ii) == 30  # capped at n * m
     none = torch.zeros(5, dtype=torch.bool)
     assert gos_match(_dist(img, pcd), ones(6, dtype=bool), none)[0].numel() == 0
@@ -170,7 +177,8 @@ def test_adapter_forward_backward():
     d = ad.coarse_distance(i_n.detach(), p_n.detach(), out)
     mask_i, mask_p = torch.ones(len(img), dtype=torch.bool), torch.ones(11, dtype=torch.bool)
     ii, pp, sc = ad.coarse_matcher(d, mask_i, mask_p, out)
-    assert len(ii) == min(96, len(img) * 11) and ii.dtype == torch.long
+    assert 1 <= len(ii) <= 11 and ii.dtype == torch.long  # one-to-one: at most min(Ni, Nc)
+    assert len(set(pp.tolist())) == len(pp) and len(set(ii.tolist())) == len(ii)
 
 
 def test_triplet_attention_trains_on_a_one_by_one_level():

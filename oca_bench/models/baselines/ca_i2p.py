@@ -16,15 +16,17 @@ summarised in `reference/baselines.md` §3, with RobustNet's ISW filling CMCF's 
   Fusion F <- F + IN(F) * w, w (C,) learnable, zero at init.
 - GOS (``gos_match``): entropic optimal transport on cost 1 - S (S = cosine of the normalised
   image and point nodes, valid nodes only), uniform marginals, ``iters`` log-domain Sinkhorn
-  iterations at temperature eps; mutual-argmax pairs of T* ranked by T*, topped up with the
-  largest remaining entries of T* to ``k_out`` (96) pairs; replaces MATR's mutual top-k at test
-  time. Scores = N_img * T* (a soft-assignment probability, higher = better).
+  iterations at temperature eps; the mutual-argmax pairs of T* (one-to-one), ranked by T*;
+  replaces MATR's mutual top-k at test time. ``min_correspondences`` > 0 tops them up with the
+  largest remaining entries of T* to that many pairs (the reference's "fall back to the top-96
+  entries of T*"; off by default because it brings back many-to-one pairs, which GOS is meant
+  to remove). Scores = N_img * T* (a soft-assignment probability, higher = better).
 
 Losses: lambda_1 L_f (``cmcf_weight``) on top of MATR's coarse and fine circle losses.
 
 Guesses (all flagged, none stated by the authors): k = 7 (Triplet Attention's), repeats X = 1,
 alpha = beta = 1 and s = 1 at init, one head in the point attention, the tercile mask instead of
-ISW's 1-D k-means, the zero-initialised fusion weight, eps = 0.1, lambda_1 = 1, the top-up rule,
+ISW's 1-D k-means, the zero-initialised fusion weight, eps = 0.1, lambda_1 = 1, no top-up,
 and CMCF on all nodes (no validity masks, as MATR's transformer). GOS acts at selection time
 only; the coarse loss is MATR's.
 """
@@ -151,7 +153,7 @@ def gos_match(
     pcd_mask: torch.Tensor,
     eps: float = 0.1,
     iters: int = 10,
-    k_out: int = 96,
+    min_correspondences: int = 0,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """GOS on (Ni, Nc) distances sqrt(2 - 2 cos + 1e-8) -> global (img_idx, pcd_idx, scores)."""
     img_ids = torch.nonzero(img_mask, as_tuple=True)[0]
@@ -172,7 +174,7 @@ def gos_match(
     vals = plan[rows, cols]
     order = torch.argsort(vals, descending=True)
     rows, cols = rows[order], cols[order]
-    target = min(int(k_out), n * m)
+    target = min(int(min_correspondences), n * m)
     if rows.numel() < target:  # top up with the largest remaining entries of T*
         rest = plan.clone()
         rest[rows, cols] = -1.0
@@ -198,7 +200,7 @@ class CAI2PAdapter(BaselineAdapter):
         cmcf_weight: float = 1.0,
         sinkhorn_eps: float = 0.1,
         sinkhorn_iters: int = 10,
-        num_correspondences: int = 96,
+        min_correspondences: int = 0,
         **dims,
     ) -> None:
         super().__init__(**dims)
@@ -212,7 +214,7 @@ class CAI2PAdapter(BaselineAdapter):
         self.cmcf = nn.ModuleList(ChannelFilter(c) for _ in range(repeats))
         self.cmcf_weight = float(cmcf_weight)
         self.sinkhorn_eps, self.sinkhorn_iters = float(sinkhorn_eps), int(sinkhorn_iters)
-        self.num_correspondences = int(num_correspondences)
+        self.min_correspondences = int(min_correspondences)
 
     def coarse_features(self, out: dict) -> dict:
         img, pcd, levels = out["img_feats_c"], out["pcd_feats_c"], out["img_levels"]
@@ -233,7 +235,7 @@ class CAI2PAdapter(BaselineAdapter):
             pcd_mask,
             self.sinkhorn_eps,
             self.sinkhorn_iters,
-            self.num_correspondences,
+            self.min_correspondences,
         )
 
     def extra_losses(self, out: dict, batch: dict) -> dict[str, torch.Tensor]:

@@ -1,9 +1,23 @@
 # scale=cpu (the default): sized for a 2-core laptop CPU, as the OCA demo (12x16 coarse grid).
 # Sections: data.* (owned by the data layer), model.* (the skeleton), train.* (stages/experiments).
 name: cpu
-data:
+data:                       # oca_bench.data (the data layer); sizes measured in its report
   image_hw: [120, 160]
   max_points: 4096
+  num_stages: 4               # point pyramid of the collate
+  base_voxel_m: 0.05          # stage voxels .1/.2/.4 m: 60-220 stage-3 nodes (median ~120)
+  radius_factor: 2.5          # radii .125/.25/.5/1 m; calibrated limits ~[19, 27, 32, 35]
+  synthetic_scenes: 6         # synthetic data: 6 rooms x 2 sequences x 150 frames
+  synthetic_sequences: 2
+  synthetic_frames: 150
+  fragment_frames: 10         # pairs (oca_bench.data.pairs)
+  fragment_voxel_m: 0.02
+  image_stride: 3
+  max_image_offset: 15
+  overlap_threshold: 0.4
+  max_pairs_per_fragment: 4
+  corr_radius_3d_m: 0.0375    # GT pixel-point pairs (matr.md 1.3)
+  corr_radius_2d_px: 4.0      # 8 px at 640 wide, scaled (x2 for the coarser pixel grid)
 train:
   epochs_pretrain: 6     # E1 (paper: 25)
   epochs_continue: 2     # E2 (paper: 7)

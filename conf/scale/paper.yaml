@@ -1,8 +1,22 @@
 # scale=paper: 2D3D-MATR's published settings (reference/matr.md) and OCA's 25 + 7 epochs.
 name: paper
-data:
+data:                       # oca_bench.data (the data layer); 2D3D-MATR's settings
   image_hw: [480, 640]
   max_points: 30000
+  num_stages: 4               # point pyramid of the collate (matr.md 2.3)
+  base_voxel_m: 0.025         # stage voxels .05/.10/.20 m
+  radius_factor: 2.5          # radii .0625/.125/.25/.5 m
+  synthetic_scenes: 7         # synthetic data: 7 rooms x 3 sequences x 500 frames
+  synthetic_sequences: 3
+  synthetic_frames: 500
+  fragment_frames: 25         # pairs (oca_bench.data.pairs): "-2d3d-25"
+  fragment_voxel_m: 0.01
+  image_stride: 5
+  max_image_offset: 25
+  overlap_threshold: 0.5      # 2D3D-MATR's 7-Scenes filter (our overlap definition)
+  max_pairs_per_fragment: 4
+  corr_radius_3d_m: 0.0375    # GT pixel-point pairs (matr.md 1.3)
+  corr_radius_2d_px: 8.0
 train:
   epochs_pretrain: 25
   epochs_continue: 7

@@ -1,8 +1,22 @@
 # scale=smoke: tiny images and clouds for tests; a whole experiment table in about a minute.
 name: smoke
-data:
+data:                       # oca_bench.data (the data layer); sizes measured in its report
   image_hw: [48, 64]
   max_points: 1024
+  num_stages: 4               # point pyramid of the collate
+  base_voxel_m: 0.06          # stage voxels .12/.24/.48 m: ~30-80 stage-3 nodes (median ~70)
+  radius_factor: 2.5
+  synthetic_scenes: 2         # synthetic data: 2 rooms x 2 sequences x 40 frames
+  synthetic_sequences: 2
+  synthetic_frames: 40
+  fragment_frames: 3          # pairs (oca_bench.data.pairs)
+  fragment_voxel_m: 0.04
+  image_stride: 1
+  max_image_offset: 6
+  overlap_threshold: 0.3
+  max_pairs_per_fragment: 4
+  corr_radius_3d_m: 0.075     # GT pixel-point pairs (matr.md 1.3), coarser for 1024 points
+  corr_radius_2d_px: 2.0
 train:
   epochs_pretrain: 1
   epochs_continue: 1

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 log = logging.getLogger("oca_bench.data")
 
-ON_BAD_FRAME = ("skip", "raise")
+ON_BAD_FRAME = ("skip", "raise", "error")  # "error" = "raise"
 
 
 class DatasetError(Exception):
@@ -58,11 +59,12 @@ def check_on_bad_frame(on_bad_frame: str) -> str:
     return on_bad_frame
 
 
-class SkipCounter:
+class SkipCounter(Mapping):
     """Counts skipped frames per reason and logs each one (file and problem).
 
-    ``counts`` maps reason -> number of skipped items; ``examples`` keeps the first few messages
-    per reason so a run can show them. ``as_dict()`` is what an experiment logs.
+    A read-only mapping reason -> number of skipped items (``dict(counter)``, ``counter.counts``
+    and ``as_dict()`` all give it); ``examples`` keeps the first few messages per reason so a
+    run can show them.
     """
 
     def __init__(self, max_examples: int = 5):
@@ -89,6 +91,19 @@ class SkipCounter:
             ex = self.examples.setdefault(reason, [])
             ex.extend(other.examples.get(reason, [])[: max(0, self.max_examples - len(ex))])
 
+    def __getitem__(self, reason: str) -> int:
+        return int(self.counts[reason]) if reason in self.counts else self._missing(reason)
+
+    @staticmethod
+    def _missing(reason: str) -> int:
+        raise KeyError(reason)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(sorted(self.counts))
+
+    def __len__(self) -> int:
+        return len(self.counts)
+
     @property
     def total(self) -> int:
         return int(sum(self.counts.values()))
@@ -101,8 +116,8 @@ class SkipCounter:
 
 
 def handle(err: DatasetError, on_bad_frame: str, skips: SkipCounter | None) -> None:
-    """Raise ``err`` (``on_bad_frame="raise"``) or count and log it as a skip."""
-    if on_bad_frame == "raise":
+    """Raise ``err`` (``on_bad_frame="raise"`` or ``"error"``) or count and log it as a skip."""
+    if on_bad_frame in ("raise", "error"):
         raise err
     if skips is None:
         log.warning("skipped (%s): %s", err.reason, err)

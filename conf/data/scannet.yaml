@@ -1,0 +1,9 @@
+# ScanNet v2 as exported by SensReader (oca_bench.data.scannet): <root>/sceneXXXX_XX/
+# {color/,depth/,pose/,intrinsic/intrinsic_depth.txt}. Colour resized to the depth resolution;
+# frames with -inf / NaN poses are skipped and counted.
+format: scannet
+synthetic: false
+root: ???                   # e.g. targets.scannet.root=/data/scannet/exported
+split_protocol: official
+on_bad_frame: skip
+pairs: {}

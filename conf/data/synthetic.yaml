@@ -1,0 +1,18 @@
+# Synthetic indoor scenes (oca_bench.data.synthetic) written in a real dataset's raw format and
+# read back by that format's reader. With `root` set to a real dataset folder, the same node
+# reads the real data in `format` instead (nothing is generated): e.g. source.root=/data/7scenes.
+format: seven_scenes        # seven_scenes | tum | scannet | rgbd_v2 (the files written)
+synthetic: true
+domain: seven_scenes_like   # seven_scenes_like | scannet_like | tum_like | rgbd_v2_like | textureless
+root: null                  # null = generate under ${paths.data}/<domain>-<format>-<scale>
+# generation sizes come from the scale (conf/scale/*.yaml, data.synthetic_*)
+scenes: ${oc.select:scale.data.synthetic_scenes,3}
+sequences_per_scene: ${oc.select:scale.data.synthetic_sequences,2}
+frames: ${oc.select:scale.data.synthetic_frames,100}   # per sequence
+seed: 0                     # generator seed (the scenes); the run's seed drives sampling
+split_protocol: official    # official (7-Scenes split files / by sequence) | finetune (1:10)
+on_bad_frame: skip          # skip (counted, logged, reported) | raise
+# Overrides of oca_bench.data.dataset.build_pair_datasets arguments; the defaults come from the
+# scale's data section (fragment_frames, fragment_voxel_m, image_stride, max_image_offset,
+# overlap_threshold, corr_radius_3d_m, corr_radius_2d_px, ...).
+pairs: {}

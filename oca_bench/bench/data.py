@@ -1,0 +1,162 @@
+"""Benchmark the data layer: the synthetic generator and the collate.
+
+``python -m oca_bench.bench data [--frames 1000] [--hw 120x160] [--samples 15] [--keep DIR]``
+
+1. generator: ``synthetic.generate`` writing ``--frames`` frames (5 scenes x 2 sequences) at
+   ``--hw`` in 7-Scenes format (budget: 1000 frames at 120x160 in <= 60 s);
+2. pair index: fragments of 25 frames at 1 cm voxels over that data;
+3. per sample, on one core: ``PairDataset[i]`` (image + depth + cloud + GT correspondences)
+   and ``PyramidCollate`` at paper settings (30k points, 0.025 m base voxel, radius factor 2.5,
+   calibrated limits; budget: collate <= 150 ms), and the same at the cpu scale (4096 points).
+
+Writes ``outputs/bench/data.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from oca_bench.bench import machine_info, median, write_json
+
+GEN_BUDGET_S = 60.0
+COLLATE_BUDGET_MS = 150.0
+
+
+def _time_samples(ds, collate, n: int) -> dict:
+    get_ms, col_ms, sizes = [], [], []
+    for i in range(min(n, len(ds))):
+        t0 = time.perf_counter()
+        s = ds[i]
+        t1 = time.perf_counter()
+        b = collate([s])
+        t2 = time.perf_counter()
+        get_ms.append(1e3 * (t1 - t0))
+        col_ms.append(1e3 * (t2 - t1))
+        sizes.append([len(p) for p in b["points_list"]])
+    return {
+        "samples": len(col_ms),
+        "getitem_ms_median": median(get_ms),
+        "collate_ms_median": median(col_ms),
+        "collate_ms_max": max(col_ms),
+        "points_per_stage_median": [median([s[k] for s in sizes]) for k in range(len(sizes[0]))],
+    }
+
+
+def main(argv: list[str]) -> dict:
+    ap = argparse.ArgumentParser(prog="python -m oca_bench.bench data")
+    ap.add_argument("--frames", type=int, default=1000)
+    ap.add_argument("--hw", default="120x160")
+    ap.add_argument("--samples", type=int, default=15)
+    ap.add_argument("--domain", default="seven_scenes_like")
+    ap.add_argument("--keep", default=None, help="generate into DIR and keep it")
+    args = ap.parse_args(argv)
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    import torch
+
+    torch.set_num_threads(1)
+    from oca_bench.data import synthetic
+    from oca_bench.data.dataset import PyramidCollate, build_pair_datasets, calibrate_neighbors
+
+    h, w = (int(v) for v in args.hw.split("x"))
+    scenes, seqs = 5, 2
+    per_seq = max(1, args.frames // (scenes * seqs))
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="oca_bench_data_"))
+    root = work / "synthetic"
+    shutil.rmtree(root, ignore_errors=True)
+    try:
+        gen = synthetic.generate(
+            root,
+            "seven_scenes",
+            domain=args.domain,
+            scenes=scenes,
+            frames=per_seq,
+            seed=0,
+            image_hw=(h, w),
+            sequences_per_scene=seqs,
+        )
+        t0 = time.perf_counter()
+        paper = build_pair_datasets(
+            "seven_scenes",
+            root,
+            image_hw=(h, w),
+            max_points=30000,
+            fragment_frames=25,
+            fragment_voxel_m=0.01,
+            image_stride=5,
+            max_image_offset=25,
+            overlap_threshold=0.3,
+            cache_dir=work / "cache",
+            corr_radius_3d_m=0.0375,
+            corr_radius_2d_px=8.0 * w / 640,
+        )
+        pairs_s = time.perf_counter() - t0
+        kw = dict(num_stages=4, base_voxel_m=0.025, radius_factor=2.5)
+        lim = calibrate_neighbors(paper["train"], kw, max_samples=20)
+        paper_t = _time_samples(
+            paper["test"], PyramidCollate(**kw, neighbor_limits=lim), args.samples
+        )
+        paper_t["neighbor_limits"] = lim
+        cpu = build_pair_datasets(
+            "seven_scenes",
+            root,
+            image_hw=(h, w),
+            max_points=4096,
+            fragment_frames=10,
+            fragment_voxel_m=0.02,
+            image_stride=3,
+            max_image_offset=15,
+            overlap_threshold=0.4,
+            cache_dir=work / "cache",
+            corr_radius_3d_m=0.075,
+            corr_radius_2d_px=4.0,
+        )
+        kw_cpu = dict(num_stages=4, base_voxel_m=0.05, radius_factor=2.5)
+        lim_cpu = calibrate_neighbors(cpu["train"], kw_cpu, max_samples=40)
+        cpu_t = _time_samples(
+            cpu["test"], PyramidCollate(**kw_cpu, neighbor_limits=lim_cpu), args.samples
+        )
+        cpu_t["neighbor_limits"] = lim_cpu
+    finally:
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+    result = {
+        "machine": machine_info(),
+        "generator": {
+            "frames": gen["frames"],
+            "image_hw": [h, w],
+            "domain": args.domain,
+            "seconds": gen["seconds"],
+            "frames_per_s": gen["frames"] / gen["seconds"],
+            "budget_s_per_1000": GEN_BUDGET_S,
+            "seconds_per_1000": 1000 * gen["seconds"] / gen["frames"],
+        },
+        "pair_index_paper_params_s": pairs_s,
+        "pairs": {s: len(paper[s]) for s in paper},
+        "collate_paper_30k": {**paper_t, "budget_ms": COLLATE_BUDGET_MS},
+        "collate_cpu_4096": cpu_t,
+    }
+    g = result["generator"]
+    print("| what | value | budget |\n|---|---|---|")
+    print(
+        f"| generator, {g['frames']} frames {h}x{w} | {g['seconds']:.1f} s "
+        f"({g['frames_per_s']:.0f} frames/s) | {GEN_BUDGET_S:.0f} s per 1000 |"
+    )
+    print(f"| pair index (F=25, 1 cm) | {pairs_s:.1f} s | |")
+    for name, t in (("paper 30k", paper_t), ("cpu 4096", cpu_t)):
+        print(f"| getitem, {name} | {t['getitem_ms_median']:.1f} ms | |")
+        budget = f"{COLLATE_BUDGET_MS:.0f} ms" if name.startswith("paper") else ""
+        print(
+            f"| collate, {name} (median / max) | {t['collate_ms_median']:.1f} / "
+            f"{t['collate_ms_max']:.1f} ms | {budget} |"
+        )
+        print(f"| points per stage, {name} | {t['points_per_stage_median']} | |")
+        print(f"| neighbour limits, {name} | {t['neighbor_limits']} | |")
+    path = write_json("data", result)
+    print(f"wrote {path}")
+    return result

@@ -20,10 +20,27 @@ from scipy.spatial import cKDTree
 from ..geometry import axis_angle_to_R, invert_T, make_T
 
 ROOM = (np.array([-2.0, -1.2, -1.5]), np.array([2.0, 1.4, 3.0]))
-BOXES = [
-    (np.array([-0.7, 0.3, 1.2]), np.array([0.1, 1.4, 1.9])),
-    (np.array([0.5, -0.4, 2.0]), np.array([1.3, 0.5, 2.6])),
-]
+
+
+def _make_boxes(n: int = 70, seed: int = 1234) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Two big boxes plus ``n`` small ones on the walls, floor and ceiling (fixed layout), so
+    that the geometry is distinctive almost everywhere (constant point features!)."""
+    rng = np.random.default_rng(seed)
+    boxes = [
+        (np.array([-0.7, 0.3, 1.2]), np.array([0.1, 1.4, 1.9])),
+        (np.array([0.5, -0.4, 2.0]), np.array([1.3, 0.5, 2.6])),
+    ]
+    lo, hi = ROOM
+    for _ in range(n):
+        size = rng.uniform(0.1, 0.4, size=3)
+        centre = rng.uniform(lo + 0.2, hi - 0.2)
+        axis = rng.choice(3, p=[0.25, 0.25, 0.5])  # stick it to a wall, mostly the far one
+        centre[axis] = hi[axis] if axis == 2 or rng.random() < 0.5 else lo[axis]
+        boxes.append((centre - size / 2, centre + size / 2))
+    return boxes
+
+
+BOXES = _make_boxes()
 
 
 def _ray_cast(K: np.ndarray, T_world_cam: np.ndarray, H: int, W: int) -> np.ndarray:

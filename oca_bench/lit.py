@@ -1,0 +1,266 @@
+"""The LightningModule: training, validation and test of one I2P model (baseline [+ OCA]).
+
+``I2PLitModule(model={skeleton kwargs}, baseline="matr", baseline_kwargs={}, oca={T, tau, gamma,
+omega, form, enabled, trace} | None, lr=1e-4, weight_decay=1e-6, lr_decay=0.95,
+pnp_iterations=50000, ...)``; skeleton kwargs may also be given as plain keyword arguments.
+
+- optimiser: Adam(lr, weight_decay) (L2 via Adam, as 2D3D-MATR), StepLR x lr_decay every epoch.
+- training_step: skeleton forward with GT, loss terms logged as ``train/<term>``; a NaN/inf term
+  raises ``NonFiniteLossError`` (a RuntimeError naming the step and the term).
+- validation_step / test_step: inference (coarse + fine matching) + PnP-RANSAC + per-pair
+  metrics (``metrics.pair_metrics``); loss terms logged as ``val/<term>``; aggregated metrics
+  (``metrics.aggregate``) logged as ``val/IR`` ... and ``test/IR`` ..., per scene
+  ``test/<scene>/IR``.
+- after ``trainer.test``: ``test_records`` (list of per-pair dicts: scene, pair_id, IR, FMR, RR,
+  RRE, RTE, PIR, n_corr, rmse, registered, time_model_s, time_pnp_s), ``test_metrics`` (the
+  aggregate) and ``test_examples`` (first ``num_examples`` pairs: "image" (H, W, 3) uint8,
+  "corr_uv" (C, 2), "inliers" (C,) bool, "oca_trace" if the OCA layer traces, ids and poses).
+- OCA has no parameters, so one state dict serves both: ``set_oca({...} | None)`` switches it
+  (Zero-OCA = a checkpoint trained without OCA, evaluated with it), and
+  ``load_from_checkpoint(path, oca=...)`` overrides the saved setting.
+Only this module (of the model side) accepts OmegaConf containers; they become plain dicts.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import lightning as L
+import numpy as np
+import torch
+
+from . import geometry, metrics
+from .models.skeleton import I2PSkeleton
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN or inf; the message names the step and the loss term."""
+
+
+def _plain(x):
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+
+        if isinstance(x, DictConfig | ListConfig):
+            return OmegaConf.to_container(x, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    return x
+
+
+OCA_KEYS = ("T", "tau", "gamma", "omega", "form", "trace")
+
+
+def build_oca(oca: dict | None):
+    """OCA settings dict -> oca_bench.oca.OCA or None (None / enabled=False / missing)."""
+    oca = _plain(oca)
+    if not oca or not oca.get("enabled", True):
+        return None
+    unknown = set(oca) - set(OCA_KEYS) - {"enabled"}
+    if unknown:
+        raise ValueError(f"OCA settings: unknown keys {sorted(unknown)} (allowed {OCA_KEYS})")
+    from .oca import OCA
+
+    return OCA(**{k: oca[k] for k in OCA_KEYS if k in oca})
+
+
+class I2PLitModule(L.LightningModule):
+    def __init__(
+        self,
+        model: dict | None = None,
+        baseline: str = "matr",
+        baseline_kwargs: dict | None = None,
+        oca: dict | None = None,
+        lr: float = 1e-4,
+        weight_decay: float = 1e-6,
+        lr_decay: float = 0.95,
+        pnp_iterations: int = 50000,
+        pnp_reprojection_px: float = 8.0,
+        pnp_confidence: float = 0.99,
+        adapter_active: bool = True,
+        num_examples: int = 4,
+        **model_kwargs,
+    ):
+        super().__init__()
+        model = dict(_plain(model) or {})
+        clash = set(model) & set(model_kwargs)
+        if clash:
+            raise ValueError(f"I2PLitModule: {sorted(clash)} given in model= and as kwargs")
+        model.update({k: _plain(v) for k, v in model_kwargs.items()})
+        baseline_kwargs = dict(_plain(baseline_kwargs) or {})
+        oca = _plain(oca)
+        self.save_hyperparameters(
+            {
+                "model": model,
+                "baseline": baseline,
+                "baseline_kwargs": baseline_kwargs,
+                "oca": oca,
+                "lr": lr,
+                "weight_decay": weight_decay,
+                "lr_decay": lr_decay,
+                "pnp_iterations": pnp_iterations,
+                "pnp_reprojection_px": pnp_reprojection_px,
+                "pnp_confidence": pnp_confidence,
+                "adapter_active": adapter_active,
+                "num_examples": num_examples,
+            }
+        )
+        self.model = I2PSkeleton(adapter=baseline, adapter_kwargs=baseline_kwargs, **model)
+        self.model.adapter.set_active(adapter_active)
+        self.set_oca(oca)
+        self.test_records: list[dict] = []
+        self.test_metrics: dict = {}
+        self.test_examples: list[dict] = []
+        self.val_records: list[dict] = []
+        self.val_metrics: dict = {}
+
+    # ------------------------------------------------------------------ switches
+
+    def set_oca(self, oca: dict | None) -> I2PLitModule:
+        """Switch OCA on (settings dict) or off (None / enabled=False); weights untouched."""
+        self.hparams["oca"] = _plain(oca)
+        self.model.set_oca(build_oca(oca))
+        return self
+
+    @property
+    def oca(self):
+        return self.model.oca
+
+    def configure_optimizers(self):
+        opt = torch.optim.Adam(
+            self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay
+        )
+        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=1, gamma=self.hparams.lr_decay)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
+
+    def forward(self, batch: dict, **kw) -> dict:
+        return self.model(batch, **kw)
+
+    # ------------------------------------------------------------------ steps
+
+    def _check_finite(self, terms: dict, stage: str, batch: dict) -> None:
+        for name, value in terms.items():
+            if not bool(torch.isfinite(value.detach()).all()):
+                raise NonFiniteLossError(
+                    f"{stage}: non-finite loss at step {self.global_step} (epoch "
+                    f"{self.current_epoch}, pair {batch.get('pair_id', '?')}): "
+                    f"loss term {name!r} = {float(value.detach())}"
+                )
+
+    def _log_terms(self, terms: dict, prefix: str, on_step: bool) -> None:
+        for name, value in terms.items():
+            self.log(
+                f"{prefix}/{name}",
+                value.detach(),
+                batch_size=1,
+                on_step=on_step,
+                on_epoch=True,
+                prog_bar=(name == "loss"),
+            )
+
+    def training_step(self, batch: dict, batch_idx: int):
+        out = self.model(batch, compute_gt=True, match=False)
+        terms = self.model.loss(out, batch)
+        self._check_finite(terms, "train", batch)
+        self._log_terms(terms, "train", on_step=True)
+        return terms["loss"]
+
+    def _evaluate(self, batch: dict, with_loss: bool) -> tuple[dict, dict, dict | None]:
+        t0 = time.perf_counter()
+        out = self.model(batch, compute_gt=True, match=True)
+        t1 = time.perf_counter()
+        terms = self.model.loss(out, batch) if with_loss else None
+        pts = out["corr_points"].detach().cpu().numpy()
+        uv = out["corr_uv"].detach().cpu().numpy()
+        K = batch["K"].detach().cpu().double().numpy()
+        t2 = time.perf_counter()
+        T_est = geometry.pnp_ransac(
+            pts,
+            uv,
+            K,
+            iterations=self.hparams.pnp_iterations,
+            reprojection_px=self.hparams.pnp_reprojection_px,
+            confidence=self.hparams.pnp_confidence,
+        )
+        t3 = time.perf_counter()
+        T_gt = batch["T_cam_cloud"].detach().cpu().double().numpy()
+        depth = batch["depth_m"].detach().cpu().numpy()
+        rec = metrics.pair_metrics(
+            batch["points"].detach().cpu().numpy(),
+            pts,
+            uv,
+            depth,
+            K,
+            T_gt,
+            T_est,
+            pred_node_img=out["coarse_img_idx"].cpu().numpy(),
+            pred_node_pcd=out["coarse_pcd_idx"].cpu().numpy(),
+            gt_node_img=out["gt_node_img"].cpu().numpy(),
+            gt_node_pcd=out["gt_node_pcd"].cpu().numpy(),
+        )
+        rec.update(
+            scene=str(batch.get("scene", "default")),
+            pair_id=str(batch.get("pair_id", "")),
+            n_coarse=int(len(out["coarse_img_idx"])),
+            time_model_s=t1 - t0,
+            time_pnp_s=t3 - t2,
+            T_est=None if T_est is None else T_est.tolist(),
+        )
+        ctx = {"out": out, "T_est": T_est, "T_gt": T_gt, "uv": uv, "pts": pts, "K": K}
+        return rec, ctx, terms
+
+    def on_validation_epoch_start(self) -> None:
+        self.val_records = []
+
+    def validation_step(self, batch: dict, batch_idx: int):
+        rec, _, terms = self._evaluate(batch, with_loss=True)
+        self._check_finite(terms, "val", batch)
+        self._log_terms(terms, "val", on_step=False)
+        self.val_records.append(rec)
+
+    def on_validation_epoch_end(self) -> None:
+        if not self.val_records:
+            return
+        self.val_metrics = metrics.aggregate(self.val_records)
+        for k in metrics.METRIC_KEYS:
+            v = self.val_metrics[k]
+            self.log(
+                f"val/{k}",
+                float(v) if not math.isnan(v) else float("nan"),
+                prog_bar=k in ("IR", "RR"),
+                batch_size=1,
+            )
+
+    def on_test_epoch_start(self) -> None:
+        self.test_records, self.test_examples, self.test_metrics = [], [], {}
+
+    def test_step(self, batch: dict, batch_idx: int):
+        rec, ctx, _ = self._evaluate(batch, with_loss=False)
+        self.test_records.append(rec)
+        if len(self.test_examples) < self.hparams.num_examples:
+            img = batch["image"][0].detach().cpu().float().numpy().transpose(1, 2, 0)
+            if img.shape[2] == 1:
+                img = np.repeat(img, 3, axis=2)
+            example = {
+                "scene": rec["scene"],
+                "pair_id": rec["pair_id"],
+                "image": (np.clip(img, 0.0, 1.0) * 255).round().astype(np.uint8),
+                "corr_uv": ctx["uv"],
+                "inliers": metrics.inlier_mask(
+                    ctx["pts"], ctx["uv"], batch["depth_m"].cpu().numpy(), ctx["K"], ctx["T_gt"]
+                ),
+                "T_gt": ctx["T_gt"],
+                "T_est": ctx["T_est"],
+                "IR": rec["IR"],
+                "RR": rec["RR"],
+            }
+            if "oca_trace" in ctx["out"]:
+                example["oca_trace"] = ctx["out"]["oca_trace"]
+            self.test_examples.append(example)
+
+    def on_test_epoch_end(self) -> None:
+        self.test_metrics = metrics.aggregate(self.test_records) if self.test_records else {}
+        for k, v in self.test_metrics.items():
+            if isinstance(v, int | float) and not isinstance(v, bool):
+                self.log(f"test/{k}", float(v), batch_size=1)

@@ -61,6 +61,7 @@ class Domain:
     textures: tuple[str, ...] = ("noise", "checker", "stripes", "tiles", "wood", "poster", "blobs")
     contrast: float = 1.0  # 0 = flat colours
     saturation: tuple[float, float] = (0.25, 0.8)
+    value: tuple[int, int] = (90, 250)  # HSV value range of object colours (0-255)
     ambient: float = 0.35
     light: float = 0.9
     tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
@@ -78,7 +79,12 @@ class Domain:
 
 
 DOMAINS: dict[str, Domain] = {
-    "seven_scenes_like": Domain(K640=(585.0, 585.0, 320.0, 240.0)),
+    "seven_scenes_like": Domain(
+        K640=(585.0, 585.0, 320.0, 240.0),
+        n_clutter=(12, 24),
+        n_posters=(6, 12),
+        textures=("noise", "blobs", "poster", "checker", "tiles", "wood", "blobs", "poster"),
+    ),
     "scannet_like": Domain(
         K640=(577.87, 577.87, 319.5, 239.5),
         room_xy=(4.5, 7.0),
@@ -141,7 +147,8 @@ DOMAINS: dict[str, Domain] = {
         K640=(585.0, 585.0, 320.0, 240.0),
         textures=("flat",),
         contrast=0.0,
-        saturation=(0.05, 0.25),
+        saturation=(0.05, 0.2),
+        value=(160, 215),
         n_posters=(0, 0),
     ),
 }
@@ -149,8 +156,8 @@ DOMAINS: dict[str, Domain] = {
 # ----------------------------------------------------------------------------- textures
 
 
-def _hsv_colour(rng, sat: tuple[float, float]) -> np.ndarray:
-    hsv = np.uint8([[[rng.integers(0, 180), int(255 * rng.uniform(*sat)), rng.integers(90, 250)]]])
+def _hsv_colour(rng, sat: tuple[float, float], val: tuple[int, int] = (90, 250)) -> np.ndarray:
+    hsv = np.uint8([[[rng.integers(0, 180), int(255 * rng.uniform(*sat)), rng.integers(*val)]]])
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0].astype(np.float32) / 255.0
 
 
@@ -171,7 +178,10 @@ def _noise(rng, octaves=(4, 8, 16, 32)) -> np.ndarray:
 
 def make_texture(kind: str, rng, dom: Domain) -> np.ndarray:
     """(TEX, TEX, 3) float32 albedo in [0, 1]."""
-    c0, c1 = _hsv_colour(rng, dom.saturation), _hsv_colour(rng, dom.saturation)
+    c0, c1 = (
+        _hsv_colour(rng, dom.saturation, dom.value),
+        _hsv_colour(rng, dom.saturation, dom.value),
+    )
     if kind == "flat":
         tex = np.broadcast_to(c0, (TEX, TEX, 3)).copy()
         tex += (rng.random((TEX, TEX, 1)).astype(np.float32) - 0.5) * 0.02

@@ -1,0 +1,94 @@
+"""The synthetic generator: determinism, the once-only cache, and real shifts between domains."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from oca_bench.data import synthetic
+from oca_bench.data.frames import list_sequences, read_sequence
+
+
+def tree_hash(root):
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(root)).encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def test_generate_is_deterministic_per_seed(tmp_path):
+    kw = dict(scenes=1, frames=4, image_hw=(24, 32), sequences_per_scene=1)
+    synthetic.generate(tmp_path / "a", "rgbd_v2", seed=5, **kw)
+    synthetic.generate(tmp_path / "b", "rgbd_v2", seed=5, **kw)
+    synthetic.generate(tmp_path / "c", "rgbd_v2", seed=6, **kw)
+    assert tree_hash(tmp_path / "a") == tree_hash(tmp_path / "b")
+    assert tree_hash(tmp_path / "a") != tree_hash(tmp_path / "c")
+
+
+def test_ensure_synthetic_once_then_regenerates_on_new_parameters(tmp_path, monkeypatch):
+    root = tmp_path / "ds"
+    kw = dict(
+        domain="tum_like", scenes=1, frames=3, seed=0, image_hw=(24, 32), sequences_per_scene=1
+    )
+    calls = []
+    real = synthetic.generate
+    monkeypatch.setattr(synthetic, "generate", lambda *a, **k: calls.append(a) or real(*a, **k))
+    assert synthetic.ensure_synthetic(root, "tum", **kw) == root
+    marker = json.loads((root / synthetic.MARKER).read_text())
+    assert marker["params"]["frames"] == 3 and marker["params"]["format"] == "tum"
+    assert len(calls) == 1 and calls[0][0] != root  # generated elsewhere, renamed into place
+    synthetic.ensure_synthetic(root, "tum", **kw)
+    assert len(calls) == 1
+    synthetic.ensure_synthetic(root, "tum", **{**kw, "frames": 5})
+    assert len(calls) == 2
+    (seq,) = list_sequences("tum", root)
+    assert len(read_sequence("tum", root, seq, on_bad_frame="raise")) == 5
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_unknown_domain_and_format():
+    with pytest.raises(ValueError, match="unknown synthetic domain"):
+        synthetic.generate("/nonexistent", "tum", domain="mars")
+    with pytest.raises(ValueError, match="unknown raw format"):
+        synthetic.generate("/nonexistent", "kitti")
+
+
+FAST = cv2.FastFeatureDetector_create(threshold=20)
+
+
+def _stats(tmp_path, domain):
+    root = tmp_path / domain
+    synthetic.generate(
+        root,
+        "seven_scenes",
+        domain=domain,
+        scenes=2,
+        frames=6,
+        seed=1,
+        image_hw=(60, 80),
+        sequences_per_scene=1,
+    )
+    grad, valid = [], []
+    for seq in list_sequences("seven_scenes", root):
+        for f in read_sequence("seven_scenes", root, seq, on_bad_frame="raise"):
+            grey = cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY)
+            grad.append(len(FAST.detect(grey, None)))  # corners: what local features feed on
+            valid.append((f.depth_m > 0).mean())
+    return float(np.mean(grad)), float(np.mean(valid)), f.K[0, 0]
+
+
+def test_domains_differ(tmp_path):
+    src = _stats(tmp_path, "seven_scenes_like")
+    flat = _stats(tmp_path, "textureless")
+    v2 = _stats(tmp_path, "rgbd_v2_like")
+    tum = _stats(tmp_path, "tum_like")
+    assert flat[0] < 0.3 * src[0], (flat, src)  # texture makes most of the corners
+    assert v2[1] < src[1] - 0.15  # sparser depth
+    assert src[1] > 0.85
+    assert tum[2] < src[2]  # wider field of view (525 vs 585 px at 640)

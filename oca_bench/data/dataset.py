@@ -81,10 +81,19 @@ def gt_correspondences(
     z = depth_m[v, u].astype(np.float64)
     pix3d = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], 1)
     cam = transform(np.asarray(T_cam_cloud, np.float64), np.asarray(points, np.float64))
-    d_pix, nn_pix = cKDTree(cam).query(pix3d, k=1)  # pixel -> nearest point
-    _, nn_pt = cKDTree(pix3d).query(cam, k=1)  # point -> nearest pixel
-    mutual = nn_pt[nn_pix] == np.arange(len(pix3d))
-    keep = mutual & (d_pix < radius_3d_m)
+    # pixel -> nearest point, only where it is closer than radius_3d_m (the others cannot pass
+    # the 3D gate); then point -> nearest pixel among those candidate pixels, which is exact
+    # for every pair that passes the gate (its point's nearest pixel is a candidate)
+    d_pix, nn_pix = cKDTree(cam).query(pix3d, k=1, distance_upper_bound=radius_3d_m)
+    cand = np.nonzero(np.isfinite(d_pix))[0]
+    if len(cand) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    pts = np.unique(nn_pix[cand])
+    _, nn_cand = cKDTree(pix3d[cand]).query(cam[pts], k=1)
+    nn_pt = np.full(len(cam), -1, np.int64)
+    nn_pt[pts] = cand[nn_cand]
+    keep = np.zeros(len(pix3d), bool)
+    keep[cand] = nn_pt[nn_pix[cand]] == cand
     pi = np.nonzero(keep)[0]
     qi = nn_pix[pi]
     q = cam[qi]

@@ -279,7 +279,10 @@ def load_frame(ref: FrameRef, expected_hw: tuple[int, int] | None = None) -> Fra
 
 def image_size(path: str | Path) -> tuple[int, int]:
     """(H, W) of a PNG from its header (no decoding); falls back to decoding other files."""
-    data = Path(path).read_bytes()[:32] if Path(path).is_file() else b""
+    data = b""
+    if Path(path).is_file():
+        with open(path, "rb") as f:
+            data = f.read(32)
     if data.startswith(_PNG_SIG) and len(data) >= 24:
         w = int.from_bytes(data[16:20], "big")
         h = int.from_bytes(data[20:24], "big")

@@ -15,6 +15,7 @@ Sequences are ``scene_XX``; each is its own scene.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -152,19 +153,22 @@ def index_sequence(
     return refs
 
 
-def write_sequence(root: Path, sequence: str, frames: list[Frame]) -> None:
+def write_sequence(root: Path, sequence: str, frames: Iterable[Frame]) -> None:
     m = _SEQ_RE.match(sequence)
     if m is None:
         raise ValueError(f"RGB-D Scenes v2 sequences are named scene_XX, got {sequence!r}")
     seq_dir = Path(root) / "imgs" / sequence
     seq_dir.mkdir(parents=True, exist_ok=True)
+    poses, first = [], None
     for k, f in enumerate(frames):
+        first = first or f
+        poses.append(f.T_world_cam)
         write_png(seq_dir / f"{k:05d}-color.png", f.rgb)
         write_png(seq_dir / f"{k:05d}-depth.png", encode_depth(f.depth_m, DEPTH_SCALE))
     pc = Path(root) / "pc"
     pc.mkdir(parents=True, exist_ok=True)
-    (pc / f"{m.group(1)}.pose").write_text(format_pose_file([f.T_world_cam for f in frames]))
-    if frames and not np.allclose(
-        frames[0].K, nominal_K(K_640, frames[0].depth_m.shape), atol=1e-9
+    (pc / f"{m.group(1)}.pose").write_text(format_pose_file(poses))
+    if first is not None and not np.allclose(
+        first.K, nominal_K(K_640, first.depth_m.shape), atol=1e-9
     ):
-        write_K_file(seq_dir / INTRINSICS_FILE, frames[0].K)
+        write_K_file(seq_dir / INTRINSICS_FILE, first.K)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import re
+from collections.abc import Iterable
 from pathlib import Path
 
 import cv2
@@ -107,7 +108,11 @@ def index_sequence(
 
 
 def write_sequence(
-    root: Path, sequence: str, frames: list[Frame], color_scale: float = 2.0, jpeg_quality: int = 92
+    root: Path,
+    sequence: str,
+    frames: Iterable[Frame],
+    color_scale: float = 2.0,
+    jpeg_quality: int = 92,
 ) -> None:
     """Write frames as a SensReader export; colour is upsampled by ``color_scale`` (ScanNet's
     colour is larger than its depth) and JPEG-compressed."""
@@ -116,7 +121,9 @@ def write_sequence(
     seq_dir = Path(root) / sequence
     for d in ("color", "depth", "pose", "intrinsic"):
         (seq_dir / d).mkdir(parents=True, exist_ok=True)
+    first = None
     for i, f in enumerate(frames):
+        first = first or f
         h, w = f.depth_m.shape
         size = (int(round(w * color_scale)), int(round(h * color_scale)))
         big = cv2.resize(f.rgb, size, interpolation=cv2.INTER_LINEAR)
@@ -129,8 +136,8 @@ def write_sequence(
             raise OSError(f"could not write {seq_dir / 'color' / f'{i}.jpg'}")
         write_png(seq_dir / "depth" / f"{i}.png", encode_depth(f.depth_m, DEPTH_SCALE))
         np.savetxt(seq_dir / "pose" / f"{i}.txt", f.T_world_cam, fmt="%.12g")
-    if frames:
-        K = frames[0].K
+    if first is not None:
+        K = first.K
         write_K_file(seq_dir / "intrinsic" / "intrinsic_depth.txt", K, homogeneous=True)
         write_K_file(
             seq_dir / "intrinsic" / "intrinsic_color.txt",

@@ -18,6 +18,7 @@ Layout: ``<root>/<scene>/seq-XX/frame-NNNNNN.{color.png,depth.png,pose.txt}`` pl
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -128,22 +129,23 @@ def index_sequence(
     return refs
 
 
-def write_sequence(root: Path, sequence: str, frames: list[Frame]) -> None:
+def write_sequence(root: Path, sequence: str, frames: Iterable[Frame]) -> None:
     """Write frames as a 7-Scenes sequence ``<scene>/seq-XX`` (invalid depth stored as 65535).
 
     Writes ``<scene>/camera-intrinsics.txt`` when the frames' camera is not the 7-Scenes one.
     """
     seq_dir = Path(root) / sequence
     seq_dir.mkdir(parents=True, exist_ok=True)
+    first = None
     for i, f in enumerate(frames):
+        first = first or f
         stem = seq_dir / f"frame-{i:06d}"
         write_png(f"{stem}.color.png", f.rgb)
         write_png(f"{stem}.depth.png", encode_depth(f.depth_m, DEPTH_SCALE, invalid_value=65535))
         np.savetxt(f"{stem}.pose.txt", f.T_world_cam, fmt="%.12g")
-    if frames:
-        hw = frames[0].depth_m.shape
-        if not np.allclose(frames[0].K, nominal_K(K_640, hw), atol=1e-9):
-            write_K_file(seq_dir.parent / INTRINSICS_FILE, frames[0].K)
+    if first is not None:
+        if not np.allclose(first.K, nominal_K(K_640, first.depth_m.shape), atol=1e-9):
+            write_K_file(seq_dir.parent / INTRINSICS_FILE, first.K)
 
 
 def write_split(root: Path, scene: str, train_ids: list[int], test_ids: list[int]) -> None:

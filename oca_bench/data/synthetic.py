@@ -624,7 +624,9 @@ def sequence_names(fmt: str, scene: int, seqs: int) -> list[str]:
     raise ValueError(f"unknown raw format {fmt!r}; expected one of {FORMATS}")
 
 
-def _write(fmt: str, root: Path, name: str, frames: list[Frame], rng) -> None:
+def _write(fmt: str, root: Path, name: str, frames, poses: list[np.ndarray], rng) -> None:
+    """Stream ``frames`` (an iterator, rendered on demand) into format ``fmt``; ``poses`` are
+    their T_world_cam (TUM's ground truth is written from them)."""
     if fmt == "seven_scenes":
         seven_scenes.write_sequence(root, name, frames)
     elif fmt == "scannet":
@@ -632,27 +634,35 @@ def _write(fmt: str, root: Path, name: str, frames: list[Frame], rng) -> None:
     elif fmt == "rgbd_v2":
         rgbd_v2.write_sequence(root, name, frames)
     elif fmt == "tum":
-        t0 = 1305031100.0 + float(rng.uniform(0, 1000))
-        times = t0 + np.arange(len(frames)) / 30.0
-        # ground truth at twice the frame rate: the frame poses and midpoints between them
         from oca_bench.geometry import slerp
 
+        t0 = 1305031100.0 + float(rng.uniform(0, 1000))
+        times = t0 + np.arange(len(poses)) / 30.0
+        # ground truth at twice the frame rate: the frame poses and midpoints between them
         gt_t, gt_p, gt_q = [], [], []
-        for k, f in enumerate(frames):
-            q0 = R_to_quat(f.T_world_cam[:3, :3])
+        for k, T in enumerate(poses):
+            q0 = R_to_quat(T[:3, :3])
             gt_t.append(times[k])
-            gt_p.append(f.T_world_cam[:3, 3])
+            gt_p.append(T[:3, 3])
             gt_q.append(q0)
-            if k + 1 < len(frames):
-                g = frames[k + 1].T_world_cam
+            if k + 1 < len(poses):
+                g = poses[k + 1]
                 gt_t.append((times[k] + times[k + 1]) / 2)
-                gt_p.append((f.T_world_cam[:3, 3] + g[:3, 3]) / 2)
+                gt_p.append((T[:3, 3] + g[:3, 3]) / 2)
                 gt_q.append(slerp(q0, R_to_quat(g[:3, :3]), 0.5))
         tum.write_sequence(
             root, name, frames, times, gt=(np.array(gt_t), np.array(gt_p), np.array(gt_q))
         )
     else:
         raise ValueError(f"unknown raw format {fmt!r}")
+
+
+def _render_frames(scene: Scene, K, hw, poses, G, rng):
+    for k, T in enumerate(poses):
+        f = scene.render(K, hw, T, rng)
+        f.T_world_cam = G @ T
+        f.frame_id = str(k)
+        yield f
 
 
 def _seed(*parts) -> list[int]:
@@ -693,13 +703,8 @@ def generate(
         for q, name in enumerate(seq_names):
             srng = np.random.default_rng(_seed(seed, sc, q, domain, "seq"))
             poses = trajectory(scene, frames, srng)
-            out = []
-            for k, T in enumerate(poses):
-                f = scene.render(K, hw, T, srng)
-                f.T_world_cam = G @ T
-                f.frame_id = str(k)
-                out.append(f)
-            _write(fmt, root, name, out, srng)
+            frames_it = _render_frames(scene, K, hw, poses, G, srng)  # one frame at a time
+            _write(fmt, root, name, frames_it, [G @ T for T in poses], srng)
             names.append(name)
         if fmt == "seven_scenes" and sequences_per_scene >= 2:
             ids = list(range(1, sequences_per_scene + 1))

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import re
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -291,7 +292,7 @@ def index_sequence(
 def write_sequence(
     root: Path,
     sequence: str,
-    frames: list[Frame],
+    frames: Iterable[Frame],
     times: np.ndarray,
     depth_offset_s: float = 0.007,
     gt: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
@@ -301,8 +302,10 @@ def write_sequence(
     from oca_bench.geometry import R_to_quat
 
     seq_dir = Path(root) / sequence
-    rgb_entries, depth_entries = [], []
+    rgb_entries, depth_entries, poses, first = [], [], [], None
     for f, t in zip(frames, times):
+        first = first or f
+        poses.append(f.T_world_cam)
         rgb_name, depth_name = f"rgb/{t:.6f}.png", f"depth/{t + depth_offset_s:.6f}.png"
         write_png(seq_dir / rgb_name, f.rgb)
         write_png(seq_dir / depth_name, encode_depth(f.depth_m, DEPTH_SCALE))
@@ -312,13 +315,13 @@ def write_sequence(
     (seq_dir / "depth.txt").write_text(format_file_list(depth_entries, "depth maps"))
     if gt is None:
         t = np.asarray(times, np.float64)
-        pos = np.stack([f.T_world_cam[:3, 3] for f in frames])
-        q = np.stack([R_to_quat(f.T_world_cam[:3, :3]) for f in frames])
-        gt = (t, pos, q)
+        pos = np.stack([T[:3, 3] for T in poses])
+        q = np.stack([R_to_quat(T[:3, :3]) for T in poses])
+        gt = (t[: len(poses)], pos, q)
     (seq_dir / "groundtruth.txt").write_text(format_groundtruth(*gt))
-    if frames:
-        hw = frames[0].depth_m.shape
-        if not np.allclose(frames[0].K, nominal_K(tum_intrinsics(sequence), hw), atol=1e-9):
+    if first is not None:
+        hw = first.depth_m.shape
+        if not np.allclose(first.K, nominal_K(tum_intrinsics(sequence), hw), atol=1e-9):
             from .frames import write_K_file
 
-            write_K_file(seq_dir / INTRINSICS_FILE, frames[0].K)
+            write_K_file(seq_dir / INTRINSICS_FILE, first.K)

@@ -391,3 +391,17 @@ def test_pair_dataset_direct_records_error_on_missing_cloud(seven_datasets, tmp_
     np.save(bad, np.zeros((0, 3)))
     with pytest.raises(EmptyFragmentError, match="bad.npy"):
         PairDataset([dict(rec, cloud_file=str(bad))], image_hw=HW)[0]
+
+
+def test_gt_correspondences_give_the_pose_back_through_pnp(seven_datasets):
+    """The GT pairs use the project's pixel convention: PnP on them recovers T_cam_cloud."""
+    from oca_bench.geometry import pnp_ransac, rre_deg, rte_m
+
+    s = seven_datasets["test"][1]
+    T = pnp_ransac(
+        s["points"][s["gt_corr_idx"]], s["gt_corr_uv"], s["K"], iterations=2000, reprojection_px=2.0
+    )
+    assert T is not None
+    T_gt = s["T_cam_cloud"].astype(np.float64)
+    assert rre_deg(T_gt[:3, :3], T[:3, :3]) < 3.0
+    assert rte_m(T_gt[:3, 3], T[:3, 3]) < 0.1

@@ -26,6 +26,13 @@ def _check_experiment_arg(argv: list[str]) -> None:
                 sys.exit(2)
 
 
+def _flags_first(argv: list[str]) -> list[str]:
+    """Hydra's argparse cannot take overrides on both sides of ``-m``; move the multirun flag
+    to the front so that ``+experiment=ablation -m oca.T=1,2,3`` works as documented."""
+    flags = [a for a in argv if a in ("-m", "--multirun")]
+    return flags + [a for a in argv if a not in ("-m", "--multirun")]
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def main(cfg: DictConfig):
     if cfg.get("experiment") is None:
@@ -40,4 +47,5 @@ def main(cfg: DictConfig):
 
 if __name__ == "__main__":
     _check_experiment_arg(sys.argv[1:])
+    sys.argv[1:] = _flags_first(sys.argv[1:])
     main()

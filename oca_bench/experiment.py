@@ -114,11 +114,12 @@ class Experiment:
 
     def data_config(self, role: str) -> dict:
         cfg = copy.deepcopy(self.source if role == "source" else self.targets[role])
-        if cfg.get("synthetic") and not cfg.get("root"):
-            cfg["root"] = str(
-                Path(plain(self.cfg.paths)["data"])
-                / f"{cfg['domain']}-{cfg['format']}-{self.scale['name']}"
-            )
+        if cfg.get("synthetic"):
+            if cfg.get("root"):
+                cfg["synthetic"] = False  # a root given by the user is real data: never generate
+            else:
+                name = f"{cfg['domain']}-{cfg['format']}-{self.scale['name']}"
+                cfg["root"] = str(Path(plain(self.cfg.paths)["data"]) / name)
         return cfg
 
     def data_identity(self, role: str, split_protocol: str) -> dict:
@@ -160,11 +161,11 @@ class Experiment:
     def collate(self):
         from oca_bench.data.dataset import PyramidCollate, calibrate_neighbors
 
-        d = self.scale["data"]
-        kw = {
-            "num_stages": int(d.get("num_stages", 4)),
-            "base_voxel_m": float(d.get("base_voxel_m", 0.025)),
-            "radius_factor": float(d.get("radius_factor", 2.5)),
+        d, m = self.scale["data"], self.scale["model"]
+        kw = {  # the model's pyramid settings must equal the data's
+            "num_stages": int(d.get("num_stages", m.get("num_stages", 4))),
+            "base_voxel_m": float(d.get("base_voxel_m", m.get("base_voxel_m", 0.025))),
+            "radius_factor": float(d.get("radius_factor", m.get("radius_factor", 2.5))),
         }
         if self._neighbor_limits is None:
             import json
@@ -275,13 +276,15 @@ class Experiment:
     def make_module(self, stage_cfg: dict, oca: dict | None = None):
         from oca_bench.lit import I2PLitModule
 
+        model = dict(stage_cfg["model"])
+        pnp_iterations = int(model.pop("pnp_iterations", 50000))
         return I2PLitModule(
-            model=stage_cfg["model"],
+            model=model,
             baseline=stage_cfg["baseline"],
             baseline_kwargs=stage_cfg["adapter"],
             oca=oca if oca is not None else stage_cfg["oca"],
             adapter_active=stage_cfg["adapter_active"],
-            pnp_iterations=int(self.scale["model"].get("pnp_iterations", 50000)),
+            pnp_iterations=pnp_iterations,
             num_examples=int(self.cfg.tracking.get("overlay_pairs", 3)),
             **stage_cfg["optim"],
         )

@@ -1,0 +1,109 @@
+"""Every experiment config composes (Hydra compose API), and the CLI's guard rails work."""
+
+import subprocess
+import sys
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf
+
+from oca_bench import REPO_ROOT
+from oca_bench.experiment import Experiment, available
+
+CONF = str(REPO_ROOT / "conf")
+EXPERIMENTS = [
+    "standard",
+    "fine_tuning",
+    "zero_shot",
+    "ablation",
+    "ablation_T",
+    "ablation_tau",
+    "ablation_gamma",
+    "ablation_omega",
+    "runtime",
+]
+
+
+def _compose(overrides, hydra_cfg=False):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("config", overrides=overrides, return_hydra_config=hydra_cfg)
+
+
+def test_all_experiments_present():
+    assert set(EXPERIMENTS) <= set(available("experiment"))
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+@pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
+def test_experiment_composes_and_resolves(name, scale, tmp_path):
+    cfg = _compose([f"+experiment={name}", f"scale={scale}", f"paths.outputs={tmp_path}"])
+    OmegaConf.resolve(cfg)
+    assert cfg.experiment.name == name
+    assert cfg.scale.name == scale
+    assert cfg.tracking.uri == f"sqlite:///{tmp_path}/mlflow.db"
+    for t in cfg.experiment.targets:
+        assert t == "source" or t in cfg.targets
+    for b in cfg.experiment.baselines:
+        assert (REPO_ROOT / "conf" / "baseline" / f"{b}.yaml").is_file()
+    for v in cfg.experiment.variants:
+        assert (REPO_ROOT / "conf" / "variant" / f"{v}.yaml").is_file()
+    for table in cfg.experiment.tables:
+        assert (REPO_ROOT / "experiments" / f"{table}.yaml").is_file()
+
+
+def test_ablation_grids_are_multirun_with_the_papers_values():
+    from oca_bench.paper import load_paper_table
+
+    for p in ("T", "tau", "gamma", "omega"):
+        cfg = _compose([f"+experiment=ablation_{p}"], hydra_cfg=True)
+        assert str(cfg.hydra.mode) == "RunMode.MULTIRUN"
+        grid = [float(v) for v in str(cfg.hydra.sweeper.params[f"oca.{p}"]).split(",")]
+        assert grid == [float(v) for v in load_paper_table(f"ablation_{p}")["param"]["values"]]
+
+
+def test_cells_and_stage_chains_share_the_pretraining(tmp_path):
+    cfg = _compose(["+experiment=zero_shot", "scale=smoke", f"paths.outputs={tmp_path}"])
+    exp = Experiment(cfg)
+    assert len(exp.cells) == 4 * 3
+    chains = {exp.cell_name(c): exp.chain(c) for c in exp.cells}
+    ref, oca, zero = (chains[f"matr{s}@scannet"] for s in ("+ref", "+oca", "+zero-oca"))
+    assert ref.key == zero.key  # Zero-OCA = the X+Ref chain, OCA only at test
+    assert ref.key != oca.key
+    assert ref.parent.key == oca.parent.key  # the shared tau = 0 pretraining
+    assert ref.config["oca"] is None and oca.config["oca"]["tau"] == cfg.oca.tau
+    flow = chains["flow_i2p+oca@scannet"].chain()
+    assert [s.kind for s in flow] == ["pretrain_plain", "pretrain", "continue"]
+    assert flow[0].config["adapter_active"] is False and flow[1].config["adapter_active"]
+
+
+def test_fine_tuning_chain_appends_a_target_stage(tmp_path):
+    cfg = _compose(["+experiment=fine_tuning", "scale=smoke", f"paths.outputs={tmp_path}"])
+    exp = Experiment(cfg)
+    cell = next(
+        c for c in exp.cells if c.baseline == "matr" and c.variant == "oca" and c.target == "tum"
+    )
+    chain = exp.chain(cell).chain()
+    assert [s.kind for s in chain] == ["pretrain", "continue", "finetune"]
+    assert chain[-1].config["data"]["split"] == "finetune"
+    assert chain[-1].config["data"]["data"]["format"] == "tum"
+
+
+def test_cli_without_or_with_unknown_experiment_exits_clearly(tmp_path):
+    run = [sys.executable, "-m", "oca_bench", f"paths.outputs={tmp_path}"]
+    r = subprocess.run(run, capture_output=True, text=True, cwd=REPO_ROOT, timeout=120)
+    assert r.returncode == 2 and "no experiment given" in r.stderr and "zero_shot" in r.stderr
+    r = subprocess.run(run + ["+experiment=zeroshot"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "unknown experiment 'zeroshot'" in r.stderr
+
+
+def test_cli_prints_the_config():
+    r = subprocess.run(
+        [sys.executable, "-m", "oca_bench", "+experiment=zero_shot", "--cfg", "job"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "name: zero_shot" in r.stdout and "scannet_like" in r.stdout

@@ -1,0 +1,210 @@
+"""End to end at scale=smoke into temporary MLflow stores: the zero-shot table, an ablation
+multirun, resume after a kill, a NaN injected into one stage, and the table CLI."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from mlflow.tracking import MlflowClient
+
+from oca_bench import REPO_ROOT
+from oca_bench.experiment import run_experiment
+
+ENV = {**os.environ, "OMP_NUM_THREADS": "2", "PYTHONWARNINGS": "ignore"}
+FAST = ["scale=smoke", "trainer.enable_progress_bar=false"]
+
+
+def compose_cfg(overrides):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(REPO_ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=overrides)
+
+
+def runs_of(out: Path, experiment: str, kind: str | None = None):
+    client = MlflowClient(tracking_uri=f"sqlite:///{out}/mlflow.db")
+    exp = client.get_experiment_by_name(experiment)
+    assert exp is not None, f"no MLflow experiment {experiment}"
+    flt = f"tags.`oca_bench.kind` = '{kind}'" if kind else ""
+    return client, client.search_runs([exp.experiment_id], filter_string=flt, max_results=10000)
+
+
+def cli(args, out, timeout=900, **kw):
+    cmd = [sys.executable, "-m", "oca_bench", *args, f"paths.outputs={out}", *FAST]
+    return subprocess.run(
+        cmd, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=REPO_ROOT, **kw
+    )
+
+
+@pytest.fixture(scope="module")
+def zero_shot(tmp_path_factory):
+    out = tmp_path_factory.mktemp("zero_shot")
+    t0 = time.time()
+    summary = run_experiment(compose_cfg(["+experiment=zero_shot", f"paths.outputs={out}", *FAST]))
+    summary["elapsed_s"] = time.time() - t0
+    return out, summary
+
+
+def test_zero_shot_runs_tags_and_table(zero_shot):
+    out, summary = zero_shot
+    assert all(r["status"] == "finished" for r in summary["cells"].values()), summary["cells"]
+    assert set(summary["cells"]) == {
+        f"{b}{v}@scannet"
+        for b in ("matr", "flow_i2p", "bridge", "ldf_i2p")
+        for v in ("+ref", "+oca", "+zero-oca")
+    }
+    client, evals = runs_of(out, "zero_shot", "eval")
+    assert len(evals) == 12
+    for r in evals:
+        t = r.data.tags
+        assert t["oca_bench.protocol"] == "zero_shot" and t["oca_bench.target"] == "scannet"
+        assert t["oca_bench.variant"] in ("ref", "oca", "zero_oca")
+        assert (
+            t["mlflow.runName"]
+            == f"{t['oca_bench.baseline']}{dict(ref='+ref', oca='+oca', zero_oca='+zero-oca')[t['oca_bench.variant']]}@scannet"
+        )
+        assert t["mlflow.parentRunId"] == summary["parent_run_id"]
+        for m in ("IR", "RR", "PIR", "FMR"):
+            assert 0.0 <= r.data.metrics[f"test/{m}"] <= 1.0
+        assert r.data.metrics["test/time_s"] > 0
+    # Zero-OCA evaluates the X+Ref weights with OCA: same stage key, different evaluation.
+    by = {(r.data.tags["oca_bench.baseline"], r.data.tags["oca_bench.variant"]): r for r in evals}
+    assert (
+        by["matr", "ref"].data.tags["oca_bench.stage_key"]
+        == by["matr", "zero_oca"].data.tags["oca_bench.stage_key"]
+    )
+    assert (
+        by["matr", "ref"].data.tags["oca_bench.stage_key"]
+        != by["matr", "oca"].data.tags["oca_bench.stage_key"]
+    )
+    arts = [a.path for a in client.list_artifacts(by["matr", "oca"].info.run_id, "plots")]
+    assert any("oca_attention" in a for a in arts) and any("corr_" in a for a in arts)
+    # stages: 4 pretrain + 2 plain pretrain (two-stage baselines) + 4 ref + 4 oca continues
+    _, trains = runs_of(out, "zero_shot", "train")
+    assert len(trains) == 14 and all(r.info.status == "FINISHED" for r in trains)
+    assert len({r.data.tags["oca_bench.stage_key"] for r in trains}) == 14
+    for r in trains:  # loss curve, epoch time and learning rate of every stage
+        assert {"train/loss_epoch", "train/epoch_time_s"} <= set(r.data.metrics)
+        assert any(k.startswith("lr") for k in r.data.metrics), r.data.metrics
+    # the table on the parent run, with the paper's numbers beside ours
+    table = summary["table"]
+    assert "Table 5" in table and "Matr+Zero-OCA" in table and "LDF-I2P (proxy)" in table
+    assert "0.276" in table  # the paper's Matr+Zero-OCA RR
+    parent = client.get_run(summary["parent_run_id"])
+    assert parent.data.tags["oca_bench.kind"] == "table" and parent.info.status == "FINISHED"
+    arts = {a.path for a in client.list_artifacts(parent.info.run_id, "tables")}
+    assert {
+        "tables/zero_shot.md",
+        "tables/zero_shot.csv",
+        "tables/zero_shot.tex",
+        "tables/zero_shot.json",
+    } <= arts
+    assert summary["elapsed_s"] < 300
+
+
+def test_rerun_reuses_everything_and_tables_cli_rebuilds(zero_shot):
+    out, first = zero_shot
+    again = run_experiment(compose_cfg(["+experiment=zero_shot", f"paths.outputs={out}", *FAST]))
+    assert again["stages_trained"] == []
+    assert all(r["status"] == "reused" for r in again["cells"].values())
+    _, evals = runs_of(out, "zero_shot", "eval")
+    assert len(evals) == 12  # nothing duplicated
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "oca_bench.tables",
+            "--experiment",
+            "zero_shot",
+            "--outputs",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=ENV,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "Table 5" in r.stdout and "Matr+OCA" in r.stdout and "missing" not in r.stdout
+
+
+def test_nan_in_one_stage_fails_that_cell_only(tmp_path):
+    cfg = compose_cfg(
+        [
+            "+experiment=zero_shot",
+            f"paths.outputs={tmp_path}",
+            *FAST,
+            "experiment.baselines=[matr]",
+            "debug.nan_stage=matr+oca/continue",
+        ]
+    )
+    summary = run_experiment(cfg)
+    status = {k: v["status"] for k, v in summary["cells"].items()}
+    assert status == {
+        "matr+ref@scannet": "finished",
+        "matr+oca@scannet": "failed",
+        "matr+zero-oca@scannet": "finished",
+    }
+    client, trains = runs_of(tmp_path, "zero_shot", "train")
+    failed = [r for r in trains if r.info.status == "FAILED"]
+    assert len(failed) == 1 and failed[0].data.tags["oca_bench.stage"] == "matr+oca/continue"
+    assert "non-finite" in failed[0].data.tags["oca_bench.failure_reason"]
+    assert "matr+oca" in summary["cells"]["matr+oca@scannet"]["reason"]
+    row = [line for line in summary["table"].splitlines() if line.startswith("| Matr+OCA ")][0]
+    assert "failed" in row
+
+
+def test_ablation_multirun_trains_the_shared_pretraining_once(tmp_path):
+    r = cli(["+experiment=ablation", "-m", "oca.T=1,2", "experiment.tables=[ablation_T]"], tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    client, trains = runs_of(tmp_path, "ablation", "train")
+    kinds = sorted(x.data.tags["oca_bench.stage_kind"] for x in trains)
+    assert kinds == ["continue", "continue", "pretrain"], kinds
+    _, evals = runs_of(tmp_path, "ablation", "eval")
+    assert sorted(int(x.data.params["oca.T"]) for x in evals) == [1, 2]
+    _, parents = runs_of(tmp_path, "ablation", "table")
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"
+    assert {e.data.tags["mlflow.parentRunId"] for e in evals} == {parents[0].info.run_id}
+    assert "Table 7" in r.stdout
+    arts = {a.path for a in client.list_artifacts(parents[0].info.run_id, "plots")}
+    assert "plots/ablation_T.png" in arts
+
+
+def test_resume_after_kill_finishes_without_duplicates(tmp_path):
+    args = [
+        "+experiment=zero_shot",
+        "experiment.baselines=[matr]",
+        f"paths.outputs={tmp_path}",
+        *FAST,
+    ]
+    cmd = [sys.executable, "-m", "oca_bench", *args]
+    p = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV, cwd=REPO_ROOT
+    )
+    stages = tmp_path / "cache" / "stages"
+    deadline = time.time() + 600
+    try:
+        while time.time() < deadline and p.poll() is None:
+            if len(list(stages.glob("*/model.pt"))) >= 2:  # pretrain + one continue stage done
+                break
+            time.sleep(0.2)
+        assert p.poll() is None, "the run ended before it could be killed"
+        p.send_signal(signal.SIGKILL)
+    finally:
+        p.wait(timeout=60)
+    r = cli(["+experiment=zero_shot", "experiment.baselines=[matr]"], tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    client, trains = runs_of(tmp_path, "zero_shot", "train")
+    finished = [x.data.tags["oca_bench.stage_key"] for x in trains if x.info.status == "FINISHED"]
+    assert len(finished) == len(set(finished)) == 3  # pretrain, ref, oca: each trained once
+    assert all(x.info.status in ("FINISHED", "KILLED") for x in trains)
+    _, evals = runs_of(tmp_path, "zero_shot", "eval")
+    done = [x.data.tags["oca_bench.eval_key"] for x in evals if x.info.status == "FINISHED"]
+    assert len(done) == len(set(done)) == 3
+    _, parents = runs_of(tmp_path, "zero_shot", "table")
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"  # the same parent, resumed

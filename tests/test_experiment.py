@@ -64,10 +64,8 @@ def test_zero_shot_runs_tags_and_table(zero_shot):
         t = r.data.tags
         assert t["oca_bench.protocol"] == "zero_shot" and t["oca_bench.target"] == "scannet"
         assert t["oca_bench.variant"] in ("ref", "oca", "zero_oca")
-        assert (
-            t["mlflow.runName"]
-            == f"{t['oca_bench.baseline']}{dict(ref='+ref', oca='+oca', zero_oca='+zero-oca')[t['oca_bench.variant']]}@scannet"
-        )
+        suffix = {"ref": "+ref", "oca": "+oca", "zero_oca": "+zero-oca"}[t["oca_bench.variant"]]
+        assert t["mlflow.runName"] == f"{t['oca_bench.baseline']}{suffix}@scannet"
         assert t["mlflow.parentRunId"] == summary["parent_run_id"]
         for m in ("IR", "RR", "PIR", "FMR"):
             assert 0.0 <= r.data.metrics[f"test/{m}"] <= 1.0

@@ -267,6 +267,8 @@ class StageRunner:
         t0 = time.time()
         try:
             module = self.make_module(cfg)
+            n_params = sum(p.numel() for p in module.parameters())
+            self.tracker.log_params(run_id, {"n_params": n_params})
             if spec.parent is not None:
                 state = self.cache.load(spec.parent.key)["state_dict"]
                 module.load_state_dict(state)

@@ -1,44 +1,16 @@
 """End to end at scale=smoke into temporary MLflow stores: the zero-shot table, an ablation
 multirun, resume after a kill, a NaN injected into one stage, and the table CLI."""
 
-import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
-from mlflow.tracking import MlflowClient
+from e2e_utils import ENV, FAST, cli, compose_cfg, runs_of
 
 from oca_bench import REPO_ROOT
 from oca_bench.experiment import run_experiment
-
-ENV = {**os.environ, "OMP_NUM_THREADS": "2", "PYTHONWARNINGS": "ignore"}
-FAST = ["scale=smoke", "trainer.enable_progress_bar=false"]
-
-
-def compose_cfg(overrides):
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(REPO_ROOT / "conf"), version_base="1.3"):
-        return compose("config", overrides=overrides)
-
-
-def runs_of(out: Path, experiment: str, kind: str | None = None):
-    client = MlflowClient(tracking_uri=f"sqlite:///{out}/mlflow.db")
-    exp = client.get_experiment_by_name(experiment)
-    assert exp is not None, f"no MLflow experiment {experiment}"
-    flt = f"tags.`oca_bench.kind` = '{kind}'" if kind else ""
-    return client, client.search_runs([exp.experiment_id], filter_string=flt, max_results=10000)
-
-
-def cli(args, out, timeout=900, **kw):
-    cmd = [sys.executable, "-m", "oca_bench", *args, f"paths.outputs={out}", *FAST]
-    return subprocess.run(
-        cmd, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=REPO_ROOT, **kw
-    )
 
 
 @pytest.fixture(scope="module")

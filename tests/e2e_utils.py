@@ -1,0 +1,36 @@
+"""Helpers for the end-to-end tests: compose a config, run the CLI, read the MLflow store."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from mlflow.tracking import MlflowClient
+
+from oca_bench import REPO_ROOT
+
+ENV = {**os.environ, "OMP_NUM_THREADS": "2", "PYTHONWARNINGS": "ignore"}
+FAST = ["scale=smoke", "trainer.enable_progress_bar=false"]
+
+
+def compose_cfg(overrides):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(REPO_ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=overrides)
+
+
+def runs_of(out: Path, experiment: str, kind: str | None = None):
+    client = MlflowClient(tracking_uri=f"sqlite:///{out}/mlflow.db")
+    exp = client.get_experiment_by_name(experiment)
+    assert exp is not None, f"no MLflow experiment {experiment}"
+    flt = f"tags.`oca_bench.kind` = '{kind}'" if kind else ""
+    return client, client.search_runs([exp.experiment_id], filter_string=flt, max_results=10000)
+
+
+def cli(args, out, timeout=900, **kw):
+    cmd = [sys.executable, "-m", "oca_bench", *args, f"paths.outputs={out}", *FAST]
+    return subprocess.run(
+        cmd, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=REPO_ROOT, **kw
+    )

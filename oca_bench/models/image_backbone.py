@@ -108,6 +108,8 @@ class ImageBackbone(nn.Module):
         H, W = image.shape[-2:]
         if H % 8 or W % 8:
             raise ValueError(f"ImageBackbone: image size {H}x{W} must be divisible by 8")
+        # channels-last activations: ~1.5x faster convolutions on CPU (oneDNN), same numbers
+        image = image.contiguous(memory_format=torch.channels_last)
         e1 = self.enc1(image)  # (1, c0, H/2, W/2)
         e2 = self.enc2(e1)  # (1, c0, H/2, W/2)
         e3 = self.enc3(e2)  # (1, c1, H/4, W/4)

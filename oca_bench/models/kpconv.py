@@ -106,21 +106,37 @@ class KPConv(nn.Module):
         q_points: torch.Tensor,
         s_points: torch.Tensor,
         neighbor_indices: torch.Tensor,
+        influence: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        s_points_p = pad_rows(s_points, PAD_COORD)
-        rel = gather_rows(s_points_p, neighbor_indices) - q_points[:, None, :]  # (Nq, H, 3)
-        kp = self.kernel_points.to(rel.dtype)  # (K, 3)
-        # ||rel - k||^2 = |rel|^2 - 2 rel.k + |k|^2, without an (Nq, H, K, 3) tensor
-        sq = (rel * rel).sum(-1, keepdim=True) - 2.0 * rel @ kp.t() + (kp * kp).sum(-1)
-        w = torch.relu(1.0 - torch.sqrt(torch.clamp(sq, min=0.0)) / self.sigma)  # (Nq, H, K)
+        """``influence``: this layer's (Nq, H, K) ``influence(...)``, when already computed."""
+        with torch.no_grad():  # geometry only: no gradient, computed in place
+            if influence is None:
+                influence = self.influence(q_points, s_points, neighbor_indices)
+            w = influence  # (Nq, H, K)
+            # neighbours counted in the normalisation: feature sum > 0 (padding never)
+            active = torch.cat([s_feats.sum(-1) > 0, s_feats.new_zeros(1, dtype=torch.bool)])
+            count = active[neighbor_indices].sum(-1).clamp(min=1).to(s_feats.dtype)  # (Nq,)
         nb_feats = gather_rows(pad_rows(s_feats, 0.0), neighbor_indices)  # (Nq, H, Cin)
-        wf = torch.einsum("nhk,nhc->nkc", w, nb_feats)  # (Nq, K, Cin)
+        wf = torch.bmm(w.transpose(1, 2), nb_feats)  # (Nq, K, Cin)
         out = wf.reshape(wf.shape[0], -1) @ self.weights.reshape(-1, self.out_channels)
-        count = (nb_feats.sum(-1) > 0).sum(-1).clamp(min=1)  # (Nq,)
-        out = out / count[:, None].to(out.dtype)
+        out = out / count[:, None]
         if self.bias is not None:
             out = out + self.bias
         return out
+
+    def influence(
+        self, q_points: torch.Tensor, s_points: torch.Tensor, neighbor_indices: torch.Tensor
+    ) -> torch.Tensor:
+        """(Nq, H, K) kernel influences max(0, 1 - ||(s_h - q) - k_k|| / sigma)."""
+        rel = gather_rows(pad_rows(s_points, PAD_COORD), neighbor_indices) - q_points[:, None, :]
+        kp = self.kernel_points.to(rel.dtype)  # (K, 3)
+        Nq, H = neighbor_indices.shape
+        rel = rel.reshape(Nq * H, 3)
+        # ||rel - k||^2 = |rel|^2 + |k|^2 - 2 rel.k, without an (Nq, H, K, 3) tensor
+        sq = rel @ (-2.0 * kp.t())  # (Nq H, K)
+        sq.add_((rel * rel).sum(-1, keepdim=True)).add_((kp * kp).sum(-1))
+        w = sq.clamp_(min=0.0).sqrt_().mul_(-1.0 / self.sigma).add_(1.0).clamp_(min=0.0)
+        return w.view(Nq, H, -1)
 
     def extra_repr(self) -> str:
         return (
@@ -162,8 +178,9 @@ class KPConvBlock(nn.Module):
         self.norm = PointGroupNorm(cout)
         self.act = nn.LeakyReLU(LEAKY_SLOPE)
 
-    def forward(self, s_feats, q_points, s_points, neighbor_indices):
-        return self.act(self.norm(self.conv(s_feats, q_points, s_points, neighbor_indices)))
+    def forward(self, s_feats, q_points, s_points, neighbor_indices, influence=None):
+        out = self.conv(s_feats, q_points, s_points, neighbor_indices, influence)
+        return self.act(self.norm(out))
 
 
 def max_pool(s_feats: torch.Tensor, neighbor_indices: torch.Tensor) -> torch.Tensor:
@@ -192,9 +209,9 @@ class KPResidualBlock(nn.Module):
         self.shortcut = UnaryBlock(cin, cout, act=False) if cin != cout else nn.Identity()
         self.act = nn.LeakyReLU(LEAKY_SLOPE)
 
-    def forward(self, s_feats, q_points, s_points, neighbor_indices):
+    def forward(self, s_feats, q_points, s_points, neighbor_indices, influence=None):
         x = self.unary1(s_feats)
-        x = self.conv(x, q_points, s_points, neighbor_indices)
+        x = self.conv(x, q_points, s_points, neighbor_indices, influence)
         x = self.unary2(x)
         sc = max_pool(s_feats, neighbor_indices) if self.strided else s_feats
         return self.act(x + self.shortcut(sc))

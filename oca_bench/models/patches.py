@@ -77,15 +77,20 @@ def point_to_node_partition(
     """
     N, Nc = points.shape[0], nodes.shape[0]
     k = min(int(points_per_patch), N)
+    dev = points.device
     with torch.no_grad():
-        dist = torch.cdist(nodes, points)  # (Nc, N)
-        node_of_point = dist.argmin(dim=0)  # (N,)
-        assigned = node_of_point[None, :] == torch.arange(Nc, device=points.device)[:, None]
-        masked = torch.where(assigned, dist, torch.full_like(dist, float("inf")))
-        d_k, idx_k = masked.topk(k, dim=1, largest=False)
-        mask = torch.isfinite(d_k)
-        idx_k = torch.where(mask, idx_k, torch.full_like(idx_k, N))
-        node_size = assigned.sum(dim=1)
+        dist, node_of_point = torch.cdist(points, nodes).min(dim=1)  # (N,), (N,)
+        # order points by (node, distance): sort by distance, then stably by node
+        by_dist = dist.argsort()
+        order = by_dist[node_of_point[by_dist].argsort(stable=True)]
+        node_sorted = node_of_point[order]
+        node_size = torch.bincount(node_of_point, minlength=Nc)
+        start = torch.cumsum(node_size, 0) - node_size  # first sorted position of each node
+        rank = torch.arange(N, device=dev) - start[node_sorted]
+        keep = rank < k
+        idx_k = torch.full((Nc, k), N, dtype=torch.int64, device=dev)
+        idx_k[node_sorted[keep], rank[keep]] = order[keep]
+        mask = idx_k < N
     return {
         "node_of_point": node_of_point,
         "patch_idx": idx_k,
@@ -94,13 +99,10 @@ def point_to_node_partition(
     }
 
 
-def _group_first(keys_a: np.ndarray, keys_b: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Indices of the smallest ``dist`` per unique (keys_a, keys_b) group."""
-    order = np.lexsort((dist, keys_b, keys_a))
-    a, b = keys_a[order], keys_b[order]
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = (a[1:] != a[:-1]) | (b[1:] != b[:-1])
-    return order[first]
+def _first_per_key(keys: np.ndarray) -> np.ndarray:
+    """Index of the first occurrence of each distinct key (entries are sorted by distance)."""
+    _, first = np.unique(keys, return_index=True)
+    return first
 
 
 def gt_node_correspondences(
@@ -156,38 +158,43 @@ def gt_node_correspondences(
     patches_np = [p.detach().cpu().numpy() for p in patches]
     offsets = np.cumsum([0] + [len(p) for p in patches_np])
     out_img, out_pcd, out_oi, out_op = [], [], [], []
-    tree_q = cKDTree(q_cam)
+    # every kept pixel with depth (levels usually keep the same pixels), searched once
+    flat = np.unique(np.concatenate([p.reshape(-1) for p in patches_np]))
+    z = depth[flat]
+    flat, z = flat[z > 0], z[z > 0]
+    if len(flat) == 0:
+        return empty
+    u, v = (flat % W).astype(np.float64), (flat // W).astype(np.float64)
+    pix_cam = np.stack([(u - Kn[0, 2]) * z / Kn[0, 0], (v - Kn[1, 2]) * z / Kn[1, 1], z], axis=1)
+    pix_uv = np.stack([u, v], axis=1)
+    pairs = cKDTree(pix_cam).sparse_distance_matrix(
+        cKDTree(q_cam), radius_3d, output_type="ndarray"
+    )
+    pi_all, qi_all, d_all = pairs["i"], pairs["j"], pairs["v"]
+    keep = d_all < radius_3d
+    order = np.argsort(d_all[keep], kind="stable")  # nearest first, for _first_per_key
+    pi_all, qi_all, d_all = pi_all[keep][order], qi_all[keep][order], d_all[keep][order]
+    if len(pi_all) == 0:
+        return empty
+    d2_all = np.linalg.norm(pix_uv[pi_all] - q_uv[qi_all], axis=1)
     for level, pl in enumerate(patches_np):
         n_l, p_l = pl.shape
-        flat = pl.reshape(-1)
-        node_of_pix = np.repeat(np.arange(n_l), p_l)
-        z = depth[flat]
-        ok = z > 0
-        flat, node_of_pix, z = flat[ok], node_of_pix[ok], z[ok]
-        if len(flat) == 0:
-            continue
-        u, v = (flat % W).astype(np.float64), (flat // W).astype(np.float64)
-        pix_cam = np.stack(
-            [(u - Kn[0, 2]) * z / Kn[0, 0], (v - Kn[1, 2]) * z / Kn[1, 1], z], axis=1
-        )
-        pix_uv = np.stack([u, v], axis=1)
-        valid_pixels_per_node = np.bincount(node_of_pix, minlength=n_l)
-        pairs = cKDTree(pix_cam).sparse_distance_matrix(tree_q, radius_3d, output_type="ndarray")
-        if len(pairs) == 0:
-            continue
-        pi, qi, d = pairs["i"], pairs["j"], pairs["v"]
-        keep = d < radius_3d
-        pi, qi, d = pi[keep], qi[keep], d[keep]
+        node_lookup = np.full(H * W, -1, dtype=np.int64)
+        node_lookup[pl.reshape(-1)] = np.repeat(np.arange(n_l), p_l)
+        node_of_pix = node_lookup[flat]  # (P_valid,) -1 = not kept at this level
+        valid_pixels_per_node = np.bincount(node_of_pix[node_of_pix >= 0], minlength=n_l)
+        img_node_all = node_of_pix[pi_all]
+        at_level = img_node_all >= 0
+        pi, qi, d2 = pi_all[at_level], qi_all[at_level], d2_all[at_level]
+        img_node, pcd_node = img_node_all[at_level], node_rows[qi]
         if len(pi) == 0:
             continue
-        img_node, pcd_node = node_of_pix[pi], node_rows[qi]
-        d2 = np.linalg.norm(pix_uv[pi] - q_uv[qi], axis=1)
         # pixel side: nearest point of each point patch for every pixel
-        sel = _group_first(pi, pcd_node, d)
+        sel = _first_per_key(pi * Nc + pcd_node)
         sel = sel[d2[sel] < radius_2d]
         keys_i, cnt_i = np.unique(img_node[sel] * Nc + pcd_node[sel], return_counts=True)
         # point side: nearest pixel of each image patch for every point
-        sel = _group_first(qi, img_node, d)
+        sel = _first_per_key(qi * n_l + img_node)
         sel = sel[d2[sel] < radius_2d]
         keys_p, cnt_p = np.unique(img_node[sel] * Nc + pcd_node[sel], return_counts=True)
         keys, ii, ip = np.intersect1d(keys_i, keys_p, assume_unique=True, return_indices=True)

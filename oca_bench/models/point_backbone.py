@@ -5,7 +5,9 @@ stage 1 strided 2d->2d, 2d->4d, 4d->4d; stage 2 strided 4d->4d, 4d->8d, 8d->8d; 
 8d->8d, 8d->16d, 16d->16d (**coarse**, on points[3]). Decoder: knn-interpolate to the finer level,
 concatenate the skip, Unary (24d->8d, 12d->4d, 6d->2d), final Linear 2d -> fine_dim (**fine**,
 on points[0]). Layer radius r_i = r_0 2^i, sigma_i = sigma_0 2^i (paper r_0 = 0.0625,
-sigma_0 = 0.05).
+sigma_0 = 0.05). Deviation for speed: the KPConv layers of one radius share one randomly rotated
+kernel disposition (vision3d draws one per layer), so the kernel influences of a neighbour list
+are computed once per forward.
 
 forward(feats (N, C_in), points_list, neighbors_list, subsampling_list, upsampling_list) ->
 {"fine": (N_0, fine_dim), "coarse": (N_3, 16 d)}. The lists follow the batch contract
@@ -14,10 +16,20 @@ forward(feats (N, C_in), points_list, neighbors_list, subsampling_list, upsampli
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torch import nn
 
-from .kpconv import PAD_COORD, KPConvBlock, KPResidualBlock, UnaryBlock, gather_rows, pad_rows
+from .kpconv import (
+    PAD_COORD,
+    KPConv,
+    KPConvBlock,
+    KPResidualBlock,
+    UnaryBlock,
+    gather_rows,
+    pad_rows,
+)
 
 NUM_STAGES = 4
 
@@ -31,14 +43,28 @@ def knn_interpolate(
 ) -> torch.Tensor:
     """Inverse squared-distance interpolation of (Ns, C) features at (Nq, 3) queries.
 
-    ``neighbor_indices`` (Nq, k) padded with Ns (padding gets a ~0 weight and zero features).
+    ``neighbor_indices`` (Nq, k) padded with Ns: weights 1 / (d^2 + eps) over every listed
+    neighbour, normalised (padding sits at 1e6 and gets a ~0 weight and zero features). The
+    weighted sum is a sparse (Nq, Ns) CSR matrix product (much cheaper than gathering (Nq, k, C)).
     """
-    nb_points = gather_rows(pad_rows(s_points, PAD_COORD), neighbor_indices)  # (Nq, k, 3)
-    sq = ((nb_points - q_points[:, None, :]) ** 2).sum(-1)  # (Nq, k)
-    w = 1.0 / (sq + eps)
-    w = w / w.sum(-1, keepdim=True)
-    nb_feats = gather_rows(pad_rows(s_feats, 0.0), neighbor_indices)  # (Nq, k, C)
-    return (w[..., None] * nb_feats).sum(1)
+    Nq, Ns = neighbor_indices.shape[0], s_points.shape[0]
+    with torch.no_grad():
+        nb_points = gather_rows(pad_rows(s_points, PAD_COORD), neighbor_indices)  # (Nq, k, 3)
+        w = 1.0 / (((nb_points - q_points[:, None, :]) ** 2).sum(-1) + eps)  # (Nq, k)
+        w = w / w.sum(-1, keepdim=True)
+        cols, order = neighbor_indices.sort(dim=1)  # CSR wants sorted columns; padding last
+        w = w.gather(1, order)
+        valid = cols < Ns
+        crow = torch.zeros(Nq + 1, dtype=torch.int64, device=cols.device)
+        crow[1:] = valid.sum(1).cumsum(0)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*[Ss]parse.*")
+            A = torch.sparse_csr_tensor(
+                crow, cols[valid], w[valid].to(s_feats.dtype), (Nq, Ns), device=cols.device
+            )
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*[Ss]parse.*")
+        return A @ s_feats
 
 
 class PointBackbone(nn.Module):
@@ -72,6 +98,19 @@ class PointBackbone(nn.Module):
         self.dec2 = UnaryBlock(12 * d, 4 * d)
         self.dec1 = UnaryBlock(6 * d, 2 * d)
         self.out_proj = nn.Linear(2 * d, fine_dim)
+        # one kernel disposition per layer radius (the strided block of stage i+1 works at
+        # stage i's radius), so layers sharing a neighbour list share their kernel influences
+        by_radius: dict[float, torch.Tensor] = {}
+        for conv in self.kpconvs():
+            kp = by_radius.setdefault(round(conv.radius, 12), conv.kernel_points)
+            conv.kernel_points.copy_(kp)
+
+    def kpconvs(self) -> list:
+        return [m for m in self.modules() if isinstance(m, KPConv)]
+
+    @staticmethod
+    def _conv_of(block) -> KPConv:
+        return block.conv if isinstance(block.conv, KPConv) else block.conv.conv
 
     def forward(
         self,
@@ -94,17 +133,26 @@ class PointBackbone(nn.Module):
                 f"{self.input_dim})"
             )
         p, nb, sub, up = points_list, neighbors_list, subsampling_list, upsampling_list
-        x = self.enc1_1(feats, p[0], p[0], nb[0])
-        f1 = self.enc1_2(x, p[0], p[0], nb[0])
+
+        def infl(block, q, s, idx):  # influences shared by the blocks of one neighbour list
+            with torch.no_grad():
+                return self._conv_of(block).influence(q, s, idx)
+
+        w = infl(self.enc1_1, p[0], p[0], nb[0])
+        x = self.enc1_1(feats, p[0], p[0], nb[0], w)
+        f1 = self.enc1_2(x, p[0], p[0], nb[0], w)
         x = self.enc2_1(f1, p[1], p[0], sub[0])
-        x = self.enc2_2(x, p[1], p[1], nb[1])
-        f2 = self.enc2_3(x, p[1], p[1], nb[1])
+        w = infl(self.enc2_2, p[1], p[1], nb[1])
+        x = self.enc2_2(x, p[1], p[1], nb[1], w)
+        f2 = self.enc2_3(x, p[1], p[1], nb[1], w)
         x = self.enc3_1(f2, p[2], p[1], sub[1])
-        x = self.enc3_2(x, p[2], p[2], nb[2])
-        f3 = self.enc3_3(x, p[2], p[2], nb[2])
+        w = infl(self.enc3_2, p[2], p[2], nb[2])
+        x = self.enc3_2(x, p[2], p[2], nb[2], w)
+        f3 = self.enc3_3(x, p[2], p[2], nb[2], w)
         x = self.enc4_1(f3, p[3], p[2], sub[2])
-        x = self.enc4_2(x, p[3], p[3], nb[3])
-        f4 = self.enc4_3(x, p[3], p[3], nb[3])
+        w = infl(self.enc4_2, p[3], p[3], nb[3])
+        x = self.enc4_2(x, p[3], p[3], nb[3], w)
+        f4 = self.enc4_3(x, p[3], p[3], nb[3], w)
         x = knn_interpolate(f4, p[2], p[3], up[2])
         x = self.dec3(torch.cat([x, f3], dim=1))
         x = knn_interpolate(x, p[1], p[2], up[1])

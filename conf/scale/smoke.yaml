@@ -38,8 +38,8 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
   patch_stride: 2
   points_per_patch: 32
   min_node_size: 5
-  gt_radius_3d: 0.0375
-  gt_radius_2d: 2.0         # 8 px at 640 wide, scaled
+  gt_radius_3d: ${oc.select:..data.corr_radius_3d_m,0.075}   # = the data GT pairs'
+  gt_radius_2d: ${oc.select:..data.corr_radius_2d_px,2.0}
   coarse_topk: 3
   coarse_threshold: 0.75
   num_correspondences: 96
@@ -47,5 +47,10 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
   fine_threshold: 0.75
   loss:
     coarse: {matr_overlap_bug: false}
-    fine: {max_correspondences: 256, positive_radius_2d: 2.0, negative_radius_2d: 3.0}
+    fine:
+      max_correspondences: 256
+      positive_radius_3d: ${oc.select:....data.corr_radius_3d_m,0.075}
+      negative_radius_3d: 0.15
+      positive_radius_2d: ${oc.select:....data.corr_radius_2d_px,2.0}
+      negative_radius_2d: 3.0
   pnp_iterations: 1000

@@ -265,5 +265,6 @@ def toy_batch_for_scale(name: str, seed: int = 0) -> dict:
         max_points=cfg["data"]["max_points"],
         base_voxel_m=model["base_voxel_m"],
         radius_factor=model["radius_factor"],
+        radius_3d=model["gt_radius_3d"],
         radius_2d=model["gt_radius_2d"],
     )

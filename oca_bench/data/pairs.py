@@ -24,10 +24,15 @@ their images never cross a segment:
   sequences give test. Without one and with >= 3 sequences: sorted sequences, the last
   ``round(0.3 n)`` test, the ``round(0.15 n)`` before them val (n >= 6) or val taken from the tail
   of the train sequences. With 1-2 sequences: frames 0-70 % train, 70-80 % val, 80-100 % test.
-- ``finetune``: every sequence's first ``1 / (finetune_ratio + 1)`` frames train, the rest test
-  (train : test = 1 : 10 by default); val = the train segments (no held-out data is spent).
-  Before a test segment that follows another segment of the same sequence ``fragment_frames``
-  frames are left out (train / val cuts have no gap: val only monitors training).
+- ``finetune`` (train : test = 1 : ``finetune_ratio`` = 1 : 10 by pairs): pairs are built over
+  whole sequences; per sequence, the earliest ``1 / (finetune_ratio + 1)`` of the pairs (in time
+  order) go to train, and test keeps the pairs whose frames (fragment window and image) all come
+  after every frame used by train; the pairs in between are dropped (no frame is shared, so
+  test is a little under 10x train). val = the train pairs (no held-out data is spent).
+  See :func:`finetune_split`.
+  In the frame-range cuts of ``official``, ``fragment_frames`` frames are left out before a test
+  segment that follows another segment of the same sequence (train / val cuts have no gap: val
+  only monitors training).
 
 The pair index (records + build-time skip counts) lives in
 ``<cache_dir>/pairs-<fmt>-<key>/`` (``index.json`` + ``fragments/*.npy``), ``key`` a SHA-256 of
@@ -58,7 +63,7 @@ from .pyramid import grid_subsample
 
 log = logging.getLogger("oca_bench.data")
 
-INDEX_VERSION = 1
+INDEX_VERSION = 3  # bump when the pairs change for the same inputs
 PROTOCOLS = ("official", "finetune")
 SPLITS = ("train", "val", "test")
 
@@ -95,7 +100,8 @@ def split_segments(
     finetune_ratio: int = 10,
     gap: int = 0,
 ) -> dict[str, list[tuple[str, int, int]]]:
-    """split -> [(sequence, first frame, end frame)] (frame positions in the sequence's index)."""
+    """split -> [(sequence, first frame, end frame)] (frame positions in the sequence's index);
+    ``finetune`` gives ``{"all": whole sequences}``, split later by :func:`finetune_split`."""
     if protocol not in PROTOCOLS:
         raise ValueError(f"split protocol must be one of {PROTOCOLS}, got {protocol!r}")
     out: dict[str, list[tuple[str, int, int]]] = {s: [] for s in SPLITS}
@@ -110,11 +116,8 @@ def split_segments(
                 out[split].append((seq, start, hi))
             lo = hi
 
-    if protocol == "finetune":
-        f = 1.0 / (finetune_ratio + 1)
-        for s in seqs:
-            cut(s, [("train", f), ("test", 1.0)])
-        out["val"] = list(out["train"])
+    if protocol == "finetune":  # whole sequences; the split is made on pairs (finetune_split)
+        out = {"all": [(s, 0, seq_lengths[s]) for s in seqs]}
         return out
     official = official or {}
     if official:
@@ -255,6 +258,7 @@ def build_segment(
                     "T_cam_cloud": T_cam_cloud.tolist(),
                     "overlap": ov,
                     "fragment": [first, last],
+                    "frame_span": [min(start, j), max(start + F - 1, j)],
                     "num_cloud_points": int(len(cloud)),
                 }
             )
@@ -394,6 +398,26 @@ def _remove_stale(cache_dir: Path, fmt: str, inputs_id: str, keep: Path) -> None
             shutil.rmtree(d, ignore_errors=True)
 
 
+def finetune_split(records: list[dict], ratio: int = 10) -> list[dict]:
+    """Per sequence, with pairs in time order (fragment start, then image): the first
+    ``max(1, round(n / (ratio + 1)))`` pairs -> train, the pairs whose frames all come after
+    every frame used by train -> test, the rest dropped; val = train. Records need
+    ``sequence``, ``fragment`` and ``frame_span`` ([first, last] frame positions used)."""
+    by_seq: dict[str, list[dict]] = {}
+    for r in records:
+        by_seq.setdefault(r["sequence"], []).append(r)
+    out = []
+    for seq in sorted(by_seq):
+        recs = sorted(by_seq[seq], key=lambda r: (r["fragment"][0], r["frame_span"], r["pair_id"]))
+        train = recs[: max(1, int(round(len(recs) / (ratio + 1))))]
+        last = max(r["frame_span"][1] for r in train)
+        test = [r for r in recs[len(train) :] if r["frame_span"][0] > last]
+        out += [{**r, "split": "train"} for r in train]
+        out += [{**r, "split": "val"} for r in train]
+        out += [{**r, "split": "test"} for r in test]
+    return out
+
+
 def _build(fmt, root, protocol, params, fragment_dir, on_bad_frame, skips, val_fraction, ratio):
     mod = format_module(fmt)
     seqs = list_sequences(fmt, root)
@@ -411,12 +435,9 @@ def _build(fmt, root, protocol, params, fragment_dir, on_bad_frame, skips, val_f
         finetune_ratio=ratio,
         gap=params.fragment_frames,
     )
-    records, done = [], {}
-    for split in SPLITS:
+    records = []
+    for split in segments:
         for seq, lo, hi in segments[split]:
-            if (seq, lo, hi) in done:  # finetune: val = train
-                records.extend({**r, "split": split} for r in done[(seq, lo, hi)])
-                continue
             recs = build_segment(
                 refs[seq],
                 lo,
@@ -429,6 +450,5 @@ def _build(fmt, root, protocol, params, fragment_dir, on_bad_frame, skips, val_f
                 on_bad_frame=on_bad_frame,
                 skips=skips,
             )
-            done[(seq, lo, hi)] = recs
             records.extend(recs)
-    return records
+    return finetune_split(records, ratio) if protocol == "finetune" else records

@@ -45,7 +45,7 @@ from .frames import FORMATS, Frame, make_K, nominal_K
 log = logging.getLogger("oca_bench.data")
 
 MARKER = ".oca_bench_synthetic.json"
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # bump when the output changes for the same parameters
 TEX = 128  # texture resolution (texels per tile side)
 
 

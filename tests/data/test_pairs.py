@@ -23,7 +23,7 @@ from oca_bench.data.dataset import (
 )
 from oca_bench.data.errors import EmptyFragmentError, MissingFileError, ParseError
 from oca_bench.data.frames import FrameRef, load_frame
-from oca_bench.data.pairs import PairParams, build_pair_index, split_segments
+from oca_bench.data.pairs import PairParams, build_pair_index, finetune_split, split_segments
 from oca_bench.geometry import invert_T, project, transform
 
 PARAMS = dict(
@@ -80,12 +80,36 @@ def test_split_official_few_sequences_by_frames_with_gap():
 
 
 def test_split_finetune_one_to_ten():
-    seg = split_segments({"x": 110, "y": 220}, "finetune", gap=4)
-    assert seg["train"] == [("x", 0, 10), ("y", 0, 20)]
-    assert seg["test"] == [("x", 14, 110), ("y", 24, 220)]
-    assert seg["val"] == seg["train"]
+    assert split_segments({"x": 110, "y": 220}, "finetune") == {
+        "all": [("x", 0, 110), ("y", 0, 220)]
+    }
     with pytest.raises(ValueError, match="split protocol"):
         split_segments({"x": 1}, "random")
+    # 20 fragments of 5 frames, 2 images each, per sequence (images 3 frames after the window)
+    recs = []
+    for seq in ("a", "b"):
+        for f in range(20):
+            for k in range(2):
+                j = 5 * f + 5 + 3 * k
+                recs.append(
+                    {
+                        "sequence": seq,
+                        "fragment": [f"{5 * f:06d}", f"{5 * f + 4:06d}"],
+                        "frame_span": [5 * f, j],
+                        "pair_id": f"{seq}{f}-{k}",
+                    }
+                )
+    out = finetune_split(recs, ratio=10)
+    for seq in ("a", "b"):
+        train = [r for r in out if r["split"] == "train" and r["sequence"] == seq]
+        test = [r for r in out if r["split"] == "test" and r["sequence"] == seq]
+        val = [r for r in out if r["split"] == "val" and r["sequence"] == seq]
+        assert [r["pair_id"] for r in train] == [f"{seq}0-0", f"{seq}0-1", f"{seq}1-0", f"{seq}1-1"]
+        assert [r["pair_id"] for r in val] == [r["pair_id"] for r in train]
+        last = max(r["frame_span"][1] for r in train)
+        assert last == 13  # fragments 0, 1 and their images (frames 0..13)
+        assert all(r["frame_span"][0] > last for r in test)
+        assert len(test) == 34  # fragments 3..19; fragment 2 starts at frame 10 <= 13
 
 
 # ----------------------------------------------------------------------------- geometry

@@ -35,15 +35,22 @@ from torch import Tensor, nn
 FORMS = ("paper", "reference")
 
 
-def masked_softmax(logits: Tensor, row_mask: Tensor | None, col_mask: Tensor | None) -> Tensor:
-    """Row softmax of (..., R, C) logits over valid columns; invalid rows come out all zero."""
-    if col_mask is not None:
-        logits = logits.masked_fill(~col_mask.unsqueeze(-2), torch.finfo(logits.dtype).min)
-    prob = torch.softmax(logits, dim=-1)
-    if col_mask is not None:
-        prob = prob * col_mask.unsqueeze(-2)  # rows with no valid column become zero
-    if row_mask is not None:
-        prob = prob * row_mask.unsqueeze(-1)
+def masked_softmax(
+    logits: Tensor, row_mask: Tensor | None, col_mask: Tensor | None, dim: int = -1
+) -> Tensor:
+    """Softmax of (..., R, C) logits along ``dim`` (-1: over the columns of each row, -2: over
+    the rows of each column) restricted to valid entries; invalid entries come out zero."""
+    other = -2 if dim == -1 else -1
+    over = col_mask if dim == -1 else row_mask  # the masked axis being normalised
+    keep = row_mask if dim == -1 else col_mask  # the axis whose invalid slices are zeroed
+    if over is not None:
+        over = over.unsqueeze(other)
+        logits = logits.masked_fill(~over, torch.finfo(logits.dtype).min)
+    prob = torch.softmax(logits, dim=dim)
+    if over is not None:
+        prob = prob * over  # slices with no valid entry become zero
+    if keep is not None:
+        prob = prob * keep.unsqueeze(dim)
     return prob
 
 
@@ -169,13 +176,17 @@ class OCA(nn.Module):
         for _ in range(self.T if not self.is_identity else 0):
             xh_v, yh_v = _zero_invalid(xh, x_mask), _zero_invalid(yh, y_mask)
             # ρ Ŷ = (ρ ŷ) ŷᵀ and X̂ ρ = x̂ (x̂ᵀ ρ): never N x N or M x M.
-            dA = (rho @ yh_v) @ yh_v.transpose(-1, -2) + xh_v @ (xh_v.transpose(-1, -2) @ rho)
+            # one (N, 2c) @ (2c, M) product: [ρŷ | x̂] @ [ŷᵀ ; x̂ᵀρ]
+            left = torch.cat([rho @ yh_v, xh_v], dim=-1)
+            right = torch.cat([yh_v.transpose(-1, -2), xh_v.transpose(-1, -2) @ rho], dim=-2)
+            dA = left @ right
             A = A + tau * dA
             rho = masked_softmax(g * A, x_mask, y_mask)  # ρ(A[k+1]), reused next step
             if self.form == "paper":
-                rho_t = masked_softmax(g * A.transpose(-1, -2), y_mask, x_mask)  # ρ(A[k+1]ᵀ)
+                # ρ(A[k+1]ᵀ) = (softmax of A[k+1] over its rows)ᵀ, never transposed in memory
+                rho_col = masked_softmax(g * A, x_mask, y_mask, dim=-2)
                 x_new = xk + tau * (rho @ yk)
-                y_new = yk + tau * (rho_t @ xk)
+                y_new = yk + tau * (rho_col.transpose(-1, -2) @ xk)
             else:
                 # raw A[k+1]; invalid partners are zeroed so they add nothing
                 x_new = xk + tau * (A @ _zero_invalid(yk, y_mask))

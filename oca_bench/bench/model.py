@@ -1,7 +1,7 @@
 """Benchmark the shared skeleton (Matr): training step, inference + PnP, OCA's share.
 
 ``python -m oca_bench.bench model [--steps 20] [--pairs 4] [--threads 1,2] [--paper-pairs 2]
-[--no-paper]``
+[--no-paper] [--scale cpu]``
 
 - scale=cpu, per torch thread count: one training step (forward with GT, losses, backward, the
   LightningModule's optimiser step), median over ``--steps`` steps on two toy pairs; one
@@ -139,15 +139,21 @@ def main(argv: list[str]) -> dict:
     ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts")
     ap.add_argument("--paper-pairs", type=int, default=2)
     ap.add_argument("--no-paper", action="store_true")
+    ap.add_argument("--scale", default="cpu", help="the scale of the training/inference part")
     args = ap.parse_args(argv)
     threads = [int(t) for t in args.threads.split(",") if t]
     torch.manual_seed(0)
-    cpu_cfg = scale_config("cpu")
-    batches = [toy_batch_for_scale("cpu", s) for s in range(max(2, args.pairs))]
-    results: dict = {"machine": machine_info(), "load_avg_start": os.getloadavg(), "cpu": {}}
+    cpu_cfg = scale_config(args.scale)
+    batches = [toy_batch_for_scale(args.scale, s) for s in range(max(2, args.pairs))]
+    results: dict = {
+        "machine": machine_info(),
+        "scale": args.scale,
+        "load_avg_start": os.getloadavg(),
+        "cpu": {},
+    }
     for t in threads:
         torch.set_num_threads(t)
-        module = _module("cpu")
+        module = _module(args.scale)
         results["cpu"][f"threads={t}"] = {
             "train_step": bench_train(module, batches[:2], args.steps),
             "inference_pnp": bench_inference(
@@ -165,7 +171,10 @@ def main(argv: list[str]) -> dict:
     results["load_avg_end"] = os.getloadavg()
     path = write_json("model", results)
 
-    print(f"scale=cpu ({cpu_cfg['data']['image_hw']}, <= {cpu_cfg['data']['max_points']} points)")
+    print(
+        f"scale={args.scale} ({cpu_cfg['data']['image_hw']}, <= "
+        f"{cpu_cfg['data']['max_points']} points)"
+    )
     print(f"{'threads':>8} {'train step ms':>22} {'infer+PnP ms':>22} {'OCA share':>10}")
     for key, r in results["cpu"].items():
         tr, inf, oca = r["train_step"], r["inference_pnp"]["total"], r["oca"]

@@ -97,6 +97,7 @@ def test_optimiser_schedule():
     conf = module.configure_optimizers()
     opt, sched = conf["optimizer"], conf["lr_scheduler"]["scheduler"]
     assert isinstance(opt, torch.optim.Adam) and opt.defaults["weight_decay"] == 1e-6
+    opt.step()
     sched.step()
     assert opt.param_groups[0]["lr"] == pytest.approx(1.8e-4)
     assert conf["lr_scheduler"]["interval"] == "epoch"

@@ -35,7 +35,9 @@ with a prefix such as ``"bridge/..."``):
 - ``"pcd_nodes"`` (Nc, 3) coarse point nodes (cloud frame), ``"points_f"`` (N, 3) fine points
 - ``"img_node_mask"`` (N_img_nodes,) bool (a patch has a pixel with depth),
   ``"pcd_node_mask"`` (Nc,) bool (node has > 5 points);
-  ``"pcd_patch_idx"`` (Nc, 128) int64 point ids padded with N, ``"pcd_patch_mask"`` (Nc, 128) bool
+  ``"pcd_patch_idx"`` (Nc, k) int64 point ids padded with N, ``"pcd_patch_mask"`` (Nc, k) bool
+  (k = points_per_patch, 128 at paper scale), ``"pcd_node_size"`` (Nc,) assigned points;
+  ``"img_patches"``: per level (N_l, P_l) int64 flat pixel ids v * W + u of each image node
 - after step 3: ``"img_feats_c_norm"``, ``"pcd_feats_c_norm"``; after step 4: ``"coarse_dist"``
 - in training/validation also ``"gt_node_img"``, ``"gt_node_pcd"``, ``"gt_node_overlap_min"``,
   ``"gt_node_overlap_max"`` (K_gt,) GT node pairs (global ids) and their overlaps.

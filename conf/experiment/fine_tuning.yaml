@@ -21,6 +21,6 @@ experiment:
   name: fine_tuning
   protocol: fine_tuning
   baselines: [matr, flow_i2p, bridge, ca_i2p, ldf_i2p]
-  variants: [ref, oca]
+  variants: [base, ref, oca]
   targets: [rgbd_v2, tum, scannet]
   tables: [fine_tuning_rgbd_v2, fine_tuning_tum, fine_tuning_scannet]

@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from e2e_utils import ENV, FAST, cli, compose_cfg, runs_of
@@ -178,3 +179,39 @@ def test_resume_after_kill_finishes_without_duplicates(tmp_path):
     assert len(done) == len(set(done)) == 3
     _, parents = runs_of(tmp_path, "zero_shot", "table")
     assert len(parents) == 1 and parents[0].info.status == "FINISHED"  # the same parent, resumed
+
+
+def test_roots_point_the_same_command_at_raw_datasets(tmp_path):
+    """`source.root=` / `targets.<name>.root=` read raw datasets in place (here: small datasets
+    written in the 7-Scenes and ScanNet formats beforehand), never generating into them."""
+    from oca_bench.data.synthetic import generate
+
+    src, tgt = tmp_path / "7scenes", tmp_path / "scannet"
+    generate(
+        src, "seven_scenes", domain="seven_scenes_like", scenes=2, frames=40, image_hw=(48, 64)
+    )
+    generate(tgt, "scannet", domain="scannet_like", scenes=1, frames=40, image_hw=(48, 64))
+    before = sorted(p.name for p in tgt.rglob("*"))
+    out = tmp_path / "out"
+    summary = run_experiment(
+        compose_cfg(
+            [
+                "+experiment=zero_shot",
+                f"paths.outputs={out}",
+                *FAST,
+                "experiment.baselines=[matr]",
+                "experiment.variants=[ref]",
+                "data@source=seven_scenes",
+                f"source.root={src}",
+                f"targets.scannet.root={tgt}",
+            ]
+        )
+    )
+    assert summary["cells"]["matr+ref@scannet"]["status"] == "finished"
+    assert not (out / "data").exists()  # nothing generated
+    assert sorted(p.name for p in tgt.rglob("*")) == before  # the raw dataset is untouched
+    client, evals = runs_of(out, "zero_shot", "eval")
+    ident = client.download_artifacts(
+        evals[0].info.run_id, "config/eval_identity.json", str(tmp_path)
+    )
+    assert str(tgt) in Path(ident).read_text()

@@ -26,10 +26,10 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: install
-	OMP_NUM_THREADS=2 $(PY) -m pytest -q $(PYTEST_ARGS)
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q $(PYTEST_ARGS)
 
 test-full: install
-	OMP_NUM_THREADS=2 $(PY) -m pytest -q -m "slow or not slow" $(PYTEST_ARGS)
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -m "slow or not slow" $(PYTEST_ARGS)
 
 lint: install
 	.venv/bin/ruff check oca_bench tests

@@ -106,6 +106,10 @@ class Experiment:
         paths = plain(cfg.paths)
         self.cache_dir = Path(paths["cache"])
         self.tracker = Tracker(cfg.tracking.uri, cfg.tracking.artifact_root, self.name)
+        if cfg.trainer.get("num_threads"):
+            import torch
+
+            torch.set_num_threads(int(cfg.trainer.num_threads))
         self._datasets: dict[str, dict] = {}
         self._neighbor_limits: list[int] | None = None
         self.skips: dict[str, dict] = {}
@@ -342,9 +346,7 @@ class Experiment:
     def cell_name(self, cell: Cell) -> str:
         return cell.name(self.variants[cell.variant].get("suffix", ""), self.target_name(cell))
 
-    def evaluate(
-        self, cell: Cell, last: StageSpec, ckpt: Path, parent: str, runner: StageRunner
-    ) -> str:
+    def evaluate(self, cell: Cell, last: StageSpec, parent: str, runner: StageRunner) -> str:
         import lightning as L
 
         ident = self.eval_identity(cell, last)
@@ -462,8 +464,8 @@ class Experiment:
                 results[name] = {"run_id": done.info.run_id, "status": "reused"}
                 continue
             try:
-                ckpt = runner.ensure(last)
-                run_id = self.evaluate(cell, last, ckpt, parent, runner)
+                runner.ensure(last)
+                run_id = self.evaluate(cell, last, parent, runner)
                 results[name] = {"run_id": run_id, "status": "finished"}
             except StageFailed as e:
                 log.error("cell %s: %s", name, e)

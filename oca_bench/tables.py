@@ -91,20 +91,14 @@ def build_table(name: str, runs: pd.DataFrame) -> pd.DataFrame:
     if param:
         key = f"param:{param['config_key']}"
         b, v = spec["rows"]["baselines"][0], spec["rows"]["variants"][0]
+        if sel.empty or key not in sel:
+            sel = pd.DataFrame(columns=["baseline", "variant", key])
+        cells = sel[(sel["baseline"] == b) & (sel["variant"] == v)]
         values = list(param["values"])
-        if not sel.empty and key in sel:
-            values += [x for x in sel[key].dropna().unique() if x not in values]
+        values += [x for x in cells[key].dropna().unique() if float(x) not in map(float, values)]
         for val in sorted(values, key=float):
-            mine = (
-                sel[
-                    (sel.get("baseline") == b)
-                    & (sel.get("variant") == v)
-                    & (sel[key].astype(float) == float(val))
-                ]
-                if (not sel.empty and key in sel)
-                else sel.iloc[0:0]
-            )
-            pv = paper[paper["param"].astype(float) == float(val)] if not paper.empty else paper
+            mine = cells[cells[key].astype(float) == float(val)]
+            pv = paper[paper["param"].astype(float) == float(val)]
             out.append(_row({param["name"]: val}, mine, pv, metrics))
     else:
         for b in spec["rows"]["baselines"]:

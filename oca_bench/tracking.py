@@ -22,7 +22,6 @@ from typing import Any
 
 import mlflow
 from filelock import FileLock
-from mlflow.entities import RunStatus
 from mlflow.tracking import MlflowClient
 
 from oca_bench import REPO_ROOT
@@ -199,14 +198,6 @@ class Tracker:
                 return r.info.run_id
         tags = {**tags, TAG + "kind": "table", TAG + "invocation_key": invocation_key}
         return self.create_run(name, tags)
-
-
-def run_status(client: MlflowClient, run_id: str) -> str:
-    return client.get_run(run_id).info.status
-
-
-def is_terminal(status: str) -> bool:
-    return RunStatus.is_terminated(RunStatus.from_string(status))
 
 
 # ---------------------------------------------------------------------------- Hydra callback

@@ -11,7 +11,9 @@ from mlflow.tracking import MlflowClient
 
 from oca_bench import REPO_ROOT
 
-ENV = {**os.environ, "OMP_NUM_THREADS": "2", "PYTHONWARNINGS": "ignore"}
+# one thread per process: smoke-scale tensors gain nothing from more, and parallel jobs
+# (joblib) would oversubscribe the cores
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
 FAST = ["scale=smoke", "trainer.enable_progress_bar=false"]
 
 

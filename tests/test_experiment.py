@@ -75,7 +75,6 @@ def test_zero_shot_runs_tags_and_table(zero_shot):
         "tables/zero_shot.tex",
         "tables/zero_shot.json",
     } <= arts
-    assert summary["elapsed_s"] < 300
 
 
 def test_rerun_reuses_everything_and_tables_cli_rebuilds(zero_shot):

@@ -38,6 +38,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from oca_bench import REPO_ROOT
+from oca_bench.atomic import atomic_write_text
 from oca_bench.stages import StageCache, StageFailed, StageRunner, StageSpec, content_key, flatten
 from oca_bench.tracking import TAG, Tracker, git_revision
 
@@ -182,8 +183,6 @@ class Experiment:
                 train = self.datasets("source", self._split_protocol("source"))["train"]
                 self._neighbor_limits = calibrate_neighbors(train, kw, max_samples=200)
                 path.parent.mkdir(parents=True, exist_ok=True)
-                from oca_bench.stages import atomic_write_text
-
                 atomic_write_text(path, json.dumps(self._neighbor_limits))
         return PyramidCollate(neighbor_limits=self._neighbor_limits, **kw)
 

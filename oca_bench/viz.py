@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -36,6 +35,8 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+
+from oca_bench.atomic import atomic_open
 
 __all__ = [
     "plot_ablation",
@@ -65,20 +66,13 @@ TRACE_KEYS = {
 def _save(fig: Figure, path: str | os.PathLike, dpi: float | None = None, tight: bool = True):
     """Render ``fig`` as PNG to ``path`` atomically; returns the ``Path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    kwargs = {"format": "png", "dpi": dpi if dpi is not None else fig.dpi}
+    if tight:
+        kwargs["bbox_inches"] = "tight"
+        kwargs["pad_inches"] = 0.1
     try:
-        with os.fdopen(fd, "wb") as f:
-            kwargs = {"format": "png", "dpi": dpi if dpi is not None else fig.dpi}
-            if tight:
-                kwargs["bbox_inches"] = "tight"
-                kwargs["pad_inches"] = 0.1
+        with atomic_open(path, "wb") as f:
             fig.savefig(f, **kwargs)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     finally:
         fig.clear()  # drop artists; the Figure is not registered with pyplot
     return path

@@ -9,13 +9,13 @@ from __future__ import annotations
 import json
 import os
 import platform
-import tempfile
 import time
 from pathlib import Path
 
 import torch
 
 from oca_bench import REPO_ROOT
+from oca_bench.atomic import atomic_write_text
 
 
 def bench_dir() -> Path:
@@ -37,12 +37,7 @@ def machine_info() -> dict:
 
 def write_json(name: str, payload: dict) -> Path:
     """Atomically write ``outputs/bench/<name>.json``."""
-    path = bench_dir() / f"{name}.json"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=2)
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(bench_dir() / f"{name}.json", json.dumps(payload, indent=2))
 
 
 def median(xs: list[float]) -> float:

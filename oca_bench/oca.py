@@ -36,15 +36,31 @@ FORMS = ("paper", "reference")
 
 
 def masked_softmax(
-    logits: Tensor, row_mask: Tensor | None, col_mask: Tensor | None, dim: int = -1
+    logits: Tensor,
+    row_mask: Tensor | None,
+    col_mask: Tensor | None,
+    dim: int = -1,
+    inplace: bool = False,
 ) -> Tensor:
     """Softmax of (..., R, C) logits along ``dim`` (-1: over the columns of each row, -2: over
-    the rows of each column) restricted to valid entries; invalid entries come out zero."""
+    the rows of each column) restricted to valid entries; invalid entries come out zero.
+    ``inplace`` overwrites ``logits`` (a scratch buffer, no autograd) instead of allocating."""
     other = -2 if dim == -1 else -1
     over = col_mask if dim == -1 else row_mask  # the masked axis being normalised
     keep = row_mask if dim == -1 else col_mask  # the axis whose invalid slices are zeroed
     if over is not None:
         over = over.unsqueeze(other)
+    if inplace:
+        if over is not None:
+            logits.masked_fill_(~over, torch.finfo(logits.dtype).min)
+        logits.sub_(logits.amax(dim, keepdim=True)).exp_()
+        prob = logits.div_(logits.sum(dim, keepdim=True))
+        if over is not None:
+            prob.mul_(over)
+        if keep is not None:
+            prob.mul_(keep.unsqueeze(dim))
+        return prob
+    if over is not None:
         logits = logits.masked_fill(~over, torch.finfo(logits.dtype).min)
     prob = torch.softmax(logits, dim=dim)
     if over is not None:
@@ -52,6 +68,38 @@ def masked_softmax(
     if keep is not None:
         prob = prob * keep.unsqueeze(dim)
     return prob
+
+
+COLUMN_CHUNK = 512  # columns of A per block for ρ(Aᵀ) x without autograd
+BIG_ATTENTION = 1 << 20  # N * M from which buffers are reused in place (no autograd)
+
+
+def column_attend(
+    A: Tensor,
+    g: float,
+    x: Tensor,
+    x_mask: Tensor | None,
+    y_mask: Tensor | None,
+    chunk: int | None = None,
+) -> Tensor:
+    """ρ(Aᵀ) x (M, c): ρ(Aᵀ) = (softmax of γA over the rows of each column)ᵀ, never transposed
+    in memory; with ``chunk`` computed ``chunk`` columns at a time (no full M x N buffer)."""
+    if chunk is None or A.shape[-1] <= chunk:
+        rho_col = masked_softmax(g * A, x_mask, y_mask, dim=-2, inplace=chunk is not None)
+        return rho_col.transpose(-1, -2) @ x
+    parts = []
+    for j in range(0, A.shape[-1], chunk):
+        ym = None if y_mask is None else y_mask[..., j : j + chunk]
+        p = masked_softmax(g * A[..., j : j + chunk], x_mask, ym, dim=-2, inplace=True)
+        parts.append(p.transpose(-1, -2) @ x)
+    return torch.cat(parts, dim=-2)
+
+
+def _addmm(C: Tensor, a: Tensor, b: Tensor, alpha: float, inplace: bool) -> Tensor:
+    """C + alpha * a @ b (batched or not) as one GEMM; in place when ``inplace``."""
+    if C.dim() == 2:
+        return C.addmm_(a, b, alpha=alpha) if inplace else torch.addmm(C, a, b, alpha=alpha)
+    return C.baddbmm_(a, b, alpha=alpha) if inplace else torch.baddbmm(C, a, b, alpha=alpha)
 
 
 def _zero_invalid(t: Tensor, mask: Tensor | None) -> Tensor:
@@ -166,27 +214,32 @@ class OCA(nn.Module):
             return {"x": x, "y": y}
 
         g, tau = self.gamma, self.tau
+        # Without autograd the N x M matrices are updated in place (a few buffers in all).
+        inplace = not (torch.is_grad_enabled() and (x.requires_grad or y.requires_grad))
+        # Small matrices: fused softmax kernels beat buffer reuse (which only saves memory).
+        big = inplace and x.shape[-2] * y.shape[-2] >= BIG_ATTENTION
         xk, yk = x, y
         xh, yh = F.normalize(xk, dim=-1), F.normalize(yk, dim=-1)
         A = xh @ yh.transpose(-1, -2)  # (N, M)
-        rho = masked_softmax(g * A, x_mask, y_mask)
+        rho = masked_softmax(g * A, x_mask, y_mask, inplace=big)
         trace = [attention_stats(rho, yh, x_mask, y_mask)] if want_trace else None
         out = {"rho0": rho} if return_attention else {}
 
-        for _ in range(self.T if not self.is_identity else 0):
+        for k in range(self.T if not self.is_identity else 0):
             xh_v, yh_v = _zero_invalid(xh, x_mask), _zero_invalid(yh, y_mask)
-            # ρ Ŷ = (ρ ŷ) ŷᵀ and X̂ ρ = x̂ (x̂ᵀ ρ): never N x N or M x M.
-            # one (N, 2c) @ (2c, M) product: [ρŷ | x̂] @ [ŷᵀ ; x̂ᵀρ]
-            left = torch.cat([rho @ yh_v, xh_v], dim=-1)
-            right = torch.cat([yh_v.transpose(-1, -2), xh_v.transpose(-1, -2) @ rho], dim=-2)
-            dA = left @ right
-            A = A + tau * dA
-            rho = masked_softmax(g * A, x_mask, y_mask)  # ρ(A[k+1]), reused next step
+            # A += τ (ρŶ + X̂ρ) with ρŶ = (ρŷ)ŷᵀ and X̂ρ = x̂(x̂ᵀρ): two GEMMs into A, no N x N,
+            # M x M or extra N x M temporaries.
+            A = _addmm(A, rho @ yh_v, yh_v.transpose(-1, -2), tau, inplace)
+            A = _addmm(A, xh_v, xh_v.transpose(-1, -2) @ rho, tau, True)
+            # ρ(A[k+1]), reused as the next step's ρ(A[k]); its buffer is recycled without autograd
+            reuse = big and not (return_attention and k == 0)
+            buf = torch.mul(A, g, out=rho) if reuse else g * A
+            rho = masked_softmax(buf, x_mask, y_mask, inplace=big)
             if self.form == "paper":
-                # ρ(A[k+1]ᵀ) = (softmax of A[k+1] over its rows)ᵀ, never transposed in memory
-                rho_col = masked_softmax(g * A, x_mask, y_mask, dim=-2)
                 x_new = xk + tau * (rho @ yk)
-                y_new = yk + tau * (rho_col.transpose(-1, -2) @ xk)
+                y_new = yk + tau * column_attend(
+                    A, g, xk, x_mask, y_mask, chunk=COLUMN_CHUNK if big else None
+                )
             else:
                 # raw A[k+1]; invalid partners are zeroed so they add nothing
                 x_new = xk + tau * (A @ _zero_invalid(yk, y_mask))

@@ -186,3 +186,45 @@ def test_trace_sparsity_matches_materialised_y_hat():
     yh = _rownorm(y)
     want = float(((yh @ yh.T).abs() < 0.1).double().mean())  # 30 rows < sample size: exact
     assert layer.last_trace[0]["y_sparsity"] == pytest.approx(want, abs=1e-12)
+
+
+@pytest.mark.parametrize("form", ["paper", "reference"])
+@pytest.mark.parametrize("big", [False, True])
+def test_autograd_path_equals_in_place_path(form, big, monkeypatch):
+    """With autograd the N x M matrices are new tensors; without it they are updated in place
+    (and, for big ones, softmax buffers are recycled and ρ(Aᵀ) is chunked): same numbers, with
+    and without masks, batched or not."""
+    import oca_bench.oca as oca_mod
+
+    if big:
+        monkeypatch.setattr(oca_mod, "BIG_ATTENTION", 0)
+        monkeypatch.setattr(oca_mod, "COLUMN_CHUNK", 3)
+    for batch in (None, 2):
+        x, y = _inputs(9, 7, 5, seed=6, batch=batch)
+        shape = (9,) if batch is None else (batch, 9)
+        x_mask = torch.rand(*shape, generator=torch.Generator().manual_seed(2)) > 0.3
+        y_mask = torch.rand(*shape[:-1], 7, generator=torch.Generator().manual_seed(3)) > 0.3
+        layer = OCA(T=3, tau=0.2, gamma=3.0, omega=0.3, form=form)
+        for masks in ((None, None), (x_mask, y_mask)):
+            with torch.no_grad():
+                ref = layer.propagate(x, y, *masks, return_attention=True)
+            xg, yg = x.clone().requires_grad_(True), y.clone().requires_grad_(True)
+            got = layer.propagate(xg, yg, *masks, return_attention=True)
+            for key in ("x", "y", "rho0", "rhoT"):
+                assert torch.allclose(got[key], ref[key], atol=1e-12), (key, masks[0] is None)
+
+
+def test_chunked_column_attention_equals_the_full_one():
+    from oca_bench.oca import column_attend
+
+    g = torch.Generator().manual_seed(7)
+    A = torch.randn(2, 11, 23, generator=g, dtype=torch.float64)
+    x = torch.randn(2, 11, 4, generator=g, dtype=torch.float64)
+    x_mask = torch.rand(2, 11, generator=g) > 0.3
+    y_mask = torch.rand(2, 23, generator=g) > 0.3
+    for masks in ((None, None), (x_mask, y_mask)):
+        full = column_attend(A, 2.0, x, *masks)
+        for chunk in (1, 5, 23, 64):
+            assert torch.allclose(
+                column_attend(A.clone(), 2.0, x, *masks, chunk=chunk), full, atol=1e-12
+            )

@@ -109,8 +109,13 @@ def main(argv: list[str]) -> dict:
     ap.add_argument("--sizes", default=DEFAULT_SIZES, help="comma-separated NxM")
     ap.add_argument("--c", type=int, default=256)
     ap.add_argument("--no-memory", action="store_true")
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+        os.environ["OMP_NUM_THREADS"] = str(args.threads)  # the memory subprocesses too
 
+    load0 = list(os.getloadavg())
     rows = []
     for size in args.sizes.split(","):
         n, m = (int(v) for v in size.lower().split("x"))
@@ -148,7 +153,14 @@ def main(argv: list[str]) -> dict:
                 f"literal {row['literal_ms']:9.2f} ms  speedup x{row['speedup']:.2f}{mem}",
                 flush=True,
             )
-    payload = {"benchmark": "oca", "reps": args.reps, "machine": machine_info(), "rows": rows}
+    payload = {
+        "benchmark": "oca",
+        "reps": args.reps,
+        "load_avg_start": load0,
+        "load_avg_end": list(os.getloadavg()),
+        "machine": machine_info(),
+        "rows": rows,
+    }
     path = write_json("oca", payload)
     print(f"wrote {path}")
     return payload

@@ -440,8 +440,11 @@ class Experiment:
             TAG + "scale": self.scale["name"],
             TAG + "git": git_revision(),
         }
-        in_sweep = bool(os.environ.get("OCA_BENCH_PARENT_RUN_ID"))
-        parent = self.tracker.parent_for_invocation(self.name, self.invocation_key(), tags)
+        sweep_parent = sweep_parent_run()
+        in_sweep = sweep_parent is not None
+        parent = sweep_parent or self.tracker.parent_for_invocation(
+            self.name, self.invocation_key(), tags
+        )
         runner = StageRunner(
             cache=StageCache(self.cache_dir / "stages"),
             tracker=self.tracker,
@@ -508,6 +511,29 @@ class Experiment:
             if failed:
                 log.warning("%d cell(s) failed: %s", len(failed), ", ".join(failed))
         return summary
+
+
+def sweep_parent_run() -> str | None:
+    """The sweep's parent run id: from the environment (local launchers) or, where the
+    environment does not travel (remote launchers), from ``<sweep dir>/parent_run.json``."""
+    from oca_bench.tracking import PARENT_ENV, PARENT_FILE
+
+    if os.environ.get(PARENT_ENV):
+        return os.environ[PARENT_ENV]
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        hc = HydraConfig.get()
+    except (ImportError, ValueError):
+        return None
+    if str(hc.mode) != "RunMode.MULTIRUN":
+        return None
+    path = Path(hc.sweep.dir) / PARENT_FILE
+    if path.is_file():
+        import json
+
+        return json.loads(path.read_text())["run_id"]
+    return None
 
 
 def _as_list(v) -> list:

@@ -188,9 +188,6 @@ class Tracker:
     def parent_for_invocation(self, name: str, invocation_key: str, tags: dict) -> str:
         """The parent run of this invocation: a new one, or the unfinished one that an
         interrupted invocation with the same key left (so a rerun finishes it in place)."""
-        env = os.environ.get(PARENT_ENV)
-        if env:
-            return env
         for r in self.search({TAG + "invocation_key": invocation_key, TAG + "kind": "table"}):
             if r.info.status != "FINISHED":
                 self.client.update_run(r.info.run_id, status="RUNNING")

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 from e2e_utils import ENV, FAST, cli, compose_cfg, runs_of
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
 
 from oca_bench import REPO_ROOT
 from oca_bench.experiment import run_experiment
@@ -214,3 +216,29 @@ def test_roots_point_the_same_command_at_raw_datasets(tmp_path):
         evals[0].info.run_id, "config/eval_identity.json", str(tmp_path)
     )
     assert str(tgt) in Path(ident).read_text()
+
+
+def test_sweep_jobs_find_the_parent_in_the_sweep_dir(tmp_path, monkeypatch):
+    """Remote launchers may not carry the environment: jobs read <sweep dir>/parent_run.json."""
+    import json
+
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    from oca_bench.experiment import sweep_parent_run
+    from oca_bench.tracking import PARENT_ENV
+
+    monkeypatch.delenv(PARENT_ENV, raising=False)
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(REPO_ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=[f"hydra.sweep.dir={tmp_path}"], return_hydra_config=True)
+    cfg.hydra.mode = RunMode.MULTIRUN
+    HydraConfig.instance().set_config(cfg)
+    try:
+        assert sweep_parent_run() is None
+        (tmp_path / "parent_run.json").write_text(json.dumps({"run_id": "abc123"}))
+        assert sweep_parent_run() == "abc123"
+        monkeypatch.setenv(PARENT_ENV, "fromenv")
+        assert sweep_parent_run() == "fromenv"
+    finally:
+        HydraConfig.instance().cfg = None

@@ -107,6 +107,11 @@ class Experiment:
         paths = plain(cfg.paths)
         self.cache_dir = Path(paths["cache"])
         self.tracker = Tracker(cfg.tracking.uri, cfg.tracking.artifact_root, self.name)
+        if str(cfg.trainer.strategy).startswith("ddp_spawn"):
+            import torch.multiprocessing as mp
+
+            # tensors travel to the spawned ranks through files: robust on CPU and small /dev/shm
+            mp.set_sharing_strategy("file_system")
         if cfg.trainer.get("num_threads"):
             import torch
 
@@ -368,7 +373,8 @@ class Experiment:
                 enable_checkpointing=False,
                 enable_model_summary=False,
                 default_root_dir=str(self.cache_dir / "eval"),
-                **self.trainer_kwargs(),
+                # evaluation runs in this process (its records are read here), on one device
+                **{**self.trainer_kwargs(), "devices": 1, "strategy": "auto"},
             )
             trainer.test(module, loader, verbose=False)
             self.log_eval(run_id, cell, ident, module)

@@ -136,3 +136,23 @@ def test_mlflow_server_serves_the_runs_over_rest(tmp_path):
     finally:
         server.terminate()
         server.wait(timeout=30)
+
+
+def test_ddp_spawn_two_cpu_ranks(tmp_path):
+    """trainer=ddp (ddp_spawn) with two CPU processes (gloo): stages train, eval in-process."""
+    r = cli(
+        [
+            "+experiment=zero_shot",
+            "experiment.baselines=[matr]",
+            "experiment.variants=[ref]",
+            "trainer=ddp",
+            "trainer.accelerator=cpu",
+            "trainer.devices=2",
+            "trainer.num_workers=0",
+        ],
+        tmp_path,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    _, evals = runs_of(tmp_path, "zero_shot", "eval")
+    assert len(evals) == 1 and evals[0].info.status == "FINISHED"
+    assert "test/RR" in evals[0].data.metrics

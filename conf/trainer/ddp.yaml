@@ -1,8 +1,11 @@
 # Several GPUs on one node with DistributedDataParallel (batch size 1 per process, as MATR).
+# `ddp_spawn`: the training processes are spawned for each stage's fit, so the experiment
+# itself (stage locks, MLflow, evaluation) runs once, in the launching process; plain `ddp`
+# would re-execute the whole command in every rank.
 defaults:
   - cpu
   - _self_
 accelerator: gpu
 devices: -1
-strategy: ddp
+strategy: ddp_spawn
 num_workers: 4

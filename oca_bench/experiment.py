@@ -286,6 +286,7 @@ class Experiment:
 
         model = dict(stage_cfg["model"])
         pnp_iterations = int(model.pop("pnp_iterations", 50000))
+        pnp_reprojection_px = float(model.pop("pnp_reprojection_px", 8.0))
         return I2PLitModule(
             model=model,
             baseline=stage_cfg["baseline"],
@@ -293,6 +294,7 @@ class Experiment:
             oca=oca if oca is not None else stage_cfg["oca"],
             adapter_active=stage_cfg["adapter_active"],
             pnp_iterations=pnp_iterations,
+            pnp_reprojection_px=pnp_reprojection_px,
             num_examples=int(self.cfg.tracking.get("overlay_pairs", 3)),
             **stage_cfg["optim"],
         )

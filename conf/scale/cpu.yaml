@@ -18,12 +18,14 @@ data:                       # oca_bench.data (the data layer); sizes measured in
   max_pairs_per_fragment: 4
   corr_radius_3d_m: 0.0375    # GT pixel-point pairs (matr.md 1.3)
   corr_radius_2d_px: 4.0      # 8 px at 640 wide, scaled (x2 for the coarser pixel grid)
-train:
-  epochs_pretrain: 6     # E1 (paper: 25)
-  epochs_continue: 2     # E2 (paper: 7)
-  epochs_finetune: 2
-  max_train_pairs: null
-  max_test_pairs: null
+train:                 # sized so that +experiment=zero_shot (14 stages, 12 cells) fits ~15 min
+  epochs_pretrain: 4     # E1 (paper: 25)
+  epochs_continue: 1     # E2 (paper: 7)
+  epochs_finetune: 1
+  max_train_pairs: 100   # evenly spaced subset of the ~310 training pairs (paper: all)
+  max_test_pairs: 60     # evenly spaced subset of the test pairs (paper: all)
+  lr: 3.0e-4             # paper 1e-4; 3e-4 was the only rate seen leaving the early feature
+                         # collapse within a few hundred steps here (1e-3 / 3e-3 collapse deeper)
 model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
   grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
   image_channels: [16, 32, 64]
@@ -55,3 +57,4 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
       positive_radius_2d: ${oc.select:....data.corr_radius_2d_px,4.0}
       negative_radius_2d: 6.0
   pnp_iterations: 5000
+  pnp_reprojection_px: 2.0  # 8 px at 640 wide, scaled to 160

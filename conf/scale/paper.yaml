@@ -54,3 +54,4 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
       positive_radius_2d: ${oc.select:....data.corr_radius_2d_px,8.0}
       negative_radius_2d: 12.0
   pnp_iterations: 50000
+  pnp_reprojection_px: 8.0

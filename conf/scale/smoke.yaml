@@ -54,3 +54,4 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
       positive_radius_2d: ${oc.select:....data.corr_radius_2d_px,2.0}
       negative_radius_2d: 3.0
   pnp_iterations: 1000
+  pnp_reprojection_px: 1.0  # 8 px at 640 wide, scaled to 64 (0.8 px), rounded up

@@ -352,13 +352,22 @@ class Experiment:
     def cell_name(self, cell: Cell) -> str:
         return cell.name(self.variants[cell.variant].get("suffix", ""), self.target_name(cell))
 
-    def evaluate(self, cell: Cell, last: StageSpec, parent: str, runner: StageRunner) -> str:
+    def eval_tags(self, cell: Cell, last: StageSpec, ident: dict) -> dict:
+        return {
+            **self.cell_tags(cell),
+            TAG + "eval_key": content_key(ident),
+            TAG + "stage_key": last.key,
+        }
+
+    def evaluate(
+        self, cell: Cell, last: StageSpec, ident: dict, parent: str, runner: StageRunner
+    ) -> str:
+        """Evaluate ``cell`` (its chain ends in ``last``; ``ident`` = its eval identity)."""
         import lightning as L
 
-        ident = self.eval_identity(cell, last)
-        eval_key = content_key(ident)
-        tags = {**self.cell_tags(cell), TAG + "eval_key": eval_key, TAG + "stage_key": last.key}
-        run_id = self.tracker.create_run(self.cell_name(cell), tags, parent)
+        run_id = self.tracker.create_run(
+            self.cell_name(cell), self.eval_tags(cell, last, ident), parent
+        )
         try:
             v = self.variants[cell.variant]
             module = self.make_module(last.config, oca=None)
@@ -468,25 +477,23 @@ class Experiment:
             name = self.cell_name(cell)
             bar.set_postfix_str(name)
             last = self.chain(cell)
-            eval_key = content_key(self.eval_identity(cell, last))
-            done = self.tracker.find_finished(TAG + "eval_key", eval_key)
+            ident = self.eval_identity(cell, last)
+            done = self.tracker.find_finished(TAG + "eval_key", content_key(ident))
             if done is not None:
                 results[name] = {"run_id": done.info.run_id, "status": "reused"}
                 continue
             try:
                 runner.ensure(last)
-                run_id = self.evaluate(cell, last, parent, runner)
+                run_id = self.evaluate(cell, last, ident, parent, runner)
                 results[name] = {"run_id": run_id, "status": "finished"}
             except StageFailed as e:
                 log.error("cell %s: %s", name, e)
-                run_id = self.tracker.create_run(
-                    name, {**self.cell_tags(cell), TAG + "eval_key": eval_key}, parent
-                )
+                run_id = self.tracker.create_run(name, self.eval_tags(cell, last, ident), parent)
                 self.tracker.end_run(run_id, "FAILED", str(e))
                 results[name] = {"run_id": run_id, "status": "failed", "reason": str(e)}
         cells_file = f"cells/{content_key(results)}.json"  # one file per job of a sweep
         self.tracker.log_dict(parent, results, cells_file)
-        self.tracker.log_dict(parent, {k: v for k, v in self.skips.items()}, "data/skips.json")
+        self.tracker.log_dict(parent, self.skips, "data/skips.json")
         self.tracker.log_metrics(
             parent,
             {

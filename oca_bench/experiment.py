@@ -39,7 +39,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from oca_bench import REPO_ROOT
 from oca_bench.atomic import atomic_write_text
-from oca_bench.stages import StageCache, StageFailed, StageRunner, StageSpec, content_key, flatten
+from oca_bench.stages import StageCache, StageFailed, StageRunner, StageSpec, content_key
 from oca_bench.tracking import TAG, Tracker, git_revision
 
 log = logging.getLogger(__name__)
@@ -590,4 +590,4 @@ def run_experiment(cfg: DictConfig) -> dict:
     return Experiment(cfg).run()
 
 
-__all__ = ["Cell", "Experiment", "run_experiment", "flatten"]
+__all__ = ["Cell", "Experiment", "run_experiment"]

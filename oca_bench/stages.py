@@ -120,9 +120,6 @@ class StageCache:
         except Exception as e:  # noqa: BLE001 - name the file
             raise RuntimeError(f"stage checkpoint {path} is unreadable: {e}") from e
 
-    def meta(self, key: str) -> dict:
-        return json.loads((self.dir(key) / "meta.json").read_text())
-
 
 def atomic_torch_save(obj: Any, path: Path) -> None:
     with atomic_open(path, "wb") as f:

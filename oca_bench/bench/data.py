@@ -7,7 +7,11 @@
 2. pair index: fragments of 25 frames at 1 cm voxels over that data;
 3. per sample, on one core: ``PairDataset[i]`` (image + depth + cloud + GT correspondences)
    and ``PyramidCollate`` at paper settings (30k points, 0.025 m base voxel, radius factor 2.5,
-   calibrated limits; budget: collate <= 150 ms), and the same at the cpu scale (4096 points).
+   calibrated limits; budget: collate <= 150 ms, wall-clock median), and the same at the cpu
+   scale (4096 points). Besides the collate's wall and CPU time, each sample's pyramid is built
+   again twice, interleaved (order alternating): by ``build_pyramid`` with its per-part CPU
+   times, and by the reference below (the scipy-only implementation that preceded it), so that
+   a run on a busy machine still gives a like-for-like ratio and the before/after breakdown.
 
 Writes ``outputs/bench/data.json``.
 """
@@ -21,28 +25,104 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from oca_bench.bench import machine_info, median, write_json
 
 GEN_BUDGET_S = 60.0
 COLLATE_BUDGET_MS = 150.0
 
 
+def _reference_grid(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    p = points.astype(np.float64)
+    origin = np.floor(p.min(0) / voxel_m) * voxel_m
+    keys = np.floor((p - origin) / voxel_m).astype(np.int64)
+    dims = keys.max(0) + 1
+    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    out = np.zeros((len(counts), 3), np.float64)
+    for d in range(3):
+        out[:, d] = np.bincount(inverse, weights=p[:, d], minlength=len(counts))
+    return (out / counts[:, None]).astype(np.float32)
+
+
+def reference_pyramid(points, num_stages, base_voxel_m, radius_factor, limits, timings=None):
+    """The scipy-only pyramid that ``oca_bench.data.pyramid.build_pyramid`` replaced (one
+    ``cKDTree.query(k=limit, distance_upper_bound=r)`` per list, one tree per level), for the
+    side-by-side timing; the same lists up to the order of equidistant neighbours."""
+    from scipy.spatial import cKDTree
+
+    timings = {} if timings is None else timings
+
+    def clock(name, fn, *args):
+        t0 = time.process_time()
+        out = fn(*args)
+        timings[name] = timings.get(name, 0.0) + 1e3 * (time.process_time() - t0)
+        return out
+
+    def query(tree, q, r, k):
+        return np.asarray(tree.query(q, k=k, distance_upper_bound=r)[1], np.int64).reshape(-1, k)
+
+    pts = [np.ascontiguousarray(points, np.float32)]
+    for i in range(1, num_stages):
+        pts.append(clock(f"grid_{i}", _reference_grid, pts[-1], base_voxel_m * 2**i))
+    trees = [clock(f"neighbors_{i}", cKDTree, p) for i, p in enumerate(pts)]
+    out = {"neighbors_list": [], "subsampling_list": [], "upsampling_list": []}
+    for i in range(num_stages):
+        r = base_voxel_m * radius_factor * 2**i
+        out["neighbors_list"].append(clock(f"neighbors_{i}", query, trees[i], pts[i], r, limits[i]))
+        if i < num_stages - 1:
+            out["subsampling_list"].append(
+                clock(f"subsampling_{i}", query, trees[i], pts[i + 1], r, limits[i])
+            )
+            out["upsampling_list"].append(
+                clock(f"upsampling_{i}", query, trees[i + 1], pts[i], 2 * r, limits[i + 1])
+            )
+    return {"points_list": pts, **out}
+
+
 def _time_samples(ds, collate, n: int) -> dict:
-    get_ms, col_ms, sizes = [], [], []
+    from oca_bench.data.pyramid import build_pyramid
+
+    get_ms, col_ms, col_cpu_ms, sizes = [], [], [], []
+    new_parts, ref_parts, new_ms, ref_ms = [], [], [], []
+    kw = (collate.num_stages, collate.base_voxel_m, collate.radius_factor)
     for i in range(min(n, len(ds))):
         t0 = time.perf_counter()
         s = ds[i]
         t1 = time.perf_counter()
+        c1 = time.process_time()
         b = collate([s])
         t2 = time.perf_counter()
+        c2 = time.process_time()
         get_ms.append(1e3 * (t1 - t0))
         col_ms.append(1e3 * (t2 - t1))
+        col_cpu_ms.append(1e3 * (c2 - c1))
         sizes.append([len(p) for p in b["points_list"]])
+        runs = [("new", build_pyramid), ("ref", reference_pyramid)]
+        for name, fn in runs if i % 2 == 0 else runs[::-1]:
+            parts: dict[str, float] = {}
+            c0 = time.process_time()
+            fn(s["points"], *kw, collate.neighbor_limits, timings=parts)
+            total = 1e3 * (time.process_time() - c0)
+            (new_parts if name == "new" else ref_parts).append(parts)
+            (new_ms if name == "new" else ref_ms).append(total)
+
+    def part_medians(rows):
+        return {k: round(median([r.get(k, 0.0) for r in rows]), 2) for k in rows[0]}
+
     return {
         "samples": len(col_ms),
         "getitem_ms_median": median(get_ms),
         "collate_ms_median": median(col_ms),
         "collate_ms_max": max(col_ms),
+        "collate_cpu_ms_median": median(col_cpu_ms),
+        "pyramid_cpu_ms_median": median(new_ms),
+        "reference_pyramid_cpu_ms_median": median(ref_ms),
+        "pyramid_over_reference_median": median([a / b for a, b in zip(new_ms, ref_ms)]),
+        "pyramid_parts_cpu_ms_median": part_medians(new_parts),
+        "reference_parts_cpu_ms_median": part_medians(ref_parts),
         "points_per_stage_median": [median([s[k] for s in sizes]) for k in range(len(sizes[0]))],
     }
 
@@ -155,8 +235,19 @@ def main(argv: list[str]) -> dict:
             f"| collate, {name} (median / max) | {t['collate_ms_median']:.1f} / "
             f"{t['collate_ms_max']:.1f} ms | {budget} |"
         )
+        print(f"| collate CPU time, {name} | {t['collate_cpu_ms_median']:.1f} ms | |")
+        print(
+            f"| pyramid CPU time, {name}: new / reference (ratio) | "
+            f"{t['pyramid_cpu_ms_median']:.1f} / {t['reference_pyramid_cpu_ms_median']:.1f} ms "
+            f"({t['pyramid_over_reference_median']:.2f}) | |"
+        )
         print(f"| points per stage, {name} | {t['points_per_stage_median']} | |")
         print(f"| neighbour limits, {name} | {t['neighbor_limits']} | |")
+    for name, t in (("paper 30k", paper_t), ("cpu 4096", cpu_t)):
+        new, ref = t["pyramid_parts_cpu_ms_median"], t["reference_parts_cpu_ms_median"]
+        print(f"\n| part, {name} (CPU ms, median) | new | reference |\n|---|---|---|")
+        for k in sorted(set(new) | set(ref), key=lambda k: (k.split("_")[1], k)):
+            print(f"| {k} | {new.get(k, 0.0):.1f} | {ref.get(k, 0.0):.1f} |")
     path = write_json("data", result)
     print(f"wrote {path}")
     return result

@@ -1,18 +1,60 @@
-"""Point pyramid for the KPConv backbone, on CPU with numpy and scipy (no compiled extensions).
+"""Point pyramid for the KPConv backbone, on CPU (numpy, scipy, Open3D; no compiled extensions).
 
 - :func:`grid_subsample`: voxel barycentres, grid origin ``floor(min / voxel) * voxel``
-  (vision3d's grid_subsampling).
+  (vision3d's grid_subsampling), in voxel-key order.
 - :func:`radius_neighbors`: for each query, the indices of support points within ``radius``,
   sorted by distance, padded with ``len(support)`` and truncated to ``limit`` (vision3d's
   radius_neighbors; a neighbour counts when its distance is strictly below the radius, as
   nanoflann and scipy's ``distance_upper_bound``).
 - :func:`build_pyramid`: the four lists of 2D3D-MATR's collate (reference/matr.md 2.3).
+
+How :func:`build_pyramid` computes the lists (the collate budget is 150 ms per 30k-point
+sample on one core; ``python -m oca_bench.bench data`` times it against the scipy-only
+implementation this replaced, ``oca_bench.bench.data.reference_pyramid``):
+
+- per-point searches use Open3D's ``NearestNeighborSearch.hybrid_search`` (batched C++ nanoflann
+  radius search, sorted, truncated to the limit; float64, restricted to one thread), about 0.7x
+  the time of scipy's ``cKDTree.query(k=limit, distance_upper_bound=r)``;
+- ``neighbors`` of a grid-subsampled level (i >= 1): scipy's dual-tree ``cKDTree.query_pairs``
+  finds every pair within the radius at once, and :func:`_sorted_rows` sorts them per point
+  (grouped by a radix argsort, packed into int64 keys ``(squared distance, index)``, one
+  row-wise numpy sort, truncated, padded): about 0.8x the per-point search. Level 0, the input
+  cloud, keeps the per-point search: its pairs are not bounded (dense spots), and there the two
+  cost about the same;
+- ``upsampling[i]`` (level i in level i+1 at r_{i+1} = 2 r_i): the per-point search, which also
+  gives the squared distances;
+- ``subsampling[i]`` (level i+1 in level i at r_i): no search: the pairs of ``upsampling[i]``
+  closer than r_i, transposed and sorted per point (about 0.4-0.6x a search). They are all
+  there: a level-i point keeps its ``limit[i+1]`` nearest level-(i+1) points, so it can miss
+  one closer than r_i only when all its kept ones are closer than r_i; those points are searched
+  again, untruncated.
+
+Distances are float64 throughout (the float32 points converted once per level) and compared
+as ``d^2 < r^2`` (the old scipy convention). Neighbours are ordered by squared distance, then
+index (Open3D's lists: by distance, equal distances in any order); the packed keys keep the top
+52 - ceil(log2(n + 1)) mantissa bits of the squared distance, so two distances equal to ~11
+significant digits count as a tie. Ties aside, every list is the literal brute-force one
+(tests/data/test_pyramid.py).
 """
 
 from __future__ import annotations
 
+import contextlib
+import time
+
 import numpy as np
+import open3d as o3d
 from scipy.spatial import cKDTree
+
+# Packed sort keys are non-negative int64 that are sorted as float64 views (numpy's float64 row
+# sort is faster than its int64 one), which orders them as integers while every key is a finite,
+# normal float64 pattern: the squared-distance bits get one added to the exponent (so no key is
+# subnormal, whatever the FPU's denormal mode) and the padding key is the largest finite float64.
+_EXPONENT_ONE = 1 << 52
+_MAX_FINITE_BITS = 0x7FEFFFFFFFFFFFFF
+# grid_subsample counts voxel keys in a dense table while it has at most this many entries per
+# point (or 2**16), else it sorts them (np.unique); both give np.unique's keys and inverse
+_DENSE_KEYS_PER_POINT = 8
 
 
 def grid_subsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
@@ -25,48 +67,171 @@ def grid_subsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
     keys = np.floor((p - origin) / voxel_m).astype(np.int64)
     dims = keys.max(0) + 1
     flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
-    _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
+    n_keys = int(dims[0] * dims[1] * dims[2])
+    if n_keys <= max(_DENSE_KEYS_PER_POINT * len(flat), 1 << 16):
+        # the same sorted unique keys and inverse as np.unique, by counting (no sort)
+        counts = np.bincount(flat, minlength=n_keys)
+        occupied = np.flatnonzero(counts)
+        lookup = np.empty(n_keys, np.int64)
+        lookup[occupied] = np.arange(len(occupied))
+        inverse = lookup[flat]
+        counts = counts[occupied]
+    else:
+        _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+        inverse = inverse.reshape(-1)
     out = np.zeros((len(counts), 3), np.float64)
     for d in range(3):
         out[:, d] = np.bincount(inverse, weights=p[:, d], minlength=len(counts))
     return (out / counts[:, None]).astype(np.float32)
 
 
+@contextlib.contextmanager
+def _open3d_one_thread():
+    """Open3D's TBB pool ignores OMP_NUM_THREADS: bound it to the calling thread (the collate
+    runs one sample per DataLoader worker) and restore the previous limit."""
+    get = getattr(o3d.utility, "get_max_threads", None)
+    set_ = getattr(o3d.utility, "set_max_threads", None)
+    if get is None or set_ is None:  # older Open3D: no control
+        yield
+        return
+    prev = get()
+    if prev != 1:
+        set_(1)
+    try:
+        yield
+    finally:
+        if prev != 1:
+            set_(prev)
+
+
+def _group_order(rows: np.ndarray, n_rows: int) -> np.ndarray:
+    """A stable argsort of ``rows`` (values < n_rows), by numpy's radix sort on 16-bit digits."""
+    if n_rows <= 1 << 16:
+        return np.argsort(rows.astype(np.uint16), kind="stable")
+    order = np.argsort((rows & 0xFFFF).astype(np.uint16), kind="stable")
+    high = (rows[order] >> 16).astype(np.uint16 if n_rows <= 1 << 32 else np.int64)
+    return order[np.argsort(high, kind="stable")]
+
+
+def _sorted_rows(
+    rows: np.ndarray, cols: np.ndarray, d2: np.ndarray, n_rows: int, limit: int | None, pad: int
+) -> np.ndarray:
+    """Entries (rows, cols, squared distances) -> (n_rows, k) int64: each row's cols sorted by
+    (d2, col), truncated to ``limit`` (None: k = the largest row, at least 1), padded with ``pad``
+    (> every col)."""
+    bits = max(int(pad).bit_length(), 1)
+    mask = (1 << bits) - 1
+    fill = ((_MAX_FINITE_BITS >> bits) << bits) | pad
+    counts = np.bincount(rows, minlength=n_rows)
+    width = int(counts.max()) if len(rows) else 0
+    k = max(width, 1) if limit is None else int(limit)
+    if k <= 0:
+        return np.zeros((n_rows, 0), np.int64)
+    keys = ((np.ascontiguousarray(d2, np.float64).view(np.int64) >> bits) << bits) | cols
+    keys += _EXPONENT_ONE
+    keys = keys[_group_order(rows, n_rows)]
+    starts = np.cumsum(counts) - counts
+    # one dense (n_rows, width) block sorted row-wise; rows far longer than the average (dense
+    # spots of a raw cloud) are cut to `width` here and redone one by one below
+    width = max(min(width, 4 * -(-len(keys) // max(n_rows, 1)), 256), k)
+    long_rows = np.flatnonzero(counts > width)
+    # entry e of row r goes to r * width + (its rank in the row): contiguous, in row order
+    slots = np.repeat(np.arange(n_rows, dtype=np.int64) * width - starts, counts)
+    slots += np.arange(len(keys), dtype=np.int64)
+    dense = np.full(n_rows * width, fill, np.int64)
+    if len(long_rows):
+        rank = slots - np.repeat(np.arange(n_rows, dtype=np.int64) * width, counts)
+        short = rank < width
+        dense[slots[short]] = keys[short]
+    else:
+        dense[slots] = keys
+    dense = dense.reshape(n_rows, width)
+    dense.view(np.float64).sort(axis=1)  # as integers (see _EXPONENT_ONE)
+    out = dense[:, :k] & mask
+    for r in long_rows:
+        seg = keys[starts[r] : starts[r] + counts[r]]
+        seg = np.sort(np.partition(seg, k - 1)[:k]) if len(seg) > k else np.sort(seg)
+        out[r] = seg & mask
+    return out
+
+
+def _pair_neighbors(points: np.ndarray, radius: float, limit: int | None) -> np.ndarray:
+    """(N, 3) float64 -> (N, k) neighbours of each point among the points (itself included)."""
+    n = len(points)
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+    pairs = tree.query_pairs(radius, output_type="ndarray")  # i < j, d <= radius
+    i, j = pairs[:, 0], pairs[:, 1]
+    x, y, z = (np.ascontiguousarray(points[:, d]) for d in range(3))
+    d2 = (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 + (z[i] - z[j]) ** 2
+    inside = d2 < radius * radius
+    if not inside.all():
+        i, j, d2 = i[inside], j[inside], d2[inside]
+    own = np.arange(n, dtype=np.int64)
+    return _sorted_rows(
+        np.concatenate([i, j, own]),
+        np.concatenate([j, i, own]),
+        np.concatenate([d2, d2, np.zeros(n)]),
+        n,
+        limit,
+        n,
+    )
+
+
+def _hybrid(
+    queries: np.ndarray, support: np.ndarray, radius: float, limit: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Q, 3), (S, 3) float64 -> (Q, limit) int64 sorted neighbour indices padded with S, and
+    their squared distances (inf at the padding); Open3D's hybrid search on one thread."""
+    S = len(support)
+    core = o3d.core
+    with _open3d_one_thread():
+        nns = core.nns.NearestNeighborSearch(core.Tensor.from_numpy(support), core.int64)
+        nns.hybrid_index(radius)
+        idx, d2, _ = nns.hybrid_search(core.Tensor.from_numpy(queries), radius, limit)
+    idx, d2 = idx.numpy(), d2.numpy()
+    padded = idx < 0
+    np.putmask(idx, padded, S)
+    np.putmask(d2, padded, np.inf)
+    return idx, d2
+
+
+def _radius_lists(
+    queries: np.ndarray, support: np.ndarray, radius: float, limit: int | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Dispatch of :func:`radius_neighbors` (float64 inputs); also the squared distances when
+    ``limit`` is given."""
+    Q, S = len(queries), len(support)
+    if limit is not None and int(limit) <= 0:
+        return np.zeros((Q, 0), np.int64), np.zeros((Q, 0))
+    k = int(limit) if limit is not None else 1
+    if Q == 0 or S == 0:
+        return np.full((Q, k), S, np.int64), np.full((Q, k), np.inf)
+    if limit is None:  # all neighbours (calibration-style use): the pairs, sorted per query
+        tree = cKDTree(support, balanced_tree=False, compact_nodes=False)
+        lists = tree.query_ball_point(queries, radius)  # d <= radius; filtered below
+        lengths = np.fromiter((len(x) for x in lists), np.int64, Q)
+        rows = np.repeat(np.arange(Q, dtype=np.int64), lengths)
+        cols = np.fromiter((c for x in lists for c in x), np.int64, int(lengths.sum()))
+        d2 = ((support[cols] - queries[rows]) ** 2).sum(1)
+        inside = d2 < radius * radius
+        return _sorted_rows(rows[inside], cols[inside], d2[inside], Q, None, S), None
+    return _hybrid(queries, support, radius, k)
+
+
+def _searched_neighbors(points: np.ndarray, radius: float, limit: int | None) -> np.ndarray:
+    return _radius_lists(points, points, radius, limit)[0]
+
+
 def radius_neighbors(
-    queries: np.ndarray,
-    support: np.ndarray,
-    radius: float,
-    limit: int | None,
-    tree: cKDTree | None = None,
+    queries: np.ndarray, support: np.ndarray, radius: float, limit: int | None
 ) -> np.ndarray:
     """(Q, 3), (S, 3) -> (Q, k) int64 sorted neighbour indices, padded with S.
 
     ``limit=None`` keeps every neighbour (k = the largest count, at least 1).
     """
-    S = len(support)
-    Q = len(queries)
-    if Q == 0:
-        return np.zeros((0, limit or 1), np.int64)
-    if S == 0:
-        return np.zeros((Q, limit or 1), np.int64)
-    tree = tree if tree is not None else cKDTree(support)
-    if limit is None:
-        lists = tree.query_ball_point(queries, np.nextafter(radius, 0))
-        k = max(1, max(len(x) for x in lists))
-        out = np.full((Q, k), S, np.int64)
-        for i, idx in enumerate(lists):
-            if idx:
-                idx = np.asarray(idx, np.int64)
-                d = np.sum((support[idx] - queries[i]) ** 2, 1)
-                idx = idx[np.argsort(d, kind="stable")]
-                out[i, : len(idx)] = idx
-        return out
-    k = int(limit)
-    if k <= 0:
-        return np.zeros((Q, 0), np.int64)
-    _, idx = tree.query(queries, k=k, distance_upper_bound=radius)
-    return np.asarray(idx, np.int64).reshape(Q, k)
+    q = np.ascontiguousarray(queries, np.float64).reshape(-1, 3)
+    s = np.ascontiguousarray(support, np.float64).reshape(-1, 3)
+    return _radius_lists(q, s, float(radius), limit)[0]
 
 
 def neighbor_counts(queries: np.ndarray, support: np.ndarray, radius: float) -> np.ndarray:
@@ -77,12 +242,44 @@ def neighbor_counts(queries: np.ndarray, support: np.ndarray, radius: float) -> 
     return np.asarray(cKDTree(support).query_ball_point(queries, r, return_length=True))
 
 
+def _subsampling_from_upsampling(
+    coarse: np.ndarray,
+    fine: np.ndarray,
+    up_idx: np.ndarray,
+    up_d2: np.ndarray,
+    radius: float,
+    limit: int | None,
+) -> np.ndarray:
+    """``subsampling[i]`` (coarse points in the fine ones at ``radius`` = r_i) from
+    ``upsampling[i]`` (fine in coarse at 2 r_i, with squared distances): module doc."""
+    n_fine, n_coarse = len(fine), len(coarse)
+    r2 = radius * radius
+    near = up_d2 < r2  # a prefix of each (sorted) row
+    cols_c, d2 = up_idx[near], up_d2[near]
+    rows_f = np.repeat(np.arange(n_fine, dtype=np.int64), np.count_nonzero(near, axis=1))
+    if up_idx.shape[1]:  # fine points whose kept list may have cut a neighbour closer than r_i
+        full = np.flatnonzero(near[:, -1])
+        if len(full):
+            keep = ~np.isin(rows_f, full)
+            lists = cKDTree(coarse).query_ball_point(fine[full], radius)
+            lengths = np.fromiter((len(x) for x in lists), np.int64, len(full))
+            extra_f = np.repeat(full, lengths)
+            extra_c = np.fromiter((c for x in lists for c in x), np.int64, int(lengths.sum()))
+            extra_d2 = ((coarse[extra_c] - fine[extra_f]) ** 2).sum(1)
+            inside = extra_d2 < r2
+            rows_f = np.concatenate([rows_f[keep], extra_f[inside]])
+            cols_c = np.concatenate([cols_c[keep], extra_c[inside]])
+            d2 = np.concatenate([d2[keep], extra_d2[inside]])
+    return _sorted_rows(cols_c, rows_f, d2, n_coarse, limit, n_fine)
+
+
 def build_pyramid(
     points: np.ndarray,
     num_stages: int,
     base_voxel_m: float,
     radius_factor: float,
     neighbor_limits: list[int] | None,
+    timings: dict[str, float] | None = None,
 ) -> dict[str, list[np.ndarray]]:
     """2D3D-MATR's graph pyramid (reference/matr.md 2.3).
 
@@ -90,28 +287,64 @@ def build_pyramid(
     subsampling of level i-1 at ``base_voxel_m * 2**i``), ``neighbors_list`` [num_stages x
     (N_i, k_i)] (level i in level i at r_i = base_voxel_m * radius_factor * 2**i),
     ``subsampling_list`` [num_stages-1 x (N_{i+1}, k_i)] (level i+1 in level i at r_i) and
-    ``upsampling_list`` [num_stages-1 x (N_i, k_{i+1})] (level i in level i+1 at 2 r_i).
-    ``neighbor_limits=None`` keeps all neighbours (used by calibration).
+    ``upsampling_list`` [num_stages-1 x (N_i, k_{i+1})] (level i in level i+1 at 2 r_i); int64,
+    sorted by distance, padded with the support size. ``neighbor_limits=None`` keeps all
+    neighbours (used by calibration). ``timings``, if given, receives the CPU milliseconds of
+    each part (``grid_i``, ``neighbors_i``, ``upsampling_i``, ``subsampling_i``).
     """
     limits = list(neighbor_limits) if neighbor_limits is not None else [None] * num_stages
     if len(limits) != num_stages:
         raise ValueError(f"neighbor_limits has {len(limits)} entries, expected {num_stages}")
+    clock = _Clock(timings)
     pts = [np.ascontiguousarray(points, np.float32)]
     for i in range(1, num_stages):
-        pts.append(grid_subsample(pts[-1], base_voxel_m * 2**i))
-    trees = [cKDTree(p) if len(p) else None for p in pts]
+        pts.append(clock(f"grid_{i}", grid_subsample, pts[-1], base_voxel_m * 2**i))
+    p64 = [p.astype(np.float64) for p in pts]
+    radii = [base_voxel_m * radius_factor * 2**i for i in range(num_stages)]
     neighbors, subsampling, upsampling = [], [], []
     for i in range(num_stages):
-        r = base_voxel_m * radius_factor * 2**i
-        neighbors.append(radius_neighbors(pts[i], pts[i], r, limits[i], trees[i]))
-        if i < num_stages - 1:
-            subsampling.append(radius_neighbors(pts[i + 1], pts[i], r, limits[i], trees[i]))
-            upsampling.append(
-                radius_neighbors(pts[i], pts[i + 1], 2 * r, limits[i + 1], trees[i + 1])
+        # the pairs of a grid subsample are bounded (at most one point per voxel); those of the
+        # input cloud are not (dense spots), so level 0 keeps the per-point, truncated search
+        pairs = len(p64[i]) and (limits[i] is None or (i > 0 and limits[i] > 0))
+        fn = _pair_neighbors if pairs else _searched_neighbors
+        neighbors.append(clock(f"neighbors_{i}", fn, p64[i], radii[i], limits[i]))
+    for i in range(num_stages - 1):
+        fine, coarse, r = p64[i], p64[i + 1], radii[i]
+        up, up_d2 = clock(f"upsampling_{i}", _radius_lists, fine, coarse, 2 * r, limits[i + 1])
+        upsampling.append(up)
+        if up_d2 is None or up_d2.shape[1] == 0 or not len(fine) or not len(coarse):
+            sub = clock(f"subsampling_{i}", _radius_lists, coarse, fine, r, limits[i])[0]
+        else:
+            sub = clock(
+                f"subsampling_{i}",
+                _subsampling_from_upsampling,
+                coarse,
+                fine,
+                up,
+                up_d2,
+                r,
+                limits[i],
             )
+        subsampling.append(sub)
     return {
         "points_list": pts,
         "neighbors_list": neighbors,
         "subsampling_list": subsampling,
         "upsampling_list": upsampling,
     }
+
+
+class _Clock:
+    """Calls ``fn(*args)``, adding its CPU milliseconds to ``timings[name]`` when timings is
+    a dict."""
+
+    def __init__(self, timings: dict[str, float] | None):
+        self.timings = timings
+
+    def __call__(self, name: str, fn, *args):
+        if self.timings is None:
+            return fn(*args)
+        t0 = time.process_time()
+        out = fn(*args)
+        self.timings[name] = self.timings.get(name, 0.0) + 1e3 * (time.process_time() - t0)
+        return out

@@ -52,9 +52,9 @@ def cloud(n, seed):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_grid_subsample_matches_literal(seed):
+@pytest.mark.parametrize("voxel", [0.13, 0.004])  # a dense voxel-key table; np.unique (sparse)
+def test_grid_subsample_matches_literal(seed, voxel):
     pts = cloud(300, seed)
-    voxel = 0.13
     got = grid_subsample(pts, voxel)
     want = literal_grid(pts.astype(np.float64), voxel)
     assert len(got) == len(want)
@@ -83,9 +83,30 @@ def test_radius_neighbors_without_limit_keeps_all():
     np.testing.assert_array_equal(got, literal_neighbors(s, s, 0.25, max(counts)))
 
 
-def test_build_pyramid_against_literal():
-    pts = cloud(400, 6)
-    base, rf, limits = 0.05, 2.5, [12, 10, 8, 6]
+def test_grid_subsample_keeps_voxel_key_order():
+    pts = cloud(2000, 7)
+    for voxel in (0.05, 0.002):  # both key paths
+        got = grid_subsample(pts, voxel)
+        p = pts.astype(np.float64)
+        origin = np.floor(p.min(0) / voxel) * voxel
+        keys = np.floor((got.astype(np.float64) - origin) / voxel).astype(np.int64)
+        assert len({tuple(k) for k in keys}) == len(got)
+        order = np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0]))
+        np.testing.assert_array_equal(order, np.arange(len(got)))
+
+
+@pytest.mark.parametrize(
+    "n, limits",
+    [
+        (400, [12, 10, 8, 6]),
+        (400, [12, 2, 2, 2]),  # truncated upsampling: the subsampling lists need a re-search
+        (3000, [40, 30, 20, 10]),
+        (300, [1, 1, 1, 1]),
+    ],
+)
+def test_build_pyramid_against_literal(n, limits):
+    pts = cloud(n, 6)
+    base, rf = 0.05, 2.5
     pyr = build_pyramid(pts, 4, base, rf, limits)
     P = pyr["points_list"]
     assert len(P) == 4 and len(pyr["neighbors_list"]) == 4
@@ -101,6 +122,86 @@ def test_build_pyramid_against_literal():
         if i < 3:
             assert_same_neighbors(pyr["subsampling_list"][i], P[i + 1], P[i], r, limits[i])
             assert_same_neighbors(pyr["upsampling_list"][i], P[i], P[i + 1], 2 * r, limits[i + 1])
+    for key in ("neighbors_list", "subsampling_list", "upsampling_list"):
+        assert all(a.dtype == np.int64 and a.flags["C_CONTIGUOUS"] for a in pyr[key])
+
+
+def test_build_pyramid_without_limits_keeps_all():
+    pts = cloud(300, 8)
+    base, rf = 0.05, 2.5
+    pyr = build_pyramid(pts, 3, base, rf, None)
+    P = pyr["points_list"]
+
+    def check(got, q, s, r):
+        counts = [(np.sqrt(((s.astype(np.float64) - x) ** 2).sum(1)) < r).sum() for x in q]
+        assert got.shape[1] == max(1, max(counts))
+        assert_same_neighbors(got, q, s, r, got.shape[1])
+
+    for i in range(3):
+        r = base * rf * 2**i
+        check(pyr["neighbors_list"][i], P[i], P[i], r)
+        if i < 2:
+            check(pyr["subsampling_list"][i], P[i + 1], P[i], r)
+            check(pyr["upsampling_list"][i], P[i], P[i + 1], 2 * r)
+
+
+def test_build_pyramid_duplicates_and_tiny_clouds():
+    base, rf = 0.05, 2.5
+    dup = np.repeat(cloud(40, 9), 3, axis=0)  # every point three times: ties at distance 0
+    for pts in (dup, cloud(1, 10), cloud(2, 11)):
+        limits = [5, 4, 3, 2]
+        pyr = build_pyramid(pts, 4, base, rf, limits)
+        P = pyr["points_list"]
+        for i in range(4):
+            r = base * rf * 2**i
+            assert_same_neighbors(pyr["neighbors_list"][i], P[i], P[i], r, limits[i])
+            if i < 3:
+                assert_same_neighbors(pyr["subsampling_list"][i], P[i + 1], P[i], r, limits[i])
+                assert_same_neighbors(
+                    pyr["upsampling_list"][i], P[i], P[i + 1], 2 * r, limits[i + 1]
+                )
+
+
+def test_build_pyramid_with_a_dense_spot():
+    """400 copies of one point: rows far longer than the average (sorted one by one)."""
+    base, rf, limits = 0.05, 2.5, [20, 16, 12, 8]
+    pts = np.vstack([cloud(1500, 15), np.repeat(cloud(1500, 15)[:1], 400, 0)])
+    pyr = build_pyramid(pts, 4, base, rf, limits)
+    P = pyr["points_list"]
+    for i in range(4):
+        r = base * rf * 2**i
+        assert_same_neighbors(pyr["neighbors_list"][i], P[i], P[i], r, limits[i])
+        if i < 3:
+            assert_same_neighbors(pyr["subsampling_list"][i], P[i + 1], P[i], r, limits[i])
+            assert_same_neighbors(pyr["upsampling_list"][i], P[i], P[i + 1], 2 * r, limits[i + 1])
+
+
+def test_build_pyramid_zero_limit_and_timings():
+    pts = cloud(200, 12)
+    timings = {}
+    pyr = build_pyramid(pts, 3, 0.05, 2.5, [6, 0, 4], timings=timings)
+    assert pyr["neighbors_list"][1].shape == (len(pyr["points_list"][1]), 0)
+    assert pyr["upsampling_list"][0].shape == (len(pts), 0)
+    r = 0.05 * 2.5
+    P = pyr["points_list"]
+    assert_same_neighbors(pyr["subsampling_list"][0], P[1], P[0], r, 6)
+    assert {"grid_1", "neighbors_0", "upsampling_1", "subsampling_0"} <= set(timings)
+
+
+def test_radius_neighbors_many_rows_without_limit():
+    """More than 2**16 query rows: the two-digit radix grouping."""
+    s = cloud(30, 13)
+    rng = np.random.default_rng(14)
+    q = (s[rng.integers(0, 30, 70000)] + rng.normal(0, 0.05, (70000, 3))).astype(np.float32)
+    got = radius_neighbors(q, s, 0.1, None)
+    d = np.sqrt(((q[:, None].astype(np.float64) - s[None].astype(np.float64)) ** 2).sum(-1))
+    d = np.where(d < 0.1, d, np.inf)
+    want_d = np.sort(d, 1)[:, : got.shape[1]]
+    sp = np.vstack([s.astype(np.float64), np.full((1, 3), np.inf)])
+    got_d = np.sqrt(((sp[got] - q[:, None].astype(np.float64)) ** 2).sum(-1))
+    got_d = np.where(got == len(s), np.inf, got_d)
+    assert got.shape[1] == int(np.isfinite(d).sum(1).max())
+    np.testing.assert_allclose(got_d, want_d, atol=1e-9)
 
 
 def sample(n=300, seed=0):
@@ -180,3 +281,23 @@ def test_calibrate_neighbors_matches_literal_histogram():
         # the smallest limit whose cumulative count reaches keep * total
         want.append(int(sum(np.sum(c <= k) < keep * len(c) for k in range(hist_n))))
     assert got == want
+
+
+def test_bench_reference_pyramid_gives_the_same_lists():
+    """The scipy-only reference the data bench times build_pyramid against."""
+    from oca_bench.bench.data import reference_pyramid
+
+    pts = cloud(500, 17)
+    base, rf, limits = 0.05, 2.5, [12, 10, 8, 6]
+    new, timings = build_pyramid(pts, 4, base, rf, limits), {}
+    ref = reference_pyramid(pts, 4, base, rf, limits, timings=timings)
+    P = new["points_list"]
+    for a, b in zip(P, ref["points_list"]):
+        np.testing.assert_array_equal(a, b)
+    for i in range(4):
+        r = base * rf * 2**i
+        assert_same_neighbors(ref["neighbors_list"][i], P[i], P[i], r, limits[i])
+        if i < 3:
+            assert_same_neighbors(ref["subsampling_list"][i], P[i + 1], P[i], r, limits[i])
+            assert_same_neighbors(ref["upsampling_list"][i], P[i], P[i + 1], 2 * r, limits[i + 1])
+    assert "upsampling_0" in timings

@@ -61,6 +61,25 @@ def circle_loss(
     return (terms[0] + terms[1]) / 2 + total
 
 
+def info_nce(logits: torch.Tensor, pos_mask: torch.Tensor, neg_mask: torch.Tensor) -> torch.Tensor:
+    """Symmetric multi-positive InfoNCE on (N, M) logits: per row (and per column) with >= 1
+    positive, -log(sum_pos exp / sum_(pos | neg) exp); entries neither positive nor negative are
+    left out. The mean over rows and the mean over columns are averaged -> scalar."""
+    keep = pos_mask | neg_mask
+    masked = logits.masked_fill(~keep, float("-inf"))
+    pos_only = logits.masked_fill(~pos_mask, float("-inf"))
+    total = logits.sum() * 0.0
+    terms = []
+    for dim in (1, 0):
+        valid = pos_mask.any(dim) & neg_mask.any(dim)
+        if bool(valid.any()):
+            row = torch.logsumexp(masked, dim=dim) - torch.logsumexp(pos_only, dim=dim)
+            terms.append(row[valid].mean())
+        else:
+            terms.append(total)
+    return (terms[0] + terms[1]) / 2 + total
+
+
 class CoarseCircleLoss(nn.Module):
     def __init__(
         self,
@@ -117,8 +136,13 @@ class FineCircleLoss(nn.Module):
         log_scale: float = 24.0,
         pos_margin: float = 0.1,
         neg_margin: float = 1.4,
+        kind: str = "circle",
+        temperature: float = 0.1,
     ):
         super().__init__()
+        if kind not in ("circle", "infonce"):
+            raise ValueError(f"FineCircleLoss: kind must be 'circle' or 'infonce', got {kind!r}")
+        self.kind, self.temperature = kind, float(temperature)
         self.max_correspondences = int(max_correspondences)
         self.pos_3d, self.neg_3d = positive_radius_3d, negative_radius_3d
         self.pos_2d, self.neg_2d = positive_radius_2d, negative_radius_2d
@@ -160,16 +184,19 @@ class FineCircleLoss(nn.Module):
         f_img = F.normalize(img_feats_f[0][:, v, u].t(), dim=1)  # (S, C)
         f_pcd = F.normalize(pcd_feats_f[gt_corr_idx], dim=1)
         dist = torch.clamp(2.0 - 2.0 * f_img @ f_pcd.t(), min=0.0)  # squared distance
-        loss = circle_loss(
-            dist,
-            pos,
-            neg,
-            self.log_scale,
-            self.pos_margin,
-            self.neg_margin,
-            self.pos_margin,
-            self.neg_margin,
-        )
+        if self.kind == "infonce":
+            loss = info_nce(f_img @ f_pcd.t() / self.temperature, pos, neg)
+        else:
+            loss = circle_loss(
+                dist,
+                pos,
+                neg,
+                self.log_scale,
+                self.pos_margin,
+                self.neg_margin,
+                self.pos_margin,
+                self.neg_margin,
+            )
         with torch.no_grad():
             nearest = dist.argmin(dim=1)
             recall = pos[torch.arange(len(nearest), device=dist.device), nearest].float().mean()

@@ -4,7 +4,7 @@ import math
 
 import torch
 
-from oca_bench.losses import CoarseCircleLoss, FineCircleLoss, circle_loss
+from oca_bench.losses import CoarseCircleLoss, FineCircleLoss, circle_loss, info_nce
 
 
 def literal_circle(D, P, Q, gamma, dp=0.1, dn=1.4, op=0.1, on=1.4, scales=None):
@@ -62,7 +62,8 @@ def test_circle_loss_without_valid_rows_is_zero_with_graph():
 
 
 def test_coarse_loss_masks_and_matr_bug_flag():
-    D = torch.rand(4, 3, dtype=torch.float64)
+    D = torch.rand(4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    D[1, 1] = 0.05  # a close pair: a hard negative, so the bug's extra negative shows
     gi, gp = torch.tensor([0, 1, 2, 1]), torch.tensor([0, 1, 2, 0])
     omin = torch.tensor([0.5, 0.1, 0.25, 0.5])
     omax = torch.tensor([0.9, 0.6, 0.3, 0.7])
@@ -100,3 +101,63 @@ def test_fine_loss_positive_negative_construction():
     ref = literal_circle(Dsq.double(), P, Q, 24.0)
     assert abs(float(loss) - ref) < 1e-5
     assert 0.0 <= float(recall) <= 1.0
+
+
+def literal_info_nce(logits, pos, neg):
+    """Row by row, then column by column, as written in the docstring."""
+    sides = []
+    for L, P, Q in ((logits, pos, neg), (logits.t(), pos.t(), neg.t())):
+        rows = []
+        for i in range(L.shape[0]):
+            if not P[i].any() or not Q[i].any():
+                continue
+            num = sum(math.exp(float(L[i, j])) for j in range(L.shape[1]) if P[i, j])
+            den = sum(math.exp(float(L[i, j])) for j in range(L.shape[1]) if P[i, j] or Q[i, j])
+            rows.append(-math.log(num / den))
+        sides.append(sum(rows) / len(rows) if rows else 0.0)
+    return (sides[0] + sides[1]) / 2
+
+
+def test_info_nce_matches_literal_and_ignores_neutral_entries():
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(6, 5, generator=g, dtype=torch.float64) * 3
+    pos = torch.rand(6, 5, generator=g) < 0.25
+    neg = ~pos & (torch.rand(6, 5, generator=g) < 0.7)  # the rest: neither
+    pos[5] = False  # a row without positives is left out
+    got = info_nce(logits, pos, neg)
+    assert abs(float(got) - literal_info_nce(logits, pos, neg)) < 1e-10
+    # a neutral entry does not change the loss
+    neutral = ~pos & ~neg
+    bumped = logits.clone()
+    bumped[neutral] += 100.0
+    assert abs(float(info_nce(bumped, pos, neg)) - float(got)) < 1e-10
+    # gradients raise positive logits and lower negative ones
+    x = logits.clone().requires_grad_(True)
+    info_nce(x, pos, neg).backward()
+    assert (x.grad[pos & pos.any(1, keepdim=True)] <= 0).all()
+    assert (x.grad[neg] >= 0).all()
+
+
+def test_fine_loss_infonce_kind():
+    H, W = 20, 20
+    K = torch.tensor([[10.0, 0, 9.5], [0, 10.0, 9.5], [0, 0, 1]])
+    depth = torch.ones(1, H, W)
+    uv = torch.tensor([[2, 2], [10, 10], [17, 3]])
+    pts = torch.stack([(uv[:, 0] - 9.5) / 10.0, (uv[:, 1] - 9.5) / 10.0, torch.ones(3)], 1)
+    img_f = torch.randn(1, 4, H, W)
+    pcd_f = torch.randn(3, 4)
+    loss, _ = FineCircleLoss(kind="infonce", temperature=0.1)(
+        img_f, pcd_f, uv, torch.arange(3), depth, K, pts, torch.eye(4)
+    )
+    fi = torch.nn.functional.normalize(img_f[0][:, uv[:, 1], uv[:, 0]].t(), dim=1)
+    fp = torch.nn.functional.normalize(pcd_f, dim=1)
+    ref = literal_info_nce(
+        (fi @ fp.t() / 0.1).double(), torch.eye(3, dtype=torch.bool), torch.cdist(pts, pts) > 0.1
+    )
+    assert abs(float(loss) - ref) < 1e-4
+    try:
+        FineCircleLoss(kind="dice")
+    except ValueError as e:
+        assert "infonce" in str(e)
+    else:
+        raise AssertionError("unknown kind accepted")

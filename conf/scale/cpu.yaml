@@ -7,14 +7,14 @@ data:                       # oca_bench.data (the data layer); sizes measured in
   num_stages: 4               # point pyramid of the collate
   base_voxel_m: 0.05          # stage voxels .1/.2/.4 m: 60-220 stage-3 nodes (median ~120)
   radius_factor: 2.5          # radii .125/.25/.5/1 m; calibrated limits ~[19, 27, 32, 35]
-  synthetic_scenes: 6         # synthetic data: 6 rooms x 2 sequences x 150 frames
-  synthetic_sequences: 2
+  synthetic_scenes: 2         # synthetic data: 2 rooms x 3 sequences x 150 frames (2 train, 1 test
+  synthetic_sequences: 3      # per room, as 7-Scenes' rooms): fewer rooms seen more often
   synthetic_frames: 150
-  fragment_frames: 10         # pairs (oca_bench.data.pairs)
-  fragment_voxel_m: 0.02
+  fragment_frames: 5          # pairs (oca_bench.data.pairs); short fragments and images near them:
+  fragment_voxel_m: 0.02      # median 5.5 deg / 0.3 m between cloud frame and camera
   image_stride: 3
-  max_image_offset: 15
-  overlap_threshold: 0.4
+  max_image_offset: 8
+  overlap_threshold: 0.5      # as 2D3D-MATR's 7-Scenes filter
   max_pairs_per_fragment: 4
   corr_radius_3d_m: 0.0375    # GT pixel-point pairs (matr.md 1.3)
   corr_radius_2d_px: 4.0      # 8 px at 640 wide, scaled (x2 for the coarser pixel grid)

@@ -1,7 +1,8 @@
 """Synthetic indoor RGB-D sequences, written in a real dataset's raw format.
 
 ``generate(root, fmt, domain=..., scenes=..., frames=..., seed=0)`` builds ``scenes`` procedural
-rooms (walls, floor, ceiling, furniture along the walls, clutter, posters), flies
+rooms (walls, floor, ceiling, furniture along the walls, clutter, posters, boxes fixed to the
+walls at every height, free-standing blocks), flies
 ``sequences_per_scene`` smooth hand-held camera trajectories of ``frames`` frames through each,
 renders colour and depth with Open3D's CPU ray casting and writes them with the format's writer,
 so that :func:`oca_bench.data.frames.read_sequence` reads them back. Deterministic for a seed.
@@ -12,7 +13,9 @@ point keeps its colour from every view; Lambertian shading from ceiling lights; 
 tint, exposure jitter, blur and sensor noise. Depth: the rendered z with a Kinect-like noise
 model (sigma = a + b (z - 0.4)^2), holes at grazing angles and depth edges, dropout, a range cut.
 
-Domains (:data:`DOMAINS`): ``seven_scenes_like`` (the source: rich texture, 585 px focal at 640),
+Domains (:data:`DOMAINS`): ``seven_scenes_like`` (the source: cluttered geometry at every height,
+as 7-Scenes' rooms are, so that point features have structure to see; texture at reduced contrast,
+so that most image edges are geometric edges; 585 px focal at 640),
 ``scannet_like`` (bigger rooms, more furniture, wood / noise textures, warm tint, JPEG colour),
 ``tum_like`` (office, cool tint, motion blur, 525 px focal, noisier depth), ``rgbd_v2_like``
 (a table with objects seen from an orbit, low texture contrast, sparse noisy depth) and
@@ -45,7 +48,7 @@ from .frames import FORMATS, Frame, make_K, nominal_K
 log = logging.getLogger("oca_bench.data")
 
 MARKER = ".oca_bench_synthetic.json"
-GENERATOR_VERSION = 2  # bump when the output changes for the same parameters
+GENERATOR_VERSION = 3  # bump when the output changes for the same parameters
 TEX = 128  # texture resolution (texels per tile side)
 
 
@@ -58,6 +61,8 @@ class Domain:
     n_furniture: tuple[int, int] = (4, 8)
     n_clutter: tuple[int, int] = (8, 16)
     n_posters: tuple[int, int] = (4, 8)
+    n_relief: tuple[int, int] = (0, 0)  # boxes fixed to each wall (panels, shelves, ducts)
+    n_blocks: tuple[int, int] = (0, 0)  # free-standing blocks on the floor
     textures: tuple[str, ...] = ("noise", "checker", "stripes", "tiles", "wood", "poster", "blobs")
     contrast: float = 1.0  # 0 = flat colours
     saturation: tuple[float, float] = (0.25, 0.8)
@@ -75,6 +80,8 @@ class Domain:
     edge_drop: float = 0.5  # probability of dropping a depth-edge pixel
     depth_max_m: float = 5.5
     yaw_deg_per_frame: tuple[float, float] = (1.2, 2.0)
+    motion_scale: float = 1.0  # camera speed: < 1 slows every motion of the trajectory
+    panel_prob: float = 0.0  # probability that a wall is clad with protruding panels
     extra: dict = field(default_factory=dict)
 
 
@@ -83,7 +90,12 @@ DOMAINS: dict[str, Domain] = {
         K640=(585.0, 585.0, 320.0, 240.0),
         n_clutter=(12, 24),
         n_posters=(6, 12),
+        n_relief=(24, 40),
+        n_blocks=(6, 12),
+        panel_prob=0.75,
         textures=("noise", "blobs", "poster", "checker", "tiles", "wood", "blobs", "poster"),
+        contrast=0.6,
+        motion_scale=0.4,
     ),
     "scannet_like": Domain(
         K640=(577.87, 577.87, 319.5, 239.5),
@@ -145,6 +157,11 @@ DOMAINS: dict[str, Domain] = {
     ),
     "textureless": Domain(
         K640=(585.0, 585.0, 320.0, 240.0),
+        n_clutter=(12, 24),
+        n_relief=(24, 40),
+        n_blocks=(6, 12),
+        panel_prob=0.75,
+        motion_scale=0.4,
         textures=("flat",),
         contrast=0.0,
         saturation=(0.05, 0.2),
@@ -285,6 +302,9 @@ class Scene:
         if dom.layout == "tabletop":
             self._table_with_objects(Lx, Ly)
         self._clutter()
+        self._panels(Lx, Ly, H)
+        self._relief(Lx, Ly, H)
+        self._blocks(Lx, Ly)
         self._posters(Lx, Ly)
         nl = 2 if Lx * Ly > 20 else 1
         self.lights = np.array(
@@ -293,7 +313,15 @@ class Scene:
         self.raycast = o3d.t.geometry.RaycastingScene()
         for o in self.objects:
             self.raycast.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(o.mesh))
-        self.atlas = np.stack([o.tex for o in self.objects])  # (n_obj, TEX, TEX, 3)
+        # textures shared between objects (wall panels) are stored once
+        slot: dict[int, int] = {}
+        for o in self.objects:
+            slot.setdefault(id(o.tex), len(slot))
+        uniq = {k: None for k in slot}
+        for o in self.objects:
+            uniq[id(o.tex)] = o.tex
+        self.atlas = np.stack(list(uniq.values()))  # (n_textures, TEX, TEX, 3)
+        self.tex_of = np.array([slot[id(o.tex)] for o in self.objects])
         self.R_all = np.stack([o.R for o in self.objects])
         self.c_all = np.stack([o.c for o in self.objects])
         self.scale_all = np.array([o.scale_m for o in self.objects])
@@ -450,6 +478,72 @@ class Scene:
                 cxy = o + a * (s + 0.2) + nrm * 0.3
                 self._clutter_item(cxy, (0.3, 0.3), 0.0, 0.0)
 
+    def _panels(self, Lx, Ly, H):
+        """Walls clad with a grid of panels standing out by 0-10 cm (shared textures): depth steps
+        on a 20-45 cm grid over the whole wall, each panel edge an image edge too."""
+        rng = self.rng
+        if self.dom.panel_prob <= 0:
+            return
+        for wall in range(4):
+            if rng.random() >= self.dom.panel_prob:
+                continue
+            o, a, n, L = self._wall_frame(wall, Lx, Ly)
+            yaw = float(np.arctan2(a[1], a[0]))
+            pool = [self._tex() for _ in range(3)]
+            sc = float(rng.uniform(0.5, 1.5))
+            tw, th = (float(v) for v in rng.uniform(0.2, 0.45, 2))
+            nu, nv = max(1, int(L // tw)), max(1, int(H // th))
+            tw, th = L / nu, H / nv
+            for i in range(nu):
+                for j in range(nv):
+                    dep = float(rng.uniform(-0.04, 0.1))
+                    if dep < 0.01:
+                        continue  # flush with the wall
+                    cxy = o + a * ((i + 0.5) * tw) + n * (dep / 2)
+                    c = [*cxy, (j + 0.5) * th]
+                    tex = pool[int(rng.integers(0, len(pool)))]
+                    self._add(_box((tw - 0.01, dep, th - 0.01), c, yaw), c, tex, sc)
+
+    def _relief(self, Lx, Ly, H):
+        """Boxes fixed to the walls at every height (panels, wall shelves, ducts, sockets): the
+        walls' geometry then varies at the 5-50 cm scale that point features can see."""
+        rng = self.rng
+        self.relief = []  # (wall, along-wall centre, height centre, depth) per relief box
+        for wall in range(4):
+            o, a, n, L = self._wall_frame(wall, Lx, Ly)
+            yaw = float(np.arctan2(a[1], a[0]))
+            for _ in range(int(rng.integers(*self.dom.n_relief, endpoint=True))):
+                # log-uniform sizes: many small boxes (cm-scale structure), a few large ones
+                w, h = (float(v) for v in np.exp(rng.uniform(np.log(0.05), np.log(0.7), 2)))
+                dep = float(rng.uniform(0.02, min(0.3, 0.6 * max(w, h))))
+                s = float(rng.uniform(w / 2, max(w / 2 + 1e-3, L - w / 2)))
+                zc = float(rng.uniform(h / 2, H - h / 2))
+                cxy = o + a * s + n * (dep / 2)
+                c = [*cxy, zc]
+                self._add(_box((w, dep, h), c, yaw), c, self._tex(), float(rng.uniform(0.3, 1.0)))
+                self.relief.append((wall, s, zc, dep))
+
+    def _blocks(self, Lx, Ly):
+        """Free-standing blocks on the floor, some stacked, at random yaw."""
+        rng = self.rng
+        for _ in range(int(rng.integers(*self.dom.n_blocks, endpoint=True))):
+            size = rng.uniform([0.15, 0.15, 0.1], [0.6, 0.6, 0.8])
+            cxy = rng.uniform([0.3, 0.3], [Lx - 0.3, Ly - 0.3])
+            if np.linalg.norm(cxy - [Lx / 2, Ly / 2]) < 0.6:  # keep the camera's zone clear
+                continue
+            yaw = float(rng.uniform(0, np.pi))
+            c = np.r_[cxy, size[2] / 2]
+            self._add(_box(tuple(size), c, yaw), c, self._tex(), float(rng.uniform(0.3, 1.0)))
+            if rng.random() < 0.4:
+                top = size * rng.uniform([0.4, 0.4, 0.5], [0.9, 0.9, 1.0])
+                c2 = np.r_[cxy + rng.uniform(-0.05, 0.05, 2), size[2] + top[2] / 2]
+                self._add(
+                    _box(tuple(top), c2, float(rng.uniform(0, np.pi))),
+                    c2,
+                    self._tex(),
+                    float(rng.uniform(0.3, 1.0)),
+                )
+
     def _posters(self, Lx, Ly):
         rng = self.rng
         H = self.size[2]
@@ -498,7 +592,7 @@ class Scene:
         st = np.stack([local[rows, ia], local[rows, ib]], 1) / self.scale_all[gid, None]
         st = st + self.offset_all[gid] + 0.31 * ax[:, None]
         tij = np.floor(st * TEX).astype(np.int64) % TEX
-        albedo = self.atlas[gid, tij[:, 1], tij[:, 0]]
+        albedo = self.atlas[self.tex_of[gid], tij[:, 1], tij[:, 0]]
         # shading
         dn = d_w / np.linalg.norm(d_w, axis=1, keepdims=True)
         flip = np.sum(nrm * dn, 1) > 0
@@ -560,9 +654,10 @@ def _look_R(yaw: float, pitch: float, roll: float) -> np.ndarray:
 
 
 def trajectory(scene: Scene, frames: int, rng) -> list[np.ndarray]:
-    """Smooth hand-held camera poses (T_world_cam) in the room's free zone."""
+    """Smooth hand-held camera poses (T_world_cam) in the room's free zone. The domain's
+    ``motion_scale`` scales the trajectory time, so every speed (turning, walking, wobble)."""
     Lx, Ly, H = scene.size
-    s = np.arange(frames, dtype=np.float64)
+    s = np.arange(frames, dtype=np.float64) * scene.dom.motion_scale  # trajectory time
     P = rng.uniform([120, 45, 60, 70, 90], [220, 90, 110, 130, 160])
     ph = rng.uniform(0, 2 * np.pi, 8)
 

@@ -88,7 +88,26 @@ def test_domains_differ(tmp_path):
     flat = _stats(tmp_path, "textureless")
     v2 = _stats(tmp_path, "rgbd_v2_like")
     tum = _stats(tmp_path, "tum_like")
-    assert flat[0] < 0.3 * src[0], (flat, src)  # texture makes most of the corners
+    assert flat[0] < 0.5 * src[0], (flat, src)  # texture makes most of the corners
     assert v2[1] < src[1] - 0.15  # sparser depth
     assert src[1] > 0.85
     assert tum[2] < src[2]  # wider field of view (525 vs 585 px at 640)
+
+
+def test_source_walls_carry_relief_at_every_height():
+    """The source's walls are not bare planes: boxes stand out of every wall, low and high."""
+    scene = synthetic.Scene(synthetic.DOMAINS["seven_scenes_like"], np.random.default_rng(0))
+    walls = {w for w, *_ in scene.relief}
+    z = np.array([zc for _, _, zc, _ in scene.relief])
+    depth = np.array([d for *_, d in scene.relief])
+    assert walls == {0, 1, 2, 3}
+    assert len(scene.relief) >= 4 * 24
+    assert z.min() < 0.6 and z.max() > 1.8  # below and above the camera's height (~1.45 m)
+    assert (depth >= 0.02).all() and (depth <= 0.3).all()
+    assert (depth < 0.1).mean() > 0.3  # many small boxes: structure at the cm scale
+    bare = synthetic.Scene(synthetic.DOMAINS["rgbd_v2_like"], np.random.default_rng(0))
+    assert bare.relief == []
+    # panel-clad walls: many more objects than textures (panels share their wall's few)
+    assert len(scene.objects) > len(bare.objects) + 200
+    assert len(scene.atlas) < len(scene.objects) / 2
+    assert scene.tex_of.max() == len(scene.atlas) - 1

@@ -1,4 +1,4 @@
-"""Circle losses of 2D3D-MATR (reference/matr.md §3).
+"""Losses: the circle losses of 2D3D-MATR (reference/matr.md §3) and two fine-loss options.
 
 ``circle_loss(D, pos, neg, ...)`` (vision3d's weighted circle loss), for a distance matrix D:
     wp = relu(D - O_p) * pos_scales on positives, 0 elsewhere; wn = relu(O_n - D) on negatives,
@@ -19,6 +19,14 @@ O_n = Delta_n = 1.4.
 and 2D < 8 px; negatives: 3D > 0.1 m or 2D > 12 px (pixel 3D from the depth, point 3D from the GT
 pose; pixel 2D integer, point 2D its float projection); D = squared distance of the normalised
 fine features; gamma = 24.
+
+``FineCircleLoss(kind="infonce")``: the same pairs under a symmetric multi-positive InfoNCE
+(``info_nce``) on cos / temperature instead of the circle loss.
+
+``FinePatchLoss`` (``MatrLoss(fine_patches={...})``, not MATR's): the fine loss over GT patch pairs,
+every patch pixel against every patch point, i.e. the task fine matching solves at test time
+(scale=cpu uses it: MATR's image-wide pairs did not teach local fine features within the CPU
+budget).
 
 ``MatrLoss(out, batch) -> {"loss", "coarse_loss", "fine_loss", "fine_recall"}`` (weights 1, 1).
 """
@@ -41,7 +49,8 @@ def circle_loss(
     neg_optimal: float = 1.4,
     pos_scales: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Weighted circle loss on an (N, M) distance matrix with bool (N, M) masks -> scalar."""
+    """Weighted circle loss on an (..., N, M) distance matrix with bool masks -> scalar (rows and
+    columns of every matrix in the batch pooled)."""
     pos_w = torch.relu(dist - pos_optimal) * pos_mask
     if pos_scales is not None:
         pos_w = pos_w * pos_scales
@@ -51,7 +60,7 @@ def circle_loss(
     neg_logits = log_scale * (neg_margin - dist) * neg_w
     total = dist.sum() * 0.0
     terms = []
-    for dim in (1, 0):
+    for dim in (-1, -2):  # rows, then columns (of every matrix of a batch)
         valid = (pos_mask.sum(dim) > 0) & (neg_mask.sum(dim) > 0)
         if bool(valid.any()):
             lse = torch.logsumexp(pos_logits, dim=dim) + torch.logsumexp(neg_logits, dim=dim)
@@ -62,7 +71,7 @@ def circle_loss(
 
 
 def info_nce(logits: torch.Tensor, pos_mask: torch.Tensor, neg_mask: torch.Tensor) -> torch.Tensor:
-    """Symmetric multi-positive InfoNCE on (N, M) logits: per row (and per column) with >= 1
+    """Symmetric multi-positive InfoNCE on (..., N, M) logits: per row (and per column) with >= 1
     positive, -log(sum_pos exp / sum_(pos | neg) exp); entries neither positive nor negative are
     left out. The mean over rows and the mean over columns are averaged -> scalar."""
     keep = pos_mask | neg_mask
@@ -70,7 +79,7 @@ def info_nce(logits: torch.Tensor, pos_mask: torch.Tensor, neg_mask: torch.Tenso
     pos_only = logits.masked_fill(~pos_mask, float("-inf"))
     total = logits.sum() * 0.0
     terms = []
-    for dim in (1, 0):
+    for dim in (-1, -2):  # rows, then columns (of every matrix of a batch)
         valid = pos_mask.any(dim) & neg_mask.any(dim)
         if bool(valid.any()):
             row = torch.logsumexp(masked, dim=dim) - torch.logsumexp(pos_only, dim=dim)
@@ -203,6 +212,99 @@ class FineCircleLoss(nn.Module):
         return loss, recall
 
 
+class FinePatchLoss(nn.Module):
+    """The fine loss over GT patch pairs: the task fine matching solves at test time.
+
+    Up to ``max_patches`` GT node pairs (level-0 image node, point node, min overlap >
+    ``min_overlap``) are drawn; inside each, every patch pixel against every patch point:
+    positive if 3D < ``positive_radius_3d`` and 2D < ``positive_radius_2d`` (pixel 3D from the
+    depth; pixels without depth have no positives), negative if 2D > ``negative_radius_2d`` or
+    (with depth) 3D > ``negative_radius_3d``; padding points are neither. ``kind`` "infonce"
+    (logits cos / ``temperature``) or "circle" (the fine circle loss, squared distances) over the
+    (M, P, k) batch. Recall: points with a positive whose most similar pixel is one.
+    Not MATR's loss (which draws 256 image-wide GT pairs); an option for short schedules.
+    """
+
+    def __init__(
+        self,
+        max_patches: int = 32,
+        min_overlap: float = 0.3,
+        positive_radius_3d: float = 0.0375,
+        negative_radius_3d: float = 0.1,
+        positive_radius_2d: float = 8.0,
+        negative_radius_2d: float = 12.0,
+        kind: str = "infonce",
+        temperature: float = 0.1,
+        log_scale: float = 24.0,
+        pos_margin: float = 0.1,
+        neg_margin: float = 1.4,
+    ):
+        super().__init__()
+        if kind not in ("circle", "infonce"):
+            raise ValueError(f"FinePatchLoss: kind must be 'circle' or 'infonce', got {kind!r}")
+        self.max_patches, self.min_overlap = int(max_patches), float(min_overlap)
+        self.pos_3d, self.neg_3d = positive_radius_3d, negative_radius_3d
+        self.pos_2d, self.neg_2d = positive_radius_2d, negative_radius_2d
+        self.kind, self.temperature = kind, float(temperature)
+        self.log_scale, self.pos_margin, self.neg_margin = log_scale, pos_margin, neg_margin
+        self._out: dict | None = None
+
+    def from_out(self, out: dict) -> FinePatchLoss:
+        """Bind the skeleton output (patches, GT node pairs) for the next call."""
+        self._out = out
+        return self
+
+    def forward(self, img_feats_f, pcd_feats_f, gt_corr_uv, gt_corr_idx, depth_m, K, points, T):
+        """Same arguments as FineCircleLoss (GT pixel-point pairs unused) -> (loss, recall)."""
+        out, self._out = self._out, None
+        if out is None:
+            raise RuntimeError("FinePatchLoss: call from_out(out) first (MatrLoss does)")
+        patches0 = out["img_patches"][0]  # (N0, P) flat pixel ids of the level-0 image nodes
+        gi, gp = out["gt_node_img"], out["gt_node_pcd"]
+        sel = (gi < patches0.shape[0]) & (out["gt_node_overlap_min"] > self.min_overlap)
+        gi, gp = gi[sel], gp[sel]
+        zero = img_feats_f.sum() * 0.0 + pcd_feats_f.sum() * 0.0
+        if len(gi) == 0:
+            return zero, zero.detach()
+        if len(gi) > self.max_patches:
+            pick = torch.randperm(len(gi), device=gi.device)[: self.max_patches]
+            gi, gp = gi[pick], gp[pick]
+        C, H, W = img_feats_f.shape[1:]
+        N = pcd_feats_f.shape[0]
+        pix = patches0[gi]  # (M, P)
+        pts = out["pcd_patch_idx"][gp]  # (M, k), padding N
+        pmask = out["pcd_patch_mask"][gp]
+        ptc = pts.clamp(max=N - 1)
+        f_img = F.normalize(img_feats_f[0].reshape(C, H * W).t()[pix], dim=-1)  # (M, P, C)
+        f_pcd = F.normalize(pcd_feats_f[ptc], dim=-1)  # (M, k, C)
+        cos = f_img @ f_pcd.transpose(1, 2)  # (M, P, k)
+        with torch.no_grad():
+            u, v = (pix % W).to(points.dtype), (pix // W).to(points.dtype)
+            z = depth_m.reshape(H * W)[pix].to(points.dtype)
+            has_z = z > 0
+            p3 = torch.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], -1)
+            q = points[ptc] @ T[:3, :3].t() + T[:3, 3]  # (M, k, 3) camera frame
+            q2 = q[..., :2] / q[..., 2:3].clamp(min=1e-6) * torch.stack([K[0, 0], K[1, 1]])
+            q2 = q2 + torch.stack([K[0, 2], K[1, 2]])
+            d3 = torch.cdist(p3, q)
+            d2 = torch.cdist(torch.stack([u, v], -1), q2)
+            pm = pmask[:, None, :]
+            pos = has_z[..., None] & (d3 < self.pos_3d) & (d2 < self.pos_2d) & pm
+            neg = ((d2 > self.neg_2d) | (has_z[..., None] & (d3 > self.neg_3d))) & pm
+        if self.kind == "infonce":
+            loss = info_nce(cos / self.temperature, pos, neg)
+        else:
+            dist = torch.clamp(2.0 - 2.0 * cos, min=0.0)
+            m = self.pos_margin, self.neg_margin
+            loss = circle_loss(dist, pos, neg, self.log_scale, *m, *m)
+        with torch.no_grad():
+            has_pos = pos.any(1)  # (M, k) points with a positive pixel
+            best = cos.masked_fill(~pm, -2.0).argmax(1)  # (M, k) most similar pixel
+            hit = torch.gather(pos, 1, best[:, None, :])[:, 0]
+            recall = hit[has_pos].float().mean() if bool(has_pos.any()) else zero.detach()
+        return loss + zero, recall
+
+
 class MatrLoss(nn.Module):
     """coarse_weight * CoarseCircleLoss + fine_weight * FineCircleLoss."""
 
@@ -212,11 +314,17 @@ class MatrLoss(nn.Module):
         fine_weight: float = 1.0,
         coarse: dict | None = None,
         fine: dict | None = None,
+        fine_patches: dict | None = None,
     ):
         super().__init__()
         self.coarse_weight, self.fine_weight = float(coarse_weight), float(fine_weight)
         self.coarse = CoarseCircleLoss(**(coarse or {}))
         self.fine = FineCircleLoss(**(fine or {}))
+        # fine_patches given: the fine term is FinePatchLoss instead (radii shared with ``fine``)
+        self.fine_patches = None
+        if fine_patches:
+            radii = {k: v for k, v in (fine or {}).items() if k.endswith(("_3d", "_2d"))}
+            self.fine_patches = FinePatchLoss(**{**radii, **fine_patches})
 
     def forward(self, out: dict, batch: dict) -> dict[str, torch.Tensor]:
         if "gt_node_img" not in out:
@@ -228,7 +336,8 @@ class MatrLoss(nn.Module):
             out["gt_node_overlap_min"],
             out["gt_node_overlap_max"],
         )
-        fine, recall = self.fine(
+        fine_fn = self.fine if self.fine_patches is None else self.fine_patches.from_out(out)
+        fine, recall = fine_fn(
             out["img_feats_f"],
             out["pcd_feats_f"],
             batch["gt_corr_uv"],

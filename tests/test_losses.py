@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 
 from oca_bench.losses import CoarseCircleLoss, FineCircleLoss, circle_loss, info_nce
@@ -161,3 +162,86 @@ def test_fine_loss_infonce_kind():
         assert "infonce" in str(e)
     else:
         raise AssertionError("unknown kind accepted")
+
+
+def test_fine_patch_loss_matches_a_literal_per_patch_computation():
+    """Two GT patch pairs on a 6x8 image; positives / negatives and the InfoNCE built by hand."""
+    from oca_bench.losses import FinePatchLoss
+
+    g = torch.Generator().manual_seed(0)
+    H, W, C = 6, 8, 4
+    K = torch.tensor([[4.0, 0, 3.5], [0, 4.0, 2.5], [0, 0, 1]])
+    depth = torch.full((1, H, W), 2.0)
+    depth[0, 0, 0] = 0.0  # one pixel without depth
+    points = torch.tensor(
+        [[-1.75, -1.25, 2.0], [0.25, -1.25, 2.0], [-1.25, 0.25, 2.0], [1.0, 1.0, 2.0]]
+    )
+    # pixel (u, v) back-projects to ((u - 3.5) / 2, (v - 2.5) / 2, 2): point 0 = pixel (0, 0)
+    out = {
+        "img_patches": [torch.tensor([[0, 1, 8, 9], [4, 5, 12, 13], [2, 3, 10, 11]])],
+        "gt_node_img": torch.tensor([0, 1, 2]),
+        "gt_node_pcd": torch.tensor([0, 1, 0]),
+        "gt_node_overlap_min": torch.tensor([0.5, 0.6, 0.1]),  # the third is below 0.3
+        "pcd_patch_idx": torch.tensor([[0, 2, 4], [1, 3, 4]]),  # 4 = padding
+        "pcd_patch_mask": torch.tensor([[True, True, False], [True, True, False]]),
+    }
+    img_f = torch.randn(1, C, H, W, generator=g)
+    pcd_f = torch.randn(4, C, generator=g)
+    loss_fn = FinePatchLoss(
+        positive_radius_3d=0.3,
+        negative_radius_3d=0.6,
+        positive_radius_2d=1.5,
+        negative_radius_2d=2.5,
+        kind="infonce",
+        temperature=0.5,
+    )
+    loss, recall = loss_fn.from_out(out)(img_f, pcd_f, None, None, depth, K, points, torch.eye(4))
+    fi = torch.nn.functional.normalize(img_f[0].reshape(C, -1).t(), dim=1)
+    fp = torch.nn.functional.normalize(pcd_f, dim=1)
+    L, P, Q = [], [], []
+    for node_i, node_p in ((0, 0), (1, 1)):
+        pix = out["img_patches"][0][node_i].tolist()
+        pts = [0, 2] if node_p == 0 else [1, 3]
+        lg, pp, qq = (
+            torch.zeros(4, 3),
+            torch.zeros(4, 3, dtype=torch.bool),
+            torch.zeros(4, 3, dtype=torch.bool),
+        )
+        for a, px in enumerate(pix):
+            u, v = px % W, px // W
+            z = float(depth[0, v, u])
+            p3 = torch.tensor([(u - 3.5) * z / 4, (v - 2.5) * z / 4, z])
+            for b, j in enumerate(pts):
+                q = points[j]
+                q2 = torch.tensor([q[0] / q[2] * 4 + 3.5, q[1] / q[2] * 4 + 2.5])
+                d2 = float(torch.dist(torch.tensor([u, v], dtype=torch.float32), q2))
+                d3 = float(torch.dist(p3, q))
+                lg[a, b] = float(fi[px] @ fp[j]) / 0.5
+                pp[a, b] = z > 0 and d3 < 0.3 and d2 < 1.5
+                qq[a, b] = d2 > 2.5 or (z > 0 and d3 > 0.6)
+        L.append(lg), P.append(pp), Q.append(qq)
+    ref = info_nce(torch.stack(L).double(), torch.stack(P), torch.stack(Q))
+    assert abs(float(loss) - float(ref)) < 1e-5
+    assert torch.stack(P).any()  # the construction has positives ...
+    assert not torch.stack(P)[0, 0].any()  # ... but not for the pixel without depth
+    assert 0.0 <= float(recall) <= 1.0
+    with pytest.raises(RuntimeError, match="from_out"):
+        loss_fn(img_f, pcd_f, None, None, depth, K, points, torch.eye(4))
+
+
+def test_batched_losses_equal_their_matrices_one_by_one():
+    g = torch.Generator().manual_seed(1)
+    D = torch.rand(3, 5, 4, generator=g, dtype=torch.float64) * 2
+    pos = torch.rand(3, 5, 4, generator=g) < 0.3
+    neg = ~pos
+    # batched rows and columns pool over the batch: the mean of per-matrix row means when every
+    # matrix has the same number of valid rows and columns
+    pos[:, :, 0] = True
+    pos[:, 0, :] = True
+    neg[:, 1:, 1:] = True
+    neg[:, 0, 1] = neg[:, 1, 0] = True
+    for fn, args in ((circle_loss, (24.0,)), (info_nce, ())):
+        x = D if fn is circle_loss else -D
+        got = fn(x, pos, neg, *args)
+        ref = sum(fn(x[i], pos[i], neg[i], *args) for i in range(3)) / 3
+        assert abs(float(got) - float(ref)) < 1e-9

@@ -134,3 +134,17 @@ def test_grayscale_and_bad_batch(smoke_batch):
     torch.testing.assert_close(img, grey - grey.mean())
     with pytest.raises(KeyError, match="points_list"):
         model({k: v for k, v in smoke_batch.items() if k != "points_list"})
+
+
+@pytest.mark.parametrize("kind", ["infonce", "circle"])
+def test_fine_patch_loss_through_the_skeleton(smoke_batch, kind):
+    kw = skeleton_kwargs("smoke")
+    loss = {**kw.get("loss", {}), "fine_patches": {"kind": kind, "max_patches": 8}}
+    model = I2PSkeleton(**{**kw, "loss": loss}).train()
+    out = model(smoke_batch)
+    terms = model.loss(out, smoke_batch)
+    assert torch.isfinite(terms["fine_loss"]) and float(terms["fine_loss"]) > 0
+    assert 0.0 <= float(terms["fine_recall"]) <= 1.0
+    terms["fine_loss"].backward()
+    assert model.image_backbone.out_proj.weight.grad.abs().sum() > 0
+    assert model.point_backbone.out_proj.weight.grad.abs().sum() > 0

@@ -13,7 +13,7 @@ vision3d). A side without any such row contributes 0.
 node pairs with min overlap > 0.3 (scale sqrt(min overlap)); negatives: max overlap < 0.2, where
 non-GT pairs have overlap 0. ``matr_overlap_bug=True`` reproduces the released code, which fills
 the "max overlap" matrix with the min overlaps. gamma = 40, O_p = Delta_p = 0.1,
-O_n = Delta_n = 1.4.
+O_n = Delta_n = 1.4. ``kind="infonce"``: the same masks under ``info_nce`` on -D / temperature.
 
 ``FineCircleLoss``: at most 256 of the batch's GT pixel-point pairs; S x S positives: 3D < 0.0375 m
 and 2D < 8 px; negatives: 3D > 0.1 m or 2D > 12 px (pixel 3D from the depth, point 3D from the GT
@@ -98,8 +98,13 @@ class CoarseCircleLoss(nn.Module):
         pos_margin: float = 0.1,
         neg_margin: float = 1.4,
         matr_overlap_bug: bool = False,
+        kind: str = "circle",
+        temperature: float = 0.1,
     ):
         super().__init__()
+        if kind not in ("circle", "infonce"):
+            raise ValueError(f"CoarseCircleLoss: kind must be 'circle' or 'infonce', got {kind!r}")
+        self.kind, self.temperature = kind, float(temperature)
         self.positive_overlap, self.negative_overlap = positive_overlap, negative_overlap
         self.log_scale, self.pos_margin, self.neg_margin = log_scale, pos_margin, neg_margin
         self.matr_overlap_bug = bool(matr_overlap_bug)
@@ -121,6 +126,8 @@ class CoarseCircleLoss(nn.Module):
         )
         pos = omin > self.positive_overlap
         neg = omax < self.negative_overlap
+        if self.kind == "infonce":  # logits -distance / T (pairs in neither set left out)
+            return info_nce(-dist / self.temperature, pos, neg)
         return circle_loss(
             dist,
             pos,

@@ -245,3 +245,18 @@ def test_batched_losses_equal_their_matrices_one_by_one():
         got = fn(x, pos, neg, *args)
         ref = sum(fn(x[i], pos[i], neg[i], *args) for i in range(3)) / 3
         assert abs(float(got) - float(ref)) < 1e-9
+
+
+def test_coarse_loss_infonce_kind_uses_the_same_masks():
+    D = torch.rand(4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(2)) * 2
+    gi, gp = torch.tensor([0, 1, 2, 1]), torch.tensor([0, 1, 2, 0])
+    omin = torch.tensor([0.5, 0.1, 0.35, 0.5])
+    omax = torch.tensor([0.9, 0.6, 0.4, 0.7])
+    got = CoarseCircleLoss(kind="infonce", temperature=0.2)(D, gi, gp, omin, omax)
+    Omin = torch.zeros(4, 3, dtype=torch.float64)
+    Omax = torch.zeros(4, 3, dtype=torch.float64)
+    Omin[gi, gp], Omax[gi, gp] = omin.double(), omax.double()
+    ref = literal_info_nce(-D / 0.2, Omin > 0.3, Omax < 0.2)
+    assert abs(float(got) - ref) < 1e-10
+    with pytest.raises(ValueError, match="infonce"):
+        CoarseCircleLoss(kind="hinge")

@@ -19,7 +19,7 @@ data:                       # oca_bench.data (the data layer); sizes measured in
   corr_radius_3d_m: 0.0375    # GT pixel-point pairs (matr.md 1.3)
   corr_radius_2d_px: 4.0      # 8 px at 640 wide, scaled (x2 for the coarser pixel grid)
 train:                 # sized so that +experiment=zero_shot (14 stages, 12 cells) fits ~15 min
-  epochs_pretrain: 5     # E1 (paper: 25)
+  epochs_pretrain: 4     # E1 (paper: 25)
   epochs_continue: 1     # E2 (paper: 7)
   epochs_finetune: 1
   max_train_pairs: 100   # evenly spaced subset of the ~420 training pairs (paper: all)
@@ -47,7 +47,8 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
   coarse_threshold: 0.75
   num_correspondences: 96
   fine_topk: 1
-  fine_threshold: 0.75
+  fine_threshold: 0.6        # (cos + 1) / 2; MATR 0.75 kept no pair at 400 steps with the InfoNCE
+                            # patch loss (IR 0), 0.6 gives IR 0.02 on the same protocol
   loss:
     coarse: {matr_overlap_bug: false}
     # not MATR's fine loss: InfoNCE over the pixels x points of up to 128 GT patch pairs (the

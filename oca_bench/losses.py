@@ -89,6 +89,33 @@ def info_nce(logits: torch.Tensor, pos_mask: torch.Tensor, neg_mask: torch.Tenso
     return (terms[0] + terms[1]) / 2 + total
 
 
+KINDS = ("circle", "infonce")
+
+
+def check_kind(owner: str, kind: str) -> str:
+    if kind not in KINDS:
+        raise ValueError(f"{owner}: kind must be 'circle' or 'infonce', got {kind!r}")
+    return kind
+
+
+def pixel_point_masks(
+    u, v, z, points_cam, K, pos_3d, pos_2d, neg_3d, neg_2d, has_z=None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Positive / negative masks (..., P, k) of pixels (..., P) (float u, v, depth z) against
+    camera-frame points (..., k, 3): positive if 3D < pos_3d and 2D < pos_2d, negative if
+    3D > neg_3d or 2D > neg_2d (pixel 3D back-projected with z, point 2D its projection).
+    ``has_z`` (..., P): pixels without depth get no positives and only the 2D negative test."""
+    p3 = torch.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], -1)
+    q2 = points_cam[..., :2] / points_cam[..., 2:3].clamp(min=1e-6)
+    q2 = q2 * torch.stack([K[0, 0], K[1, 1]]) + torch.stack([K[0, 2], K[1, 2]])
+    d3 = torch.cdist(p3, points_cam)
+    d2 = torch.cdist(torch.stack([u, v], -1), q2)
+    near_3d, far_3d = d3 < pos_3d, d3 > neg_3d
+    if has_z is not None:
+        near_3d, far_3d = near_3d & has_z[..., None], far_3d & has_z[..., None]
+    return near_3d & (d2 < pos_2d), far_3d | (d2 > neg_2d)
+
+
 class CoarseCircleLoss(nn.Module):
     def __init__(
         self,
@@ -102,9 +129,7 @@ class CoarseCircleLoss(nn.Module):
         temperature: float = 0.1,
     ):
         super().__init__()
-        if kind not in ("circle", "infonce"):
-            raise ValueError(f"CoarseCircleLoss: kind must be 'circle' or 'infonce', got {kind!r}")
-        self.kind, self.temperature = kind, float(temperature)
+        self.kind, self.temperature = check_kind("CoarseCircleLoss", kind), float(temperature)
         self.positive_overlap, self.negative_overlap = positive_overlap, negative_overlap
         self.log_scale, self.pos_margin, self.neg_margin = log_scale, pos_margin, neg_margin
         self.matr_overlap_bug = bool(matr_overlap_bug)
@@ -141,7 +166,40 @@ class CoarseCircleLoss(nn.Module):
         )
 
 
-class FineCircleLoss(nn.Module):
+class _FineContrast(nn.Module):
+    """What the fine losses share: radii, the loss kind and its constants, the loss on cosines."""
+
+    def __init__(
+        self,
+        positive_radius_3d,
+        negative_radius_3d,
+        positive_radius_2d,
+        negative_radius_2d,
+        log_scale,
+        pos_margin,
+        neg_margin,
+        kind,
+        temperature,
+    ):
+        super().__init__()
+        self.kind, self.temperature = check_kind(type(self).__name__, kind), float(temperature)
+        self.pos_3d, self.neg_3d = positive_radius_3d, negative_radius_3d
+        self.pos_2d, self.neg_2d = positive_radius_2d, negative_radius_2d
+        self.log_scale, self.pos_margin, self.neg_margin = log_scale, pos_margin, neg_margin
+
+    def masks(self, u, v, z, points_cam, K, has_z=None):
+        r = self.pos_3d, self.pos_2d, self.neg_3d, self.neg_2d
+        return pixel_point_masks(u, v, z, points_cam, K, *r, has_z=has_z)
+
+    def contrast(self, cos: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor) -> torch.Tensor:
+        """InfoNCE on cos / T, or the fine circle loss on squared distances 2 - 2 cos."""
+        if self.kind == "infonce":
+            return info_nce(cos / self.temperature, pos, neg)
+        m = self.pos_margin, self.neg_margin
+        return circle_loss(torch.clamp(2.0 - 2.0 * cos, min=0.0), pos, neg, self.log_scale, *m, *m)
+
+
+class FineCircleLoss(_FineContrast):
     def __init__(
         self,
         max_correspondences: int = 256,
@@ -155,14 +213,18 @@ class FineCircleLoss(nn.Module):
         kind: str = "circle",
         temperature: float = 0.1,
     ):
-        super().__init__()
-        if kind not in ("circle", "infonce"):
-            raise ValueError(f"FineCircleLoss: kind must be 'circle' or 'infonce', got {kind!r}")
-        self.kind, self.temperature = kind, float(temperature)
+        super().__init__(
+            positive_radius_3d,
+            negative_radius_3d,
+            positive_radius_2d,
+            negative_radius_2d,
+            log_scale,
+            pos_margin,
+            neg_margin,
+            kind,
+            temperature,
+        )
         self.max_correspondences = int(max_correspondences)
-        self.pos_3d, self.neg_3d = positive_radius_3d, negative_radius_3d
-        self.pos_2d, self.neg_2d = positive_radius_2d, negative_radius_2d
-        self.log_scale, self.pos_margin, self.neg_margin = log_scale, pos_margin, neg_margin
 
     def forward(
         self,
@@ -186,40 +248,19 @@ class FineCircleLoss(nn.Module):
         u, v = gt_corr_uv[:, 0].long(), gt_corr_uv[:, 1].long()
         H, W = depth_m.shape[-2:]
         z = depth_m.reshape(H, W)[v, u].to(points.dtype)
-        uf, vf = u.to(points.dtype), v.to(points.dtype)
-        pix_3d = torch.stack([(uf - K[0, 2]) * z / K[0, 0], (vf - K[1, 2]) * z / K[1, 1], z], 1)
-        pix_2d = torch.stack([uf, vf], dim=1)
         pts = points[gt_corr_idx] @ T_cam_cloud[:3, :3].t() + T_cam_cloud[:3, 3]
-        pts_2d = pts[:, :2] / pts[:, 2:3] * torch.stack([K[0, 0], K[1, 1]]) + torch.stack(
-            [K[0, 2], K[1, 2]]
-        )
-        d3 = torch.cdist(pix_3d, pts)
-        d2 = torch.cdist(pix_2d, pts_2d)
-        pos = (d3 < self.pos_3d) & (d2 < self.pos_2d)
-        neg = (d3 > self.neg_3d) | (d2 > self.neg_2d)
+        pos, neg = self.masks(u.to(points.dtype), v.to(points.dtype), z, pts, K)
         f_img = F.normalize(img_feats_f[0][:, v, u].t(), dim=1)  # (S, C)
         f_pcd = F.normalize(pcd_feats_f[gt_corr_idx], dim=1)
-        dist = torch.clamp(2.0 - 2.0 * f_img @ f_pcd.t(), min=0.0)  # squared distance
-        if self.kind == "infonce":
-            loss = info_nce(f_img @ f_pcd.t() / self.temperature, pos, neg)
-        else:
-            loss = circle_loss(
-                dist,
-                pos,
-                neg,
-                self.log_scale,
-                self.pos_margin,
-                self.neg_margin,
-                self.pos_margin,
-                self.neg_margin,
-            )
+        cos = f_img @ f_pcd.t()
+        loss = self.contrast(cos, pos, neg)
         with torch.no_grad():
-            nearest = dist.argmin(dim=1)
-            recall = pos[torch.arange(len(nearest), device=dist.device), nearest].float().mean()
+            nearest = torch.clamp(2.0 - 2.0 * cos, min=0.0).argmin(dim=1)  # nearest feature
+            recall = pos[torch.arange(len(nearest), device=cos.device), nearest].float().mean()
         return loss, recall
 
 
-class FinePatchLoss(nn.Module):
+class FinePatchLoss(_FineContrast):
     """The fine loss over GT patch pairs: the task fine matching solves at test time.
 
     Up to ``max_patches`` GT node pairs (level-0 image node, point node, min overlap >
@@ -246,26 +287,24 @@ class FinePatchLoss(nn.Module):
         pos_margin: float = 0.1,
         neg_margin: float = 1.4,
     ):
-        super().__init__()
-        if kind not in ("circle", "infonce"):
-            raise ValueError(f"FinePatchLoss: kind must be 'circle' or 'infonce', got {kind!r}")
+        super().__init__(
+            positive_radius_3d,
+            negative_radius_3d,
+            positive_radius_2d,
+            negative_radius_2d,
+            log_scale,
+            pos_margin,
+            neg_margin,
+            kind,
+            temperature,
+        )
         self.max_patches, self.min_overlap = int(max_patches), float(min_overlap)
-        self.pos_3d, self.neg_3d = positive_radius_3d, negative_radius_3d
-        self.pos_2d, self.neg_2d = positive_radius_2d, negative_radius_2d
-        self.kind, self.temperature = kind, float(temperature)
-        self.log_scale, self.pos_margin, self.neg_margin = log_scale, pos_margin, neg_margin
-        self._out: dict | None = None
 
-    def from_out(self, out: dict) -> FinePatchLoss:
-        """Bind the skeleton output (patches, GT node pairs) for the next call."""
-        self._out = out
-        return self
-
-    def forward(self, img_feats_f, pcd_feats_f, gt_corr_uv, gt_corr_idx, depth_m, K, points, T):
-        """Same arguments as FineCircleLoss (GT pixel-point pairs unused) -> (loss, recall)."""
-        out, self._out = self._out, None
-        if out is None:
-            raise RuntimeError("FinePatchLoss: call from_out(out) first (MatrLoss does)")
+    def forward(self, out: dict, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """Skeleton output (fine features, patches, GT node pairs) and batch (depth_m, K, points,
+        T_cam_cloud) -> (loss, recall) scalars."""
+        img_feats_f, pcd_feats_f = out["img_feats_f"], out["pcd_feats_f"]
+        depth_m, K, points, T = batch["depth_m"], batch["K"], batch["points"], batch["T_cam_cloud"]
         patches0 = out["img_patches"][0]  # (N0, P) flat pixel ids of the level-0 image nodes
         gi, gp = out["gt_node_img"], out["gt_node_pcd"]
         sel = (gi < patches0.shape[0]) & (out["gt_node_overlap_min"] > self.min_overlap)
@@ -288,22 +327,11 @@ class FinePatchLoss(nn.Module):
         with torch.no_grad():
             u, v = (pix % W).to(points.dtype), (pix // W).to(points.dtype)
             z = depth_m.reshape(H * W)[pix].to(points.dtype)
-            has_z = z > 0
-            p3 = torch.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], -1)
             q = points[ptc] @ T[:3, :3].t() + T[:3, 3]  # (M, k, 3) camera frame
-            q2 = q[..., :2] / q[..., 2:3].clamp(min=1e-6) * torch.stack([K[0, 0], K[1, 1]])
-            q2 = q2 + torch.stack([K[0, 2], K[1, 2]])
-            d3 = torch.cdist(p3, q)
-            d2 = torch.cdist(torch.stack([u, v], -1), q2)
+            pos, neg = self.masks(u, v, z, q, K, has_z=z > 0)
             pm = pmask[:, None, :]
-            pos = has_z[..., None] & (d3 < self.pos_3d) & (d2 < self.pos_2d) & pm
-            neg = ((d2 > self.neg_2d) | (has_z[..., None] & (d3 > self.neg_3d))) & pm
-        if self.kind == "infonce":
-            loss = info_nce(cos / self.temperature, pos, neg)
-        else:
-            dist = torch.clamp(2.0 - 2.0 * cos, min=0.0)
-            m = self.pos_margin, self.neg_margin
-            loss = circle_loss(dist, pos, neg, self.log_scale, *m, *m)
+            pos, neg = pos & pm, neg & pm
+        loss = self.contrast(cos, pos, neg)
         with torch.no_grad():
             has_pos = pos.any(1)  # (M, k) points with a positive pixel
             best = cos.masked_fill(~pm, -2.0).argmax(1)  # (M, k) most similar pixel
@@ -343,16 +371,18 @@ class MatrLoss(nn.Module):
             out["gt_node_overlap_min"],
             out["gt_node_overlap_max"],
         )
-        fine_fn = self.fine if self.fine_patches is None else self.fine_patches.from_out(out)
-        fine, recall = fine_fn(
-            out["img_feats_f"],
-            out["pcd_feats_f"],
-            batch["gt_corr_uv"],
-            batch["gt_corr_idx"],
-            batch["depth_m"],
-            batch["K"],
-            batch["points"],
-            batch["T_cam_cloud"],
-        )
+        if self.fine_patches is not None:
+            fine, recall = self.fine_patches(out, batch)
+        else:
+            fine, recall = self.fine(
+                out["img_feats_f"],
+                out["pcd_feats_f"],
+                batch["gt_corr_uv"],
+                batch["gt_corr_idx"],
+                batch["depth_m"],
+                batch["K"],
+                batch["points"],
+                batch["T_cam_cloud"],
+            )
         loss = self.coarse_weight * coarse + self.fine_weight * fine
         return {"loss": loss, "coarse_loss": coarse, "fine_loss": fine, "fine_recall": recall}

@@ -80,13 +80,20 @@ def test_coarse_loss_masks_and_matr_bug_flag():
     assert abs(float(bug) - float(fixed)) > 1e-6  # pair (1, 1) is a negative only with the bug
 
 
-def test_fine_loss_positive_negative_construction():
-    # 3 GT pairs at pixels far apart in 2D and 3D; features identical for pair 0 only
+def three_far_pairs():
+    """3 GT pixel-point pairs on a 20x20 image, far apart in 2D and 3D (depth 1 m everywhere):
+    (H, W, K, depth (1, H, W), uv (3, 2), points (3, 3) in the camera frame)."""
     H, W = 20, 20
     K = torch.tensor([[10.0, 0, 9.5], [0, 10.0, 9.5], [0, 0, 1]])
     depth = torch.ones(1, H, W)
     uv = torch.tensor([[2, 2], [10, 10], [17, 3]])
     pts = torch.stack([(uv[:, 0] - 9.5) / 10.0, (uv[:, 1] - 9.5) / 10.0, torch.ones(3)], 1)
+    return H, W, K, depth, uv, pts
+
+
+def test_fine_loss_positive_negative_construction():
+    # features identical for pair 0 only
+    H, W, K, depth, uv, pts = three_far_pairs()
     img_f = torch.randn(1, 4, H, W)
     pcd_f = torch.randn(3, 4)
     pcd_f[0] = img_f[0, :, 2, 2]
@@ -140,11 +147,7 @@ def test_info_nce_matches_literal_and_ignores_neutral_entries():
 
 
 def test_fine_loss_infonce_kind():
-    H, W = 20, 20
-    K = torch.tensor([[10.0, 0, 9.5], [0, 10.0, 9.5], [0, 0, 1]])
-    depth = torch.ones(1, H, W)
-    uv = torch.tensor([[2, 2], [10, 10], [17, 3]])
-    pts = torch.stack([(uv[:, 0] - 9.5) / 10.0, (uv[:, 1] - 9.5) / 10.0, torch.ones(3)], 1)
+    H, W, K, depth, uv, pts = three_far_pairs()
     img_f = torch.randn(1, 4, H, W)
     pcd_f = torch.randn(3, 4)
     loss, _ = FineCircleLoss(kind="infonce", temperature=0.1)(
@@ -195,7 +198,8 @@ def test_fine_patch_loss_matches_a_literal_per_patch_computation():
         kind="infonce",
         temperature=0.5,
     )
-    loss, recall = loss_fn.from_out(out)(img_f, pcd_f, None, None, depth, K, points, torch.eye(4))
+    batch = {"depth_m": depth, "K": K, "points": points, "T_cam_cloud": torch.eye(4)}
+    loss, recall = loss_fn({**out, "img_feats_f": img_f, "pcd_feats_f": pcd_f}, batch)
     fi = torch.nn.functional.normalize(img_f[0].reshape(C, -1).t(), dim=1)
     fp = torch.nn.functional.normalize(pcd_f, dim=1)
     L, P, Q = [], [], []
@@ -225,8 +229,8 @@ def test_fine_patch_loss_matches_a_literal_per_patch_computation():
     assert torch.stack(P).any()  # the construction has positives ...
     assert not torch.stack(P)[0, 0].any()  # ... but not for the pixel without depth
     assert 0.0 <= float(recall) <= 1.0
-    with pytest.raises(RuntimeError, match="from_out"):
-        loss_fn(img_f, pcd_f, None, None, depth, K, points, torch.eye(4))
+    with pytest.raises(KeyError, match="img_patches"):  # needs the skeleton's patches, GT pairs
+        loss_fn({"img_feats_f": img_f, "pcd_feats_f": pcd_f}, batch)
 
 
 def test_batched_losses_equal_their_matrices_one_by_one():

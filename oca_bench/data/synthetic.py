@@ -314,13 +314,13 @@ class Scene:
         for o in self.objects:
             self.raycast.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(o.mesh))
         # textures shared between objects (wall panels) are stored once
-        slot: dict[int, int] = {}
+        slot: dict[int, int] = {}  # id(texture) -> atlas row
+        textures = []
         for o in self.objects:
-            slot.setdefault(id(o.tex), len(slot))
-        uniq = {k: None for k in slot}
-        for o in self.objects:
-            uniq[id(o.tex)] = o.tex
-        self.atlas = np.stack(list(uniq.values()))  # (n_textures, TEX, TEX, 3)
+            if id(o.tex) not in slot:
+                slot[id(o.tex)] = len(textures)
+                textures.append(o.tex)
+        self.atlas = np.stack(textures)  # (n_textures, TEX, TEX, 3)
         self.tex_of = np.array([slot[id(o.tex)] for o in self.objects])
         self.R_all = np.stack([o.R for o in self.objects])
         self.c_all = np.stack([o.c for o in self.objects])

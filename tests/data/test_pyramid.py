@@ -46,6 +46,18 @@ def assert_same_neighbors(got, q, s, r, limit):
     assert np.all((dists(got) < r) | (got == len(s)))
 
 
+def assert_pyramid_lists(pyr, P, base, rf, limits):
+    """Every neighbour / subsampling / upsampling list of ``pyr`` equals the literal one on the
+    level points ``P`` (radii base * rf * 2**i, upsampling at twice that)."""
+    n = len(P)
+    for i in range(n):
+        r = base * rf * 2**i
+        assert_same_neighbors(pyr["neighbors_list"][i], P[i], P[i], r, limits[i])
+        if i < n - 1:
+            assert_same_neighbors(pyr["subsampling_list"][i], P[i + 1], P[i], r, limits[i])
+            assert_same_neighbors(pyr["upsampling_list"][i], P[i], P[i + 1], 2 * r, limits[i + 1])
+
+
 def cloud(n, seed):
     rng = np.random.default_rng(seed)
     return (rng.random((n, 3)) * [1.0, 0.8, 0.5] + rng.normal(0, 3, 3)).astype(np.float32)
@@ -116,12 +128,7 @@ def test_build_pyramid_against_literal(n, limits):
         want = literal_grid(P[i - 1].astype(np.float64), base * 2**i)
         assert len(P[i]) == len(want)
         assert len(P[i]) < len(P[i - 1])
-    for i in range(4):
-        r = base * rf * 2**i
-        assert_same_neighbors(pyr["neighbors_list"][i], P[i], P[i], r, limits[i])
-        if i < 3:
-            assert_same_neighbors(pyr["subsampling_list"][i], P[i + 1], P[i], r, limits[i])
-            assert_same_neighbors(pyr["upsampling_list"][i], P[i], P[i + 1], 2 * r, limits[i + 1])
+    assert_pyramid_lists(pyr, P, base, rf, limits)
     for key in ("neighbors_list", "subsampling_list", "upsampling_list"):
         assert all(a.dtype == np.int64 and a.flags["C_CONTIGUOUS"] for a in pyr[key])
 
@@ -152,14 +159,7 @@ def test_build_pyramid_duplicates_and_tiny_clouds():
         limits = [5, 4, 3, 2]
         pyr = build_pyramid(pts, 4, base, rf, limits)
         P = pyr["points_list"]
-        for i in range(4):
-            r = base * rf * 2**i
-            assert_same_neighbors(pyr["neighbors_list"][i], P[i], P[i], r, limits[i])
-            if i < 3:
-                assert_same_neighbors(pyr["subsampling_list"][i], P[i + 1], P[i], r, limits[i])
-                assert_same_neighbors(
-                    pyr["upsampling_list"][i], P[i], P[i + 1], 2 * r, limits[i + 1]
-                )
+        assert_pyramid_lists(pyr, P, base, rf, limits)
 
 
 def test_build_pyramid_with_a_dense_spot():
@@ -168,12 +168,7 @@ def test_build_pyramid_with_a_dense_spot():
     pts = np.vstack([cloud(1500, 15), np.repeat(cloud(1500, 15)[:1], 400, 0)])
     pyr = build_pyramid(pts, 4, base, rf, limits)
     P = pyr["points_list"]
-    for i in range(4):
-        r = base * rf * 2**i
-        assert_same_neighbors(pyr["neighbors_list"][i], P[i], P[i], r, limits[i])
-        if i < 3:
-            assert_same_neighbors(pyr["subsampling_list"][i], P[i + 1], P[i], r, limits[i])
-            assert_same_neighbors(pyr["upsampling_list"][i], P[i], P[i + 1], 2 * r, limits[i + 1])
+    assert_pyramid_lists(pyr, P, base, rf, limits)
 
 
 def test_build_pyramid_zero_limit_and_timings():
@@ -294,10 +289,5 @@ def test_bench_reference_pyramid_gives_the_same_lists():
     P = new["points_list"]
     for a, b in zip(P, ref["points_list"]):
         np.testing.assert_array_equal(a, b)
-    for i in range(4):
-        r = base * rf * 2**i
-        assert_same_neighbors(ref["neighbors_list"][i], P[i], P[i], r, limits[i])
-        if i < 3:
-            assert_same_neighbors(ref["subsampling_list"][i], P[i + 1], P[i], r, limits[i])
-            assert_same_neighbors(ref["upsampling_list"][i], P[i], P[i + 1], 2 * r, limits[i + 1])
+    assert_pyramid_lists(ref, P, base, rf, limits)
     assert "upsampling_0" in timings

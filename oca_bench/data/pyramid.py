@@ -195,6 +195,21 @@ def _hybrid(
     return idx, d2
 
 
+def _ball_pairs(
+    tree: cKDTree, support: np.ndarray, queries: np.ndarray, rows: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every (query row, support col, squared distance) with distance strictly below ``radius``
+    for the queries ``queries[rows]`` (``tree`` is built on ``support``; its ball query counts
+    d <= radius, so the boundary is filtered here)."""
+    lists = tree.query_ball_point(queries[rows], radius)
+    lengths = np.fromiter((len(x) for x in lists), np.int64, len(rows))
+    r = np.repeat(np.asarray(rows, np.int64), lengths)
+    c = np.fromiter((j for x in lists for j in x), np.int64, int(lengths.sum()))
+    d2 = ((support[c] - queries[r]) ** 2).sum(1)
+    inside = d2 < radius * radius
+    return r[inside], c[inside], d2[inside]
+
+
 def _radius_lists(
     queries: np.ndarray, support: np.ndarray, radius: float, limit: int | None
 ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -208,13 +223,8 @@ def _radius_lists(
         return np.full((Q, k), S, np.int64), np.full((Q, k), np.inf)
     if limit is None:  # all neighbours (calibration-style use): the pairs, sorted per query
         tree = cKDTree(support, balanced_tree=False, compact_nodes=False)
-        lists = tree.query_ball_point(queries, radius)  # d <= radius; filtered below
-        lengths = np.fromiter((len(x) for x in lists), np.int64, Q)
-        rows = np.repeat(np.arange(Q, dtype=np.int64), lengths)
-        cols = np.fromiter((c for x in lists for c in x), np.int64, int(lengths.sum()))
-        d2 = ((support[cols] - queries[rows]) ** 2).sum(1)
-        inside = d2 < radius * radius
-        return _sorted_rows(rows[inside], cols[inside], d2[inside], Q, None, S), None
+        rows, cols, d2 = _ball_pairs(tree, support, queries, np.arange(Q), radius)
+        return _sorted_rows(rows, cols, d2, Q, None, S), None
     return _hybrid(queries, support, radius, k)
 
 
@@ -261,15 +271,10 @@ def _subsampling_from_upsampling(
         full = np.flatnonzero(near[:, -1])
         if len(full):
             keep = ~np.isin(rows_f, full)
-            lists = cKDTree(coarse).query_ball_point(fine[full], radius)
-            lengths = np.fromiter((len(x) for x in lists), np.int64, len(full))
-            extra_f = np.repeat(full, lengths)
-            extra_c = np.fromiter((c for x in lists for c in x), np.int64, int(lengths.sum()))
-            extra_d2 = ((coarse[extra_c] - fine[extra_f]) ** 2).sum(1)
-            inside = extra_d2 < r2
-            rows_f = np.concatenate([rows_f[keep], extra_f[inside]])
-            cols_c = np.concatenate([cols_c[keep], extra_c[inside]])
-            d2 = np.concatenate([d2[keep], extra_d2[inside]])
+            extra_f, extra_c, extra_d2 = _ball_pairs(cKDTree(coarse), coarse, fine, full, radius)
+            rows_f = np.concatenate([rows_f[keep], extra_f])
+            cols_c = np.concatenate([cols_c[keep], extra_c])
+            d2 = np.concatenate([d2[keep], extra_d2])
     return _sorted_rows(cols_c, rows_f, d2, n_coarse, limit, n_fine)
 
 

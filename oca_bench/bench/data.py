@@ -34,6 +34,8 @@ COLLATE_BUDGET_MS = 150.0
 
 
 def _reference_grid(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """The grid subsample as it was (np.unique on the voxel keys), kept as is for the timing:
+    ``grid_subsample`` now counts keys instead, with the same output."""
     p = points.astype(np.float64)
     origin = np.floor(p.min(0) / voxel_m) * voxel_m
     keys = np.floor((p - origin) / voxel_m).astype(np.int64)
@@ -53,13 +55,9 @@ def reference_pyramid(points, num_stages, base_voxel_m, radius_factor, limits, t
     side-by-side timing; the same lists up to the order of equidistant neighbours."""
     from scipy.spatial import cKDTree
 
-    timings = {} if timings is None else timings
+    from oca_bench.data.pyramid import CpuClock
 
-    def clock(name, fn, *args):
-        t0 = time.process_time()
-        out = fn(*args)
-        timings[name] = timings.get(name, 0.0) + 1e3 * (time.process_time() - t0)
-        return out
+    clock = CpuClock({} if timings is None else timings)
 
     def query(tree, q, r, k):
         return np.asarray(tree.query(q, k=k, distance_upper_bound=r)[1], np.int64).reshape(-1, k)

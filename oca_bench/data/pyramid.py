@@ -300,7 +300,7 @@ def build_pyramid(
     limits = list(neighbor_limits) if neighbor_limits is not None else [None] * num_stages
     if len(limits) != num_stages:
         raise ValueError(f"neighbor_limits has {len(limits)} entries, expected {num_stages}")
-    clock = _Clock(timings)
+    clock = CpuClock(timings)
     pts = [np.ascontiguousarray(points, np.float32)]
     for i in range(1, num_stages):
         pts.append(clock(f"grid_{i}", grid_subsample, pts[-1], base_voxel_m * 2**i))
@@ -339,7 +339,7 @@ def build_pyramid(
     }
 
 
-class _Clock:
+class CpuClock:
     """Calls ``fn(*args)``, adding its CPU milliseconds to ``timings[name]`` when timings is
     a dict."""
 

@@ -218,21 +218,26 @@ class Experiment:
         return {**o, "trace": trace} if trace else o
 
     def _stage_config(
-        self, baseline: str, role: str, split_protocol: str, epochs: int, oca, active=True
+        self, baseline: str, role: str, split_protocol: str, epochs: int, oca, cap="train"
     ):
-        b = self.baselines[baseline]
+        """A stage's config; ``cap`` names the scale's training-pair cap: ``train`` =
+        ``max_train_pairs``, ``continue`` = ``max_continue_pairs`` (default: the train cap)."""
+        b = self.baselines.get(baseline) or load_option("baseline", baseline, None)
         t = self.scale["train"]
+        max_pairs = t.get("max_train_pairs")
+        if cap == "continue":
+            max_pairs = t.get("max_continue_pairs", max_pairs)
         return {
             "baseline": baseline,
             "adapter": b.get("adapter", {}) or {},
-            "adapter_active": bool(active),
+            "adapter_active": True,
             "model": self.scale["model"],
             "optim": {
                 "lr": float(t.get("lr", 1e-4)),
                 "weight_decay": float(t.get("weight_decay", 1e-6)),
                 "lr_decay": float(t.get("lr_decay", 0.95)),
             },
-            "train": {"epochs": int(epochs), "max_pairs": t.get("max_train_pairs"), "role": role},
+            "train": {"epochs": int(epochs), "max_pairs": max_pairs, "role": role},
             "data": self.data_identity(role, split_protocol),
             "oca": oca,
             "seed": int(self.cfg.seed),
@@ -247,15 +252,17 @@ class Experiment:
         tags = {"baseline": b, "protocol": self.protocol, "source": self.source.get("format")}
         spec: StageSpec | None = None
         if self.baselines[b].get("schedule") == "two_stage":
-            e_plain = max(1, math.ceil(e1 / 2))
+            # stage 1 is the plain Matr recipe, i.e. Matr's own pretraining stage (same key, so
+            # trained once for Matr and every two-stage baseline); stage 2 loads it and trains
+            # ceil(E1 / 2) more epochs with the baseline on (Flow-I2P's code: 20 + ~10 epochs)
             spec = StageSpec(
-                f"{b}/pretrain_plain",
-                "pretrain_plain",
-                self._stage_config(b, "source", sp, e_plain, None, active=False),
+                "matr/pretrain",
+                "pretrain",
+                self._stage_config("matr", "source", sp, e1, None),
                 None,
-                tags,
+                {**tags, "baseline": "matr"},
             )
-            e1 = max(1, e1 - e_plain)
+            e1 = max(1, math.ceil(e1 / 2))
         spec = StageSpec(
             f"{b}/pretrain", "pretrain", self._stage_config(b, "source", sp, e1, None), spec, tags
         )
@@ -265,7 +272,7 @@ class Experiment:
             spec = StageSpec(
                 f"{b}{label}/continue",
                 "continue",
-                self._stage_config(b, "source", sp, e2, train_oca),
+                self._stage_config(b, "source", sp, e2, train_oca, cap="continue"),
                 spec,
                 tags,
             )

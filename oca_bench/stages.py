@@ -32,7 +32,8 @@ from oca_bench.tracking import TAG, Tracker
 
 log = logging.getLogger(__name__)
 
-STAGE_KINDS = ("pretrain_plain", "pretrain", "continue", "finetune")
+STAGE_KINDS = ("pretrain", "continue", "finetune")
+ADAPTER_PREFIX = "model.adapter."  # the baseline's own parameters in the Lightning state dict
 
 
 class StageFailed(RuntimeError):
@@ -41,6 +42,22 @@ class StageFailed(RuntimeError):
     def __init__(self, stage: str, reason: str):
         super().__init__(f"stage {stage} failed: {reason}")
         self.stage, self.reason = stage, reason
+
+
+def load_parent_weights(module: torch.nn.Module, state: dict, stage: str) -> list[str]:
+    """Load a parent stage's ``state`` into ``module``; returns the keys left at initialisation.
+
+    A stage may start from a parent of another baseline (a two-stage baseline's stage 2 starts
+    from the plain Matr stage): then only the baseline's own parameters (``model.adapter.*``)
+    may be missing, and nothing may be left over. Anything else is a :class:`StageFailed`."""
+    missing, unexpected = module.load_state_dict(state, strict=False)
+    foreign = [k for k in missing if not k.startswith(ADAPTER_PREFIX)]
+    if foreign or unexpected:
+        raise StageFailed(
+            stage,
+            f"parent checkpoint does not fit: missing {foreign[:3]}, unexpected {unexpected[:3]}",
+        )
+    return list(missing)
 
 
 def canonical_json(obj: Any) -> str:
@@ -264,7 +281,9 @@ class StageRunner:
             self.tracker.log_params(run_id, {"n_params": n_params})
             if spec.parent is not None:
                 state = self.cache.load(spec.parent.key)["state_dict"]
-                module.load_state_dict(state)
+                fresh = load_parent_weights(module, state, spec.name)
+                if fresh:
+                    log.info("stage %s: %d new baseline tensors", spec.name, len(fresh))
             train_loader, val_loader = self.make_loaders(cfg)
             logger = MLFlowLogger(
                 experiment_name=self.tracker.experiment_name,

@@ -73,9 +73,29 @@ def test_cells_and_stage_chains_share_the_pretraining(tmp_path):
     assert ref.key != oca.key
     assert ref.parent.key == oca.parent.key  # the shared tau = 0 pretraining
     assert ref.config["oca"] is None and oca.config["oca"]["tau"] == cfg.oca.tau
+    # two-stage baselines start from Matr's own pretraining (one stage for all three)
     flow = chains["flow_i2p+oca@scannet"].chain()
-    assert [s.kind for s in flow] == ["pretrain_plain", "pretrain", "continue"]
-    assert flow[0].config["adapter_active"] is False and flow[1].config["adapter_active"]
+    ldf = chains["ldf_i2p+ref@scannet"].chain()
+    assert [s.kind for s in flow] == ["pretrain", "pretrain", "continue"]
+    assert flow[0].key == ldf[0].key == ref.parent.key
+    assert flow[0].config["baseline"] == "matr" and flow[1].config["baseline"] == "flow_i2p"
+    e1 = cfg.scale.train.epochs_pretrain
+    assert flow[1].config["train"]["epochs"] == max(1, -(-e1 // 2))
+    bridge = chains["bridge+ref@scannet"].chain()
+    assert [s.kind for s in bridge] == ["pretrain", "continue"]
+    n_stages = len({s.key for c in chains.values() for s in c.chain()})
+    assert n_stages == 2 + 2 + 2 * 4  # matr, bridge, flow, ldf stage 2; 8 continues
+
+
+def test_continue_stages_have_their_own_pair_cap(tmp_path):
+    over = ["+experiment=zero_shot", "scale=smoke", f"paths.outputs={tmp_path}"]
+    exp = Experiment(_compose([*over, "+scale.train.max_continue_pairs=7"]))
+    cell = next(c for c in exp.cells if c.baseline == "bridge" and c.variant == "oca")
+    cont = exp.chain(cell)
+    assert cont.kind == "continue" and cont.config["train"]["max_pairs"] == 7
+    assert cont.parent.config["train"]["max_pairs"] == exp.scale["train"]["max_train_pairs"]
+    plain = Experiment(_compose(over))  # no cap of its own: the training cap
+    assert plain.chain(cell).config["train"]["max_pairs"] == plain.scale["train"]["max_train_pairs"]
 
 
 def test_fine_tuning_chain_appends_a_target_stage(tmp_path):

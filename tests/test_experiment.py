@@ -57,10 +57,10 @@ def test_zero_shot_runs_tags_and_table(zero_shot):
     )
     arts = [a.path for a in client.list_artifacts(by["matr", "oca"].info.run_id, "plots")]
     assert any("oca_attention" in a for a in arts) and any("corr_" in a for a in arts)
-    # stages: 4 pretrain + 2 plain pretrain (two-stage baselines) + 4 ref + 4 oca continues
     _, trains = runs_of(out, "zero_shot", "train")
-    assert len(trains) == 14 and all(r.info.status == "FINISHED" for r in trains)
-    assert len({r.data.tags["oca_bench.stage_key"] for r in trains}) == 14
+    # matr, bridge, flow and ldf stage 2 (flow and ldf start from matr's), 8 continues
+    assert len(trains) == 12 and all(r.info.status == "FINISHED" for r in trains)
+    assert len({r.data.tags["oca_bench.stage_key"] for r in trains}) == 12
     for r in trains:  # loss curve, epoch time and learning rate of every stage
         assert {"train/loss_epoch", "train/epoch_time_s"} <= set(r.data.metrics)
         assert any(k.startswith("lr") for k in r.data.metrics), r.data.metrics

@@ -131,3 +131,27 @@ def test_learning_raises_fine_ir_and_lowers_loss(batches):
     ir1, loss1 = evaluate()
     assert loss1 < 0.5 * loss0, (loss0, loss1)
     assert ir1 > ir0 + 0.1 and ir1 > 3 * ir0, (ir0, ir1)
+
+
+@pytest.mark.parametrize("baseline", ["flow_i2p", "ldf_i2p"])
+def test_two_stage_baseline_starts_from_the_matr_stage(baseline):
+    """Stage 2 of a two-stage baseline loads Matr's weights; only its own tensors stay fresh."""
+    from oca_bench.stages import ADAPTER_PREFIX, StageFailed, load_parent_weights
+
+    torch.manual_seed(0)
+    matr = make_module(baseline="matr")
+    module = make_module(baseline=baseline)
+    fresh = load_parent_weights(module, matr.state_dict(), f"{baseline}/pretrain")
+    assert all(k.startswith(ADAPTER_PREFIX) for k in fresh)
+    assert bool(fresh) == (baseline == "flow_i2p")  # the C-flow layers; the LDF proxy has none
+    own = module.state_dict()
+    for k, v in matr.state_dict().items():
+        assert torch.equal(own[k], v), k
+    extra = set(own) - set(matr.state_dict())  # the baseline's tensors (BN counters included)
+    assert set(fresh) <= extra and all(k.startswith(ADAPTER_PREFIX) for k in extra)
+    # anything but the baseline's own tensors missing, or a tensor left over: the stage fails
+    partial = {k: v for k, v in matr.state_dict().items() if "image_backbone" not in k}
+    with pytest.raises(StageFailed, match="missing"):
+        load_parent_weights(make_module(baseline=baseline), partial, "x")
+    with pytest.raises(StageFailed, match="unexpected"):
+        load_parent_weights(matr, {**module.state_dict(), "model.extra.w": torch.zeros(1)}, "x")

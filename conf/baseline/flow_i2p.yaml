@@ -3,7 +3,7 @@
 # points (the original's normal / gradient inputs are dropped).
 name: flow_i2p
 label: Flow-I2P
-schedule: two_stage   # stage 1 = plain Matr, stage 2 fine-tunes with the C-flow layers on
+schedule: two_stage   # stage 1 = Matr's pretraining (shared), then ceil(E1/2) epochs with C-flow on
 adapter:
   num_layers: 4
   tau: 0.2

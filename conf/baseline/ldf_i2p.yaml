@@ -3,7 +3,7 @@
 # oca_bench/models/baselines/ldf_i2p.py; reference/baselines.md §4.
 name: ldf_i2p
 label: "LDF-I2P (proxy)"
-schedule: two_stage   # stage 1 = plain Matr, stage 2 adds the keypoint losses
+schedule: two_stage   # stage 1 = Matr's pretraining (shared), then ceil(E1/2) epochs + keypoint losses
 adapter:
   key_weight: 0.2
   circle_weight: 0.16

@@ -5,8 +5,8 @@ data:                       # oca_bench.data (the data layer); sizes measured in
   image_hw: [120, 160]
   max_points: 4096
   num_stages: 4               # point pyramid of the collate
-  base_voxel_m: 0.05          # stage voxels .1/.2/.4 m: 60-220 stage-3 nodes (median ~120)
-  radius_factor: 2.5          # radii .125/.25/.5/1 m; calibrated limits ~[19, 27, 32, 35]
+  base_voxel_m: 0.025         # as 2D3D-MATR; stage voxels .05/.1/.2 m: 116-189 stage-3 nodes
+  radius_factor: 2.5          # (p10-p90, median 163); radii .0625/.125/.25/.5 m; limits ~[19, 25, 29, 35]
   synthetic_scenes: 2         # synthetic data: 2 rooms x 3 sequences x 150 frames (2 train, 1 test
   synthetic_sequences: 3      # per room, as 7-Scenes' rooms): fewer rooms seen more often
   synthetic_frames: 150
@@ -31,7 +31,7 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
   image_channels: [16, 32, 64]
   fine_dim: 32
   point_init_dim: 16        # point channels 16..256
-  base_voxel_m: ${oc.select:..data.base_voxel_m,0.05}   # must equal the data pyramid's
+  base_voxel_m: ${oc.select:..data.base_voxel_m,0.025}   # must equal the data pyramid's
   radius_factor: ${oc.select:..data.radius_factor,2.5}
   transformer_dim: 64
   transformer_heads: 4

@@ -13,9 +13,10 @@ point keeps its colour from every view; Lambertian shading from ceiling lights; 
 tint, exposure jitter, blur and sensor noise. Depth: the rendered z with a Kinect-like noise
 model (sigma = a + b (z - 0.4)^2), holes at grazing angles and depth edges, dropout, a range cut.
 
-Domains (:data:`DOMAINS`): ``seven_scenes_like`` (the source: cluttered geometry at every height,
-as 7-Scenes' rooms are, so that point features have structure to see; texture at reduced contrast,
-so that most image edges are geometric edges; 585 px focal at 640),
+Domains (:data:`DOMAINS`): ``seven_scenes_like`` (the source: small rooms of 2.6-3.4 m seen at close
+range, median depth ~1.5 m as in 7-Scenes' desk-sized scenes; cluttered geometry at every height,
+so that point features have structure to see; texture at reduced contrast, so that most image
+edges are geometric edges; 585 px focal at 640),
 ``scannet_like`` (bigger rooms, more furniture, wood / noise textures, warm tint, JPEG colour),
 ``tum_like`` (office, cool tint, motion blur, 525 px focal, noisier depth), ``rgbd_v2_like``
 (a table with objects seen from an orbit, low texture contrast, sparse noisy depth) and
@@ -88,6 +89,8 @@ class Domain:
 DOMAINS: dict[str, Domain] = {
     "seven_scenes_like": Domain(
         K640=(585.0, 585.0, 320.0, 240.0),
+        room_xy=(2.6, 3.4),  # close range, as 7-Scenes' desk-sized scenes: median depth ~1.5 m
+        room_h=(2.3, 2.6),
         n_clutter=(12, 24),
         n_posters=(6, 12),
         n_relief=(24, 40),
@@ -157,6 +160,8 @@ DOMAINS: dict[str, Domain] = {
     ),
     "textureless": Domain(
         K640=(585.0, 585.0, 320.0, 240.0),
+        room_xy=(2.6, 3.4),
+        room_h=(2.3, 2.6),
         n_clutter=(12, 24),
         n_relief=(24, 40),
         n_blocks=(6, 12),

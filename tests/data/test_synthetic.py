@@ -109,5 +109,5 @@ def test_source_walls_carry_relief_at_every_height():
     assert bare.relief == []
     # panel-clad walls: many more objects than textures (panels share their wall's few)
     assert len(scene.objects) > len(bare.objects) + 200
-    assert len(scene.atlas) < len(scene.objects) / 2
+    assert len(scene.objects) - len(scene.atlas) > 50  # shared textures stored once
     assert scene.tex_of.max() == len(scene.atlas) - 1

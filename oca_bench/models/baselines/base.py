@@ -52,9 +52,10 @@ baseline kwargs. A subclass takes its own keyword arguments and forwards the res
             super().__init__(**dims)
             self.head = nn.Linear(self.coarse_dim, self.coarse_dim)
 
-Two-stage baselines (``schedule = "two_stage"``): the skeleton calls the hooks only while the
-adapter is ``active`` (``set_active``); when inactive the base-class defaults (Matr) are used, but
-the adapter's parameters stay in the state dict so a stage-1 checkpoint loads into stage 2.
+Two-stage baselines (``schedule = "two_stage"``): the experiment starts their stage 2 from
+Matr's own pretraining stage (``oca_bench.stages.load_parent_weights``: only the adapter's
+tensors, ``model.adapter.*``, start fresh). The skeleton calls the hooks only while the adapter
+is ``active`` (``set_active``); when inactive the base-class defaults (Matr) are used.
 """
 
 from __future__ import annotations

@@ -15,8 +15,9 @@ features X_P (C x N):
 
 The adapter stacks 4 layers with their own weights right after the backbones
 (``fine_features`` hook); the coarse path is untouched, so C-flow changes fine matching only.
-Schedule ``two_stage``: stage 1 trains plain Matr (adapter inactive), stage 2 fine-tunes with the
-C-flow layers on (the demo's "enable them in the fine-tuning stage").
+Schedule ``two_stage``: stage 1 is Matr's own pretraining stage (E1 epochs, shared with Matr),
+stage 2 loads it and trains ceil(E1 / 2) more epochs with the C-flow layers on (the demo's
+"enable them in the fine-tuning stage"; its code trains 20 + ~10 epochs).
 
 Deviations and guesses (all flagged):
 - OCA protocol: RGB image + colourless points, no priors. The original's 12-channel image

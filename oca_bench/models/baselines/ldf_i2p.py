@@ -21,7 +21,8 @@ of the same group's public MinCD-PnP demo (`anpei96/mincd-pnp-demo`), which is a
   it); positive when the back-projected corner and the GT-aligned point are < 3.75 cm apart,
   negative when > 10 cm; squared feature distance, scale 24, margins 0.1 / 1.4 (MATR's fine loss);
   at most ``max_pairs`` (256) of each side, sampled at random.
-- Schedule ``two_stage``: stage 1 plain Matr, stage 2 adds the keypoint losses (MinCD: 20 + 20).
+- Schedule ``two_stage``: stage 1 is Matr's own pretraining stage (shared), stage 2 loads it and
+  adds the keypoint losses for ceil(E1 / 2) epochs (MinCD: 20 + 20).
 
 Not built: MinCD's optional test-time restriction of fine matching to points with s >= 0.35.
 """

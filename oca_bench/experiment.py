@@ -150,6 +150,8 @@ class Experiment:
                 cache_dir=self.cache_dir / "pairs",
                 split_protocol=split_protocol,
                 seed=int(self.cfg.seed),
+                # MATR's image-wide fine loss needs the GT pixel-point pairs; the patch loss not
+                gt_correspondences=not (self.scale["model"].get("loss") or {}).get("fine_patches"),
             )
             self._datasets[key] = ds
             skips = getattr(ds["train"], "skips", None)
@@ -221,12 +223,13 @@ class Experiment:
         self, baseline: str, role: str, split_protocol: str, epochs: int, oca, cap="train"
     ):
         """A stage's config; ``cap`` names the scale's training-pair cap: ``train`` =
-        ``max_train_pairs``, ``continue`` = ``max_continue_pairs`` (default: the train cap)."""
+        ``max_train_pairs``; ``continue`` = ``max_continue_pairs`` and ``second_stage`` =
+        ``max_second_stage_pairs`` (each defaults to the train cap)."""
         b = self.baselines.get(baseline) or load_option("baseline", baseline, None)
         t = self.scale["train"]
         max_pairs = t.get("max_train_pairs")
-        if cap == "continue":
-            max_pairs = t.get("max_continue_pairs", max_pairs)
+        if cap != "train":
+            max_pairs = t.get(f"max_{cap}_pairs", max_pairs)
         return {
             "baseline": baseline,
             "adapter": b.get("adapter", {}) or {},
@@ -254,7 +257,8 @@ class Experiment:
         if self.baselines[b].get("schedule") == "two_stage":
             # stage 1 is the plain Matr recipe, i.e. Matr's own pretraining stage (same key, so
             # trained once for Matr and every two-stage baseline); stage 2 loads it and trains
-            # ceil(E1 / 2) more epochs with the baseline on (Flow-I2P's code: 20 + ~10 epochs)
+            # ceil(E1 / 2) more epochs of max_second_stage_pairs with the baseline on (Flow-I2P's
+            # code: 20 + ~10 epochs)
             spec = StageSpec(
                 "matr/pretrain",
                 "pretrain",
@@ -262,9 +266,15 @@ class Experiment:
                 None,
                 {**tags, "baseline": "matr"},
             )
-            e1 = max(1, math.ceil(e1 / 2))
+            e1, cap = max(1, math.ceil(e1 / 2)), "second_stage"
+        else:
+            cap = "train"
         spec = StageSpec(
-            f"{b}/pretrain", "pretrain", self._stage_config(b, "source", sp, e1, None), spec, tags
+            f"{b}/pretrain",
+            "pretrain",
+            self._stage_config(b, "source", sp, e1, None, cap=cap),
+            spec,
+            tags,
         )
         train_oca = self.oca_settings() if v["train_oca"] else None
         if v["continue_stage"]:

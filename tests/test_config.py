@@ -87,13 +87,19 @@ def test_cells_and_stage_chains_share_the_pretraining(tmp_path):
     assert n_stages == 2 + 2 + 2 * 4  # matr, bridge, flow, ldf stage 2; 8 continues
 
 
-def test_continue_stages_have_their_own_pair_cap(tmp_path):
+def test_continue_and_second_stages_have_their_own_pair_caps(tmp_path):
     over = ["+experiment=zero_shot", "scale=smoke", f"paths.outputs={tmp_path}"]
     exp = Experiment(_compose([*over, "+scale.train.max_continue_pairs=7"]))
     cell = next(c for c in exp.cells if c.baseline == "bridge" and c.variant == "oca")
     cont = exp.chain(cell)
     assert cont.kind == "continue" and cont.config["train"]["max_pairs"] == 7
     assert cont.parent.config["train"]["max_pairs"] == exp.scale["train"]["max_train_pairs"]
+    exp = Experiment(_compose([*over, "+scale.train.max_second_stage_pairs=5"]))
+    cell = next(c for c in exp.cells if c.baseline == "flow_i2p" and c.variant == "ref")
+    second, first = exp.chain(cell).parent, exp.chain(cell).parent.parent
+    assert second.config["train"]["max_pairs"] == 5 and first.config["baseline"] == "matr"
+    assert first.config["train"]["max_pairs"] == exp.scale["train"]["max_train_pairs"]
+    cell = next(c for c in exp.cells if c.baseline == "bridge" and c.variant == "oca")
     plain = Experiment(_compose(over))  # no cap of its own: the training cap
     assert plain.chain(cell).config["train"]["max_pairs"] == plain.scale["train"]["max_train_pairs"]
 

@@ -13,7 +13,8 @@
   mutual nearest neighbours in 3D between the back-projected valid depth pixels and the cloud
   moved by the ground truth, kept when the 3D distance < ``corr_radius_3d_m`` and the pixel is
   within ``corr_radius_2d_px`` of the point's (truncated) projection (matr.md 1.3; the
-  fractional-row quirk of vision3d's back-projection is not reproduced).
+  fractional-row quirk of vision3d's back-projection is not reproduced). With
+  ``gt_correspondences=False`` both keys are left out (for losses that do not use them).
 
 Training augmentation (``augment=True``, matr.md 1.2): a rotation about the cloud centroid by
 an angle uniform in [0, ``aug_rotation_rad``] (axis from phi, theta uniform), a Gaussian
@@ -166,8 +167,10 @@ class PairDataset(Dataset):
         seed: int = 0,
         split: str = "",
         skip_counter: SkipCounter | None = None,
+        gt_correspondences: bool = True,
     ):
         self.records = list(records)
+        self.gt_correspondences = bool(gt_correspondences)
         self.fragment_dir = Path(fragment_dir) if fragment_dir is not None else None
         self.image_hw = tuple(int(v) for v in image_hw) if image_hw is not None else None
         self.max_points = max_points
@@ -235,10 +238,7 @@ class PairDataset(Dataset):
             K = scale_K(K, w / W, h / H)
         depth = np.where(depth > self.max_depth_m, 0, depth).astype(np.float32)
         points, T = self.load_points(i, rng)
-        uv, idx = gt_correspondences(
-            points, depth, K, T, self.corr_radius_3d_m, self.corr_radius_2d_px
-        )
-        return {
+        sample = {
             "scene": rec["scene"],
             "pair_id": rec["pair_id"],
             "overlap": float(rec["overlap"]),
@@ -248,9 +248,12 @@ class PairDataset(Dataset):
             "points": points.astype(np.float32),
             "feats": np.ones((len(points), 1), np.float32),
             "T_cam_cloud": T.astype(np.float32),
-            "gt_corr_uv": uv,
-            "gt_corr_idx": idx,
         }
+        if self.gt_correspondences:
+            sample["gt_corr_uv"], sample["gt_corr_idx"] = gt_correspondences(
+                points, depth, K, T, self.corr_radius_3d_m, self.corr_radius_2d_px
+            )
+        return sample
 
 
 # ----------------------------------------------------------------------------- collate
@@ -289,12 +292,13 @@ class PyramidCollate:
             "points": torch.from_numpy(s["points"]),
             "feats": torch.from_numpy(s["feats"]),
             "T_cam_cloud": torch.from_numpy(s["T_cam_cloud"]),
-            "gt_corr_uv": torch.from_numpy(s["gt_corr_uv"]),
-            "gt_corr_idx": torch.from_numpy(s["gt_corr_idx"]),
             "scene": s["scene"],
             "pair_id": s["pair_id"],
             "overlap": float(s["overlap"]),
         }
+        for key in ("gt_corr_uv", "gt_corr_idx"):
+            if key in s:
+                out[key] = torch.from_numpy(s[key])
         for key, arrs in pyr.items():
             out[key] = [torch.from_numpy(np.ascontiguousarray(a)) for a in arrs]
         out["points_list"][0] = out["points"]
@@ -406,6 +410,7 @@ def build_pair_datasets(
     corr_radius_3d_m: float = 0.0375,
     corr_radius_2d_px: float = 8.0,
     augment_train: bool = True,
+    gt_correspondences: bool = True,
     val_fraction: float = 0.1,
     finetune_ratio: int = 10,
     cache_dir: str | Path,
@@ -427,6 +432,7 @@ def build_pair_datasets(
         max_depth_m=max_depth_m,
         seed=seed,
         skip_counter=skips,
+        gt_correspondences=gt_correspondences,
     )
     if fmt == "matr_pkl":
         from .matr_pkl import read_splits
@@ -482,6 +488,7 @@ def build_source_datasets(
     cache_dir: str | Path,
     split_protocol: str | None = None,
     seed: int = 0,
+    gt_correspondences: bool = True,
 ) -> dict[str, PairDataset]:
     """Datasets from plain config dicts: ``source`` = a ``conf/data/*.yaml`` node (``format``,
     ``root``, ``synthetic`` (bool), ``domain``, ``scenes``, ``frames``, ``sequences_per_scene``,
@@ -502,6 +509,7 @@ def build_source_datasets(
     kwargs["split_protocol"] = split_protocol or source.get("split_protocol", "official")
     kwargs["on_bad_frame"] = source.get("on_bad_frame", "skip")
     kwargs["seed"] = seed
+    kwargs["gt_correspondences"] = gt_correspondences
     if source.get("synthetic", False):
         from .synthetic import ensure_synthetic
 

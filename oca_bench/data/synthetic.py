@@ -17,7 +17,8 @@ Domains (:data:`DOMAINS`): ``seven_scenes_like`` (the source: small rooms of 2.6
 range, median depth ~1.5 m as in 7-Scenes' desk-sized scenes; cluttered geometry at every height,
 so that point features have structure to see; texture at reduced contrast, so that most image
 edges are geometric edges; 585 px focal at 640),
-``scannet_like`` (bigger rooms, more furniture, wood / noise textures, warm tint, JPEG colour),
+``scannet_like`` (rooms bigger than the source's, more furniture, wood / noise textures, warm
+tint, JPEG colour),
 ``tum_like`` (office, cool tint, motion blur, 525 px focal, noisier depth), ``rgbd_v2_like``
 (a table with objects seen from an orbit, low texture contrast, sparse noisy depth) and
 ``textureless`` (source geometry with flat colours: the paper's failure case).
@@ -102,7 +103,7 @@ DOMAINS: dict[str, Domain] = {
     ),
     "scannet_like": Domain(
         K640=(577.87, 577.87, 319.5, 239.5),
-        room_xy=(4.5, 7.0),
+        room_xy=(3.2, 5.0),  # bedrooms to offices: bigger than the source, median depth ~2 m
         n_furniture=(7, 12),
         n_clutter=(12, 24),
         n_posters=(1, 3),

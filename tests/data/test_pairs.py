@@ -297,6 +297,26 @@ def test_sample_contract(seven_datasets):
     assert ds.skips == {}
 
 
+def test_gt_correspondences_can_be_left_out(seven_datasets):
+    """For losses that do not use them; the rest of the sample and the collate are unchanged."""
+    from oca_bench.data.dataset import PairDataset
+
+    ds = seven_datasets["test"]
+    lean = PairDataset(
+        ds.records,
+        fragment_dir=ds.fragment_dir,
+        image_hw=HW,
+        max_points=512,
+        gt_correspondences=False,
+    )
+    s, full = lean[0], ds[0]
+    assert set(full) - set(s) == {"gt_corr_uv", "gt_corr_idx"}
+    for k in s:
+        np.testing.assert_array_equal(s[k], full[k])
+    batch = PyramidCollate(4, 0.08, 2.5, [8, 8, 8, 8])([s])
+    assert "gt_corr_uv" not in batch and len(batch["points_list"]) == 4
+
+
 def test_augmentation_keeps_the_geometry(seven_datasets):
     train = seven_datasets["train"]
     assert train.augment and not seven_datasets["test"].augment

@@ -220,25 +220,35 @@ class Experiment:
         return {**o, "trace": trace} if trace else o
 
     def _stage_config(
-        self, baseline: str, role: str, split_protocol: str, epochs: int, oca, cap="train"
+        self,
+        baseline: str,
+        role: str,
+        split_protocol: str,
+        epochs: int,
+        oca,
+        cap="train",
+        epochs_done: int = 0,
     ):
         """A stage's config; ``cap`` names the scale's training-pair cap: ``train`` =
         ``max_train_pairs``; ``continue`` = ``max_continue_pairs`` and ``second_stage`` =
-        ``max_second_stage_pairs`` (each defaults to the train cap)."""
+        ``max_second_stage_pairs`` (each defaults to the train cap). A stage after
+        ``epochs_done`` epochs of its chain resumes the step decay there: it starts at
+        lr * lr_decay ** epochs_done."""
         b = self.baselines.get(baseline) or load_option("baseline", baseline, None)
         t = self.scale["train"]
         max_pairs = t.get("max_train_pairs")
         if cap != "train":
             max_pairs = t.get(f"max_{cap}_pairs", max_pairs)
+        decay = float(t.get("lr_decay", 0.95))
         return {
             "baseline": baseline,
             "adapter": b.get("adapter", {}) or {},
             "adapter_active": True,
             "model": self.scale["model"],
             "optim": {
-                "lr": float(t.get("lr", 1e-4)),
+                "lr": float(t.get("lr", 1e-4)) * decay**epochs_done,
                 "weight_decay": float(t.get("weight_decay", 1e-6)),
-                "lr_decay": float(t.get("lr_decay", 0.95)),
+                "lr_decay": decay,
             },
             "train": {"epochs": int(epochs), "max_pairs": max_pairs, "role": role},
             "data": self.data_identity(role, split_protocol),
@@ -266,33 +276,37 @@ class Experiment:
                 None,
                 {**tags, "baseline": "matr"},
             )
-            e1, cap = max(1, math.ceil(e1 / 2)), "second_stage"
+            done, e1, cap = e1, max(1, math.ceil(e1 / 2)), "second_stage"
         else:
-            cap = "train"
+            done, cap = 0, "train"
         spec = StageSpec(
             f"{b}/pretrain",
             "pretrain",
-            self._stage_config(b, "source", sp, e1, None, cap=cap),
+            self._stage_config(b, "source", sp, e1, None, cap=cap, epochs_done=done),
             spec,
             tags,
         )
+        done += e1
         train_oca = self.oca_settings() if v["train_oca"] else None
         if v["continue_stage"]:
             label = "+oca" if v["train_oca"] else "+ref"
             spec = StageSpec(
                 f"{b}{label}/continue",
                 "continue",
-                self._stage_config(b, "source", sp, e2, train_oca, cap="continue"),
+                self._stage_config(
+                    b, "source", sp, e2, train_oca, cap="continue", epochs_done=done
+                ),
                 spec,
                 tags,
             )
+            done += e2
         if self.protocol == "fine_tuning" and cell.target != "source":
             e_ft = int(t.get("epochs_finetune", e2))
             label = "+oca" if v["train_oca"] else ("+ref" if v["continue_stage"] else "")
             spec = StageSpec(
                 f"{b}{label}/finetune@{cell.target}",
                 "finetune",
-                self._stage_config(b, cell.target, "finetune", e_ft, train_oca),
+                self._stage_config(b, cell.target, "finetune", e_ft, train_oca, epochs_done=done),
                 spec,
                 {**tags, "target": cell.target},
             )

@@ -81,6 +81,13 @@ def test_cells_and_stage_chains_share_the_pretraining(tmp_path):
     assert flow[0].config["baseline"] == "matr" and flow[1].config["baseline"] == "flow_i2p"
     e1 = cfg.scale.train.epochs_pretrain
     assert flow[1].config["train"]["epochs"] == max(1, -(-e1 // 2))
+    # later stages resume the pretraining's step decay where it ended
+    lr, decay = cfg.scale.train.get("lr", 1e-4), cfg.scale.train.get("lr_decay", 0.95)
+    assert ref.parent.config["optim"]["lr"] == lr
+    assert ref.config["optim"]["lr"] == pytest.approx(lr * decay**e1)
+    assert flow[1].config["optim"]["lr"] == pytest.approx(lr * decay**e1)
+    done = e1 + flow[1].config["train"]["epochs"]
+    assert flow[2].config["optim"]["lr"] == pytest.approx(lr * decay**done)
     bridge = chains["bridge+ref@scannet"].chain()
     assert [s.kind for s in bridge] == ["pretrain", "continue"]
     n_stages = len({s.key for c in chains.values() for s in c.chain()})
@@ -114,6 +121,10 @@ def test_fine_tuning_chain_appends_a_target_stage(tmp_path):
     assert [s.kind for s in chain] == ["pretrain", "continue", "finetune"]
     assert chain[-1].config["data"]["split"] == "finetune"
     assert chain[-1].config["data"]["data"]["format"] == "tum"
+    t = cfg.scale.train
+    done = t.epochs_pretrain + t.epochs_continue
+    lr = t.get("lr", 1e-4) * t.get("lr_decay", 0.95) ** done
+    assert chain[-1].config["optim"]["lr"] == pytest.approx(lr)
 
 
 def test_cli_without_or_with_unknown_experiment_exits_clearly(tmp_path):

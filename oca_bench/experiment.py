@@ -150,7 +150,7 @@ class Experiment:
                 cache_dir=self.cache_dir / "pairs",
                 split_protocol=split_protocol,
                 seed=int(self.cfg.seed),
-                # MATR's image-wide fine loss needs the GT pixel-point pairs; the patch loss not
+                # MATR's image-wide fine loss uses the GT pixel-point pairs, the patch loss does not
                 gt_correspondences=not (self.scale["model"].get("loss") or {}).get("fine_patches"),
             )
             self._datasets[key] = ds

@@ -35,7 +35,7 @@ import os
 import shutil
 import time
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -159,22 +159,16 @@ DOMAINS: dict[str, Domain] = {
         edge_drop=0.8,
         yaw_deg_per_frame=(1.0, 1.8),
     ),
-    "textureless": Domain(
-        K640=(585.0, 585.0, 320.0, 240.0),
-        room_xy=(2.6, 3.4),
-        room_h=(2.3, 2.6),
-        n_clutter=(12, 24),
-        n_relief=(24, 40),
-        n_blocks=(6, 12),
-        panel_prob=0.75,
-        motion_scale=0.4,
-        textures=("flat",),
-        contrast=0.0,
-        saturation=(0.05, 0.2),
-        value=(160, 215),
-        n_posters=(0, 0),
-    ),
 }
+# the source's rooms, camera and geometry with flat colours and no posters
+DOMAINS["textureless"] = replace(
+    DOMAINS["seven_scenes_like"],
+    textures=("flat",),
+    contrast=0.0,
+    saturation=(0.05, 0.2),
+    value=(160, 215),
+    n_posters=(0, 0),
+)
 
 # ----------------------------------------------------------------------------- textures
 

@@ -143,15 +143,16 @@ class Experiment:
         key = f"{role}:{split_protocol}"
         if key not in self._datasets:
             from oca_bench.data.dataset import build_source_datasets
+            from oca_bench.losses import MatrLoss
 
+            loss = self.scale["model"].get("loss") or {}
             ds = build_source_datasets(
                 self.data_config(role),
                 self.scale["data"],
                 cache_dir=self.cache_dir / "pairs",
                 split_protocol=split_protocol,
                 seed=int(self.cfg.seed),
-                # MATR's image-wide fine loss uses the GT pixel-point pairs, the patch loss does not
-                gt_correspondences=not (self.scale["model"].get("loss") or {}).get("fine_patches"),
+                gt_correspondences=MatrLoss.uses_gt_correspondences(loss.get("fine_patches")),
             )
             self._datasets[key] = ds
             skips = getattr(ds["train"], "skips", None)

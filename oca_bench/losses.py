@@ -357,9 +357,15 @@ class MatrLoss(nn.Module):
         self.fine = FineCircleLoss(**(fine or {}))
         # fine_patches given: the fine term is FinePatchLoss instead (radii shared with ``fine``)
         self.fine_patches = None
-        if fine_patches:
+        if not self.uses_gt_correspondences(fine_patches):
             radii = {k: v for k, v in (fine or {}).items() if k.endswith(("_3d", "_2d"))}
             self.fine_patches = FinePatchLoss(**{**radii, **fine_patches})
+
+    @staticmethod
+    def uses_gt_correspondences(fine_patches: dict | None) -> bool:
+        """Whether the fine term reads the batch's GT pixel-point pairs (``gt_corr_uv``,
+        ``gt_corr_idx``): MATR's image-wide loss does, the patch loss does not."""
+        return not fine_patches
 
     def forward(self, out: dict, batch: dict) -> dict[str, torch.Tensor]:
         if "gt_node_img" not in out:

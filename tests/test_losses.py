@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from oca_bench.losses import CoarseCircleLoss, FineCircleLoss, circle_loss, info_nce
+from oca_bench.losses import CoarseCircleLoss, FineCircleLoss, MatrLoss, circle_loss, info_nce
 
 
 def literal_circle(D, P, Q, gamma, dp=0.1, dn=1.4, op=0.1, on=1.4, scales=None):
@@ -264,3 +264,10 @@ def test_coarse_loss_infonce_kind_uses_the_same_masks():
     assert abs(float(got) - ref) < 1e-10
     with pytest.raises(ValueError, match="infonce"):
         CoarseCircleLoss(kind="hinge")
+
+
+def test_only_the_image_wide_fine_loss_reads_the_gt_pixel_point_pairs():
+    patch = {"kind": "infonce", "max_patches": 4}
+    for fine_patches, uses in ((None, True), ({}, True), (patch, False)):
+        assert MatrLoss.uses_gt_correspondences(fine_patches) is uses
+        assert (MatrLoss(fine_patches=fine_patches).fine_patches is None) is uses

@@ -9,9 +9,11 @@
    and ``PyramidCollate`` at paper settings (30k points, 0.025 m base voxel, radius factor 2.5,
    calibrated limits; budget: collate <= 150 ms, wall-clock median), and the same at the cpu
    scale (4096 points). Besides the collate's wall and CPU time, each sample's pyramid is built
-   again twice, interleaved (order alternating): by ``build_pyramid`` with its per-part CPU
-   times, and by the reference below (the scipy-only implementation that preceded it), so that
-   a run on a busy machine still gives a like-for-like ratio and the before/after breakdown.
+   again three times, interleaved (order rotating): by ``build_pyramid`` with its per-part CPU
+   times (its backend, normally the compiled kernel), by ``build_pyramid`` on its numpy /
+   scipy / Open3D path (what runs where the kernel is not built), and by the reference below
+   (the scipy-only implementation that preceded both), so that a run on a busy machine still
+   gives like-for-like ratios and the breakdowns.
 
 Writes ``outputs/bench/data.json``.
 """
@@ -80,12 +82,25 @@ def reference_pyramid(points, num_stages, base_voxel_m, radius_factor, limits, t
     return {"points_list": pts, **out}
 
 
+def _numpy_pyramid(*args, **kwargs):
+    """``build_pyramid`` on its numpy / scipy / Open3D path (the kernel switched off)."""
+    from oca_bench.data import pyramid
+
+    kernel, pyramid._radius = pyramid._radius, None
+    try:
+        return pyramid.build_pyramid(*args, **kwargs)
+    finally:
+        pyramid._radius = kernel
+
+
 def _time_samples(ds, collate, n: int) -> dict:
     from oca_bench.data.pyramid import build_pyramid
 
     get_ms, col_ms, col_cpu_ms, sizes = [], [], [], []
-    new_parts, ref_parts, new_ms, ref_ms = [], [], [], []
+    parts = {"new": [], "numpy": [], "ref": []}
+    totals = {"new": [], "numpy": [], "ref": []}
     kw = (collate.num_stages, collate.base_voxel_m, collate.radius_factor)
+    runs = [("new", build_pyramid), ("numpy", _numpy_pyramid), ("ref", reference_pyramid)]
     for i in range(min(n, len(ds))):
         t0 = time.perf_counter()
         s = ds[i]
@@ -98,17 +113,18 @@ def _time_samples(ds, collate, n: int) -> dict:
         col_ms.append(1e3 * (t2 - t1))
         col_cpu_ms.append(1e3 * (c2 - c1))
         sizes.append([len(p) for p in b["points_list"]])
-        runs = [("new", build_pyramid), ("ref", reference_pyramid)]
-        for name, fn in runs if i % 2 == 0 else runs[::-1]:
-            parts: dict[str, float] = {}
+        for name, fn in runs[i % 3 :] + runs[: i % 3]:
+            t: dict[str, float] = {}
             c0 = time.process_time()
-            fn(s["points"], *kw, collate.neighbor_limits, timings=parts)
-            total = 1e3 * (time.process_time() - c0)
-            (new_parts if name == "new" else ref_parts).append(parts)
-            (new_ms if name == "new" else ref_ms).append(total)
+            fn(s["points"], *kw, collate.neighbor_limits, timings=t)
+            totals[name].append(1e3 * (time.process_time() - c0))
+            parts[name].append(t)
 
     def part_medians(rows):
         return {k: round(median([r.get(k, 0.0) for r in rows]), 2) for k in rows[0]}
+
+    def ratio(a, b):
+        return median([x / y for x, y in zip(totals[a], totals[b])])
 
     return {
         "samples": len(col_ms),
@@ -116,11 +132,14 @@ def _time_samples(ds, collate, n: int) -> dict:
         "collate_ms_median": median(col_ms),
         "collate_ms_max": max(col_ms),
         "collate_cpu_ms_median": median(col_cpu_ms),
-        "pyramid_cpu_ms_median": median(new_ms),
-        "reference_pyramid_cpu_ms_median": median(ref_ms),
-        "pyramid_over_reference_median": median([a / b for a, b in zip(new_ms, ref_ms)]),
-        "pyramid_parts_cpu_ms_median": part_medians(new_parts),
-        "reference_parts_cpu_ms_median": part_medians(ref_parts),
+        "pyramid_cpu_ms_median": median(totals["new"]),
+        "numpy_pyramid_cpu_ms_median": median(totals["numpy"]),
+        "reference_pyramid_cpu_ms_median": median(totals["ref"]),
+        "pyramid_over_numpy_median": ratio("new", "numpy"),
+        "pyramid_over_reference_median": ratio("new", "ref"),
+        "pyramid_parts_cpu_ms_median": part_medians(parts["new"]),
+        "numpy_parts_cpu_ms_median": part_medians(parts["numpy"]),
+        "reference_parts_cpu_ms_median": part_medians(parts["ref"]),
         "points_per_stage_median": [median([s[k] for s in sizes]) for k in range(len(sizes[0]))],
     }
 
@@ -138,7 +157,7 @@ def main(argv: list[str]) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    from oca_bench.data import synthetic
+    from oca_bench.data import pyramid, synthetic
     from oca_bench.data.dataset import PyramidCollate, build_pair_datasets, calibrate_neighbors
 
     h, w = (int(v) for v in args.hw.split("x"))
@@ -214,6 +233,7 @@ def main(argv: list[str]) -> dict:
             "budget_s_per_1000": GEN_BUDGET_S,
             "seconds_per_1000": 1000 * gen["seconds"] / gen["frames"],
         },
+        "pyramid_backend": pyramid.backend(),
         "pair_index_paper_params_s": pairs_s,
         "pairs": {s: len(paper[s]) for s in paper},
         "collate_paper_30k": {**paper_t, "budget_ms": COLLATE_BUDGET_MS},
@@ -235,17 +255,26 @@ def main(argv: list[str]) -> dict:
         )
         print(f"| collate CPU time, {name} | {t['collate_cpu_ms_median']:.1f} ms | |")
         print(
-            f"| pyramid CPU time, {name}: new / reference (ratio) | "
-            f"{t['pyramid_cpu_ms_median']:.1f} / {t['reference_pyramid_cpu_ms_median']:.1f} ms "
-            f"({t['pyramid_over_reference_median']:.2f}) | |"
+            f"| pyramid CPU time, {name}: {result['pyramid_backend']} / numpy path / reference "
+            f"(ratios to the first) | {t['pyramid_cpu_ms_median']:.1f} / "
+            f"{t['numpy_pyramid_cpu_ms_median']:.1f} / {t['reference_pyramid_cpu_ms_median']:.1f}"
+            f" ms ({t['pyramid_over_numpy_median']:.2f}, "
+            f"{t['pyramid_over_reference_median']:.2f}) | |"
         )
         print(f"| points per stage, {name} | {t['points_per_stage_median']} | |")
         print(f"| neighbour limits, {name} | {t['neighbor_limits']} | |")
     for name, t in (("paper 30k", paper_t), ("cpu 4096", cpu_t)):
-        new, ref = t["pyramid_parts_cpu_ms_median"], t["reference_parts_cpu_ms_median"]
-        print(f"\n| part, {name} (CPU ms, median) | new | reference |\n|---|---|---|")
-        for k in sorted(set(new) | set(ref), key=lambda k: (k.split("_")[1], k)):
-            print(f"| {k} | {new.get(k, 0.0):.1f} | {ref.get(k, 0.0):.1f} |")
+        cols = [
+            t["pyramid_parts_cpu_ms_median"],
+            t["numpy_parts_cpu_ms_median"],
+            t["reference_parts_cpu_ms_median"],
+        ]
+        print(
+            f"\n| part, {name} (CPU ms, median) | {result['pyramid_backend']} | numpy path "
+            "| reference |\n|---|---|---|---|"
+        )
+        for k in sorted(set().union(*cols), key=lambda k: (k.split("_")[1], k)):
+            print(f"| {k} | " + " | ".join(f"{c.get(k, 0.0):.1f}" for c in cols) + " |")
     path = write_json("data", result)
     print(f"wrote {path}")
     return result

@@ -1,4 +1,4 @@
-"""Point pyramid for the KPConv backbone, on CPU (numpy, scipy, Open3D; no compiled extensions).
+"""Point pyramid for the KPConv backbone, on CPU (no CUDA).
 
 - :func:`grid_subsample`: voxel barycentres, grid origin ``floor(min / voxel) * voxel``
   (vision3d's grid_subsampling), in voxel-key order.
@@ -8,9 +8,21 @@
   nanoflann and scipy's ``distance_upper_bound``).
 - :func:`build_pyramid`: the four lists of 2D3D-MATR's collate (reference/matr.md 2.3).
 
-How :func:`build_pyramid` computes the lists (the collate budget is 150 ms per 30k-point
-sample on one core; ``python -m oca_bench.bench data`` times it against the scipy-only
-implementation this replaced, ``oca_bench.bench.data.reference_pyramid``):
+Two backends give the same lists (:func:`backend` says which one runs):
+
+- ``compiled``: the C++ kernel ``_radius.cpp`` (a grid-bucketed radius search that returns
+  each row's nearest ``limit`` as packed keys; numpy then sorts the rows), built by
+  ``pip install`` / ``make install``. Every truncated list is one kernel call (``limit=None``,
+  calibration, keeps the pair path below). On 30k-point fragments at
+  paper settings the pyramid takes about 0.35x the time of the numpy path below
+  (``python -m oca_bench.bench data``), which is what brings the collate under its budget of
+  150 ms per sample on one core.
+- ``numpy``: numpy, scipy and Open3D only, used where the kernel was not built (the build is
+  optional, so an install without a C++ compiler still works). The rest of this docstring
+  describes it.
+
+How the numpy path computes the lists (``python -m oca_bench.bench data`` times it against
+the scipy-only implementation it replaced, ``oca_bench.bench.data.reference_pyramid``):
 
 - per-point searches use Open3D's ``NearestNeighborSearch.hybrid_search`` (batched C++ nanoflann
   radius search, sorted, truncated to the limit; float64, restricted to one thread), about 0.7x
@@ -45,6 +57,11 @@ import time
 import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
+
+try:  # the compiled radius-neighbour kernel (_radius.cpp), built by `pip install`
+    from . import _radius
+except ImportError:  # not built (no C++ compiler at install time): the numpy / scipy / Open3D path
+    _radius = None
 
 # Packed sort keys are non-negative int64 that are sorted as float64 views (numpy's float64 row
 # sort is faster than its int64 one), which orders them as integers while every key is a finite,
@@ -195,6 +212,34 @@ def _hybrid(
     return idx, d2
 
 
+def backend() -> str:
+    """Which implementation builds the neighbour lists: ``"compiled"`` (the C++ kernel) or
+    ``"numpy"`` (numpy, scipy and Open3D; used when the kernel was not built)."""
+    return "compiled" if _radius is not None else "numpy"
+
+
+def _kernel(queries: np.ndarray, support: np.ndarray, radius: float, limit: int) -> np.ndarray:
+    """(Q, 3), (S, 3) float64 -> (Q, limit) int64 by the compiled kernel: each row's support
+    points with d^2 < radius^2, sorted by (d^2, index) (ties as in :func:`_sorted_rows`),
+    truncated to ``limit`` and padded with S. The kernel returns each row's nearest ``limit``
+    as packed keys; numpy sorts the rows (its vectorised sort, faster on short rows than a
+    per-row sort in C++)."""
+    Q, S = len(queries), len(support)
+    bits = max(int(S).bit_length(), 1)
+    keys = np.empty((Q, limit), np.int64)
+    _radius.search(
+        np.ascontiguousarray(queries, np.float64),
+        np.ascontiguousarray(support, np.float64),
+        float(radius),
+        int(limit),
+        bits,
+        keys,
+    )
+    keys.view(np.float64).sort(axis=1)  # as integers (see _EXPONENT_ONE)
+    keys &= (1 << bits) - 1
+    return keys
+
+
 def _ball_pairs(
     tree: cKDTree, support: np.ndarray, queries: np.ndarray, rows: np.ndarray, radius: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -225,6 +270,10 @@ def _radius_lists(
         tree = cKDTree(support, balanced_tree=False, compact_nodes=False)
         rows, cols, d2 = _ball_pairs(tree, support, queries, np.arange(Q), radius)
         return _sorted_rows(rows, cols, d2, Q, None, S), None
+    if _radius is not None:
+        if not radius > 0:
+            return np.full((Q, k), S, np.int64), None
+        return _kernel(queries, support, radius, k), None
     return _hybrid(queries, support, radius, k)
 
 
@@ -308,9 +357,11 @@ def build_pyramid(
     radii = [base_voxel_m * radius_factor * 2**i for i in range(num_stages)]
     neighbors, subsampling, upsampling = [], [], []
     for i in range(num_stages):
-        # the pairs of a grid subsample are bounded (at most one point per voxel); those of the
-        # input cloud are not (dense spots), so level 0 keeps the per-point, truncated search
-        pairs = len(p64[i]) and (limits[i] is None or (i > 0 and limits[i] > 0))
+        # without the kernel: the pairs of a grid subsample are bounded (at most one point per
+        # voxel); those of the input cloud are not (dense spots), so level 0 keeps the
+        # per-point, truncated search
+        dual = _radius is None and i > 0 and limits[i] is not None and limits[i] > 0
+        pairs = len(p64[i]) and (limits[i] is None or dual)
         fn = _pair_neighbors if pairs else _searched_neighbors
         neighbors.append(clock(f"neighbors_{i}", fn, p64[i], radii[i], limits[i]))
     for i in range(num_stages - 1):

@@ -1,4 +1,8 @@
-"""Point pyramid and collate against literal brute-force implementations on small clouds."""
+"""Point pyramid and collate against literal brute-force implementations on small clouds.
+
+Every test runs on both backends of the neighbour lists: the compiled kernel (skipped where it
+was not built) and the numpy / scipy / Open3D path.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +12,20 @@ import numpy as np
 import pytest
 import torch
 
+from oca_bench.data import pyramid
 from oca_bench.data.dataset import PyramidCollate, calibrate_neighbors
 from oca_bench.data.pyramid import build_pyramid, grid_subsample, radius_neighbors
+
+_KERNEL = pyramid._radius
+
+
+@pytest.fixture(params=["compiled", "numpy"], autouse=True)
+def backend(request, monkeypatch):
+    if request.param == "compiled" and _KERNEL is None:
+        pytest.skip("the compiled kernel is not built")
+    monkeypatch.setattr(pyramid, "_radius", _KERNEL if request.param == "compiled" else None)
+    assert pyramid.backend() == request.param
+    return request.param
 
 
 def literal_grid(points, voxel):

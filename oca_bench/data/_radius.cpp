@@ -228,7 +228,8 @@ PyObject* py_search(PyObject*, PyObject* args) {
     ok = false;
   }
   if (ok) {
-    const uint64_t max_finite = 0x7FEFFFFFFFFFFFFFull;  // the padding key: the largest finite float64
+    // the padding key: the largest finite float64 pattern, with the index S in its low bits
+    const uint64_t max_finite = 0x7FEFFFFFFFFFFFFFull;
     const uint64_t fill = ((max_finite >> bits) << bits) | static_cast<uint64_t>(ns);
     Py_BEGIN_ALLOW_THREADS
     search(static_cast<const double*>(q.buf), nq, static_cast<const double*>(s.buf), ns, radius,

@@ -100,6 +100,13 @@ class Experiment:
             if t != "source" and t not in self.targets:
                 raise ValueError(f"experiment {self.name}: target {t!r} has no data config")
         self.baselines = {b: load_option("baseline", b, cfg.baseline) for b in exp.baselines}
+        self.start_from_matr = set(self.scale.get("train", {}).get("start_from_matr") or [])
+        for b in self.start_from_matr:
+            if b == "matr" or not (CONF / "baseline" / f"{b}.yaml").is_file():
+                raise ValueError(
+                    f"scale.train.start_from_matr: {b!r} is not a baseline other than matr "
+                    f"(have {available('baseline')})"
+                )
         self.variants = {v: load_option("variant", v, cfg.variant) for v in exp.variants}
         self.cells = [
             Cell(b, v, t) for t in exp.targets for b in exp.baselines for v in exp.variants
@@ -265,11 +272,12 @@ class Experiment:
         sp = self._split_protocol("source")
         tags = {"baseline": b, "protocol": self.protocol, "source": self.source.get("format")}
         spec: StageSpec | None = None
-        if self.baselines[b].get("schedule") == "two_stage":
+        if self.baselines[b].get("schedule") == "two_stage" or b in self.start_from_matr:
             # stage 1 is the plain Matr recipe, i.e. Matr's own pretraining stage (same key, so
             # trained once for Matr and every two-stage baseline); stage 2 loads it and trains
             # ceil(E1 / 2) more epochs of max_second_stage_pairs with the baseline on (Flow-I2P's
-            # code: 20 + ~10 epochs)
+            # code: 20 + ~10 epochs). One-stage baselines listed in scale.train.start_from_matr
+            # take the same route at that scale (their additions start fresh on Matr's weights)
             spec = StageSpec(
                 "matr/pretrain",
                 "pretrain",

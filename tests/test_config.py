@@ -94,6 +94,30 @@ def test_cells_and_stage_chains_share_the_pretraining(tmp_path):
     assert n_stages == 2 + 2 + 2 * 4  # matr, bridge, flow, ldf stage 2; 8 continues
 
 
+def test_start_from_matr_turns_one_stage_baselines_into_second_stages(tmp_path):
+    """scale=cpu lists Bridge and CA-I2P in train.start_from_matr: they load Matr's
+    pretraining and train as a second stage; at scale=paper they train from scratch."""
+    over = ["+experiment=standard", f"paths.outputs={tmp_path}"]
+    cpu = Experiment(_compose(over))
+    t = cpu.scale["train"]
+    assert set(t["start_from_matr"]) == {"bridge", "ca_i2p"}
+    matr_key = cpu.chain(next(c for c in cpu.cells if c.baseline == "matr")).key
+    for b in ("bridge", "ca_i2p"):
+        cell = next(c for c in cpu.cells if c.baseline == b and c.variant == "base")
+        first, second = cpu.chain(cell).chain()
+        assert first.key == matr_key and first.config["baseline"] == "matr"
+        assert second.config["baseline"] == b and second.kind == "pretrain"
+        assert second.config["train"]["epochs"] == max(1, -(-t["epochs_pretrain"] // 2))
+        assert second.config["train"]["max_pairs"] == t["max_second_stage_pairs"]
+        lr = t["lr"] * t["lr_decay"] ** t["epochs_pretrain"]
+        assert second.config["optim"]["lr"] == pytest.approx(lr)
+    paper = Experiment(_compose([*over, "scale=paper"]))
+    cell = next(c for c in paper.cells if c.baseline == "bridge" and c.variant == "base")
+    assert [s.config["baseline"] for s in paper.chain(cell).chain()] == ["bridge"]
+    with pytest.raises(ValueError, match="start_from_matr: 'nope'"):
+        Experiment(_compose([*over, "scale.train.start_from_matr=[bridge,nope]"]))
+
+
 def test_continue_and_second_stages_have_their_own_pair_caps(tmp_path):
     over = ["+experiment=zero_shot", "scale=smoke", f"paths.outputs={tmp_path}"]
     exp = Experiment(_compose([*over, "+scale.train.max_continue_pairs=7"]))

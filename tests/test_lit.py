@@ -133,9 +133,10 @@ def test_learning_raises_fine_ir_and_lowers_loss(batches):
     assert ir1 > ir0 + 0.1 and ir1 > 3 * ir0, (ir0, ir1)
 
 
-@pytest.mark.parametrize("baseline", ["flow_i2p", "ldf_i2p"])
+@pytest.mark.parametrize("baseline", ["flow_i2p", "ldf_i2p", "bridge", "ca_i2p"])
 def test_two_stage_baseline_starts_from_the_matr_stage(baseline):
-    """Stage 2 of a two-stage baseline loads Matr's weights; only its own tensors stay fresh."""
+    """Stage 2 of a two-stage baseline (or of a one-stage one in scale.train.start_from_matr)
+    loads Matr's weights; only its own tensors stay fresh."""
     from oca_bench.stages import ADAPTER_PREFIX, StageFailed, load_parent_weights
 
     torch.manual_seed(0)
@@ -143,7 +144,7 @@ def test_two_stage_baseline_starts_from_the_matr_stage(baseline):
     module = make_module(baseline=baseline)
     fresh = load_parent_weights(module, matr.state_dict(), f"{baseline}/pretrain")
     assert all(k.startswith(ADAPTER_PREFIX) for k in fresh)
-    assert bool(fresh) == (baseline == "flow_i2p")  # the C-flow layers; the LDF proxy has none
+    assert bool(fresh) == (baseline != "ldf_i2p")  # e.g. the C-flow layers; the LDF proxy: none
     own = module.state_dict()
     for k, v in matr.state_dict().items():
         assert torch.equal(own[k], v), k

@@ -27,6 +27,11 @@ train:                 # sized so that +experiment=zero_shot (12 stages, 12 cell
                          # 200 pairs x 3 epochs 0.38, 300 x 2 0.52; lr 3e-4: 100 x 6 0.25)
   max_continue_pairs: 50     # the continue stages (E2; 8 of them in zero_shot) see 50 pairs, and
   max_second_stage_pairs: 150  # stage 2 of Flow-I2P / LDF-I2P 150 (after Matr's 600 steps)
+  start_from_matr: [bridge, ca_i2p]   # one-stage baselines that here start from Matr's
+                         # pretraining and train as a second stage (paper / smoke: from scratch,
+                         # as published). From scratch, 600 steps left both unlearnt (standard,
+                         # one run: Bridge IR 0.010, CA-I2P 0.015, RR 0; Matr IR 0.145, RR 0.30);
+                         # from Matr's stage: IR 0.153 / 0.105, RR 0.38 / 0.22
   max_test_pairs: 60     # evenly spaced subset of the test pairs (paper: all)
   lr: 6.0e-4             # paper 1e-4; 200 x 3 epochs: 6e-4 RR 0.38 vs 3e-4 0.32 (IR 0.177 / 0.174)
   lr_decay: 0.3          # per epoch; 0.95^25 = 0.28 is the paper's decay over its 25 epochs, here

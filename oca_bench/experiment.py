@@ -140,11 +140,13 @@ class Experiment:
         return cfg
 
     def data_identity(self, role: str, split_protocol: str) -> dict:
-        return {
-            "data": self.data_config(role),
-            "scale_data": self.scale["data"],
-            "split": split_protocol,
-        }
+        data = self.data_config(role)
+        ident = {"data": data, "scale_data": self.scale["data"], "split": split_protocol}
+        if data.get("synthetic"):
+            from oca_bench.data.synthetic import generator_identity
+
+            ident["generator"] = generator_identity(data["domain"])
+        return ident
 
     def datasets(self, role: str, split_protocol: str) -> dict:
         key = f"{role}:{split_protocol}"

@@ -118,6 +118,32 @@ def test_start_from_matr_turns_one_stage_baselines_into_second_stages(tmp_path):
         Experiment(_compose([*over, "scale.train.start_from_matr=[bridge,nope]"]))
 
 
+def test_stage_and_eval_keys_follow_the_synthetic_generator(tmp_path, monkeypatch):
+    """Another generator version or domain definition gives other data, so other keys: cached
+    stages and finished evaluations of the old data are not reused."""
+    from dataclasses import replace
+
+    from oca_bench.data import synthetic
+    from oca_bench.stages import content_key
+
+    exp = Experiment(_compose(["+experiment=standard", "scale=smoke", f"paths.outputs={tmp_path}"]))
+    cell = exp.cells[0]
+
+    def keys():
+        last = exp.chain(cell)
+        return last.key, content_key(exp.eval_identity(cell, last))
+
+    before = keys()
+    assert keys() == before
+    dom = synthetic.DOMAINS["seven_scenes_like"]
+    monkeypatch.setitem(synthetic.DOMAINS, "seven_scenes_like", replace(dom, motion_scale=0.5))
+    moved = keys()
+    assert moved[0] != before[0] and moved[1] != before[1]
+    monkeypatch.setattr(synthetic, "GENERATOR_VERSION", synthetic.GENERATOR_VERSION + 1)
+    bumped = keys()
+    assert bumped[0] not in (before[0], moved[0]) and bumped[1] not in (before[1], moved[1])
+
+
 def test_continue_and_second_stages_have_their_own_pair_caps(tmp_path):
     over = ["+experiment=zero_shot", "scale=smoke", f"paths.outputs={tmp_path}"]
     exp = Experiment(_compose([*over, "+scale.train.max_continue_pairs=7"]))

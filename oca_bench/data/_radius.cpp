@@ -26,12 +26,9 @@
 #include <cstring>
 #include <cstdint>
 #include <limits>
-#include <utility>
 #include <vector>
 
 namespace {
-
-using Hit = std::pair<double, int64_t>;  // (squared distance, support index): lexicographic
 
 struct Grid {
   double origin[3];
@@ -54,8 +51,9 @@ bool finite3(const double* p) {
 }
 
 // Buckets the finite support points (a point with a NaN or infinite coordinate is never within
-// a finite radius, so it is left out); false when there are none.
-bool build_grid(const double* s, int64_t n, double radius, Grid& g) {
+// a finite radius, so it is left out); false when there are none. *span_ok is false when their
+// extent along an axis overflows float64 (then nothing is bucketed).
+bool build_grid(const double* s, int64_t n, double radius, Grid& g, bool* span_ok) {
   const double inf = std::numeric_limits<double>::infinity();
   double lo[3] = {inf, inf, inf}, hi[3] = {-inf, -inf, -inf};
   int64_t finite = 0;
@@ -67,7 +65,10 @@ bool build_grid(const double* s, int64_t n, double radius, Grid& g) {
       hi[d] = std::max(hi[d], s[3 * i + d]);
     }
   }
+  *span_ok = true;
   if (finite == 0) return false;
+  for (int d = 0; d < 3; ++d) *span_ok = *span_ok && std::isfinite(hi[d] - lo[d]);
+  if (!*span_ok) return false;
   const double max_cells = std::max(32.0 * static_cast<double>(n), 1048576.0);
   double cell = radius;  // measured fastest on 30k-point fragments (r / 2: more column overhead)
   for (;;) {
@@ -141,12 +142,14 @@ inline uint64_t pack(double d2, int64_t index, int bits) {
   return (((u >> bits) << bits) | static_cast<uint64_t>(index)) + (uint64_t(1) << 52);
 }
 
-void search(const double* q, int64_t nq, const double* s, int64_t ns, double radius,
+// false when the support's extent overflows float64 (see build_grid)
+bool search(const double* q, int64_t nq, const double* s, int64_t ns, double radius,
             int64_t limit, int bits, uint64_t fill, uint64_t* out) {
   for (int64_t i = 0; i < nq * limit; ++i) out[i] = fill;
-  if (ns == 0 || nq == 0 || limit == 0) return;
+  if (ns == 0 || nq == 0 || limit == 0) return true;
   Grid g;
-  if (!build_grid(s, ns, radius, g)) return;
+  bool span_ok = true;
+  if (!build_grid(s, ns, radius, g, &span_ok)) return span_ok;
   const double r2 = radius * radius;
   const double cell = g.cell;
   std::vector<uint64_t> hits(1024);
@@ -199,6 +202,7 @@ void search(const double* q, int64_t nq, const double* s, int64_t ns, double rad
     }
     std::copy(hits.begin(), hits.begin() + n, out + qi * limit);
   }
+  return true;
 }
 
 bool check(const Py_buffer& b, Py_ssize_t items, Py_ssize_t itemsize, const char* what) {
@@ -231,10 +235,16 @@ PyObject* py_search(PyObject*, PyObject* args) {
     // the padding key: the largest finite float64 pattern, with the index S in its low bits
     const uint64_t max_finite = 0x7FEFFFFFFFFFFFFFull;
     const uint64_t fill = ((max_finite >> bits) << bits) | static_cast<uint64_t>(ns);
+    bool span_ok = true;
     Py_BEGIN_ALLOW_THREADS
-    search(static_cast<const double*>(q.buf), nq, static_cast<const double*>(s.buf), ns, radius,
-           limit, bits, fill, static_cast<uint64_t*>(out.buf));
+    span_ok = search(static_cast<const double*>(q.buf), nq, static_cast<const double*>(s.buf),
+                     ns, radius, limit, bits, fill, static_cast<uint64_t*>(out.buf));
     Py_END_ALLOW_THREADS
+    if (!span_ok) {
+      PyErr_SetString(PyExc_ValueError,
+                      "_radius.search: the support points span more than the float64 range");
+      ok = false;
+    }
   }
   PyBuffer_Release(&q);
   PyBuffer_Release(&s);

@@ -94,6 +94,9 @@ def test_kernel_empty_inputs_and_bad_buffers():
         kernel.search(s, s, -1.0, 3, 4, out)
     with pytest.raises(ValueError, match="2\\*\\*bits"):
         kernel.search(s, s, 0.2, 3, 2, out)  # 10 support points need 4 bits
+    wide = np.array([[-1e308, 0.0, 0.0], [1e308, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="float64 range"):
+        kernel_lists(wide, wide, 0.2, 2)
 
 
 @needs_kernel

@@ -102,11 +102,12 @@ class Experiment:
         self.baselines = {b: load_option("baseline", b, cfg.baseline) for b in exp.baselines}
         self.start_from_matr = set(self.scale.get("train", {}).get("start_from_matr") or [])
         for b in self.start_from_matr:
-            if b == "matr" or not (CONF / "baseline" / f"{b}.yaml").is_file():
-                raise ValueError(
-                    f"scale.train.start_from_matr: {b!r} is not a baseline other than matr "
-                    f"(have {available('baseline')})"
-                )
+            try:
+                if b == "matr":
+                    raise ValueError("matr is the baseline they start from")
+                load_option("baseline", b)
+            except ValueError as e:
+                raise ValueError(f"scale.train.start_from_matr: {b!r}: {e}") from None
         self.variants = {v: load_option("variant", v, cfg.variant) for v in exp.variants}
         self.cells = [
             Cell(b, v, t) for t in exp.targets for b in exp.baselines for v in exp.variants

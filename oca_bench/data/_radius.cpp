@@ -50,6 +50,27 @@ bool finite3(const double* p) {
   return std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]);
 }
 
+// linear id of the grid cell holding p (clamped to the grid), x slowest, z fastest
+int64_t cell_id(const double* p, const double origin[3], double cell, const int64_t dims[3]) {
+  int64_t c[3];
+  for (int d = 0; d < 3; ++d) c[d] = cell_of(p[d], origin[d], cell, dims[d]);
+  return (c[0] * dims[1] + c[1]) * dims[2] + c[2];
+}
+
+// Counting sort by cell: items i with ids[i] >= 0 in cell order (stable: by i within a cell);
+// start receives the (total + 1) offsets of the cells in that order.
+std::vector<int64_t> sort_by_cell(const std::vector<int64_t>& ids, int64_t total,
+                                  std::vector<int64_t>& start) {
+  start.assign(total + 1, 0);
+  for (int64_t id : ids)
+    if (id >= 0) ++start[id + 1];
+  for (int64_t c = 0; c < total; ++c) start[c + 1] += start[c];
+  std::vector<int64_t> fill(start.begin(), start.end() - 1), order(start[total]);
+  for (int64_t i = 0; i < static_cast<int64_t>(ids.size()); ++i)
+    if (ids[i] >= 0) order[fill[ids[i]]++] = i;
+  return order;
+}
+
 // Buckets the finite support points (a point with a NaN or infinite coordinate is never within
 // a finite radius, so it is left out); false when there are none. *span_ok is false when their
 // extent along an axis overflows float64 (then nothing is bucketed).
@@ -85,27 +106,12 @@ bool build_grid(const double* s, int64_t n, double radius, Grid& g, bool* span_o
     total *= g.dims[d];
   }
   std::vector<int64_t> ids(n);
-  g.start.assign(total + 1, 0);
-  for (int64_t i = 0; i < n; ++i) {
-    if (!finite3(s + 3 * i)) {
-      ids[i] = -1;
-      continue;
-    }
-    int64_t c[3];
-    for (int d = 0; d < 3; ++d) c[d] = cell_of(s[3 * i + d], g.origin[d], cell, g.dims[d]);
-    ids[i] = (c[0] * g.dims[1] + c[1]) * g.dims[2] + c[2];
-    ++g.start[ids[i] + 1];
-  }
-  for (int64_t c = 0; c < total; ++c) g.start[c + 1] += g.start[c];
-  std::vector<int64_t> fill(g.start.begin(), g.start.end() - 1);
+  for (int64_t i = 0; i < n; ++i)
+    ids[i] = finite3(s + 3 * i) ? cell_id(s + 3 * i, g.origin, cell, g.dims) : -1;
+  g.index = sort_by_cell(ids, total, g.start);  // a cell keeps its points in index order
   g.xyz.resize(3 * finite);
-  g.index.resize(finite);
-  for (int64_t i = 0; i < n; ++i) {  // stable: a cell keeps its points in index order
-    if (ids[i] < 0) continue;
-    int64_t slot = fill[ids[i]]++;
-    for (int d = 0; d < 3; ++d) g.xyz[3 * slot + d] = s[3 * i + d];
-    g.index[slot] = i;
-  }
+  for (int64_t slot = 0; slot < finite; ++slot)
+    for (int d = 0; d < 3; ++d) g.xyz[3 * slot + d] = s[3 * g.index[slot] + d];
   return true;
 }
 
@@ -119,17 +125,9 @@ double slab_d2(double v, int64_t k, double origin, double cell) {
 // the queries in the order of the grid cell they fall in (clamped to the grid), so that
 // consecutive queries read the same bucketed support points
 std::vector<int64_t> query_order(const double* q, int64_t nq, const Grid& g) {
-  const int64_t total = g.dims[0] * g.dims[1] * g.dims[2];
-  std::vector<int64_t> ids(nq), start(total + 1, 0), order(nq);
-  for (int64_t i = 0; i < nq; ++i) {
-    int64_t c[3];
-    for (int d = 0; d < 3; ++d) c[d] = cell_of(q[3 * i + d], g.origin[d], g.cell, g.dims[d]);
-    ids[i] = (c[0] * g.dims[1] + c[1]) * g.dims[2] + c[2];
-    ++start[ids[i] + 1];
-  }
-  for (int64_t c = 0; c < total; ++c) start[c + 1] += start[c];
-  for (int64_t i = 0; i < nq; ++i) order[start[ids[i]]++] = i;
-  return order;
+  std::vector<int64_t> ids(nq), start;
+  for (int64_t i = 0; i < nq; ++i) ids[i] = cell_id(q + 3 * i, g.origin, g.cell, g.dims);
+  return sort_by_cell(ids, static_cast<int64_t>(g.start.size()) - 1, start);
 }
 
 // Packs (d2, index) into one key that orders as the pair does, up to ties in the low `bits`

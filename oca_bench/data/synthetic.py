@@ -849,7 +849,7 @@ def ensure_synthetic(
 
     root = Path(root)
     params = {
-        "version": GENERATOR_VERSION,
+        **generator_identity(domain),  # "version", "domain_params"
         "format": fmt,
         "domain": domain,
         "scenes": int(scenes),
@@ -857,7 +857,6 @@ def ensure_synthetic(
         "seed": int(seed),
         "image_hw": [int(image_hw[0]), int(image_hw[1])],
         "sequences_per_scene": int(sequences_per_scene),
-        "domain_params": asdict(DOMAINS[domain]) if domain in DOMAINS else None,
     }
 
     def current() -> dict | None:

@@ -39,6 +39,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from oca_bench import REPO_ROOT
 from oca_bench.atomic import atomic_write_text
+from oca_bench.eval_cache import EvalCache
+from oca_bench.interrupts import sigterm_interrupts
 from oca_bench.stages import StageCache, StageFailed, StageRunner, StageSpec, content_key
 from oca_bench.tracking import TAG, Tracker, git_revision
 
@@ -47,6 +49,14 @@ log = logging.getLogger(__name__)
 CONF = REPO_ROOT / "conf"
 VARIANTS = ("base", "ref", "oca", "zero_oca")
 PROTOCOLS = ("standard", "fine_tuning", "zero_shot")
+# scale.eval keys that are skeleton arguments (matching at test time); training never matches
+EVAL_MODEL_KEYS = (
+    "coarse_topk",
+    "coarse_threshold",
+    "num_correspondences",
+    "fine_topk",
+    "fine_threshold",
+)
 
 
 def available(group: str) -> list[str]:
@@ -125,6 +135,7 @@ class Experiment:
 
             torch.set_num_threads(int(cfg.trainer.num_threads))
         self._datasets: dict[str, dict] = {}
+        self._fingerprints: dict[str, dict] = {}
         self._neighbor_limits: list[int] | None = None
         self.skips: dict[str, dict] = {}
 
@@ -141,13 +152,48 @@ class Experiment:
         return cfg
 
     def data_identity(self, role: str, split_protocol: str) -> dict:
+        """What decides a role's data, by content: the reader settings (the data config less
+        its root), the scale's data section, the split, and for real data the root's content
+        fingerprint (:mod:`oca_bench.data.fingerprint`), for synthetic data the generator's
+        identity. The root's path never enters: a moved dataset or outputs folder keeps its
+        keys, a dataset fixed in place gets new ones."""
         data = self.data_config(role)
-        ident = {"data": data, "scale_data": self.scale["data"], "split": split_protocol}
+        reader = {k: v for k, v in data.items() if k != "root"}
+        ident = {"data": reader, "scale_data": self.scale["data"], "split": split_protocol}
         if data.get("synthetic"):
             from oca_bench.data.synthetic import generator_identity
 
             ident["generator"] = generator_identity(data["domain"])
+        else:
+            ident["fingerprint"] = self.fingerprint(role)["sha256"]
         return ident
+
+    def fingerprint(self, role: str) -> dict:
+        """The content fingerprint of a real data root (computed once per run)."""
+        if role not in self._fingerprints:
+            from oca_bench.data.fingerprint import fingerprint
+
+            root = self.data_config(role)["root"]
+            key = "source" if role == "source" else f"targets.{role}"
+            if not root or str(root) == "???":
+                raise ValueError(f"{key}.root: no data root given (e.g. {key}.root=/data/7scenes)")
+            try:
+                self._fingerprints[role] = {"root": str(root), **fingerprint(root)}
+            except FileNotFoundError as e:
+                raise ValueError(f"{key}.root: {e}") from None
+        return self._fingerprints[role]
+
+    def data_sources(self) -> dict:
+        """Root and fingerprint (real data) or generator identity (synthetic) of every role
+        this experiment reads, for the logs."""
+        out = {}
+        for role in ["source", *sorted(self.targets)]:
+            data = self.data_config(role)
+            if data.get("synthetic"):
+                out[role] = {"root": data["root"], "synthetic": True, "domain": data["domain"]}
+            else:
+                out[role] = self.fingerprint(role)
+        return out
 
     def datasets(self, role: str, split_protocol: str) -> dict:
         key = f"{role}:{split_protocol}"
@@ -325,11 +371,14 @@ class Experiment:
         return spec
 
     def make_module(self, stage_cfg: dict, oca: dict | None = None):
+        """The LightningModule of a stage; the test-time settings (``scale.eval``: matching
+        thresholds and top-k, PnP) come from the current config, not from the stage."""
         from oca_bench.lit import I2PLitModule
 
-        model = dict(stage_cfg["model"])
-        pnp_iterations = int(model.pop("pnp_iterations", 50000))
-        pnp_reprojection_px = float(model.pop("pnp_reprojection_px", 8.0))
+        ev = self.scale.get("eval") or {}
+        model = {**stage_cfg["model"], **{k: ev[k] for k in EVAL_MODEL_KEYS if k in ev}}
+        pnp_iterations = int(ev.get("pnp_iterations", 50000))
+        pnp_reprojection_px = float(ev.get("pnp_reprojection_px", 8.0))
         return I2PLitModule(
             model=model,
             baseline=stage_cfg["baseline"],
@@ -372,8 +421,7 @@ class Experiment:
             "stage": last.key,
             "oca": self.oca_settings() if v["eval_oca"] else None,
             "test": self.data_identity(role, self._split_protocol(role)),
-            "max_test_pairs": self.scale["train"].get("max_test_pairs"),
-            "model": self.scale["model"],
+            "eval": self.scale.get("eval") or {},
         }
 
     def cell_tags(self, cell: Cell) -> dict:
@@ -404,8 +452,9 @@ class Experiment:
 
     def evaluate(
         self, cell: Cell, last: StageSpec, ident: dict, parent: str, runner: StageRunner
-    ) -> str:
-        """Evaluate ``cell`` (its chain ends in ``last``; ``ident`` = its eval identity)."""
+    ) -> tuple[str, dict]:
+        """Evaluate ``cell`` (its chain ends in ``last``; ``ident`` = its eval identity) in a
+        new MLflow run; returns the run id and the result (metrics, params, records)."""
         import lightning as L
 
         run_id = self.tracker.create_run(
@@ -420,7 +469,7 @@ class Experiment:
             )
             role = cell.target
             loader = self.loader(
-                role, self._split_protocol(role), "test", False, ident["max_test_pairs"]
+                role, self._split_protocol(role), "test", False, ident["eval"].get("max_test_pairs")
             )
             trainer = L.Trainer(
                 logger=False,
@@ -431,7 +480,9 @@ class Experiment:
                 **{**self.trainer_kwargs(), "devices": 1, "strategy": "auto"},
             )
             trainer.test(module, loader, verbose=False)
-            self.log_eval(run_id, cell, ident, module)
+            result = self.eval_result(cell, ident, module)
+            self.log_eval(run_id, ident, result)
+            self.log_examples(run_id, cell, module)
         except Exception as e:
             self.tracker.end_run(run_id, "FAILED", f"evaluation failed: {type(e).__name__}: {e}")
             raise
@@ -439,17 +490,15 @@ class Experiment:
             self.tracker.end_run(run_id, "KILLED", "interrupted")
             raise
         self.tracker.end_run(run_id, "FINISHED")
-        return run_id
+        return run_id, result
 
-    def log_eval(self, run_id: str, cell: Cell, ident: dict, module) -> None:
-        from oca_bench import viz
-
+    def eval_result(self, cell: Cell, ident: dict, module) -> dict:
+        """What an evaluation produced, as plain JSON: metrics, params, per-pair records."""
         m = {f"test/{k}": float(v) for k, v in module.test_metrics.items() if _is_number(v)}
-        recs = module.test_records
+        recs = [_jsonable(r) for r in module.test_records]
         if recs:
             m["test/time_s"] = statistics.median(r["time_model_s"] for r in recs)
             m["test/time_pnp_s"] = statistics.median(r["time_pnp_s"] for r in recs)
-        self.tracker.log_metrics(run_id, m)
         params = {
             "baseline": cell.baseline,
             "variant": cell.variant,
@@ -459,12 +508,22 @@ class Experiment:
             "eval_oca": bool(ident["oca"]),
             "num_test_pairs": len(recs),
             **{f"oca.{k}": v for k, v in self.oca_settings().items()},
+            **{f"eval.{k}": v for k, v in ident["eval"].items()},
         }
-        self.tracker.log_params(run_id, params)
+        return {"metrics": m, "params": params, "records": recs}
+
+    def log_eval(self, run_id: str, ident: dict, result: dict) -> None:
+        self.tracker.log_metrics(run_id, result["metrics"])
+        self.tracker.log_params(run_id, result["params"])
         self.tracker.log_dict(run_id, plain(self.cfg), "config/resolved.json")
         self.tracker.log_dict(run_id, ident, "config/eval_identity.json")
-        self.tracker.log_dict(run_id, [_jsonable(r) for r in recs], "records/pairs.json")
+        self.tracker.log_dict(run_id, self.data_sources(), "config/data_sources.json")
+        self.tracker.log_dict(run_id, result["records"], "records/pairs.json")
         self.tracker.client.set_tag(run_id, TAG + "git", git_revision())
+
+    def log_examples(self, run_id: str, cell: Cell, module) -> None:
+        from oca_bench import viz
+
         with tempfile.TemporaryDirectory() as tmp:
             for i, ex in enumerate(module.test_examples):
                 p = viz.plot_correspondences(
@@ -483,6 +542,54 @@ class Experiment:
                 self.tracker.log_file(run_id, p, "plots")
                 self.tracker.log_dict(run_id, traces, "records/oca_trace.json")
 
+    def restore_eval(
+        self, cell: Cell, last: StageSpec, ident: dict, parent: str, result: dict
+    ) -> str:
+        """A FINISHED eval run logged from a cached result (its MLflow run is gone, e.g. a new
+        store): metrics and records are read back, not recomputed; plots are not redrawn."""
+        tags = {**self.eval_tags(cell, last, ident), TAG + "restored_from": result.get("run_id")}
+        run_id = self.tracker.create_run(self.cell_name(cell), tags, parent)
+        try:
+            self.log_eval(run_id, ident, result)
+        except BaseException:
+            self.tracker.end_run(run_id, "FAILED", "restoring a cached evaluation failed")
+            raise
+        self.tracker.end_run(run_id, "FINISHED")
+        return run_id
+
+    def run_cell(self, cell: Cell, parent: str, runner: StageRunner, evals: EvalCache) -> dict:
+        """One cell under its evaluation's lock: reuse the cached result (and its MLflow run),
+        else train what its chain lacks and evaluate."""
+        name = self.cell_name(cell)
+        last = self.chain(cell)
+        ident = self.eval_identity(cell, last)
+        key = content_key(ident)
+        with evals.lock(key):
+            cached = evals.get(key)
+            done = self.tracker.find_finished(TAG + "eval_key", key)
+            if cached is not None:
+                if done is None:
+                    return {
+                        "run_id": self.restore_eval(cell, last, ident, parent, cached),
+                        "status": "reused",
+                    }
+                return {"run_id": done.info.run_id, "status": "reused"}
+            if done is not None:  # a store from before the evaluation cache
+                return {"run_id": done.info.run_id, "status": "reused"}
+            killed = self.tracker.kill_stale({TAG + "kind": "eval", TAG + "eval_key": key})
+            if killed:
+                log.warning("cell %s: %d interrupted evaluation(s) marked KILLED", name, killed)
+            try:
+                runner.ensure(last)
+                run_id, result = self.evaluate(cell, last, ident, parent, runner)
+            except StageFailed as e:
+                log.error("cell %s: %s", name, e)
+                run_id = self.tracker.create_run(name, self.eval_tags(cell, last, ident), parent)
+                self.tracker.end_run(run_id, "FAILED", str(e))
+                return {"run_id": run_id, "status": "failed", "reason": str(e)}
+            evals.put(key, {**result, "identity": ident, "run_id": run_id, "experiment": self.name})
+            return {"run_id": run_id, "status": "finished"}
+
     # ------------------------------------------------------------------ the whole run
 
     def invocation_key(self) -> str:
@@ -491,8 +598,8 @@ class Experiment:
         return content_key({"cfg": c, "cells": [str(x) for x in self.cells]})
 
     def run(self) -> dict:
-        from tqdm.auto import tqdm
-
+        """Every cell, then the table, under one parent run that always ends: FINISHED, FAILED
+        (any exception, with the reason) or KILLED (Ctrl-C, SIGTERM)."""
         t0 = time.time()
         tags = {
             TAG + "experiment": self.name,
@@ -505,6 +612,20 @@ class Experiment:
         parent = sweep_parent or self.tracker.parent_for_invocation(
             self.name, self.invocation_key(), tags
         )
+        with sigterm_interrupts():
+            try:
+                summary = self._run(parent, in_sweep, t0)
+            except Exception as e:
+                self.tracker.end_run(parent, "FAILED", f"{type(e).__name__}: {e}")
+                raise
+            except BaseException as e:
+                self.tracker.end_run(parent, "KILLED", f"interrupted ({type(e).__name__})")
+                raise
+        return summary
+
+    def _run(self, parent: str, in_sweep: bool, t0: float) -> dict:
+        from tqdm.auto import tqdm
+
         runner = StageRunner(
             cache=StageCache(self.cache_dir / "stages"),
             tracker=self.tracker,
@@ -514,26 +635,21 @@ class Experiment:
             trainer_kwargs=self.trainer_kwargs(),
             nan_stages=tuple(str(s) for s in _as_list(self.cfg.debug.get("nan_stage"))),
         )
+        evals = EvalCache(self.cache_dir / "evals")
+        sources = self.data_sources()
+        self.tracker.log_dict(parent, sources, f"data/sources_{content_key(sources)}.json")
+        self.tracker.log_params(
+            parent,
+            {
+                f"data.{role}.fingerprint": d.get("sha256", "synthetic")
+                for role, d in sources.items()
+            },
+        )
         results: dict[str, dict] = {}
         bar = tqdm(self.cells, desc=f"{self.name} cells", unit="cell", disable=None)
         for cell in bar:
-            name = self.cell_name(cell)
-            bar.set_postfix_str(name)
-            last = self.chain(cell)
-            ident = self.eval_identity(cell, last)
-            done = self.tracker.find_finished(TAG + "eval_key", content_key(ident))
-            if done is not None:
-                results[name] = {"run_id": done.info.run_id, "status": "reused"}
-                continue
-            try:
-                runner.ensure(last)
-                run_id = self.evaluate(cell, last, ident, parent, runner)
-                results[name] = {"run_id": run_id, "status": "finished"}
-            except StageFailed as e:
-                log.error("cell %s: %s", name, e)
-                run_id = self.tracker.create_run(name, self.eval_tags(cell, last, ident), parent)
-                self.tracker.end_run(run_id, "FAILED", str(e))
-                results[name] = {"run_id": run_id, "status": "failed", "reason": str(e)}
+            bar.set_postfix_str(self.cell_name(cell))
+            results[self.cell_name(cell)] = self.run_cell(cell, parent, runner, evals)
         cells_file = f"cells/{content_key(results)}.json"  # one file per job of a sweep
         self.tracker.log_dict(parent, results, cells_file)
         self.tracker.log_dict(parent, self.skips, "data/skips.json")
@@ -542,6 +658,7 @@ class Experiment:
             {
                 "run/stages_trained": len(runner.trained),
                 "run/stages_reused": len(set(runner.reused)),
+                "run/checkpoints_quarantined": len(runner.quarantined),
                 "run/wall_time_s": time.time() - t0,
                 **{
                     f"data/skipped/{k.replace(':', '_')}": sum(v.values())
@@ -554,7 +671,9 @@ class Experiment:
             "cells": results,
             "stages_trained": list(runner.trained),
             "stages_reused": sorted(set(runner.reused)),
+            "checkpoints_quarantined": list(runner.quarantined),
             "skips": self.skips,
+            "data_sources": sources,
             "wall_time_s": time.time() - t0,
         }
         if not in_sweep:

@@ -6,7 +6,10 @@ pretraining of X, X+Ref, X+OCA and every ablation job) are trained once and reus
 cells, sweeps and invocations. :class:`StageRunner.ensure` trains a stage unless its checkpoint
 exists; a per-stage file lock makes parallel jobs that need the same stage wait for the one
 that trains it. Checkpoints are written to a temp file and renamed, so a killed stage leaves no
-checkpoint and is retrained on the next run; its dangling MLflow run is marked KILLED.
+checkpoint and is retrained on the next run; its dangling MLflow run is marked KILLED (only
+RUNNING train runs of the same stage; a FINISHED run is never changed). Each checkpoint's
+SHA-256 sits in its ``meta.json``; a checkpoint that does not match it or does not load as plain
+tensors (``weights_only=True``) is moved aside to ``quarantine/`` and its stage retrained.
 
 Library code: everything arrives as explicit arguments and plain dicts.
 """
@@ -104,8 +107,27 @@ class StageSpec:
         return out[::-1]
 
 
+class CheckpointError(RuntimeError):
+    """A stage checkpoint that cannot be trusted: unreadable, truncated, not a plain tensor
+    dict, or not the file its meta's checksum names."""
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 class StageCache:
-    """``<root>/<key>/model.pt`` + ``meta.json``; ``<root>/<key>.lock`` guards training."""
+    """``<root>/<key>/model.pt`` + ``meta.json``; ``<root>/<key>.lock`` guards training.
+
+    ``meta.json`` (written after the checkpoint) holds the checkpoint's SHA-256. A checkpoint
+    is loaded with ``torch.load(weights_only=True)`` (tensors and plain containers only, no
+    arbitrary pickle) after its checksum matched; one that fails either is a
+    :class:`CheckpointError`, and :meth:`quarantine` moves its folder aside to
+    ``<root>/quarantine/<key>-<time>/`` (kept for inspection, never deleted)."""
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)
@@ -127,15 +149,52 @@ class StageCache:
         d = self.dir(key)
         d.mkdir(parents=True, exist_ok=True)
         atomic_torch_save({"state_dict": state_dict, "meta": meta}, self.ckpt(key))
+        meta = {**meta, "sha256": file_sha256(self.ckpt(key))}
         atomic_write_text(d / "meta.json", json.dumps(meta, indent=2, default=str))
         return self.ckpt(key)
+
+    def meta(self, key: str) -> dict:
+        path = self.dir(key) / "meta.json"
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise CheckpointError(f"stage meta {path} is unreadable: {e}") from e
+
+    def verify(self, key: str) -> None:
+        """Raise :class:`CheckpointError` unless the checkpoint matches its meta's checksum
+        (a cache written before checksums existed is checked by loading it instead)."""
+        want = self.meta(key).get("sha256")
+        if want is None:
+            self.load(key)
+            return
+        try:
+            got = file_sha256(self.ckpt(key))
+        except OSError as e:
+            raise CheckpointError(f"stage checkpoint {self.ckpt(key)} is unreadable: {e}") from e
+        if got != want:
+            raise CheckpointError(
+                f"stage checkpoint {self.ckpt(key)}: SHA-256 {got[:12]} is not the saved "
+                f"{want[:12]} (changed or truncated since it was written)"
+            )
 
     def load(self, key: str) -> dict:
         path = self.ckpt(key)
         try:
-            return torch.load(path, map_location="cpu", weights_only=False)
+            obj = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:  # noqa: BLE001 - name the file
-            raise RuntimeError(f"stage checkpoint {path} is unreadable: {e}") from e
+            raise CheckpointError(f"stage checkpoint {path} is unreadable: {e}") from e
+        if not isinstance(obj, dict) or not isinstance(obj.get("state_dict"), dict):
+            raise CheckpointError(f"stage checkpoint {path} holds no state_dict")
+        return obj
+
+    def quarantine(self, key: str, reason: str) -> Path:
+        """Move ``<root>/<key>/`` to ``<root>/quarantine/<key>-<time>/`` with ``reason.txt``."""
+        dest = self.root / "quarantine" / f"{key}-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(self.dir(key), dest)
+        atomic_write_text(dest / "reason.txt", reason + "\n")
+        log.warning("stage %s: %s; moved to %s, retraining", key, reason, dest)
+        return dest
 
 
 def atomic_torch_save(obj: Any, path: Path) -> None:
@@ -236,28 +295,48 @@ class StageRunner:
     max_loss: float = 1e6
     trained: list[str] = field(default_factory=list)
     reused: list[str] = field(default_factory=list)
+    quarantined: list[str] = field(default_factory=list)
+    _verified: set[str] = field(default_factory=set, repr=False)
 
     def ensure(self, spec: StageSpec) -> Path:
         """Checkpoint path of ``spec``, training it (and its parents) first when needed."""
         if spec.parent is not None:
             self.ensure(spec.parent)
         key = spec.key
-        if self.cache.done(key):
+        if self._usable(key, repair=False):
             self.reused.append(key)
             return self.cache.ckpt(key)
         with self.cache.lock(key):
-            if self.cache.done(key):  # trained meanwhile by a parallel job
+            if self._usable(key, repair=True):  # trained meanwhile by a parallel job
                 self.reused.append(key)
                 return self.cache.ckpt(key)
-            # no checkpoint, so any earlier run of this stage died before saving it
-            killed = self.tracker.kill_stale(TAG + "stage_key", key, ("RUNNING", "FINISHED"))
+            # no checkpoint, so any earlier run of this stage still RUNNING died before saving it
+            killed = self.tracker.kill_stale({TAG + "kind": "train", TAG + "stage_key": key})
             if killed:
                 log.warning(
                     "stage %s: %d interrupted run(s) marked KILLED; retraining", spec.name, killed
                 )
             self._train(spec)
             self.trained.append(key)
+            self._verified.add(key)
             return self.cache.ckpt(key)
+
+    def _usable(self, key: str, repair: bool) -> bool:
+        """A checkpoint is there and matches its checksum (checked once per runner). With
+        ``repair`` (the caller holds the stage's lock) a bad one is quarantined."""
+        if key in self._verified and self.cache.done(key):
+            return True
+        if not self.cache.done(key):
+            return False
+        try:
+            self.cache.verify(key)
+        except CheckpointError as e:
+            if repair:
+                self.cache.quarantine(key, str(e))
+                self.quarantined.append(key)
+            return False
+        self._verified.add(key)
+        return True
 
     def _train(self, spec: StageSpec) -> None:
         import lightning as L

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import socket
 import subprocess
 import tempfile
 from pathlib import Path
@@ -33,6 +34,28 @@ PARENT_FILE = "parent_run.json"
 TAG = "oca_bench."
 PARENT_TAG = "mlflow.parentRunId"
 NAME_TAG = "mlflow.runName"
+HOST_TAG = TAG + "host"
+PID_TAG = TAG + "pid"
+HOST = socket.gethostname()
+
+
+def process_gone(run) -> bool:
+    """Whether the process that created ``run`` (tags ``oca_bench.host`` / ``.pid``) is known to
+    be dead: it ran on this host and its pid no longer exists. A run of another host, or one
+    without those tags, is not known to be dead."""
+    tags = run.data.tags
+    if tags.get(HOST_TAG) != HOST or not str(tags.get(PID_TAG, "")).isdigit():
+        return False
+    pid = int(tags[PID_TAG])
+    if pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # exists, another user's
+        return False
+    return False
 
 
 def git_revision() -> str:
@@ -103,6 +126,7 @@ class Tracker:
     def create_run(self, name: str, tags: dict[str, Any], parent_id: str | None = None) -> str:
         tags = {k: str(v) for k, v in tags.items() if v is not None}
         tags[NAME_TAG] = name
+        tags[HOST_TAG], tags[PID_TAG] = HOST, str(os.getpid())
         if parent_id:
             tags[PARENT_TAG] = parent_id
         run = self.client.create_run(self.experiment_id, tags=tags, run_name=name)
@@ -130,13 +154,19 @@ class Tracker:
         runs = self.search({tag: value}, statuses=("FINISHED",))
         return runs[0] if runs else None
 
-    def kill_stale(self, tag: str, value: str, statuses: tuple[str, ...] = ("RUNNING",)) -> int:
-        """Mark runs with ``tag = value`` in ``statuses`` KILLED: their process died before the
-        work they stand for was saved (the caller holds the lock for that work)."""
-        stale = self.search({tag: value}, statuses=statuses)
-        for r in stale:
-            self.end_run(r.info.run_id, "KILLED", "process died before the run ended")
-        return len(stale)
+    def kill_stale(self, filters: dict[str, str], lock_held: bool = True) -> int:
+        """Mark RUNNING runs whose tags equal ``filters`` KILLED when their process is gone: the
+        work they stand for was never saved. With ``lock_held`` the caller holds the file lock
+        of that work, so no live process anywhere is doing it: every RUNNING match is stale
+        unless its process is alive on this host. Without it only runs whose process is known
+        dead (this host, pid gone) are stale. FINISHED and FAILED runs are never changed."""
+        n = 0
+        for r in self.search(filters, statuses=("RUNNING",)):
+            here = r.data.tags.get(HOST_TAG) == HOST
+            if process_gone(r) or (lock_held and not here):
+                self.end_run(r.info.run_id, "KILLED", "process died before the run ended")
+                n += 1
+        return n
 
     def log_params(self, run_id: str, params: dict[str, Any]) -> None:
         from mlflow.entities import Param
@@ -186,15 +216,22 @@ class Tracker:
     # ------------------------------------------------------------------ parents
 
     def parent_for_invocation(self, name: str, invocation_key: str, tags: dict) -> str:
-        """The parent run of this invocation: a new one, or the unfinished one that an
-        interrupted invocation with the same key left (so a rerun finishes it in place)."""
+        """The parent run of this invocation: the one an interrupted invocation with the same
+        key left (its process gone: a rerun finishes it in place), else a new one. A parent
+        whose invocation is still running (an identical command started beside this one) is
+        never taken over."""
         for r in self.search({TAG + "invocation_key": invocation_key, TAG + "kind": "table"}):
-            if r.info.status != "FINISHED":
+            if r.info.status != "FINISHED" and (r.info.status != "RUNNING" or process_gone(r)):
                 self.client.update_run(r.info.run_id, status="RUNNING")
+                self.client.set_tag(r.info.run_id, HOST_TAG, HOST)
+                self.client.set_tag(r.info.run_id, PID_TAG, str(os.getpid()))
                 log.info("resuming parent run %s (%s)", r.info.run_id, name)
                 return r.info.run_id
         tags = {**tags, TAG + "kind": "table", TAG + "invocation_key": invocation_key}
         return self.create_run(name, tags)
+
+    def status(self, run_id: str) -> str:
+        return self.client.get_run(run_id).info.status
 
 
 # ---------------------------------------------------------------------------- Hydra callback
@@ -238,6 +275,31 @@ class MultirunCallback(Callback):
         )
         log.info("MLflow parent run %s for the sweep of %s", parent, name)
 
+    def on_job_end(self, config, job_return, **kwargs) -> None:
+        """A failed sweep job fails the sweep's parent run (with the job and its error as the
+        reason): Hydra stops the sweep there, so ``on_multirun_end`` never comes."""
+        from hydra.core.utils import JobStatus
+
+        parent = os.environ.get(PARENT_ENV)
+        if not parent or config.get("experiment") is None:
+            return
+        if getattr(job_return, "status", None) != JobStatus.FAILED:
+            return
+        err = getattr(job_return, "_return_value", None)
+        try:
+            from hydra.core.hydra_config import HydraConfig
+
+            num = HydraConfig.get().job.num
+        except (ImportError, ValueError):
+            num = "?"
+        tracker = Tracker(
+            config.tracking.uri, config.tracking.artifact_root, str(config.experiment.name)
+        )
+        reason = f"sweep job {num} failed: {type(err).__name__}: {err}"
+        kind = "KILLED" if isinstance(err, KeyboardInterrupt) else "FAILED"
+        if tracker.status(parent) == "RUNNING":
+            tracker.end_run(parent, kind, reason)
+
     def on_multirun_end(self, config, **kwargs) -> None:
         parent = os.environ.pop(PARENT_ENV, None)
         if not parent or config.get("experiment") is None:
@@ -251,7 +313,11 @@ class MultirunCallback(Callback):
             text = regenerate(tracker, parent, list(config.experiment.tables))
             if text:
                 print(text)
-            tracker.end_run(parent, "FINISHED")
+            if tracker.status(parent) == "RUNNING":  # a failed job already ended it
+                tracker.end_run(parent, "FINISHED")
         except Exception as e:  # noqa: BLE001 - report, mark, re-raise
             tracker.end_run(parent, "FAILED", f"table regeneration failed: {e}")
+            raise
+        except BaseException:
+            tracker.end_run(parent, "KILLED", "interrupted")
             raise

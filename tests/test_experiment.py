@@ -1,6 +1,7 @@
 """End to end at scale=smoke into temporary MLflow stores: the zero-shot table, an ablation
 multirun, resume after a kill, a NaN injected into one stage, and the table CLI."""
 
+import json
 import signal
 import subprocess
 import sys
@@ -212,10 +213,12 @@ def test_roots_point_the_same_command_at_raw_datasets(tmp_path):
     assert not (out / "data").exists()  # nothing generated
     assert sorted(p.name for p in tgt.rglob("*")) == before  # the raw dataset is untouched
     client, evals = runs_of(out, "zero_shot", "eval")
-    ident = client.download_artifacts(
-        evals[0].info.run_id, "config/eval_identity.json", str(tmp_path)
+    sources = client.download_artifacts(
+        evals[0].info.run_id, "config/data_sources.json", str(tmp_path)
     )
-    assert str(tgt) in Path(ident).read_text()
+    logged = json.loads(Path(sources).read_text())
+    assert logged["scannet"]["root"] == str(tgt) and len(logged["scannet"]["sha256"]) == 64
+    assert logged["source"]["files"] > 0
 
 
 def test_sweep_jobs_find_the_parent_in_the_sweep_dir(tmp_path, monkeypatch):

@@ -32,10 +32,21 @@ train:                 # sized so that +experiment=zero_shot (12 stages, 12 cell
                          # as published). From scratch, 600 steps left both unlearnt (standard,
                          # one run: Bridge IR 0.010, CA-I2P 0.015, RR 0; Matr IR 0.145, RR 0.30);
                          # from Matr's stage: IR 0.153 / 0.105, RR 0.38 / 0.22
-  max_test_pairs: 60     # evenly spaced subset of the test pairs (paper: all)
   lr: 6.0e-4             # paper 1e-4; 200 x 3 epochs: 6e-4 RR 0.38 vs 3e-4 0.32 (IR 0.177 / 0.174)
   lr_decay: 0.3          # per epoch; 0.95^25 = 0.28 is the paper's decay over its 25 epochs, here
                          # over 2 (test IR 0.17 vs 0.15 at a constant lr); later stages resume it
+eval:                       # test time only: these enter evaluation keys, never stage keys
+  max_test_pairs: 60     # evenly spaced subset of the test pairs (paper: all)
+  coarse_topk: 3
+  coarse_threshold: 0.75
+  num_correspondences: 96
+  fine_topk: 1
+  fine_threshold: 0.6        # (cos + 1) / 2; MATR 0.75 kept no pair at 400 steps with the InfoNCE
+                            # patch loss (IR 0), 0.6 gives IR 0.02 on the same protocol
+  pnp_iterations: 5000
+  pnp_reprojection_px: 4.0  # MATR's 8 px at 640 is 2 px at 160, but the fine matches sit on a 2-px
+                            # grid and 5 cm is ~5 px at 1.5 m: GT inliers reproject 3.1 px off
+                            # (median), and 2 px kept too few (test RR 0.30 / 0.45 -> 0.43 / 0.53)
 model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
   grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
   image_channels: [16, 32, 64]
@@ -53,12 +64,6 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
   min_node_size: 5
   gt_radius_3d: ${oc.select:..data.corr_radius_3d_m,0.0375}   # = the data GT pairs'
   gt_radius_2d: ${oc.select:..data.corr_radius_2d_px,4.0}
-  coarse_topk: 3
-  coarse_threshold: 0.75
-  num_correspondences: 96
-  fine_topk: 1
-  fine_threshold: 0.6        # (cos + 1) / 2; MATR 0.75 kept no pair at 400 steps with the InfoNCE
-                            # patch loss (IR 0), 0.6 gives IR 0.02 on the same protocol
   loss:
     coarse: {matr_overlap_bug: false}
     # not MATR's fine loss: InfoNCE over the pixels x points of up to 128 GT patch pairs (the
@@ -72,7 +77,3 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
       negative_radius_3d: 0.1
       positive_radius_2d: ${oc.select:....data.corr_radius_2d_px,4.0}
       negative_radius_2d: 6.0
-  pnp_iterations: 5000
-  pnp_reprojection_px: 4.0  # MATR's 8 px at 640 is 2 px at 160, but the fine matches sit on a 2-px
-                            # grid and 5 cm is ~5 px at 1.5 m: GT inliers reproject 3.1 px off
-                            # (median), and 2 px kept too few (test RR 0.30 / 0.45 -> 0.43 / 0.53)

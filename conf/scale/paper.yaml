@@ -22,7 +22,15 @@ train:
   epochs_continue: 7
   epochs_finetune: 7
   max_train_pairs: null
+eval:                       # test time only: these enter evaluation keys, never stage keys
   max_test_pairs: null
+  coarse_topk: 3            # 7-Scenes config (RGB-D V2 config: 5)
+  coarse_threshold: 0.75    # 7-Scenes config (RGB-D V2 config: 0.85)
+  num_correspondences: 96
+  fine_topk: 1              # 7-Scenes config (RGB-D V2 config: 2)
+  fine_threshold: 0.75
+  pnp_iterations: 50000
+  pnp_reprojection_px: 8.0
 model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
   grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
   image_channels: [128, 256, 512]
@@ -40,11 +48,6 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
   min_node_size: 5
   gt_radius_3d: ${oc.select:..data.corr_radius_3d_m,0.0375}   # = the data GT pairs'
   gt_radius_2d: ${oc.select:..data.corr_radius_2d_px,8.0}
-  coarse_topk: 3            # 7-Scenes config (RGB-D V2 config: 5)
-  coarse_threshold: 0.75    # 7-Scenes config (RGB-D V2 config: 0.85)
-  num_correspondences: 96
-  fine_topk: 1              # 7-Scenes config (RGB-D V2 config: 2)
-  fine_threshold: 0.75
   loss:
     coarse: {matr_overlap_bug: false}
     fine:
@@ -53,5 +56,3 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
       negative_radius_3d: 0.1
       positive_radius_2d: ${oc.select:....data.corr_radius_2d_px,8.0}
       negative_radius_2d: 12.0
-  pnp_iterations: 50000
-  pnp_reprojection_px: 8.0

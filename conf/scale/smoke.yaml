@@ -22,7 +22,15 @@ train:
   epochs_continue: 1
   epochs_finetune: 1
   max_train_pairs: 4
+eval:                       # test time only: these enter evaluation keys, never stage keys
   max_test_pairs: 3
+  coarse_topk: 3
+  coarse_threshold: 0.75
+  num_correspondences: 96
+  fine_topk: 1
+  fine_threshold: 0.75
+  pnp_iterations: 1000
+  pnp_reprojection_px: 1.0  # 8 px at 640 wide, scaled to 64 (0.8 px), rounded up
 model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
   grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
   image_channels: [8, 16, 32]
@@ -40,11 +48,6 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
   min_node_size: 5
   gt_radius_3d: ${oc.select:..data.corr_radius_3d_m,0.075}   # = the data GT pairs'
   gt_radius_2d: ${oc.select:..data.corr_radius_2d_px,2.0}
-  coarse_topk: 3
-  coarse_threshold: 0.75
-  num_correspondences: 96
-  fine_topk: 1
-  fine_threshold: 0.75
   loss:
     coarse: {matr_overlap_bug: false}
     fine:
@@ -53,5 +56,3 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
       negative_radius_3d: 0.15
       positive_radius_2d: ${oc.select:....data.corr_radius_2d_px,2.0}
       negative_radius_2d: 3.0
-  pnp_iterations: 1000
-  pnp_reprojection_px: 1.0  # 8 px at 640 wide, scaled to 64 (0.8 px), rounded up

@@ -129,7 +129,9 @@ def bench_oca_share(module: I2PLitModule, batches: list[dict], oca_reps: int = 5
 
 
 def _module(scale: str) -> I2PLitModule:
-    return I2PLitModule(**scale_config(scale)["model"])
+    cfg = scale_config(scale)
+    ev = {k: v for k, v in cfg["eval"].items() if k != "max_test_pairs"}
+    return I2PLitModule(**cfg["model"], **ev)
 
 
 def main(argv: list[str]) -> dict:
@@ -157,7 +159,7 @@ def main(argv: list[str]) -> dict:
         results["cpu"][f"threads={t}"] = {
             "train_step": bench_train(module, batches[:2], args.steps),
             "inference_pnp": bench_inference(
-                module, batches[: args.pairs], cpu_cfg["model"]["pnp_iterations"]
+                module, batches[: args.pairs], cpu_cfg["eval"]["pnp_iterations"]
             ),
             "oca": bench_oca_share(module, batches[: args.pairs]),
         }

@@ -36,7 +36,7 @@ their images never cross a segment:
 
 The pair index (records + build-time skip counts) lives in
 ``<cache_dir>/pairs-<fmt>-<key>/`` (``index.json`` + ``fragments/*.npy``), ``key`` a SHA-256 of
-the format, root, a fingerprint of every file under the root (path, size, mtime), the split
+the format, root, the root's content fingerprint (:mod:`.fingerprint`), the split
 protocol and all parameters. It is built in a temporary folder, renamed into place (atomic) under
 a file lock, and rebuilt when stale or incomplete; older indexes of the same inputs are removed.
 """
@@ -58,6 +58,7 @@ from scipy.spatial import cKDTree
 from oca_bench.geometry import back_project, invert_T, transform
 
 from .errors import DatasetError, EmptyFragmentError, SkipCounter, check_on_bad_frame, handle
+from .fingerprint import fingerprint
 from .frames import Frame, FrameRef, format_module, index_sequence, iter_frames, list_sequences
 from .pyramid import grid_subsample
 
@@ -268,22 +269,6 @@ def build_segment(
 # ----------------------------------------------------------------------------- cache
 
 
-def fingerprint(root: Path) -> str:
-    """SHA-256 over (relative path, size, mtime) of every file under ``root``."""
-    h = hashlib.sha256()
-    root = Path(root)
-    for dirpath, dirnames, filenames in os.walk(root):
-        dirnames.sort()
-        for name in sorted(filenames):
-            p = Path(dirpath) / name
-            try:
-                st = p.stat()
-            except OSError:
-                continue
-            h.update(f"{p.relative_to(root)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
-    return h.hexdigest()
-
-
 def _inputs(fmt, root, protocol, params, on_bad_frame, val_fraction, finetune_ratio) -> dict:
     return {
         "version": INDEX_VERSION,
@@ -322,7 +307,7 @@ def build_pair_index(
     root = Path(root)
     inputs = _inputs(fmt, root, split_protocol, params, on_bad_frame, val_fraction, finetune_ratio)
     inputs_id = _hash(inputs)
-    key = _hash({**inputs, "fingerprint": fingerprint(root)})
+    key = _hash({**inputs, "fingerprint": fingerprint(root)["sha256"]})
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
     final = cache_dir / f"pairs-{fmt}-{key[:16]}"

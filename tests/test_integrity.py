@@ -1,0 +1,294 @@
+"""Trustworthy numbers: data fingerprints in the keys, eval-only settings, one evaluation per
+cell, MLflow history never rewritten, every run ended, safe checkpoints. Smoke scale, tiny
+synthetic data; each test reproduces a fault that main had."""
+
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from e2e_utils import ENV, FAST, compose_cfg, runs_of
+
+from oca_bench import REPO_ROOT
+from oca_bench.experiment import Experiment, run_experiment
+from oca_bench.stages import content_key
+from oca_bench.tracking import HOST, PID_TAG, Tracker
+
+TINY = ["+experiment=standard", *FAST, "experiment.baselines=[matr]"]
+
+
+def keys(overrides) -> dict:
+    """(stage key, eval key) of every cell, without training anything."""
+    exp = Experiment(compose_cfg([*TINY, "experiment.variants=[base,oca]", *overrides]))
+    out = {}
+    for c in exp.cells:
+        last = exp.chain(c)
+        out[c.variant] = (last.key, content_key(exp.eval_identity(c, last)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def raw_root(tmp_path_factory):
+    from oca_bench.data.synthetic import generate
+
+    root = tmp_path_factory.mktemp("raw") / "7scenes"
+    generate(
+        root, "seven_scenes", domain="seven_scenes_like", scenes=1, frames=12, image_hw=(48, 64)
+    )
+    return root
+
+
+# ---------------------------------------------------------------------------- keys
+
+
+def test_keys_follow_data_content_not_paths(tmp_path, raw_root):
+    real = ["data@source=seven_scenes"]
+    a = keys([*real, f"source.root={raw_root}", f"paths.outputs={tmp_path / 'a'}"])
+    b = keys([*real, f"source.root={raw_root}", f"paths.outputs={tmp_path / 'b'}"])
+    assert a == b  # another outputs folder: same stages, same evaluations
+    moved = tmp_path / "moved"
+    os.rename(raw_root, moved)  # a moved dataset keeps its mtimes and its keys
+    try:
+        c = keys([*real, f"source.root={moved}", f"paths.outputs={tmp_path / 'a'}"])
+        assert c == a
+        pose = sorted(moved.rglob("*.pose.txt"))[3]
+        pose.write_text(pose.read_text().replace("0.", "0.0", 1))  # fixed in place
+        d = keys([*real, f"source.root={moved}", f"paths.outputs={tmp_path / 'a'}"])
+    finally:
+        os.rename(moved, raw_root)
+    assert all(d[v][0] != a[v][0] and d[v][1] != a[v][1] for v in a)
+    # synthetic data: identified by its generator, wherever the outputs live
+    assert keys([f"paths.outputs={tmp_path / 'a'}"]) == keys([f"paths.outputs={tmp_path / 'c'}"])
+
+
+@pytest.mark.parametrize(
+    "override",
+    [
+        "scale.eval.pnp_iterations=77",
+        "scale.eval.pnp_reprojection_px=3.5",
+        "scale.eval.coarse_threshold=0.5",
+        "scale.eval.coarse_topk=2",
+        "scale.eval.num_correspondences=50",
+        "scale.eval.fine_topk=2",
+        "scale.eval.fine_threshold=0.5",
+        "scale.eval.max_test_pairs=2",
+    ],
+)
+def test_eval_settings_enter_only_eval_keys(tmp_path, override):
+    base = keys([f"paths.outputs={tmp_path}"])
+    new = keys([f"paths.outputs={tmp_path}", override])
+    for v in base:
+        assert new[v][0] == base[v][0], f"{override} changed a stage key"
+        assert new[v][1] != base[v][1], f"{override} left the eval key unchanged"
+
+
+def test_model_settings_enter_stage_keys(tmp_path):
+    base = keys([f"paths.outputs={tmp_path}"])
+    new = keys([f"paths.outputs={tmp_path}", "scale.model.fine_dim=8"])
+    assert all(new[v][0] != base[v][0] for v in base)
+
+
+# ---------------------------------------------------------------------------- one tiny store
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    out = tmp_path_factory.mktemp("store")
+    summary = run_experiment(
+        compose_cfg([*TINY, "experiment.variants=[base]", f"paths.outputs={out}"])
+    )
+    assert summary["cells"]["matr@seven_scenes"]["status"] == "finished"
+    return out, summary
+
+
+def rerun(out, *extra):
+    return run_experiment(
+        compose_cfg([*TINY, "experiment.variants=[base]", f"paths.outputs={out}", *extra])
+    )
+
+
+def statuses(out, kind):
+    _, runs = runs_of(out, "standard", kind)
+    return {r.info.run_id: r.info.status for r in runs}
+
+
+def test_eval_only_change_trains_nothing_and_reevaluates(store):
+    out, first = store
+    again = rerun(out, "scale.eval.pnp_iterations=200")
+    assert again["stages_trained"] == []
+    assert again["cells"]["matr@seven_scenes"]["status"] == "finished"
+    same = rerun(out)  # the first evaluation is read back, not recomputed
+    assert same["cells"]["matr@seven_scenes"] == {
+        "run_id": first["cells"]["matr@seven_scenes"]["run_id"],
+        "status": "reused",
+    }
+
+
+def test_planted_pickle_is_never_run_and_its_stage_retrained(store, tmp_path):
+    out, first = store
+    before = {**statuses(out, "train"), **statuses(out, "eval")}
+    (key,) = first["stages_trained"]
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    ckpt = out / "cache" / "stages" / key / "model.pt"
+    ckpt.write_bytes(pickle.dumps({"state_dict": Payload()}))
+    summary = rerun(out, "scale.eval.pnp_iterations=300")  # a new evaluation needs the stage
+    assert not marker.exists()
+    assert summary["checkpoints_quarantined"] == [key] and summary["stages_trained"] == [key]
+    assert summary["cells"]["matr@seven_scenes"]["status"] == "finished"
+    kept = list((out / "cache" / "stages" / "quarantine").glob(f"{key}-*/model.pt"))
+    assert len(kept) == 1 and b"pwned" in kept[0].read_bytes()
+    # finished runs of earlier invocations are never relabelled (main: "process died")
+    after = {**statuses(out, "train"), **statuses(out, "eval")}
+    assert all(after[r] == s for r, s in before.items()), (before, after)
+
+
+def test_truncated_checkpoint_is_moved_aside_and_retrained(store):
+    out, first = store
+    (key,) = first["stages_trained"]
+    ckpt = out / "cache" / "stages" / key / "model.pt"
+    ckpt.write_bytes(ckpt.read_bytes()[: ckpt.stat().st_size // 2])
+    summary = rerun(out, "scale.eval.pnp_iterations=400")
+    assert summary["checkpoints_quarantined"] == [key] and summary["stages_trained"] == [key]
+    assert summary["cells"]["matr@seven_scenes"]["status"] == "finished"
+    import torch
+
+    torch.load(ckpt, weights_only=True)  # the retrained one loads as plain tensors
+
+
+def test_an_exception_fails_the_parent_and_the_eval_run(store, monkeypatch):
+    out, _ = store
+
+    def boom(*a, **k):
+        raise RuntimeError("boom in log_eval")
+
+    monkeypatch.setattr(Experiment, "log_eval", boom)
+    with pytest.raises(RuntimeError, match="boom"):
+        rerun(out, "scale.eval.pnp_iterations=500")
+    client, parents = runs_of(out, "standard", "table")
+    newest = max(parents, key=lambda r: r.info.start_time)
+    assert newest.info.status == "FAILED"
+    assert "boom" in newest.data.tags["oca_bench.failure_reason"]
+    assert "RUNNING" not in {**statuses(out, "eval"), **statuses(out, "train")}.values()
+
+
+def test_stale_evaluation_runs_are_killed_on_resume(store):
+    out, _ = store
+    cfg = compose_cfg(
+        [*TINY, "experiment.variants=[base]", f"paths.outputs={out}", "scale.eval.fine_topk=2"]
+    )
+    exp = Experiment(cfg)
+    (cell,) = exp.cells
+    last = exp.chain(cell)
+    ident = exp.eval_identity(cell, last)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    tracker = Tracker(cfg.tracking.uri, cfg.tracking.artifact_root, "standard")
+    stale = tracker.create_run("matr@seven_scenes", exp.eval_tags(cell, last, ident))
+    tracker.client.set_tag(stale, PID_TAG, str(dead.pid))  # its process is gone
+    alive = tracker.create_run("other", {"oca_bench.kind": "eval", "oca_bench.eval_key": "x"})
+    summary = rerun(out, "scale.eval.fine_topk=2")
+    assert summary["cells"]["matr@seven_scenes"]["status"] == "finished"
+    assert tracker.status(stale) == "KILLED"
+    assert tracker.status(alive) == "RUNNING"  # another key, a live process: left alone
+    tracker.end_run(alive, "FINISHED")
+
+
+def test_failed_sweep_job_fails_the_sweep_parent(tmp_path, monkeypatch):
+    from hydra.core.utils import JobReturn, JobStatus
+
+    from oca_bench.tracking import PARENT_ENV, MultirunCallback
+
+    cfg = compose_cfg([*TINY, f"paths.outputs={tmp_path}"])
+    tracker = Tracker(cfg.tracking.uri, cfg.tracking.artifact_root, "standard")
+    parent = tracker.create_run("standard sweep", {"oca_bench.kind": "table"})
+    monkeypatch.setenv(PARENT_ENV, parent)
+    ok = JobReturn(status=JobStatus.COMPLETED, _return_value={})
+    MultirunCallback().on_job_end(cfg, ok)
+    assert tracker.status(parent) == "RUNNING"
+    bad = JobReturn(status=JobStatus.FAILED, _return_value=ValueError("job exploded"))
+    MultirunCallback().on_job_end(cfg, bad)
+    run = tracker.client.get_run(parent)
+    assert run.info.status == "FAILED"
+    assert "job exploded" in run.data.tags["oca_bench.failure_reason"]
+
+
+# ---------------------------------------------------------------------------- processes
+
+
+def _cmd(out, *extra):
+    return [
+        sys.executable,
+        "-m",
+        "oca_bench",
+        *TINY,
+        "experiment.variants=[base,ref]",
+        f"paths.outputs={out}",
+        *extra,
+    ]
+
+
+def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
+    procs = [
+        subprocess.Popen(
+            _cmd(tmp_path),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            env=ENV,
+            cwd=REPO_ROOT,
+            text=True,
+        )
+        for _ in range(2)
+    ]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err[-3000:]
+    _, evals = runs_of(tmp_path, "standard", "eval")
+    assert sorted(r.data.tags["mlflow.runName"] for r in evals) == [
+        "matr+ref@seven_scenes",
+        "matr@seven_scenes",
+    ]
+    _, trains = runs_of(tmp_path, "standard", "train")
+    assert len(trains) == 2 and all(r.info.status == "FINISHED" for r in trains)
+    _, parents = runs_of(tmp_path, "standard", "table")
+    # two invocations, two parents: the second never takes over the first's live parent
+    assert len(parents) == 2 and all(r.info.status == "FINISHED" for r in parents)
+    client = runs_of(tmp_path, "standard")[0]
+    for p in parents:  # each parent's table lists both cells
+        (cells,) = [a.path for a in client.list_artifacts(p.info.run_id, "cells")]
+        got = json.loads(
+            Path(client.download_artifacts(p.info.run_id, cells, str(tmp_path))).read_text()
+        )
+        assert set(got) == {"matr@seven_scenes", "matr+ref@seven_scenes"}
+
+
+def test_sigterm_ends_every_run(tmp_path):
+    p = subprocess.Popen(
+        _cmd(tmp_path), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV, cwd=REPO_ROOT
+    )
+    stages = tmp_path / "cache" / "stages"
+    deadline = time.time() + 300
+    try:
+        while time.time() < deadline and p.poll() is None and not list(stages.glob("*.lock")):
+            time.sleep(0.1)
+        time.sleep(1.0)  # inside the first stage's training
+        assert p.poll() is None, "the run ended before it could be stopped"
+        p.send_signal(signal.SIGTERM)
+        p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode != 0
+    _, runs = runs_of(tmp_path, "standard")
+    status = {r.data.tags.get("oca_bench.kind"): r.info.status for r in runs}
+    assert status == {"table": "KILLED", "train": "KILLED"}, status
+    assert all(r.data.tags.get("oca_bench.host") == HOST for r in runs)

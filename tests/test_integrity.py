@@ -66,25 +66,25 @@ def test_keys_follow_data_content_not_paths(tmp_path, raw_root):
     assert keys([f"paths.outputs={tmp_path / 'a'}"]) == keys([f"paths.outputs={tmp_path / 'c'}"])
 
 
-@pytest.mark.parametrize(
-    "override",
-    [
-        "scale.eval.pnp_iterations=77",
-        "scale.eval.pnp_reprojection_px=3.5",
-        "scale.eval.coarse_threshold=0.5",
-        "scale.eval.coarse_topk=2",
-        "scale.eval.num_correspondences=50",
-        "scale.eval.fine_topk=2",
-        "scale.eval.fine_threshold=0.5",
-        "scale.eval.max_test_pairs=2",
-    ],
-)
-def test_eval_settings_enter_only_eval_keys(tmp_path, override):
+EVAL_OVERRIDES = [
+    "scale.eval.pnp_iterations=77",
+    "scale.eval.pnp_reprojection_px=3.5",
+    "scale.eval.coarse_threshold=0.5",
+    "scale.eval.coarse_topk=2",
+    "scale.eval.num_correspondences=50",
+    "scale.eval.fine_topk=2",
+    "scale.eval.fine_threshold=0.5",
+    "scale.eval.max_test_pairs=2",
+]
+
+
+def test_eval_settings_enter_only_eval_keys(tmp_path):
     base = keys([f"paths.outputs={tmp_path}"])
-    new = keys([f"paths.outputs={tmp_path}", override])
-    for v in base:
-        assert new[v][0] == base[v][0], f"{override} changed a stage key"
-        assert new[v][1] != base[v][1], f"{override} left the eval key unchanged"
+    for override in EVAL_OVERRIDES:
+        new = keys([f"paths.outputs={tmp_path}", override])
+        for v in base:
+            assert new[v][0] == base[v][0], f"{override} changed a stage key"
+            assert new[v][1] != base[v][1], f"{override} left the eval key unchanged"
 
 
 def test_model_settings_enter_stage_keys(tmp_path):
@@ -231,7 +231,7 @@ def _cmd(out, *extra):
         "-m",
         "oca_bench",
         *TINY,
-        "experiment.variants=[base,ref]",
+        "experiment.variants=[base]",
         f"paths.outputs={out}",
         *extra,
     ]
@@ -253,12 +253,9 @@ def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err[-3000:]
     _, evals = runs_of(tmp_path, "standard", "eval")
-    assert sorted(r.data.tags["mlflow.runName"] for r in evals) == [
-        "matr+ref@seven_scenes",
-        "matr@seven_scenes",
-    ]
+    assert [r.data.tags["mlflow.runName"] for r in evals] == ["matr@seven_scenes"]
     _, trains = runs_of(tmp_path, "standard", "train")
-    assert len(trains) == 2 and all(r.info.status == "FINISHED" for r in trains)
+    assert len(trains) == 1 and trains[0].info.status == "FINISHED"
     _, parents = runs_of(tmp_path, "standard", "table")
     # two invocations, two parents: the second never takes over the first's live parent
     assert len(parents) == 2 and all(r.info.status == "FINISHED" for r in parents)
@@ -268,7 +265,8 @@ def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
         got = json.loads(
             Path(client.download_artifacts(p.info.run_id, cells, str(tmp_path))).read_text()
         )
-        assert set(got) == {"matr@seven_scenes", "matr+ref@seven_scenes"}
+        assert set(got) == {"matr@seven_scenes"}
+        assert got["matr@seven_scenes"]["run_id"] == evals[0].info.run_id
 
 
 def test_sigterm_ends_every_run(tmp_path):

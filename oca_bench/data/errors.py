@@ -4,6 +4,13 @@ Every problem found in raw data is a :class:`DatasetError` subclass carrying ``p
 and ``problem`` (a sentence). With ``on_bad_frame="skip"`` the readers do not raise: they record
 the problem in a :class:`SkipCounter` (counts per ``reason``, the file logged through
 ``logging``) and leave the frame out, so a run can report how much it skipped and why.
+
+Reasons: ``bad_input``, ``missing_file``, ``corrupt_image``, ``wrong_size`` (a frame whose
+depth and colour sizes differ, or whose size differs from its sequence's), ``invalid_pose``
+(including an RGB-D v2 quaternion whose norm is off by more than 1e-3), ``parse_error`` (a whole
+text file, or one line of a TUM list / ground truth or an RGB-D v2 pose file, that does not
+parse), ``empty_fragment``, ``missing_sequence``, ``empty_sequence``; the TUM reader also counts
+``unassociated`` and ``no_pose`` and the ScanNet reader non-finite poses as ``invalid_pose``.
 """
 
 from __future__ import annotations
@@ -51,6 +58,19 @@ class ParseError(DatasetError):
 
 class EmptyFragmentError(DatasetError):
     reason = "empty_fragment"
+
+
+class MissingSequenceError(MissingFileError):
+    """A sequence's folder (or the file that makes a folder a sequence) is missing, e.g. one named
+    in a 7-Scenes TrainSplit.txt / TestSplit.txt that is not on disk."""
+
+    reason = "missing_sequence"
+
+
+class EmptySequenceError(DatasetError):
+    """A sequence's folder (or frame list) exists but holds no frames at all."""
+
+    reason = "empty_sequence"
 
 
 def check_on_bad_frame(on_bad_frame: str) -> str:

@@ -10,8 +10,10 @@ Public contract (DESIGN.md):
 
 Each format module (``seven_scenes``, ``tum``, ``scannet``, ``rgbd_v2``) provides
 ``list_sequences(root)``, ``index_sequence(root, sequence, on_bad_frame, skips) -> list[FrameRef]``
-(cheap: text files only, poses validated), ``scene_of(sequence)``, ``official_split(root)`` and
-``write_sequence(...)`` (used by the synthetic generator). :func:`load_frame` turns a
+(cheap: text files and PNG headers only; poses validated, image sizes settled; a missing or
+empty sequence is a ``missing_sequence`` / ``empty_sequence`` error, raised or counted like a
+bad frame), ``scene_of(sequence)``, ``official_split(root)`` and ``write_sequence(...)`` (used by
+the synthetic generator). :func:`load_frame` turns a
 :class:`FrameRef` into a :class:`Frame`, checking the images. Images are decoded with OpenCV;
 truncated PNG / JPEG files are detected from their end markers (a decoder may otherwise return a
 partly grey image without complaint).
@@ -20,12 +22,19 @@ Intrinsics of formats with a fixed camera (7-Scenes, TUM, RGB-D v2) are the publ
 640x480, scaled to the stored image size with :func:`scale_K`. A sequence may carry an optional
 ``camera-intrinsics.txt`` (3x3, the file 2D3D-MATR's preprocessed data uses) that overrides them;
 the synthetic generator writes it only when its camera differs from the format's.
+
+Image sizes are settled per sequence at index time, from the PNG headers
+(:func:`settle_sizes`): a frame whose depth and colour sizes differ is skipped (``wrong_size``);
+the sequence's size is then the most common depth size of the frames left (the earliest on a
+tie), frames of another size are skipped (``wrong_size``, never rescaled), and K is made for that
+size. So K never comes from a frame that is itself skipped.
 """
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Iterator
+from collections import Counter
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -154,11 +163,12 @@ def iter_frames(
     refs: list[FrameRef], on_bad_frame: str = "skip", skips: SkipCounter | None = None
 ) -> Iterator[tuple[int, Frame]]:
     """Load frames one by one, yielding ``(position in refs, Frame)``; checks that every depth
-    map of the sequence has the size of the first good one."""
+    map has the sequence's size (``ref.extra["depth_hw"]`` when the reader settled it, else the
+    size of the first good frame)."""
     expected_hw = None
     for i, ref in enumerate(refs):
         try:
-            frame = load_frame(ref, expected_hw=expected_hw)
+            frame = load_frame(ref, expected_hw=ref.extra.get("depth_hw", expected_hw))
         except DatasetError as err:
             handle(err, on_bad_frame, skips)
             continue
@@ -288,6 +298,74 @@ def image_size(path: str | Path) -> tuple[int, int]:
         h = int.from_bytes(data[20:24], "big")
         return h, w
     return read_depth_raw(path).shape
+
+
+def png_size(path: str | Path) -> tuple[int, int] | None:
+    """(H, W) from a PNG's IHDR header; None when the file is missing or has no PNG header."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(24)
+    except OSError:
+        return None
+    if not data.startswith(_PNG_SIG) or len(data) < 24 or data[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
+
+
+def settle_sizes(
+    refs: list[FrameRef],
+    K_for_size: Callable[[tuple[int, int]], np.ndarray],
+    on_bad_frame: str = "skip",
+    skips: SkipCounter | None = None,
+    colour_matches_depth: bool = True,
+) -> list[FrameRef]:
+    """The frames of one sequence whose image sizes agree, each given the sequence's K.
+
+    From the PNG headers (no decoding): with ``colour_matches_depth``, a frame whose depth and
+    colour sizes differ is an :class:`ImageSizeError`. The sequence's depth size is the most
+    common one among the frames left (the earliest on a tie); a frame of another size is an
+    :class:`ImageSizeError` (reason ``wrong_size``), raised or counted per ``on_bad_frame``, never
+    rescaled. K = ``K_for_size((H, W))`` for that size; ``ref.extra["depth_hw"]`` records it for
+    :func:`iter_frames`. Frames whose headers cannot be read are kept: :func:`load_frame`
+    rejects them with the precise problem (a depth map must be a PNG, so when no header can be
+    read no frame will load and the 640x480 K given to them is never used).
+    """
+    kept, sizes = [], []
+    for ref in refs:
+        hw = png_size(ref.depth_path)
+        if hw is not None and colour_matches_depth:
+            chw = png_size(ref.rgb_path)
+            if chw is not None and chw != hw:
+                err = ImageSizeError(
+                    ref.depth_path,
+                    f"depth is {hw[1]}x{hw[0]} but the colour image {Path(ref.rgb_path).name} "
+                    f"is {chw[1]}x{chw[0]}",
+                )
+                handle(err, on_bad_frame, skips)
+                continue
+        kept.append(ref)
+        sizes.append(hw)
+    votes = Counter(hw for hw in sizes if hw is not None)
+    if votes:
+        top = max(votes.values())
+        seq_hw = next(hw for hw in sizes if hw is not None and votes[hw] == top)
+    else:
+        seq_hw = (480, 640)
+    K = np.asarray(K_for_size(seq_hw), np.float64)
+    out = []
+    for ref, hw in zip(kept, sizes):
+        if hw is not None and hw != seq_hw:
+            err = ImageSizeError(
+                ref.depth_path,
+                f"depth is {hw[1]}x{hw[0]}, the sequence's depth maps are {seq_hw[1]}x{seq_hw[0]}",
+            )
+            handle(err, on_bad_frame, skips)
+            continue
+        ref.K = K
+        if votes:
+            ref.extra["depth_hw"] = seq_hw
+        out.append(ref)
+    return out
 
 
 # ----------------------------------------------------------------------------- intrinsics

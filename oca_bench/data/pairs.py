@@ -64,7 +64,7 @@ from .pyramid import grid_subsample
 
 log = logging.getLogger("oca_bench.data")
 
-INDEX_VERSION = 3  # bump when the pairs change for the same inputs
+INDEX_VERSION = 4  # bump when the pairs change for the same inputs
 PROTOCOLS = ("official", "finetune")
 SPLITS = ("train", "val", "test")
 

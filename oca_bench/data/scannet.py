@@ -12,6 +12,10 @@ intrinsic/intrinsic_depth.txt}``; the frame index ``<i>`` is not zero-padded. Se
 - pose: 4x4 camera-to-world. Some real frames have all ``-inf`` / NaN poses: those frames are
   skipped and counted (``invalid_pose``) whatever ``on_bad_frame`` says; a finite but non-rigid
   pose is bad input.
+- depth maps of a sequence must agree in size: the sequence's size is settled from the PNG
+  headers by :func:`~oca_bench.data.frames.settle_sizes` (the most common one) and frames of
+  another size are ``wrong_size``. A missing sequence folder is ``missing_sequence``, one without
+  frame files ``empty_sequence``.
 """
 
 from __future__ import annotations
@@ -24,7 +28,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .errors import DatasetError, MissingFileError, SkipCounter, handle
+from .errors import (
+    DatasetError,
+    EmptySequenceError,
+    MissingFileError,
+    MissingSequenceError,
+    SkipCounter,
+    handle,
+)
 from .frames import (
     Frame,
     FrameRef,
@@ -32,6 +43,7 @@ from .frames import (
     encode_depth,
     read_K_file,
     read_matrix,
+    settle_sizes,
     write_K_file,
     write_png,
 )
@@ -62,14 +74,20 @@ def index_sequence(
     root: Path, sequence: str, on_bad_frame: str = "skip", skips: SkipCounter | None = None
 ) -> list[FrameRef]:
     seq_dir = Path(root) / sequence
-    try:
+    color_ids = _ids(seq_dir / "color", ".jpg")
+    depth_ids = _ids(seq_dir / "depth", ".png")
+    pose_ids = _ids(seq_dir / "pose", ".txt")
+    try:  # problems of the whole sequence
+        if not seq_dir.is_dir():
+            raise MissingSequenceError(seq_dir, "ScanNet sequence folder is missing")
+        if not (color_ids or depth_ids or pose_ids):
+            raise EmptySequenceError(
+                seq_dir, "ScanNet sequence folder holds no color/depth/pose files"
+            )
         K = read_K_file(seq_dir / "intrinsic" / "intrinsic_depth.txt")
     except DatasetError as err:
         handle(err, on_bad_frame, skips)
         return []
-    color_ids = _ids(seq_dir / "color", ".jpg")
-    depth_ids = _ids(seq_dir / "depth", ".png")
-    pose_ids = _ids(seq_dir / "pose", ".txt")
     refs = []
     for i in sorted(color_ids | depth_ids | pose_ids):
         rgb, depth, pose = (
@@ -104,7 +122,8 @@ def index_sequence(
                 rgb_to_depth_size=True,
             )
         )
-    return refs
+    # K comes from the intrinsics file; the depth maps must still agree in size
+    return settle_sizes(refs, lambda hw: K, on_bad_frame, skips, colour_matches_depth=False)
 
 
 def write_sequence(

@@ -6,6 +6,9 @@ Layout: ``<root>/<scene>/seq-XX/frame-NNNNNN.{color.png,depth.png,pose.txt}`` pl
 
 - depth: 16-bit PNG in millimetres; 0 and 65535 mean "no depth".
 - pose: 4x4 camera-to-world (``T_world_cam``) as text.
+- a sequence named in a split file whose folder is missing is reported by the reader
+  (:func:`list_sequences` lists it; ``missing_sequence``), as is a folder without frames
+  (``empty_sequence``): raised with ``on_bad_frame="raise"``, else counted.
 - intrinsics: fx = fy = 585, cx = 320, cy = 240 at 640x480 -- the **depth** camera's. 7-Scenes'
   colour images are *not registered* to the depth (a second camera with a visible horizontal
   offset). oca_bench, like the published 2D3D-MATR pairs it follows, uses the depth camera's
@@ -23,18 +26,26 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DatasetError, MissingFileError, ParseError, SkipCounter, handle
+from .errors import (
+    DatasetError,
+    EmptySequenceError,
+    MissingFileError,
+    MissingSequenceError,
+    ParseError,
+    SkipCounter,
+    handle,
+)
 from .frames import (
     INTRINSICS_FILE,
     Frame,
     FrameRef,
     check_pose,
     encode_depth,
-    image_size,
     make_K,
     nominal_K,
-    optional_K,
+    read_K_file,
     read_matrix,
+    settle_sizes,
     write_K_file,
     write_png,
 )
@@ -47,10 +58,29 @@ _SPLIT_RE = re.compile(r"^sequence(\d+)$")
 
 
 def list_sequences(root: Path) -> list[str]:
-    out = []
+    """``<scene>/seq-XX`` of every sequence folder, and of every sequence a scene's split file
+    names even when its folder is missing (the reader then reports it, see module doc)."""
+    out = set()
     for scene in sorted(p for p in Path(root).iterdir() if p.is_dir()):
         for seq in sorted(p for p in scene.iterdir() if p.is_dir() and p.name.startswith("seq-")):
-            out.append(f"{scene.name}/{seq.name}")
+            out.add(f"{scene.name}/{seq.name}")
+        for i in _split_listing(scene):
+            out.add(f"{scene.name}/seq-{i:02d}")
+    return sorted(out)
+
+
+def _split_listing(scene_dir: Path) -> dict[int, str]:
+    """sequence number -> split file naming it; lines that do not parse are left to
+    :func:`official_split`, which raises on them."""
+    out: dict[int, str] = {}
+    for fname in ("TrainSplit.txt", "TestSplit.txt"):
+        f = scene_dir / fname
+        if not f.is_file():
+            continue
+        for line in f.read_bytes().decode("utf-8", errors="replace").splitlines():
+            m = _SPLIT_RE.match(line.strip())
+            if m:
+                out.setdefault(int(m.group(1)), fname)
     return out
 
 
@@ -92,14 +122,24 @@ def index_sequence(
     root: Path, sequence: str, on_bad_frame: str = "skip", skips: SkipCounter | None = None
 ) -> list[FrameRef]:
     seq_dir = Path(root) / sequence
-    if not seq_dir.is_dir():
-        raise MissingFileError(seq_dir, "7-Scenes sequence folder is missing")
+    K_file = seq_dir.parent / INTRINSICS_FILE
     files: dict[int, set[str]] = {}
-    for p in seq_dir.iterdir():
-        m = _FRAME_RE.match(p.name)
-        if m:
-            files.setdefault(int(m.group(1)), set()).add(m.group(2))
-    K = None
+    try:
+        if not seq_dir.is_dir():
+            m = re.match(r"^seq-(\d+)$", seq_dir.name)
+            listed = _split_listing(seq_dir.parent).get(int(m.group(1))) if m else None
+            where = f" (listed in {seq_dir.parent / listed})" if listed else ""
+            raise MissingSequenceError(seq_dir, f"7-Scenes sequence folder is missing{where}")
+        for p in seq_dir.iterdir():
+            m = _FRAME_RE.match(p.name)
+            if m:
+                files.setdefault(int(m.group(1)), set()).add(m.group(2))
+        if not files:
+            raise EmptySequenceError(seq_dir, "7-Scenes sequence folder holds no frame files")
+        K_override = read_K_file(K_file) if K_file.is_file() else None
+    except DatasetError as err:
+        handle(err, on_bad_frame, skips)
+        return []
     refs = []
     for idx in sorted(files):
         stem = seq_dir / f"frame-{idx:06d}"
@@ -109,9 +149,6 @@ def index_sequence(
                     raise MissingFileError(f"{stem}.{kind}", f"{what} file is missing")
             pose_file = f"{stem}.pose.txt"
             T = check_pose(read_matrix(pose_file, (4, 4), "7-Scenes pose"), pose_file)
-            if K is None:
-                hw = image_size(f"{stem}.depth.png")
-                K = optional_K(seq_dir.parent / INTRINSICS_FILE, nominal_K(K_640, hw))
         except DatasetError as err:
             handle(err, on_bad_frame, skips)
             continue
@@ -120,13 +157,17 @@ def index_sequence(
                 frame_id=f"{idx:06d}",
                 rgb_path=f"{stem}.color.png",
                 depth_path=f"{stem}.depth.png",
-                K=K,
+                K=None,  # set by settle_sizes
                 T_world_cam=T,
                 depth_scale=DEPTH_SCALE,
                 depth_invalid=INVALID,
             )
         )
-    return refs
+
+    def K_for_size(hw):
+        return K_override if K_override is not None else nominal_K(K_640, hw)
+
+    return settle_sizes(refs, K_for_size, on_bad_frame, skips)
 
 
 def write_sequence(root: Path, sequence: str, frames: Iterable[Frame]) -> None:

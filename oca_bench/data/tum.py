@@ -13,6 +13,11 @@ world, quaternion scalar-last). Sequences are the folders holding an ``rgb.txt``
   bracketing ground-truth samples; frames outside the ground truth or in a gap longer than
   ``MAX_POSE_GAP_S`` are dropped and counted (``no_pose``). Such drops are normal for TUM and are
   counted whatever ``on_bad_frame`` says; NaN / zero quaternions are bad input.
+- a line of ``rgb.txt``, ``depth.txt`` or ``groundtruth.txt`` that does not parse is one bad
+  entry (``parse_error``, the file and line named): that line is left out, the rest of the
+  sequence is kept. A sequence folder that is missing is ``missing_sequence``; an ``rgb.txt``
+  listing no frames is ``empty_sequence``.
+- image sizes and K are settled per sequence by :func:`~oca_bench.data.frames.settle_sizes`.
 - intrinsics ("by_camera", see :func:`tum_intrinsics`): the depth maps are registered to the
   colour camera by OpenNI's factory calibration, and fr1 / fr2 colour images are distorted; TUM
   recommends the ROS default fx = fy = 525, cx = 319.5, cy = 239.5 for turning their depth into
@@ -35,8 +40,10 @@ from oca_bench.geometry import make_T, quat_to_R, slerp
 
 from .errors import (
     DatasetError,
+    EmptySequenceError,
     InvalidPoseError,
     MissingFileError,
+    MissingSequenceError,
     ParseError,
     SkipCounter,
     handle,
@@ -46,10 +53,10 @@ from .frames import (
     Frame,
     FrameRef,
     encode_depth,
-    image_size,
     make_K,
     nominal_K,
-    optional_K,
+    read_K_file,
+    settle_sizes,
     write_png,
 )
 
@@ -100,39 +107,64 @@ def _data_lines(text: str):
             yield n, s.split()
 
 
-def parse_file_list(text: str, path: str | Path = "<list>") -> list[tuple[float, str]]:
-    """``rgb.txt`` / ``depth.txt`` -> [(timestamp, relative filename)] in file order."""
+def parse_file_list(
+    text: str,
+    path: str | Path = "<list>",
+    on_bad_frame: str = "raise",
+    skips: SkipCounter | None = None,
+) -> list[tuple[float, str]]:
+    """``rgb.txt`` / ``depth.txt`` -> [(timestamp, relative filename)] in file order.
+
+    A line that does not parse is a :class:`ParseError` naming the file and line, raised
+    (``on_bad_frame="raise"``, the default) or counted in ``skips`` and left out (``"skip"``)."""
     out = []
     for n, parts in _data_lines(text):
-        if len(parts) != 2:
-            raise ParseError(
-                path, f"line {n} has {len(parts)} fields, expected 'timestamp filename'"
-            )
         try:
-            t = float(parts[0])
-        except ValueError as e:
-            raise ParseError(path, f"line {n}: timestamp {parts[0]!r} is not a number") from e
-        if not np.isfinite(t):
-            raise ParseError(path, f"line {n}: timestamp {parts[0]!r} is not finite")
+            if len(parts) != 2:
+                raise ParseError(
+                    path, f"line {n} has {len(parts)} fields, expected 'timestamp filename'"
+                )
+            try:
+                t = float(parts[0])
+            except ValueError as e:
+                raise ParseError(path, f"line {n}: timestamp {parts[0]!r} is not a number") from e
+            if not np.isfinite(t):
+                raise ParseError(path, f"line {n}: timestamp {parts[0]!r} is not finite")
+        except ParseError as err:
+            handle(err, on_bad_frame, skips)
+            continue
         out.append((t, parts[1]))
     return out
 
 
-def parse_groundtruth(text: str, path: str | Path = "<groundtruth>"):
-    """``groundtruth.txt`` -> (t (N,), positions (N, 3), quaternions xyzw (N, 4)), sorted by t."""
+def parse_groundtruth(
+    text: str,
+    path: str | Path = "<groundtruth>",
+    on_bad_frame: str = "raise",
+    skips: SkipCounter | None = None,
+):
+    """``groundtruth.txt`` -> (t (N,), positions (N, 3), quaternions xyzw (N, 4)), sorted by t.
+
+    Bad lines as in :func:`parse_file_list`. NaN / inf pose values are kept (the reader rejects
+    the poses interpolated from them); a timestamp must be finite."""
     rows = []
     for n, parts in _data_lines(text):
-        if len(parts) != 8:
-            raise ParseError(
-                path, f"line {n} has {len(parts)} fields, expected 't tx ty tz qx qy qz qw'"
-            )
         try:
-            rows.append([float(v) for v in parts])
-        except ValueError as e:
-            raise ParseError(path, f"line {n} holds a non-number ({e})") from e
+            if len(parts) != 8:
+                raise ParseError(
+                    path, f"line {n} has {len(parts)} fields, expected 't tx ty tz qx qy qz qw'"
+                )
+            try:
+                row = [float(v) for v in parts]
+            except ValueError as e:
+                raise ParseError(path, f"line {n} holds a non-number ({e})") from e
+            if not np.isfinite(row[0]):
+                raise ParseError(path, f"line {n}: timestamp {parts[0]!r} is not finite")
+        except ParseError as err:
+            handle(err, on_bad_frame, skips)
+            continue
+        rows.append(row)
     arr = np.asarray(rows, dtype=np.float64).reshape(-1, 8)
-    if not np.all(np.isfinite(arr[:, 0])):
-        raise ParseError(path, "a timestamp is not finite")
     order = np.argsort(arr[:, 0], kind="stable")
     arr = arr[order]
     return arr[:, 0], arr[:, 1:4], arr[:, 4:8]
@@ -213,7 +245,7 @@ def interpolate_pose(
 def _read_text(path: Path, what: str) -> str:
     if not path.is_file():
         raise MissingFileError(path, f"TUM {what} is missing")
-    return path.read_text()
+    return path.read_bytes().decode("utf-8", errors="replace")  # bad bytes -> a bad line
 
 
 def index_sequence(
@@ -224,13 +256,25 @@ def index_sequence(
     intrinsics: str = "by_camera",
 ) -> list[FrameRef]:
     seq_dir = Path(root) / sequence
-    rgb_list = parse_file_list(_read_text(seq_dir / "rgb.txt", "rgb.txt"), seq_dir / "rgb.txt")
+    rgb_file = seq_dir / "rgb.txt"
     depth_file = seq_dir / "depth.txt"
     gt_file = seq_dir / "groundtruth.txt"
-    try:
-        depth_list = parse_file_list(_read_text(depth_file, "depth.txt"), depth_file)
-        gt_t, gt_pos, gt_q = parse_groundtruth(_read_text(gt_file, "groundtruth.txt"), gt_file)
-    except DatasetError as err:  # a whole sequence without depth or poses
+    K_file = seq_dir / INTRINSICS_FILE
+    try:  # problems of the whole sequence
+        if not seq_dir.is_dir():
+            raise MissingSequenceError(seq_dir, "TUM sequence folder is missing")
+        rgb_text = _read_text(rgb_file, "rgb.txt")
+        if next(_data_lines(rgb_text), None) is None:
+            raise EmptySequenceError(rgb_file, "lists no colour images")
+        rgb_list = parse_file_list(rgb_text, rgb_file, on_bad_frame, skips)
+        depth_list = parse_file_list(
+            _read_text(depth_file, "depth.txt"), depth_file, on_bad_frame, skips
+        )
+        gt_t, gt_pos, gt_q = parse_groundtruth(
+            _read_text(gt_file, "groundtruth.txt"), gt_file, on_bad_frame, skips
+        )
+        K_override = read_K_file(K_file) if K_file.is_file() else None
+    except DatasetError as err:
         handle(err, on_bad_frame, skips)
         return []
     pairs = associate([t for t, _ in rgb_list], [t for t, _ in depth_list])
@@ -239,12 +283,11 @@ def index_sequence(
     if unmatched and skips is not None:
         skips.add(
             "unassociated",
-            seq_dir / "rgb.txt",
+            rgb_file,
             f"{unmatched} colour frames without depth",
             n=unmatched,
             level=logging.INFO,
         )
-    K = None
     refs, no_pose = [], 0
     for i, j in pairs:
         t_rgb, rgb_name = rgb_list[i]
@@ -259,11 +302,6 @@ def index_sequence(
                 continue
             if not depth_path.is_file():
                 raise MissingFileError(depth_path, "depth image file is missing")
-            if K is None:
-                K = optional_K(
-                    seq_dir / INTRINSICS_FILE,
-                    nominal_K(tum_intrinsics(sequence, intrinsics), image_size(depth_path)),
-                )
         except DatasetError as err:
             handle(err, on_bad_frame, skips)
             continue
@@ -272,7 +310,7 @@ def index_sequence(
                 frame_id=f"{t_rgb:.6f}",
                 rgb_path=str(seq_dir / rgb_name),
                 depth_path=str(depth_path),
-                K=K,
+                K=None,  # set by settle_sizes
                 T_world_cam=T,
                 depth_scale=DEPTH_SCALE,
                 depth_invalid=(0,),
@@ -286,7 +324,13 @@ def index_sequence(
             n=no_pose,
             level=logging.INFO,
         )
-    return refs
+
+    def K_for_size(hw):
+        if K_override is not None:
+            return K_override
+        return nominal_K(tum_intrinsics(sequence, intrinsics), hw)
+
+    return settle_sizes(refs, K_for_size, on_bad_frame, skips)
 
 
 def write_sequence(

@@ -1,16 +1,25 @@
 """``python -m oca_bench +experiment=NAME [scale=smoke|cpu|paper] [overrides]``: the Hydra app.
 
 ``python -m oca_bench --cfg job`` prints the composed config; see README.md for the experiments.
+
+Usage errors (an unknown group option, key or choice, a value of the wrong type or out of range,
+an override that does not parse) are one line on stderr, ``error: <message>``, and exit status
+2, before anything is generated, trained or logged: :func:`oca_bench.preflight.preflight`
+composes the config of every job the command would run (each job of a sweep, too) and
+validates it (:mod:`oca_bench.validate`) before Hydra starts; each job validates its own config
+again.
 """
 
 from __future__ import annotations
 
 import sys
+from typing import NoReturn
 
 import hydra
 from omegaconf import DictConfig
 
-from oca_bench.experiment import available, no_experiment_message
+from oca_bench.preflight import preflight
+from oca_bench.validate import UsageError, available, validate
 
 
 def _check_experiment_arg(argv: list[str]) -> None:
@@ -19,11 +28,7 @@ def _check_experiment_arg(argv: list[str]) -> None:
         if a.split("=", 1)[0].lstrip("+~") == "experiment" and "=" in a:
             name = a.split("=", 1)[1]
             if name and "," not in name and "(" not in name and name not in available("experiment"):
-                print(
-                    f"unknown experiment {name!r}; known: {', '.join(available('experiment'))}",
-                    file=sys.stderr,
-                )
-                sys.exit(2)
+                _fail(f"unknown experiment {name!r}; known: {', '.join(available('experiment'))}")
 
 
 def _flags_first(argv: list[str]) -> list[str]:
@@ -33,14 +38,23 @@ def _flags_first(argv: list[str]) -> list[str]:
     return flags + [a for a in argv if a not in ("-m", "--multirun")]
 
 
+def _fail(message: object) -> NoReturn:
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+# ---------------------------------------------------------------------------- the app
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def main(cfg: DictConfig):
-    if cfg.get("experiment") is None:
-        print(no_experiment_message(), file=sys.stderr)
-        sys.exit(2)
-    from oca_bench.experiment import run_experiment
+    try:
+        validate(cfg)  # again in the job: it may run elsewhere (launchers), or skip preflight
+        from oca_bench.experiment import run_experiment
 
-    summary = run_experiment(cfg)
+        summary = run_experiment(cfg)
+    except UsageError as e:
+        _fail(e)
     failed = [n for n, r in summary["cells"].items() if r["status"] == "failed"]
     return {"failed": failed, "parent_run_id": summary["parent_run_id"]}
 
@@ -48,4 +62,8 @@ def main(cfg: DictConfig):
 if __name__ == "__main__":
     _check_experiment_arg(sys.argv[1:])
     sys.argv[1:] = _flags_first(sys.argv[1:])
+    try:
+        preflight(sys.argv[1:])
+    except UsageError as e:
+        _fail(e)
     main()

@@ -43,12 +43,12 @@ from oca_bench.eval_cache import EvalCache
 from oca_bench.interrupts import sigterm_interrupts
 from oca_bench.stages import StageCache, StageFailed, StageRunner, StageSpec, content_key
 from oca_bench.tracking import TAG, Tracker, git_revision
+from oca_bench.validate import PROTOCOLS, UsageError, available, no_experiment_message
 
 log = logging.getLogger(__name__)
 
 CONF = REPO_ROOT / "conf"
 VARIANTS = ("base", "ref", "oca", "zero_oca")
-PROTOCOLS = ("standard", "fine_tuning", "zero_shot")
 # scale.eval keys that are skeleton arguments (matching at test time); training never matches
 EVAL_MODEL_KEYS = (
     "coarse_topk",
@@ -57,10 +57,6 @@ EVAL_MODEL_KEYS = (
     "fine_topk",
     "fine_threshold",
 )
-
-
-def available(group: str) -> list[str]:
-    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
 
 
 def plain(node) -> Any:
@@ -74,7 +70,7 @@ def load_option(group: str, name: str, composed: DictConfig | None = None) -> di
         return plain(composed)
     path = CONF / group / f"{name}.yaml"
     if not path.is_file():
-        raise ValueError(f"unknown {group} {name!r}: no {path} (have {available(group)})")
+        raise UsageError(f"unknown {group} {name!r}: no {path} (have {available(group)})")
     return plain(OmegaConf.load(path))
 
 
@@ -94,12 +90,12 @@ class Experiment:
     def __init__(self, cfg: DictConfig):
         exp = cfg.experiment
         if exp is None:
-            raise ValueError(no_experiment_message())
+            raise UsageError(no_experiment_message())
         self.cfg = cfg
         self.name = str(exp.name)
         self.protocol = str(exp.protocol)
         if self.protocol not in PROTOCOLS:
-            raise ValueError(
+            raise UsageError(
                 f"experiment {self.name}: protocol {self.protocol!r} not in {PROTOCOLS}"
             )
         self.scale = plain(cfg.scale)
@@ -108,16 +104,16 @@ class Experiment:
         self.targets = plain(cfg.targets) or {}
         for t in exp.targets:
             if t != "source" and t not in self.targets:
-                raise ValueError(f"experiment {self.name}: target {t!r} has no data config")
+                raise UsageError(f"experiment {self.name}: target {t!r} has no data config")
         self.baselines = {b: load_option("baseline", b, cfg.baseline) for b in exp.baselines}
         self.start_from_matr = set(self.scale.get("train", {}).get("start_from_matr") or [])
         for b in self.start_from_matr:
             try:
                 if b == "matr":
-                    raise ValueError("matr is the baseline they start from")
+                    raise UsageError("matr is the baseline they start from")
                 load_option("baseline", b)
             except ValueError as e:
-                raise ValueError(f"scale.train.start_from_matr: {b!r}: {e}") from None
+                raise UsageError(f"scale.train.start_from_matr: {b!r}: {e}") from None
         self.variants = {v: load_option("variant", v, cfg.variant) for v in exp.variants}
         self.cells = [
             Cell(b, v, t) for t in exp.targets for b in exp.baselines for v in exp.variants
@@ -176,11 +172,11 @@ class Experiment:
             root = self.data_config(role)["root"]
             key = "source" if role == "source" else f"targets.{role}"
             if not root or str(root) == "???":
-                raise ValueError(f"{key}.root: no data root given (e.g. {key}.root=/data/7scenes)")
+                raise UsageError(f"{key}.root: no data root given (e.g. {key}.root=/data/7scenes)")
             try:
                 self._fingerprints[role] = {"root": str(root), **fingerprint(root)}
             except FileNotFoundError as e:
-                raise ValueError(f"{key}.root: {e}") from None
+                raise UsageError(f"{key}.root: {e}") from None
         return self._fingerprints[role]
 
     def data_sources(self) -> dict:
@@ -738,14 +734,6 @@ def _jsonable(r: dict) -> dict:
             v = None
         out[k] = v
     return out
-
-
-def no_experiment_message() -> str:
-    names = ", ".join(available("experiment"))
-    return (
-        "no experiment given: run `python -m oca_bench +experiment=NAME` with NAME one of "
-        f"{names} (e.g. `python -m oca_bench +experiment=zero_shot scale=smoke`)"
-    )
 
 
 def run_experiment(cfg: DictConfig) -> dict:

@@ -1,0 +1,457 @@
+"""Validate the composed config before any work (data generation, training, MLflow runs).
+
+The schemas below are the one place where the types, ranges and choices of the settings the
+experiment reads live: plain dataclasses, one per config section, whose fields carry a
+:class:`Spec` in their metadata. ``validate(cfg)`` walks the composed ``DictConfig`` along them
+and raises :class:`UsageError` with one line that names the key, the bad value and what is
+valid (``oca.gamma=0: expected a number > 0``); ``python -m oca_bench`` prints it as
+``error: <message>`` and exits with status 2.
+
+Conventions of the schemas:
+
+- a field without a default is required; ``spec(optional=True)`` lets the key be absent (the
+  code's own default applies);
+- the annotation is the type: ``int`` (``bool`` is not an int here), ``float`` (ints are fine,
+  nan / inf are not), ``str``, ``bool``, ``X | None`` (null allowed), ``list[X]``,
+  ``dict[str, Schema]`` or a nested schema;
+- ``closed = True`` makes unknown keys of the section errors; ``patterns`` types keys of an
+  open section by name (``epochs_*``); ``checks`` are cross-field rules of the section.
+
+Command-line values arrive as whatever Hydra's grammar makes of them (``oca.tau=abc`` is the
+string ``'abc'``, ``oca.gamma=2`` the int 2): nothing is coerced, a string is never a number.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fnmatch
+import functools
+import math
+import types
+import typing
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Union
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from oca_bench import REPO_ROOT
+
+CONF = REPO_ROOT / "conf"
+PAPER_TABLES = REPO_ROOT / "experiments"
+# the fixed choices (the group options are read from conf/ at validation time)
+OCA_FORMS = ("paper", "reference")
+PROTOCOLS = ("standard", "fine_tuning", "zero_shot")
+DATA_FORMATS = ("seven_scenes", "tum", "scannet", "rgbd_v2", "matr_pkl")
+ON_BAD_FRAME = ("skip", "raise")
+ACCELERATORS = ("cpu", "gpu", "cuda", "mps", "auto")
+
+
+class UsageError(ValueError):
+    """A bad value, unknown key or unknown choice; ``str()`` is the one-line message."""
+
+
+def available(group: str) -> list[str]:
+    """Options of a config group: the stems of ``conf/<group>/*.yaml``."""
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+def no_experiment_message() -> str:
+    names = ", ".join(available("experiment"))
+    return (
+        "no experiment given: run `python -m oca_bench +experiment=NAME` with NAME one of "
+        f"{names} (e.g. `python -m oca_bench +experiment=zero_shot scale=smoke`)"
+    )
+
+
+# ---------------------------------------------------------------------------- schema language
+
+Choices = Sequence[Any] | Callable[[DictConfig], Sequence[Any]]
+
+
+@dataclass(frozen=True)
+class Spec:
+    """Range and choices of one setting (for a list: of each item, unless ``item`` is given)."""
+
+    ge: float | None = None  # value >= ge
+    gt: float | None = None  # value > gt
+    le: float | None = None  # value <= le
+    lt: float | None = None  # value < lt
+    choices: Choices | None = None  # fixed, or computed from the whole config
+    special: tuple = ()  # values accepted besides type and range (trainer.devices=-1)
+    item: Spec | None = None  # spec of list items when it differs from the scalar's
+    min_items: int = 0  # lists: at least this many items
+    example: str | None = None  # shown when a mandatory ``???`` is unset; {key}, {<sibling>}
+    hint: str | None = None  # appended to the message of a bad value
+
+
+def spec(*, optional: bool = False, **kw) -> Any:
+    """A schema field: ``spec(ge=0)`` required, ``spec(optional=True, gt=0)`` may be absent."""
+    meta = {"spec": Spec(**kw)}
+    return field(default=None, metadata=meta) if optional else field(metadata=meta)
+
+
+# ---------------------------------------------------------------------------- cross-field checks
+
+
+def _cuda_available() -> bool:
+    import torch  # only for GPU trainers: a CPU run never pays torch's import here
+
+    return bool(torch.cuda.is_available())
+
+
+def _trainer_devices(node: DictConfig, path: str, root: DictConfig) -> None:
+    acc, devices = node.get("accelerator"), node.get("devices")
+    many = devices == -1 or isinstance(devices, ListConfig)  # all GPUs / GPU ids
+    if acc in ("gpu", "cuda") or (acc == "auto" and many):
+        if not _cuda_available():
+            raise UsageError(
+                f"{path}.accelerator={_show(acc)}: no GPU is visible "
+                "(torch.cuda.is_available() is false); use trainer=cpu"
+            )
+    elif acc == "cpu" and many:
+        raise UsageError(
+            f"{path}.devices={_show(devices)}: with {path}.accelerator='cpu' devices is a number "
+            "of processes >= 1 (or use trainer=gpu / trainer=ddp on a GPU machine)"
+        )
+
+
+# ---------------------------------------------------------------------------- the schemas
+
+
+@dataclass(kw_only=True)
+class OcaSchema:
+    """``oca``: the OCA layer (oca_bench.oca.OCA)."""
+
+    closed: ClassVar[bool] = True
+    T: int = spec(ge=0)
+    tau: float = spec(ge=0)
+    gamma: float = spec(gt=0)
+    omega: float = spec(ge=0, le=1)
+    form: str = spec(choices=OCA_FORMS)
+
+
+@dataclass(kw_only=True)
+class ExperimentSchema:
+    """``experiment`` (set by conf/experiment/*.yaml): what to run."""
+
+    name: str = spec()
+    protocol: str = spec(choices=PROTOCOLS)
+    baselines: list[str] = spec(choices=lambda root: available("baseline"), min_items=1)
+    variants: list[str] = spec(choices=lambda root: available("variant"), min_items=1)
+    targets: list[str] = spec(
+        choices=lambda root: ["source", *(root.get("targets") or {})],
+        min_items=1,
+        hint="a target is 'source' or a data config added as +data@targets.NAME=OPTION",
+    )
+    tables: list[str] = spec(
+        optional=True, choices=lambda root: sorted(p.stem for p in PAPER_TABLES.glob("*.yaml"))
+    )
+    sweep_params: list[str] = spec(optional=True)
+
+
+@dataclass(kw_only=True)
+class TrainerSchema:
+    """``trainer`` (conf/trainer/*.yaml): Lightning Trainer and DataLoader settings."""
+
+    checks: ClassVar[tuple] = (_trainer_devices,)
+    accelerator: str = spec(choices=ACCELERATORS)
+    devices: int | list[int] = spec(ge=1, special=(-1, "auto"), item=Spec(ge=0), min_items=1)
+    strategy: str = spec()
+    precision: str | int = spec()
+    num_workers: int = spec(ge=0)
+    num_threads: int | None = spec(optional=True, ge=1)
+    log_every_n_steps: int = spec(ge=1)
+    enable_progress_bar: bool = spec()
+    gradient_clip_val: float | None = spec(optional=True, gt=0)
+
+
+@dataclass(kw_only=True)
+class TrainSchema:
+    """``scale.train``: stage lengths, subsets and the optimiser (stage keys)."""
+
+    patterns: ClassVar[tuple] = (
+        ("epochs_*", int, Spec(ge=0)),
+        ("max_*_pairs", int | None, Spec(ge=1)),
+    )
+    epochs_pretrain: int = spec(ge=1)
+    epochs_continue: int = spec(ge=0)
+    epochs_finetune: int = spec(optional=True, ge=0)
+    max_train_pairs: int | None = spec(optional=True, ge=1)
+    lr: float = spec(optional=True, gt=0)
+    lr_decay: float = spec(optional=True, gt=0, le=1)
+    start_from_matr: list[str] = spec(
+        optional=True, choices=lambda root: [b for b in available("baseline") if b != "matr"]
+    )
+
+
+@dataclass(kw_only=True)
+class EvalSchema:
+    """``scale.eval``: test-time settings (evaluation keys, never stage keys)."""
+
+    closed: ClassVar[bool] = True
+    pnp_iterations: int = spec(optional=True, ge=1)
+    pnp_reprojection_px: float = spec(optional=True, gt=0)
+    coarse_topk: int = spec(optional=True, ge=1)
+    coarse_threshold: float = spec(optional=True, ge=0, le=1)
+    num_correspondences: int = spec(optional=True, ge=1)
+    fine_topk: int = spec(optional=True, ge=1)
+    fine_threshold: float = spec(optional=True, ge=0, le=1)
+    max_test_pairs: int | None = spec(optional=True, ge=1)
+
+
+@dataclass(kw_only=True)
+class ScaleSchema:
+    """``scale`` (conf/scale/*.yaml); ``data`` and ``model`` belong to their own layers."""
+
+    name: str = spec()
+    train: TrainSchema = spec()
+    eval: EvalSchema = spec(optional=True)
+
+
+@dataclass(kw_only=True)
+class DataSchema:
+    """A data source: ``source`` and each of ``targets.*`` (conf/data/*.yaml)."""
+
+    format: str = spec(choices=DATA_FORMATS)
+    on_bad_frame: str = spec(choices=ON_BAD_FRAME)
+    root: str | None = spec(example="{key}=/data/{format}")
+    synthetic: bool = spec(optional=True)
+    split_protocol: str = spec(optional=True)
+
+
+@dataclass(kw_only=True)
+class ConfigSchema:
+    """The composed config (conf/config.yaml); sections not listed are not checked here."""
+
+    seed: int = spec()
+    experiment: ExperimentSchema = spec()
+    oca: OcaSchema = spec()
+    trainer: TrainerSchema = spec()
+    scale: ScaleSchema = spec()
+    source: DataSchema = spec(hint="the source dataset is chosen with data@source=OPTION")
+    targets: dict[str, DataSchema] = spec()
+
+
+# ---------------------------------------------------------------------------- the walk
+
+
+def validate(cfg: DictConfig) -> None:
+    """Raise :class:`UsageError` unless ``cfg`` fits :class:`ConfigSchema`."""
+    if cfg.get("experiment") is None:
+        raise UsageError(no_experiment_message())
+    _check_node(cfg, ConfigSchema, "", cfg)
+
+
+def _join(path: str, key: Any) -> str:
+    return f"{path}.{key}" if path else str(key)
+
+
+@functools.cache
+def _hints(schema: type) -> dict[str, Any]:
+    return typing.get_type_hints(schema)
+
+
+def _get(node: DictConfig, key: str, path: str) -> Any:
+    try:
+        return node[key]
+    except OmegaConfBaseException as e:  # an interpolation that does not resolve
+        raw = OmegaConf.to_container(node, resolve=False).get(key)
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise UsageError(f"{path}={raw}: cannot be resolved: {msg}") from None
+
+
+def _check_node(node: Any, schema: type, path: str, root: DictConfig) -> None:
+    if not isinstance(node, DictConfig):
+        raise UsageError(f"{path}={_show(node)}: expected a mapping (a config section)")
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    for name, f in fields.items():
+        key = _join(path, name)
+        sp: Spec = f.metadata["spec"]
+        ann = _hints(schema)[name]
+        if name not in node.keys():  # (``in node`` is false for a ``???`` value)
+            if f.default is dataclasses.MISSING:
+                raise UsageError(f"{key} is missing: expected {_describe(ann, sp, root)}")
+            continue
+        if OmegaConf.is_missing(node, name):
+            hint = ""
+            if sp.example:
+                raw = OmegaConf.to_container(node, resolve=False)
+                siblings = {k: v for k, v in raw.items() if isinstance(v, str) and v != "???"}
+                hint = ", e.g. " + sp.example.format_map(_Defaulting(siblings, key=key))
+            raise UsageError(
+                f"{key}=??? is mandatory and not set: expected {_describe(ann, sp, root)}{hint}"
+            )
+        _check_value(_get(node, name, key), ann, sp, key, root)
+    for name in node:
+        if name in fields:
+            continue
+        key = _join(path, name)
+        if getattr(schema, "closed", False):
+            valid = ", ".join(fields)
+            raise UsageError(
+                f"{key}: unknown key (set to {_show(_get(node, name, key))}); "
+                f"valid keys of {path or 'the config'}: {valid}"
+            )
+        for pattern, ann, sp in getattr(schema, "patterns", ()):
+            if fnmatch.fnmatchcase(str(name), pattern):
+                _check_value(_get(node, name, key), ann, sp, key, root)
+                break
+    for check in getattr(schema, "checks", ()):
+        check(node, path, root)
+
+
+def _union(ann: Any) -> tuple[list[Any], bool]:
+    """(the member types, whether null is allowed)."""
+    if typing.get_origin(ann) in (Union, types.UnionType):
+        args = list(typing.get_args(ann))
+        return [a for a in args if a is not type(None)], type(None) in args
+    return [ann], False
+
+
+def _fits(value: Any, t: Any) -> bool:
+    """Whether ``value`` has type ``t`` (the shape only; ranges come after)."""
+    if dataclasses.is_dataclass(t) or typing.get_origin(t) is dict:
+        return isinstance(value, DictConfig)
+    if typing.get_origin(t) is list:
+        return isinstance(value, ListConfig | list)
+    if t is bool:
+        return isinstance(value, bool)
+    if t is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if t is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        return ok and math.isfinite(value)
+    if t is str:
+        return isinstance(value, str)
+    return isinstance(value, t)
+
+
+def _check_value(value: Any, ann: Any, sp: Spec, key: str, root: DictConfig) -> None:
+    members, nullable = _union(ann)
+    if value is None:
+        if nullable:
+            return
+        raise UsageError(f"{key}=null: expected {_describe(ann, sp, root)}")
+    if any(_same(value, s) for s in sp.special):
+        return
+    t = next((m for m in members if _fits(value, m)), None)
+    if t is None:
+        raise UsageError(f"{key}={_show(value)}: expected {_describe(ann, sp, root)}")
+    if dataclasses.is_dataclass(t):
+        _check_node(value, t, key, root)
+    elif typing.get_origin(t) is dict:
+        (vt,) = typing.get_args(t)[1:]
+        for k in value:
+            _check_value(_get(value, k, _join(key, k)), vt, sp, _join(key, k), root)
+    elif typing.get_origin(t) is list:
+        if len(value) < sp.min_items:
+            raise UsageError(f"{key}={_show(value)}: expected {_describe(ann, sp, root)}")
+        (it,) = typing.get_args(t)
+        item_spec = sp.item or sp
+        for i in range(len(value)):
+            try:
+                v = value[i]
+            except OmegaConfBaseException as e:
+                raise UsageError(f"{key}[{i}]: cannot be resolved: {e}") from None
+            _check_value(v, it, item_spec, f"{key}[{i}]", root)
+    elif not _in_range(value, sp) or not _in_choices(value, sp, root):
+        raise UsageError(f"{key}={_show(value)}: expected {_describe(ann, sp, root)}")
+
+
+def _same(a: Any, b: Any) -> bool:
+    return type(a) is type(b) and a == b
+
+
+def _in_range(v: Any, sp: Spec) -> bool:
+    if not isinstance(v, int | float):
+        return True
+    return not (
+        (sp.ge is not None and v < sp.ge)
+        or (sp.gt is not None and v <= sp.gt)
+        or (sp.le is not None and v > sp.le)
+        or (sp.lt is not None and v >= sp.lt)
+    )
+
+
+def _choices(sp: Spec, root: DictConfig) -> list[Any] | None:
+    if sp.choices is None:
+        return None
+    return list(sp.choices(root) if callable(sp.choices) else sp.choices)
+
+
+def _in_choices(v: Any, sp: Spec, root: DictConfig) -> bool:
+    choices = _choices(sp, root)
+    return choices is None or v in choices
+
+
+# ---------------------------------------------------------------------------- messages
+
+
+class _Defaulting(dict):
+    def __missing__(self, key: str) -> str:
+        return "..."
+
+
+def _show(v: Any) -> str:
+    """A value as it would be written on the command line."""
+    if OmegaConf.is_config(v):
+        v = OmegaConf.to_container(v, resolve=False)
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return repr(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_show(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k}: {_show(x)}" for k, x in v.items()) + "}"
+    return str(v)
+
+
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else repr(x)
+
+
+def _range_text(sp: Spec) -> str:
+    lo = ("[", sp.ge) if sp.ge is not None else ("(", sp.gt) if sp.gt is not None else None
+    hi = ("]", sp.le) if sp.le is not None else (")", sp.lt) if sp.lt is not None else None
+    if lo and hi:
+        return f" in {lo[0]}{_num(lo[1])}, {_num(hi[1])}{hi[0]}"
+    if lo:
+        return f" {'>=' if lo[0] == '[' else '>'} {_num(lo[1])}"
+    if hi:
+        return f" {'<=' if hi[0] == ']' else '<'} {_num(hi[1])}"
+    return ""
+
+
+def _describe_one(t: Any, sp: Spec, root: DictConfig) -> str:
+    if typing.get_origin(t) is list:
+        (it,) = typing.get_args(t)
+        n = f" of at least {sp.min_items} item{'s' * (sp.min_items > 1)}" if sp.min_items else ""
+        return f"a list{n}, each {_describe_one(it, sp.item or sp, root)}"
+    if dataclasses.is_dataclass(t) or typing.get_origin(t) is dict:
+        return "a mapping"
+    choices = _choices(sp, root)
+    if choices is not None:
+        return "one of " + ", ".join(str(c) for c in choices) if choices else "(no valid choice)"
+    if t is bool:
+        return "true or false"
+    name = {int: "an int", float: "a number", str: "a string"}.get(t, getattr(t, "__name__", t))
+    return f"{name}{_range_text(sp)}"
+
+
+def _describe(ann: Any, sp: Spec, root: DictConfig) -> str:
+    members, nullable = _union(ann)
+    lists = [m for m in members if typing.get_origin(m) is list]
+    parts = [_describe_one(m, sp, root) for m in members if m not in lists]
+    parts += [_show(s) for s in sp.special] + [_describe_one(m, sp, root) for m in lists]
+    if nullable:
+        parts.append("null")
+    text = " or ".join(parts)
+    return f"{text} ({sp.hint})" if sp.hint else text
+
+
+__all__ = ["ConfigSchema", "Spec", "UsageError", "available", "spec", "validate"]

@@ -39,6 +39,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from oca_bench import REPO_ROOT
 from oca_bench.atomic import atomic_write_text
+from oca_bench.determinism import environment, seed_worker
 from oca_bench.eval_cache import EvalCache
 from oca_bench.interrupts import sigterm_interrupts
 from oca_bench.stages import StageCache, StageFailed, StageRunner, StageSpec, content_key
@@ -115,6 +116,14 @@ class Experiment:
             except ValueError as e:
                 raise UsageError(f"scale.train.start_from_matr: {b!r}: {e}") from None
         self.variants = {v: load_option("variant", v, cfg.variant) for v in exp.variants}
+        from oca_bench.data.dataset import check_data_settings
+
+        for role in ["source", *sorted(self.targets)]:
+            data = self.source if role == "source" else self.targets[role]
+            try:
+                check_data_settings(data, self.scale["data"], role_key(role))
+            except ValueError as e:
+                raise UsageError(str(e)) from None
         self.cells = [
             Cell(b, v, t) for t in exp.targets for b in exp.baselines for v in exp.variants
         ]
@@ -170,7 +179,7 @@ class Experiment:
             from oca_bench.data.fingerprint import fingerprint
 
             root = self.data_config(role)["root"]
-            key = "source" if role == "source" else f"targets.{role}"
+            key = role_key(role)
             if not root or str(root) == "???":
                 raise UsageError(f"{key}.root: no data root given (e.g. {key}.root=/data/7scenes)")
             try:
@@ -205,6 +214,7 @@ class Experiment:
                 split_protocol=split_protocol,
                 seed=int(self.cfg.seed),
                 gt_correspondences=MatrLoss.uses_gt_correspondences(loss.get("fine_patches")),
+                name=role_key(role),
             )
             self._datasets[key] = ds
             skips = getattr(ds["train"], "skips", None)
@@ -263,6 +273,7 @@ class Experiment:
             shuffle=shuffle,
             collate_fn=self.collate(),
             num_workers=int(self.cfg.trainer.num_workers),
+            worker_init_fn=seed_worker,
             generator=g,
         )
 
@@ -383,6 +394,7 @@ class Experiment:
             adapter_active=stage_cfg["adapter_active"],
             pnp_iterations=pnp_iterations,
             pnp_reprojection_px=pnp_reprojection_px,
+            rng_seed=int(stage_cfg["seed"]),
             num_examples=int(self.cfg.tracking.get("overlay_pairs", 3)),
             **stage_cfg["optim"],
         )
@@ -402,8 +414,9 @@ class Experiment:
             "precision": t["precision"],
             "log_every_n_steps": int(t["log_every_n_steps"]),
             "enable_progress_bar": bool(t["enable_progress_bar"]),
-            "deterministic": bool(t.get("deterministic", False)),
         }
+        d = t.get("deterministic", False)
+        kw["deterministic"] = d if d == "warn" else bool(d)
         if t.get("gradient_clip_val") is not None:
             kw["gradient_clip_val"] = float(t["gradient_clip_val"])
         return kw
@@ -505,6 +518,7 @@ class Experiment:
             "num_test_pairs": len(recs),
             **{f"oca.{k}": v for k, v in self.oca_settings().items()},
             **{f"eval.{k}": v for k, v in ident["eval"].items()},
+            **{f"env.{k}": v for k, v in environment().items()},
         }
         return {"metrics": m, "params": params, "records": recs}
 
@@ -707,6 +721,11 @@ def sweep_parent_run() -> str | None:
 
         return json.loads(path.read_text())["run_id"]
     return None
+
+
+def role_key(role: str) -> str:
+    """The config key of a data role: ``source`` or ``targets.<name>``."""
+    return "source" if role == "source" else f"targets.{role}"
 
 
 def _as_list(v) -> list:

@@ -2,7 +2,8 @@
 
 ``I2PLitModule(model={skeleton kwargs}, baseline="matr", baseline_kwargs={}, oca={T, tau, gamma,
 omega, form, enabled, trace} | None, lr=1e-4, weight_decay=1e-6, lr_decay=0.95,
-pnp_iterations=50000, ...)``; skeleton kwargs may also be given as plain keyword arguments.
+pnp_iterations=50000, ..., rng_seed=0)``; skeleton kwargs may also be given as plain keyword
+arguments.
 
 - optimiser: Adam(lr, weight_decay) (L2 via Adam, as 2D3D-MATR), StepLR x lr_decay every epoch.
 - training_step: skeleton forward with GT, loss terms logged as ``train/<term>``; a NaN/inf term
@@ -15,6 +16,14 @@ pnp_iterations=50000, ...)``; skeleton kwargs may also be given as plain keyword
   RRE, RTE, PIR, n_corr, rmse, registered, time_model_s, time_pnp_s), ``test_metrics`` (the
   aggregate) and ``test_examples`` (first ``num_examples`` pairs: "image" (H, W, 3) uint8,
   "corr_uv" (C, 2), "inliers" (C,) bool, "oca_trace" if the OCA layer traces, ids and poses).
+- ``rng_seed`` decides every random draw (:mod:`oca_bench.determinism`), never process history:
+  the initial weights (as after ``torch.manual_seed(rng_seed)``), each training step's draws
+  (loss subsets, the baselines' dropout and noise: the step's generator and global RNG are
+  seeded by (rng_seed, rank, epoch, batch index)), each evaluated pair's (by its pair id); the
+  training datasets' augmentation is re-keyed by epoch (``set_epoch``) at each training epoch's
+  start. ``rng_seed=None``: the initial weights and the root of those seeds come from torch's
+  global RNG. (Not named ``seed``: the stage runs' MLflow params already hold the stage config's
+  ``seed``, and Lightning logs these hyperparameters into the same run.)
 - OCA has no parameters, so one state dict serves both: ``set_oca({...} | None)`` switches it
   (Zero-OCA = a checkpoint trained without OCA, evaluated with it), and
   ``load_from_checkpoint(path, oca=...)`` overrides the saved setting.
@@ -30,7 +39,7 @@ import lightning as L
 import numpy as np
 import torch
 
-from . import geometry, metrics
+from . import determinism, geometry, metrics
 from .models.skeleton import I2PSkeleton
 
 
@@ -80,6 +89,7 @@ class I2PLitModule(L.LightningModule):
         pnp_confidence: float = 0.99,
         adapter_active: bool = True,
         num_examples: int = 4,
+        rng_seed: int | None = 0,
         **model_kwargs,
     ):
         super().__init__()
@@ -104,9 +114,16 @@ class I2PLitModule(L.LightningModule):
                 "pnp_confidence": pnp_confidence,
                 "adapter_active": adapter_active,
                 "num_examples": num_examples,
+                "rng_seed": rng_seed,
             }
         )
-        self.model = I2PSkeleton(adapter=baseline, adapter_kwargs=baseline_kwargs, **model)
+        if rng_seed is None:  # the caller's global RNG decides
+            self.model = I2PSkeleton(adapter=baseline, adapter_kwargs=baseline_kwargs, **model)
+            self._rng_root = int(torch.randint(0, 2**62, ()).item())
+        else:
+            with determinism.forked_rng(int(rng_seed)):
+                self.model = I2PSkeleton(adapter=baseline, adapter_kwargs=baseline_kwargs, **model)
+            self._rng_root = int(rng_seed)
         self.model.adapter.set_active(adapter_active)
         self.set_oca(oca)
         self.test_records: list[dict] = []
@@ -161,18 +178,28 @@ class I2PLitModule(L.LightningModule):
                 prog_bar=(name == "loss"),
             )
 
+    def _seeded(self, *key):
+        """(context with the global RNG seeded by ``key``, a generator seeded by ``key``)."""
+        s = determinism.derive_seed(self._rng_root, *key)
+        gen = determinism.generator(determinism.derive_seed(s, "generator"))
+        return determinism.forked_rng(s, self.device), gen
+
     def training_step(self, batch: dict, batch_idx: int):
-        out = self.model(batch, compute_gt=True, match=False)
-        terms = self.model.loss(out, batch)
+        rng, gen = self._seeded("train", self.global_rank, self.current_epoch, batch_idx)
+        with rng:
+            out = self.model(batch, compute_gt=True, match=False, generator=gen)
+            terms = self.model.loss(out, batch)
         self._check_finite(terms, "train", batch)
         self._log_terms(terms, "train", on_step=True)
         return terms["loss"]
 
     def _evaluate(self, batch: dict, with_loss: bool) -> tuple[dict, dict, dict | None]:
+        rng, gen = self._seeded("eval", str(batch.get("pair_id", "")))
         t0 = time.perf_counter()
-        out = self.model(batch, compute_gt=True, match=True)
-        t1 = time.perf_counter()
-        terms = self.model.loss(out, batch) if with_loss else None
+        with rng:
+            out = self.model(batch, compute_gt=True, match=True, generator=gen)
+            t1 = time.perf_counter()
+            terms = self.model.loss(out, batch) if with_loss else None
         pts = out["corr_points"].detach().cpu().numpy()
         uv = out["corr_uv"].detach().cpu().numpy()
         K = batch["K"].detach().cpu().double().numpy()
@@ -211,6 +238,46 @@ class I2PLitModule(L.LightningModule):
         )
         ctx = {"out": out, "T_est": T_est, "T_gt": T_gt, "uv": uv, "pts": pts, "K": K}
         return rec, ctx, terms
+
+    # ------------------------------------------------------------------ reproducibility
+
+    def _train_datasets(self) -> list:
+        """The training datasets that re-key their augmentation by epoch (``set_epoch``),
+        through ``Subset`` / ``ConcatDataset`` wrappers."""
+        trainer = self._trainer
+        loaders = getattr(trainer, "train_dataloader", None) if trainer is not None else None
+        if loaders is None:
+            return []
+        if isinstance(loaders, dict):
+            loaders = list(loaders.values())
+        elif not isinstance(loaders, list | tuple):
+            loaders = [loaders]
+        found, todo = [], [getattr(dl, "dataset", None) for dl in loaders]
+        while todo:
+            ds = todo.pop()
+            if ds is None:
+                continue
+            if callable(getattr(ds, "set_epoch", None)):
+                found.append(ds)
+            todo.extend(getattr(ds, "datasets", None) or [getattr(ds, "dataset", None)])
+        return found
+
+    def _set_data_epoch(self, epoch: int) -> None:
+        for ds in self._train_datasets():
+            ds.set_epoch(epoch)
+
+    def on_fit_start(self) -> None:
+        # what still decides the numbers besides the seed (threads, versions, device)
+        if self.logger is not None and self.global_rank == 0:
+            self.logger.log_hyperparams({"env": determinism.environment()})
+
+    def on_train_epoch_start(self) -> None:
+        self._set_data_epoch(self.current_epoch)
+
+    def on_train_end(self) -> None:
+        # a dataset shared by several stages starts every stage at epoch 0: loader workers
+        # copy it before on_train_epoch_start of a fit's first epoch runs
+        self._set_data_epoch(0)
 
     def on_validation_epoch_start(self) -> None:
         self.val_records = []

@@ -29,6 +29,8 @@ every patch pixel against every patch point, i.e. the task fine matching solves 
 budget).
 
 ``MatrLoss(out, batch) -> {"loss", "coarse_loss", "fine_loss", "fine_recall"}`` (weights 1, 1).
+Random subsets (GT pairs, patch pairs) are drawn from ``out["generator"]`` when the skeleton
+was given one (:mod:`oca_bench.determinism`), else from torch's global RNG.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from .determinism import randperm
 
 
 def circle_loss(
@@ -236,14 +240,16 @@ class FineCircleLoss(_FineContrast):
         K: torch.Tensor,
         points: torch.Tensor,
         T_cam_cloud: torch.Tensor,
+        generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(1, C, H, W), (N, C), (G, 2) (u, v), (G,) -> (loss, recall) scalars."""
+        """(1, C, H, W), (N, C), (G, 2) (u, v), (G,) -> (loss, recall) scalars; the subset of
+        GT pairs is drawn from ``generator`` (None: torch's global RNG)."""
         S = gt_corr_uv.shape[0]
         if S == 0:
             zero = img_feats_f.sum() * 0.0 + pcd_feats_f.sum() * 0.0
             return zero, zero.detach()
         if S > self.max_correspondences:
-            sel = torch.randperm(S, device=gt_corr_uv.device)[: self.max_correspondences]
+            sel = randperm(S, gt_corr_uv.device, generator)[: self.max_correspondences]
             gt_corr_uv, gt_corr_idx = gt_corr_uv[sel], gt_corr_idx[sel]
         u, v = gt_corr_uv[:, 0].long(), gt_corr_uv[:, 1].long()
         H, W = depth_m.shape[-2:]
@@ -301,8 +307,8 @@ class FinePatchLoss(_FineContrast):
         self.max_patches, self.min_overlap = int(max_patches), float(min_overlap)
 
     def forward(self, out: dict, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        """Skeleton output (fine features, patches, GT node pairs) and batch (depth_m, K, points,
-        T_cam_cloud) -> (loss, recall) scalars."""
+        """Skeleton output (fine features, patches, GT node pairs, optional "generator" for the
+        patch subset) and batch (depth_m, K, points, T_cam_cloud) -> (loss, recall) scalars."""
         img_feats_f, pcd_feats_f = out["img_feats_f"], out["pcd_feats_f"]
         depth_m, K, points, T = batch["depth_m"], batch["K"], batch["points"], batch["T_cam_cloud"]
         patches0 = out["img_patches"][0]  # (N0, P) flat pixel ids of the level-0 image nodes
@@ -313,7 +319,7 @@ class FinePatchLoss(_FineContrast):
         if len(gi) == 0:
             return zero, zero.detach()
         if len(gi) > self.max_patches:
-            pick = torch.randperm(len(gi), device=gi.device)[: self.max_patches]
+            pick = randperm(len(gi), gi.device, out.get("generator"))[: self.max_patches]
             gi, gp = gi[pick], gp[pick]
         C, H, W = img_feats_f.shape[1:]
         N = pcd_feats_f.shape[0]
@@ -389,6 +395,7 @@ class MatrLoss(nn.Module):
                 batch["K"],
                 batch["points"],
                 batch["T_cam_cloud"],
+                generator=out.get("generator"),
             )
         loss = self.coarse_weight * coarse + self.fine_weight * fine
         return {"loss": loss, "coarse_loss": coarse, "fine_loss": fine, "fine_recall": recall}

@@ -31,6 +31,7 @@ import torch
 from filelock import FileLock
 
 from oca_bench.atomic import atomic_open, atomic_write_text
+from oca_bench.determinism import seed_all, state_dict_sha256
 from oca_bench.tracking import TAG, Tracker
 
 log = logging.getLogger(__name__)
@@ -355,6 +356,7 @@ class StageRunner:
         self.tracker.log_params(run_id, flatten(cfg))
         t0 = time.time()
         try:
+            seed_all(int(cfg.get("seed", 0)))
             module = self.make_module(cfg)
             n_params = sum(p.numel() for p in module.parameters())
             self.tracker.log_params(run_id, {"n_params": n_params})
@@ -415,6 +417,7 @@ class StageRunner:
             "run_id": run_id,
             "train_time_s": time.time() - t0,
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "weights_sha256": state_dict_sha256(module.state_dict()),
         }
         self.cache.save(spec.key, module.state_dict(), meta)
         self.tracker.log_metrics(run_id, {"train/stage_time_s": meta["train_time_s"]})

@@ -21,6 +21,13 @@ an angle uniform in [0, ``aug_rotation_rad``] (axis from phi, theta uniform), a 
 translation (std ``aug_translation_std_m`` per axis), then uniform jitter of
 +-``aug_jitter_m``/2; the ground truth becomes ``T_cam_cloud @ inv(T_aug)``.
 
+Random draws are a function of (``seed``, index) only (the point subset of an un-augmented
+split), and with augmentation of (``seed``, index, epoch, how often the index was drawn in that
+epoch): ``set_epoch(e)`` (called by :class:`oca_bench.lit.I2PLitModule` at each training
+epoch's start) re-keys them, so the same run gives the same samples whatever ran before in the
+process, whether the neighbour calibration ran or came from its cache, and with any number of
+loader workers (persistent workers, which never see ``set_epoch``, keep counting draws).
+
 ``PyramidCollate`` turns a one-sample list into torch tensors plus the KPConv pyramid
 (``points_list``, ``neighbors_list``, ``subsampling_list``, ``upsampling_list``; see
 :func:`oca_bench.data.pyramid.build_pyramid`). ``calibrate_neighbors`` picks the neighbour
@@ -40,6 +47,7 @@ from lightning.pytorch import LightningDataModule
 from scipy.spatial import cKDTree
 from torch.utils.data import DataLoader, Dataset
 
+from oca_bench.determinism import seed_worker
 from oca_bench.geometry import invert_T, make_T, transform
 
 from .errors import (
@@ -181,7 +189,8 @@ class PairDataset(Dataset):
         self.seed = seed
         self.split = split
         self.skip_counter = skip_counter if skip_counter is not None else SkipCounter()
-        self._calls = 0
+        self.epoch = 0
+        self._draws: dict[int, int] = {}
 
     @property
     def skips(self) -> SkipCounter:
@@ -196,13 +205,17 @@ class PairDataset(Dataset):
     def __len__(self) -> int:
         return len(self.records)
 
+    def set_epoch(self, epoch: int) -> None:
+        """Re-key the augmentation for ``epoch`` (and forget the draws counted so far)."""
+        self.epoch = int(epoch)
+        self._draws = {}
+
     def _rng(self, i: int) -> np.random.Generator:
         if not self.augment:
             return np.random.default_rng([self.seed, i])
-        self._calls += 1
-        info = torch.utils.data.get_worker_info()
-        wseed = int(info.seed % (2**32)) if info is not None else 0
-        return np.random.default_rng([self.seed, i, self._calls, wseed])
+        n = self._draws.get(i, 0)
+        self._draws[i] = n + 1
+        return np.random.default_rng([self.seed, i, self.epoch, n])
 
     def cloud_path(self, i: int) -> Path:
         f = self.records[i]["cloud_file"]
@@ -314,17 +327,20 @@ def calibrate_neighbors(
 ) -> list[int]:
     """Neighbour limits per stage (matr.md 2.3, GeoTransformer's rule): histograms of the
     radius-neighbour counts (capped at ceil(4/3 pi (radius_factor + 1)^3)) over samples of
-    ``dataset`` (its augmentation on) until every stage has more than ``sample_threshold``
-    entries; the limit is the count covering ``keep_ratio`` of the neighbourhoods."""
+    ``dataset`` (its augmentation on, drawn apart from the training draws) until every stage
+    has more than ``sample_threshold`` entries; the limit is the count covering ``keep_ratio``
+    of the neighbourhoods."""
     num_stages = int(collate_kwargs.get("num_stages", 4))
     base = float(collate_kwargs.get("base_voxel_m", 0.025))
     rf = float(collate_kwargs.get("radius_factor", 2.5))
     hist_n = int(math.ceil(4 / 3 * math.pi * (rf + 1) ** 3))
     hists = np.zeros((num_stages, hist_n), np.int64)
     n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
+    seed = int(getattr(dataset, "seed", 0))
     for i in range(n):
         if hasattr(dataset, "load_points"):
-            points = dataset.load_points(i)[0]
+            # its own draws: the training samples' augmentation stays as without calibration
+            points = dataset.load_points(i, np.random.default_rng([seed, i, 0x6E6231]))[0]
         else:
             points = np.asarray(dataset[i]["points"])
         pts = [np.asarray(points, np.float64)]
@@ -374,6 +390,7 @@ class I2PDataModule(LightningDataModule):
             num_workers=self.num_workers,
             collate_fn=self.collate_fn,
             generator=g,
+            worker_init_fn=seed_worker,
             persistent_workers=self.num_workers > 0,
         )
 
@@ -481,6 +498,52 @@ def build_pair_datasets(
     return out
 
 
+def _parameters(fn) -> tuple[str, ...]:
+    import inspect
+
+    return tuple(inspect.signature(fn).parameters)
+
+
+# build_pair_datasets arguments that build_source_datasets sets itself (from the source node's
+# own keys or its caller), so neither source.pairs nor scale.data may carry them
+SET_BY_CALLER = (
+    "fmt",
+    "root",
+    "cache_dir",
+    "split_protocol",
+    "on_bad_frame",
+    "seed",
+    "gt_correspondences",
+)
+# the settings source.pairs may override and scale.data may set
+PAIR_SETTINGS = tuple(k for k in _parameters(build_pair_datasets) if k not in SET_BY_CALLER)
+# scale.data keys read elsewhere in the data layer: the synthetic generator's sizes
+# (conf/data/synthetic.yaml) and the point pyramid of the collate (experiment.collate)
+DATA_LAYER_KEYS = (
+    "synthetic_scenes",
+    "synthetic_sequences",
+    "synthetic_frames",
+    "num_stages",
+    "base_voxel_m",
+    "radius_factor",
+)
+
+
+def check_data_settings(source: Mapping, scale_data: Mapping, name: str = "source") -> None:
+    """A ``ValueError`` naming the first unknown key of ``<name>.pairs`` (valid:
+    :data:`PAIR_SETTINGS`) or of ``scale.data`` (valid: :data:`PAIR_SETTINGS` and
+    :data:`DATA_LAYER_KEYS`): a typo is an error, never a setting silently ignored."""
+    for key in dict(source.get("pairs") or {}):
+        if key not in PAIR_SETTINGS:
+            raise ValueError(
+                f"{name}.pairs.{key}: unknown pair setting (valid: {', '.join(PAIR_SETTINGS)})"
+            )
+    for key in dict(scale_data or {}):
+        if key not in PAIR_SETTINGS and key not in DATA_LAYER_KEYS:
+            valid = ", ".join(PAIR_SETTINGS + DATA_LAYER_KEYS)
+            raise ValueError(f"scale.data.{key}: unknown data setting (valid: {valid})")
+
+
 def build_source_datasets(
     source: Mapping,
     scale_data: Mapping,
@@ -489,6 +552,7 @@ def build_source_datasets(
     split_protocol: str | None = None,
     seed: int = 0,
     gt_correspondences: bool = True,
+    name: str = "source",
 ) -> dict[str, PairDataset]:
     """Datasets from plain config dicts: ``source`` = a ``conf/data/*.yaml`` node (``format``,
     ``root``, ``synthetic`` (bool), ``domain``, ``scenes``, ``frames``, ``sequences_per_scene``,
@@ -497,12 +561,12 @@ def build_source_datasets(
     :func:`build_pair_datasets` (``image_hw``, ``max_points``, ``fragment_frames``,
     ``fragment_voxel_m``, ``corr_radius_3d_m``, ...) are used, ``source["pairs"]`` overrides
     them and ``split_protocol`` (when given) overrides the source's. Synthetic sources are
-    generated first (:func:`oca_bench.data.synthetic.ensure_synthetic`)."""
-    import inspect
-
+    generated first (:func:`oca_bench.data.synthetic.ensure_synthetic`). Unknown keys in
+    ``source["pairs"]`` or ``scale_data`` are a ``ValueError`` (:func:`check_data_settings`;
+    ``name`` is the source's config key in the message, e.g. ``targets.scannet``)."""
+    check_data_settings(source, scale_data, name)
     fmt, root = source["format"], source["root"]
-    names = set(inspect.signature(build_pair_datasets).parameters) - {"fmt", "root", "cache_dir"}
-    kwargs = {k: v for k, v in dict(scale_data).items() if k in names}
+    kwargs = {k: v for k, v in dict(scale_data).items() if k in PAIR_SETTINGS}
     kwargs.update(dict(source.get("pairs", {}) or {}))
     if kwargs.get("image_hw") is not None:
         kwargs["image_hw"] = tuple(int(v) for v in kwargs["image_hw"])

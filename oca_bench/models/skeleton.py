@@ -13,11 +13,13 @@ Pipeline (reference/matr.md §2; hook names from ``baselines/base.py``)::
     (match) coarse matching [adapter.coarse_matcher] -> fine matching
         -> pixel-point correspondences
 
-``I2PSkeleton.forward(batch, compute_gt=None, match=None) -> out`` with the batch of
-``oca_bench.data.dataset.PyramidCollate`` (batch size 1). ``out`` holds every key listed in
-``baselines/base.py`` plus, with ``match``: "coarse_img_idx", "coarse_pcd_idx", "coarse_scores"
-(M,), "corr_uv" (C, 2) int64 pixels (u, v), "corr_pixel" (C,), "corr_point_idx" (C,),
-"corr_points" (C, 3) cloud frame, "corr_scores" (C,); with an OCA that traces, "oca_trace".
+``I2PSkeleton.forward(batch, compute_gt=None, match=None, generator=None) -> out`` with the
+batch of ``oca_bench.data.dataset.PyramidCollate`` (batch size 1). ``out`` holds every key
+listed in ``baselines/base.py`` plus, with ``match``: "coarse_img_idx", "coarse_pcd_idx",
+"coarse_scores" (M,), "corr_uv" (C, 2) int64 pixels (u, v), "corr_pixel" (C,),
+"corr_point_idx" (C,), "corr_points" (C, 3) cloud frame, "corr_scores" (C,); with an OCA that
+traces, "oca_trace";
+"generator" (the ``torch.Generator`` given, if any: the loss and the adapters draw from it).
 ``I2PSkeleton.loss(out, batch) -> {"loss", "coarse_loss", "fine_loss", <adapter extras>}``.
 """
 
@@ -164,7 +166,11 @@ class I2PSkeleton(nn.Module):
         return image - image.mean(dim=(2, 3), keepdim=True)
 
     def forward(
-        self, batch: dict, compute_gt: bool | None = None, match: bool | None = None
+        self,
+        batch: dict,
+        compute_gt: bool | None = None,
+        match: bool | None = None,
+        generator: torch.Generator | None = None,
     ) -> dict:
         missing = [k for k in REQUIRED_KEYS if k not in batch]
         if missing:
@@ -180,6 +186,8 @@ class I2PSkeleton(nn.Module):
             raise ValueError(f"image {H}x{W} not divisible by the coarse grid {gh}x{gw}")
         points = batch["points"]
         out: dict = {"image": image, "points_f": points}
+        if generator is not None:  # the random draws of losses and adapters come from it
+            out["generator"] = generator
 
         img = self.image_backbone(image)
         pcd = self.point_backbone(

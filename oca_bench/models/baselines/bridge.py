@@ -40,6 +40,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from oca_bench import determinism
 from oca_bench.models.baselines.base import BaselineAdapter, register_adapter
 from oca_bench.models.baselines.common import split_levels
 from oca_bench.models.pyramid import level_grids
@@ -122,10 +123,9 @@ class UncertaintySampler(nn.Module):
         mu = fmap.mean(dim=(0, 2, 3))
         n = self.hw[0] * self.hw[1]
         if sample:
-            mu = F.dropout(mu, self.dropout, training=True)  # always on, as released
-            noise = torch.randn(
-                n, self.dim, device=fmap.device, dtype=fmap.dtype, generator=generator
-            )
+            # dropout always on, as released; mask and noise from ``generator`` when given
+            mu = determinism.dropout(mu, self.dropout, generator)
+            noise = determinism.randn((n, self.dim), fmap, generator)
             tokens = mu + noise * sigma2.sqrt()
         else:
             tokens = mu.expand(n, self.dim)
@@ -189,7 +189,7 @@ class BridgeAdapter(BaselineAdapter):
         img_c, pcd_c = out["img_feats_c"], out["pcd_feats_c"]
         maps = split_levels(img_c, out["img_levels"])
         sample = self.training or self.eval_sampling == "seeded"
-        gen = None
+        gen = out.get("generator")  # the training step's (oca_bench.determinism)
         if not self.training:
             gen = torch.Generator(device=img_c.device).manual_seed(self.eval_seed)
         q, versions, entropies = pcd_c, [], []

@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 from scipy.spatial import cKDTree
 
+from oca_bench.determinism import randperm
 from oca_bench.geometry import back_project_pixels, project, transform
 from oca_bench.losses import circle_loss
 from oca_bench.models.baselines.base import BaselineAdapter, register_adapter
@@ -170,8 +171,9 @@ class LDFI2PProxyAdapter(BaselineAdapter):
         has_depth = np.nonzero(kp_xyz[:, 2] > 0)[0]
         if detected.numel() < max(self.min_detected, 1) or len(has_depth) == 0:
             return losses
-        sel3 = detected[torch.randperm(detected.numel(), device=detected.device)[: self.max_pairs]]
-        sel2 = torch.as_tensor(has_depth)[torch.randperm(len(has_depth))[: self.max_pairs]]
+        gen = out.get("generator")
+        sel3 = detected[randperm(detected.numel(), detected.device, gen)[: self.max_pairs]]
+        sel2 = torch.as_tensor(has_depth)[randperm(len(has_depth), None, gen)[: self.max_pairs]]
         p_cam = transform(T, points[sel3.cpu().numpy()])
         geo = np.linalg.norm(kp_xyz[sel2.numpy()][:, None] - p_cam[None], axis=-1)  # (K', N')
         geo = torch.as_tensor(geo, device=scores.device, dtype=scores.dtype)

@@ -39,7 +39,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from oca_bench import REPO_ROOT
 from oca_bench.atomic import atomic_write_text
-from oca_bench.determinism import environment, seed_worker
+from oca_bench.determinism import derive_seed, environment, seed_worker
 from oca_bench.eval_cache import EvalCache
 from oca_bench.interrupts import sigterm_interrupts
 from oca_bench.stages import StageCache, StageFailed, StageRunner, StageSpec, content_key
@@ -256,7 +256,16 @@ class Experiment:
                 atomic_write_text(path, json.dumps(self._neighbor_limits))
         return PyramidCollate(neighbor_limits=self._neighbor_limits, **kw)
 
-    def loader(self, role: str, split_protocol: str, split: str, shuffle: bool, limit: int | None):
+    def loader(
+        self,
+        role: str,
+        split_protocol: str,
+        split: str,
+        shuffle: bool,
+        limit: int | None,
+        seed: int | None = None,
+    ):
+        """A DataLoader of one split; ``seed`` (default: the run's) orders the shuffle."""
         import torch
         from torch.utils.data import DataLoader, Subset
 
@@ -266,7 +275,7 @@ class Experiment:
             ds = Subset(ds, [int(i * step) for i in range(limit)])
         if len(ds) == 0:
             raise ValueError(f"data {role} ({split_protocol}): the {split} split is empty")
-        g = torch.Generator().manual_seed(int(self.cfg.seed))
+        g = torch.Generator().manual_seed(int(self.cfg.seed) if seed is None else seed)
         return DataLoader(
             ds,
             batch_size=1,
@@ -394,7 +403,7 @@ class Experiment:
             adapter_active=stage_cfg["adapter_active"],
             pnp_iterations=pnp_iterations,
             pnp_reprojection_px=pnp_reprojection_px,
-            rng_seed=int(stage_cfg["seed"]),
+            rng_seed=stage_seed(stage_cfg),
             num_examples=int(self.cfg.tracking.get("overlay_pairs", 3)),
             **stage_cfg["optim"],
         )
@@ -402,7 +411,8 @@ class Experiment:
     def make_loaders(self, stage_cfg: dict):
         role = stage_cfg["train"]["role"]
         sp = stage_cfg["data"]["split"]
-        train = self.loader(role, sp, "train", True, stage_cfg["train"].get("max_pairs"))
+        seed = stage_seed(stage_cfg)
+        train = self.loader(role, sp, "train", True, stage_cfg["train"].get("max_pairs"), seed)
         return train, None
 
     def trainer_kwargs(self) -> dict:
@@ -721,6 +731,13 @@ def sweep_parent_run() -> str | None:
 
         return json.loads(path.read_text())["run_id"]
     return None
+
+
+def stage_seed(stage_cfg: dict) -> int:
+    """The seed of one stage's random draws (initial weights, each step's draws, the shuffle):
+    from the run's seed and the stage's own config, so that a continue stage never replays the
+    draws of the pretraining it starts from."""
+    return derive_seed(int(stage_cfg["seed"]), content_key(stage_cfg))
 
 
 def role_key(role: str) -> str:

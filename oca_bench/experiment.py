@@ -80,9 +80,11 @@ class Cell:
     baseline: str
     variant: str
     target: str  # "source" or a key of cfg.targets
+    seed: int | None = None  # the training seed (None: the run's seed)
 
-    def name(self, suffix: str, target_name: str) -> str:
-        return f"{self.baseline}{suffix.lower()}@{target_name}"
+    def name(self, suffix: str, target_name: str, with_seed: bool = False) -> str:
+        tail = f"#s{self.seed}" if with_seed else ""
+        return f"{self.baseline}{suffix.lower()}@{target_name}{tail}"
 
 
 class Experiment:
@@ -124,8 +126,14 @@ class Experiment:
                 check_data_settings(data, self.scale["data"], role_key(role))
             except ValueError as e:
                 raise UsageError(str(e)) from None
+        # one chain per training seed (experiment.seeds; default: the run's seed)
+        self.seeds = [int(s) for s in (exp.get("seeds") or [cfg.seed])]
         self.cells = [
-            Cell(b, v, t) for t in exp.targets for b in exp.baselines for v in exp.variants
+            Cell(b, v, t, s)
+            for s in self.seeds
+            for t in exp.targets
+            for b in exp.baselines
+            for v in exp.variants
         ]
         paths = plain(cfg.paths)
         self.cache_dir = Path(paths["cache"])
@@ -301,6 +309,7 @@ class Experiment:
         oca,
         cap="train",
         epochs_done: int = 0,
+        seed: int | None = None,
     ):
         """A stage's config; ``cap`` names the scale's training-pair cap: ``train`` =
         ``max_train_pairs``; ``continue`` = ``max_continue_pairs`` and ``second_stage`` =
@@ -326,7 +335,7 @@ class Experiment:
             "train": {"epochs": int(epochs), "max_pairs": max_pairs, "role": role},
             "data": self.data_identity(role, split_protocol),
             "oca": oca,
-            "seed": int(self.cfg.seed),
+            "seed": int(self.cfg.seed if seed is None else seed),
         }
 
     def chain(self, cell: Cell) -> StageSpec:
@@ -336,6 +345,9 @@ class Experiment:
         e1, e2 = int(t["epochs_pretrain"]), int(t["epochs_continue"])
         sp = self._split_protocol("source")
         tags = {"baseline": b, "protocol": self.protocol, "source": self.source.get("format")}
+        tags["seed"] = int(self.cfg.seed if cell.seed is None else cell.seed)
+        seed = tags["seed"]
+        tail = f"#s{seed}" if len(self.seeds) > 1 else ""  # names: one chain per seed
         spec: StageSpec | None = None
         if self.baselines[b].get("schedule") == "two_stage" or b in self.start_from_matr:
             # stage 1 is the plain Matr recipe, i.e. Matr's own pretraining stage (same key, so
@@ -344,9 +356,9 @@ class Experiment:
             # code: 20 + ~10 epochs). One-stage baselines listed in scale.train.start_from_matr
             # take the same route at that scale (their additions start fresh on Matr's weights)
             spec = StageSpec(
-                "matr/pretrain",
+                f"matr/pretrain{tail}",
                 "pretrain",
-                self._stage_config("matr", "source", sp, e1, None),
+                self._stage_config("matr", "source", sp, e1, None, seed=seed),
                 None,
                 {**tags, "baseline": "matr"},
             )
@@ -354,9 +366,9 @@ class Experiment:
         else:
             done, cap = 0, "train"
         spec = StageSpec(
-            f"{b}/pretrain",
+            f"{b}/pretrain{tail}",
             "pretrain",
-            self._stage_config(b, "source", sp, e1, None, cap=cap, epochs_done=done),
+            self._stage_config(b, "source", sp, e1, None, cap=cap, epochs_done=done, seed=seed),
             spec,
             tags,
         )
@@ -365,10 +377,10 @@ class Experiment:
         if v["continue_stage"]:
             label = "+oca" if v["train_oca"] else "+ref"
             spec = StageSpec(
-                f"{b}{label}/continue",
+                f"{b}{label}/continue{tail}",
                 "continue",
                 self._stage_config(
-                    b, "source", sp, e2, train_oca, cap="continue", epochs_done=done
+                    b, "source", sp, e2, train_oca, cap="continue", epochs_done=done, seed=seed
                 ),
                 spec,
                 tags,
@@ -378,9 +390,11 @@ class Experiment:
             e_ft = int(t.get("epochs_finetune", e2))
             label = "+oca" if v["train_oca"] else ("+ref" if v["continue_stage"] else "")
             spec = StageSpec(
-                f"{b}{label}/finetune@{cell.target}",
+                f"{b}{label}/finetune@{cell.target}{tail}",
                 "finetune",
-                self._stage_config(b, cell.target, "finetune", e_ft, train_oca, epochs_done=done),
+                self._stage_config(
+                    b, cell.target, "finetune", e_ft, train_oca, epochs_done=done, seed=seed
+                ),
                 spec,
                 {**tags, "target": cell.target},
             )
@@ -454,13 +468,18 @@ class Experiment:
             TAG + "target": self.target_name(cell),
             TAG + "experiment": self.name,
             TAG + "scale": self.scale["name"],
+            TAG + "seed": self.cell_seed(cell),
         }
 
     def target_name(self, cell: Cell) -> str:
         return self.source.get("format") if cell.target == "source" else cell.target
 
     def cell_name(self, cell: Cell) -> str:
-        return cell.name(self.variants[cell.variant].get("suffix", ""), self.target_name(cell))
+        suffix = self.variants[cell.variant].get("suffix", "")
+        return cell.name(suffix, self.target_name(cell), with_seed=len(self.seeds) > 1)
+
+    def cell_seed(self, cell: Cell) -> int:
+        return int(self.cfg.seed if cell.seed is None else cell.seed)
 
     def eval_tags(self, cell: Cell, last: StageSpec, ident: dict) -> dict:
         return {
@@ -526,6 +545,7 @@ class Experiment:
             "scale": self.scale["name"],
             "eval_oca": bool(ident["oca"]),
             "num_test_pairs": len(recs),
+            "seed": self.cell_seed(cell),
             **{f"oca.{k}": v for k, v in self.oca_settings().items()},
             **{f"eval.{k}": v for k, v in ident["eval"].items()},
             **{f"env.{k}": v for k, v in environment().items()},
@@ -626,6 +646,7 @@ class Experiment:
             TAG + "protocol": self.protocol,
             TAG + "scale": self.scale["name"],
             TAG + "git": git_revision(),
+            TAG + "command": command_line(),
         }
         sweep_parent = sweep_parent_run()
         in_sweep = sweep_parent is not None
@@ -731,6 +752,18 @@ def sweep_parent_run() -> str | None:
 
         return json.loads(path.read_text())["run_id"]
     return None
+
+
+def command_line() -> str | None:
+    """The command that runs this job: ``python -m oca_bench`` and its overrides (from Hydra;
+    None when composed in-process)."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        task = list(HydraConfig.get().overrides.task)
+    except (ImportError, ValueError):
+        return None
+    return " ".join(["python -m oca_bench", *task])
 
 
 def stage_seed(stage_cfg: dict) -> int:

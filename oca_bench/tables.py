@@ -1,14 +1,20 @@
-"""Regenerate the paper's tables from MLflow, our numbers beside the published ones.
+"""Regenerate the paper's tables from MLflow: the per-pair records of the evaluation runs, with
+intervals, paired gains, verdicts, beside the published numbers.
 
 ``regenerate(tracker, parent_run_id, table_names)`` collects the evaluation runs of a parent run
-(its ``kind=eval`` children plus the reused runs listed in its ``cells/*.json`` artifacts), pivots
-them into each table (rows = baseline x variant, or the swept parameter of an ablation), adds the
-paper's numbers (``experiments/<table>.yaml``), the deltas ours - paper and the OCA-vs-Ref gain,
-marks failed or missing cells, and logs ``tables/<name>.md|.csv|.tex``, a ``log_table`` JSON and,
-for ablations, ``plots/<name>.png`` on the parent run.
+(its ``kind=eval`` children plus the reused runs listed in its ``cells/*.json`` artifacts) and
+their ``records/pairs.json``, the one source of every number: cells are scene-macro means of
+the records with bootstrap intervals, gains of X+OCA / X+Zero-OCA over X+Ref are paired
+(:mod:`oca_bench.stats`); rows = baseline x variant (the paper's cells, then measured cells it
+did not print) or the swept parameter of an ablation. It logs ``tables/<name>.md|.csv|.tex``
+(:mod:`oca_bench.table_render`), a ``log_table`` JSON, the records as
+``tables/<name>_pairs.csv``, the forest plot of gains or the ablation curves with interval bands
+(``plots/``), and ``claims.md`` / ``claims.json`` (:mod:`oca_bench.claims`) on the parent run.
 
 ``python -m oca_bench.tables --experiment zero_shot [--run-id ID] [--outputs DIR]`` rebuilds a
-table from MLflow alone (the latest parent run of that experiment by default).
+table from MLflow alone (the latest parent run of that experiment by default);
+``python -m oca_bench.tables --claims [--outputs DIR]`` summarises the verdicts on the paper's
+claims over every experiment in the store.
 """
 
 from __future__ import annotations
@@ -20,14 +26,14 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from oca_bench import paper as paper_mod
+from oca_bench import stats
 from oca_bench.tracking import PARENT_TAG, TAG, Tracker
 
 log = logging.getLogger(__name__)
-
-PROXY_NOTE = "LDF-I2P (proxy): no public description exists; a documented keypoint-head proxy."
 
 
 def cell_runs(tracker: Tracker, parent_run_id: str) -> pd.DataFrame:
@@ -64,6 +70,7 @@ def cell_runs(tracker: Tracker, parent_run_id: str) -> pd.DataFrame:
     # A cell retried after a failure keeps its newest FINISHED run.
     df["_ok"] = df["status"] == "FINISHED"
     keys = ["baseline", "variant", "target"] + sorted(c for c in df if c.startswith("param:oca."))
+    keys += [c for c in ("param:seed",) if c in df]  # one run per training seed
     df = df.sort_values(["_ok", "start_time"], ascending=False)
     df = df.drop_duplicates(subset=keys, keep="first").drop(columns="_ok")
     return df.reset_index(drop=True)
@@ -77,179 +84,330 @@ def _num(v: str):
     return int(f) if f.is_integer() and "." not in str(v) else f
 
 
-def build_table(name: str, runs: pd.DataFrame) -> pd.DataFrame:
-    """One paper table: ours, paper, delta per metric; status; OCA-vs-Ref gains."""
+STAT_METRICS = ("IR", "RR", "FMR")  # every cell gets intervals for these, printed or not
+
+
+def load_records(tracker: Tracker, run_ids) -> dict[str, pd.DataFrame]:
+    """``records/pairs.json`` of each evaluation run (one row per test pair), by run id; runs
+    without records (older stores) are left out."""
+    out = {}
+    for rid in run_ids:
+        recs = tracker.load_dict(rid, "records/pairs.json")
+        if recs:
+            out[rid] = pd.DataFrame(recs)
+    return out
+
+
+def build_table(
+    name: str,
+    runs: pd.DataFrame,
+    records: dict[str, pd.DataFrame] | None = None,
+    n_boot: int = 2000,
+) -> pd.DataFrame:
+    """One paper table, one row per cell.
+
+    For each metric M: ours ``M`` with its 95% interval ``M_lo`` / ``M_hi`` (stratified
+    bootstrap over the cell's test pairs, and over seeds when it has several, from the per-pair
+    ``records`` of its runs; ``M_seed_min`` / ``_max`` / ``_sd`` with several seeds), the
+    paper's ``M_paper`` and ``M_delta`` = ours - paper; for X+OCA / X+Zero-OCA the gain over
+    X+Ref of the same baseline on the same pairs and seeds (``M_gain``, ``M_gain_lo``,
+    ``M_gain_hi``, ``M_gain_p``, the paper's ``M_gain_paper``) and, where the paper printed that
+    gain, ``M_verdict`` and ``verdict``. ``seeds`` and ``pairs`` count what a cell rests on.
+    Rows: the paper's cells, then measured cells the paper did not print. A cell without
+    records (an older store) takes its runs' logged metrics, without intervals."""
     spec = paper_mod.load_paper_table(name)
     paper = paper_mod.paper_values(name, as_fraction=True)
-    metrics = [m["name"] for m in spec["metrics"]]
+    metrics = list(dict.fromkeys([m["name"] for m in spec["metrics"]] + list(STAT_METRICS)))
+    records = records or {}
     param = spec.get("param")
-    target = spec.get("target")
     sel = runs
-    if not sel.empty and target and "target" in sel:
-        sel = sel[sel["target"] == target]
-    out = []
+    if not sel.empty and spec.get("target") and "target" in sel:
+        sel = sel[sel["target"] == spec["target"]]
+    cells: list[tuple[dict, pd.DataFrame, pd.DataFrame]] = []
     if param:
         key = f"param:{param['config_key']}"
         b, v = spec["rows"]["baselines"][0], spec["rows"]["variants"][0]
         if sel.empty or key not in sel:
-            sel = pd.DataFrame(columns=["baseline", "variant", key])
-        cells = sel[(sel["baseline"] == b) & (sel["variant"] == v)]
+            sel = pd.DataFrame(columns=["baseline", "variant", "status", key])
+        mine_all = sel[(sel["baseline"] == b) & (sel["variant"] == v)]
         values = list(param["values"])
-        values += [x for x in cells[key].dropna().unique() if float(x) not in map(float, values)]
+        values += [x for x in mine_all[key].dropna().unique() if float(x) not in map(float, values)]
         for val in sorted(values, key=float):
-            mine = cells[cells[key].astype(float) == float(val)]
+            mine = mine_all[mine_all[key].astype(float) == float(val)]
             pv = paper[paper["param"].astype(float) == float(val)]
-            out.append(_row({param["name"]: val}, mine, pv, metrics))
+            cells.append(({param["name"]: val, "baseline": b, "variant": v}, mine, pv))
     else:
-        for b in spec["rows"]["baselines"]:
-            for v in spec["rows"]["variants"]:
-                mine = sel[(sel["baseline"] == b) & (sel["variant"] == v)] if not sel.empty else sel
-                pv = paper[(paper["baseline"] == b) & (paper["variant"] == v)]
-                label = paper_mod.method_label(b, v)
-                if b == "ldf_i2p":
-                    label = label.replace("LDF-I2P", "LDF-I2P (proxy)")
-                out.append(_row({"method": label, "baseline": b, "variant": v}, mine, pv, metrics))
-    df = pd.DataFrame(out)
-    if not param and "variant" in df:
-        for m in metrics:
-            for src in ("ours", "paper"):
-                col = f"{m} {src}"
-                gains = {}
-                for _, g in df.groupby("baseline"):
-                    ref = g.loc[g["variant"] == "ref", col]
-                    for i, r in g.iterrows():
-                        if r["variant"] in ("oca", "zero_oca") and len(ref):
-                            gains[i] = r[col] - ref.iloc[0]
-                df[f"{m} gain vs Ref ({src})"] = pd.Series(gains, dtype=float)
+        pairs = [(b, v) for b in spec["rows"]["baselines"] for v in spec["rows"]["variants"]]
+        if not sel.empty:  # measured cells the paper did not print come after its own
+            measured = sel[["baseline", "variant"]].drop_duplicates().itertuples(index=False)
+            pairs += [(b, v) for b, v in measured if (b, v) not in pairs and b and v]
+        for b, v in pairs:
+            mine = sel[(sel["baseline"] == b) & (sel["variant"] == v)] if not sel.empty else sel
+            pv = paper[(paper["baseline"] == b) & (paper["variant"] == v)]
+            label = paper_mod.method_label(b, v)
+            if b == "ldf_i2p":
+                label = label.replace("LDF-I2P", "LDF-I2P (proxy)")
+            cells.append(({"method": label, "baseline": b, "variant": v}, mine, pv))
+    rows, stacks = [], []
+    for head, mine, pv in cells:
+        row, stack = _cell(head, mine, pv, metrics, records, n_boot)
+        rows.append(row)
+        stacks.append(stack)
+    df = pd.DataFrame(rows)
+    if not param:
+        _gains(df, stacks, metrics, spec, n_boot)
     return df
 
 
-def _row(head: dict, mine: pd.DataFrame, paper: pd.DataFrame, metrics: list[str]) -> dict:
-    row = dict(head)
-    if mine is None or len(mine) == 0:
-        row["status"] = "missing"
-    else:
-        r = mine.iloc[0]
-        row["status"] = (
-            "ok" if r["status"] == "FINISHED" else f"failed: {str(r.get('reason', ''))[:80]}"
-        )
-        row["run_id"] = r["run_id"]
+def _cell(head, mine, paper, metrics, records, n_boot) -> tuple[dict, dict | None]:
+    """A table row, and the cell's per-pair values when every seed's records are there."""
+    row = {**head, "target": None, "status": "missing", "seeds": 0, "pairs": 0}
+    stack = None
+    if mine is not None and len(mine):
+        ok = mine[mine["status"] == "FINISHED"]
+        bad = mine[mine["status"] != "FINISHED"]
+        row["target"] = mine.iloc[0].get("target")
+        if len(bad) or not len(ok):
+            reason = str(bad.iloc[0].get("reason", "")) if len(bad) else ""
+            row["status"] = f"failed: {reason[:80]}"
+        else:
+            row["status"] = "ok"
+            row["run_id"] = ",".join(ok["run_id"])
+            row["seeds"] = len(ok)
+            stack = _stack(ok, records, metrics)
     for m in metrics:
-        ours = math.nan
-        if row["status"] == "ok" and m in mine:
-            ours = float(mine.iloc[0][m])
         pv = paper[paper["metric"] == m]["value"]
         ref = float(pv.iloc[0]) if len(pv) else math.nan
-        row[f"{m} ours"], row[f"{m} paper"], row[f"{m} delta"] = ours, ref, ours - ref
-    return row
+        ours = lo = hi = math.nan
+        if row["status"] == "ok":
+            if stack is not None:
+                ci = stats.bootstrap_ci(stack[m], stack["scenes"], n_boot=n_boot)
+                ours, lo, hi = ci["mean"], ci["lo"], ci["hi"]
+                if row["seeds"] > 1:
+                    spread = stats.seed_spread(stack[m], stack["scenes"])
+                    row[f"{m}_seed_min"], row[f"{m}_seed_max"] = spread["min"], spread["max"]
+                    row[f"{m}_seed_sd"] = spread["sd"]
+            elif m in mine:
+                ours = float(mine[mine["status"] == "FINISHED"][m].astype(float).mean())
+        row[m], row[f"{m}_lo"], row[f"{m}_hi"] = ours, lo, hi
+        row[f"{m}_paper"], row[f"{m}_delta"] = ref, ours - ref
+    if stack is not None:
+        row["pairs"] = len(stack["pair_ids"])
+    return row, stack
 
 
-# ---------------------------------------------------------------------------- rendering
+def _stack(ok: pd.DataFrame, records: dict, metrics) -> dict | None:
+    """The per-pair values of a cell's seeds aligned on pair ids: {"pair_ids", "seeds",
+    "scenes" (N,), M: (S, N)}; None when a seed has no records."""
+    ok = ok.sort_values("param:seed") if "param:seed" in ok else ok
+    recs = [records.get(rid) for rid in ok["run_id"]]
+    if any(r is None or r.empty or "pair_id" not in r for r in recs):
+        return None
+    recs = [r.assign(pair_id=r["pair_id"].astype(str)) for r in recs]
+    ids = list(recs[0]["pair_id"])
+    if any(list(r["pair_id"]) != ids for r in recs[1:]):
+        common = set(ids).intersection(*(set(r["pair_id"]) for r in recs[1:]))
+        log.warning(
+            "cell %s: its seeds evaluated different pairs; using the %d common ones",
+            ok.iloc[0]["run_id"],
+            len(common),
+        )
+        ids = [i for i in ids if i in common]
+    recs = [r.drop_duplicates("pair_id").set_index("pair_id").loc[ids] for r in recs]
+    seeds = list(ok["param:seed"]) if "param:seed" in ok else [None] * len(recs)
+    out = {"pair_ids": ids, "seeds": seeds, "scenes": recs[0]["scene"].astype(str).to_numpy()}
+    for m in metrics:
+        if all(m in r for r in recs):
+            out[m] = np.stack([r[m].astype(float).to_numpy() for r in recs])
+    return out if all(m in out for m in STAT_METRICS) else None
 
 
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return "—" if math.isnan(v) else f"{v:.3f}"
-    return str(v)
+def _paired(a: dict | None, b: dict | None, m: str):
+    """Two cells' values of metric ``m`` on their common seeds and pairs, in one order:
+    (a (S, N), b (S, N), scenes (N,)); None when there is nothing in common."""
+    if a is None or b is None or m not in a or m not in b:
+        return None
+    seeds = [s for s in a["seeds"] if s in b["seeds"]]
+    in_b = set(b["pair_ids"])
+    ids = [i for i in a["pair_ids"] if i in in_b]
+    if not seeds or not ids:
+        return None
+    ia = {p: k for k, p in enumerate(a["pair_ids"])}
+    ib = {p: k for k, p in enumerate(b["pair_ids"])}
+    sa, sb = [a["seeds"].index(s) for s in seeds], [b["seeds"].index(s) for s in seeds]
+    pa, pb = [ia[i] for i in ids], [ib[i] for i in ids]
+    return a[m][np.ix_(sa, pa)], b[m][np.ix_(sb, pb)], a["scenes"][pa]
 
 
-def to_markdown(name: str, df: pd.DataFrame) -> str:
-    spec = paper_mod.load_paper_table(name)
-    cols = [c for c in df.columns if c not in ("run_id", "baseline", "variant")]
-    lines = [
-        f"### {spec['paper_label']} ({name}): {spec['caption']}",
-        "",
-        "| " + " | ".join(cols) + " |",
-        "|" + "|".join("---" for _ in cols) + "|",
+def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> None:
+    """In place: X+OCA / X+Zero-OCA gains over X+Ref of the same baseline with paired
+    intervals and p-values and, for the paper's printed gains, verdicts."""
+    printed = {
+        (g["baseline"], g["variant"], g["metric"]): float(g["gain_pct"]) / 100.0
+        for g in spec.get("printed_gains") or []
+        if g.get("relative_to", "ref") == "ref"
+    }
+    cols = {c: [math.nan] * len(df) for m in metrics for c in _gain_cols(m)}
+    verdicts: dict[str, list] = {m: [None] * len(df) for m in metrics}
+    for i, r in df.iterrows():
+        if r["variant"] not in ("oca", "zero_oca"):
+            continue
+        ref = df.index[(df["baseline"] == r["baseline"]) & (df["variant"] == "ref")]
+        if not len(ref):
+            continue
+        j = ref[0]
+        for m in metrics:
+            cols[f"{m}_gain_paper"][i] = r[f"{m}_paper"] - df.at[j, f"{m}_paper"]
+            if r["status"] != "ok" or df.at[j, "status"] != "ok":
+                continue
+            pair = _paired(stacks[j], stacks[i], m)
+            if pair is not None:
+                c = stats.compare(pair[0], pair[1], pair[2], m, n_boot=n_boot)
+                g, lo, hi, p = c["gain"], c["lo"], c["hi"], c["p"]
+            else:
+                g, lo, hi, p = r[m] - df.at[j, m], math.nan, math.nan, math.nan
+            cols[f"{m}_gain"][i], cols[f"{m}_gain_lo"][i] = g, lo
+            cols[f"{m}_gain_hi"][i], cols[f"{m}_gain_p"][i] = hi, p
+            key = (r["baseline"], r["variant"], m)
+            if key in printed:
+                verdicts[m][i] = stats.verdict(lo, hi, printed[key]) or "inconclusive"
+    for c, v in cols.items():
+        df[c] = v
+    for m in metrics:
+        if any(v is not None for v in verdicts[m]):
+            df[f"{m}_verdict"] = verdicts[m]
+    df["verdict"] = [
+        "; ".join(f"{m}: {verdicts[m][i]}" for m in metrics if verdicts[m][i]) or None
+        for i in range(len(df))
     ]
-    for _, r in df.iterrows():
-        lines.append("| " + " | ".join(_fmt(r[c]) for c in cols) + " |")
-    lines.append("")
-    lines.append(f"Regenerate: `{spec['command']}`. Ours - paper = delta; '—' = no value.")
-    if "baseline" in df and (df["baseline"] == "ldf_i2p").any():
-        lines.append(f"Note: {PROXY_NOTE}")
-    return "\n".join(lines) + "\n"
 
 
-def to_latex(name: str, df: pd.DataFrame) -> str:
-    spec = paper_mod.load_paper_table(name)
-    cols = [c for c in df.columns if c not in ("run_id", "baseline", "variant")]
-
-    def esc(s: str) -> str:
-        for a, b in (
-            ("\\", r"\textbackslash{}"),
-            ("&", r"\&"),
-            ("%", r"\%"),
-            ("_", r"\_"),
-            ("#", r"\#"),
-        ):
-            s = s.replace(a, b)
-        return s
-
-    body = [" & ".join(esc(c) for c in cols) + r" \\", r"\midrule"]
-    for _, r in df.iterrows():
-        body.append(" & ".join(esc(_fmt(r[c])) for c in cols) + r" \\")
-    return "\n".join(
-        [
-            r"\begin{table}[t]",
-            r"\centering",
-            rf"\caption{{{esc(spec['caption'])} (regenerated by oca\_bench)}}",
-            r"\begin{tabular}{" + "l" * len(cols) + "}",
-            r"\toprule",
-            *body,
-            r"\bottomrule",
-            r"\end{tabular}",
-            r"\end{table}",
-            "",
-        ]
-    )
+def _gain_cols(m: str) -> list[str]:
+    return [f"{m}_gain", f"{m}_gain_lo", f"{m}_gain_hi", f"{m}_gain_p", f"{m}_gain_paper"]
 
 
-def regenerate(tracker: Tracker, parent_run_id: str, table_names: list[str]) -> str:
-    """Build every table, log it on the parent run, return the markdown of all of them."""
+def pair_frame(runs: pd.DataFrame, records: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """Every per-pair record behind a table, long format (one row per run and test pair, with
+    the run's baseline, variant, target, seed and swept parameters): ``tables/<name>_pairs.csv``,
+    readable with ``pandas.read_csv``."""
+    frames = []
+    keys = ["run_id", "baseline", "variant", "target"] + [c for c in runs if c.startswith("param:")]
+    for _, r in runs.iterrows():
+        rec = records.get(r["run_id"])
+        if rec is None or rec.empty:
+            continue
+        rec = rec.drop(columns=[c for c in rec if c.startswith("T_")], errors="ignore").copy()
+        head = {}
+        for k in keys:
+            name = k.replace("param:", "")
+            if name not in head and name not in rec:
+                head[name] = r.get(k)
+        frames.append(pd.concat([pd.DataFrame(head, index=rec.index), rec], axis=1))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def regenerate(
+    tracker: Tracker, parent_run_id: str, table_names: list[str], n_boot: int = 2000
+) -> str:
+    """Build every table from the per-pair records of the parent's evaluation runs, log it on
+    the parent run (``tables/<name>.md|.csv|.tex|.json``, ``tables/<name>_pairs.csv``, plots,
+    ``claims.md`` / ``claims.json``) and return the markdown of all of them."""
+    from oca_bench import claims as claims_mod
+    from oca_bench import table_render as render
     from oca_bench import viz
 
     runs = cell_runs(tracker, parent_run_id)
-    texts = []
+    records = load_records(tracker, runs["run_id"]) if not runs.empty else {}
+    parent_tags = tracker.client.get_run(parent_run_id).data.tags
+    command = parent_tags.get(TAG + "command")
+    texts, all_claims = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for name in table_names:
-            df = build_table(name, runs)
-            md = to_markdown(name, df)
+            spec = paper_mod.load_paper_table(name)
+            df = build_table(name, runs, records, n_boot=n_boot)
+            md = render.to_markdown(name, df, command=command)
             texts.append(md)
             tracker.log_text(parent_run_id, md, f"tables/{name}.md")
-            tracker.log_text(parent_run_id, df.to_csv(index=False), f"tables/{name}.csv")
-            tracker.log_text(parent_run_id, to_latex(name, df), f"tables/{name}.tex")
+            csv = render.csv_frame(name, df)
+            tracker.log_text(parent_run_id, csv.to_csv(index=False), f"tables/{name}.csv")
+            tracker.log_text(parent_run_id, render.to_latex(name, df), f"tables/{name}.tex")
             tracker.client.log_table(
                 parent_run_id,
-                data=df.astype(object).where(df.notna(), None),
+                data=csv.astype(object).where(csv.notna(), None),
                 artifact_file=f"tables/{name}.json",
             )
-            spec = paper_mod.load_paper_table(name)
-            if spec.get("param"):
-                pname = spec["param"]["name"]
-                metrics = [m["name"] for m in spec["metrics"]]
-                ours = df[[pname, "status"] + [f"{m} ours" for m in metrics]].rename(
-                    columns={f"{m} ours": m for m in metrics}
-                )
-                ours["status"] = ours["status"].where(
-                    ours["status"] == "ok", ours["status"].str.split(":").str[0]
-                )
-                pap = df[[pname] + [f"{m} paper" for m in metrics]].rename(
-                    columns={f"{m} paper": m for m in metrics}
-                )
-                p = viz.plot_ablation(
-                    ours,
-                    pname,
-                    metrics,
-                    paper=pap,
-                    path=Path(tmp) / f"{name}.png",
-                    title=f"{spec['paper_label']}: {pname}",
-                )
+            pairs = pair_frame(runs, records)
+            if not pairs.empty:
+                sel = pairs[pairs["target"] == spec["target"]] if spec.get("target") else pairs
+                tracker.log_text(parent_run_id, sel.to_csv(index=False), f"tables/{name}_pairs.csv")
+            items = claims_mod.table_claims(name, df)
+            all_claims += items
+            for p in _plots(name, spec, df, items, Path(tmp), viz):
                 tracker.log_file(parent_run_id, p, "plots")
+        if all_claims:
+            tracker.log_dict(parent_run_id, all_claims, "claims.json")
+            tracker.log_text(
+                parent_run_id,
+                claims_mod.claims_markdown(all_claims, f"Claims of {tracker.experiment_name}"),
+                "claims.md",
+            )
         tracker.client.set_tag(parent_run_id, TAG + "tables", ",".join(table_names))
     if runs.empty:
         log.warning("parent run %s has no evaluation runs", parent_run_id)
     return "\n".join(texts)
+
+
+def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Path, viz) -> list:
+    """An ablation's curves with interval bands; a table's forest plot of its gains."""
+    metrics = [m["name"] for m in spec["metrics"]]
+    out = []
+    if spec.get("param"):
+        pname = spec["param"]["name"]
+        ours = pd.DataFrame({pname: df[pname], "status": df["status"]})
+        ours["status"] = ours["status"].where(
+            ours["status"] == "ok", ours["status"].str.split(":").str[0]
+        )
+        for m in metrics:
+            ours[m], ours[f"{m} lo"], ours[f"{m} hi"] = df[m], df[f"{m}_lo"], df[f"{m}_hi"]
+        pap = pd.DataFrame({pname: df[pname], **{m: df[f"{m}_paper"] for m in metrics}})
+        out.append(
+            viz.plot_ablation(
+                ours,
+                pname,
+                metrics,
+                paper=pap,
+                path=tmp / f"{name}.png",
+                title=f"{spec['paper_label']}: {pname}",
+            )
+        )
+        return out
+    rows = []
+    for _, r in df[df["variant"].isin(["oca", "zero_oca"])].iterrows():
+        for m in metrics:
+            if f"{m}_gain" not in df:
+                continue
+            printed = [c for c in claims if (c["method"], c["metric"]) == (r["method"], m)]
+            rows.append(
+                {
+                    "label": r["method"],
+                    "metric": m,
+                    "gain": r[f"{m}_gain"],
+                    "lo": r[f"{m}_gain_lo"],
+                    "hi": r[f"{m}_gain_hi"],
+                    "p": r[f"{m}_gain_p"],
+                    "paper": printed[0]["paper_gain"] if printed else r[f"{m}_gain_paper"],
+                    "verdict": printed[0]["verdict"] if printed else None,
+                }
+            )
+    if rows:
+        out.append(
+            viz.plot_forest(
+                rows,
+                tmp / f"{name}_gains.png",
+                title=f"{spec['paper_label']}: gains over X+Ref",
+            )
+        )
+    return out
 
 
 def latest_parent(tracker: Tracker) -> str:
@@ -265,7 +423,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m oca_bench.tables", description=__doc__.split("\n")[0]
     )
-    ap.add_argument("--experiment", required=True, help="MLflow experiment (paper experiment) name")
+    ap.add_argument("--experiment", help="MLflow experiment (paper experiment) name")
+    ap.add_argument(
+        "--claims",
+        action="store_true",
+        help="summarise the paper's claims over every experiment in the store",
+    )
     ap.add_argument("--run-id", help="parent run (default: the latest of the experiment)")
     ap.add_argument(
         "--outputs", default=str(REPO_ROOT / "outputs"), help="paths.outputs of the runs"
@@ -278,6 +441,13 @@ def main(argv: list[str] | None = None) -> int:
     if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///") :]).is_file():
         print(f"no MLflow store at {uri}", file=sys.stderr)
         return 2
+    if args.claims:
+        from oca_bench.claims import summarise
+
+        print(summarise(uri, outputs / "mlartifacts"))
+        return 0
+    if not args.experiment:
+        ap.error("--experiment is required (or --claims)")
     tracker = Tracker(uri, outputs / "mlartifacts", args.experiment)
     parent = args.run_id or latest_parent(tracker)
     names = args.tables.split(",") if args.tables else None

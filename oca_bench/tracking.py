@@ -262,6 +262,7 @@ class MultirunCallback(Callback):
                 TAG + "experiment": name,
                 TAG + "sweep_dir": str(sweep_dir),
                 TAG + "overrides": " ".join(overrides)[:5000],
+                TAG + "command": " ".join(["python -m oca_bench -m", *overrides])[:5000],
                 TAG + "git": git_revision(),
             },
         )

@@ -21,6 +21,9 @@ no pyplot state, no screen, no global backend switch; the figure is dropped afte
   traces is drawn as mean ± std over the pairs.
 - ``plot_table_heatmap(df, path, paper=None, title=None)``: a cells heatmap of our values (or,
   with ``paper``, our-minus-paper deltas), missing cells grey and labelled "n/a".
+- ``plot_forest(rows, path, title=None, metric_label=None)``: a forest plot of paired gains
+  (X+OCA / X+Zero-OCA over X+Ref): one panel per metric, a point and 95 % interval per row,
+  the paper's gain as a red diamond, filled points for p < 0.05, verdicts as colour and mark.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 from oca_bench.atomic import atomic_open
 
@@ -43,6 +47,7 @@ __all__ = [
     "plot_correspondences",
     "plot_attention_evolution",
     "plot_table_heatmap",
+    "plot_forest",
     "TRACE_KEYS",
 ]
 
@@ -51,6 +56,7 @@ OUTLIER_RGB = (0.95, 0.0, 0.0)  # red
 OURS_RGB = "#1f77b4"
 PAPER_RGB = "#7f7f7f"
 MISSING_RGB = "#d62728"
+BAND_ALPHA = 0.2  # the shaded confidence band around our ablation curve
 
 #: per-step quantities of an OCA trace, with their axis labels
 TRACE_KEYS = {
@@ -96,8 +102,26 @@ def _as_float(v) -> float:
 # ----------------------------------------------------------------------------- ablation
 
 
-def _param_table(df: pd.DataFrame, param: str, metrics: Sequence[str], what: str) -> pd.DataFrame:
-    """``df`` as columns [param, *metrics, status]; param from a column or the index."""
+def _band_columns(columns, m: str) -> tuple[str, str] | None:
+    """The (lo, hi) interval columns of metric ``m`` in ``columns``, or None.
+
+    The metric's own column is ``m`` (e.g. "IR"), so its band is "IR lo" / "IR hi"; the
+    regenerated tables' spelling "IR ours lo" / "IR ours hi" is accepted too.
+    """
+    for lo, hi in ((f"{m} lo", f"{m} hi"), (f"{m} ours lo", f"{m} ours hi")):
+        if lo in columns and hi in columns:
+            return lo, hi
+    return None
+
+
+def _param_table(
+    df: pd.DataFrame, param: str, metrics: Sequence[str], what: str, bands: bool = False
+) -> pd.DataFrame:
+    """``df`` as columns [param, *metrics, status]; param from a column or the index.
+
+    With ``bands``, each metric whose interval columns exist (``_band_columns``) adds the
+    columns "<m> lo" and "<m> hi".
+    """
     if not isinstance(df, pd.DataFrame):
         raise TypeError(f"{what}: expected a pandas DataFrame, got {type(df).__name__}")
     if param not in df.columns:
@@ -116,6 +140,12 @@ def _param_table(df: pd.DataFrame, param: str, metrics: Sequence[str], what: str
             out[m] = pd.to_numeric(df[m], errors="coerce").to_numpy(dtype=np.float64)
         else:
             out[m] = np.nan
+        cols = _band_columns(df.columns, m) if bands else None
+        if cols is not None:
+            for c, side in zip(cols, ("lo", "hi")):
+                out[f"{m} {side}"] = pd.to_numeric(df[c], errors="coerce").to_numpy(
+                    dtype=np.float64
+                )
     if "status" in df.columns:
         out["status"] = df["status"].astype("string").fillna("").to_numpy()
     else:
@@ -131,6 +161,30 @@ def _x_positions(values: list) -> tuple[dict, bool]:
     return {v: float(i) for i, v in enumerate(values)}, False
 
 
+def _draw_band(ax, xs: np.ndarray, lo: np.ndarray, hi: np.ndarray, ok: np.ndarray) -> bool:
+    """Shade [lo, hi] over ``xs`` (sorted) where ``ok`` and both bounds are finite.
+
+    Each run of consecutive such points is one filled polygon; a lone point gets a narrow
+    bar (a band through one x has no area). Returns whether anything was drawn.
+    """
+    good = ok & np.isfinite(lo) & np.isfinite(hi)
+    if not good.any():
+        return False
+    span = float(xs.max() - xs.min()) if len(xs) > 1 else 0.0
+    half = 0.03 * span if span > 0 else 0.08
+    lo2, hi2 = np.minimum(lo, hi), np.maximum(lo, hi)
+    idx = np.flatnonzero(good)
+    runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+    kw = {"color": OURS_RGB, "alpha": BAND_ALPHA, "lw": 0, "zorder": 1}
+    for r in runs:
+        if len(r) > 1:
+            ax.fill_between(xs[r], lo2[r], hi2[r], **kw)
+        else:
+            i = r[0]
+            ax.fill_between([xs[i] - half, xs[i] + half], lo2[i], hi2[i], **kw)
+    return True
+
+
 def plot_ablation(
     df: pd.DataFrame,
     param: str,
@@ -144,6 +198,11 @@ def plot_ablation(
     df:     one row per cell, a column (or the index) named ``param`` and one column per metric;
             NaN = no value; an optional ``status`` column ("failed", "missing", ...) names why.
             Repeated parameter values (seeds) are averaged, their std drawn as error bars.
+            Optional interval columns "<metric> lo" / "<metric> hi" (e.g. "IR lo", "IR hi";
+            "IR ours lo" / "IR ours hi" are accepted too), e.g. a 95 % bootstrap CI, are drawn
+            as a shaded band around our curve (averaged over repeated parameter values; a
+            value whose neighbours have no interval gets a short shaded bar); without them
+            nothing changes.
     paper:  same layout, the published numbers (dashed grey, hollow markers), or None.
     path:   the PNG to write (required; after ``paper`` only to keep the documented order).
     Returns ``Path(path)``.
@@ -153,7 +212,7 @@ def plot_ablation(
     metrics = list(metrics)
     if not metrics:
         raise ValueError("plot_ablation: metrics is empty")
-    ours = _param_table(df, param, metrics, "plot_ablation(df)")
+    ours = _param_table(df, param, metrics, "plot_ablation(df)", bands=True)
     pap = _param_table(paper, param, metrics, "plot_ablation(paper)") if paper is not None else None
 
     values: list = []
@@ -178,6 +237,13 @@ def plot_ablation(
             xs, ys = xs[order], mean.to_numpy()[order]
             es = np.nan_to_num(std.to_numpy()[order])
             ok = np.isfinite(ys)
+            banded = False
+            if f"{m} lo" in valid.columns and ok.any():
+                lo = valid.groupby(param, sort=False)[f"{m} lo"].mean()
+                hi = valid.groupby(param, sort=False)[f"{m} hi"].mean()
+                lo = lo.reindex(mean.index).to_numpy()[order]
+                hi = hi.reindex(mean.index).to_numpy()[order]
+                banded = _draw_band(ax, xs, lo, hi, ok)
             if ok.any():
                 ax.errorbar(
                     xs[ok],
@@ -189,6 +255,8 @@ def plot_ablation(
                     capsize=3,
                 )
             handles.append(Line2D([], [], color=OURS_RGB, marker="o", lw=1.8, label="ours"))
+            if banded:
+                handles.append(Patch(facecolor=OURS_RGB, alpha=BAND_ALPHA, label="ours 95 % CI"))
             bad = ~ok
             if bad.any():
                 st = valid.groupby(param, sort=False)["status"].agg(
@@ -636,4 +704,285 @@ def plot_table_heatmap(
         ax.set_axis_off()
     ax.set_title(title or ("ours − paper" if paper is not None else "ours"))
     fig.tight_layout()
+    return _save(fig, path)
+
+
+# ----------------------------------------------------------------------------- paired gains
+
+#: metrics in the order the paper's tables print them; others follow in order of appearance
+METRIC_ORDER = ("IR", "RR", "FMR")
+#: verdict -> (colour of our point and interval, mark at the panel's right edge)
+VERDICTS = {
+    "reproduced": ("#2ca02c", "✓"),
+    "contradicted": ("#9467bd", "✗"),
+    "inconclusive": ("#ff7f0e", "?"),
+    None: (OURS_RGB, ""),
+}
+NO_VALUE_RGB = "#8c8c8c"
+SIGNIFICANCE = 0.05
+
+
+def _is_missing(v) -> bool:
+    """None, NaN, pd.NA or NaT (a scalar only; arrays are left to ``_as_float`` to refuse)."""
+    if v is None:
+        return True
+    try:
+        return bool(np.ndim(v) == 0 and pd.isna(v))
+    except (TypeError, ValueError):
+        return False
+
+
+def _forest_rows(rows) -> list[dict]:
+    """Validate ``plot_forest``'s rows into dicts with float gain / lo / hi / paper / p."""
+    if isinstance(rows, (str, bytes, Mapping)) or not isinstance(rows, Sequence):
+        raise TypeError(f"plot_forest: rows must be a list of dicts, got {type(rows).__name__}")
+    out = []
+    for i, r in enumerate(rows):
+        if not isinstance(r, Mapping):
+            raise TypeError(f"plot_forest: row {i} must be a dict, got {type(r).__name__}")
+        for k in ("label", "metric"):
+            if k not in r or r[k] is None:
+                raise ValueError(f"plot_forest: row {i} has no {k!r}")
+        row = {"label": str(r["label"]), "metric": str(r["metric"])}
+        for k in ("gain", "lo", "hi", "paper", "p"):
+            v = r.get(k)
+            try:
+                row[k] = math.nan if _is_missing(v) else _as_float(v)
+            except ValueError as e:
+                raise ValueError(f"plot_forest: row {i} key {k!r}: {e}") from None
+        v = r.get("verdict")
+        if _is_missing(v):
+            v = None
+        if v is not None:
+            v = str(v).strip().lower() or None
+        if v not in VERDICTS:
+            raise ValueError(
+                f"plot_forest: row {i} verdict {r.get('verdict')!r} is not one of "
+                f"{[k for k in VERDICTS if k]} or None"
+            )
+        row["verdict"] = v
+        out.append(row)
+    return out
+
+
+def plot_forest(
+    rows: Sequence[Mapping],
+    path: str | os.PathLike,
+    title: str | None = None,
+    metric_label: str | Mapping[str, str] | None = None,
+) -> Path:
+    """A forest plot of paired gains (e.g. X+OCA − X+Ref) with their intervals.
+
+    rows: one dict per gain, with keys
+          ``label``   str, the row's name, e.g. "Matr+OCA @ scannet";
+          ``metric``  str, "IR" | "RR" | "FMR" (any other name gets a panel too);
+          ``gain``, ``lo``, ``hi``  floats, our gain and its 95 % interval (NaN / None = none);
+          ``paper``   float or None / NaN, the paper's printed gain;
+          ``p``       float or NaN, the p-value of the gain;
+          ``verdict`` None | "reproduced" | "contradicted" | "inconclusive".
+          Only ``label`` and ``metric`` are required.
+    One panel per metric (IR, RR, FMR first, side by side), rows sharing the y axis: a label
+    is one row, in order of first appearance (a label repeated within a metric gets a row of its
+    own). Each gain is a point with a horizontal line over [lo, hi] (caps at the ends, so
+    lo == hi still shows), filled when p < 0.05 and hollow otherwise; the paper's gain is a red
+    diamond; the verdict colours the point and interval (green reproduced, purple contradicted,
+    orange inconclusive, blue none) and puts ✓ / ✗ / ? at the panel's right edge. A gain with
+    no value says "no value" in grey; a label with no value in any panel is grey with " —".
+    metric_label: the x-axis label, one string or a dict metric -> string
+          (default "<metric> gain over X+Ref").
+    Returns ``Path(path)``.
+    """
+    rows = _forest_rows(rows)
+    metrics = [m for m in METRIC_ORDER if any(r["metric"] == m for r in rows)]
+    metrics += list(dict.fromkeys(r["metric"] for r in rows if r["metric"] not in metrics))
+
+    # y slots: one per label, in order; a (label, metric) seen again opens a new slot
+    slots: list[str] = []
+    taken: list[set] = []
+    where: list[int] = []
+    for r in rows:
+        y = next(
+            (
+                j
+                for j, (lab, t) in enumerate(zip(slots, taken))
+                if lab == r["label"] and r["metric"] not in t
+            ),
+            None,
+        )
+        if y is None:
+            slots.append(r["label"])
+            taken.append(set())
+            y = len(slots) - 1
+        taken[y].add(r["metric"])
+        where.append(y)
+    n = len(slots)
+    has_value = [False] * n
+    for r, y in zip(rows, where):
+        if any(np.isfinite(r[k]) for k in ("gain", "lo", "hi")):
+            has_value[y] = True
+
+    npan = max(len(metrics), 1)
+    fig = Figure(figsize=(1.0 + 3.4 * npan, 1.6 + 0.3 * max(n, 1)), dpi=100)
+    axes = fig.subplots(1, npan, squeeze=False, sharey=True)[0]
+    used = set()  # which legend entries apply
+    for ax, m in zip(axes, metrics):
+        mine = [(r, y) for r, y in zip(rows, where) if r["metric"] == m]
+        vals = [
+            v for r, _ in mine for v in (r["gain"], r["lo"], r["hi"], r["paper"]) if np.isfinite(v)
+        ]
+        lo_x, hi_x = min(vals + [0.0]), max(vals + [0.0])
+        pad = 0.08 * (hi_x - lo_x) or 0.05 * max(abs(lo_x), abs(hi_x)) or 0.05
+        # room at the right edge for the verdict marks
+        right = (
+            hi_x
+            + pad
+            + (0.1 * (hi_x - lo_x + 2 * pad) if any(r["verdict"] for r, _ in mine) else 0)
+        )
+        ax.set_xlim(lo_x - pad, right)
+        ax.axvline(0.0, color="black", lw=0.9, zorder=1)
+        for y in range(1, n, 2):  # zebra stripes guide the eye across panels
+            ax.axhspan(y - 0.5, y + 0.5, color="0.95", lw=0, zorder=0)
+        for r, y in mine:
+            col, mark = VERDICTS[r["verdict"]]
+            used.add(("verdict", r["verdict"]))
+            g, lo, hi = r["gain"], r["lo"], r["hi"]
+            if np.isfinite(lo) and np.isfinite(hi):
+                ax.plot([lo, hi], [y, y], color=col, lw=1.8, zorder=2, solid_capstyle="butt")
+                ax.plot(
+                    [lo, hi],
+                    [y, y],
+                    linestyle="none",
+                    marker="|",
+                    ms=8,
+                    mew=1.6,
+                    color=col,
+                    zorder=2,
+                )
+                used.add("ci")
+            elif np.isfinite(lo) or np.isfinite(hi):  # one-sided: a cap only
+                ax.plot(
+                    [lo if np.isfinite(lo) else hi],
+                    [y],
+                    linestyle="none",
+                    marker="|",
+                    ms=8,
+                    mew=1.6,
+                    color=col,
+                    zorder=2,
+                )
+            if np.isfinite(g):
+                sig = np.isfinite(r["p"]) and r["p"] < SIGNIFICANCE
+                ax.plot(
+                    [g],
+                    [y],
+                    linestyle="none",
+                    marker="o",
+                    ms=7,
+                    mew=1.6,
+                    color=col,
+                    mfc=col if sig else "white",
+                    zorder=3,
+                )
+                used.add("sig" if sig else "nonsig")
+            elif not (np.isfinite(lo) or np.isfinite(hi)):
+                ax.text(
+                    0.5,
+                    y,
+                    "no value",
+                    transform=ax.get_yaxis_transform(),
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color=NO_VALUE_RGB,
+                    style="italic",
+                    zorder=3,
+                    bbox={"facecolor": "white", "edgecolor": "none", "pad": 1.0, "alpha": 0.85},
+                )
+            if np.isfinite(r["paper"]):
+                ax.plot(
+                    [r["paper"]],
+                    [y],
+                    linestyle="none",
+                    marker="D",
+                    ms=6,
+                    color=MISSING_RGB,
+                    mec="white",
+                    mew=0.6,
+                    zorder=4,
+                )
+                used.add("paper")
+            if mark:
+                ax.text(
+                    0.985,
+                    y,
+                    mark,
+                    transform=ax.get_yaxis_transform(),
+                    ha="right",
+                    va="center",
+                    fontsize=10,
+                    color=col,
+                    fontweight="bold",
+                )
+        if isinstance(metric_label, Mapping):
+            xl = metric_label.get(m, f"{m} gain over X+Ref")
+        else:
+            xl = metric_label or f"{m} gain over X+Ref"
+        ax.set_xlabel(xl)
+        ax.set_title(m)
+        ax.grid(axis="x", alpha=0.3)
+    if n:
+        axes[0].set_yticks(
+            range(n), [lab if ok else f"{lab} —" for lab, ok in zip(slots, has_value)]
+        )
+        for tick, ok in zip(axes[0].get_yticklabels(), has_value):
+            if not ok:
+                tick.set_color(NO_VALUE_RGB)
+        axes[0].set_ylim(n - 0.5, -0.5)
+    else:
+        ax = axes[0]
+        ax.text(0.5, 0.5, "no gains", transform=ax.transAxes, ha="center", va="center")
+        ax.set_yticks([])
+        ax.set_xticks([])
+
+    handles = []
+    verdicts_used = [v for v in VERDICTS if ("verdict", v) in used]
+    # the marker shapes in the legend: our blue, or neutral when the verdicts colour the points
+    shape = OURS_RGB if verdicts_used in ([], [None]) else "0.25"
+    if "sig" in used:
+        handles.append(
+            Line2D([], [], linestyle="none", marker="o", color=shape, label="gain, p < 0.05")
+        )
+    if "nonsig" in used:
+        handles.append(
+            Line2D(
+                [],
+                [],
+                linestyle="none",
+                marker="o",
+                color=shape,
+                mfc="white",
+                label="gain, p ≥ 0.05 or n/a",
+            )
+        )
+    if "ci" in used:
+        handles.append(Line2D([], [], color=shape, lw=1.8, marker="|", label="95 % CI"))
+    if "paper" in used:
+        handles.append(
+            Line2D([], [], linestyle="none", marker="D", color=MISSING_RGB, label="paper's gain")
+        )
+    if verdicts_used not in ([], [None]):
+        for v in verdicts_used:
+            col, mark = VERDICTS[v]
+            handles.append(Patch(facecolor=col, label=f"{mark} {v}" if v else "no verdict"))
+    fig.suptitle(title or "paired gains over X+Ref (95 % CI)")
+    fig.tight_layout()
+    if handles:
+        fig.legend(
+            handles=handles,
+            loc="upper center",
+            bbox_to_anchor=(0.5, 0.0),
+            ncol=min(len(handles), 4),
+            fontsize=8,
+            frameon=False,
+        )
     return _save(fig, path)

@@ -1,17 +1,21 @@
-"""Table regeneration from evaluation runs: deltas, OCA-vs-Ref gains, failed and missing cells."""
+"""Tables from per-pair records: cells with intervals, paired gains with exact McNemar p-values,
+verdicts on the paper's printed gains, failed / missing / unprinted cells, the CSV contract."""
 
 import math
 
+import numpy as np
 import pandas as pd
 import pytest
 
+from oca_bench.claims import claims_markdown, table_claims
 from oca_bench.paper import paper_values
-from oca_bench.tables import build_table, to_latex, to_markdown
+from oca_bench.table_render import csv_frame, to_latex, to_markdown
+from oca_bench.tables import build_table
 
 
-def _run(baseline, variant, target, status="FINISHED", **metrics):
+def _run(baseline, variant, target, status="FINISHED", run_id=None, **metrics):
     return {
-        "run_id": f"{baseline}-{variant}",
+        "run_id": run_id or f"{baseline}-{variant}",
         "status": status,
         "start_time": 0,
         "baseline": baseline,
@@ -22,11 +26,25 @@ def _run(baseline, variant, target, status="FINISHED", **metrics):
     }
 
 
-def test_zero_shot_table_deltas_gains_failed_and_missing():
+def _records(rr, ir, scenes):
+    return pd.DataFrame(
+        {
+            "pair_id": [f"p{i}" for i in range(len(rr))],
+            "scene": scenes,
+            "RR": np.asarray(rr, float),
+            "registered": np.asarray(rr, bool),
+            "IR": np.asarray(ir, float),
+            "FMR": (np.asarray(ir) >= 0.1).astype(float),
+        }
+    )
+
+
+def test_zero_shot_table_from_metrics_deltas_failed_and_missing():
+    """Runs without records (older stores): their logged metrics, no intervals."""
     runs = pd.DataFrame(
         [
-            _run("matr", "ref", "scannet", IR=0.20, RR=0.10),
-            _run("matr", "zero_oca", "scannet", IR=0.15, RR=0.25),
+            _run("matr", "ref", "scannet", IR=0.20, RR=0.10, FMR=0.5),
+            _run("matr", "zero_oca", "scannet", IR=0.15, RR=0.25, FMR=0.5),
             _run("matr", "oca", "scannet", status="FAILED"),
             _run("bridge", "ref", "seven_scenes", IR=0.9, RR=0.9),  # other target: ignored
         ]
@@ -34,14 +52,15 @@ def test_zero_shot_table_deltas_gains_failed_and_missing():
     df = build_table("zero_shot", runs).set_index("method")
     paper = paper_values("zero_shot").set_index(["baseline", "variant", "metric"])["value"]
     r = df.loc["Matr+Zero-OCA"]
-    assert r["status"] == "ok"
-    assert r["RR paper"] == paper["matr", "zero_oca", "RR"]
-    assert r["RR delta"] == pytest.approx(0.25 - paper["matr", "zero_oca", "RR"])
-    assert r["RR gain vs Ref (ours)"] == pytest.approx(0.25 - 0.10)
+    assert r["status"] == "ok" and r["RR"] == 0.25 and math.isnan(r["RR_lo"])
+    assert r["RR_paper"] == paper["matr", "zero_oca", "RR"]
+    assert r["RR_delta"] == pytest.approx(0.25 - paper["matr", "zero_oca", "RR"])
+    assert r["RR_gain"] == pytest.approx(0.25 - 0.10) and math.isnan(r["RR_gain_lo"])
     paper_gain = paper["matr", "zero_oca", "RR"] - paper["matr", "ref", "RR"]
-    assert r["RR gain vs Ref (paper)"] == pytest.approx(paper_gain)
+    assert r["RR_gain_paper"] == pytest.approx(paper_gain)
+    assert r["verdict"] == "RR: inconclusive"  # no interval, no verdict either way
     assert df.loc["Matr+OCA", "status"].startswith("failed") and math.isnan(
-        df.loc["Matr+OCA", "IR ours"]
+        df.loc["Matr+OCA", "IR"]
     )
     assert df.loc["Bridge+Ref", "status"] == "missing"
     assert "LDF-I2P (proxy)+OCA" in df.index
@@ -50,22 +69,90 @@ def test_zero_shot_table_deltas_gains_failed_and_missing():
     assert r"\begin{tabular}" in to_latex("zero_shot", df.reset_index())
 
 
+def test_cells_intervals_gains_and_verdicts_from_records():
+    scenes = ["a"] * 20 + ["b"] * 20
+    ref_rr = [0] * 20 + [1] * 10 + [0] * 10  # scene a 0.0, scene b 0.5: macro 0.25
+    oca_rr = [1] * 12 + [0] * 8 + [1] * 10 + [0] * 10  # scene a 0.6: macro 0.55
+    ir = np.linspace(0.0, 0.4, 40)
+    records = {
+        "ref": _records(ref_rr, ir, scenes),
+        "oca": _records(oca_rr, ir + 0.05, scenes),
+        "zero": _records(ref_rr, ir, scenes),  # identical to ref: no gain
+    }
+    runs = pd.DataFrame(
+        [
+            _run("matr", "ref", "scannet", run_id="ref", IR=0, RR=0),
+            _run("matr", "oca", "scannet", run_id="oca", IR=0, RR=0),
+            _run("matr", "zero_oca", "scannet", run_id="zero", IR=0, RR=0),
+            _run("ca_i2p", "ref", "scannet", run_id="ca", IR=0, RR=0),  # not printed in Table 5
+        ]
+    )
+    records["ca"] = _records(ref_rr, ir, scenes)
+    df = build_table("zero_shot", runs, records, n_boot=500).set_index("method")
+    ref, oca, zero = df.loc["Matr+Ref"], df.loc["Matr+OCA"], df.loc["Matr+Zero-OCA"]
+    # cells are scene-macro means of the records, not the logged metrics
+    assert ref["RR"] == pytest.approx(0.25) and oca["RR"] == pytest.approx(0.55)
+    assert ref["pairs"] == 40 and ref["seeds"] == 1
+    assert ref["RR_lo"] < 0.25 < ref["RR_hi"]
+    # scene a: 12 pairs registered by OCA only, none by Ref only: exact McNemar p = 2 / 2^12
+    assert oca["RR_gain"] == pytest.approx(0.30)
+    assert oca["RR_gain_p"] == pytest.approx(2 / 2**12)
+    assert oca["RR_gain_lo"] > 0 and oca["RR_verdict"] == "reproduced"  # the paper printed +3
+    assert oca["IR_gain"] == pytest.approx(0.05) and oca["IR_gain_lo"] == pytest.approx(0.05)
+    assert zero["RR_gain"] == 0 and zero["RR_gain_p"] == 1.0
+    assert zero["RR_verdict"] == "inconclusive"
+    assert "CA-I2P+Ref" in df.index and math.isnan(df.loc["CA-I2P+Ref", "RR_paper"])
+    md = to_markdown("zero_shot", df.reset_index())
+    assert "0.550 ±" in md and "+0.300 [" in md and " *" in md and "reproduced" in md
+    assert "40 test pairs and 1 training seed" in md
+    csv = csv_frame("zero_shot", df.reset_index())
+    for m in ("IR", "RR", "FMR"):
+        assert {m, f"{m}_lo", f"{m}_hi", f"{m}_gain", f"{m}_gain_lo", f"{m}_gain_hi"} <= set(csv)
+        assert f"{m}_gain_p" in csv
+    assert {"baseline", "variant", "target", "verdict"} <= set(csv)
+    claims = table_claims("zero_shot", df.reset_index())
+    assert len(claims) == 8  # Table 5's printed RR gains
+    by = {(c["baseline"], c["variant"]): c for c in claims}
+    assert by["matr", "oca"]["verdict"] == "reproduced"
+    assert by["bridge", "oca"]["status"] == "missing"
+    assert "1 reproduced" in claims_markdown(claims)
+
+
+def test_seeds_stack_and_widen_the_interval():
+    scenes = ["a"] * 30
+    rr0 = [1] * 15 + [0] * 15
+    rr1 = [1] * 25 + [0] * 5
+    runs = pd.DataFrame(
+        [
+            {**_run("matr", "ref", "scannet", run_id="s0"), "param:seed": 0},
+            {**_run("matr", "ref", "scannet", run_id="s1"), "param:seed": 1},
+        ]
+    )
+    records = {"s0": _records(rr0, [0.2] * 30, scenes), "s1": _records(rr1, [0.2] * 30, scenes)}
+    r = build_table("zero_shot", runs, records, n_boot=500).set_index("method").loc["Matr+Ref"]
+    assert r["seeds"] == 2 and r["pairs"] == 30
+    assert r["RR"] == pytest.approx((0.5 + 25 / 30) / 2)
+    assert r["RR_seed_min"] == pytest.approx(0.5) and r["RR_seed_max"] == pytest.approx(25 / 30)
+
+
 def test_ablation_table_rows_follow_the_swept_value():
     runs = pd.DataFrame(
         [
-            {**_run("matr", "oca", "seven_scenes", IR=0.3, RR=0.2), "param:oca.T": 2},
-            {**_run("matr", "oca", "seven_scenes", IR=0.4, RR=0.5), "param:oca.T": 7},
+            {**_run("matr", "oca", "seven_scenes", IR=0.3, RR=0.2, FMR=0.5), "param:oca.T": 2},
+            {**_run("matr", "oca", "seven_scenes", IR=0.4, RR=0.5, FMR=0.5), "param:oca.T": 7},
         ]
     )
     df = build_table("ablation_T", runs)
     assert list(df["T"]) == [1, 2, 3, 4, 5, 7]  # the paper's grid plus our extra value
     row2 = df[df["T"] == 2].iloc[0]
-    assert row2["status"] == "ok" and row2["RR ours"] == 0.2 and row2["RR paper"] == 0.510
+    assert row2["status"] == "ok" and row2["RR"] == 0.2 and row2["RR_paper"] == 0.510
     assert df[df["T"] == 7].iloc[0]["status"] == "ok"
-    assert math.isnan(df[df["T"] == 7].iloc[0]["RR paper"])
+    assert math.isnan(df[df["T"] == 7].iloc[0]["RR_paper"])
     assert (df[df["T"].isin([1, 3, 4, 5])]["status"] == "missing").all()
+    assert "T" in csv_frame("ablation_T", df)
 
 
 def test_empty_runs_give_an_all_missing_table():
     df = build_table("standard", pd.DataFrame())
     assert len(df) == 15 and (df["status"] == "missing").all()
+    assert "—" in to_markdown("standard", df)

@@ -8,6 +8,7 @@ import matplotlib.image as mpimg
 import numpy as np
 import pandas as pd
 import pytest
+from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 
 from oca_bench import viz
@@ -100,6 +101,56 @@ def test_ablation_bad_input(tmp_path):
     with pytest.raises(TypeError, match="path is required"):
         viz.plot_ablation(PAPER_T, "T")
     assert not any(tmp_path.iterdir())
+
+
+def _spy_collections(monkeypatch):
+    """Record, per saved figure, whether each axes holds a filled band (a PolyCollection)."""
+    from matplotlib.collections import PolyCollection
+
+    seen = []
+    save = viz._save
+
+    def spy(fig, path, **kwargs):
+        seen.append([any(isinstance(c, PolyCollection) for c in ax.collections) for ax in fig.axes])
+        return save(fig, path, **kwargs)
+
+    monkeypatch.setattr(viz, "_save", spy)
+    return seen
+
+
+BAND_FILL = tuple(1 - viz.BAND_ALPHA * (1 - c) for c in (0x1F / 255, 0x77 / 255, 0xB4 / 255))
+
+
+def test_ablation_ci_band(tmp_path, monkeypatch):
+    seen = _spy_collections(monkeypatch)
+    ours = pd.DataFrame(
+        {"T": [1, 2, 3, 4, 5], "IR": [0.5, 0.45, 0.42, 0.4, 0.3], "RR": [0.4, 0.5, 0.52, 0.55, 0.5]}
+    )
+    banded = ours.assign(
+        **{"IR lo": ours["IR"] - 0.05, "IR hi": ours["IR"] + 0.05}  # RR without an interval
+    )
+    plain = read_png(viz.plot_ablation(ours, "T", paper=PAPER_T, path=tmp_path / "p.png"))
+    band = read_png(viz.plot_ablation(banded, "T", paper=PAPER_T, path=tmp_path / "b.png"))
+    assert seen == [[False, False], [True, False]]  # the band only where its columns exist
+    assert count_near(band, BAND_FILL, 0.02) > count_near(plain, BAND_FILL, 0.02) + 2000
+    # the regenerated tables' spelling, NaN bounds, a failed cell, a lone interval, lo == hi,
+    # and param as the index: bands where bounds exist, nothing crashes
+    odd = pd.DataFrame(
+        {
+            "T": [1, 2, 3, 4, 5],
+            "IR": [0.5, 0.45, np.nan, 0.4, 0.3],
+            "IR ours lo": [0.45, 0.4, np.nan, np.nan, 0.3],
+            "IR ours hi": [0.55, 0.5, np.nan, np.nan, 0.3],
+            "RR": [0.4, 0.5, 0.52, 0.55, 0.5],
+            "RR lo": [np.nan, np.nan, 0.5, np.nan, np.nan],
+            "RR hi": [np.nan, np.nan, 0.56, np.nan, np.nan],
+            "status": ["", "", "failed", "", ""],
+        }
+    ).set_index("T")
+    read_png(viz.plot_ablation(odd, "T", path=tmp_path / "o.png"))
+    all_nan = pd.DataFrame({"T": [1, 2], "IR": [np.nan] * 2, "IR lo": [0.1, 0.2], "IR hi": 0.3})
+    read_png(viz.plot_ablation(all_nan, "T", ["IR"], path=tmp_path / "n.png"))
+    assert seen[2:] == [[True, True], [False]]  # no curve -> no band
 
 
 # ----------------------------------------------------------------------------- correspondences
@@ -281,3 +332,132 @@ def test_overwrite_replaces(tmp_path):
     viz.plot_attention_evolution(make_trace(), target)
     read_png(target)
     only_file(tmp_path, "a.png")
+
+
+# ----------------------------------------------------------------------------- forest
+
+NAN = float("nan")
+PAPER_RED = MISSING  # the paper's gain: a red diamond
+VERDICT_RGB = {
+    v: to_rgb(viz.VERDICTS[v][0]) for v in ("reproduced", "contradicted", "inconclusive")
+}
+
+
+def forest_rows():
+    rows = []
+    verdicts = ["reproduced", "contradicted", "inconclusive", None]
+    for i, label in enumerate(["Matr+OCA @ 7scenes", "Matr+Zero-OCA @ scannet", "Flow+OCA @ tum"]):
+        for j, m in enumerate(["IR", "RR", "FMR"]):
+            g = 0.01 * (i - j)
+            rows.append(
+                {
+                    "label": label,
+                    "metric": m,
+                    "gain": g,
+                    "lo": g - 0.02,
+                    "hi": g + 0.02,
+                    "paper": 0.03,
+                    "p": 0.01 if j else 0.4,
+                    "verdict": verdicts[(i + j) % 4],
+                }
+            )
+    return rows
+
+
+def test_forest_png(tmp_path):
+    rows = forest_rows() + [
+        {
+            "label": "LDF+OCA @ rgbd",
+            "metric": "RR",
+            "gain": NAN,
+            "lo": NAN,
+            "hi": NAN,
+            "paper": 0.05,
+            "p": NAN,
+            "verdict": None,
+        },
+    ]
+    path = viz.plot_forest(rows, tmp_path / "f" / "forest.png", title="Table 5", metric_label="Δ")
+    assert path == tmp_path / "f" / "forest.png"
+    img = read_png(path)
+    only_file(tmp_path / "f", "forest.png")
+    assert count_near(img, PAPER_RED, 0.04) > 200  # 10 diamonds and the legend's
+    for v, rgb in VERDICT_RGB.items():
+        assert count_near(img, rgb, 0.04) > 100, v
+    # no paper values: no red diamond at all
+    bare = [{**r, "paper": None} for r in forest_rows()]
+    assert count_near(read_png(viz.plot_forest(bare, tmp_path / "b.png")), PAPER_RED, 0.1) == 0
+
+
+def test_forest_filled_when_significant(tmp_path):
+    row = {"label": "Matr+OCA @ 7scenes", "metric": "IR", "gain": 0.02, "lo": 0.01, "hi": 0.03}
+    filled = read_png(viz.plot_forest([{**row, "p": 0.001}], tmp_path / "s.png"))
+    hollow = read_png(viz.plot_forest([{**row, "p": 0.3}], tmp_path / "n.png"))
+    blue = (0x1F / 255, 0x77 / 255, 0xB4 / 255)
+    assert count_near(filled, blue, 0.04) > count_near(hollow, blue, 0.04) + 30
+
+
+def test_forest_edge_cases(tmp_path):
+    all_nan = [
+        {
+            "label": f"row {i}",
+            "metric": m,
+            "gain": NAN,
+            "lo": NAN,
+            "hi": NAN,
+            "paper": NAN,
+            "p": NAN,
+            "verdict": None,
+        }
+        for i, m in enumerate(["IR", "RR"])
+    ]
+    read_png(viz.plot_forest(all_nan, tmp_path / "nan.png"))
+    one = [
+        {
+            "label": "Matr+OCA @ 7scenes",
+            "metric": "FMR",
+            "gain": 0.02,
+            "lo": 0.02,
+            "hi": 0.02,
+            "p": 0.01,
+        }
+    ]  # lo == hi, only the required keys and a few
+    read_png(viz.plot_forest(one, tmp_path / "one.png"))
+    minimal = [
+        {"label": "x", "metric": "IR"},
+        {"label": "x", "metric": "IR", "gain": 0.1, "lo": pd.NA, "paper": np.nan, "verdict": NAN},
+    ]
+    read_png(viz.plot_forest(minimal, tmp_path / "dup.png"))  # repeated label: its own row
+    many = [
+        {
+            "label": f"cell {i}",
+            "metric": "IR",
+            "gain": 0.001 * i,
+            "lo": 0.001 * i - 0.01,
+            "hi": np.float32(0.001 * i + 0.01),
+            "paper": 0.02 if i % 3 else None,
+            "p": 0.04 if i % 2 else NAN,
+            "verdict": ["reproduced", "Contradicted", None][i % 3],
+        }
+        for i in range(40)
+    ]
+    tall = read_png(viz.plot_forest(many, tmp_path / "many.png"))
+    assert tall.shape[0] > 1000  # one line per row, readable
+    read_png(viz.plot_forest([], tmp_path / "empty.png"))
+    assert len(list(tmp_path.iterdir())) == 5
+
+
+@pytest.mark.parametrize(
+    "rows, exc, match",
+    [
+        ({"label": "a", "metric": "IR"}, TypeError, "list of dicts"),
+        (["a"], TypeError, "row 0 must be a dict"),
+        ([{"metric": "IR"}], ValueError, "row 0 has no 'label'"),
+        ([{"label": "a", "metric": "IR", "gain": "high"}], ValueError, "row 0 key 'gain'"),
+        ([{"label": "a", "metric": "IR", "verdict": "maybe"}], ValueError, "verdict 'maybe'"),
+    ],
+)
+def test_forest_bad_input(tmp_path, rows, exc, match):
+    with pytest.raises(exc, match=match):
+        viz.plot_forest(rows, tmp_path / "x.png")
+    assert not any(tmp_path.iterdir())

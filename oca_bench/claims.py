@@ -1,0 +1,122 @@
+"""The paper's claims against our measurements.
+
+A claim is a gain the paper printed (``printed_gains`` of ``experiments/<table>.yaml``: X+OCA or
+X+Zero-OCA over X+Ref, in points of a metric). Its verdict comes from our paired interval of
+the same gain (:func:`oca_bench.tables.build_table`): **reproduced** (it excludes 0 on the
+paper's side), **contradicted** (on the other side), **inconclusive** (it contains 0, or the
+cell is missing / failed).
+
+- :func:`table_claims` (table name, built table) -> one dict per printed gain;
+- :func:`claims_markdown` renders them (each table run logs ``claims.md`` and ``claims.json``);
+- :func:`summarise` reads the newest finished table run of every experiment in a store
+  (``python -m oca_bench.tables --claims``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import pandas as pd
+
+from oca_bench import paper as paper_mod
+from oca_bench import stats
+
+VERDICTS = ("reproduced", "contradicted", "inconclusive")
+
+
+def table_claims(name: str, df: pd.DataFrame) -> list[dict]:
+    spec = paper_mod.load_paper_table(name)
+    out = []
+    for g in spec.get("printed_gains") or []:
+        if g.get("relative_to", "ref") != "ref":
+            continue
+        m = g["metric"]
+        row = df[(df.get("baseline") == g["baseline"]) & (df.get("variant") == g["variant"])]
+        item = {
+            "table": name,
+            "paper_label": spec["paper_label"],
+            "method": paper_mod.method_label(g["baseline"], g["variant"]),
+            "baseline": g["baseline"],
+            "variant": g["variant"],
+            "metric": m,
+            "paper_gain": float(g["gain_pct"]) / 100.0,
+            "gain": math.nan,
+            "lo": math.nan,
+            "hi": math.nan,
+            "p": math.nan,
+            "test": "mcnemar_exact" if m in ("RR", "FMR") else "paired_bootstrap",
+            "pairs": 0,
+            "seeds": 0,
+            "status": "missing",
+            "verdict": "inconclusive",
+        }
+        if len(row):
+            r = row.iloc[0]
+            item.update(status=r["status"], pairs=int(r["pairs"]), seeds=int(r["seeds"]))
+            for k, col in (("gain", "_gain"), ("lo", "_gain_lo"), ("hi", "_gain_hi")):
+                item[k] = _float(r.get(f"{m}{col}"))
+            item["p"] = _float(r.get(f"{m}_gain_p"))
+            item["verdict"] = stats.verdict(item["lo"], item["hi"], item["paper_gain"]) or (
+                "inconclusive"
+            )
+        out.append(item)
+    return out
+
+
+def _float(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def claims_markdown(items: list[dict], title: str = "Claims") -> str:
+    counts = Counter(i["verdict"] for i in items)
+    lines = [
+        f"### {title}",
+        "",
+        ", ".join(f"{counts.get(v, 0)} {v}" for v in VERDICTS) + f" of {len(items)} printed gains.",
+        "",
+        "| table | method | metric | paper gain | our gain [95% interval] | p (test) "
+        "| pairs x seeds | verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for i in items:
+        ours = (
+            stats.format_gain(i["gain"], i["lo"], i["hi"], i["p"])
+            if not math.isnan(i["lo"])
+            else i["status"]
+        )
+        p = "—" if math.isnan(i["p"]) else f"{i['p']:.3g} ({i['test']})"
+        paper = f"{i['paper_gain']:+.3f}".replace("-", "\u2212")
+        lines.append(
+            f"| {i['paper_label']} | {i['method']} | {i['metric']} | {paper} | {ours} | {p} | "
+            f"{i['pairs']} x {i['seeds']} | **{i['verdict']}** |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def summarise(uri: str, artifact_root) -> str:
+    """The claims of the newest finished table run of every experiment in the store."""
+    from mlflow.tracking import MlflowClient
+
+    from oca_bench.tracking import TAG, Tracker
+
+    client = MlflowClient(tracking_uri=uri)
+    items: list[dict] = []
+    sources = []
+    for exp in sorted(client.search_experiments(), key=lambda e: e.name):
+        if exp.name == "Default":
+            continue
+        tracker = Tracker(uri, artifact_root, exp.name)
+        for r in tracker.search({TAG + "kind": "table"}, statuses=("FINISHED",)):
+            got = tracker.load_dict(r.info.run_id, "claims.json")
+            if got is not None:
+                items += got
+                sources.append(f"{exp.name}: run {r.info.run_id}")
+                break
+    if not sources:
+        return "no finished table run with claims in this store\n"
+    text = claims_markdown(items, "The paper's claims, measured")
+    return text + "\nFrom " + "; ".join(sources) + ".\n"

@@ -1,0 +1,178 @@
+"""A built table (:func:`oca_bench.tables.build_table`) as markdown, LaTeX and the
+machine-readable CSV.
+
+- markdown / LaTeX: one row per cell; per printed metric ours as ``0.553 ± 0.041`` (the 95%
+  interval's larger half-width), the paper's number, and for X+OCA / X+Zero-OCA the gain over
+  X+Ref as ``+0.034 [−0.012, +0.080]`` (`` *`` when p < 0.05) beside the paper's gain, then the
+  verdict on the paper's printed gain. The footer says what the numbers rest on: test pairs per
+  cell, seeds, how intervals and p-values are made, and the exact command.
+- CSV (:func:`csv_frame`): rows keyed by ``baseline``, ``variant``, ``target`` (and the swept
+  parameter of an ablation); per metric M in IR, RR, FMR the columns ``M``, ``M_lo``, ``M_hi``,
+  ``M_paper``, ``M_gain``, ``M_gain_lo``, ``M_gain_hi``, ``M_gain_p``, ``M_gain_paper``;
+  ``verdict`` where the paper printed a gain; ``seeds``, ``pairs``, ``status``, ``run_id``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+
+from oca_bench import paper as paper_mod
+from oca_bench import stats
+
+PROXY_NOTE = "LDF-I2P (proxy): no public description exists; a documented keypoint-head proxy."
+CSV_METRICS = ("IR", "RR", "FMR")
+
+
+def _num(v, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def _metrics(spec: dict) -> list[str]:
+    return [m["name"] for m in spec["metrics"]]
+
+
+def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
+    """The table as the strings a reader sees (the columns of the markdown and LaTeX)."""
+    spec = paper_mod.load_paper_table(name)
+    param = spec.get("param")
+    head = param["name"] if param else "method"
+    gains = not param and any(f"{m}_gain" in df for m in _metrics(spec))
+    out = pd.DataFrame({head: df[head].map(_num), "status": df["status"]})
+    out["pairs x seeds"] = [
+        f"{int(p)} x {int(s)}" if s else "—" for p, s in zip(df["pairs"], df["seeds"])
+    ]
+    for m in _metrics(spec):
+        out[m] = [
+            stats.format_cell(v, lo, hi) if not _nan(lo) else _num(v)
+            for v, lo, hi in zip(df[m], df[f"{m}_lo"], df[f"{m}_hi"])
+        ]
+        if f"{m}_seed_min" in df:
+            out[f"{m} seeds"] = [
+                f"{_num(a)}–{_num(b)}" if not _nan(a) else "—"
+                for a, b in zip(df[f"{m}_seed_min"], df[f"{m}_seed_max"])
+            ]
+        out[f"{m} paper"] = df[f"{m}_paper"].map(_num)
+        if gains:
+            out[f"{m} gain vs Ref"] = [
+                stats.format_gain(g, lo, hi, p)
+                if not _nan(lo)
+                else (_signed(g) if not _nan(g) else "")
+                for g, lo, hi, p in zip(
+                    df[f"{m}_gain"], df[f"{m}_gain_lo"], df[f"{m}_gain_hi"], df[f"{m}_gain_p"]
+                )
+            ]
+            out[f"{m} gain (paper)"] = [
+                _signed(g) if not _nan(g) else "" for g in df[f"{m}_gain_paper"]
+            ]
+    if "verdict" in df and df["verdict"].notna().any():
+        out["verdict"] = df["verdict"].fillna("")
+    return out
+
+
+def _nan(v) -> bool:
+    return v is None or (isinstance(v, float) and math.isnan(v))
+
+
+def _signed(v: float) -> str:
+    return f"{v:+.3f}".replace("-", "\u2212")
+
+
+def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> list[str]:
+    """What the numbers rest on, as markdown lines."""
+    ok = df[df["status"] == "ok"]
+    pairs = sorted({int(p) for p in ok["pairs"] if p}) if len(ok) else []
+    seeds = sorted({int(s) for s in ok["seeds"] if s}) if len(ok) else []
+    span = lambda xs: "—" if not xs else (str(xs[0]) if len(xs) == 1 else f"{xs[0]}–{xs[-1]}")  # noqa: E731
+    return [
+        f"Cells rest on {span(pairs)} test pairs and {span(seeds)} training seed(s) each. "
+        f"± = 95% interval (stratified bootstrap over test pairs within scenes"
+        f"{' and over seeds' if seeds and seeds[-1] > 1 else ''}, {n_boot} replicates, "
+        "larger half-width shown). Gains vs X+Ref: the same pairs for both, paired bootstrap "
+        "interval; p from an exact McNemar test (RR, FMR) or the paired bootstrap (IR); "
+        "* = p < 0.05. Verdict on the paper's printed gain: reproduced (our interval excludes 0 "
+        "on the paper's side), contradicted (on the other side), inconclusive (contains 0).",
+        f"Regenerate: `{command}`." if command else "",
+    ]
+
+
+def to_markdown(name: str, df: pd.DataFrame, command: str | None = None) -> str:
+    spec = paper_mod.load_paper_table(name)
+    shown = display_frame(name, df)
+    cols = list(shown.columns)
+    lines = [
+        f"### {spec['paper_label']} ({name}): {spec['caption']}",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "|".join("---" for _ in cols) + "|",
+    ]
+    for _, r in shown.iterrows():
+        lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    lines.append("")
+    lines += [x for x in footer(df, command or spec["command"]) if x]
+    lines.append("'—' = no value; paper: the published number.")
+    if "baseline" in df and (df["baseline"] == "ldf_i2p").any():
+        lines.append(f"Note: {PROXY_NOTE}")
+    return "\n".join(lines) + "\n"
+
+
+def to_latex(name: str, df: pd.DataFrame) -> str:
+    spec = paper_mod.load_paper_table(name)
+    shown = display_frame(name, df)
+    cols = list(shown.columns)
+
+    def esc(s: str) -> str:
+        for a, b in (
+            ("\\", r"\textbackslash{}"),
+            ("&", r"\&"),
+            ("%", r"\%"),
+            ("_", r"\_"),
+            ("#", r"\#"),
+            ("±", r"$\pm$"),
+            ("\u2212", "$-$"),
+            ("—", "--"),
+            ("–", "--"),
+        ):
+            s = s.replace(a, b)
+        return s
+
+    body = [" & ".join(esc(c) for c in cols) + r" \\", r"\midrule"]
+    for _, r in shown.iterrows():
+        body.append(" & ".join(esc(str(r[c])) for c in cols) + r" \\")
+    return "\n".join(
+        [
+            r"\begin{table}[t]",
+            r"\centering",
+            rf"\caption{{{esc(spec['caption'])} (regenerated by oca\_bench)}}",
+            r"\begin{tabular}{" + "l" * len(cols) + "}",
+            r"\toprule",
+            *body,
+            r"\bottomrule",
+            r"\end{tabular}",
+            r"\end{table}",
+            "",
+        ]
+    )
+
+
+def csv_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
+    """The machine-readable table (DESIGN.md "Table CSV")."""
+    spec = paper_mod.load_paper_table(name)
+    param = spec.get("param")
+    keys = ["baseline", "variant", "target"] + ([param["name"]] if param else [])
+    cols = keys + (["method"] if "method" in df else []) + ["status", "seeds", "pairs"]
+    metrics = list(dict.fromkeys(_metrics(spec) + list(CSV_METRICS)))
+    for m in metrics:
+        cols += [c for c in (m, f"{m}_lo", f"{m}_hi", f"{m}_paper", f"{m}_delta") if c in df]
+        cols += [c for c in df if c.startswith(f"{m}_seed_")]
+        cols += [c for c in df if c.startswith(f"{m}_gain")]
+        cols += [c for c in (f"{m}_verdict",) if c in df]
+    cols += [c for c in ("verdict", "run_id") if c in df]
+    out = df.reindex(columns=cols).copy()
+    out["target"] = out["target"].fillna(spec.get("target") or "")
+    return out

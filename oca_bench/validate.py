@@ -149,7 +149,7 @@ class ExperimentSchema:
         optional=True, choices=lambda root: sorted(p.stem for p in PAPER_TABLES.glob("*.yaml"))
     )
     sweep_params: list[str] = spec(optional=True)
-    seeds: list[int] = spec(optional=True, min_items=1, ge=0)
+    seeds: list[int] | None = spec(optional=True, min_items=1, ge=0)
 
 
 @dataclass(kw_only=True)

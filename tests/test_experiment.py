@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from e2e_utils import ENV, FAST, cli, compose_cfg, runs_of
 from hydra import compose, initialize_config_dir
@@ -77,7 +78,24 @@ def test_zero_shot_runs_tags_and_table(zero_shot):
         "tables/zero_shot.csv",
         "tables/zero_shot.tex",
         "tables/zero_shot.json",
+        "tables/zero_shot_pairs.csv",
     } <= arts
+    assert "claims.md" in {a.path for a in client.list_artifacts(parent.info.run_id)}
+    # X+Ref, X+OCA and X+Zero-OCA of one baseline evaluate the identical list of pairs
+    for b in ("matr", "flow_i2p", "bridge", "ldf_i2p"):
+        ids = []
+        for v in ("ref", "oca", "zero_oca"):
+            path = client.download_artifacts(
+                by[b, v].info.run_id, "records/pairs.json", str(out / "dl" / b / v)
+            )
+            ids.append([r["pair_id"] for r in json.loads(Path(path).read_text())])
+        assert ids[0] and ids[0] == ids[1] == ids[2], b
+    csv = client.download_artifacts(parent.info.run_id, "tables/zero_shot.csv", str(out / "dl"))
+    df = pd.read_csv(csv)
+    for m in ("IR", "RR", "FMR"):
+        assert {m, f"{m}_lo", f"{m}_hi", f"{m}_gain", f"{m}_gain_lo", f"{m}_gain_p"} <= set(df)
+    assert {"baseline", "variant", "target", "verdict"} <= set(df)
+    assert (df.loc[df["status"] == "ok", "pairs"] == 3).all()  # smoke: 3 test pairs
 
 
 def test_rerun_reuses_everything_and_tables_cli_rebuilds(zero_shot):

@@ -13,4 +13,5 @@ experiment:
   variants: [oca]
   targets: [source]
   tables: []
+  seeds: null              # training seeds, one chain each (e.g. [0,1,2]); null = the run's seed
   sweep_params: [oca.T, oca.tau, oca.gamma, oca.omega]

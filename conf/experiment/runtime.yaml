@@ -7,3 +7,4 @@ experiment:
   variants: [base, oca]
   targets: [source]
   tables: [runtime]
+  seeds: null              # training seeds, one chain each (e.g. [0,1,2]); null = the run's seed

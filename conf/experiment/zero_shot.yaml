@@ -17,3 +17,4 @@ experiment:
   variants: [ref, oca, zero_oca]
   targets: [scannet]
   tables: [zero_shot]
+  seeds: null              # training seeds, one chain each (e.g. [0,1,2]); null = the run's seed

@@ -418,6 +418,8 @@ class Experiment:
             pnp_iterations=pnp_iterations,
             pnp_reprojection_px=pnp_reprojection_px,
             rng_seed=stage_seed(stage_cfg),
+            pnp_method=str(ev.get("pnp_method", "ransac")),
+            pnp_refine=bool(ev.get("pnp_refine", False)),
             num_examples=int(self.cfg.tracking.get("overlay_pairs", 3)),
             **stage_cfg["optim"],
         )

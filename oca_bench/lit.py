@@ -87,6 +87,8 @@ class I2PLitModule(L.LightningModule):
         pnp_iterations: int = 50000,
         pnp_reprojection_px: float = 8.0,
         pnp_confidence: float = 0.99,
+        pnp_method: str = "ransac",
+        pnp_refine: bool = False,
         adapter_active: bool = True,
         num_examples: int = 4,
         rng_seed: int | None = 0,
@@ -112,6 +114,8 @@ class I2PLitModule(L.LightningModule):
                 "pnp_iterations": pnp_iterations,
                 "pnp_reprojection_px": pnp_reprojection_px,
                 "pnp_confidence": pnp_confidence,
+                "pnp_method": pnp_method,
+                "pnp_refine": pnp_refine,
                 "adapter_active": adapter_active,
                 "num_examples": num_examples,
                 "rng_seed": rng_seed,
@@ -211,6 +215,11 @@ class I2PLitModule(L.LightningModule):
             iterations=self.hparams.pnp_iterations,
             reprojection_px=self.hparams.pnp_reprojection_px,
             confidence=self.hparams.pnp_confidence,
+            method=self.hparams.get("pnp_method", "ransac"),
+            refine=bool(self.hparams.get("pnp_refine", False)),
+            scores=out["corr_scores"].detach().cpu().numpy()
+            if self.hparams.get("pnp_method") == "prosac"
+            else None,
         )
         t3 = time.perf_counter()
         T_gt = batch["T_cam_cloud"].detach().cpu().double().numpy()

@@ -200,6 +200,14 @@ class EvalSchema:
     fine_topk: int = spec(optional=True, ge=1)
     fine_threshold: float = spec(optional=True, ge=0, le=1)
     max_test_pairs: int | None = spec(optional=True, ge=1)
+    pnp_method: str = spec(optional=True, choices=lambda root: _pnp_methods())
+    pnp_refine: bool = spec(optional=True)
+
+
+def _pnp_methods() -> list[str]:
+    from oca_bench.geometry import PNP_METHODS
+
+    return list(PNP_METHODS)
 
 
 @dataclass(kw_only=True)

@@ -36,7 +36,7 @@ train:                 # sized so that +experiment=zero_shot (12 stages, 12 cell
   lr_decay: 0.3          # per epoch; 0.95^25 = 0.28 is the paper's decay over its 25 epochs, here
                          # over 2 (test IR 0.17 vs 0.15 at a constant lr); later stages resume it
 eval:                       # test time only: these enter evaluation keys, never stage keys
-  max_test_pairs: 60     # evenly spaced subset of the test pairs (paper: all)
+  max_test_pairs: 240    # evenly spaced subset of the test pairs (paper: all)
   coarse_topk: 3
   coarse_threshold: 0.75
   num_correspondences: 96
@@ -47,6 +47,8 @@ eval:                       # test time only: these enter evaluation keys, never
   pnp_reprojection_px: 4.0  # MATR's 8 px at 640 is 2 px at 160, but the fine matches sit on a 2-px
                             # grid and 5 cm is ~5 px at 1.5 m: GT inliers reproject 3.1 px off
                             # (median), and 2 px kept too few (test RR 0.30 / 0.45 -> 0.43 / 0.53)
+  pnp_method: usac          # geometry.pnp_ransac: usac (OpenCV USAC, P3P + MSAC) or ransac (MATR)
+  pnp_refine: true          # Levenberg-Marquardt on the inliers after the robust fit
 model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
   grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
   image_channels: [16, 32, 64]

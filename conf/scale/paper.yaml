@@ -31,6 +31,8 @@ eval:                       # test time only: these enter evaluation keys, never
   fine_threshold: 0.75
   pnp_iterations: 50000
   pnp_reprojection_px: 8.0
+  pnp_method: ransac          # ransac (as 2D3D-MATR), usac, usac_lo, magsac, prosac
+  pnp_refine: false          # Levenberg-Marquardt on the inliers after the robust fit
 model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
   grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
   image_channels: [128, 256, 512]

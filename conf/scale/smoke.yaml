@@ -31,6 +31,8 @@ eval:                       # test time only: these enter evaluation keys, never
   fine_threshold: 0.75
   pnp_iterations: 1000
   pnp_reprojection_px: 1.0  # 8 px at 640 wide, scaled to 64 (0.8 px), rounded up
+  pnp_method: usac          # ransac (as 2D3D-MATR), usac, usac_lo, magsac, prosac
+  pnp_refine: true          # Levenberg-Marquardt on the inliers after the robust fit
 model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
   grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
   image_channels: [8, 16, 32]

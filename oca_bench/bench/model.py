@@ -1,11 +1,25 @@
 """Benchmark the shared skeleton (Matr): training step, inference + PnP, OCA's share.
 
 ``python -m oca_bench.bench model [--steps 20] [--pairs 4] [--threads 1,2] [--paper-pairs 2]
-[--no-paper] [--scale cpu]``
+[--no-paper] [--scale cpu] [--pnp-methods ransac,usac+lm] [--breakdown-reps 3] [--ckpt MODEL.pt]
+[--real-from OUTPUTS]``
 
 - scale=cpu, per torch thread count: one training step (forward with GT, losses, backward, the
   LightningModule's optimiser step), median over ``--steps`` steps on two toy pairs; one
-  inference (coarse + fine matching, no GT) + PnP-RANSAC (the scale's iteration count) per pair.
+  inference (coarse + fine matching, no GT) + PnP-RANSAC (the scale's iteration count and
+  reprojection threshold) per pair.
+- Evaluation breakdown per test pair (``eval_breakdown``), as ``lit._evaluate`` spends it:
+  model forward (backbones + transformer + GT node pairs, ``model(batch, compute_gt=True,
+  match=False)``), matching (coarse + fine, ``model.match(out)``), PnP with each of
+  ``--pnp-methods`` (``bench.pnp`` method specs, the first = the configs' current default) on
+  the same correspondences, and the per-pair metrics; medians (and means: a throughput
+  follows the sum of means), PnP's share of the total, pairs/s, the speed-up of the whole
+  evaluation per method, RR per method. With a random-init model the toy pairs'
+  correspondences are ~all outliers, the worst case for PnP (every method runs its full
+  iteration count); ``--ckpt`` loads trained weights (a stage cache's ``model.pt``, same scale
+  and baseline) instead, and ``--real-from OUTPUTS`` adds the same breakdown on real test
+  pairs with a trained stage of a finished run (``bench.pnp.load_trained``; options
+  ``--real-experiment``, ``--real-role``, ``--real-variant``, ``--real-pairs``).
 - OCA's share of inference (forward only): forward with and without OCA interleaved pair by
   pair, and the OCA layer alone on that pair's coarse features; share = OCA layer / forward
   with OCA. At scale=cpu and at scale=paper (480x640, 30k points, 1008 nodes; a few pairs, the
@@ -21,11 +35,13 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from functools import partial
 
 import torch
 
-from oca_bench import geometry
+from oca_bench import geometry, metrics
 from oca_bench.bench import machine_info, median, write_json
+from oca_bench.bench.pnp import parse_method
 from oca_bench.lit import I2PLitModule
 from oca_bench.models.toy import scale_config, toy_batch_for_scale
 from oca_bench.oca import OCA
@@ -42,6 +58,7 @@ def _timed(fn):
 def _stats(walls: list[float], cpus: list[float]) -> dict:
     return {
         "median_ms": round(median(walls), 2),
+        "mean_ms": round(sum(walls) / len(walls), 2),
         "min_ms": round(min(walls), 2),
         "median_cpu_ms": round(median(cpus), 2),
         "n": len(walls),
@@ -69,7 +86,9 @@ def bench_train(module: I2PLitModule, batches: list[dict], steps: int, warmup: i
 
 
 @torch.no_grad()
-def bench_inference(module: I2PLitModule, batches: list[dict], iterations: int) -> dict:
+def bench_inference(
+    module: I2PLitModule, batches: list[dict], iterations: int, reprojection_px: float = 8.0
+) -> dict:
     module.eval()
     module.model(batches[0], compute_gt=False, match=True)  # warm-up
     res = {"model": ([], []), "pnp": ([], []), "total": ([], [])}
@@ -79,7 +98,9 @@ def bench_inference(module: I2PLitModule, batches: list[dict], iterations: int) 
         pts, uv = out["corr_points"].cpu().numpy(), out["corr_uv"].cpu().numpy()
         K = b["K"].cpu().double().numpy()
         _, wp, cp = _timed(
-            lambda pts=pts, uv=uv, K=K: geometry.pnp_ransac(pts, uv, K, iterations=iterations)
+            lambda pts=pts, uv=uv, K=K: geometry.pnp_ransac(
+                pts, uv, K, iterations=iterations, reprojection_px=reprojection_px
+            )
         )
         n_corr.append(len(uv))
         for key, (w, c) in (("model", (wm, cm)), ("pnp", (wp, cp)), ("total", (wm + wp, cm + cp))):
@@ -88,6 +109,104 @@ def bench_inference(module: I2PLitModule, batches: list[dict], iterations: int) 
     stats = {k: _stats(*v) for k, v in res.items()}
     stats["n_corr_median"] = median(n_corr)
     return stats
+
+
+@torch.no_grad()
+def bench_eval_breakdown(
+    module: I2PLitModule,
+    batches: list[dict],
+    iterations: int,
+    reprojection_px: float,
+    pnp_methods: list[str],
+    reps: int = 1,
+) -> dict:
+    """Per test pair, as ``lit._evaluate``: forward (with GT) / matching / PnP per method /
+    metrics; ``reps`` passes over the batches. Medians over all pairs and passes."""
+    module.eval()
+    model = module.model
+    out = model(batches[0], compute_gt=True, match=False)  # warm-up
+    model.match(out)
+    kw = {m: parse_method(m, iterations) for m in pnp_methods}
+    parts = ["forward", "match", *[f"pnp[{m}]" for m in pnp_methods], "metrics"]
+    walls: dict[str, list[float]] = {k: [] for k in parts}
+    cpus: dict[str, list[float]] = {k: [] for k in parts}
+    n_corr, registered = [], {m: [] for m in pnp_methods}
+    for rep in range(reps):
+        for i, b in enumerate(batches):
+            out, w, c = _timed(lambda b=b: model(b, compute_gt=True, match=False))
+            walls["forward"].append(w)
+            cpus["forward"].append(c)
+            fine, w, c = _timed(lambda out=out: model.match(out))
+            walls["match"].append(w)
+            cpus["match"].append(c)
+            out.update(fine)
+            pts, uv = out["corr_points"].cpu().numpy(), out["corr_uv"].cpu().numpy()
+            scores = out["corr_scores"].cpu().numpy()
+            K = b["K"].cpu().double().numpy()
+            T_gt = b["T_cam_cloud"].cpu().double().numpy()
+            n_corr.append(len(uv))
+            r = (i + rep) % len(pnp_methods)  # interleaved: the order rotates pair by pair
+            T_first = None
+            for m in pnp_methods[r:] + pnp_methods[:r]:
+                T, w, c = _timed(
+                    partial(
+                        geometry.pnp_ransac,
+                        pts,
+                        uv,
+                        K,
+                        reprojection_px=reprojection_px,
+                        scores=scores,
+                        **kw[m],
+                    )
+                )
+                walls[f"pnp[{m}]"].append(w)
+                cpus[f"pnp[{m}]"].append(c)
+                rmse = metrics.rmse_m(b["points"].cpu().numpy(), T_gt, T)
+                registered[m].append(bool(T is not None and rmse < metrics.RR_THRESHOLD_M))
+                if m == pnp_methods[0]:
+                    T_first = T
+            _, w, c = _timed(
+                partial(
+                    metrics.pair_metrics,
+                    b["points"].cpu().numpy(),
+                    pts,
+                    uv,
+                    b["depth_m"].cpu().numpy(),
+                    K,
+                    T_gt,
+                    T_first,
+                    pred_node_img=out["coarse_img_idx"].cpu().numpy(),
+                    pred_node_pcd=out["coarse_pcd_idx"].cpu().numpy(),
+                    gt_node_img=out["gt_node_img"].cpu().numpy(),
+                    gt_node_pcd=out["gt_node_pcd"].cpu().numpy(),
+                )
+            )
+            walls["metrics"].append(w)
+            cpus["metrics"].append(c)
+    stats = {k: _stats(walls[k], cpus[k]) for k in parts}
+    totals = {}
+    for m in pnp_methods:
+        keys = ["forward", "match", f"pnp[{m}]", "metrics"]
+        tot = sum(stats[k]["median_ms"] for k in keys)
+        tot_mean = sum(stats[k]["mean_ms"] for k in keys)
+        totals[m] = {
+            "total_ms": round(tot, 2),
+            "total_mean_ms": round(tot_mean, 2),
+            "pnp_share_pct": round(100 * stats[f"pnp[{m}]"]["median_ms"] / tot, 1),
+            "pairs_per_s": round(1e3 / tot_mean, 2),
+            "RR": round(sum(registered[m]) / len(registered[m]), 3),
+        }
+    first, first_mean = (totals[pnp_methods[0]][k] for k in ("total_ms", "total_mean_ms"))
+    for m in pnp_methods:
+        totals[m]["speedup_vs_first"] = round(first / totals[m]["total_ms"], 3)
+        totals[m]["speedup_mean_vs_first"] = round(first_mean / totals[m]["total_mean_ms"], 3)
+    return {
+        "parts": stats,
+        "per_method": totals,
+        "n_corr_median": median(n_corr),
+        "pairs": len(batches),
+        "reps": reps,
+    }
 
 
 @torch.no_grad()
@@ -142,7 +261,26 @@ def main(argv: list[str]) -> dict:
     ap.add_argument("--paper-pairs", type=int, default=2)
     ap.add_argument("--no-paper", action="store_true")
     ap.add_argument("--scale", default="cpu", help="the scale of the training/inference part")
+    ap.add_argument(
+        "--pnp-methods",
+        default="ransac,usac+lm",
+        help="eval breakdown: bench.pnp method specs, the first = the baseline",
+    )
+    ap.add_argument("--breakdown-reps", type=int, default=3)
+    ap.add_argument("--ckpt", default=None, help="load this state_dict (a stage's model.pt)")
+    ap.add_argument(
+        "--real-from",
+        default=None,
+        metavar="OUTPUTS",
+        help="also the eval breakdown on real test pairs with a trained stage of the "
+        "finished run in OUTPUTS (bench.pnp.load_trained), at the last thread count",
+    )
+    ap.add_argument("--real-experiment", default="zero_shot")
+    ap.add_argument("--real-role", default="source", choices=("source", "target"))
+    ap.add_argument("--real-variant", default="ref")
+    ap.add_argument("--real-pairs", type=int, default=20)
     args = ap.parse_args(argv)
+    pnp_methods = [m for m in args.pnp_methods.split(",") if m]
     threads = [int(t) for t in args.threads.split(",") if t]
     torch.manual_seed(0)
     cpu_cfg = scale_config(args.scale)
@@ -156,12 +294,50 @@ def main(argv: list[str]) -> dict:
     for t in threads:
         torch.set_num_threads(t)
         module = _module(args.scale)
+        if args.ckpt:
+            state = torch.load(args.ckpt, map_location="cpu", weights_only=True)
+            module.load_state_dict(state.get("state_dict", state))
+        ev = cpu_cfg["eval"]
         results["cpu"][f"threads={t}"] = {
+            "eval_breakdown": bench_eval_breakdown(
+                module,
+                batches[: args.pairs],
+                ev["pnp_iterations"],
+                ev["pnp_reprojection_px"],
+                pnp_methods,
+                reps=args.breakdown_reps,
+            ),
             "train_step": bench_train(module, batches[:2], args.steps),
             "inference_pnp": bench_inference(
-                module, batches[: args.pairs], cpu_cfg["eval"]["pnp_iterations"]
+                module, batches[: args.pairs], ev["pnp_iterations"], ev["pnp_reprojection_px"]
             ),
             "oca": bench_oca_share(module, batches[: args.pairs]),
+        }
+    if args.real_from:
+        from oca_bench.bench.pnp import load_trained
+
+        module, loader, last = load_trained(
+            args.real_from,
+            args.real_experiment,
+            args.real_role,
+            "matr",
+            args.real_variant,
+            args.real_pairs,
+        )
+        real = list(loader)
+        ev = module.hparams
+        results["real"] = {
+            f"threads={threads[-1]}": bench_eval_breakdown(
+                module,
+                real,
+                int(ev.pnp_iterations),
+                float(ev.pnp_reprojection_px),
+                pnp_methods,
+                reps=args.breakdown_reps,
+            ),
+            "stage": last.key,
+            "stage_name": last.name,
+            "role": args.real_role,
         }
     if not args.no_paper:
         paper = [toy_batch_for_scale("paper", s) for s in range(args.paper_pairs)]
@@ -185,6 +361,23 @@ def main(argv: list[str]) -> dict:
             f" {inf['median_ms']:>9.1f} (cpu {inf['median_cpu_ms']:6.1f})"
             f" {oca['oca_share_pct']:>9.2f}%"
         )
+    breakdowns = [(f"toy {k}", r["eval_breakdown"]) for k, r in results["cpu"].items()]
+    if "real" in results:
+        breakdowns += [
+            (f"real {results['real']['role']} {k}", r)
+            for k, r in results["real"].items()
+            if k.startswith("threads")
+        ]
+    for key, eb in breakdowns:
+        parts = "  ".join(f"{k} {v['median_ms']:.1f}" for k, v in eb["parts"].items())
+        print(f"eval breakdown per pair, {key} (median ms, {eb['n_corr_median']} corr): {parts}")
+        for m, tot in eb["per_method"].items():
+            print(
+                f"  PnP {m:<14} total {tot['total_ms']:7.1f} ms (mean {tot['total_mean_ms']:7.1f}) "
+                f"PnP share {tot['pnp_share_pct']:5.1f}%  {tot['pairs_per_s']:6.2f} pairs/s  "
+                f"x{tot['speedup_vs_first']:.2f} (mean x{tot['speedup_mean_vs_first']:.2f})  "
+                f"RR {tot['RR']:.2f}"
+            )
     if "paper" in results:
         for key, r in results["paper"].items():
             if key.startswith("threads"):

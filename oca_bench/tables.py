@@ -383,10 +383,11 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
         return out
     rows = []
     for _, r in df[df["variant"].isin(["oca", "zero_oca"])].iterrows():
+        b, v = r["baseline"], r["variant"]
         for m in metrics:
             if f"{m}_gain" not in df:
                 continue
-            printed = [c for c in claims if (c["method"], c["metric"]) == (r["method"], m)]
+            printed = [c for c in claims if (c["baseline"], c["variant"], c["metric"]) == (b, v, m)]
             rows.append(
                 {
                     "label": r["method"],

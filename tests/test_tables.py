@@ -156,3 +156,33 @@ def test_empty_runs_give_an_all_missing_table():
     df = build_table("standard", pd.DataFrame())
     assert len(df) == 15 and (df["status"] == "missing").all()
     assert "—" in to_markdown("standard", df)
+
+
+def test_forest_rows_carry_the_claims_verdicts(tmp_path):
+    """The forest plot marks every printed gain's verdict, the proxy's rows too."""
+    from oca_bench import paper as paper_mod
+    from oca_bench import tables
+
+    scenes = ["a"] * 20
+    records = {
+        "r": _records([0] * 20, [0.1] * 20, scenes),
+        "o": _records([1] * 10 + [0] * 10, [0.1] * 20, scenes),
+    }
+    runs = pd.DataFrame(
+        [
+            _run("ldf_i2p", "ref", "scannet", run_id="r"),
+            _run("ldf_i2p", "oca", "scannet", run_id="o"),
+        ]
+    )
+    df = build_table("zero_shot", runs, records, n_boot=300)
+    seen = {}
+
+    class FakeViz:
+        def plot_forest(self, rows, path, title=None):
+            seen["rows"] = rows
+            return path
+
+    spec = paper_mod.load_paper_table("zero_shot")
+    tables._plots("zero_shot", spec, df, table_claims("zero_shot", df), tmp_path, FakeViz())
+    (rr,) = [r for r in seen["rows"] if r["label"] == "LDF-I2P (proxy)+OCA" and r["metric"] == "RR"]
+    assert rr["verdict"] == "reproduced" and rr["paper"] == pytest.approx(0.04)

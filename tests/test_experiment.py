@@ -122,6 +122,15 @@ def test_rerun_reuses_everything_and_tables_cli_rebuilds(zero_shot):
     )
     assert r.returncode == 0, r.stderr
     assert "Table 5" in r.stdout and "Matr+OCA" in r.stdout and "missing" not in r.stdout
+    c = subprocess.run(
+        [sys.executable, "-m", "oca_bench.tables", "--claims", "--outputs", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=ENV,
+    )
+    assert c.returncode == 0, c.stderr
+    assert "of 8 printed gains" in c.stdout and "Matr+Zero-OCA" in c.stdout  # Table 5's
 
 
 def test_nan_in_one_stage_fails_that_cell_only(tmp_path):

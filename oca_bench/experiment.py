@@ -39,6 +39,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from oca_bench import REPO_ROOT
 from oca_bench.atomic import atomic_write_text
+from oca_bench.console import quiet_libraries, where_to_look
 from oca_bench.determinism import derive_seed, environment, seed_worker
 from oca_bench.eval_cache import EvalCache
 from oca_bench.interrupts import sigterm_interrupts
@@ -643,6 +644,7 @@ class Experiment:
         """Every cell, then the table, under one parent run that always ends: FINISHED, FAILED
         (any exception, with the reason) or KILLED (Ctrl-C, SIGTERM)."""
         t0 = time.time()
+        quiet_libraries()
         tags = {
             TAG + "experiment": self.name,
             TAG + "protocol": self.protocol,
@@ -728,6 +730,8 @@ class Experiment:
                 print(text)
             failed = [n for n, r in results.items() if r["status"] == "failed"]
             self.tracker.end_run(parent, "FINISHED")
+            t = self.tracker
+            print(where_to_look(t.uri, t.experiment_name, t.experiment_id, parent))
             if failed:
                 log.warning("%d cell(s) failed: %s", len(failed), ", ".join(failed))
         return summary

@@ -305,11 +305,11 @@ class StageRunner:
             self.ensure(spec.parent)
         key = spec.key
         if self._usable(key, repair=False):
-            self.reused.append(key)
+            self._reuse(spec)
             return self.cache.ckpt(key)
         with self.cache.lock(key):
             if self._usable(key, repair=True):  # trained meanwhile by a parallel job
-                self.reused.append(key)
+                self._reuse(spec)
                 return self.cache.ckpt(key)
             # no checkpoint, so any earlier run of this stage still RUNNING died before saving it
             killed = self.tracker.kill_stale({TAG + "kind": "train", TAG + "stage_key": key})
@@ -321,6 +321,11 @@ class StageRunner:
             self.trained.append(key)
             self._verified.add(key)
             return self.cache.ckpt(key)
+
+    def _reuse(self, spec: StageSpec) -> None:
+        if spec.key not in self.reused:  # one line per stage and run
+            log.info("stage %s (%s) reused", spec.name, spec.key)
+        self.reused.append(spec.key)
 
     def _usable(self, key: str, repair: bool) -> bool:
         """A checkpoint is there and matches its checksum (checked once per runner). With

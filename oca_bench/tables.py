@@ -84,6 +84,10 @@ def _num(v: str):
     return int(f) if f.is_integer() and "." not in str(v) else f
 
 
+SMOKE_NOTE = (
+    "scale=smoke: tiny models trained for a few steps on a few pairs; these numbers check the "
+    "pipeline only, they measure nothing."
+)
 STAT_METRICS = ("IR", "RR", "FMR")  # every cell gets intervals for these, printed or not
 
 
@@ -326,6 +330,8 @@ def regenerate(
             spec = paper_mod.load_paper_table(name)
             df = build_table(name, runs, records, n_boot=n_boot)
             md = render.to_markdown(name, df, command=command)
+            if parent_tags.get(TAG + "scale") == "smoke":
+                md += SMOKE_NOTE + "\n"
             texts.append(md)
             tracker.log_text(parent_run_id, md, f"tables/{name}.md")
             csv = render.csv_frame(name, df)

@@ -199,6 +199,12 @@ def test_resume_after_kill_finishes_without_duplicates(tmp_path):
         p.wait(timeout=60)
     r = cli(["+experiment=zero_shot", "experiment.baselines=[matr]"], tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
+    # a quiet console: no per-Trainer boilerplate; the table, then where the results are
+    console = r.stdout + r.stderr
+    for noise in ("GPU available", "litlogger", "LeafSpec", "Downloading artifacts"):
+        assert noise not in console, noise
+    assert "check the pipeline only" in r.stdout
+    assert r.stdout.strip().splitlines()[-1].startswith("results: MLflow sqlite:///")
     client, trains = runs_of(tmp_path, "zero_shot", "train")
     finished = [x.data.tags["oca_bench.stage_key"] for x in trains if x.info.status == "FINISHED"]
     assert len(finished) == len(set(finished)) == 3  # pretrain, ref, oca: each trained once

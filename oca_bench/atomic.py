@@ -32,3 +32,18 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     with atomic_open(path, "w") as f:
         f.write(text)
     return Path(path)
+
+
+def move_aside(folder: str | os.PathLike, quarantine: str | os.PathLike, reason: str) -> Path:
+    """Move ``folder`` (whose contents cannot be trusted) to
+    ``<quarantine>/<folder name>-<time>-<pid>/`` and add a ``reason.txt``: kept for inspection,
+    never deleted, and out of the way of the work that replaces it. Returns the new place."""
+    import time
+
+    folder = Path(folder)
+    stamp = f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"
+    dest = Path(quarantine) / f"{folder.name}-{stamp}"
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(folder, dest)
+    atomic_write_text(dest / "reason.txt", reason + "\n")
+    return dest

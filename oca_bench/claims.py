@@ -25,27 +25,36 @@ from oca_bench import stats
 VERDICTS = ("reproduced", "contradicted", "inconclusive")
 
 
+def printed_gains(spec: dict) -> dict[tuple[str, str, str], float]:
+    """The paper's printed gains over X+Ref of a table: (baseline, variant, metric) -> gain as
+    a fraction (``gain_pct`` points / 100)."""
+    return {
+        (g["baseline"], g["variant"], g["metric"]): float(g["gain_pct"]) / 100.0
+        for g in spec.get("printed_gains") or []
+        if g.get("relative_to", "ref") == "ref"
+    }
+
+
 def table_claims(name: str, df: pd.DataFrame) -> list[dict]:
+    """One dict per printed gain of table ``name``, with our gain and the verdict the built
+    table ``df`` gave it (``M_verdict``; a missing or failed cell is inconclusive)."""
     spec = paper_mod.load_paper_table(name)
     out = []
-    for g in spec.get("printed_gains") or []:
-        if g.get("relative_to", "ref") != "ref":
-            continue
-        m = g["metric"]
-        row = df[(df.get("baseline") == g["baseline"]) & (df.get("variant") == g["variant"])]
+    for (b, v, m), paper_gain in printed_gains(spec).items():
+        row = df[(df.get("baseline") == b) & (df.get("variant") == v)]
         item = {
             "table": name,
             "paper_label": spec["paper_label"],
-            "method": paper_mod.method_label(g["baseline"], g["variant"]),
-            "baseline": g["baseline"],
-            "variant": g["variant"],
+            "method": paper_mod.method_label(b, v),
+            "baseline": b,
+            "variant": v,
             "metric": m,
-            "paper_gain": float(g["gain_pct"]) / 100.0,
+            "paper_gain": paper_gain,
             "gain": math.nan,
             "lo": math.nan,
             "hi": math.nan,
             "p": math.nan,
-            "test": "mcnemar_exact" if m in ("RR", "FMR") else "paired_bootstrap",
+            "test": "mcnemar_exact" if m in stats.BINARY_METRICS else "paired_bootstrap",
             "pairs": 0,
             "seeds": 0,
             "status": "missing",
@@ -57,9 +66,7 @@ def table_claims(name: str, df: pd.DataFrame) -> list[dict]:
             for k, col in (("gain", "_gain"), ("lo", "_gain_lo"), ("hi", "_gain_hi")):
                 item[k] = _float(r.get(f"{m}{col}"))
             item["p"] = _float(r.get(f"{m}_gain_p"))
-            item["verdict"] = stats.verdict(item["lo"], item["hi"], item["paper_gain"]) or (
-                "inconclusive"
-            )
+            item["verdict"] = r.get(f"{m}_verdict") or "inconclusive"
         out.append(item)
     return out
 
@@ -89,7 +96,7 @@ def claims_markdown(items: list[dict], title: str = "Claims") -> str:
             else i["status"]
         )
         p = "—" if math.isnan(i["p"]) else f"{i['p']:.3g} ({i['test']})"
-        paper = f"{i['paper_gain']:+.3f}".replace("-", "\u2212")
+        paper = stats.format_number(i["paper_gain"], plus=True)
         lines.append(
             f"| {i['paper_label']} | {i['method']} | {i['metric']} | {paper} | {ours} | {p} | "
             f"{i['pairs']} x {i['seeds']} | **{i['verdict']}** |"

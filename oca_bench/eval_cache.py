@@ -6,7 +6,7 @@ identity the key hashes), ``run_id`` and ``experiment`` of the MLflow run that l
 ``<root>/<eval_key>.lock`` guards computing it, so two identical experiments started together
 evaluate each cell once: the second waits, then reads the result back (metrics and records are
 never recomputed). Results are written atomically; an unreadable one is moved to
-``<root>/quarantine/`` and recomputed.
+``<root>/quarantine/`` (:func:`oca_bench.atomic.move_aside`) and recomputed.
 
 Library code: keys and results arrive as plain values.
 """
@@ -16,12 +16,11 @@ from __future__ import annotations
 import json
 import logging
 import os
-import time
 from pathlib import Path
 
 from filelock import FileLock
 
-from oca_bench.atomic import atomic_write_text
+from oca_bench.atomic import atomic_write_text, move_aside
 
 log = logging.getLogger(__name__)
 
@@ -49,9 +48,7 @@ class EvalCache:
                 raise ValueError("not a result of this key")
             return result
         except (OSError, ValueError) as e:
-            dest = self.root / "quarantine" / f"{key}-{time.strftime('%Y%m%dT%H%M%S')}"
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(path.parent, dest)
+            dest = move_aside(path.parent, self.root / "quarantine", f"unreadable result: {e}")
             log.warning("evaluation %s: result unreadable (%s); moved to %s", key, e, dest)
             return None
 

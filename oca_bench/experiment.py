@@ -37,7 +37,6 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from oca_bench import REPO_ROOT
 from oca_bench.atomic import atomic_write_text
 from oca_bench.console import quiet_libraries, where_to_look
 from oca_bench.determinism import derive_seed, environment, seed_worker
@@ -45,11 +44,10 @@ from oca_bench.eval_cache import EvalCache
 from oca_bench.interrupts import sigterm_interrupts
 from oca_bench.stages import StageCache, StageFailed, StageRunner, StageSpec, content_key
 from oca_bench.tracking import TAG, Tracker, git_revision
-from oca_bench.validate import PROTOCOLS, UsageError, available, no_experiment_message
+from oca_bench.validate import CONF, PROTOCOLS, UsageError, available, no_experiment_message
 
 log = logging.getLogger(__name__)
 
-CONF = REPO_ROOT / "conf"
 VARIANTS = ("base", "ref", "oca", "zero_oca")
 # scale.eval keys that are skeleton arguments (matching at test time); training never matches
 EVAL_MODEL_KEYS = (
@@ -121,7 +119,8 @@ class Experiment:
         self.variants = {v: load_option("variant", v, cfg.variant) for v in exp.variants}
         from oca_bench.data.dataset import check_data_settings
 
-        for role in ["source", *sorted(self.targets)]:
+        self.roles = ["source", *sorted(self.targets)]  # the data roles it reads
+        for role in self.roles:
             data = self.source if role == "source" else self.targets[role]
             try:
                 check_data_settings(data, self.scale["data"], role_key(role))
@@ -201,7 +200,7 @@ class Experiment:
         """Root and fingerprint (real data) or generator identity (synthetic) of every role
         this experiment reads, for the logs."""
         out = {}
-        for role in ["source", *sorted(self.targets)]:
+        for role in self.roles:
             data = self.data_config(role)
             if data.get("synthetic"):
                 out[role] = {"root": data["root"], "synthetic": True, "domain": data["domain"]}
@@ -310,7 +309,8 @@ class Experiment:
         oca,
         cap="train",
         epochs_done: int = 0,
-        seed: int | None = None,
+        *,
+        seed: int,
     ):
         """A stage's config; ``cap`` names the scale's training-pair cap: ``train`` =
         ``max_train_pairs``; ``continue`` = ``max_continue_pairs`` and ``second_stage`` =
@@ -336,7 +336,7 @@ class Experiment:
             "train": {"epochs": int(epochs), "max_pairs": max_pairs, "role": role},
             "data": self.data_identity(role, split_protocol),
             "oca": oca,
-            "seed": int(self.cfg.seed if seed is None else seed),
+            "seed": int(seed),
         }
 
     def chain(self, cell: Cell) -> StageSpec:
@@ -346,8 +346,7 @@ class Experiment:
         e1, e2 = int(t["epochs_pretrain"]), int(t["epochs_continue"])
         sp = self._split_protocol("source")
         tags = {"baseline": b, "protocol": self.protocol, "source": self.source.get("format")}
-        tags["seed"] = int(self.cfg.seed if cell.seed is None else cell.seed)
-        seed = tags["seed"]
+        seed = tags["seed"] = self.cell_seed(cell)
         tail = f"#s{seed}" if len(self.seeds) > 1 else ""  # names: one chain per seed
         spec: StageSpec | None = None
         if self.baselines[b].get("schedule") == "two_stage" or b in self.start_from_matr:

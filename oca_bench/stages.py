@@ -30,7 +30,7 @@ from typing import Any
 import torch
 from filelock import FileLock
 
-from oca_bench.atomic import atomic_open, atomic_write_text
+from oca_bench.atomic import atomic_open, atomic_write_text, move_aside
 from oca_bench.determinism import seed_all, state_dict_sha256
 from oca_bench.tracking import TAG, Tracker
 
@@ -189,11 +189,9 @@ class StageCache:
         return obj
 
     def quarantine(self, key: str, reason: str) -> Path:
-        """Move ``<root>/<key>/`` to ``<root>/quarantine/<key>-<time>/`` with ``reason.txt``."""
-        dest = self.root / "quarantine" / f"{key}-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(self.dir(key), dest)
-        atomic_write_text(dest / "reason.txt", reason + "\n")
+        """Move ``<root>/<key>/`` to ``<root>/quarantine/<key>-<time>-<pid>/`` with
+        ``reason.txt``."""
+        dest = move_aside(self.dir(key), self.root / "quarantine", reason)
         log.warning("stage %s: %s; moved to %s, retraining", key, reason, dest)
         return dest
 

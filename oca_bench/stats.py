@@ -328,7 +328,8 @@ def compare(
     return out
 
 
-def _isnan(x) -> bool:
+def is_missing(x) -> bool:
+    """None or NaN (a cell or bound without a value)."""
     return x is None or (isinstance(x, float | int | np.floating | np.integer) and math.isnan(x))
 
 
@@ -341,9 +342,9 @@ def verdict(lo: float, hi: float, paper_gain: float | None) -> str | None:
     excludes 0), "inconclusive" when it contains 0 (an endpoint at 0 counts as containing it)
     or is NaN (no finite data).
     """
-    if _isnan(paper_gain):
+    if is_missing(paper_gain):
         return None
-    if _isnan(lo) or _isnan(hi):
+    if is_missing(lo) or is_missing(hi):
         return "inconclusive"
     if lo > hi:
         raise ValueError(f"stats: verdict: interval [{lo}, {hi}] has lo > hi")
@@ -357,7 +358,7 @@ def verdict(lo: float, hi: float, paper_gain: float | None) -> str | None:
     return "contradicted"
 
 
-def _num(x: float, digits: int, plus: bool) -> str:
+def format_number(x: float, digits: int = 3, plus: bool = False) -> str:
     """x with ``digits`` decimals, U+2212 for negatives, "+" for positives when ``plus``; a value
     that rounds to zero prints without a minus ("+0.000" / "0.000", never "−0.000")."""
     s = f"{abs(x):.{digits}f}"
@@ -372,12 +373,12 @@ def format_cell(mean: float, lo: float, hi: float, digits: int = 3) -> str:
     """A cell "0.553 ± 0.041": the mean ± the larger half of the interval,
     max(mean - lo, hi - mean) (a percentile interval is asymmetric; the larger half never
     understates it). NaN mean -> "—"; NaN lo or hi -> the mean alone."""
-    if _isnan(mean):
+    if is_missing(mean):
         return DASH
-    if _isnan(lo) or _isnan(hi):
-        return _num(mean, digits, plus=False)
+    if is_missing(lo) or is_missing(hi):
+        return format_number(mean, digits, plus=False)
     half = max(0.0, mean - lo, hi - mean)
-    return f"{_num(mean, digits, plus=False)} ± {half:.{digits}f}"
+    return f"{format_number(mean, digits, plus=False)} ± {half:.{digits}f}"
 
 
 def format_gain(
@@ -386,12 +387,12 @@ def format_gain(
     """A gain "+0.034 [−0.012, +0.080]": signed gain and interval (U+2212 for negatives, "+" for
     positives), then " *" when p < alpha. NaN gain -> "—"; NaN lo or hi -> no bracket; NaN p ->
     no star."""
-    if _isnan(gain):
+    if is_missing(gain):
         return DASH
-    s = _num(gain, digits, plus=True)
-    if not (_isnan(lo) or _isnan(hi)):
-        s += f" [{_num(lo, digits, plus=True)}, {_num(hi, digits, plus=True)}]"
-    if not _isnan(p) and p < alpha:
+    s = format_number(gain, digits, plus=True)
+    if not (is_missing(lo) or is_missing(hi)):
+        s += f" [{format_number(lo, digits, plus=True)}, {format_number(hi, digits, plus=True)}]"
+    if not is_missing(p) and p < alpha:
         s += " *"
     return s
 

@@ -14,8 +14,6 @@ machine-readable CSV.
 
 from __future__ import annotations
 
-import math
-
 import pandas as pd
 
 from oca_bench import paper as paper_mod
@@ -26,8 +24,8 @@ CSV_METRICS = ("IR", "RR", "FMR")
 
 
 def _num(v, digits: int = 3) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "—"
+    if stats.is_missing(v):
+        return stats.DASH
     if isinstance(v, float):
         return f"{v:.{digits}f}"
     return str(v)
@@ -49,38 +47,31 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
     ]
     for m in _metrics(spec):
         out[m] = [
-            stats.format_cell(v, lo, hi) if not _nan(lo) else _num(v)
+            stats.format_cell(v, lo, hi) if not stats.is_missing(lo) else _num(v)
             for v, lo, hi in zip(df[m], df[f"{m}_lo"], df[f"{m}_hi"])
         ]
         if f"{m}_seed_min" in df:
             out[f"{m} seeds"] = [
-                f"{_num(a)}–{_num(b)}" if not _nan(a) else "—"
+                f"{_num(a)}–{_num(b)}" if not stats.is_missing(a) else "—"
                 for a, b in zip(df[f"{m}_seed_min"], df[f"{m}_seed_max"])
             ]
         out[f"{m} paper"] = df[f"{m}_paper"].map(_num)
         if gains:
             out[f"{m} gain vs Ref"] = [
                 stats.format_gain(g, lo, hi, p)
-                if not _nan(lo)
-                else (_signed(g) if not _nan(g) else "")
+                if not stats.is_missing(lo)
+                else (stats.format_number(g, plus=True) if not stats.is_missing(g) else "")
                 for g, lo, hi, p in zip(
                     df[f"{m}_gain"], df[f"{m}_gain_lo"], df[f"{m}_gain_hi"], df[f"{m}_gain_p"]
                 )
             ]
             out[f"{m} gain (paper)"] = [
-                _signed(g) if not _nan(g) else "" for g in df[f"{m}_gain_paper"]
+                stats.format_number(g, plus=True) if not stats.is_missing(g) else ""
+                for g in df[f"{m}_gain_paper"]
             ]
     if "verdict" in df and df["verdict"].notna().any():
         out["verdict"] = df["verdict"].fillna("")
     return out
-
-
-def _nan(v) -> bool:
-    return v is None or (isinstance(v, float) and math.isnan(v))
-
-
-def _signed(v: float) -> str:
-    return f"{v:+.3f}".replace("-", "\u2212")
 
 
 def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> list[str]:

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from oca_bench import claims as claims_mod
 from oca_bench import paper as paper_mod
 from oca_bench import stats
 from oca_bench.tracking import PARENT_TAG, TAG, Tracker
@@ -246,11 +247,7 @@ def _paired(a: dict | None, b: dict | None, m: str):
 def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> None:
     """In place: X+OCA / X+Zero-OCA gains over X+Ref of the same baseline with paired
     intervals and p-values and, for the paper's printed gains, verdicts."""
-    printed = {
-        (g["baseline"], g["variant"], g["metric"]): float(g["gain_pct"]) / 100.0
-        for g in spec.get("printed_gains") or []
-        if g.get("relative_to", "ref") == "ref"
-    }
+    printed = claims_mod.printed_gains(spec)
     cols = {c: [math.nan] * len(df) for m in metrics for c in _gain_cols(m)}
     verdicts: dict[str, list] = {m: [None] * len(df) for m in metrics}
     for i, r in df.iterrows():
@@ -316,7 +313,6 @@ def regenerate(
     """Build every table from the per-pair records of the parent's evaluation runs, log it on
     the parent run (``tables/<name>.md|.csv|.tex|.json``, ``tables/<name>_pairs.csv``, plots,
     ``claims.md`` / ``claims.json``) and return the markdown of all of them."""
-    from oca_bench import claims as claims_mod
     from oca_bench import table_render as render
     from oca_bench import viz
 

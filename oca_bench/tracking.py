@@ -154,16 +154,14 @@ class Tracker:
         runs = self.search({tag: value}, statuses=("FINISHED",))
         return runs[0] if runs else None
 
-    def kill_stale(self, filters: dict[str, str], lock_held: bool = True) -> int:
-        """Mark RUNNING runs whose tags equal ``filters`` KILLED when their process is gone: the
-        work they stand for was never saved. With ``lock_held`` the caller holds the file lock
-        of that work, so no live process anywhere is doing it: every RUNNING match is stale
-        unless its process is alive on this host. Without it only runs whose process is known
-        dead (this host, pid gone) are stale. FINISHED and FAILED runs are never changed."""
+    def kill_stale(self, filters: dict[str, str]) -> int:
+        """Mark RUNNING runs whose tags equal ``filters`` KILLED: the work they stand for was
+        never saved. The caller holds the file lock of that work, so no live process anywhere
+        is doing it: every RUNNING match is stale unless its process is alive on this host.
+        FINISHED and FAILED runs are never changed."""
         n = 0
         for r in self.search(filters, statuses=("RUNNING",)):
-            here = r.data.tags.get(HOST_TAG) == HOST
-            if process_gone(r) or (lock_held and not here):
+            if process_gone(r) or r.data.tags.get(HOST_TAG) != HOST:
                 self.end_run(r.info.run_id, "KILLED", "process died before the run ended")
                 n += 1
         return n

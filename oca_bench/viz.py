@@ -846,23 +846,14 @@ def plot_forest(
             col, mark = VERDICTS[r["verdict"]]
             used.add(("verdict", r["verdict"]))
             g, lo, hi = r["gain"], r["lo"], r["hi"]
-            if np.isfinite(lo) and np.isfinite(hi):
-                ax.plot([lo, hi], [y, y], color=col, lw=1.8, zorder=2, solid_capstyle="butt")
-                ax.plot(
-                    [lo, hi],
-                    [y, y],
-                    linestyle="none",
-                    marker="|",
-                    ms=8,
-                    mew=1.6,
-                    color=col,
-                    zorder=2,
-                )
+            caps = [x for x in (lo, hi) if np.isfinite(x)]  # one-sided: a cap only
+            if len(caps) == 2:
+                ax.plot(caps, [y, y], color=col, lw=1.8, zorder=2, solid_capstyle="butt")
                 used.add("ci")
-            elif np.isfinite(lo) or np.isfinite(hi):  # one-sided: a cap only
+            if caps:
                 ax.plot(
-                    [lo if np.isfinite(lo) else hi],
-                    [y],
+                    caps,
+                    [y] * len(caps),
                     linestyle="none",
                     marker="|",
                     ms=8,

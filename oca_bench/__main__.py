@@ -46,7 +46,7 @@ def _fail(message: object) -> NoReturn:
 # ---------------------------------------------------------------------------- the app
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig):
     try:
         validate(cfg)  # again in the job: it may run elsewhere (launchers), or skip preflight

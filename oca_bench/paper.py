@@ -47,7 +47,7 @@ from typing import Any
 import pandas as pd
 import yaml
 
-from oca_bench import REPO_ROOT
+from oca_bench import PAPER_DIR
 
 BASELINES = ("matr", "flow_i2p", "bridge", "ca_i2p", "ldf_i2p")
 VARIANTS = ("base", "ref", "oca", "zero_oca")
@@ -117,8 +117,8 @@ class PaperTableError(ValueError):
 
 
 def experiments_dir(root: str | Path | None = None) -> Path:
-    """The folder holding the paper tables: `<root>/experiments` (root defaults to the repo)."""
-    return Path(REPO_ROOT if root is None else root) / "experiments"
+    """The folder holding the paper tables: `<root>/experiments` (default: the package's own)."""
+    return PAPER_DIR if root is None else Path(root) / "experiments"
 
 
 def list_paper_tables(root: str | Path | None = None) -> list[str]:

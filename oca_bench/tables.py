@@ -421,7 +421,7 @@ def latest_parent(tracker: Tracker) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from oca_bench import REPO_ROOT
+    from oca_bench import default_root
 
     ap = argparse.ArgumentParser(
         prog="python -m oca_bench.tables", description=__doc__.split("\n")[0]
@@ -434,7 +434,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--run-id", help="parent run (default: the latest of the experiment)")
     ap.add_argument(
-        "--outputs", default=str(REPO_ROOT / "outputs"), help="paths.outputs of the runs"
+        "--outputs", default=str(default_root() / "outputs"), help="paths.outputs of the runs"
     )
     ap.add_argument("--uri", help="tracking URI (default sqlite:///<outputs>/mlflow.db)")
     ap.add_argument("--tables", help="comma-separated table names (default: the parent's)")

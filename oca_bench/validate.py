@@ -36,10 +36,10 @@ from typing import Any, ClassVar, Union
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from oca_bench import REPO_ROOT
+from oca_bench import CONF_DIR, PAPER_DIR
 
-CONF = REPO_ROOT / "conf"
-PAPER_TABLES = REPO_ROOT / "experiments"
+CONF = CONF_DIR
+PAPER_TABLES = PAPER_DIR
 # the fixed choices (the group options are read from conf/ at validation time)
 OCA_FORMS = ("paper", "reference")
 PROTOCOLS = ("standard", "fine_tuning", "zero_shot")

@@ -9,7 +9,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from mlflow.tracking import MlflowClient
 
-from oca_bench import REPO_ROOT
+from oca_bench import CONF_DIR, REPO_ROOT
 
 # one thread per process: smoke-scale tensors gain nothing from more, and parallel jobs
 # (joblib) would oversubscribe the cores
@@ -19,7 +19,7 @@ FAST = ["scale=smoke", "trainer.enable_progress_bar=false"]
 
 def compose_cfg(overrides):
     GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(REPO_ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose("config", overrides=overrides)
 
 

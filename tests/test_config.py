@@ -8,10 +8,10 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
-from oca_bench import REPO_ROOT
+from oca_bench import CONF_DIR, PAPER_DIR, REPO_ROOT
 from oca_bench.experiment import Experiment, available
 
-CONF = str(REPO_ROOT / "conf")
+CONF = str(CONF_DIR)
 EXPERIMENTS = [
     "standard",
     "fine_tuning",
@@ -46,11 +46,11 @@ def test_experiment_composes_and_resolves(name, scale, tmp_path):
     for t in cfg.experiment.targets:
         assert t == "source" or t in cfg.targets
     for b in cfg.experiment.baselines:
-        assert (REPO_ROOT / "conf" / "baseline" / f"{b}.yaml").is_file()
+        assert (CONF_DIR / "baseline" / f"{b}.yaml").is_file()
     for v in cfg.experiment.variants:
-        assert (REPO_ROOT / "conf" / "variant" / f"{v}.yaml").is_file()
+        assert (CONF_DIR / "variant" / f"{v}.yaml").is_file()
     for table in cfg.experiment.tables:
-        assert (REPO_ROOT / "experiments" / f"{table}.yaml").is_file()
+        assert (PAPER_DIR / f"{table}.yaml").is_file()
 
 
 def test_ablation_grids_are_multirun_with_the_papers_values():

@@ -14,7 +14,7 @@ from e2e_utils import ENV, FAST, cli, compose_cfg, runs_of
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from oca_bench import REPO_ROOT
+from oca_bench import CONF_DIR, REPO_ROOT
 from oca_bench.experiment import run_experiment
 
 
@@ -266,7 +266,7 @@ def test_sweep_jobs_find_the_parent_in_the_sweep_dir(tmp_path, monkeypatch):
 
     monkeypatch.delenv(PARENT_ENV, raising=False)
     GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(REPO_ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=[f"hydra.sweep.dir={tmp_path}"], return_hydra_config=True)
     cfg.hydra.mode = RunMode.MULTIRUN
     HydraConfig.instance().set_config(cfg)

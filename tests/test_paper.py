@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from oca_bench import REPO_ROOT
+from oca_bench import PAPER_DIR, REPO_ROOT
 from oca_bench.paper import (
     BASELINES,
     EXPERIMENTS,
@@ -278,7 +278,7 @@ def test_regenerated_tables_use_our_names():
 @pytest.fixture
 def fake_root(tmp_path: Path) -> Path:
     (tmp_path / "experiments").mkdir()
-    shutil.copy(REPO_ROOT / "experiments" / "zero_shot.yaml", tmp_path / "experiments")
+    shutil.copy(PAPER_DIR / "zero_shot.yaml", tmp_path / "experiments")
     return tmp_path
 
 

@@ -14,12 +14,12 @@ from pathlib import Path
 
 import torch
 
-from oca_bench import REPO_ROOT
+from oca_bench import default_root
 from oca_bench.atomic import atomic_write_text
 
 
 def bench_dir() -> Path:
-    out = Path(os.environ.get("OCA_BENCH_OUTPUTS", REPO_ROOT / "outputs")) / "bench"
+    out = Path(os.environ.get("OCA_BENCH_OUTPUTS", default_root() / "outputs")) / "bench"
     out.mkdir(parents=True, exist_ok=True)
     return out
 

@@ -17,19 +17,18 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 
-from oca_bench import REPO_ROOT
+from oca_bench import CONF_DIR
 from oca_bench.bench import machine_info, median, write_json
 from oca_bench.models.baselines.common import count_parameters
 from oca_bench.models.skeleton import I2PSkeleton
 from oca_bench.models.toy import scale_config, skeleton_kwargs, toy_batch_for_scale
 
 DEFAULT_BASELINES = "matr,flow_i2p,bridge,ca_i2p,ldf_i2p"
-CONF = Path(REPO_ROOT) / "conf"
+CONF = CONF_DIR
 
 
 def _to(batch: dict, device: str) -> dict:

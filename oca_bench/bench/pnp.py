@@ -204,13 +204,13 @@ def load_trained(
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from oca_bench import REPO_ROOT
+    from oca_bench import CONF_DIR
     from oca_bench.experiment import Experiment
     from oca_bench.stages import StageCache
 
     store = Path(store or tempfile.mkdtemp(prefix="oca_bench_pnp_")).resolve()
     GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(REPO_ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose(
             "config",
             overrides=[

@@ -238,9 +238,9 @@ def scale_config(name: str) -> dict:
     """``conf/scale/<name>.yaml`` resolved as Hydra places it (under ``scale``), plain dict."""
     from omegaconf import OmegaConf
 
-    from .. import REPO_ROOT
+    from .. import CONF_DIR
 
-    path = REPO_ROOT / "conf" / "scale" / f"{name}.yaml"
+    path = CONF_DIR / "scale" / f"{name}.yaml"
     if not path.exists():
         raise FileNotFoundError(f"no scale config {path}")
     cfg = OmegaConf.create({"scale": OmegaConf.load(path)})

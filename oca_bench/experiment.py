@@ -33,18 +33,18 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from oca_bench.atomic import atomic_write_text
 from oca_bench.console import quiet_libraries, where_to_look
 from oca_bench.determinism import derive_seed, environment, seed_worker
 from oca_bench.eval_cache import EvalCache
 from oca_bench.interrupts import sigterm_interrupts
+from oca_bench.options import UsageError, load_option, plain
 from oca_bench.stages import StageCache, StageFailed, StageRunner, StageSpec, content_key
 from oca_bench.tracking import TAG, Tracker, git_revision
-from oca_bench.validate import CONF, PROTOCOLS, UsageError, available, no_experiment_message
+from oca_bench.validate import PROTOCOLS, no_experiment_message
 
 log = logging.getLogger(__name__)
 
@@ -57,21 +57,6 @@ EVAL_MODEL_KEYS = (
     "fine_topk",
     "fine_threshold",
 )
-
-
-def plain(node) -> Any:
-    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
-
-
-def load_option(group: str, name: str, composed: DictConfig | None = None) -> dict:
-    """Config of ``conf/<group>/<name>.yaml``; the composed node when it is that option (so
-    command-line overrides such as ``baseline.adapter.tau=0.3`` apply)."""
-    if composed is not None and composed.get("name") == name:
-        return plain(composed)
-    path = CONF / group / f"{name}.yaml"
-    if not path.is_file():
-        raise UsageError(f"unknown {group} {name!r}: no {path} (have {available(group)})")
-    return plain(OmegaConf.load(path))
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from oca_bench import CONF_DIR, PAPER_DIR
+from oca_bench.options import UsageError, available
 
 CONF = CONF_DIR
 PAPER_TABLES = PAPER_DIR
@@ -46,15 +47,6 @@ PROTOCOLS = ("standard", "fine_tuning", "zero_shot")
 DATA_FORMATS = ("seven_scenes", "tum", "scannet", "rgbd_v2", "matr_pkl")
 ON_BAD_FRAME = ("skip", "raise")
 ACCELERATORS = ("cpu", "gpu", "cuda", "mps", "auto")
-
-
-class UsageError(ValueError):
-    """A bad value, unknown key or unknown choice; ``str()`` is the one-line message."""
-
-
-def available(group: str) -> list[str]:
-    """Options of a config group: the stems of ``conf/<group>/*.yaml``."""
-    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
 
 
 def no_experiment_message() -> str:

@@ -9,7 +9,8 @@ from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
 from oca_bench import CONF_DIR, PAPER_DIR, REPO_ROOT
-from oca_bench.experiment import Experiment, available
+from oca_bench.experiment import Experiment
+from oca_bench.options import available
 
 CONF = str(CONF_DIR)
 EXPERIMENTS = [

@@ -52,12 +52,12 @@ def _reference_grid(points: np.ndarray, voxel_m: float) -> np.ndarray:
 
 
 def reference_pyramid(points, num_stages, base_voxel_m, radius_factor, limits, timings=None):
-    """The scipy-only pyramid that ``oca_bench.data.pyramid.build_pyramid`` replaced (one
+    """The scipy-only pyramid that ``oca_bench.data.point_pyramid.build_pyramid`` replaced (one
     ``cKDTree.query(k=limit, distance_upper_bound=r)`` per list, one tree per level), for the
     side-by-side timing; the same lists up to the order of equidistant neighbours."""
     from scipy.spatial import cKDTree
 
-    from oca_bench.data.pyramid import CpuClock
+    from oca_bench.data.point_pyramid import CpuClock
 
     clock = CpuClock({} if timings is None else timings)
 
@@ -84,7 +84,7 @@ def reference_pyramid(points, num_stages, base_voxel_m, radius_factor, limits, t
 
 def _numpy_pyramid(*args, **kwargs):
     """``build_pyramid`` on its numpy / scipy / Open3D path (the kernel switched off)."""
-    from oca_bench.data import pyramid
+    from oca_bench.data import point_pyramid as pyramid
 
     kernel, pyramid._radius = pyramid._radius, None
     try:
@@ -94,7 +94,7 @@ def _numpy_pyramid(*args, **kwargs):
 
 
 def _time_samples(ds, collate, n: int) -> dict:
-    from oca_bench.data.pyramid import build_pyramid
+    from oca_bench.data.point_pyramid import build_pyramid
 
     get_ms, col_ms, col_cpu_ms, sizes = [], [], [], []
     parts = {"new": [], "numpy": [], "ref": []}
@@ -157,7 +157,8 @@ def main(argv: list[str]) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    from oca_bench.data import pyramid, synthetic
+    from oca_bench.data import point_pyramid as pyramid
+    from oca_bench.data import synthetic
     from oca_bench.data.dataset import PyramidCollate, build_pair_datasets, calibrate_neighbors
 
     h, w = (int(v) for v in args.hw.split("x"))

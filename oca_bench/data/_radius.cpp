@@ -1,6 +1,6 @@
-// Radius neighbours on one CPU thread: the compiled kernel of oca_bench.data.pyramid (vision3d's
+// Radius neighbours on one CPU thread: the compiled kernel of oca_bench.data.point_pyramid (vision3d's
 // radius_neighbors does this job with nanoflann). Built by `pip install` (pyproject.toml,
-// [[tool.setuptools.ext-modules]]); pyramid.py works without it, slower.
+// [[tool.setuptools.ext-modules]]); point_pyramid.py works without it, slower.
 //
 // search(queries, support, radius, limit, bits, out)
 //   queries (Q, 3), support (S, 3): C-contiguous float64 buffers; S < 2**bits

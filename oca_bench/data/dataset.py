@@ -30,7 +30,7 @@ loader workers (persistent workers, which never see ``set_epoch``, keep counting
 
 ``PyramidCollate`` turns a one-sample list into torch tensors plus the KPConv pyramid
 (``points_list``, ``neighbors_list``, ``subsampling_list``, ``upsampling_list``; see
-:func:`oca_bench.data.pyramid.build_pyramid`). ``calibrate_neighbors`` picks the neighbour
+:func:`oca_bench.data.point_pyramid.build_pyramid`). ``calibrate_neighbors`` picks the neighbour
 limits (matr.md 2.3). ``build_pair_datasets`` is the entry point for the experiment layer.
 """
 
@@ -58,7 +58,7 @@ from .errors import (
     check_on_bad_frame,
 )
 from .frames import FrameRef, load_frame, scale_K
-from .pyramid import build_pyramid, grid_subsample, neighbor_counts
+from .point_pyramid import build_pyramid, grid_subsample, neighbor_counts
 
 # ----------------------------------------------------------------------------- helpers
 

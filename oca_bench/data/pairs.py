@@ -60,7 +60,7 @@ from oca_bench.geometry import back_project, invert_T, transform
 from .errors import DatasetError, EmptyFragmentError, SkipCounter, check_on_bad_frame, handle
 from .fingerprint import fingerprint
 from .frames import Frame, FrameRef, format_module, index_sequence, iter_frames, list_sequences
-from .pyramid import grid_subsample
+from .point_pyramid import grid_subsample
 
 log = logging.getLogger("oca_bench.data")
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from .pyramid import level_grids
+from .image_pyramid import level_grids
 
 
 @lru_cache(maxsize=16)

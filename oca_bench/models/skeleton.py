@@ -32,6 +32,7 @@ from torch import nn
 from ..losses import MatrLoss
 from .baselines.base import BaselineAdapter, build_adapter
 from .image_backbone import ImageBackbone
+from .image_pyramid import ImagePyramid, level_grids
 from .matching import coarse_mutual_topk, fine_matching
 from .patches import (
     gt_node_correspondences,
@@ -40,7 +41,6 @@ from .patches import (
     point_to_node_partition,
 )
 from .point_backbone import PointBackbone
-from .pyramid import ImagePyramid, level_grids
 from .transformer import FusionTransformer
 
 LUMINANCE = (0.2125, 0.7154, 0.0721)  # skimage rgb2gray, as 2D3D-MATR's loader

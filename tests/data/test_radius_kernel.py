@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from oca_bench.data import pyramid
+from oca_bench.data import point_pyramid as pyramid
 
 kernel = pyramid._radius
 needs_kernel = pytest.mark.skipif(kernel is None, reason="the compiled kernel is not built")

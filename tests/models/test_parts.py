@@ -5,9 +5,9 @@ import pytest
 import torch
 
 from oca_bench.models.image_backbone import ImageBackbone, num_groups
+from oca_bench.models.image_pyramid import ImagePyramid, level_grids
 from oca_bench.models.matching import coarse_mutual_topk, fine_matching, mutual_topk_mask
 from oca_bench.models.patches import image_node_mask, image_patches, point_to_node_partition
-from oca_bench.models.pyramid import ImagePyramid, level_grids
 from oca_bench.models.transformer import FourierEmbedding, FusionTransformer, grid_coordinates
 
 

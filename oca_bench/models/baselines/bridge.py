@@ -43,7 +43,7 @@ from torch import nn
 from oca_bench import determinism
 from oca_bench.models.baselines.base import BaselineAdapter, register_adapter
 from oca_bench.models.baselines.common import split_levels
-from oca_bench.models.pyramid import level_grids
+from oca_bench.models.image_pyramid import level_grids
 from oca_bench.models.transformer import TransformerLayer
 
 

@@ -8,6 +8,10 @@ an override that does not parse) are one line on stderr, ``error: <message>``, a
 composes the config of every job the command would run (each job of a sweep, too) and
 validates it (:mod:`oca_bench.validate`) before Hydra starts; each job validates its own config
 again.
+
+A user's own configs (a sixth baseline's ``baseline/<name>.yaml``, an experiment) are found with
+``hydra.searchpath=[file:///their/conf]``; the adapter itself through the entry point group
+``oca_bench.baselines`` (see ``oca_bench.models.baselines.base``).
 """
 
 from __future__ import annotations
@@ -18,17 +22,35 @@ from typing import NoReturn
 import hydra
 from omegaconf import DictConfig
 
+from oca_bench.options import command_line_search_path, searching
 from oca_bench.preflight import preflight
 from oca_bench.validate import UsageError, available, validate
 
 
 def _check_experiment_arg(argv: list[str]) -> None:
-    """A clear message for ``+experiment=typo`` before Hydra's own composition error."""
-    for a in argv:
-        if a.split("=", 1)[0].lstrip("+~") == "experiment" and "=" in a:
-            name = a.split("=", 1)[1]
-            if name and "," not in name and "(" not in name and name not in available("experiment"):
-                _fail(f"unknown experiment {name!r}; known: {', '.join(available('experiment'))}")
+    """A clear message for ``+experiment=typo`` before Hydra's own composition error; the
+    experiments are those of the command line's search path (``hydra.searchpath=[...]``,
+    ``--config-dir``)."""
+    with searching(command_line_search_path(argv, config_dir=_config_dir(argv))):
+        known = None
+        for a in argv:
+            if a.split("=", 1)[0].lstrip("+~") == "experiment" and "=" in a:
+                name = a.split("=", 1)[1]
+                if not name or "," in name or "(" in name:
+                    continue
+                known = known or available("experiment")
+                if name not in known:
+                    _fail(f"unknown experiment {name!r}; known: {', '.join(known)}")
+
+
+def _config_dir(argv: list[str]) -> str | None:
+    """The value of Hydra's ``--config-dir`` / ``-cd`` flag, if given."""
+    for i, a in enumerate(argv):
+        if a in ("--config-dir", "-cd") and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--config-dir="):
+            return a.split("=", 1)[1]
+    return None
 
 
 def _flags_first(argv: list[str]) -> list[str]:

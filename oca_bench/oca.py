@@ -28,6 +28,8 @@ Shapes: (N, c) and (M, c), or batched (B, N, c) and (B, M, c) with masks (B, N) 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -153,7 +155,9 @@ class OCA(nn.Module):
         gamma: softmax sharpness, ρ(A) = softmax(γA) (the released code's temperature 0.5 = γ 2).
         omega: output weight of the propagated features.
         form: "paper" (the equations) or "reference" (the authors' released layer).
-        trace: record per-step attention statistics into ``self.last_trace`` on each forward.
+        trace: record per-step attention statistics (``attention_stats``, k = 0..T); ``refine``
+            returns them as "trace" (``forward`` drops them, the skeleton puts them in its
+            output dict as "oca_trace").
     """
 
     def __init__(
@@ -171,8 +175,7 @@ class OCA(nn.Module):
         if int(T) < 0 or tau < 0:
             raise ValueError(f"OCA needs T >= 0 and tau >= 0, got T={T}, tau={tau}")
         self.T, self.tau, self.gamma, self.omega = int(T), float(tau), float(gamma), float(omega)
-        self.form, self.trace = form, trace
-        self.last_trace: list[dict[str, float]] | None = None
+        self.form, self.trace = form, bool(trace)
 
     def extra_repr(self) -> str:
         return (
@@ -187,8 +190,17 @@ class OCA(nn.Module):
         self, x: Tensor, y: Tensor, x_mask: Tensor | None = None, y_mask: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
         """x (N, c) or (B, N, c), y (M, c) or (B, M, c) -> refined (x_out, y_out), same shapes."""
-        out = self.propagate(x, y, x_mask, y_mask)
+        out = self.refine(x, y, x_mask, y_mask)
         return out["x"], out["y"]
+
+    def refine(
+        self, x: Tensor, y: Tensor, x_mask: Tensor | None = None, y_mask: Tensor | None = None
+    ) -> dict:
+        """``forward`` as a dict: "x" (N, c) / (B, N, c), "y" (M, c) / (B, M, c) (the refined
+        features) and "trace" (list over k = 0..T of ``attention_stats`` dicts with the layer's
+        ``trace`` on, else None)."""
+        out = self.propagate(x, y, x_mask, y_mask)
+        return {"x": out["x"], "y": out["y"], "trace": out.get("trace")}
 
     def propagate(
         self,
@@ -210,7 +222,6 @@ class OCA(nn.Module):
             )
         want_trace = self.trace
         if self.is_identity and not (return_attention or want_trace):
-            self.last_trace = None
             return {"x": x, "y": y}
 
         g, tau = self.gamma, self.tau
@@ -264,13 +275,29 @@ class OCA(nn.Module):
             x_out = torch.where(x_mask.unsqueeze(-1), x_out, x)
         if y_mask is not None:
             y_out = torch.where(y_mask.unsqueeze(-1), y_out, y)
-        self.last_trace = trace
         out.update({"x": x_out, "y": y_out})
         if return_attention:
             out["rhoT"] = rho
         if trace is not None:
             out["trace"] = trace
         return out
+
+
+SETTINGS_KEYS = ("T", "tau", "gamma", "omega", "form", "trace")
+
+
+def build_oca(settings: Mapping | None) -> OCA | None:
+    """OCA settings (conf/oca: "T", "tau", "gamma", "omega", "form", optional "trace" and
+    "enabled") -> the layer, or None for no OCA (None, empty, or ``enabled`` false). An unknown
+    key is an error that names it; missing keys take ``OCA``'s defaults."""
+    if not settings or not settings.get("enabled", True):
+        return None
+    unknown = set(settings) - set(SETTINGS_KEYS) - {"enabled"}
+    if unknown:
+        raise ValueError(
+            f"OCA settings: unknown keys {sorted(unknown)} (allowed {SETTINGS_KEYS} + enabled)"
+        )
+    return OCA(**{k: settings[k] for k in SETTINGS_KEYS if k in settings})
 
 
 def oca_literal(x, y, T=3, tau=0.1, gamma=2.0, omega=0.1):

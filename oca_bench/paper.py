@@ -21,7 +21,8 @@ A table file (keys; `?` = optional):
     command         str containing "+experiment=<experiment>", or null with experiment null
     alt_commands?   list of str
     protocol        standard | fine_tuning | zero_shot
-    source, target  dataset keys (DATASETS, or extra_names.datasets)
+    source, target  dataset keys (the reader formats, oca_bench.data.frames.FORMATS, or
+                    extra_names.datasets)
     metrics         list of {name (METRICS), unit, better: higher | lower, description?}
     units           {metric: unit}, the same units as `metrics`
     param?          {name, config_key, default, values}: the swept parameter of an ablation
@@ -36,10 +37,17 @@ A table file (keys; `?` = optional):
 
 Any problem (unparsable YAML, a missing or unknown key, an unknown baseline / variant / dataset /
 metric name, a missing grid cell, a non-numeric value) raises `PaperTableError` naming the file.
+Baselines are checked against the adapter registry (`oca_bench.models.baselines`), datasets
+against the reader formats: neither list is kept here. Derived from them, for reading:
+
+    BASELINES        the baselines of the regenerated tables, in the paper's order
+    BASELINE_LABELS  name -> label of every registered adapter (the paper's five first)
+    DATASETS         the reader formats
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 from typing import Any
@@ -49,9 +57,7 @@ import yaml
 
 from oca_bench import PAPER_DIR
 
-BASELINES = ("matr", "flow_i2p", "bridge", "ca_i2p", "ldf_i2p")
 VARIANTS = ("base", "ref", "oca", "zero_oca")
-DATASETS = ("seven_scenes", "rgbd_v2", "tum", "scannet")
 PROTOCOLS = ("standard", "fine_tuning", "zero_shot")
 EXPERIMENTS = (
     "standard",
@@ -65,14 +71,6 @@ EXPERIMENTS = (
 )
 METRICS = ("IR", "RR", "RRE", "RTE", "PIR", "FMR", "time_s")
 DIRECTIONS = ("higher", "lower")
-
-BASELINE_LABELS = {
-    "matr": "Matr",
-    "flow_i2p": "Flow-I2P",
-    "bridge": "Bridge",
-    "ca_i2p": "CA-I2P",
-    "ldf_i2p": "LDF-I2P",
-}
 VARIANT_SUFFIXES = {"base": "", "ref": "+Ref", "oca": "+OCA", "zero_oca": "+Zero-OCA"}
 
 REQUIRED_KEYS = (
@@ -158,10 +156,59 @@ def paper_tables_for(experiment: str, root: str | Path | None = None) -> list[st
     ]
 
 
-def method_label(baseline: str, variant: str) -> str:
-    """The paper's row label, e.g. ("flow_i2p", "zero_oca") -> "Flow-I2P+Zero-OCA"."""
-    base = BASELINE_LABELS.get(baseline, baseline)
-    return base + VARIANT_SUFFIXES.get(variant, f"+{variant}")
+def baseline_label(baseline: str, default: str | None = None) -> str:
+    """A baseline's label, from its adapter class ("ldf_i2p" -> "LDF-I2P (proxy)"); for a name
+    no adapter is registered under, ``default`` or the name itself."""
+    from oca_bench.models.baselines import adapter_class
+
+    try:
+        return adapter_class(baseline).label
+    except KeyError:
+        return default or baseline
+
+
+def method_label(baseline: str, variant: str, default: str | None = None) -> str:
+    """A table row's label, e.g. ("flow_i2p", "zero_oca") -> "Flow-I2P+Zero-OCA"."""
+    return baseline_label(baseline, default) + VARIANT_SUFFIXES.get(variant, f"+{variant}")
+
+
+@functools.cache
+def _paper_baselines() -> tuple[str, ...]:
+    """The baselines of the regenerated tables, in the paper's order (as its tables list them,
+    Table 1 first)."""
+    tables = [load_paper_table(name) for name in list_paper_tables()]
+    tables = [t for t in tables if t["experiment"] is not None]
+    tables.sort(key=lambda t: int("".join(c for c in t["paper_label"] if c.isdigit()) or 0))
+    names: dict[str, None] = {}
+    for table in tables:
+        names.update(dict.fromkeys(table["rows"]["baselines"]))
+    return tuple(names)
+
+
+def _registered_baselines() -> tuple[str, ...]:
+    from oca_bench.models.baselines import available_adapters
+
+    return tuple(available_adapters())
+
+
+def _formats() -> tuple[str, ...]:
+    from oca_bench.data.frames import FORMATS
+
+    return tuple(FORMATS)
+
+
+def __getattr__(name: str):
+    """``BASELINES``, ``BASELINE_LABELS`` and ``DATASETS``, derived on first use (they import the
+    adapters and the readers)."""
+    if name == "BASELINES":
+        return _paper_baselines()
+    if name == "BASELINE_LABELS":
+        paper = _paper_baselines()
+        names = list(paper) + [b for b in _registered_baselines() if b not in paper]
+        return {b: baseline_label(b) for b in names}
+    if name == "DATASETS":
+        return _formats()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def paper_values(name: str, root: str | Path | None = None, as_fraction: bool = False):
@@ -169,7 +216,8 @@ def paper_values(name: str, root: str | Path | None = None, as_fraction: bool = 
 
     Returns a pandas.DataFrame, one row per number, columns `LONG_COLUMNS`: baseline, variant,
     param (the swept value, None outside ablations), scene (None = mean over scenes), metric,
-    value, unit, param_name, method (the paper's row label), table, paper_label, experiment,
+    value, unit, param_name, method (the record's own `method`, else our row label:
+    :func:`method_label`), table, paper_label, experiment,
     protocol, source, target. `as_fraction=True` divides percent values by 100 (unit fraction).
     """
     table = load_paper_table(name, root)
@@ -268,9 +316,9 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
     for key in extra:
         _check_name(where, "extra_names key", key, EXTRA_NAME_KEYS)
         _str_list(where, f"extra_names.{key}", extra[key])
-    baselines = BASELINES + tuple(extra.get("baselines", ()))
+    baselines = _registered_baselines() + tuple(extra.get("baselines", ()))
     variants = VARIANTS + tuple(extra.get("variants", ()))
-    datasets = DATASETS + tuple(extra.get("datasets", ()))
+    datasets = _formats() + tuple(extra.get("datasets", ()))
 
     _check_name(where, "protocol", table["protocol"], PROTOCOLS)
     _check_name(where, "source dataset", table["source"], datasets)

@@ -2,7 +2,10 @@
 (each job of a sweep too) with Hydra's compose API and validate it (:mod:`oca_bench.validate`),
 so that a bad value, unknown key or group option, or an override that does not parse is one
 :class:`UsageError` line before anything is generated, trained or logged. Hydra's own
-composition errors are shortened to one line naming the override.
+composition errors are shortened to one line naming the override. Validation's option lists
+(``experiment.baselines`` ...) follow the search path of the composed command line, so a
+``hydra.searchpath=[file:///their/conf]`` override brings the user's options in
+(:func:`oca_bench.options.searching`).
 
 Relies on two Hydra internals (``get_args_parser``, the basic sweeper's argument split);
 hydra-core is pinned below 1.4.
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 from omegaconf import DictConfig
 
+from oca_bench.options import searching, sources_of
 from oca_bench.validate import CONF, UsageError, validate
 
 MAX_SWEEP_CHECKS = 50  # larger sweeps: every swept value is validated once, not every job
@@ -33,14 +37,14 @@ def preflight(argv: list[str]) -> None:
 
 
 def check_command_line(overrides: list[str], multirun: bool = False, show: bool = False) -> int:
-    """Compose (Hydra's compose API, conf/) and validate each job of the command line; returns
-    the number of configs validated. Raises :class:`UsageError` for Hydra's composition errors
-    too (unknown group option, unknown key, unparsable override)."""
+    """Compose (Hydra's compose API, conf/ plus any ``hydra.searchpath=[...]`` entries) and
+    validate each job of the command line; returns the number of configs validated. Raises
+    :class:`UsageError` for Hydra's composition errors too (unknown group option, unknown key,
+    unparsable override)."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import HydraException
-    from hydra.types import RunMode
     from omegaconf.errors import OmegaConfBaseException
 
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3", job_name="oca_bench"):
@@ -58,28 +62,38 @@ def check_command_line(overrides: list[str], multirun: bool = False, show: bool 
         cfg = composed(first, hydra_cfg=True)  # the first job: its hydra.mode, its sweeper
         if show:
             return 0
-        multirun = multirun or cfg.hydra.mode == RunMode.MULTIRUN
-        if not multirun:
-            if sweeps:
-                o = sweeps[0]
-                raise UsageError(
-                    f"{o.input_line}: a sweep needs -m (--multirun); a list is written "
-                    f"{o.get_key_element()}=[...]"
-                )
-            validate(cfg)
-            return 1
-        jobs = _sweep_jobs(parser, cfg, overrides)
-        if jobs is None:  # another sweeper: only what does not depend on the sweep
-            jobs = [[o.input_line for o in parsed if not o.is_sweep_override()]]
-        fixed = set(jobs[0]).intersection(*jobs)
-        for n, job in enumerate(jobs):
-            try:
-                validate(composed(job))
-            except UsageError as e:
-                swept = " ".join(o for o in job if o not in fixed)
-                where = f" (sweep job #{n} of {len(jobs)}: {swept})" if swept else ""
-                raise UsageError(f"{e}{where}") from None
-        return len(jobs)
+        # the option lists of validation (experiment.baselines, ...) follow the search path the
+        # command line composes with (hydra.searchpath=[...]), as they do inside the jobs
+        with searching(sources_of(cfg.hydra.runtime.config_sources)):
+            return _check_jobs(parser, cfg, parsed, sweeps, overrides, multirun, composed)
+
+
+def _check_jobs(parser, cfg, parsed, sweeps, overrides, multirun, composed) -> int:
+    """Validate the first job (a single run) or every job of the sweep; returns their number."""
+    from hydra.types import RunMode
+
+    multirun = multirun or cfg.hydra.mode == RunMode.MULTIRUN
+    if not multirun:
+        if sweeps:
+            o = sweeps[0]
+            raise UsageError(
+                f"{o.input_line}: a sweep needs -m (--multirun); a list is written "
+                f"{o.get_key_element()}=[...]"
+            )
+        validate(cfg)
+        return 1
+    jobs = _sweep_jobs(parser, cfg, overrides)
+    if jobs is None:  # another sweeper: only what does not depend on the sweep
+        jobs = [[o.input_line for o in parsed if not o.is_sweep_override()]]
+    fixed = set(jobs[0]).intersection(*jobs)
+    for n, job in enumerate(jobs):
+        try:
+            validate(composed(job))
+        except UsageError as e:
+            swept = " ".join(o for o in job if o not in fixed)
+            where = f" (sweep job #{n} of {len(jobs)}: {swept})" if swept else ""
+            raise UsageError(f"{e}{where}") from None
+    return len(jobs)
 
 
 def _parse(parser, overrides: list[str]) -> list:

@@ -5,7 +5,8 @@ machine-readable CSV.
   interval's larger half-width), the paper's number, and for X+OCA / X+Zero-OCA the gain over
   X+Ref as ``+0.034 [−0.012, +0.080]`` (`` *`` when p < 0.05) beside the paper's gain, then the
   verdict on the paper's printed gain. The footer says what the numbers rest on: test pairs per
-  cell, seeds, how intervals and p-values are made, and the exact command.
+  cell, seeds, how intervals and p-values are made, the exact command, and the ``note`` of each
+  baseline's adapter (LDF-I2P's: a documented proxy).
 - CSV (:func:`csv_frame`): rows keyed by ``baseline``, ``variant``, ``target`` (and the swept
   parameter of an ablation); per metric M in IR, RR, FMR the columns ``M``, ``M_lo``, ``M_hi``,
   ``M_paper``, ``M_gain``, ``M_gain_lo``, ``M_gain_hi``, ``M_gain_p``, ``M_gain_paper``;
@@ -19,7 +20,6 @@ import pandas as pd
 from oca_bench import paper as paper_mod
 from oca_bench import stats
 
-PROXY_NOTE = "LDF-I2P (proxy): no public description exists; a documented keypoint-head proxy."
 CSV_METRICS = ("IR", "RR", "FMR")
 
 
@@ -107,9 +107,24 @@ def to_markdown(name: str, df: pd.DataFrame, command: str | None = None) -> str:
     lines.append("")
     lines += [x for x in footer(df, command or spec["command"]) if x]
     lines.append("'—' = no value; paper: the published number.")
-    if "baseline" in df and (df["baseline"] == "ldf_i2p").any():
-        lines.append(f"Note: {PROXY_NOTE}")
+    lines += [f"Note: {label}: {note}" for label, note in baseline_notes(df)]
     return "\n".join(lines) + "\n"
+
+
+def baseline_notes(df: pd.DataFrame) -> list[tuple[str, str]]:
+    """(label, note) of each baseline in the table whose adapter carries a ``note`` (the
+    registry's; LDF-I2P's says it is a proxy), in row order."""
+    from oca_bench.models.baselines import adapter_class
+
+    out = []
+    for name in dict.fromkeys(df["baseline"]) if "baseline" in df else []:
+        try:
+            cls = adapter_class(name)
+        except KeyError:  # a table rebuilt where that adapter is not installed
+            continue
+        if cls.note:
+            out.append((cls.label, cls.note))
+    return out
 
 
 def to_latex(name: str, df: pd.DataFrame) -> str:

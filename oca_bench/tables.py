@@ -143,15 +143,11 @@ def build_table(
             cells.append(({param["name"]: val, "baseline": b, "variant": v}, mine, pv))
     else:
         pairs = [(b, v) for b in spec["rows"]["baselines"] for v in spec["rows"]["variants"]]
-        if not sel.empty:  # measured cells the paper did not print come after its own
-            measured = sel[["baseline", "variant"]].drop_duplicates().itertuples(index=False)
-            pairs += [(b, v) for b, v in measured if (b, v) not in pairs and b and v]
+        pairs += _unprinted_cells(sel, spec, pairs)
         for b, v in pairs:
             mine = sel[(sel["baseline"] == b) & (sel["variant"] == v)] if not sel.empty else sel
             pv = paper[(paper["baseline"] == b) & (paper["variant"] == v)]
-            label = paper_mod.method_label(b, v)
-            if b == "ldf_i2p":
-                label = label.replace("LDF-I2P", "LDF-I2P (proxy)")
+            label = paper_mod.method_label(b, v, default=_logged_label(mine))
             cells.append(({"method": label, "baseline": b, "variant": v}, mine, pv))
     rows, stacks = [], []
     for head, mine, pv in cells:
@@ -162,6 +158,37 @@ def build_table(
     if not param:
         _gains(df, stacks, metrics, spec, n_boot)
     return df
+
+
+def _unprinted_cells(sel: pd.DataFrame, spec: dict, printed: list) -> list[tuple[str, str]]:
+    """Measured (baseline, variant) cells the paper did not print (a variant it left out, a
+    baseline of our own): the table's baselines first, then the others by name; variants in
+    the order base, ref, oca, zero_oca."""
+    if sel.empty:
+        return []
+    measured = sel[["baseline", "variant"]].dropna().drop_duplicates().itertuples(index=False)
+    extra = {(b, v) for b, v in measured if b and v and (b, v) not in printed}
+    rows, variants = spec["rows"]["baselines"], list(paper_mod.VARIANTS)
+
+    def order(cell: tuple[str, str]) -> tuple:
+        b, v = cell
+        in_paper = b in rows
+        return (not in_paper, rows.index(b) if in_paper else 0, b, _rank(variants, v), v)
+
+    return sorted(extra, key=order)
+
+
+def _rank(names: list[str], name: str) -> int:
+    return names.index(name) if name in names else len(names)
+
+
+def _logged_label(mine: pd.DataFrame) -> str | None:
+    """The baseline label the cell's runs were logged with (tag ``oca_bench.baseline_label``):
+    a table rebuilt where that baseline's adapter is not installed still shows it."""
+    if mine is None or mine.empty or "label" not in mine:
+        return None
+    labels = [x for x in mine["label"] if isinstance(x, str) and x]
+    return labels[0] if labels else None
 
 
 def _cell(head, mine, paper, metrics, records, n_boot) -> tuple[dict, dict | None]:

@@ -3,11 +3,8 @@
 Layout (DESIGN.md "MLflow layout"): the store is ``sqlite:///<outputs>/mlflow.db`` with
 artifacts under ``<outputs>/mlartifacts/<experiment>`` (absolute paths, never the file store).
 One MLflow experiment per paper experiment; one parent run per invocation (or per Hydra sweep,
-created by :class:`MultirunCallback` in the launching process before any job starts); child runs
-carry ``mlflow.parentRunId`` and the ``oca_bench.*`` tags.
-
-The parent's id travels to sweep jobs in ``OCA_BENCH_PARENT_RUN_ID`` (never ``MLFLOW_RUN_ID``,
-which would hijack fluent calls) and in ``<sweep dir>/parent_run.json`` for remote launchers.
+created by :class:`oca_bench.sweep.MultirunCallback` in the launching process before any job
+starts); child runs carry ``mlflow.parentRunId`` and the ``oca_bench.*`` tags.
 """
 
 from __future__ import annotations
@@ -18,6 +15,8 @@ import os
 import socket
 import subprocess
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -29,8 +28,6 @@ from oca_bench import REPO_ROOT
 
 log = logging.getLogger(__name__)
 
-PARENT_ENV = "OCA_BENCH_PARENT_RUN_ID"
-PARENT_FILE = "parent_run.json"
 TAG = "oca_bench."
 PARENT_TAG = "mlflow.parentRunId"
 NAME_TAG = "mlflow.runName"
@@ -137,6 +134,20 @@ class Tracker:
             self.client.set_tag(run_id, TAG + "failure_reason", reason[:5000])
         self.client.set_terminated(run_id, status=status)
 
+    @contextmanager
+    def ends_on_error(self, run_id: str) -> Iterator[str]:
+        """Ends ``run_id`` when the body raises: FAILED on an exception (the error is the
+        reason), KILLED when interrupted (Ctrl-C, SIGTERM); a body that returns leaves it as
+        it is."""
+        try:
+            yield run_id
+        except Exception as e:
+            self.end_run(run_id, "FAILED", f"{type(e).__name__}: {e}")
+            raise
+        except BaseException as e:
+            self.end_run(run_id, "KILLED", f"interrupted ({type(e).__name__})")
+            raise
+
     def search(self, filters: dict[str, str], statuses: tuple[str, ...] | None = None) -> list:
         """Runs of this experiment whose tags equal ``filters`` (newest first)."""
         clauses = [f"tags.`{k}` = '{v}'" for k, v in filters.items()]
@@ -230,93 +241,3 @@ class Tracker:
 
     def status(self, run_id: str) -> str:
         return self.client.get_run(run_id).info.status
-
-
-# ---------------------------------------------------------------------------- Hydra callback
-
-try:
-    from hydra.experimental.callback import Callback
-except ImportError:  # pragma: no cover
-    Callback = object
-
-
-class MultirunCallback(Callback):
-    """Creates the store, the experiment and the sweep's parent run once, in the launching
-    process, before any job starts; regenerates the sweep's tables when it ends."""
-
-    def on_multirun_start(self, config, **kwargs) -> None:
-        from omegaconf import OmegaConf
-
-        if config.get("experiment") is None:
-            return
-        name = str(config.experiment.name)
-        tracker = Tracker(config.tracking.uri, config.tracking.artifact_root, name)
-        sweep_dir = Path(config.hydra.sweep.dir)
-        overrides = list(config.hydra.overrides.task)
-        parent = tracker.create_run(
-            f"{name} sweep",
-            {
-                TAG + "kind": "table",
-                TAG + "experiment": name,
-                TAG + "sweep_dir": str(sweep_dir),
-                TAG + "overrides": " ".join(overrides)[:5000],
-                TAG + "command": " ".join(["python -m oca_bench -m", *overrides])[:5000],
-                TAG + "git": git_revision(),
-            },
-        )
-        os.environ[PARENT_ENV] = parent
-        sweep_dir.mkdir(parents=True, exist_ok=True)
-        (sweep_dir / PARENT_FILE).write_text(json.dumps({"run_id": parent, "uri": tracker.uri}))
-        tracker.log_dict(
-            parent,
-            OmegaConf.to_container(config.hydra.sweeper, resolve=False) or {},
-            "config/sweeper.json",
-        )
-        log.info("MLflow parent run %s for the sweep of %s", parent, name)
-
-    def on_job_end(self, config, job_return, **kwargs) -> None:
-        """A failed sweep job fails the sweep's parent run (with the job and its error as the
-        reason): Hydra stops the sweep there, so ``on_multirun_end`` never comes."""
-        from hydra.core.utils import JobStatus
-
-        parent = os.environ.get(PARENT_ENV)
-        if not parent or config.get("experiment") is None:
-            return
-        if getattr(job_return, "status", None) != JobStatus.FAILED:
-            return
-        err = getattr(job_return, "_return_value", None)
-        try:
-            from hydra.core.hydra_config import HydraConfig
-
-            num = HydraConfig.get().job.num
-        except (ImportError, ValueError):
-            num = "?"
-        tracker = Tracker(
-            config.tracking.uri, config.tracking.artifact_root, str(config.experiment.name)
-        )
-        reason = f"sweep job {num} failed: {type(err).__name__}: {err}"
-        kind = "KILLED" if isinstance(err, KeyboardInterrupt) else "FAILED"
-        if tracker.status(parent) == "RUNNING":
-            tracker.end_run(parent, kind, reason)
-
-    def on_multirun_end(self, config, **kwargs) -> None:
-        parent = os.environ.pop(PARENT_ENV, None)
-        if not parent or config.get("experiment") is None:
-            return
-        from oca_bench.tables import regenerate
-
-        tracker = Tracker(
-            config.tracking.uri, config.tracking.artifact_root, str(config.experiment.name)
-        )
-        try:
-            text = regenerate(tracker, parent, list(config.experiment.tables))
-            if text:
-                print(text)
-            if tracker.status(parent) == "RUNNING":  # a failed job already ended it
-                tracker.end_run(parent, "FINISHED")
-        except Exception as e:  # noqa: BLE001 - report, mark, re-raise
-            tracker.end_run(parent, "FAILED", f"table regeneration failed: {e}")
-            raise
-        except BaseException:
-            tracker.end_run(parent, "KILLED", "interrupted")
-            raise

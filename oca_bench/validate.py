@@ -9,11 +9,12 @@ valid (``oca.gamma=0: expected a number > 0``); ``python -m oca_bench`` prints i
 
 Conventions of the schemas:
 
-- a field without a default is required; ``spec(optional=True)`` lets the key be absent (the
-  code's own default applies);
+- a field without a default is required; ``spec(optional=True)`` lets the key be absent (only
+  where leaving it out has a meaning the code documents, e.g. ``experiment.tables``): the
+  values the experiment reads are all in the config, none comes from a default in code;
 - the annotation is the type: ``int`` (``bool`` is not an int here), ``float`` (ints are fine,
   nan / inf are not), ``str``, ``bool``, ``X | None`` (null allowed), ``list[X]``,
-  ``dict[str, Schema]`` or a nested schema;
+  ``dict[str, Schema]`` (``dict[str, Any]``: any values) or a nested schema;
 - ``closed = True`` makes unknown keys of the section errors; ``patterns`` types keys of an
   open section by name (``epochs_*``); ``checks`` are cross-field rules of the section.
 
@@ -154,15 +155,17 @@ class TrainerSchema:
     strategy: str = spec()
     precision: str | int = spec()
     num_workers: int = spec(ge=0)
-    num_threads: int | None = spec(optional=True, ge=1)
+    num_threads: int | None = spec(ge=1)
     log_every_n_steps: int = spec(ge=1)
     enable_progress_bar: bool = spec()
-    gradient_clip_val: float | None = spec(optional=True, gt=0)
+    gradient_clip_val: float | None = spec(gt=0)
+    deterministic: bool = spec(special=("warn",))
 
 
 @dataclass(kw_only=True)
 class TrainSchema:
-    """``scale.train``: stage lengths, subsets and the optimiser (stage keys)."""
+    """``scale.train``: stage lengths and training-pair caps (the scale's sizes), the optimiser
+    and the baselines trained from Matr's pretraining (the recipe's, conf/recipe/)."""
 
     patterns: ClassVar[tuple] = (
         ("epochs_*", int, Spec(ge=0)),
@@ -170,12 +173,15 @@ class TrainSchema:
     )
     epochs_pretrain: int = spec(ge=1)
     epochs_continue: int = spec(ge=0)
-    epochs_finetune: int = spec(optional=True, ge=0)
-    max_train_pairs: int | None = spec(optional=True, ge=1)
-    lr: float = spec(optional=True, gt=0)
-    lr_decay: float = spec(optional=True, gt=0, le=1)
+    epochs_finetune: int = spec(ge=0)
+    max_train_pairs: int | None = spec(ge=1)
+    max_continue_pairs: int | None = spec(ge=1)
+    max_second_stage_pairs: int | None = spec(ge=1)
+    lr: float = spec(gt=0)
+    lr_decay: float = spec(gt=0, le=1)
+    weight_decay: float = spec(ge=0)
     start_from_matr: list[str] = spec(
-        optional=True, choices=lambda root: [b for b in available("baseline") if b != "matr"]
+        choices=lambda root: [b for b in available("baseline") if b != "matr"]
     )
 
 
@@ -184,16 +190,16 @@ class EvalSchema:
     """``scale.eval``: test-time settings (evaluation keys, never stage keys)."""
 
     closed: ClassVar[bool] = True
-    pnp_iterations: int = spec(optional=True, ge=1)
-    pnp_reprojection_px: float = spec(optional=True, gt=0)
-    coarse_topk: int = spec(optional=True, ge=1)
-    coarse_threshold: float = spec(optional=True, ge=0, le=1)
-    num_correspondences: int = spec(optional=True, ge=1)
-    fine_topk: int = spec(optional=True, ge=1)
-    fine_threshold: float = spec(optional=True, ge=0, le=1)
-    max_test_pairs: int | None = spec(optional=True, ge=1)
-    pnp_method: str = spec(optional=True, choices=lambda root: _pnp_methods())
-    pnp_refine: bool = spec(optional=True)
+    pnp_iterations: int = spec(ge=1)
+    pnp_reprojection_px: float = spec(gt=0)
+    coarse_topk: int = spec(ge=1)
+    coarse_threshold: float = spec(ge=0, le=1)
+    num_correspondences: int = spec(ge=1)
+    fine_topk: int = spec(ge=1)
+    fine_threshold: float = spec(ge=0, le=1)
+    max_test_pairs: int | None = spec(ge=1)
+    pnp_method: str = spec(choices=lambda root: _pnp_methods())
+    pnp_refine: bool = spec()
 
 
 def _pnp_methods() -> list[str]:
@@ -204,22 +210,57 @@ def _pnp_methods() -> list[str]:
 
 @dataclass(kw_only=True)
 class ScaleSchema:
-    """``scale`` (conf/scale/*.yaml); ``data`` and ``model`` belong to their own layers."""
+    """``scale`` (conf/scale/*.yaml: the sizes, and conf/recipe/*.yaml: how it learns and
+    matches, in the same keys); ``data`` and ``model`` belong to their own layers."""
 
     name: str = spec()
     train: TrainSchema = spec()
-    eval: EvalSchema = spec(optional=True)
+    eval: EvalSchema = spec()
+
+
+def _synthetic_source(node: DictConfig, path: str, root: DictConfig) -> None:
+    """A synthetic source (``synthetic: true``) also names what to generate."""
+    if node.get("synthetic") is True:
+        _check_node(node, SyntheticSchema, path, root)
 
 
 @dataclass(kw_only=True)
 class DataSchema:
     """A data source: ``source`` and each of ``targets.*`` (conf/data/*.yaml)."""
 
+    checks: ClassVar[tuple] = (_synthetic_source,)
     format: str = spec(choices=DATA_FORMATS)
     on_bad_frame: str = spec(choices=ON_BAD_FRAME)
     root: str | None = spec(example="{key}=/data/{format}")
-    synthetic: bool = spec(optional=True)
-    split_protocol: str = spec(optional=True)
+    synthetic: bool = spec()
+    split_protocol: str = spec()
+    pairs: dict[str, Any] = spec(hint="pair settings, {} for none")
+
+
+@dataclass(kw_only=True)
+class SyntheticSchema:
+    """The generator's settings of a synthetic source (conf/data/synthetic.yaml)."""
+
+    domain: str = spec(choices=lambda root: _synthetic_domains())
+    scenes: int = spec(ge=1)
+    sequences_per_scene: int = spec(ge=1)
+    frames: int = spec(ge=1)
+    seed: int = spec(ge=0)
+
+
+def _synthetic_domains() -> list[str]:
+    from oca_bench.data.synthetic import DOMAINS
+
+    return sorted(DOMAINS)
+
+
+@dataclass(kw_only=True)
+class TrackingSchema:
+    """``tracking`` (conf/tracking/mlflow.yaml)."""
+
+    uri: str = spec()
+    artifact_root: str = spec()
+    overlay_pairs: int = spec(ge=0)
 
 
 @dataclass(kw_only=True)
@@ -227,12 +268,16 @@ class ConfigSchema:
     """The composed config (conf/config.yaml); sections not listed are not checked here."""
 
     seed: int = spec()
+    recipe: str = spec(
+        choices=lambda root: available("recipe"), hint="chosen with recipe=NAME (conf/recipe/)"
+    )
     experiment: ExperimentSchema = spec()
     oca: OcaSchema = spec()
     trainer: TrainerSchema = spec()
     scale: ScaleSchema = spec()
     source: DataSchema = spec(hint="the source dataset is chosen with data@source=OPTION")
     targets: dict[str, DataSchema] = spec()
+    tracking: TrackingSchema = spec()
 
 
 # ---------------------------------------------------------------------------- the walk
@@ -330,6 +375,8 @@ def _fits(value: Any, t: Any) -> bool:
 
 
 def _check_value(value: Any, ann: Any, sp: Spec, key: str, root: DictConfig) -> None:
+    if ann is Any:
+        return
     members, nullable = _union(ann)
     if value is None:
         if nullable:

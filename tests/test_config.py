@@ -83,7 +83,7 @@ def test_cells_and_stage_chains_share_the_pretraining(tmp_path):
     e1 = cfg.scale.train.epochs_pretrain
     assert flow[1].config["train"]["epochs"] == max(1, -(-e1 // 2))
     # later stages resume the pretraining's step decay where it ended
-    lr, decay = cfg.scale.train.get("lr", 1e-4), cfg.scale.train.get("lr_decay", 0.95)
+    lr, decay = cfg.scale.train.lr, cfg.scale.train.lr_decay
     assert ref.parent.config["optim"]["lr"] == lr
     assert ref.config["optim"]["lr"] == pytest.approx(lr * decay**e1)
     assert flow[1].config["optim"]["lr"] == pytest.approx(lr * decay**e1)
@@ -96,8 +96,9 @@ def test_cells_and_stage_chains_share_the_pretraining(tmp_path):
 
 
 def test_start_from_matr_turns_one_stage_baselines_into_second_stages(tmp_path):
-    """scale=cpu lists Bridge and CA-I2P in train.start_from_matr: they load Matr's
-    pretraining and train as a second stage; at scale=paper they train from scratch."""
+    """recipe=cpu_fast (scale=cpu's default) lists Bridge and CA-I2P in
+    scale.train.start_from_matr: they load Matr's pretraining and train as a second stage;
+    with recipe=matr (scale=paper's default, or scale=cpu recipe=matr) they train from scratch."""
     over = ["+experiment=standard", f"paths.outputs={tmp_path}"]
     cpu = Experiment(_compose(over))
     t = cpu.scale["train"]
@@ -112,9 +113,10 @@ def test_start_from_matr_turns_one_stage_baselines_into_second_stages(tmp_path):
         assert second.config["train"]["max_pairs"] == t["max_second_stage_pairs"]
         lr = t["lr"] * t["lr_decay"] ** t["epochs_pretrain"]
         assert second.config["optim"]["lr"] == pytest.approx(lr)
-    paper = Experiment(_compose([*over, "scale=paper"]))
-    cell = next(c for c in paper.cells if c.baseline == "bridge" and c.variant == "base")
-    assert [s.config["baseline"] for s in paper.chain(cell).chain()] == ["bridge"]
+    for scratch in (["scale=paper"], ["scale=cpu", "recipe=matr"]):
+        exp = Experiment(_compose([*over, *scratch]))
+        cell = next(c for c in exp.cells if c.baseline == "bridge" and c.variant == "base")
+        assert [s.config["baseline"] for s in exp.chain(cell).chain()] == ["bridge"]
     with pytest.raises(ValueError, match="start_from_matr: 'nope'"):
         Experiment(_compose([*over, "scale.train.start_from_matr=[bridge,nope]"]))
 
@@ -147,18 +149,18 @@ def test_stage_and_eval_keys_follow_the_synthetic_generator(tmp_path, monkeypatc
 
 def test_continue_and_second_stages_have_their_own_pair_caps(tmp_path):
     over = ["+experiment=zero_shot", "scale=smoke", f"paths.outputs={tmp_path}"]
-    exp = Experiment(_compose([*over, "+scale.train.max_continue_pairs=7"]))
+    exp = Experiment(_compose([*over, "scale.train.max_continue_pairs=7"]))
     cell = next(c for c in exp.cells if c.baseline == "bridge" and c.variant == "oca")
     cont = exp.chain(cell)
     assert cont.kind == "continue" and cont.config["train"]["max_pairs"] == 7
     assert cont.parent.config["train"]["max_pairs"] == exp.scale["train"]["max_train_pairs"]
-    exp = Experiment(_compose([*over, "+scale.train.max_second_stage_pairs=5"]))
+    exp = Experiment(_compose([*over, "scale.train.max_second_stage_pairs=5"]))
     cell = next(c for c in exp.cells if c.baseline == "flow_i2p" and c.variant == "ref")
     second, first = exp.chain(cell).parent, exp.chain(cell).parent.parent
     assert second.config["train"]["max_pairs"] == 5 and first.config["baseline"] == "matr"
     assert first.config["train"]["max_pairs"] == exp.scale["train"]["max_train_pairs"]
     cell = next(c for c in exp.cells if c.baseline == "bridge" and c.variant == "oca")
-    plain = Experiment(_compose(over))  # no cap of its own: the training cap
+    plain = Experiment(_compose(over))  # smoke's caps are ${.max_train_pairs}: the training cap
     assert plain.chain(cell).config["train"]["max_pairs"] == plain.scale["train"]["max_train_pairs"]
 
 
@@ -174,7 +176,7 @@ def test_fine_tuning_chain_appends_a_target_stage(tmp_path):
     assert chain[-1].config["data"]["data"]["format"] == "tum"
     t = cfg.scale.train
     done = t.epochs_pretrain + t.epochs_continue
-    lr = t.get("lr", 1e-4) * t.get("lr_decay", 0.95) ** done
+    lr = t.lr * t.lr_decay**done
     assert chain[-1].config["optim"]["lr"] == pytest.approx(lr)
 
 
@@ -195,3 +197,141 @@ def test_cli_prints_the_config():
     )
     assert r.returncode == 0, r.stderr
     assert "name: zero_shot" in r.stdout and "scannet_like" in r.stdout
+
+
+# ---------------------------------------------------------------------------- scales and recipes
+
+# A scale (conf/scale/) sets sizes; a recipe (conf/recipe/) sets how a model learns and matches,
+# in these keys of the composed config (and nowhere else). A recipe sets all of RECIPE_KEYS;
+# scale.model.loss.fine_patches only where its fine loss is not MATR's (absent = MATR's).
+RECIPE_KEYS = {
+    "recipe",
+    "scale.train.lr",
+    "scale.train.lr_decay",
+    "scale.train.weight_decay",
+    "scale.train.start_from_matr",
+    "scale.model.grayscale",
+    "scale.model.loss.coarse.matr_overlap_bug",
+    "scale.model.loss.fine.max_correspondences",
+    "scale.eval.coarse_topk",
+    "scale.eval.coarse_threshold",
+    "scale.eval.num_correspondences",
+    "scale.eval.fine_topk",
+    "scale.eval.fine_threshold",
+    "scale.eval.pnp_method",
+    "scale.eval.pnp_refine",
+}
+OPTIONAL_RECIPE_PREFIX = "scale.model.loss.fine_patches"
+DEFAULT_RECIPE = {"smoke": "matr_usac", "cpu": "cpu_fast", "paper": "matr"}
+SCALES = sorted(DEFAULT_RECIPE)
+
+
+def _flat(d, prefix=""):
+    """{dotted key: leaf} of a nested dict (lists are leaves)."""
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        out.update(_flat(v, key) if isinstance(v, dict) else {key: v})
+    return out
+
+
+def _is_recipe_key(key: str) -> bool:
+    return key in RECIPE_KEYS or key.startswith(OPTIONAL_RECIPE_PREFIX)
+
+
+def _composed(scale: str, recipe: str | None = None) -> dict:
+    """The flattened, resolved config of ``scale=<scale> [recipe=<recipe>]``."""
+    over = ["+experiment=standard", f"scale={scale}", *([f"recipe={recipe}"] if recipe else [])]
+    return _flat(OmegaConf.to_container(_compose(over), resolve=True))
+
+
+def test_every_scale_selects_its_default_recipe():
+    assert set(available("recipe")) == {"cpu_fast", "matr", "matr_usac"}
+    for scale, recipe in DEFAULT_RECIPE.items():
+        cfg = _compose(["+experiment=standard", f"scale={scale}"], hydra_cfg=True)
+        assert cfg.recipe == recipe and cfg.hydra.runtime.choices.recipe == recipe
+        assert cfg.source.scenes == cfg.scale.data.synthetic_scenes  # plain interpolations
+    assert _compose(["+experiment=standard"]).recipe == "cpu_fast"  # scale=cpu, the default
+
+
+def test_the_recipes_pin_their_published_or_chosen_values():
+    matr = {
+        "scale.train.lr": 1e-4,  # 2D3D-MATR: Adam, lr 1e-4, x0.95 per epoch, weight decay 1e-6
+        "scale.train.lr_decay": 0.95,
+        "scale.train.weight_decay": 1e-6,
+        "scale.train.start_from_matr": [],  # one-stage baselines from scratch, as published
+        "scale.model.loss.fine.max_correspondences": 256,
+        "scale.eval.coarse_topk": 3,
+        "scale.eval.coarse_threshold": 0.75,
+        "scale.eval.num_correspondences": 96,
+        "scale.eval.fine_topk": 1,
+        "scale.eval.fine_threshold": 0.75,
+        "scale.eval.pnp_method": "ransac",
+        "scale.eval.pnp_refine": False,
+    }
+    cpu_fast = {
+        **matr,
+        "scale.train.lr": 6e-4,
+        "scale.train.lr_decay": 0.3,
+        "scale.train.start_from_matr": ["bridge", "ca_i2p"],
+        "scale.eval.fine_threshold": 0.6,
+        "scale.eval.pnp_method": "usac",
+        "scale.eval.pnp_refine": True,
+        "scale.model.loss.fine_patches.kind": "infonce",
+        "scale.model.loss.fine_patches.max_patches": 128,
+        "scale.model.loss.fine_patches.temperature": 0.05,
+    }
+    usac = {**matr, "scale.eval.pnp_method": "usac", "scale.eval.pnp_refine": True}
+    for recipe, want in (("matr", matr), ("cpu_fast", cpu_fast), ("matr_usac", usac)):
+        got = _composed("smoke", recipe)
+        assert {k: got[k] for k in want} == want
+        assert got["recipe"] == recipe
+        has_patches = any(k.startswith(OPTIONAL_RECIPE_PREFIX) for k in got)
+        assert has_patches == (recipe == "cpu_fast")  # absent: MATR's fine loss
+
+
+def test_scale_files_hold_no_recipe_key_and_recipes_set_every_one():
+    for scale in SCALES:
+        raw = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "scale" / f"{scale}.yaml"))
+        raw.pop("defaults")
+        keys = {f"scale.{k}" for k in _flat(raw)}
+        assert not {k for k in keys if _is_recipe_key(k)}, scale
+    for recipe in available("recipe"):
+        got = _composed("smoke", recipe)
+        assert RECIPE_KEYS <= set(got), recipe
+
+
+@pytest.mark.parametrize("scale", SCALES)
+def test_recipe_swaps_only_the_recipe_keys(scale):
+    """scale=S recipe=R: the sizes of S, the recipe values of R (the same at every scale)."""
+    default = _composed(scale)
+    for recipe in available("recipe"):
+        got = _composed(scale, recipe)
+        sizes = {k: v for k, v in got.items() if not _is_recipe_key(k)}
+        assert sizes == {k: v for k, v in default.items() if not _is_recipe_key(k)}
+        other = _composed(next(s for s in SCALES if s != scale), recipe)
+        assert {k: v for k, v in got.items() if _is_recipe_key(k)} == {
+            k: v for k, v in other.items() if _is_recipe_key(k)
+        }
+
+
+def test_no_oc_select_fallback_in_the_configs():
+    """A fallback would hide a missing key behind a value that agrees with no scale."""
+    files = sorted(CONF_DIR.rglob("*.yaml"))
+    assert len(files) > 20
+    for f in files:
+        assert "oc.select" not in f.read_text(), f
+
+
+@pytest.mark.parametrize(
+    "scale, recipe, lr, fine_threshold",
+    [("cpu", "matr", "0.0001", "0.75"), ("paper", "cpu_fast", "0.0006", "0.6")],
+)
+def test_cli_overrides_the_scales_recipe(scale, recipe, lr, fine_threshold):
+    cmd = [sys.executable, "-m", "oca_bench", "+experiment=standard", f"scale={scale}"]
+    r = subprocess.run(
+        [*cmd, f"recipe={recipe}", "--cfg", "job"], capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    assert f"recipe: {recipe}\n" in r.stdout and f"  name: {scale}\n" in r.stdout
+    assert f"    lr: {lr}\n" in r.stdout and f"    fine_threshold: {fine_threshold}\n" in r.stdout

@@ -261,8 +261,7 @@ def test_sweep_jobs_find_the_parent_in_the_sweep_dir(tmp_path, monkeypatch):
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
-    from oca_bench.experiment import sweep_parent_run
-    from oca_bench.tracking import PARENT_ENV
+    from oca_bench.sweep import PARENT_ENV, sweep_parent_run
 
     monkeypatch.delenv(PARENT_ENV, raising=False)
     GlobalHydra.instance().clear()

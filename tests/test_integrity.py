@@ -15,6 +15,7 @@ import pytest
 from e2e_utils import ENV, FAST, compose_cfg, runs_of
 
 from oca_bench import REPO_ROOT
+from oca_bench.evaluation import Evaluator
 from oca_bench.experiment import Experiment, run_experiment
 from oca_bench.stages import content_key
 from oca_bench.tracking import HOST, PID_TAG, Tracker
@@ -171,7 +172,7 @@ def test_an_exception_fails_the_parent_and_the_eval_run(store, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("boom in log_eval")
 
-    monkeypatch.setattr(Experiment, "log_eval", boom)
+    monkeypatch.setattr(Evaluator, "log_eval", boom)
     with pytest.raises(RuntimeError, match="boom"):
         rerun(out, "scale.eval.pnp_iterations=500")
     client, parents = runs_of(out, "standard", "table")
@@ -206,7 +207,7 @@ def test_stale_evaluation_runs_are_killed_on_resume(store):
 def test_failed_sweep_job_fails_the_sweep_parent(tmp_path, monkeypatch):
     from hydra.core.utils import JobReturn, JobStatus
 
-    from oca_bench.tracking import PARENT_ENV, MultirunCallback
+    from oca_bench.sweep import PARENT_ENV, MultirunCallback
 
     cfg = compose_cfg([*TINY, f"paths.outputs={tmp_path}"])
     tracker = Tracker(cfg.tracking.uri, cfg.tracking.artifact_root, "standard")

@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 import torch
 from torch.utils.data import DataLoader
+from toy_batch import scale_config
 
 from oca_bench.data.dataset import PyramidCollate, build_source_datasets, calibrate_neighbors
 from oca_bench.experiment import EVAL_MODEL_KEYS
 from oca_bench.lit import I2PLitModule
-from oca_bench.models.toy import scale_config
 
 STEPS = 150
 MIN_IR, MIN_PIR = 0.2, 0.6
@@ -30,6 +30,8 @@ MIN_IR, MIN_PIR = 0.2, 0.6
 EVAL = scale_config("smoke")["eval"]
 MATCHING = {k: EVAL[k] for k in EVAL_MODEL_KEYS}
 PNP = {k: EVAL[k] for k in ("pnp_iterations", "pnp_reprojection_px")}
+# the optimiser's other settings and MATR's PnP (IR does not depend on the PnP)
+FIXED = {"weight_decay": 1e-6, "lr_decay": 0.95, "pnp_method": "ransac", "pnp_refine": False}
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +49,8 @@ def pairs(tmp_path_factory):
         "sequences_per_scene": 2,
         "seed": 0,
         "pairs": {"augment_train": False},
+        "split_protocol": "official",
+        "on_bad_frame": "skip",
     }
     train = build_source_datasets(source, data, cache_dir=tmp / "cache", gt_correspondences=False)[
         "train"
@@ -61,7 +65,7 @@ def pairs(tmp_path_factory):
 def make_module(lr: float, seed: int = 0) -> I2PLitModule:
     model = {**scale_config("smoke")["model"], **MATCHING}
     model["loss"] = {**model["loss"], "fine_patches": {"max_patches": 32}}
-    return I2PLitModule(model=model, lr=lr, rng_seed=seed, **PNP)
+    return I2PLitModule(model=model, lr=lr, rng_seed=seed, num_examples=0, **PNP, **FIXED)
 
 
 def scores(module: I2PLitModule, pairs) -> tuple[float, float]:

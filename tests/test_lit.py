@@ -6,11 +6,23 @@ import lightning as L
 import pytest
 import torch
 from torch.utils.data import DataLoader
+from toy_batch import scale_config, toy_batch_for_scale
 
 from oca_bench.lit import I2PLitModule, NonFiniteLossError
-from oca_bench.models.toy import scale_config, toy_batch_for_scale
 
 OCA_ON = {"T": 3, "tau": 0.1, "gamma": 2.0, "omega": 0.1, "form": "paper", "enabled": True}
+# the settings the experiment passes from the config (scale.train, scale.eval, tracking); here
+# 2D3D-MATR's optimiser and PnP
+LIT = {
+    "lr": 1e-4,
+    "weight_decay": 1e-6,
+    "lr_decay": 0.95,
+    "pnp_iterations": 50000,
+    "pnp_reprojection_px": 8.0,
+    "pnp_method": "ransac",
+    "pnp_refine": False,
+    "num_examples": 4,
+}
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +49,7 @@ def trainer(**kw):
 
 
 def make_module(**kw):
-    return I2PLitModule(**scale_config("smoke")["model"], **kw)
+    return I2PLitModule(**scale_config("smoke")["model"], **{**LIT, **kw})
 
 
 def test_fit_then_test_records_metrics_examples(batches):
@@ -79,9 +91,27 @@ def test_checkpoint_loads_with_oca_on_and_off(batches, tmp_path):
         a, c = off(b, match=False), on(b, match=False)
     torch.testing.assert_close(a["img_feats_f"], c["img_feats_f"])
     assert not torch.allclose(a["img_feats_c"], c["img_feats_c"])
-    on.set_oca(None)
+    assert not hasattr(on, "set_oca") and not hasattr(on.model, "set_oca")
+    # other OCA settings: a new module with them + the state dict (strict, both ways)
+    again = I2PLitModule(**{**on.hparams, "oca": None}).eval()
+    again.load_state_dict(on.state_dict())
+    traced = I2PLitModule(**{**off.hparams, "oca": {**OCA_ON, "trace": True}}).eval()
+    traced.load_state_dict(off.state_dict())
+    assert again.oca is None and traced.oca.trace
     with torch.no_grad():
-        torch.testing.assert_close(on(b, match=False)["img_feats_c"], a["img_feats_c"])
+        torch.testing.assert_close(again(b, match=False)["img_feats_c"], a["img_feats_c"])
+        t = traced(b, match=False)
+    torch.testing.assert_close(t["img_feats_c"], c["img_feats_c"])
+    assert len(t["oca_trace"]) == 4 and "oca_trace" not in c
+
+
+def test_config_settings_are_required():
+    """lr, PnP settings, ...: no defaults that would copy the config's values."""
+    for key in LIT:
+        with pytest.raises(TypeError, match=key):
+            I2PLitModule(
+                **scale_config("smoke")["model"], **{k: v for k, v in LIT.items() if k != key}
+            )
 
 
 def test_non_finite_loss_raises(batches):

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from oca_bench.oca import OCA
+from oca_bench.oca import OCA, build_oca
 
 torch.set_default_dtype(torch.float32)
 
@@ -181,11 +181,17 @@ def test_attention_sharpens_and_recovers_more_of_the_permutation():
 def test_trace_sparsity_matches_materialised_y_hat():
     x, y = _inputs(20, 30, 6, seed=5)
     layer = OCA(T=2, trace=True)
-    layer(x, y)
-    assert layer.last_trace is not None and len(layer.last_trace) == 3
+    out = layer.refine(x, y)
+    trace = out["trace"]
+    assert trace is not None and len(trace) == 3
     yh = _rownorm(y)
     want = float(((yh @ yh.T).abs() < 0.1).double().mean())  # 30 rows < sample size: exact
-    assert layer.last_trace[0]["y_sparsity"] == pytest.approx(want, abs=1e-12)
+    assert trace[0]["y_sparsity"] == pytest.approx(want, abs=1e-12)
+    # forward is refine without the trace; the layer keeps no state between calls
+    xo, yo = layer(x, y)
+    assert torch.equal(xo, out["x"]) and torch.equal(yo, out["y"])
+    assert not hasattr(layer, "last_trace")
+    assert OCA(T=2).refine(x, y)["trace"] is None
 
 
 @pytest.mark.parametrize("form", ["paper", "reference"])
@@ -228,3 +234,15 @@ def test_chunked_column_attention_equals_the_full_one():
             assert torch.allclose(
                 column_attend(A.clone(), 2.0, x, *masks, chunk=chunk), full, atol=1e-12
             )
+
+
+def test_build_oca_from_settings():
+    settings = {"T": 2, "tau": 0.2, "gamma": 3.0, "omega": 0.5, "form": "reference"}
+    layer = build_oca({**settings, "trace": True})
+    assert isinstance(layer, OCA) and (layer.T, layer.tau, layer.gamma) == (2, 0.2, 3.0)
+    assert (layer.omega, layer.form, layer.trace) == (0.5, "reference", True)
+    assert build_oca({**settings, "enabled": True}).trace is False
+    assert build_oca(None) is None and build_oca({}) is None
+    assert build_oca({**settings, "enabled": False}) is None
+    with pytest.raises(ValueError, match="unknown keys.*bogus"):
+        build_oca({"T": 3, "bogus": 1})

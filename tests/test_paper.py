@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from oca_bench import PAPER_DIR, REPO_ROOT
+from oca_bench import PAPER_DIR, REPO_ROOT, paper
+from oca_bench.data.frames import FORMATS
+from oca_bench.models.baselines import adapter_class, available_adapters
 from oca_bench.paper import (
     BASELINES,
     EXPERIMENTS,
@@ -268,8 +270,35 @@ def test_regenerated_tables_use_our_names():
         if table["experiment"] is None:
             continue
         assert table["command"].startswith("python -m oca_bench ")
-        assert set(table["rows"]["baselines"]) <= set(BASELINES)
+        assert set(table["rows"]["baselines"]) <= set(available_adapters())
+        assert {table["source"], table["target"]} <= set(FORMATS)
         assert "extra_names" not in table
+
+
+def test_names_derive_from_the_registry_and_the_readers():
+    """No name list of its own: the paper's baselines in Table 1's order, labels from the
+    adapter classes, datasets = the reader formats."""
+    assert BASELINES == ("matr", "flow_i2p", "bridge", "ca_i2p", "ldf_i2p")
+    assert paper.BASELINE_LABELS == {n: adapter_class(n).label for n in BASELINES}
+    assert paper.DATASETS == FORMATS
+    assert paper.method_label("ldf_i2p", "zero_oca") == "LDF-I2P (proxy)+Zero-OCA"
+    assert paper.method_label("not_registered", "ref") == "not_registered+Ref"
+
+
+def test_a_registered_extra_baseline_may_appear_in_a_table(fake_root, monkeypatch):
+    from oca_bench.models.baselines import BaselineAdapter
+    from oca_bench.models.baselines import base as registry
+
+    rows = "baselines: [matr, flow_i2p, bridge, ldf_i2p"
+    _edit(fake_root, rows, rows + ", toy_p")
+    with pytest.raises(PaperTableError, match="unknown baseline in rows 'toy_p'"):
+        load_paper_table("zero_shot", root=fake_root)
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    registry.register_adapter(type("T", (BaselineAdapter,), {"name": "toy_p", "label": "P"}))
+    # now toy_p is a known name: the error is the missing grid cell, not the name
+    with pytest.raises(PaperTableError, match="no record for toy_p"):
+        load_paper_table("zero_shot", root=fake_root)
+    assert paper.BASELINE_LABELS["toy_p"] == "P"
 
 
 # ------------------------------------------------------------------ validation errors

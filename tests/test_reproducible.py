@@ -7,11 +7,11 @@ import json
 import numpy as np
 import torch
 from e2e_utils import cli, runs_of
+from toy_batch import skeleton_kwargs
 
 from oca_bench import determinism
 from oca_bench.data.dataset import PairDataset, calibrate_neighbors
 from oca_bench.lit import I2PLitModule
-from oca_bench.models.toy import skeleton_kwargs
 
 # a two-stage chain (pretrain -> continue) of the baseline with random draws in training
 # (dropout, noise) and at test time (its seeded sampling)
@@ -108,15 +108,20 @@ def test_neighbour_calibration_leaves_the_training_draws_alone(tmp_path):
 
 def test_initial_weights_come_from_the_seed_not_the_global_rng():
     kw = skeleton_kwargs("smoke")
+    lit = {  # optimiser and test-time settings: they draw nothing
+        "lr": 1e-4, "weight_decay": 1e-6, "lr_decay": 0.95, "pnp_iterations": 100,
+        "pnp_reprojection_px": 4.0, "pnp_method": "ransac", "pnp_refine": False,
+        "num_examples": 0,
+    }  # fmt: skip
     torch.manual_seed(1)
-    a = I2PLitModule(model=kw, rng_seed=4)
+    a = I2PLitModule(model=kw, rng_seed=4, **lit)
     torch.rand(10)  # other global draws in between
-    b = I2PLitModule(model=kw, rng_seed=4)
-    c = I2PLitModule(model=kw, rng_seed=5)
+    b = I2PLitModule(model=kw, rng_seed=4, **lit)
+    c = I2PLitModule(model=kw, rng_seed=5, **lit)
     sha = [determinism.state_dict_sha256(m.state_dict()) for m in (a, b, c)]
     assert sha[0] == sha[1] != sha[2]
     torch.manual_seed(4)
-    d = I2PLitModule(model=kw, rng_seed=None)  # None: the global RNG decides, as before
+    d = I2PLitModule(model=kw, rng_seed=None, **lit)  # None: the global RNG decides, as before
     assert determinism.state_dict_sha256(d.state_dict()) == sha[0]
 
 

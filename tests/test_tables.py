@@ -186,3 +186,37 @@ def test_forest_rows_carry_the_claims_verdicts(tmp_path):
     tables._plots("zero_shot", spec, df, table_claims("zero_shot", df), tmp_path, FakeViz())
     (rr,) = [r for r in seen["rows"] if r["label"] == "LDF-I2P (proxy)+OCA" and r["metric"] == "RR"]
     assert rr["verdict"] == "reproduced" and rr["paper"] == pytest.approx(0.04)
+
+
+def test_unprinted_baselines_are_rows_with_labels_and_notes_from_the_registry(monkeypatch):
+    """A baseline of our own (registered), one whose adapter is gone (its logged label) and a
+    variant the paper left out come after the paper's cells, in a fixed order; a registered
+    adapter's ``note`` is a footer line."""
+    from oca_bench.models.baselines import BaselineAdapter
+    from oca_bench.models.baselines import base as registry
+
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    registry.register_adapter(
+        type("Toy", (BaselineAdapter,), {"name": "toy_tab", "label": "Toy", "note": "a toy."})
+    )
+    runs = pd.DataFrame(
+        [
+            _run("toy_tab", "oca", "scannet", IR=0.3, RR=0.2, FMR=0.5),
+            {**_run("ghost", "ref", "scannet", IR=0.1, RR=0.1, FMR=0.5), "label": "Ghost"},
+            _run("toy_tab", "ref", "scannet", IR=0.2, RR=0.1, FMR=0.5),
+            _run("matr", "base", "scannet", IR=0.2, RR=0.1, FMR=0.5),  # Table 5 has no X rows
+            _run("matr", "ref", "scannet", IR=0.2, RR=0.1, FMR=0.5),
+        ]
+    )
+    df = build_table("zero_shot", runs)
+    printed = len(paper_values("zero_shot")[["baseline", "variant"]].drop_duplicates())
+    assert list(df["method"][printed:]) == ["Matr", "Ghost+Ref", "Toy+Ref", "Toy+OCA"]
+    extra = df.iloc[printed:]
+    assert (extra["status"] == "ok").all() and extra["RR_paper"].isna().all()
+    toy_oca = df[df["method"] == "Toy+OCA"].iloc[0]
+    assert toy_oca["RR_gain"] == pytest.approx(0.1) and math.isnan(toy_oca["RR_gain_paper"])
+    md = to_markdown("zero_shot", df)
+    assert "Note: Toy: a toy." in md and "Note: LDF-I2P (proxy): " in md
+    assert "| Toy+OCA | ok |" in md
+    csv = csv_frame("zero_shot", df)
+    assert list(csv["baseline"][printed:]) == ["matr", "ghost", "toy_tab", "toy_tab"]

@@ -1,6 +1,8 @@
 """Usage errors before any work: the schemas of oca_bench.validate on composed configs, the
 command-line preflight (Hydra's composition errors, sweeps) and the CLI's one-line exit 2."""
 
+import copy
+
 import pytest
 from e2e_utils import cli, compose_cfg
 
@@ -180,14 +182,97 @@ def test_scale_rules(override, expected):
     assert expected in _error(["+experiment=standard", "scale=cpu", override])
 
 
-def test_scale_accepts_nulls_edges_and_no_eval_section():
+def test_scale_accepts_nulls_and_edges():
     over = ["+experiment=standard", "scale=cpu"]
     _ok([*over, "scale.eval.max_test_pairs=null", "scale.train.max_train_pairs=null"])
     _ok([*over, "scale.train.lr_decay=1", "scale.eval.fine_threshold=1", "scale.train.lr=1"])
-    _ok([*over, "~scale.eval"])
+    _ok([*over, "scale.train.weight_decay=0", "scale.train.start_from_matr=[]"])
     assert "valid keys of scale.eval: pnp_iterations, pnp_reprojection_px" in _error(
         [*over, "+scale.eval.x=1"]
     )
+
+
+REQUIRED = {  # what the experiment reads by index: every scale x recipe sets it
+    "scale.train.lr": "a number > 0",
+    "scale.train.lr_decay": "a number in (0, 1]",
+    "scale.train.weight_decay": "a number >= 0",
+    "scale.train.start_from_matr": "a list, each one of bridge",
+    "scale.train.epochs_finetune": "an int >= 0",
+    "scale.train.max_continue_pairs": "an int >= 1 or null",
+    "scale.train.max_second_stage_pairs": "an int >= 1 or null",
+    "scale.eval": "a mapping",
+    "scale.eval.pnp_iterations": "an int >= 1",
+    "scale.eval.pnp_reprojection_px": "a number > 0",
+    "scale.eval.pnp_method": "one of ransac",
+    "scale.eval.pnp_refine": "true or false",
+    "scale.eval.fine_threshold": "a number in [0, 1]",
+    "scale.eval.max_test_pairs": "an int >= 1 or null",
+    "tracking.overlay_pairs": "an int >= 0",
+    "trainer.deterministic": "true or false or 'warn'",
+    "trainer.num_threads": "an int >= 1 or null",
+    "source.split_protocol": "a string",
+    "source.synthetic": "true or false",
+    "source.pairs": "a mapping (pair settings, {} for none)",
+    "source.seed": "an int >= 0",
+    "source.sequences_per_scene": "an int >= 1",
+}
+
+
+@pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
+def test_the_keys_the_experiment_indexes_are_required(scale):
+    from omegaconf import OmegaConf, open_dict
+
+    composed = compose_cfg(["+experiment=standard", f"scale={scale}"])
+    for key, expected in REQUIRED.items():
+        cfg = copy.deepcopy(composed)
+        parent, _, last = key.rpartition(".")
+        node = OmegaConf.select(cfg, parent)
+        with open_dict(node):
+            del node[last]  # (``~key`` on the command line cannot delete a null value)
+        with pytest.raises(UsageError) as info:
+            validate(cfg)
+        assert str(info.value).startswith(f"{key} is missing: expected {expected}"), info.value
+
+
+@pytest.mark.parametrize(
+    "override, expected",
+    [
+        ("scale.train.weight_decay=-1e-6", "weight_decay=-1e-06: expected a number >= 0"),
+        ("scale.train.weight_decay=abc", "weight_decay='abc': expected a number >= 0"),
+        ("scale.train.lr=-1", "scale.train.lr=-1: expected a number > 0"),
+        ("scale.eval.pnp_method=ransack", "pnp_method='ransack': expected one of ransac"),
+        ("tracking.overlay_pairs=-1", "tracking.overlay_pairs=-1: expected an int >= 0"),
+        ("trainer.deterministic=sometimes", "deterministic='sometimes': expected true or false"),
+        ("source.scenes=0", "source.scenes=0: expected an int >= 1"),
+        ("source.domain=mars", "source.domain='mars': expected one of "),
+    ],
+)
+def test_recipe_and_required_key_rules(override, expected):
+    assert expected in _error(["+experiment=standard", "scale=smoke", override])
+
+
+def test_recipe_is_an_available_recipe():
+    from omegaconf import OmegaConf
+
+    for recipe in available("recipe"):
+        for scale in ("smoke", "cpu", "paper"):
+            _ok(["+experiment=standard", f"scale={scale}", f"recipe={recipe}"])
+    cfg = compose_cfg(["+experiment=standard", "scale=smoke"])
+    OmegaConf.update(cfg, "recipe", "slow")
+    with pytest.raises(UsageError) as info:
+        validate(cfg)
+    assert str(info.value) == (
+        "recipe='slow': expected one of cpu_fast, matr, matr_usac (chosen with recipe=NAME "
+        "(conf/recipe/))"
+    )
+    OmegaConf.update(cfg, "recipe", 3)
+    with pytest.raises(UsageError, match=r"^recipe=3: expected one of cpu_fast"):
+        validate(cfg)
+
+
+def test_trainer_deterministic_takes_warn_and_data_pairs_take_nulls():
+    _ok(["+experiment=standard", "trainer.deterministic=warn"])
+    _ok(["+experiment=standard", "data@source=matr_pkl", "source.root=/d/m"])  # null setting
 
 
 # ---------------------------------------------------------------------------- data sources
@@ -229,6 +314,7 @@ def test_each_target_is_a_data_source():
     [
         (["baseline=foo"], False, "baseline=foo: no option 'foo' in the config group 'baseline'"),
         (["trainer=tpu"], False, "valid choices: cpu, ddp, gpu"),
+        (["recipe=slow"], False, "recipe=slow: no option 'slow' in the config group 'recipe'"),
         (["oca.tua=1"], False, "oca.tua: unknown key; valid keys of oca: T, tau, gamma"),
         (["oca.T=["], False, "cannot parse the override 'oca.T=['"),
         (["oca.T=1,2"], False, "oca.T=1,2: a sweep needs -m (--multirun)"),
@@ -249,6 +335,7 @@ def test_command_line_errors_are_usage_errors(overrides, multirun, expected):
         (["+experiment=ablation", "+oca.tua=0.2"], "oca.tua"),
         (["+experiment=ablation", "oca.gamma=0"], "oca.gamma=0"),
         (["+experiment=ablation", "baseline=foo"], "baseline=foo"),
+        (["+experiment=ablation", "recipe=slow"], "recipe=slow"),
         (["+experiment=ablation", "-m", "oca.T=1,-1"], "oca.T=-1"),
         (["+experiment=ablation_omega", "oca.omega=2"], "oca.omega=2"),
     ],

@@ -1,6 +1,7 @@
 """A plain (non-editable) install runs: the configs and the paper's tables ship in the wheel."""
 
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -9,11 +10,21 @@ from pathlib import Path
 from oca_bench import REPO_ROOT
 
 
+def _source_copy(dest: Path) -> Path:
+    """The checkout's sources without build outputs (a stale build/ would enter the wheel)."""
+    skip = shutil.ignore_patterns(
+        ".git", ".venv", "build", "outputs", "*.egg-info", "__pycache__", "*.so", ".*cache"
+    )
+    shutil.copytree(REPO_ROOT, dest, ignore=skip, symlinks=True)
+    return dest
+
+
 def test_wheel_runs_from_another_directory(tmp_path):
     wheels = tmp_path / "wheels"
+    source = _source_copy(tmp_path / "src")
     build = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
-         str(REPO_ROOT), "-w", str(wheels)],
+         str(source), "-w", str(wheels)],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert build.returncode == 0, build.stderr[-2000:]
@@ -22,6 +33,8 @@ def test_wheel_runs_from_another_directory(tmp_path):
     assert "oca_bench/conf/config.yaml" in names
     assert "oca_bench/conf/experiment/zero_shot.yaml" in names
     assert "oca_bench/experiments/zero_shot.yaml" in names
+    assert "oca_bench/conf/recipe/cpu_fast.yaml" in names
+    assert not any(n.startswith("tests/") for n in names)
 
     target = tmp_path / "site"
     install = subprocess.run(

@@ -1,16 +1,19 @@
 """Benchmark one training step (forward + loss + backward + Adam step) of every baseline.
 
 ``python -m oca_bench.bench baselines [--scale cpu] [--steps 5] [--warmup 1] [--threads 1]
-[--baselines matr,flow_i2p,bridge,ca_i2p,ldf_i2p] [--device cpu|cuda] [--oca] [--grid 12x16]``
+[--baselines matr,flow_i2p,...] [--device cpu|cuda] [--oca] [--grid 12x16]``
 
-Sizes and the skeleton's kwargs come from ``conf/scale/<scale>.yaml`` (through
-``oca_bench.models.toy.skeleton_kwargs``; ``--grid`` overrides the coarse grid) and each
-baseline's kwargs from ``conf/baseline/<name>.yaml`` (``adapter`` section). Two-stage baselines
-are timed in their second (active) stage. The input is the skeleton's toy pair (a ray-cast box
-room, ``oca_bench.models.toy.toy_batch_for_scale``) in the batch contract. Baselines are
-interleaved step by step so machine noise hits all alike; medians are reported, with the
-parameter counts (whole model and adapter) and the median inference pass (with matching).
-Writes ``outputs/bench/baselines.json``.
+Sizes and the skeleton's kwargs come from the composed scale (``oca_bench.bench.scale_config``,
+its ``model`` section; ``--grid`` overrides the coarse grid), the baselines (default: every
+registered adapter, ``oca_bench.models.baselines.available_adapters()``) and their kwargs from
+their configs (``oca_bench.options.load_option("baseline", name)``, ``adapter`` section);
+``--oca`` builds each model with the OCA layer (``oca_bench.oca.OCA()``, the paper's
+defaults). Two-stage baselines are timed in their second (active) stage. The input is one real
+test pair of the scale (:func:`oca_bench.data.sample.sample_batch`: a small generated synthetic
+dataset, paired, calibrated and collated by the data layer; kept under
+``outputs/cache/samples``). Baselines are interleaved step by step so machine noise hits all
+alike; medians are reported, with the parameter counts (whole model and adapter) and the
+median inference pass (with matching). Writes ``outputs/bench/baselines.json``.
 """
 
 from __future__ import annotations
@@ -19,16 +22,14 @@ import argparse
 import time
 
 import torch
-from omegaconf import OmegaConf
 
-from oca_bench import CONF_DIR
-from oca_bench.bench import machine_info, median, write_json
+from oca_bench.bench import machine_info, median, sample_cache_dir, scale_config, write_json
+from oca_bench.data.sample import sample_batch
+from oca_bench.models.baselines import available_adapters
 from oca_bench.models.baselines.common import count_parameters
 from oca_bench.models.skeleton import I2PSkeleton
-from oca_bench.models.toy import scale_config, skeleton_kwargs, toy_batch_for_scale
-
-DEFAULT_BASELINES = "matr,flow_i2p,bridge,ca_i2p,ldf_i2p"
-CONF = CONF_DIR
+from oca_bench.oca import OCA
+from oca_bench.options import load_option
 
 
 def _to(batch: dict, device: str) -> dict:
@@ -43,16 +44,11 @@ def _to(batch: dict, device: str) -> dict:
 
 
 def _build(name: str, model_kw: dict, device: str, with_oca: bool) -> I2PSkeleton:
-    path = CONF / "baseline" / f"{name}.yaml"
-    if not path.exists() and name != "matr":
-        raise FileNotFoundError(f"baseline config {path} is missing")
-    conf = OmegaConf.to_container(OmegaConf.load(path)) if path.exists() else {}
+    adapter_kw = load_option("baseline", name).get("adapter") or {}
     torch.manual_seed(0)
-    model = I2PSkeleton(adapter=name, adapter_kwargs=conf.get("adapter") or {}, **model_kw)
-    if with_oca:
-        from oca_bench.oca import OCA
-
-        model.set_oca(OCA())
+    model = I2PSkeleton(
+        adapter=name, adapter_kwargs=adapter_kw, oca=OCA() if with_oca else None, **model_kw
+    )
     return model.to(device).train()
 
 
@@ -73,20 +69,28 @@ def main(argv: list[str]) -> dict:
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--baselines", default=DEFAULT_BASELINES)
+    ap.add_argument(
+        "--baselines", default=None, help="comma-separated (default: every registered adapter)"
+    )
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--oca", action="store_true", help="time X+OCA instead of X")
     ap.add_argument("--grid", default=None, help="coarse grid GhxGw, overrides the scale config")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    hw = tuple(scale_config(args.scale)["data"]["image_hw"])
-    model_kw = skeleton_kwargs(args.scale)
+    cfg = scale_config(args.scale)
+    hw = tuple(cfg["data"]["image_hw"])
+    model_kw = dict(cfg["model"])
     if args.grid:
         model_kw["coarse_grid"] = [int(v) for v in args.grid.lower().split("x")]
-    batch = _to(toy_batch_for_scale(args.scale, seed=0), args.device)
+    batch = _to(sample_batch(cfg, seed=0, cache_dir=sample_cache_dir()), args.device)
     cuda = args.device.startswith("cuda")
     sync = torch.cuda.synchronize if cuda else (lambda: None)
-    names = args.baselines.split(",")
+    # default: every registered adapter, Matr (the reference of the "x matr" column) first
+    names = (
+        args.baselines.split(",")
+        if args.baselines
+        else sorted(available_adapters(), key=lambda n: n != "matr")
+    )
     models = {n: _build(n, model_kw, args.device, args.oca) for n in names}
     opts = {
         n: torch.optim.Adam(m.parameters(), lr=1e-4, weight_decay=1e-6) for n, m in models.items()
@@ -142,6 +146,7 @@ def main(argv: list[str]) -> dict:
         "args": vars(args),
         "image_hw": list(hw),
         "num_points": int(len(batch["points"])),
+        "pair_id": batch["pair_id"],
         "model_kwargs": model_kw,
         "machine": machine_info(),
         "rows": rows,

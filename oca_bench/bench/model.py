@@ -5,7 +5,7 @@
 [--real-from OUTPUTS]``
 
 - scale=cpu, per torch thread count: one training step (forward with GT, losses, backward, the
-  LightningModule's optimiser step), median over ``--steps`` steps on two toy pairs; one
+  LightningModule's optimiser step), median over ``--steps`` steps on two pairs; one
   inference (coarse + fine matching, no GT) + PnP-RANSAC (the scale's iteration count and
   reprojection threshold) per pair.
 - Evaluation breakdown per test pair (``eval_breakdown``), as ``lit._evaluate`` spends it:
@@ -14,20 +14,24 @@
   ``--pnp-methods`` (``bench.pnp`` method specs, the first = the configs' current default) on
   the same correspondences, and the per-pair metrics; medians (and means: a throughput
   follows the sum of means), PnP's share of the total, pairs/s, the speed-up of the whole
-  evaluation per method, RR per method. With a random-init model the toy pairs'
+  evaluation per method, RR per method. With a random-init model the pairs'
   correspondences are ~all outliers, the worst case for PnP (every method runs its full
   iteration count); ``--ckpt`` loads trained weights (a stage cache's ``model.pt``, same scale
   and baseline) instead, and ``--real-from OUTPUTS`` adds the same breakdown on real test
   pairs with a trained stage of a finished run (``bench.pnp.load_trained``; options
   ``--real-experiment``, ``--real-role``, ``--real-variant``, ``--real-pairs``).
-- OCA's share of inference (forward only): forward with and without OCA interleaved pair by
-  pair, and the OCA layer alone on that pair's coarse features; share = OCA layer / forward
-  with OCA. At scale=cpu and at scale=paper (480x640, 30k points, 1008 nodes; a few pairs, the
-  last thread count). The OCA paper reports 0.132 s (Matr) vs 0.138 s (Matr+OCA) on an RTX 3080.
+- OCA's share of inference (forward only): forward without OCA and with it (a second module
+  built with OCA on, the same weights loaded) interleaved pair by pair, and the OCA layer alone
+  on that pair's coarse features; share = OCA layer / forward with OCA. At scale=cpu and at
+  scale=paper (480x640, 30k points, 1008 nodes; a few pairs, the last thread count). The OCA
+  paper reports 0.132 s (Matr) vs 0.138 s (Matr+OCA) on an RTX 3080.
 - Times are wall-clock medians; ``*_cpu_ms`` is the process CPU time, which shows how much
   other jobs on a shared machine inflated the wall time (see ``load_avg``).
-Toy pairs come from ``oca_bench.models.toy`` (the analytic room scene), sized by the scale
-configs. Writes ``outputs/bench/model.json``.
+
+Pairs are real test pairs of a small generated synthetic dataset of the scale
+(:func:`oca_bench.data.sample.sample_batches`: generated, paired, calibrated and collated by the
+data layer; kept under ``outputs/cache/samples`` for the next run). The scale's config is the
+composed one (``oca_bench.bench.scale_config``). Writes ``outputs/bench/model.json``.
 """
 
 from __future__ import annotations
@@ -40,11 +44,10 @@ from functools import partial
 import torch
 
 from oca_bench import geometry, metrics
-from oca_bench.bench import machine_info, median, write_json
+from oca_bench.bench import machine_info, median, sample_cache_dir, scale_config, write_json
 from oca_bench.bench.pnp import parse_method
+from oca_bench.data.sample import sample_batches
 from oca_bench.lit import I2PLitModule
-from oca_bench.models.toy import scale_config, toy_batch_for_scale
-from oca_bench.oca import OCA
 
 PAPER_MATR_S, PAPER_MATR_OCA_S = 0.132, 0.138
 
@@ -210,21 +213,22 @@ def bench_eval_breakdown(
 
 
 @torch.no_grad()
-def bench_oca_share(module: I2PLitModule, batches: list[dict], oca_reps: int = 5) -> dict:
-    """Forward (matching, no GT) with / without OCA, interleaved; OCA layer alone."""
+def bench_oca_share(
+    module: I2PLitModule, module_oca: I2PLitModule, batches: list[dict], oca_reps: int = 5
+) -> dict:
+    """Forward (matching, no GT) without OCA (``module``) and with it (``module_oca``: the same
+    weights, OCA on), interleaved pair by pair; the OCA layer alone on the coarse features."""
     module.eval()
-    layer = OCA()
-    model = module.model
-    off, on, alone = [], [], []
-    model.set_oca(None)
+    module_oca.eval()
+    layer = module_oca.oca
+    model, model_oca = module.model, module_oca.model
     model(batches[0], compute_gt=False, match=True)  # warm-up
+    model_oca(batches[0], compute_gt=False, match=True)
+    off, on, alone = [], [], []
     shapes = []
     for b in batches:
-        model.set_oca(None)
         out, w_off, _ = _timed(lambda b=b: model(b, compute_gt=False, match=True))
-        model.set_oca(layer)
-        _, w_on, _ = _timed(lambda b=b: model(b, compute_gt=False, match=True))
-        model.set_oca(None)
+        _, w_on, _ = _timed(lambda b=b: model_oca(b, compute_gt=False, match=True))
         x, y = out["img_feats_c"], out["pcd_feats_c"]  # no OCA: these are its inputs
         layer(x, y)
         t = []
@@ -247,10 +251,22 @@ def bench_oca_share(module: I2PLitModule, batches: list[dict], oca_reps: int = 5
     }
 
 
-def _module(scale: str) -> I2PLitModule:
-    cfg = scale_config(scale)
+OCA_ON = {"enabled": True}  # oca_bench.oca.OCA's defaults (the paper's, conf/oca/default.yaml)
+
+
+def _module(cfg: dict, oca: dict | None = None) -> I2PLitModule:
+    """A random-init module of the scale ``cfg`` (its model, train and eval sections)."""
     ev = {k: v for k, v in cfg["eval"].items() if k != "max_test_pairs"}
-    return I2PLitModule(**cfg["model"], **ev)
+    train = {k: cfg["train"][k] for k in ("lr", "weight_decay", "lr_decay") if k in cfg["train"]}
+    return I2PLitModule(model=cfg["model"], oca=oca, num_examples=0, **train, **ev)
+
+
+def with_oca(module: I2PLitModule, oca: dict | None) -> I2PLitModule:
+    """A second module like ``module`` (its hyperparameters) with OCA set by ``oca``, the same
+    weights loaded (OCA has no parameters: one state dict serves both)."""
+    twin = I2PLitModule(**{**dict(module.hparams), "oca": oca})
+    twin.load_state_dict(module.state_dict())
+    return twin
 
 
 def main(argv: list[str]) -> dict:
@@ -284,7 +300,7 @@ def main(argv: list[str]) -> dict:
     threads = [int(t) for t in args.threads.split(",") if t]
     torch.manual_seed(0)
     cpu_cfg = scale_config(args.scale)
-    batches = [toy_batch_for_scale(args.scale, s) for s in range(max(2, args.pairs))]
+    batches = sample_batches(cpu_cfg, max(2, args.pairs), seed=0, cache_dir=sample_cache_dir())
     results: dict = {
         "machine": machine_info(),
         "scale": args.scale,
@@ -293,7 +309,7 @@ def main(argv: list[str]) -> dict:
     }
     for t in threads:
         torch.set_num_threads(t)
-        module = _module(args.scale)
+        module = _module(cpu_cfg)
         if args.ckpt:
             state = torch.load(args.ckpt, map_location="cpu", weights_only=True)
             module.load_state_dict(state.get("state_dict", state))
@@ -311,7 +327,7 @@ def main(argv: list[str]) -> dict:
             "inference_pnp": bench_inference(
                 module, batches[: args.pairs], ev["pnp_iterations"], ev["pnp_reprojection_px"]
             ),
-            "oca": bench_oca_share(module, batches[: args.pairs]),
+            "oca": bench_oca_share(module, with_oca(module, OCA_ON), batches[: args.pairs]),
         }
     if args.real_from:
         from oca_bench.bench.pnp import load_trained
@@ -340,9 +356,12 @@ def main(argv: list[str]) -> dict:
             "role": args.real_role,
         }
     if not args.no_paper:
-        paper = [toy_batch_for_scale("paper", s) for s in range(args.paper_pairs)]
+        paper_cfg = scale_config("paper")
+        paper = sample_batches(paper_cfg, args.paper_pairs, seed=0, cache_dir=sample_cache_dir())
+        paper_module = _module(paper_cfg)
+        paper_oca = with_oca(paper_module, OCA_ON)
         results["paper"] = {
-            f"threads={threads[-1]}": bench_oca_share(_module("paper"), paper, oca_reps=3),
+            f"threads={threads[-1]}": bench_oca_share(paper_module, paper_oca, paper, oca_reps=3),
             "points": [int(b["points"].shape[0]) for b in paper],
         }
     results["paper_reference_s"] = {"matr": PAPER_MATR_S, "matr_oca": PAPER_MATR_OCA_S}
@@ -361,7 +380,7 @@ def main(argv: list[str]) -> dict:
             f" {inf['median_ms']:>9.1f} (cpu {inf['median_cpu_ms']:6.1f})"
             f" {oca['oca_share_pct']:>9.2f}%"
         )
-    breakdowns = [(f"toy {k}", r["eval_breakdown"]) for k, r in results["cpu"].items()]
+    breakdowns = [(f"synthetic {k}", r["eval_breakdown"]) for k, r in results["cpu"].items()]
     if "real" in results:
         breakdowns += [
             (f"real {results['real']['role']} {k}", r)

@@ -231,10 +231,11 @@ def load_trained(
             break
     else:
         raise SystemExit(f"no finished {baseline}/{variant} stage of {experiment} in {outputs}")
-    module = exp.make_module(last.config, oca=None)
+    # built with the evaluation's OCA setting (on for the variants evaluated with it), as the
+    # evaluation does; OCA has no weights, so the stage's state dict fits either way
+    eval_oca = exp.variants[cell.variant]["eval_oca"]
+    module = exp.make_module(last.config, exp.oca_settings() if eval_oca else None)
     module.load_state_dict(cache.load(last.key)["state_dict"])
-    v = exp.variants[cell.variant]
-    module.set_oca({**exp.oca_settings(), "enabled": True} if v["eval_oca"] else None)
     module.eval()
     r = cell.target if role == "target" else role
     return module, exp.loader(r, exp._split_protocol(r), "test", False, limit), last

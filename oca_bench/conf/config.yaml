@@ -4,6 +4,7 @@
 defaults:
   - paths: default
   - hydra: default
+  - recipe: ???             # chosen by the scale (conf/scale/*.yaml); recipe=NAME overrides it
   - scale: cpu
   - baseline: matr
   - variant: base
@@ -17,6 +18,7 @@ seed: 7351
 # Set by the experiment files (conf/experiment/); `python -m oca_bench` without one exits with a
 # clear message. `targets` (name -> data config) are added by the experiments that test on other
 # datasets; `source` is the training dataset (synthetic 7-Scenes-like scenes by default).
+# `recipe` (the recipe's name, a string) is set by the recipe file (conf/recipe/).
 experiment: null
 targets: {}
 

@@ -329,10 +329,10 @@ def calibrate_neighbors(
     radius-neighbour counts (capped at ceil(4/3 pi (radius_factor + 1)^3)) over samples of
     ``dataset`` (its augmentation on, drawn apart from the training draws) until every stage
     has more than ``sample_threshold`` entries; the limit is the count covering ``keep_ratio``
-    of the neighbourhoods."""
-    num_stages = int(collate_kwargs.get("num_stages", 4))
-    base = float(collate_kwargs.get("base_voxel_m", 0.025))
-    rf = float(collate_kwargs.get("radius_factor", 2.5))
+    of the neighbourhoods. ``collate_kwargs``: :class:`PyramidCollate`'s keyword arguments
+    (a pyramid setting left out takes its default there)."""
+    pyramid = PyramidCollate(**collate_kwargs)
+    num_stages, base, rf = pyramid.num_stages, pyramid.base_voxel_m, pyramid.radius_factor
     hist_n = int(math.ceil(4 / 3 * math.pi * (rf + 1) ** 3))
     hists = np.zeros((num_stages, hist_n), np.int64)
     n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
@@ -529,11 +529,17 @@ DATA_LAYER_KEYS = (
 )
 
 
+# the keys build_source_datasets reads from a data config (conf/data/*.yaml sets them all), and
+# those a synthetic source (``synthetic: true``) adds
+SOURCE_KEYS = ("format", "root", "synthetic", "split_protocol", "on_bad_frame", "pairs")
+SYNTHETIC_KEYS = ("domain", "scenes", "frames", "sequences_per_scene", "seed")
+
+
 def check_data_settings(source: Mapping, scale_data: Mapping, name: str = "source") -> None:
     """A ``ValueError`` naming the first unknown key of ``<name>.pairs`` (valid:
     :data:`PAIR_SETTINGS`) or of ``scale.data`` (valid: :data:`PAIR_SETTINGS` and
     :data:`DATA_LAYER_KEYS`): a typo is an error, never a setting silently ignored."""
-    for key in dict(source.get("pairs") or {}):
+    for key in dict(source["pairs"] or {}):
         if key not in PAIR_SETTINGS:
             raise ValueError(
                 f"{name}.pairs.{key}: unknown pair setting (valid: {', '.join(PAIR_SETTINGS)})"
@@ -555,8 +561,10 @@ def build_source_datasets(
     name: str = "source",
 ) -> dict[str, PairDataset]:
     """Datasets from plain config dicts: ``source`` = a ``conf/data/*.yaml`` node (``format``,
-    ``root``, ``synthetic`` (bool), ``domain``, ``scenes``, ``frames``, ``sequences_per_scene``,
-    ``seed``, ``split_protocol``, ``on_bad_frame``, ``pairs: {...}``) and ``scale_data`` = the
+    ``root``, ``synthetic`` (bool), ``split_protocol``, ``on_bad_frame``, ``pairs: {...}``, and
+    for a synthetic source ``domain``, ``scenes``, ``frames``, ``sequences_per_scene``,
+    ``seed``; every one required (:data:`SOURCE_KEYS`, :data:`SYNTHETIC_KEYS`; a missing one
+    is a ``ValueError`` naming it), none has a default here) and ``scale_data`` = the
     scale's ``data`` section. Keys of ``scale_data`` that are parameters of
     :func:`build_pair_datasets` (``image_hw``, ``max_points``, ``fragment_frames``,
     ``fragment_voxel_m``, ``corr_radius_3d_m``, ...) are used, ``source["pairs"]`` overrides
@@ -565,16 +573,23 @@ def build_source_datasets(
     ``source["pairs"]`` or ``scale_data`` are a ``ValueError`` (:func:`check_data_settings`;
     ``name`` is the source's config key in the message, e.g. ``targets.scannet``)."""
     check_data_settings(source, scale_data, name)
+    wanted = SOURCE_KEYS + (SYNTHETIC_KEYS if source.get("synthetic") else ())
+    missing = [k for k in wanted if k not in source]
+    if missing:
+        raise ValueError(
+            f"{name}: no {', '.join(missing)} (a data config sets every one of "
+            f"{', '.join(wanted)}; see conf/data/*.yaml)"
+        )
     fmt, root = source["format"], source["root"]
     kwargs = {k: v for k, v in dict(scale_data).items() if k in PAIR_SETTINGS}
-    kwargs.update(dict(source.get("pairs", {}) or {}))
+    kwargs.update(dict(source["pairs"] or {}))
     if kwargs.get("image_hw") is not None:
         kwargs["image_hw"] = tuple(int(v) for v in kwargs["image_hw"])
-    kwargs["split_protocol"] = split_protocol or source.get("split_protocol", "official")
-    kwargs["on_bad_frame"] = source.get("on_bad_frame", "skip")
+    kwargs["split_protocol"] = split_protocol or source["split_protocol"]
+    kwargs["on_bad_frame"] = source["on_bad_frame"]
     kwargs["seed"] = seed
     kwargs["gt_correspondences"] = gt_correspondences
-    if source.get("synthetic", False):
+    if source["synthetic"]:
         from .synthetic import ensure_synthetic
 
         root = ensure_synthetic(
@@ -583,8 +598,8 @@ def build_source_datasets(
             domain=source["domain"],
             scenes=int(source["scenes"]),
             frames=int(source["frames"]),
-            seed=int(source.get("seed", 0)),
+            seed=int(source["seed"]),
             image_hw=tuple(int(v) for v in scale_data["image_hw"]),
-            sequences_per_scene=int(source.get("sequences_per_scene", 2)),
+            sequences_per_scene=int(source["sequences_per_scene"]),
         )
     return build_pair_datasets(fmt, root, cache_dir=cache_dir, **kwargs)

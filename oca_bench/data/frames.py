@@ -55,6 +55,8 @@ from .errors import (
     handle,
 )
 
+# the raw formats, one reader module each: the one list of dataset keys (oca_bench.paper checks
+# the paper tables' source / target against it)
 FORMATS = ("seven_scenes", "tum", "scannet", "rgbd_v2")
 INTRINSICS_FILE = "camera-intrinsics.txt"
 RIGID_ATOL = 5e-3

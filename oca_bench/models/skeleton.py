@@ -17,10 +17,16 @@ Pipeline (reference/matr.md §2; hook names from ``baselines/base.py``)::
 batch of ``oca_bench.data.dataset.PyramidCollate`` (batch size 1). ``out`` holds every key
 listed in ``baselines/base.py`` plus, with ``match``: "coarse_img_idx", "coarse_pcd_idx",
 "coarse_scores" (M,), "corr_uv" (C, 2) int64 pixels (u, v), "corr_pixel" (C,),
-"corr_point_idx" (C,), "corr_points" (C, 3) cloud frame, "corr_scores" (C,); with an OCA that
-traces, "oca_trace";
+"corr_point_idx" (C,), "corr_points" (C, 3) cloud frame, "corr_scores" (C,); with an OCA layer
+that traces, "oca_trace" (list over its steps k = 0..T of dicts "entropy", "top1", "y_sparsity");
 "generator" (the ``torch.Generator`` given, if any: the loss and the adapters draw from it).
 ``I2PSkeleton.loss(out, batch) -> {"loss", "coarse_loss", "fine_loss", <adapter extras>}``.
+
+The OCA layer (``oca=``, e.g. ``oca_bench.oca.build_oca(settings)``) is given at construction
+and fixed; it has no parameters or buffers, so a state dict of the model with OCA loads into
+the model without it and back (strict). Evaluating a checkpoint with other OCA settings = a
+new skeleton with that layer + ``load_state_dict``. Node masks, point patches, GT node pairs
+and the OCA slot: ``skeleton_nodes``.
 """
 
 from __future__ import annotations
@@ -34,13 +40,9 @@ from .baselines.base import BaselineAdapter, build_adapter
 from .image_backbone import ImageBackbone
 from .image_pyramid import ImagePyramid, level_grids
 from .matching import coarse_mutual_topk, fine_matching
-from .patches import (
-    gt_node_correspondences,
-    image_node_mask,
-    image_patches,
-    point_to_node_partition,
-)
+from .patches import image_patches
 from .point_backbone import PointBackbone
+from .skeleton_nodes import apply_oca, gt_nodes, node_partition
 from .transformer import FusionTransformer
 
 LUMINANCE = (0.2125, 0.7154, 0.0721)  # skimage rgb2gray, as 2D3D-MATR's loader
@@ -131,26 +133,22 @@ class I2PSkeleton(nn.Module):
         if not isinstance(adapter, BaselineAdapter):
             raise TypeError(f"I2PSkeleton: adapter must be a BaselineAdapter, got {adapter!r}")
         self.adapter = adapter
-        self.oca = None
-        self.set_oca(oca)
+        if oca is not None and not isinstance(oca, nn.Module):
+            raise TypeError(f"I2PSkeleton: oca must be an nn.Module or None, got {oca!r}")
+        if oca is not None and oca.state_dict():
+            raise ValueError(
+                "I2PSkeleton: the OCA layer must have no parameters or buffers (the state dict "
+                "is the same with and without OCA)"
+            )
+        self.oca = oca  # a submodule with an empty state dict, fixed for the model's life
 
-    # ------------------------------------------------------------------ switches
-
-    def set_oca(self, oca: nn.Module | None) -> I2PSkeleton:
-        """Insert (or with None remove) the OCA layer on the coarse features; weights untouched."""
-        if oca is not None and any(True for _ in oca.parameters()):
-            raise ValueError("I2PSkeleton.set_oca: the OCA layer must have no parameters")
-        # stored outside the module tree so the state dict is the same with and without OCA
-        self.__dict__["oca"] = oca
-        return self
+    # ------------------------------------------------------------------ forward
 
     def _hook(self, name: str):
         """The adapter's hook when it is active, else the Matr default."""
         if self.adapter.active:
             return getattr(self.adapter, name)
         return getattr(BaselineAdapter, name).__get__(self.adapter)
-
-    # ------------------------------------------------------------------ forward
 
     def prepare_image(self, image: torch.Tensor) -> torch.Tensor:
         """(1, 3, H, W) RGB in [0, 1] -> (1, 1|3, H, W) grey or RGB minus its per-image mean."""
@@ -213,53 +211,18 @@ class I2PSkeleton(nn.Module):
         out.update(self.pyramid(fused["img_tokens"], (gh, gw)))
         out["pcd_feats_c"] = fused["pcd_tokens"]
 
-        patches = image_patches((H, W), (gh, gw), self.num_levels, self.patch_stride, points.device)
-        out["img_patches"] = patches
-        depth = batch.get("depth_m")
-        if depth is not None:
-            out["img_node_mask"] = image_node_mask(depth.reshape(H, W), patches)
-        else:
-            out["img_node_mask"] = torch.ones(
-                out["img_feats_c"].shape[0], dtype=torch.bool, device=points.device
-            )
-        part = point_to_node_partition(points, pcd_nodes, self.points_per_patch)
-        out["pcd_patch_idx"], out["pcd_patch_mask"] = part["patch_idx"], part["patch_mask"]
-        out["pcd_node_size"] = part["node_size"]
-        out["pcd_node_mask"] = part["node_size"] > self.min_node_size
-
+        out["img_patches"] = image_patches(
+            (H, W), (gh, gw), self.num_levels, self.patch_stride, points.device
+        )
+        out.update(
+            node_partition(out, batch.get("depth_m"), self.points_per_patch, self.min_node_size)
+        )
         if compute_gt:
-            gt = gt_node_correspondences(
-                patches,
-                batch["depth_m"].reshape(H, W),
-                batch["K"],
-                points,
-                part["patch_idx"],
-                part["patch_mask"],
-                out["pcd_node_mask"],
-                batch["T_cam_cloud"],
-                radius_3d=self.gt_radius_3d,
-                radius_2d=self.gt_radius_2d,
-            )
-            out.update(
-                gt_node_img=gt["img_idx"],
-                gt_node_pcd=gt["pcd_idx"],
-                gt_node_overlap_min=gt["overlap_min"],
-                gt_node_overlap_max=gt["overlap_max"],
-            )
+            out.update(gt_nodes(out, batch, self.gt_radius_3d, self.gt_radius_2d))
 
         out = self._hook("coarse_features")(out)
         if self.oca is not None:
-            masks = (
-                {"x_mask": out["img_node_mask"], "y_mask": out["pcd_node_mask"]}
-                if self.oca_use_masks
-                else {}
-            )
-            out["img_feats_c"], out["pcd_feats_c"] = self.oca(
-                out["img_feats_c"], out["pcd_feats_c"], **masks
-            )
-            trace = getattr(self.oca, "last_trace", None)
-            if trace is not None:
-                out["oca_trace"] = trace
+            out.update(apply_oca(self.oca, out, self.oca_use_masks))
         out["img_feats_c_norm"] = F.normalize(out["img_feats_c"], dim=1)
         out["pcd_feats_c_norm"] = F.normalize(out["pcd_feats_c"], dim=1)
         out["coarse_dist"] = self._hook("coarse_distance")(

@@ -3,10 +3,10 @@ matching, with and without OCA, and the two-stage switch."""
 
 import pytest
 import torch
+from toy_batch import skeleton_kwargs, toy_batch_for_scale
 
 from oca_bench.models.baselines.common import count_parameters
 from oca_bench.models.skeleton import I2PSkeleton
-from oca_bench.models.toy import skeleton_kwargs, toy_batch_for_scale
 from oca_bench.oca import OCA
 
 SMALL = skeleton_kwargs("smoke")
@@ -18,9 +18,9 @@ def batch():
     return toy_batch_for_scale("smoke", 0)
 
 
-def _model(name):
+def _model(name, oca=None):
     torch.manual_seed(0)
-    return I2PSkeleton(adapter=name, adapter_kwargs=ADAPTER_KW[name], **SMALL)
+    return I2PSkeleton(adapter=name, adapter_kwargs=ADAPTER_KW[name], oca=oca, **SMALL)
 
 
 EXTRA = {
@@ -34,10 +34,8 @@ EXTRA = {
 @pytest.mark.parametrize("name", sorted(EXTRA))
 @pytest.mark.parametrize("with_oca", [False, True])
 def test_train_step_and_matching(batch, name, with_oca):
-    model = _model(name)
+    model = _model(name, OCA() if with_oca else None)
     assert model.adapter.name == name and count_parameters(model.adapter) >= 0
-    if with_oca:
-        model.set_oca(OCA())
     model.train()
     out = model(batch)
     terms = model.loss(out, batch)

@@ -402,6 +402,7 @@ def test_build_source_datasets_generates_synthetic(tmp_path):
         "frames": 10,
         "sequences_per_scene": 1,
         "seed": 0,
+        "split_protocol": "official",
         "on_bad_frame": "skip",
         "pairs": {
             "fragment_frames": 3,

@@ -1,6 +1,7 @@
 """A typo in ``source.pairs`` or ``scale.data`` is an error naming the key, never ignored."""
 
 import pytest
+from toy_batch import scale_config
 
 from oca_bench.data.dataset import (
     DATA_LAYER_KEYS,
@@ -8,7 +9,6 @@ from oca_bench.data.dataset import (
     build_source_datasets,
     check_data_settings,
 )
-from oca_bench.models.toy import scale_config
 
 SOURCE = {"format": "seven_scenes", "root": "/nonexistent", "synthetic": False, "pairs": {}}
 
@@ -32,6 +32,16 @@ def test_settings_the_caller_owns_are_not_pair_settings():
 def test_unknown_scale_data_key_is_an_error(tmp_path):
     with pytest.raises(ValueError, match=r"^scale\.data\.synthetic_scene: unknown data setting"):
         build_source_datasets(SOURCE, {"synthetic_scene": 2}, cache_dir=tmp_path)
+
+
+def test_a_missing_source_key_is_an_error_naming_it(tmp_path):
+    """No default in code: a data config names every key the data layer reads."""
+    with pytest.raises(ValueError) as e:
+        build_source_datasets(SOURCE, {}, cache_dir=tmp_path, name="targets.tum")
+    assert str(e.value).startswith("targets.tum: no split_protocol, on_bad_frame (a data config")
+    synthetic = {**SOURCE, "synthetic": True, "split_protocol": "official", "on_bad_frame": "skip"}
+    with pytest.raises(ValueError, match=r"^source: no domain, scenes, frames, sequences_per_"):
+        build_source_datasets(synthetic, {}, cache_dir=tmp_path)
 
 
 def test_target_sources_are_named_in_the_message():

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-
-from oca_bench.models.toy import toy_batch_for_scale
+from toy_batch import toy_batch_for_scale
 
 
 @pytest.fixture(scope="session")

@@ -108,7 +108,7 @@ def literal_overlaps(patches, depth, K, pts, patch_idx, patch_mask, node_mask, T
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_matches_literal_dense_version(seed):
-    from oca_bench.models.toy import toy_batch
+    from toy_batch import toy_batch
 
     b = toy_batch(seed, image_hw=(48, 64), max_points=1024, base_voxel_m=0.05, radius_2d=2.0)
     patches = image_patches((48, 64), (6, 8), num_levels=2, stride=2)

@@ -3,10 +3,11 @@
 import pytest
 import torch
 from torch import nn
+from toy_batch import skeleton_kwargs
 
 from oca_bench.models.baselines import BaselineAdapter
 from oca_bench.models.skeleton import I2PSkeleton
-from oca_bench.models.toy import skeleton_kwargs
+from oca_bench.oca import OCA
 
 
 class ScaleOCA(nn.Module):
@@ -74,25 +75,48 @@ def test_paper_config_builds():
     assert model.pyramid(tokens, (24, 32))["img_feats_c"].shape == (1008, 256)
 
 
-def test_oca_switch_changes_only_coarse_and_keeps_state(smoke_batch):
-    model = I2PSkeleton(**skeleton_kwargs("smoke")).eval()
-    keys = set(model.state_dict())
+def test_oca_given_at_construction_changes_only_coarse_and_keeps_state(smoke_batch):
+    kw = skeleton_kwargs("smoke")
+    model = I2PSkeleton(**kw).eval()
+    oca = ScaleOCA()
+    with_layer = I2PSkeleton(**kw, oca=oca).eval()
+    assert model.oca is None and with_layer.oca is oca
+    assert dict(with_layer.named_children())["oca"] is oca  # an ordinary submodule
+    assert not hasattr(with_layer, "set_oca")
+    # no OCA tensors: a state dict loads strictly into the model with OCA and back
+    assert list(with_layer.state_dict()) == list(model.state_dict())
+    with_layer.load_state_dict(model.state_dict())
+    model.load_state_dict(with_layer.state_dict())
     with torch.no_grad():
         base = model(smoke_batch, match=False)
-        oca = ScaleOCA()
-        model.set_oca(oca)
-        assert set(model.state_dict()) == keys
-        with_oca = model(smoke_batch, match=False)
-        model.set_oca(None)
-        again = model(smoke_batch, match=False)
+        with_oca = with_layer(smoke_batch, match=False)
     assert oca.calls == 1
     torch.testing.assert_close(with_oca["img_feats_f"], base["img_feats_f"])
     torch.testing.assert_close(with_oca["img_feats_c"], base["img_feats_c"] + 1.0)
     torch.testing.assert_close(with_oca["pcd_feats_c"], base["pcd_feats_c"] - 1.0)
     assert not torch.allclose(with_oca["coarse_dist"], base["coarse_dist"])
-    torch.testing.assert_close(again["coarse_dist"], base["coarse_dist"])
+    assert "oca_trace" not in with_oca and "oca_trace" not in base
     with pytest.raises(ValueError, match="no parameters"):
-        model.set_oca(nn.Linear(2, 2))
+        I2PSkeleton(**kw, oca=nn.Linear(2, 2))
+
+
+@pytest.mark.parametrize("trace", [False, True])
+def test_oca_layer_output_and_trace_in_the_output_dict(smoke_batch, trace):
+    kw = skeleton_kwargs("smoke")
+    model = I2PSkeleton(**kw).eval()
+    layer = OCA(T=3, trace=trace)
+    with_layer = I2PSkeleton(**kw, oca=layer).eval()
+    with_layer.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        base = model(smoke_batch, match=False)
+        out = with_layer(smoke_batch, match=False)
+    want = layer.refine(base["img_feats_c"], base["pcd_feats_c"])
+    assert torch.equal(out["img_feats_c"], want["x"]) and torch.equal(out["pcd_feats_c"], want["y"])
+    if trace:
+        assert out["oca_trace"] == want["trace"] and len(out["oca_trace"]) == 4  # k = 0..T
+        assert set(out["oca_trace"][0]) == {"entropy", "top1", "y_sparsity"}
+    else:
+        assert "oca_trace" not in out
 
 
 class DoubleCoarse(BaselineAdapter):

@@ -1,9 +1,9 @@
 # Bridge / B2-3Dnet (Cheng et al., AAAI 2025): GRL domain classifier, uncertainty-aware sampled
 # tokens through a shared cross-only transformer, element-wise max distance, entropy hinge.
 # oca_bench/models/baselines/bridge.py; reference/baselines.md §2 (7-Scenes code values).
+# name = this file's stem = the adapter's registry name; label, schedule and note are the
+# adapter class's (oca_bench.models.baselines); this file holds its keyword arguments only.
 name: bridge
-label: Bridge
-schedule: one_stage
 adapter:
   levels: [0, 1]            # sampled pyramid levels (q2, q3)
   real_levels: []           # RGB-D V2 code: [2] adds q4 from the real level-2 features

@@ -2,9 +2,9 @@
 # with its covariance loss, GOS Sinkhorn selection of coarse matches.
 # oca_bench/models/baselines/ca_i2p.py; reference/baselines.md §3. No public code: most values
 # below are guesses (see the module docstring).
+# name = this file's stem = the adapter's registry name; label, schedule and note are the
+# adapter class's (oca_bench.models.baselines); this file holds its keyword arguments only.
 name: ca_i2p
-label: CA-I2P
-schedule: one_stage
 adapter:
   kernel: 7                 # triplet-attention conv (guess: Triplet Attention's 7)
   repeats: 1                # CAA repeats X (unknown)

@@ -6,9 +6,9 @@ synthetic: true
 domain: seven_scenes_like   # seven_scenes_like | scannet_like | tum_like | rgbd_v2_like | textureless
 root: null                  # null = generate under ${paths.data}/<domain>-<format>-<scale>
 # generation sizes come from the scale (conf/scale/*.yaml, data.synthetic_*)
-scenes: ${oc.select:scale.data.synthetic_scenes,3}
-sequences_per_scene: ${oc.select:scale.data.synthetic_sequences,2}
-frames: ${oc.select:scale.data.synthetic_frames,100}   # per sequence
+scenes: ${scale.data.synthetic_scenes}
+sequences_per_scene: ${scale.data.synthetic_sequences}
+frames: ${scale.data.synthetic_frames}   # per sequence
 seed: 0                     # generator seed (the scenes); the run's seed drives sampling
 split_protocol: official    # official (7-Scenes split files / by sequence) | finetune (1:10)
 on_bad_frame: skip          # skip (counted, logged, reported) | raise

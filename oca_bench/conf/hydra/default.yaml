@@ -16,4 +16,4 @@ sweep:
 callbacks:
   # creates the MLflow store + the sweep's parent run before jobs start; builds tables at the end
   mlflow_parent:
-    _target_: oca_bench.tracking.MultirunCallback
+    _target_: oca_bench.sweep.MultirunCallback

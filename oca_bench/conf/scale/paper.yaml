@@ -1,4 +1,12 @@
-# scale=paper: 2D3D-MATR's published settings (reference/matr.md) and OCA's 25 + 7 epochs.
+# scale=paper: 2D3D-MATR's published sizes (reference/matr.md) and OCA's 25 + 7 epochs.
+# A scale sets sizes only; how it learns and matches is the recipe (conf/recipe/), default
+# here: matr (MATR's published recipe).
+defaults:
+  # the primary config's recipe entry (a plain /recipe here would be scale.recipe);
+  # recipe=NAME on the command line wins
+  - override /recipe@_global_.recipe: matr
+  - _self_
+
 name: paper
 data:                       # oca_bench.data (the data layer); 2D3D-MATR's settings
   image_hw: [480, 640]
@@ -18,43 +26,35 @@ data:                       # oca_bench.data (the data layer); 2D3D-MATR's setti
   corr_radius_3d_m: 0.0375    # GT pixel-point pairs (matr.md 1.3)
   corr_radius_2d_px: 8.0
 train:
-  epochs_pretrain: 25
-  epochs_continue: 7
+  epochs_pretrain: 25         # E1
+  epochs_continue: 7          # E2
   epochs_finetune: 7
-  max_train_pairs: null
+  max_train_pairs: null       # null: all training pairs
+  max_continue_pairs: ${.max_train_pairs}       # the continue stages (E2): all, as pretraining
+  max_second_stage_pairs: ${.max_train_pairs}   # stage 2 of a two-stage baseline: all
 eval:                       # test time only: these enter evaluation keys, never stage keys
-  max_test_pairs: null
-  coarse_topk: 3            # 7-Scenes config (RGB-D V2 config: 5)
-  coarse_threshold: 0.75    # 7-Scenes config (RGB-D V2 config: 0.85)
-  num_correspondences: 96
-  fine_topk: 1              # 7-Scenes config (RGB-D V2 config: 2)
-  fine_threshold: 0.75
-  pnp_iterations: 50000
-  pnp_reprojection_px: 8.0
-  pnp_method: ransac          # ransac (as 2D3D-MATR), usac, usac_lo, magsac, prosac
-  pnp_refine: false          # Levenberg-Marquardt on the inliers after the robust fit
+  max_test_pairs: null        # null: all test pairs
+  pnp_iterations: 50000       # as MATR
+  pnp_reprojection_px: 8.0    # as MATR, at 640 wide
 model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
-  grayscale: false          # OCA protocol: RGB input (true = the original MATR's grey input)
   image_channels: [128, 256, 512]
   fine_dim: 128
-  point_init_dim: 64        # point channels 64..1024
-  base_voxel_m: ${oc.select:..data.base_voxel_m,0.025}   # must equal the data pyramid's
-  radius_factor: ${oc.select:..data.radius_factor,2.5}
+  point_init_dim: 64          # point channels 64..1024
+  base_voxel_m: ${..data.base_voxel_m}   # must equal the data pyramid's
+  radius_factor: ${..data.radius_factor}
   transformer_dim: 256
   transformer_heads: 4
   transformer_blocks: [self, cross, self, cross, self, cross]
   coarse_grid: [24, 32]
-  num_levels: 3             # 768 + 192 + 48 = 1008 image nodes
+  num_levels: 3               # 768 + 192 + 48 = 1008 image nodes
   patch_stride: 2
   points_per_patch: 128
   min_node_size: 5
-  gt_radius_3d: ${oc.select:..data.corr_radius_3d_m,0.0375}   # = the data GT pairs'
-  gt_radius_2d: ${oc.select:..data.corr_radius_2d_px,8.0}
+  gt_radius_3d: ${..data.corr_radius_3d_m}   # = the data GT pairs'
+  gt_radius_2d: ${..data.corr_radius_2d_px}
   loss:
-    coarse: {matr_overlap_bug: false}
-    fine:
-      max_correspondences: 256
-      positive_radius_3d: ${oc.select:....data.corr_radius_3d_m,0.0375}
-      negative_radius_3d: 0.1
-      positive_radius_2d: ${oc.select:....data.corr_radius_2d_px,8.0}
-      negative_radius_2d: 12.0
+    fine:                     # the fine loss's radii; positive = the GT pairs' radii
+      positive_radius_3d: ${....data.corr_radius_3d_m}
+      negative_radius_3d: 0.1   # as MATR
+      positive_radius_2d: ${....data.corr_radius_2d_px}
+      negative_radius_2d: 12.0  # as MATR (1.5 x the positive radius)

@@ -10,6 +10,6 @@ log_every_n_steps: 10
 enable_progress_bar: true
 gradient_clip_val: null
 # torch.use_deterministic_algorithms on: every CPU op of the five baselines has a deterministic
-# kernel (an op without one would raise); ~3-5 % slower per step. Same-machine reruns give
-# identical weights and records (tests/test_reproducible.py): see oca_bench/determinism.py.
+# kernel (an op without one would raise). Same-machine reruns give identical weights and
+# records (tests/test_reproducible.py): see oca_bench/determinism.py.
 deterministic: true

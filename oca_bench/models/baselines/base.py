@@ -44,7 +44,8 @@ with a prefix such as ``"bridge/..."``):
 
 Constructor: ``build_adapter(name, **kwargs)`` passes the skeleton's sizes ``fine_dim`` (C_f),
 ``coarse_dim`` (c), ``coarse_grid`` ((Gh, Gw) of level 0), ``num_levels`` and the config's
-baseline kwargs. A subclass takes its own keyword arguments and forwards the rest::
+baseline kwargs (``adapter:`` of ``conf/baseline/<name>.yaml``). A subclass takes its own keyword
+arguments and forwards the rest::
 
     class MyAdapter(BaselineAdapter):
         name, label, schedule = "my", "My method", "one_stage"
@@ -56,6 +57,22 @@ Two-stage baselines (``schedule = "two_stage"``): the experiment starts their st
 Matr's own pretraining stage (``oca_bench.stages.load_parent_weights``: only the adapter's
 tensors, ``model.adapter.*``, start fresh). The skeleton calls the hooks only while the adapter
 is ``active`` (``set_active``); when inactive the base-class defaults (Matr) are used.
+
+The registry is the one source of a baseline's identity: its class attributes ``name`` (the
+registry key, equal to the stem of its ``conf/baseline/<name>.yaml``, which holds only the
+adapter's keyword arguments), ``label`` (table rows, MLflow tags), ``schedule`` and ``note`` (a
+caveat for the table footer, e.g. LDF-I2P's proxy). Adapters come from two places:
+
+- the modules of this package, one per baseline (``<name>.py``), imported on demand;
+- the entry point group ``oca_bench.baselines`` of any installed distribution: entry point name
+  = the baseline's name, value ``module:Class`` or ``module`` (every adapter class the module
+  defines is registered), e.g. in a ``pyproject.toml``::
+
+      [project.entry-points."oca_bench.baselines"]
+      my = "my_package.my_adapter:MyAdapter"
+
+  (its YAML goes in ``<your conf>/baseline/my.yaml``, found with
+  ``hydra.searchpath=[file:///path/to/your/conf]`` or ``[pkg://my_package.conf]``).
 """
 
 from __future__ import annotations
@@ -63,6 +80,9 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import pkgutil
+import re
+from importlib import metadata
+from types import ModuleType
 
 import torch
 from torch import nn
@@ -73,9 +93,10 @@ SCHEDULES = ("one_stage", "two_stage")
 class BaselineAdapter(nn.Module):
     """Hooks a baseline uses to change the shared skeleton; every default changes nothing (Matr)."""
 
-    name: str = "matr"
-    label: str = "Matr"
-    schedule: str = "one_stage"
+    name: str = "matr"  # registry key = conf/baseline/<name>.yaml = MLflow tag oca_bench.baseline
+    label: str = "Matr"  # the table rows' label ("Flow-I2P" -> "Flow-I2P+OCA")
+    schedule: str = "one_stage"  # SCHEDULES: two_stage = stage 2 starts from Matr's pretraining
+    note: str | None = None  # a caveat the table footer prints ("Note: <label>: <note>")
 
     def __init__(
         self,
@@ -144,13 +165,34 @@ class BaselineAdapter(nn.Module):
 
 # ----------------------------------------------------------------------------- registry
 
+ENTRY_POINT_GROUP = "oca_bench.baselines"
+NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]*")  # a config stem, an MLflow tag, a stage-key part
+
+_NOT_ADAPTERS = {"base", "common"}  # modules of this package that hold no baseline
 _REGISTRY: dict[str, type[BaselineAdapter]] = {}
+_LOADED_ENTRY_POINTS: set[str] = set()
+
+
+def check_adapter_class(cls: type) -> None:
+    """ValueError / TypeError unless ``cls`` is a BaselineAdapter subclass with a valid ``name``
+    (lower-case identifier), ``label`` (non-empty), ``schedule`` (SCHEDULES) and ``note``
+    (None or non-empty text)."""
+    if not (isinstance(cls, type) and issubclass(cls, BaselineAdapter)):
+        raise TypeError(f"a baseline adapter must be a BaselineAdapter subclass, got {cls!r}")
+    where = f"{cls.__module__}.{cls.__qualname__}"
+    if not isinstance(cls.name, str) or not NAME_PATTERN.fullmatch(cls.name):
+        raise ValueError(f"{where}.name={cls.name!r}: expected a lower-case identifier")
+    if not isinstance(cls.label, str) or not cls.label.strip():
+        raise ValueError(f"{where}.label={cls.label!r}: expected a non-empty string")
+    if cls.schedule not in SCHEDULES:
+        raise ValueError(f"{where}.schedule={cls.schedule!r}; expected one of {SCHEDULES}")
+    if cls.note is not None and (not isinstance(cls.note, str) or not cls.note.strip()):
+        raise ValueError(f"{where}.note={cls.note!r}: expected None or a non-empty string")
 
 
 def register_adapter(cls: type[BaselineAdapter]) -> type[BaselineAdapter]:
     """Class decorator: make ``cls`` buildable by ``build_adapter(cls.name)``."""
-    if not (isinstance(cls, type) and issubclass(cls, BaselineAdapter)):
-        raise TypeError(f"register_adapter expects a BaselineAdapter subclass, got {cls!r}")
+    check_adapter_class(cls)
     other = _REGISTRY.get(cls.name)
     if other is not None and other is not cls and other.__qualname__ != cls.__qualname__:
         raise ValueError(f"baseline name {cls.name!r} registered twice: {other} and {cls}")
@@ -158,49 +200,89 @@ def register_adapter(cls: type[BaselineAdapter]) -> type[BaselineAdapter]:
     return cls
 
 
-def _discover(name: str | None = None) -> None:
-    """Import ``oca_bench.models.baselines.<name>`` (or every module there) so they register.
+def _register_module(module: ModuleType) -> list[str]:
+    """Register every adapter class ``module`` defines with a ``name`` of its own (a subclass
+    that inherits its parent's name is a helper, not a baseline); returns their names."""
+    names = []
+    for obj in list(vars(module).values()):
+        if (
+            isinstance(obj, type)
+            and issubclass(obj, BaselineAdapter)
+            and obj is not BaselineAdapter
+            and obj.__module__ == module.__name__
+            and "name" in vars(obj)
+        ):
+            register_adapter(obj)
+            names.append(obj.name)
+    return names
 
-    A module also counts when it merely defines a BaselineAdapter subclass with that ``name``
-    (no decorator needed).
-    """
-    pkg = importlib.import_module("oca_bench.models.baselines")
+
+def _builtin_modules(name: str | None = None) -> list[str]:
+    """Module names of the built-in adapters (``oca_bench/models/baselines/<name>.py``)."""
     if name is not None:
-        modules = [name] if importlib.util.find_spec(f"{pkg.__name__}.{name}") else []
-    else:
-        modules = [m.name for m in pkgutil.iter_modules(pkg.__path__) if m.name != "base"]
-    for mod_name in modules:
-        mod = importlib.import_module(f"{pkg.__name__}.{mod_name}")
-        for obj in vars(mod).values():
-            if (
-                isinstance(obj, type)
-                and issubclass(obj, BaselineAdapter)
-                and obj.__module__ == mod.__name__
-                and obj.name not in _REGISTRY
-            ):
-                _REGISTRY[obj.name] = obj
+        if not NAME_PATTERN.fullmatch(name) or name in _NOT_ADAPTERS:
+            return []
+        found = importlib.util.find_spec(f"{__package__}.{name}") is not None
+        return [f"{__package__}.{name}"] if found else []
+    pkg = importlib.import_module(__package__)
+    names = [m.name for m in pkgutil.iter_modules(pkg.__path__) if m.name not in _NOT_ADAPTERS]
+    return [f"{__package__}.{n}" for n in names]
+
+
+def _load_entry_point(ep: metadata.EntryPoint) -> None:
+    """Import an ``oca_bench.baselines`` entry point (``module:Class`` or ``module``) and
+    register its adapter, which must be named like the entry point."""
+    if ep.name in _LOADED_ENTRY_POINTS:
+        return
+    dist = getattr(ep.dist, "name", None) or "?"
+    where = f"entry point {ep.name} = {ep.value} (group {ENTRY_POINT_GROUP}, distribution {dist})"
+    try:
+        obj = ep.load()
+    except Exception as err:  # noqa: BLE001 - re-raised with the entry point named
+        raise ImportError(f"{where}: cannot be imported: {err}") from err
+    try:
+        names = [register_adapter(obj).name] if isinstance(obj, type) else _register_module(obj)
+    except (TypeError, ValueError) as err:
+        raise ImportError(f"{where}: {err}") from err
+    if ep.name not in names:
+        raise ImportError(f"{where}: defines no adapter named {ep.name!r} (found: {names})")
+    _LOADED_ENTRY_POINTS.add(ep.name)
+
+
+def _discover(name: str | None = None) -> None:
+    """Register the adapter ``name`` (or every adapter): the built-in module of that name, then
+    the ``oca_bench.baselines`` entry points of that name (installed packages, or a
+    ``*.dist-info/entry_points.txt`` on sys.path)."""
+    for module in _builtin_modules(name):
+        _register_module(importlib.import_module(module))
+    if name is not None and name in _REGISTRY:
+        return
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if name is None or ep.name == name:
+            _load_entry_point(ep)
 
 
 def available_adapters() -> list[str]:
-    """Names of every adapter found in ``oca_bench/models/baselines/``."""
+    """Names of every registered adapter (built-in and entry points), sorted."""
     _discover()
     return sorted(_REGISTRY)
 
 
 def adapter_class(name: str) -> type[BaselineAdapter]:
-    """The adapter class registered under ``name`` (imports its module on demand)."""
+    """The adapter class registered under ``name`` (imports its module on demand): the one
+    source of a baseline's ``label``, ``schedule`` and ``note``."""
     if name not in _REGISTRY:
         _discover(name)
     if name not in _REGISTRY:
         raise KeyError(
             f"unknown baseline {name!r}: no adapter with that name in oca_bench/models/baselines/ "
-            f"(available: {available_adapters()})"
+            f"or in the entry point group {ENTRY_POINT_GROUP!r} (available: {available_adapters()})"
         )
     return _REGISTRY[name]
 
 
 def build_adapter(name: str, **kwargs) -> BaselineAdapter:
-    """Build the adapter ``name`` (matr, flow_i2p, bridge, ca_i2p, ldf_i2p) with ``kwargs``.
+    """Build the registered adapter ``name`` (see :func:`available_adapters`) with ``kwargs``.
 
     ``kwargs`` = the skeleton's sizes (fine_dim, coarse_dim, coarse_grid, num_levels) plus the
     baseline's own keyword arguments from ``conf/baseline/<name>.yaml`` (``adapter:`` section).

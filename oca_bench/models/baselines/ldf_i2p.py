@@ -110,6 +110,7 @@ class LDFI2PProxyAdapter(BaselineAdapter):
     name = "ldf_i2p"
     label = "LDF-I2P (proxy)"
     schedule = "two_stage"
+    note = "no public description exists; a documented keypoint-head proxy."
 
     def __init__(
         self,

@@ -1,25 +1,36 @@
-"""A tiny analytic scene -> one batch in the data->model contract (tests and benchmarks only).
+"""Test helper: a tiny analytic scene -> one batch in the data->model contract.
 
-The scene is the inside of a textured box room with two solid boxes in it, ray-cast exactly:
-the image and its depth come from camera 1, the point cloud is the back-projected depth of a
-nearby camera 2 (in camera 2's frame), so ``T_cam_cloud = T_cam1_world @ T_world_cam2``.
-GT pixel-point pairs are mutual 3D nearest neighbours (< ``radius_3d`` and < ``radius_2d`` px),
-as matr.md §1.3. The point pyramid is built here with numpy/scipy (grid barycentres with origin
-floor(min / vs) * vs, cKDTree radius neighbours sorted by distance, padded with N_i), the same
-convention as ``oca_bench.data.dataset.PyramidCollate``; use the data layer for real data.
+The scene is the inside of a textured box room with boxes in it, ray-cast exactly: the image
+and its depth come from camera 1, the point cloud is the back-projected depth of a nearby
+camera 2 (in camera 2's frame), so ``T_cam_cloud = T_cam1_world @ T_world_cam2``. GT
+pixel-point pairs are mutual 3D nearest neighbours (< ``radius_3d`` and < ``radius_2d`` px),
+as matr.md §1.3.
 
-``toy_batch(seed, image_hw, max_points, ...) -> dict`` returns torch tensors as PyramidCollate does.
+The batch is collated by the data layer itself (:class:`oca_bench.data.dataset.PyramidCollate`,
+i.e. :func:`oca_bench.data.point_pyramid.build_pyramid`); only the neighbour limits are the
+toy's own: with one sample there is no dataset to calibrate on, so each level's limit is the
+0.8 quantile (ceil) of its radius-neighbour counts (:func:`toy_neighbor_limits`).
+
+- ``toy_batch(seed, image_hw, max_points, ...) -> dict``: torch tensors as PyramidCollate's.
+- ``scale_config(name)`` / ``skeleton_kwargs(name)`` / ``toy_batch_for_scale(name, seed)``:
+  sized by the composed ``scale=<name>`` (:func:`oca_bench.bench.scale_config`: Hydra's
+  compose, so the scale's recipe is merged in as an experiment sees it).
+
+Benchmarks use real synthetic pairs instead (:mod:`oca_bench.data.sample`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-import torch
 from scipy.spatial import cKDTree
 
-from ..geometry import axis_angle_to_R, invert_T, make_T
+from oca_bench.bench import scale_config
+from oca_bench.data.dataset import PyramidCollate
+from oca_bench.data.point_pyramid import grid_subsample, neighbor_counts
+from oca_bench.geometry import axis_angle_to_R, back_project, invert_T, make_T
 
 ROOM = (np.array([-2.0, -1.2, -1.5]), np.array([2.0, 1.4, 3.0]))
+NUM_STAGES = 4
 
 
 def _make_boxes(n: int = 70, seed: int = 1234) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -73,66 +84,6 @@ def _texture(p_world: np.ndarray) -> np.ndarray:
     return np.clip(np.stack([r, g, b], 1), 0.0, 1.0)
 
 
-def _back_project(depth: np.ndarray, K: np.ndarray):
-    v, u = np.nonzero(depth > 0)
-    z = depth[v, u].astype(np.float64)
-    pts = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], 1)
-    return pts, np.stack([u, v], 1)
-
-
-def grid_subsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Voxel barycentres, grid origin floor(min / voxel) * voxel."""
-    origin = np.floor(points.min(0) / voxel) * voxel
-    keys = np.floor((points - origin) / voxel).astype(np.int64)
-    _, inv = np.unique(keys, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    sums = np.zeros((inv.max() + 1, 3))
-    np.add.at(sums, inv, points)
-    return (sums / np.bincount(inv)[:, None]).astype(np.float32)
-
-
-def radius_neighbors(q: np.ndarray, s: np.ndarray, radius: float, limit: int) -> np.ndarray:
-    """(Nq, limit) int64 neighbours of q in s within radius, sorted, padded with len(s)."""
-    limit = max(1, min(int(limit), len(s)))
-    _, idx = cKDTree(s).query(q, k=limit, distance_upper_bound=radius)
-    return np.asarray(idx, dtype=np.int64).reshape(len(q), limit)
-
-
-def build_pyramid(
-    points: np.ndarray,
-    base_voxel_m: float,
-    radius_factor: float = 2.5,
-    neighbor_limits: list[int] | None = None,
-    num_stages: int = 4,
-) -> dict[str, list[torch.Tensor]]:
-    """points_list / neighbors_list / subsampling_list / upsampling_list as PyramidCollate."""
-    pts = [points.astype(np.float32)]
-    for i in range(1, num_stages):
-        pts.append(grid_subsample(pts[-1], base_voxel_m * 2**i))
-    radii = [base_voxel_m * radius_factor * 2**i for i in range(num_stages)]
-    if neighbor_limits is None:  # 80% of the neighbourhoods fit (matr.md §2.3), on this sample
-        neighbor_limits = [
-            int(np.ceil(np.quantile(cKDTree(p).query_ball_point(p, r, return_length=True), 0.8)))
-            for p, r in zip(pts, radii)
-        ]
-    nb = [radius_neighbors(p, p, r, lim) for p, r, lim in zip(pts, radii, neighbor_limits)]
-    sub = [
-        radius_neighbors(pts[i + 1], pts[i], radii[i], neighbor_limits[i])
-        for i in range(num_stages - 1)
-    ]
-    up = [
-        radius_neighbors(pts[i], pts[i + 1], 2 * radii[i], neighbor_limits[i + 1])
-        for i in range(num_stages - 1)
-    ]
-    return {
-        "points_list": [torch.from_numpy(p) for p in pts],
-        "neighbors_list": [torch.from_numpy(n) for n in nb],
-        "subsampling_list": [torch.from_numpy(s) for s in sub],
-        "upsampling_list": [torch.from_numpy(u) for u in up],
-        "neighbor_limits": list(neighbor_limits),
-    }
-
-
 def toy_sample(
     seed: int = 0,
     image_hw: tuple[int, int] = (120, 160),
@@ -151,7 +102,7 @@ def toy_sample(
     R12 = axis_angle_to_R(rng.normal(size=3), np.deg2rad(rng.uniform(5, 15)))
     T_world_cam2 = T_world_cam1 @ make_T(R12, rng.normal(size=3) * baseline_m / np.sqrt(3))
     depth1 = _ray_cast(K, T_world_cam1, H, W)
-    pix_cam, pix_uv = _back_project(depth1, K)
+    pix_cam, pix_uv = back_project(depth1, K, return_pixels=True)
     rgb = np.zeros((H * W, 3))
     pix_world = pix_cam @ T_world_cam1[:3, :3].T + T_world_cam1[:3, 3]
     rgb[pix_uv[:, 1] * W + pix_uv[:, 0]] = _texture(pix_world)
@@ -160,13 +111,13 @@ def toy_sample(
     K2 = K.copy()
     K2[:2] *= 2.0  # the fragment is rendered at twice the resolution
     depth2 = _ray_cast(K2, T_world_cam2, 2 * H, 2 * W)
-    cloud, _ = _back_project(depth2, K2)
+    cloud = back_project(depth2, K2)
     if len(cloud) > max_points:
         cloud = cloud[rng.choice(len(cloud), max_points, replace=False)]
     cloud = cloud.astype(np.float32)
     T_cam_cloud = invert_T(T_world_cam1) @ T_world_cam2
 
-    # GT pixel-point pairs: mutual nearest neighbours in 3D (camera frame)
+    # GT pixel-point pairs: mutual nearest neighbours in 3D (camera frame), on the exact depth
     cloud_cam = cloud @ T_cam_cloud[:3, :3].T + T_cam_cloud[:3, 3]
     d_pc, nn_pc = cKDTree(cloud_cam).query(pix_cam)
     _, nn_cp = cKDTree(pix_cam).query(cloud_cam)
@@ -189,25 +140,30 @@ def toy_sample(
     }
 
 
+def toy_neighbor_limits(
+    points: np.ndarray, base_voxel_m: float, radius_factor: float = 2.5
+) -> list[int]:
+    """Per level of the pyramid: ceil of the 0.8 quantile of the radius-neighbour counts on
+    this one sample (80% of the neighbourhoods fit, matr.md §2.3)."""
+    pts = [np.asarray(points, np.float32)]
+    for i in range(1, NUM_STAGES):
+        pts.append(grid_subsample(pts[-1], base_voxel_m * 2**i))
+    radii = [base_voxel_m * radius_factor * 2**i for i in range(NUM_STAGES)]
+    return [int(np.ceil(np.quantile(neighbor_counts(p, p, r), 0.8))) for p, r in zip(pts, radii)]
+
+
 def collate_one(
     sample: dict,
     base_voxel_m: float = 0.05,
     radius_factor: float = 2.5,
     neighbor_limits: list[int] | None = None,
 ) -> dict:
-    """A numpy sample -> the batch of the contract (torch tensors + the point pyramid)."""
-    batch = {
-        "scene": sample["scene"],
-        "pair_id": sample["pair_id"],
-        "overlap": float(sample["overlap"]),
-        "image": torch.from_numpy(sample["image"])[None],
-        "depth_m": torch.from_numpy(sample["depth_m"])[None],
-    }
-    for key in ("K", "points", "feats", "T_cam_cloud", "gt_corr_uv", "gt_corr_idx"):
-        batch[key] = torch.from_numpy(np.ascontiguousarray(sample[key]))
-    pyr = build_pyramid(sample["points"], base_voxel_m, radius_factor, neighbor_limits)
-    batch.update(pyr)
-    return batch
+    """A numpy sample -> the batch of the contract, by the data layer's PyramidCollate
+    (``neighbor_limits=None``: :func:`toy_neighbor_limits`)."""
+    if neighbor_limits is None:
+        neighbor_limits = toy_neighbor_limits(sample["points"], base_voxel_m, radius_factor)
+    collate = PyramidCollate(NUM_STAGES, base_voxel_m, radius_factor, neighbor_limits)
+    return collate([sample])
 
 
 def toy_batch(
@@ -232,19 +188,6 @@ def toy_batch(
 # ----------------------------------------------------------------------------- scale configs
 
 LIT_ONLY_KEYS = ("pnp_iterations", "pnp_reprojection_px", "pnp_confidence", "lr", "weight_decay")
-
-
-def scale_config(name: str) -> dict:
-    """``conf/scale/<name>.yaml`` resolved as Hydra places it (under ``scale``), plain dict."""
-    from omegaconf import OmegaConf
-
-    from .. import CONF_DIR
-
-    path = CONF_DIR / "scale" / f"{name}.yaml"
-    if not path.exists():
-        raise FileNotFoundError(f"no scale config {path}")
-    cfg = OmegaConf.create({"scale": OmegaConf.load(path)})
-    return OmegaConf.to_container(cfg.scale, resolve=True)
 
 
 def skeleton_kwargs(name: str) -> dict:

@@ -1,0 +1,253 @@
+"""Evaluating one cell: its MLflow eval run, its result, and the evaluation cache around both.
+
+In: the experiment's :class:`oca_bench.chain.Plan` (cells, chains, eval identities), its
+:class:`oca_bench.data_roles.DataRoles` (test loaders, data sources, ``cache_dir``), a
+:class:`oca_bench.tracking.Tracker`, ``make_module(stage_cfg, oca) -> I2PLitModule`` (the
+test-time settings of the current config, :func:`oca_bench.runtime.make_module`), the Trainer
+arguments and the resolved config (a dict, logged with each run; its top-level ``recipe``, where
+set, tags the runs ``oca_bench.recipe``).
+
+Out (:class:`Evaluator`):
+
+- ``run_cells(cells, parent, runner, evals) -> cell name -> run_cell(...)`` (with a progress bar);
+- ``run_cell(cell, parent, runner, evals) -> {run_id, status: reused | finished | failed[,
+  reason]}``: under the lock of the cell's evaluation key (:class:`oca_bench.eval_cache.EvalCache`)
+  reuse a cached result (logging it again, as a restored run, where its MLflow run is gone),
+  else train what the chain lacks (``runner.ensure``) and evaluate;
+- ``evaluate(cell, last, ident, parent, runner) -> (run_id, result)``: test the chain's last
+  stage with the evaluation's OCA settings (``trace=True``: the attention evolution is plotted);
+- ``result = {metrics: {"test/<M>": float}, params: {...}, records: [per-pair dicts]}`` (the
+  records are ``records/pairs.json`` of the run; ``eval_result`` builds it);
+- ``eval_tags(cell, last, ident)``: the run's ``oca_bench.*`` tags (kind, baseline, its label
+  from the adapter registry, variant, protocol, source, target, experiment, scale, seed, recipe
+  where set, eval_key, stage_key).
+
+Every eval run it opens ends FINISHED, FAILED (with the reason) or KILLED (interrupted).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import statistics
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from oca_bench.chain import Cell, Plan
+from oca_bench.data_roles import DataRoles
+from oca_bench.determinism import environment
+from oca_bench.eval_cache import EvalCache
+from oca_bench.stages import StageFailed, StageRunner, StageSpec, content_key
+from oca_bench.tracking import TAG, Tracker, git_revision
+
+log = logging.getLogger(__name__)
+
+
+class Evaluator:
+    """Evaluations of an experiment's cells (see the module docstring)."""
+
+    def __init__(
+        self,
+        plan: Plan,
+        data: DataRoles,
+        tracker: Tracker,
+        make_module: Callable[[dict, dict | None], object],
+        trainer_kwargs: dict,
+        config: dict,
+    ):
+        self.plan, self.data, self.tracker = plan, data, tracker
+        self.make_module, self.trainer_kwargs = make_module, trainer_kwargs
+        self.config, self.recipe = config, config.get("recipe")  # None: no recipe tag
+
+    def eval_tags(self, cell: Cell, last: StageSpec, ident: dict) -> dict:
+        from oca_bench.models.baselines import adapter_class
+
+        label = adapter_class(cell.baseline).label
+        tags = {TAG + k: v for k, v in self.plan.cell_tags(cell, label).items()}
+        if self.recipe is not None:
+            tags[TAG + "recipe"] = self.recipe
+        return {**tags, TAG + "eval_key": content_key(ident), TAG + "stage_key": last.key}
+
+    def evaluate(
+        self, cell: Cell, last: StageSpec, ident: dict, parent: str, runner: StageRunner
+    ) -> tuple[str, dict]:
+        """Evaluate ``cell`` (its chain ends in ``last``; ``ident`` = its eval identity) in a
+        new MLflow run; returns the run id and the result (metrics, params, records)."""
+        import lightning as L
+
+        plan = self.plan
+        run_id = self.tracker.create_run(
+            plan.cell_name(cell), self.eval_tags(cell, last, ident), parent
+        )
+        try:
+            eval_oca = plan.variants[cell.variant]["eval_oca"]
+            module = self.make_module(
+                last.config, plan.oca_settings(trace=True) if eval_oca else None
+            )
+            module.load_state_dict(runner.cache.load(last.key)["state_dict"])
+            role = cell.target
+            split = self.data.split_protocol(role)
+            limit = ident["eval"]["max_test_pairs"]
+            loader = self.data.loader(role, split, "test", False, limit)
+            trainer = L.Trainer(
+                logger=False,
+                enable_checkpointing=False,
+                enable_model_summary=False,
+                default_root_dir=str(self.data.cache_dir / "eval"),
+                # evaluation runs in this process (its records are read here), on one device
+                **{**self.trainer_kwargs, "devices": 1, "strategy": "auto"},
+            )
+            trainer.test(module, loader, verbose=False)
+            result = self.eval_result(cell, ident, module)
+            self.log_eval(run_id, ident, result)
+            self.log_examples(run_id, cell, module)
+        except Exception as e:
+            self.tracker.end_run(run_id, "FAILED", f"evaluation failed: {type(e).__name__}: {e}")
+            raise
+        except BaseException:
+            self.tracker.end_run(run_id, "KILLED", "interrupted")
+            raise
+        self.tracker.end_run(run_id, "FINISHED")
+        return run_id, result
+
+    def eval_result(self, cell: Cell, ident: dict, module) -> dict:
+        """What an evaluation produced, as plain JSON: metrics, params, per-pair records."""
+        plan = self.plan
+        m = {f"test/{k}": float(v) for k, v in module.test_metrics.items() if _is_number(v)}
+        recs = [_jsonable(r) for r in module.test_records]
+        if recs:
+            m["test/time_s"] = statistics.median(r["time_model_s"] for r in recs)
+            m["test/time_pnp_s"] = statistics.median(r["time_pnp_s"] for r in recs)
+        params = {
+            "baseline": cell.baseline,
+            "variant": cell.variant,
+            "target": plan.target_name(cell),
+            "protocol": plan.protocol,
+            "scale": plan.scale["name"],
+            "eval_oca": bool(ident["oca"]),
+            "num_test_pairs": len(recs),
+            "seed": plan.cell_seed(cell),
+            **{f"oca.{k}": v for k, v in plan.oca_settings().items()},
+            **{f"eval.{k}": v for k, v in ident["eval"].items()},
+            **{f"env.{k}": v for k, v in environment().items()},
+        }
+        return {"metrics": m, "params": params, "records": recs}
+
+    def log_eval(self, run_id: str, ident: dict, result: dict) -> None:
+        self.tracker.log_metrics(run_id, result["metrics"])
+        self.tracker.log_params(run_id, result["params"])
+        self.tracker.log_dict(run_id, self.config, "config/resolved.json")
+        self.tracker.log_dict(run_id, ident, "config/eval_identity.json")
+        self.tracker.log_dict(run_id, self.data.sources(), "config/data_sources.json")
+        self.tracker.log_dict(run_id, result["records"], "records/pairs.json")
+        self.tracker.client.set_tag(run_id, TAG + "git", git_revision())
+
+    def log_examples(self, run_id: str, cell: Cell, module) -> None:
+        """Correspondence overlays of ``module.test_examples`` and, where OCA traced, the
+        attention evolution (``plots/``, ``records/oca_trace.json``)."""
+        from oca_bench import viz
+
+        name = self.plan.cell_name(cell)
+        with tempfile.TemporaryDirectory() as tmp:
+            for i, ex in enumerate(module.test_examples):
+                p = viz.plot_correspondences(
+                    ex["image"],
+                    ex["corr_uv"],
+                    ex["inliers"],
+                    Path(tmp) / f"corr_{i}_{_safe(ex['pair_id'])}.png",
+                    title=f"{name} {ex['pair_id']} IR={ex['IR']:.2f}",
+                )
+                self.tracker.log_file(run_id, p, "plots")
+            traces = [ex["oca_trace"] for ex in module.test_examples if ex.get("oca_trace")]
+            if traces:
+                p = viz.plot_attention_evolution(
+                    traces, Path(tmp) / "oca_attention.png", title=name
+                )
+                self.tracker.log_file(run_id, p, "plots")
+                self.tracker.log_dict(run_id, traces, "records/oca_trace.json")
+
+    def restore_eval(
+        self, cell: Cell, last: StageSpec, ident: dict, parent: str, result: dict
+    ) -> str:
+        """A FINISHED eval run logged from a cached result (its MLflow run is gone, e.g. a new
+        store): metrics and records are read back, not recomputed; plots are not redrawn."""
+        tags = {**self.eval_tags(cell, last, ident), TAG + "restored_from": result.get("run_id")}
+        run_id = self.tracker.create_run(self.plan.cell_name(cell), tags, parent)
+        try:
+            self.log_eval(run_id, ident, result)
+        except BaseException:
+            self.tracker.end_run(run_id, "FAILED", "restoring a cached evaluation failed")
+            raise
+        self.tracker.end_run(run_id, "FINISHED")
+        return run_id
+
+    def run_cells(
+        self, cells: list[Cell], parent: str, runner: StageRunner, evals: EvalCache
+    ) -> dict[str, dict]:
+        from tqdm.auto import tqdm
+
+        results: dict[str, dict] = {}
+        bar = tqdm(cells, desc=f"{self.plan.name} cells", unit="cell", disable=None)
+        for cell in bar:
+            bar.set_postfix_str(self.plan.cell_name(cell))
+            results[self.plan.cell_name(cell)] = self.run_cell(cell, parent, runner, evals)
+        return results
+
+    def run_cell(self, cell: Cell, parent: str, runner: StageRunner, evals: EvalCache) -> dict:
+        """One cell under its evaluation's lock: reuse the cached result (and its MLflow run),
+        else train what its chain lacks and evaluate."""
+        name = self.plan.cell_name(cell)
+        last = self.plan.chain(cell)
+        ident = self.plan.eval_identity(cell, last)
+        key = content_key(ident)
+        with evals.lock(key):
+            cached = evals.get(key)
+            done = self.tracker.find_finished(TAG + "eval_key", key)
+            if cached is not None:
+                if done is None:
+                    return {
+                        "run_id": self.restore_eval(cell, last, ident, parent, cached),
+                        "status": "reused",
+                    }
+                return {"run_id": done.info.run_id, "status": "reused"}
+            if done is not None:  # a store from before the evaluation cache
+                return {"run_id": done.info.run_id, "status": "reused"}
+            killed = self.tracker.kill_stale({TAG + "kind": "eval", TAG + "eval_key": key})
+            if killed:
+                log.warning("cell %s: %d interrupted evaluation(s) marked KILLED", name, killed)
+            try:
+                runner.ensure(last)
+                run_id, result = self.evaluate(cell, last, ident, parent, runner)
+            except StageFailed as e:
+                log.error("cell %s: %s", name, e)
+                run_id = self.tracker.create_run(name, self.eval_tags(cell, last, ident), parent)
+                self.tracker.end_run(run_id, "FAILED", str(e))
+                return {"run_id": run_id, "status": "failed", "reason": str(e)}
+            experiment = self.plan.name
+            evals.put(
+                key, {**result, "identity": ident, "run_id": run_id, "experiment": experiment}
+            )
+            return {"run_id": run_id, "status": "finished"}
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def _safe(s: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in str(s))[:60]
+
+
+def _jsonable(r: dict) -> dict:
+    out = {}
+    for k, v in r.items():
+        if hasattr(v, "tolist"):
+            v = v.tolist()
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        out[k] = v
+    return out
+
+
+__all__ = ["Evaluator"]

@@ -55,15 +55,17 @@ def sweep_parent_run() -> str | None:
 
 
 def command_line() -> str | None:
-    """The command that runs this job: ``python -m oca_bench`` and its overrides (from Hydra;
-    None when composed in-process)."""
+    """The command that runs this job: ``python -m oca_bench``, its overrides and the
+    ``hydra.searchpath`` it needs (from Hydra; None when composed in-process)."""
     try:
         from hydra.core.hydra_config import HydraConfig
 
-        task = list(HydraConfig.get().overrides.task)
+        overrides = HydraConfig.get().overrides
+        task = list(overrides.task)
+        search = [o for o in overrides.hydra if str(o).startswith("hydra.searchpath=")]
     except (ImportError, ValueError):
         return None
-    return " ".join(["python -m oca_bench", *task])
+    return " ".join(["python -m oca_bench", *task, *search])
 
 
 def _tracker(config) -> Tracker:

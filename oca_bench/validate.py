@@ -38,6 +38,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from oca_bench import CONF_DIR, PAPER_DIR
+from oca_bench.data.frames import FORMATS
 from oca_bench.options import UsageError, available
 
 CONF = CONF_DIR
@@ -45,7 +46,7 @@ PAPER_TABLES = PAPER_DIR
 # the fixed choices (the group options are read from conf/ at validation time)
 OCA_FORMS = ("paper", "reference")
 PROTOCOLS = ("standard", "fine_tuning", "zero_shot")
-DATA_FORMATS = ("seven_scenes", "tum", "scannet", "rgbd_v2", "matr_pkl")
+DATA_FORMATS = (*FORMATS, "matr_pkl")  # the raw readers and 2D3D-MATR's pickled pairs
 ON_BAD_FRAME = ("skip", "raise")
 ACCELERATORS = ("cpu", "gpu", "cuda", "mps", "auto")
 

@@ -335,3 +335,32 @@ def test_cli_overrides_the_scales_recipe(scale, recipe, lr, fine_threshold):
     assert r.returncode == 0, r.stderr
     assert f"recipe: {recipe}\n" in r.stdout and f"  name: {scale}\n" in r.stdout
     assert f"    lr: {lr}\n" in r.stdout and f"    fine_threshold: {fine_threshold}\n" in r.stdout
+
+
+@pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
+@pytest.mark.parametrize("recipe", ["matr", "cpu_fast", "matr_usac"])
+def test_every_model_and_loss_argument_is_in_the_config(scale, recipe):
+    """No value falls back to a literal in code: each argument of the skeleton and of the
+    losses it builds is a key of the composed scale (wiring and test-time keys aside)."""
+    import inspect
+
+    from oca_bench import losses
+    from oca_bench.models.skeleton import I2PSkeleton
+    from oca_bench.runtime import EVAL_MODEL_KEYS
+
+    def args(fn, drop=()):
+        return set(inspect.signature(fn).parameters) - {"self", "kwargs", *drop}
+
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("config", overrides=[f"scale={scale}", f"recipe={recipe}"])
+    sc = OmegaConf.to_container(cfg.scale, resolve=True)
+    model, loss = sc["model"], sc["model"]["loss"]
+    wiring = ("adapter", "adapter_kwargs", "oca")
+    assert args(I2PSkeleton.__init__, wiring) - set(EVAL_MODEL_KEYS) <= set(model)
+    assert set(EVAL_MODEL_KEYS) <= set(sc["eval"])
+    assert args(losses.MatrLoss.__init__, ("fine_patches",)) <= set(loss)
+    assert args(losses.CoarseCircleLoss.__init__) <= set(loss["coarse"])
+    assert args(losses.FineCircleLoss.__init__) <= set(loss["fine"])
+    if loss.get("fine_patches"):
+        radii = {k for k in loss["fine"] if k.endswith(("_3d", "_2d"))}  # shared with fine
+        assert args(losses.FinePatchLoss.__init__) <= set(loss["fine_patches"]) | radii

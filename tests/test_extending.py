@@ -176,6 +176,9 @@ def test_sixth_baseline_runs_end_to_end(tmp_path):
     for row in rows:
         assert row[1] == "ok" and number.match(row[3]), row  # IR: ours
         assert row[4] == "—", row  # IR: the paper printed no Toy-6 row
+    # the table's regenerate command carries the search path it needs
+    regen = next(line for line in r.stdout.splitlines() if line.startswith("Regenerate:"))
+    assert "hydra.searchpath=" in regen, regen
 
     client, [table_run] = runs_of(out, "standard", kind="table")
     text = Path(

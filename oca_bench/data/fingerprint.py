@@ -6,7 +6,7 @@ file and byte counts. Moving or copying a dataset with its mtimes (``mv``, ``cp 
 ``rsync -a``) keeps it; editing, adding, removing or renaming any file changes it. Files and
 folders whose names start with ``.`` (editor and OS litter, lock files) are left out.
 
-Stage and evaluation keys carry this instead of the root's path (``Experiment.data_identity``),
+Stage and evaluation keys carry this instead of the root's path (``DataRoles.identity``),
 and the pair index (:mod:`.pairs`) keys its cache with it. One walk with ``os.scandir``: about
 0.2 s for a 7-Scenes-sized root of 26k files on a warm file-system cache
 (``python -m oca_bench.bench fingerprint``).

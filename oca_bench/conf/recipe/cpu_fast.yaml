@@ -15,13 +15,35 @@ scale:
   model:
     grayscale: false          # OCA protocol: RGB input
     loss:
-      coarse: {matr_overlap_bug: false}
-      fine:
-        max_correspondences: 256   # (unused: fine_patches replaces MATR's fine term)
+      coarse_weight: 1.0
+      fine_weight: 1.0
+      coarse:                 # as MATR
+        kind: circle
+        positive_overlap: 0.3
+        negative_overlap: 0.2
+        log_scale: 40.0
+        pos_margin: 0.1
+        neg_margin: 1.4
+        temperature: 0.1          # infonce only
+        matr_overlap_bug: false
+      fine:                   # unused: fine_patches replaces MATR's fine term (its radii stay)
+        kind: circle
+        max_correspondences: 256
+        log_scale: 24.0
+        pos_margin: 0.1
+        neg_margin: 1.4
+        temperature: 0.1
       # the fine term: InfoNCE over the pixels x points of up to max_patches GT patch pairs
       # (the test-time fine-matching task; losses.FinePatchLoss) instead of MATR's image-wide
       # GT pairs; its radii are scale.model.loss.fine's
-      fine_patches: {kind: infonce, max_patches: 128, temperature: 0.05}
+      fine_patches:
+        kind: infonce
+        max_patches: 128
+        temperature: 0.05
+        min_overlap: 0.3          # GT patch pairs overlapping at least this
+        log_scale: 24.0           # circle kind only
+        pos_margin: 0.1           # circle kind only
+        neg_margin: 1.4           # circle kind only
   eval:
     coarse_topk: 3            # as MATR
     coarse_threshold: 0.75    # as MATR

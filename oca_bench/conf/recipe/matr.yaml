@@ -15,11 +15,25 @@ scale:
                               # train as a second stage (none: all from scratch, as published)
   model:
     grayscale: false          # OCA protocol: RGB input (true = MATR's published grey input)
-    loss:
-      coarse: {matr_overlap_bug: false}   # true: MATR's code fills the max overlaps with the min
-                                          # ones (matr.md 3.2)
-      fine:
-        max_correspondences: 256   # GT pixel-point pairs drawn per image (matr.md 3.3)
+    loss:                     # losses.MatrLoss: coarse_weight * coarse + fine_weight * fine
+      coarse_weight: 1.0
+      fine_weight: 1.0
+      coarse:                 # losses.CoarseCircleLoss over node pairs (matr.md 3.2)
+        kind: circle          # circle (MATR) | infonce
+        positive_overlap: 0.3     # node pairs overlapping more are positives
+        negative_overlap: 0.2     # ... less are negatives
+        log_scale: 40.0
+        pos_margin: 0.1
+        neg_margin: 1.4
+        temperature: 0.1          # infonce only
+        matr_overlap_bug: false   # true: MATR's code fills the max overlaps with the min ones
+      fine:                   # losses.FineCircleLoss over GT pixel-point pairs (matr.md 3.3)
+        kind: circle
+        max_correspondences: 256  # GT pixel-point pairs drawn per image
+        log_scale: 24.0
+        pos_margin: 0.1
+        neg_margin: 1.4
+        temperature: 0.1          # infonce only
   eval:                       # matching (matr.md 2.8-2.10, the 7-Scenes config)
     coarse_topk: 3            # mutual top-k node pairs (RGB-D V2 config: 5)
     coarse_threshold: 0.75    # kept: feature distance <= this (RGB-D V2 config: 0.85)

@@ -52,6 +52,11 @@ model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.
   patch_stride: 2
   points_per_patch: 64
   min_node_size: 5
+  point_input_dim: 1          # point input features: a constant 1 per point (MATR)
+  kernel_size: 15             # KPConv kernel points (MATR)
+  sigma_factor: 2.0           # KPConv kernel extent = base_voxel_m x this (MATR)
+  num_freqs: 10               # sinusoidal frequencies of the transformer's position encoding
+  oca_use_masks: false        # true: OCA sees only valid nodes (paper form: all nodes)
   gt_radius_3d: ${..data.corr_radius_3d_m}   # = the data GT pairs'
   gt_radius_2d: ${..data.corr_radius_2d_px}
   loss:

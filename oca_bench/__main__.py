@@ -1,6 +1,9 @@
-"""``python -m oca_bench +experiment=NAME [scale=smoke|cpu|paper] [overrides]``: the Hydra app.
+"""``python -m oca_bench experiment=NAME [scale=smoke|cpu|paper] [overrides]``: the Hydra app.
 
-``python -m oca_bench --cfg job`` prints the composed config; see README.md for the experiments.
+``experiment=NAME`` and ``+experiment=NAME`` are the same (:func:`oca_bench.preflight.
+experiment_spelling`). ``--help`` lists the experiments, scales, recipes and debug options, with
+examples and where the outputs go (``hydra.help`` in conf/hydra/default.yaml; ``--hydra-help``
+is Hydra's own); ``--cfg job`` prints the composed config; see README.md for the experiments.
 
 Usage errors (an unknown group option, key or choice, a value of the wrong type or out of range,
 an override that does not parse) are one line on stderr, ``error: <message>``, and exit status
@@ -23,7 +26,7 @@ import hydra
 from omegaconf import DictConfig
 
 from oca_bench.options import command_line_search_path, searching
-from oca_bench.preflight import preflight
+from oca_bench.preflight import experiment_spelling, preflight
 from oca_bench.validate import UsageError, available, validate
 
 
@@ -70,11 +73,15 @@ def _fail(message: object) -> NoReturn:
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig):
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
     try:
         validate(cfg)  # again in the job: it may run elsewhere (launchers), or skip preflight
         from oca_bench.experiment import run_experiment
 
-        summary = run_experiment(cfg)
+        # log lines print above the progress bars (pairs, stages, cells), never into them
+        with logging_redirect_tqdm():
+            summary = run_experiment(cfg)
     except UsageError as e:
         _fail(e)
     failed = [n for n, r in summary["cells"].items() if r["status"] == "failed"]
@@ -83,7 +90,7 @@ def main(cfg: DictConfig):
 
 if __name__ == "__main__":
     _check_experiment_arg(sys.argv[1:])
-    sys.argv[1:] = _flags_first(sys.argv[1:])
+    sys.argv[1:] = experiment_spelling(_flags_first(sys.argv[1:]))
     try:
         preflight(sys.argv[1:])
     except UsageError as e:

@@ -14,7 +14,14 @@ In: a :class:`Plan`, i.e. the experiment's resolved settings as plain values
 - ``protocol`` (standard | fine_tuning | zero_shot), ``targets`` ("source" or a target name),
   ``seeds`` (one chain per training seed), ``run_seed``, ``source_format``;
 - ``data_identity(role) -> dict``: what decides a data role's data, by content
-  (:meth:`oca_bench.data_roles.DataRoles.identity`); called lazily, when a chain is built.
+  (:meth:`oca_bench.data_roles.DataRoles.identity`); called lazily, when a chain is built;
+- ``swept``: ``((key, value), ...)``, what sets this job's runs apart from the experiment's
+  others: the keys its sweep varies and the OCA settings off their defaults (names only,
+  never keys).
+- ``trainer``: the ``conf/trainer`` node; its Lightning arguments that change the training
+  (:data:`STAGE_TRAINER_ARGS`) enter the stage configs, those that change the test
+  (:data:`EVAL_TRAINER_ARGS`) the evaluation identity, and ``max_epochs`` replaces every stage's
+  epoch count; left at their defaults they change no key.
 
 Out:
 
@@ -26,6 +33,17 @@ Out:
 - ``plan.cell_name(cell)`` (``matr+OCA@scannet``, ``#s<seed>`` with several seeds),
   ``plan.cell_tags(cell)`` (MLflow tags of its eval run, without the ``oca_bench.`` prefix),
   ``plan.cell_seed(cell)``, ``plan.target_name(cell)``, ``plan.oca_settings(trace)``.
+
+Run names (MLflow ``mlflow.runName``; none of them enters a key): ``<kind> <what>[ <swept>]``:
+
+- evaluation runs ``plan.eval_run_name(cell)``: ``eval matr+oca T=1 @seven_scenes`` (the cell
+  name with the job's swept values that act on the cell before its target: OCA settings only
+  where the variant runs OCA; ``eval matr+oca@seven_scenes`` when nothing is swept);
+- training runs :func:`train_run_name`: ``train matr/pretrain``, ``train matr+oca/continue
+  T=1`` (the stage name, then the swept values that enter the stage's key);
+- parent runs :func:`parent_run_name`: ``zero_shot scale=cpu seed=0`` (+ the overrides that
+  change results, short: ``baselines=[matr]``), a sweep's ``ablation sweep scale=cpu seed=0
+  T=1,2``.
 
 The chains (DESIGN.md "Variants are stage chains"):
 
@@ -46,12 +64,130 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from oca_bench.determinism import derive_seed
 from oca_bench.stages import StageSpec, content_key
 
 OCA_KEYS = ("T", "tau", "gamma", "omega", "form")  # the OCA settings a stage or eval records
+# overrides a parent's name leaves out: shown already, or they change where and how it runs,
+# not what it computes (the Trainer arguments that change training or testing are named)
+_UNNAMED = (
+    "experiment",
+    "scale",
+    "seed",
+    "experiment.seeds",
+    "experiment.tables",
+    "trainer",
+    "trainer.accelerator",
+    "trainer.devices",
+    "trainer.strategy",
+    "trainer.num_workers",
+    "trainer.enable_progress_bar",
+    "trainer.log_every_n_steps",
+)
+_UNNAMED_PREFIXES = ("paths.", "hydra.", "hydra/", "tracking.")
+_SHORT_PREFIXES = ("experiment.", "oca.", "scale.train.", "scale.", "trainer.")
+
+
+def short_key(key: str) -> str:
+    """A config key as a run name shows it: ``oca.T`` -> ``T``, ``experiment.baselines`` ->
+    ``baselines``, ``scale.train.lr`` -> ``lr``, ``scale.eval.pnp_iterations`` ->
+    ``eval.pnp_iterations``, ``trainer.max_epochs`` -> ``max_epochs``, ``data@source`` ->
+    ``source``; others unchanged."""
+    key = key.lstrip("+~")
+    if "@" in key:
+        key = key.split("@", 1)[1]
+    for prefix in _SHORT_PREFIXES:
+        if key.startswith(prefix):
+            return key[len(prefix) :]
+    return key
+
+
+def _short_value(value: str, width: int = 32) -> str:
+    value = str(value)
+    return value if len(value) <= width else value[: width - 3] + "..."
+
+
+def swept_label(pairs) -> str:
+    """``((key, value), ...)`` as a run name's tail: ``T=1 tau=0.05``."""
+    return " ".join(f"{short_key(k)}={_short_value(v)}" for k, v in pairs)
+
+
+def train_run_name(spec: StageSpec) -> str:
+    """The name of a training run: ``train <stage name>[ <swept>]`` (``train matr/pretrain``,
+    ``train matr+oca/continue T=1``); the swept values are the stage's ``swept`` tag."""
+    swept = spec.tags.get("swept")
+    return f"train {spec.name}" + (f" {swept}" if swept else "")
+
+
+def parent_run_name(
+    experiment: str,
+    scale: str,
+    seeds,
+    overrides=(),
+    sweep: bool = False,
+    width: int = 120,
+) -> str:
+    """The name of a parent run: ``<experiment>[ sweep] scale=<scale> seed=<s>`` (``seeds=0,1``
+    with several) and the ``(key, value)`` ``overrides`` that change results, short
+    (``zero_shot scale=cpu seed=0 baselines=[matr]``; an overridden scale or seed shows as
+    given, e.g. a swept ``seed=0,1``). Paths, Hydra and tracking settings, the Trainer's
+    device, worker and logging settings and the table list are left out; the name is cut at
+    ``width`` characters."""
+    given = dict(overrides)
+    seeds = [str(s) for s in seeds]
+    seed = f"seed={given['seed']}" if "seed" in given else None
+    if seed is None:
+        seed = f"seed={seeds[0]}" if len(seeds) == 1 else f"seeds={','.join(seeds)}"
+    parts = [experiment, *(["sweep"] if sweep else [])]
+    parts += [f"scale={given.get('scale', scale)}", seed]
+    named = [
+        (k, v)
+        for k, v in overrides
+        if k.lstrip("+~") not in _UNNAMED and not k.lstrip("+~").startswith(_UNNAMED_PREFIXES)
+    ]
+    if named:
+        parts.append(swept_label(named))
+    name = " ".join(parts)
+    return name if len(name) <= width else name[: width - 3] + "..."
+
+
+# Lightning Trainer arguments (``trainer.<name>``) that change what a stage trains: set to
+# anything but None or one of these values (Lightning's default and its synonyms), they enter
+# the stage's config under ``trainer`` and so its key; left at them, the key is what it always
+# was. ``trainer.max_epochs`` is not listed: it replaces every stage's epoch count (``Plan``).
+# Stages have no validation loader, so Lightning's validation arguments change nothing.
+STAGE_TRAINER_ARGS: dict[str, tuple] = {
+    "fast_dev_run": (False, 0),
+    "min_epochs": (),
+    "max_steps": (-1,),
+    "min_steps": (),
+    "max_time": (),
+    "limit_train_batches": (1.0,),  # the float 1.0 = every batch (the int 1 = one batch)
+    "overfit_batches": (0, 0.0),
+    "accumulate_grad_batches": (1,),
+    "gradient_clip_val": (),
+    "gradient_clip_algorithm": ("norm",),
+    "precision": ("32-true", "32", 32),
+    "reload_dataloaders_every_n_epochs": (0,),
+    "sync_batchnorm": (False,),
+    "plugins": (),
+}
+# ... and those that change what an evaluation tests: they enter its key as ``eval.<name>``
+EVAL_TRAINER_ARGS: dict[str, tuple] = {"limit_test_batches": (1.0,)}
+
+
+def trainer_key_args(trainer: dict, names: dict[str, tuple] = STAGE_TRAINER_ARGS) -> dict:
+    """The arguments of ``names`` that the ``conf/trainer`` node ``trainer`` sets to a value
+    other than None or Lightning's default (type-strict: ``limit_train_batches=1`` is one
+    batch, ``1.0`` all of them), sorted by name."""
+    out = {}
+    for name, neutral in sorted(names.items()):
+        v = trainer.get(name)
+        if v is not None and not any(type(v) is type(n) and v == n for n in neutral):
+            out[name] = v
+    return out
 
 
 @dataclass(frozen=True)
@@ -85,6 +221,7 @@ def stage_config(
     seed: int,
     cap: str = "train",
     epochs_done: int = 0,
+    trainer: dict | None = None,
 ) -> dict:
     """A stage's config (its content key decides its checkpoint).
 
@@ -94,17 +231,18 @@ def stage_config(
     cap: ``train`` = ``max_train_pairs``; ``continue`` = ``max_continue_pairs`` and
     ``second_stage`` = ``max_second_stage_pairs`` (each defaults to the train cap). A stage
     after ``epochs_done`` epochs of its chain resumes the step decay there: it starts at
-    lr * lr_decay ** epochs_done.
+    lr * lr_decay ** epochs_done. ``trainer``: the Lightning arguments that change the training
+    (:func:`trainer_key_args`), kept under ``trainer`` when there are any.
 
     Returns ``{baseline, adapter, adapter_active, model, optim: {lr, weight_decay, lr_decay},
-    train: {epochs, max_pairs, role}, data, oca, seed}``.
+    train: {epochs, max_pairs, role}, data, oca, seed[, trainer]}``.
     """
     t = scale["train"]
     max_pairs = t["max_train_pairs"]
     if cap != "train":
         max_pairs = t.get(f"max_{cap}_pairs", max_pairs)
     decay = float(t["lr_decay"])
-    return {
+    cfg = {
         "baseline": baseline,
         "adapter": adapter or {},
         "adapter_active": True,
@@ -119,6 +257,9 @@ def stage_config(
         "oca": oca,
         "seed": int(seed),
     }
+    if trainer:  # only then: the default configs' stage keys stay as they were
+        cfg["trainer"] = dict(trainer)
+    return cfg
 
 
 @dataclass(frozen=True)
@@ -139,6 +280,25 @@ class Plan:
     source_format: str
     data_identity: Callable[[str], dict]
     two_stage: frozenset[str] = frozenset()  # baselines whose chain starts from Matr's stage
+    swept: tuple[tuple[str, str], ...] = ()  # (key, value): what sets this job's runs apart
+    # the conf/trainer node: its Lightning arguments of STAGE_TRAINER_ARGS enter the stage keys,
+    # those of EVAL_TRAINER_ARGS the evaluation keys (as scale.eval.<name>), and max_epochs
+    # replaces the epoch count of every stage (pretrain, continue, fine-tune, second stage)
+    trainer: dict = field(default_factory=dict)
+    max_epochs: int | None = field(init=False, default=None)
+    stage_trainer: dict = field(init=False, default_factory=dict)
+
+    def __post_init__(self):
+        scale, epochs = self.scale, self.trainer.get("max_epochs")
+        if epochs is not None:
+            e = {f"epochs_{k}": int(epochs) for k in ("pretrain", "continue", "finetune")}
+            scale = {**scale, "train": {**scale["train"], **e}}
+        test = trainer_key_args(self.trainer, EVAL_TRAINER_ARGS)
+        if test:
+            scale = {**scale, "eval": {**scale["eval"], **test}}
+        object.__setattr__(self, "scale", scale)
+        object.__setattr__(self, "max_epochs", None if epochs is None else int(epochs))
+        object.__setattr__(self, "stage_trainer", trainer_key_args(self.trainer))
 
     @property
     def cells(self) -> list[Cell]:
@@ -165,12 +325,43 @@ class Plan:
         suffix = self.variants[cell.variant]["suffix"]
         return cell.name(suffix, self.target_name(cell), with_seed=len(self.seeds) > 1)
 
+    def run_label(self, uses_oca: bool, trains: bool = False) -> str:
+        """The swept values (:attr:`swept`) that act on a run: OCA settings only where it runs
+        OCA; for a training stage (``trains``) none of the test-time settings (``scale.eval.*``,
+        the Trainer's of :data:`EVAL_TRAINER_ARGS`)."""
+
+        def test_time(k: str) -> bool:
+            return k.startswith("scale.eval.") or k.removeprefix("trainer.") in EVAL_TRAINER_ARGS
+
+        return swept_label(
+            (k, v)
+            for k, v in self.swept
+            if (uses_oca or not k.startswith("oca.")) and not (trains and test_time(k))
+        )
+
+    def _uses_oca(self, cell: Cell) -> bool:
+        v = self.variants[cell.variant]
+        return bool(v["train_oca"] or v["eval_oca"])
+
+    def eval_run_name(self, cell: Cell) -> str:
+        """The name of the cell's evaluation run: ``eval <cell name>`` with the swept values
+        before the target, where they show in a narrow column (``eval matr+oca T=1
+        @seven_scenes``; none swept: ``eval matr+oca@seven_scenes``)."""
+        name, swept = self.cell_name(cell), self.run_label(self._uses_oca(cell))
+        if swept:
+            head, _, target = name.partition("@")
+            name = f"{head} {swept} @{target}"
+        return f"eval {name}"
+
     def cell_tags(self, cell: Cell, label: str) -> dict:
-        """Tags of the cell's eval run (``label``: the baseline's printed name)."""
+        """Tags of the cell's eval run (``label``: the baseline's printed name; ``method``:
+        the table's row name, ``Matr+OCA``; ``swept``: the job's swept values, where any)."""
         return {
             "kind": "eval",
             "baseline": cell.baseline,
             "baseline_label": label,
+            "method": label + self.variants[cell.variant]["suffix"],
+            "swept": self.run_label(self._uses_oca(cell)) or None,
             "variant": cell.variant,
             "protocol": self.protocol,
             "source": self.source_format,
@@ -184,7 +375,16 @@ class Plan:
         adapter = self.baselines[baseline]["adapter"]
         data = self.data_identity(role)
         return stage_config(
-            baseline, adapter, self.scale, data, role=role, epochs=epochs, oca=oca, seed=seed, **kw
+            baseline,
+            adapter,
+            self.scale,
+            data,
+            role=role,
+            epochs=epochs,
+            oca=oca,
+            seed=seed,
+            trainer=self.stage_trainer,
+            **kw,
         )
 
     def chain(self, cell: Cell) -> StageSpec:
@@ -194,6 +394,9 @@ class Plan:
         e1, e2 = int(t["epochs_pretrain"]), int(t["epochs_continue"])
         tags = {"baseline": b, "protocol": self.protocol, "source": self.source_format}
         seed = tags["seed"] = self.cell_seed(cell)
+        # the swept values each stage's key holds (run names and tags only, never keys)
+        tags["swept"] = self.run_label(False, trains=True) or None
+        oca_tags = {**tags, "swept": self.run_label(True, trains=True) or None}
         tail = f"#s{seed}" if len(self.seeds) > 1 else ""  # names: one chain per seed
         spec: StageSpec | None = None
         if b in self.two_stage:
@@ -206,7 +409,8 @@ class Plan:
             spec = StageSpec(
                 f"matr/pretrain{tail}", "pretrain", first, None, {**tags, "baseline": "matr"}
             )
-            done, e1, cap = e1, max(1, math.ceil(e1 / 2)), "second_stage"
+            e2nd = max(1, math.ceil(e1 / 2)) if self.max_epochs is None else e1
+            done, e1, cap = e1, e2nd, "second_stage"
         else:
             done, cap = 0, "train"
         cfg = self._stage(b, "source", e1, None, seed, cap=cap, epochs_done=done)
@@ -216,14 +420,16 @@ class Plan:
         if v["continue_stage"]:
             label = "+oca" if v["train_oca"] else "+ref"
             cfg = self._stage(b, "source", e2, train_oca, seed, cap="continue", epochs_done=done)
-            spec = StageSpec(f"{b}{label}/continue{tail}", "continue", cfg, spec, tags)
+            stage_tags = oca_tags if train_oca else tags
+            spec = StageSpec(f"{b}{label}/continue{tail}", "continue", cfg, spec, stage_tags)
             done += e2
         if self.protocol == "fine_tuning" and cell.target != "source":
             e_ft = int(t["epochs_finetune"])
             label = "+oca" if v["train_oca"] else ("+ref" if v["continue_stage"] else "")
             cfg = self._stage(b, cell.target, e_ft, train_oca, seed, epochs_done=done)
             name = f"{b}{label}/finetune@{cell.target}{tail}"
-            spec = StageSpec(name, "finetune", cfg, spec, {**tags, "target": cell.target})
+            stage_tags = {**(oca_tags if train_oca else tags), "target": cell.target}
+            spec = StageSpec(name, "finetune", cfg, spec, stage_tags)
         return spec
 
     def eval_identity(self, cell: Cell, last: StageSpec) -> dict:
@@ -238,4 +444,13 @@ class Plan:
         }
 
 
-__all__ = ["OCA_KEYS", "Cell", "Plan", "stage_config", "stage_seed"]
+__all__ = [
+    "EVAL_TRAINER_ARGS",
+    "OCA_KEYS",
+    "STAGE_TRAINER_ARGS",
+    "Cell",
+    "Plan",
+    "stage_config",
+    "stage_seed",
+    "trainer_key_args",
+]

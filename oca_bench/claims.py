@@ -104,24 +104,22 @@ def claims_markdown(items: list[dict], title: str = "Claims") -> str:
     return "\n".join(lines) + "\n"
 
 
-def summarise(uri: str, artifact_root) -> str:
-    """The claims of the newest finished table run of every experiment in the store."""
-    from mlflow.tracking import MlflowClient
+def summarise(uri: str, artifact_root=None) -> str:
+    """The claims of the newest finished table run of every experiment in the store (read-only:
+    ``artifact_root`` is not used; each experiment keeps its own artifact location)."""
+    from oca_bench.tables import ExperimentReader, open_store, store_experiments
+    from oca_bench.tracking import TAG
 
-    from oca_bench.tracking import TAG, Tracker
-
-    client = MlflowClient(tracking_uri=uri)
+    client = open_store(uri)
     items: list[dict] = []
     sources = []
-    for exp in sorted(client.search_experiments(), key=lambda e: e.name):
-        if exp.name == "Default":
-            continue
-        tracker = Tracker(uri, artifact_root, exp.name)
-        for r in tracker.search({TAG + "kind": "table"}, statuses=("FINISHED",)):
-            got = tracker.load_dict(r.info.run_id, "claims.json")
+    for name in store_experiments(client):
+        reader = ExperimentReader(client, uri, client.get_experiment_by_name(name))
+        for r in reader.search({TAG + "kind": "table"}, statuses=("FINISHED",)):
+            got = reader.load_dict(r.info.run_id, "claims.json")
             if got is not None:
                 items += got
-                sources.append(f"{exp.name}: run {r.info.run_id}")
+                sources.append(f"{name}: run {r.info.run_id}")
                 break
     if not sources:
         return "no finished table run with claims in this store\n"

@@ -38,6 +38,7 @@ from oca_bench.chain import Cell, Plan
 from oca_bench.data_roles import DataRoles
 from oca_bench.determinism import environment
 from oca_bench.eval_cache import EvalCache
+from oca_bench.mlflow_fields import TESTING, dataset_input, log_datasets, paper_metrics
 from oca_bench.stages import StageFailed, StageRunner, StageSpec, content_key
 from oca_bench.tracking import TAG, Tracker, git_revision
 
@@ -78,7 +79,7 @@ class Evaluator:
 
         plan = self.plan
         run_id = self.tracker.create_run(
-            plan.cell_name(cell), self.eval_tags(cell, last, ident), parent
+            plan.eval_run_name(cell), self.eval_tags(cell, last, ident), parent
         )
         try:
             eval_oca = plan.variants[cell.variant]["eval_oca"]
@@ -100,7 +101,7 @@ class Evaluator:
             )
             trainer.test(module, loader, verbose=False)
             result = self.eval_result(cell, ident, module)
-            self.log_eval(run_id, ident, result)
+            self.log_eval(run_id, cell, ident, result)
             self.log_examples(run_id, cell, module)
         except Exception as e:
             self.tracker.end_run(run_id, "FAILED", f"evaluation failed: {type(e).__name__}: {e}")
@@ -134,14 +135,66 @@ class Evaluator:
         }
         return {"metrics": m, "params": params, "records": recs}
 
-    def log_eval(self, run_id: str, ident: dict, result: dict) -> None:
-        self.tracker.log_metrics(run_id, result["metrics"])
+    def log_eval(self, run_id: str, cell: Cell, ident: dict, result: dict) -> None:
+        self.tracker.log_metrics(run_id, {**result["metrics"], **self.paper_metrics(cell)})
         self.tracker.log_params(run_id, result["params"])
         self.tracker.log_dict(run_id, self.config, "config/resolved.json")
         self.tracker.log_dict(run_id, ident, "config/eval_identity.json")
         self.tracker.log_dict(run_id, self.data.sources(), "config/data_sources.json")
         self.tracker.log_dict(run_id, result["records"], "records/pairs.json")
         self.tracker.client.set_tag(run_id, TAG + "git", git_revision())
+        n = result["params"].get("num_test_pairs")
+        log_datasets(self.tracker.client, run_id, [self.test_input(cell, ident, n)])
+        self.tracker.set_description(run_id, self.describe(cell, result))
+
+    def describe(self, cell: Cell, result: dict) -> str:
+        """The run's description: what was evaluated on what, ours beside the paper's."""
+        m, paper = result["metrics"], self.paper_metrics(cell)
+        p = result["params"]
+        rows = [
+            f"| {k} | {m[f'test/{k}']:.3f} | "
+            + (f"{paper[f'paper/{k}']:.3f}" if f"paper/{k}" in paper else "—")
+            + " |"
+            for k in ("IR", "FMR", "RR")
+            if f"test/{k}" in m
+        ]
+        head = (
+            f"**{self.plan.cell_name(cell)}**: {p.get('num_test_pairs')} test pairs of "
+            f"{p.get('target')}, protocol {p.get('protocol')}, scale {p.get('scale')}, "
+            f"training seed {p.get('seed')}; per-pair records in `records/pairs.json`."
+        )
+        return "\n".join([head, "", "| metric | ours | paper |", "|---|---|---|", *rows])
+
+    def test_input(self, cell: Cell, ident: dict, num_pairs: int | None):
+        """The cell's test data as an MLflow dataset input (context ``testing``): name
+        ``<target>/test``, source its root or generator, digest its fingerprint."""
+        role = cell.target
+        root, extra = self.data.config(role)["root"], None
+        if "fingerprint" in ident["test"]:
+            fp = self.data.fingerprint(role)
+            extra = {"files": fp.get("files"), "bytes": fp.get("bytes")}
+        return dataset_input(
+            self.plan.target_name(cell),
+            "test",
+            ident["test"],
+            TESTING,
+            root=root,
+            role=role,
+            num_pairs=num_pairs,
+            extra=extra,
+        )
+
+    def paper_metrics(self, cell: Cell) -> dict[str, float]:
+        """``paper/<M>``: the paper's numbers for the cell in the tables the experiment
+        regenerates (none where it printed nothing; a table that cannot be read: a warning)."""
+        tables = (self.config.get("experiment") or {}).get("tables") or []
+        try:
+            return paper_metrics(
+                list(tables), cell.baseline, cell.variant, self.plan.target_name(cell), self.config
+            )
+        except Exception as e:  # noqa: BLE001 - the evaluation stands without them
+            log.warning("paper numbers of %s: %s", self.plan.cell_name(cell), e)
+            return {}
 
     def log_examples(self, run_id: str, cell: Cell, module) -> None:
         """Correspondence overlays of ``module.test_examples`` and, where OCA traced, the
@@ -173,9 +226,9 @@ class Evaluator:
         """A FINISHED eval run logged from a cached result (its MLflow run is gone, e.g. a new
         store): metrics and records are read back, not recomputed; plots are not redrawn."""
         tags = {**self.eval_tags(cell, last, ident), TAG + "restored_from": result.get("run_id")}
-        run_id = self.tracker.create_run(self.plan.cell_name(cell), tags, parent)
+        run_id = self.tracker.create_run(self.plan.eval_run_name(cell), tags, parent)
         try:
-            self.log_eval(run_id, ident, result)
+            self.log_eval(run_id, cell, ident, result)
         except BaseException:
             self.tracker.end_run(run_id, "FAILED", "restoring a cached evaluation failed")
             raise
@@ -216,12 +269,16 @@ class Evaluator:
             killed = self.tracker.kill_stale({TAG + "kind": "eval", TAG + "eval_key": key})
             if killed:
                 log.warning("cell %s: %d interrupted evaluation(s) marked KILLED", name, killed)
+            if runner.tracking is None:  # the train runs' MLflow extras (conf/tracking)
+                runner.tracking = self.config.get("tracking")
             try:
                 runner.ensure(last)
                 run_id, result = self.evaluate(cell, last, ident, parent, runner)
             except StageFailed as e:
                 log.error("cell %s: %s", name, e)
-                run_id = self.tracker.create_run(name, self.eval_tags(cell, last, ident), parent)
+                run_id = self.tracker.create_run(
+                    self.plan.eval_run_name(cell), self.eval_tags(cell, last, ident), parent
+                )
                 self.tracker.end_run(run_id, "FAILED", str(e))
                 return {"run_id": run_id, "status": "failed", "reason": str(e)}
             experiment = self.plan.name

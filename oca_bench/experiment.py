@@ -10,6 +10,15 @@ on the parent run (a sweep's: :class:`oca_bench.sweep.MultirunCallback`, when th
 Out: ``Experiment(cfg).run() -> {parent_run_id, cells: name -> {run_id, status}, stages_trained,
 stages_reused, checkpoints_quarantined, skips, data_sources, wall_time_s[, table]}``; a rerun of
 an interrupted experiment finishes it in place without duplicating anything.
+
+The dashboard: the MLflow experiment's description says which paper tables it regenerates and
+what it runs (:func:`experiment_description`); the parent run is named by what sets it apart
+(:func:`oca_bench.chain.parent_run_name`), holds the command-line overrides
+(``override.<key>``) and the main settings (:func:`parent_settings`) as params and, once the
+tables are built, their markdown as its description (:func:`finish_parent`, which also saves the
+evaluation runs' view and tags the parent ``oca_bench.runs_url``). Runs of a job that differs
+from the experiment's defaults (a sweep's values, OCA settings off their defaults) carry them in
+their names (:func:`swept_values`).
 """
 
 from __future__ import annotations
@@ -20,8 +29,15 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from oca_bench.chain import Cell, Plan, stage_seed  # noqa: F401 - re-exported
-from oca_bench.console import quiet_libraries, where_to_look
+from oca_bench.chain import OCA_KEYS, Cell, Plan, parent_run_name, stage_seed
+from oca_bench.console import (
+    EVAL_VIEW_ID,
+    EVAL_VIEW_NAME,
+    eval_view_state,
+    quiet_libraries,
+    runs_view_url,
+    where_to_look,
+)
 from oca_bench.data_roles import DataRoles, role_key
 from oca_bench.eval_cache import EvalCache
 from oca_bench.evaluation import Evaluator
@@ -29,7 +45,14 @@ from oca_bench.interrupts import sigterm_interrupts
 from oca_bench.options import UsageError, load_option, plain
 from oca_bench.runtime import EVAL_MODEL_KEYS, apply_trainer_settings, make_module, trainer_kwargs
 from oca_bench.stages import StageCache, StageRunner, content_key
-from oca_bench.sweep import command_line, sweep_parent_run
+from oca_bench.sweep import (
+    command_line,
+    job_overrides,
+    param_key,
+    parse_overrides,
+    sweep_keys,
+    sweep_parent_run,
+)
 from oca_bench.tracking import TAG, Tracker, git_revision
 from oca_bench.validate import PROTOCOLS, no_experiment_message
 
@@ -80,9 +103,15 @@ class Experiment:
             source_format=source["format"],
             data_identity=self.data.identity,
             two_stage=two_stage,
+            swept=swept_values(cfg, parse_overrides(job_overrides()), sweep_keys()),
+            trainer=trainer,  # Lightning arguments that change training enter the stage keys
         )
         self.cells = self.plan.cells
-        self.tracker = Tracker(cfg.tracking.uri, cfg.tracking.artifact_root, self.name)
+        # a sweep's experiment is described once, by the sweep (it knows the whole grid)
+        description = None if sweep_parent_run() else experiment_description(cfg)
+        self.tracker = Tracker(
+            cfg.tracking.uri, cfg.tracking.artifact_root, self.name, description=description
+        )
         self.trainer_kwargs, self.config = trainer_kwargs(trainer), plain(cfg)
         self.evaluator = Evaluator(
             self.plan, self.data, self.tracker, self.make_module, self.trainer_kwargs, self.config
@@ -112,12 +141,22 @@ class Experiment:
             TAG + "git": git_revision(),
             TAG + "command": command_line(),
             TAG + "recipe": self.cfg.get("recipe"),  # None: no tag
+            TAG + "debug": self.cfg.debug.get("name"),  # debug=fdr|limit|overfit; None: no tag
+            TAG + "debug_note": self.cfg.debug.get("note"),
         }
         c = {k: v for k, v in self.config.items() if k != "hydra"}
         key = content_key({"cfg": c, "cells": [str(x) for x in self.cells]})  # this invocation's
         sweep_parent = sweep_parent_run()
-        parent = sweep_parent or self.tracker.parent_for_invocation(self.name, key, tags)
+        overrides = [(k, v) for k, v, _ in parse_overrides(job_overrides())]
+        if sweep_parent:
+            parent = sweep_parent  # named and given its params by the sweep
+        else:
+            name = parent_run_name(self.name, self.scale["name"], self.plan.seeds, overrides)
+            parent = self.tracker.parent_for_invocation(name, key, tags)
         with sigterm_interrupts(), self.tracker.ends_on_error(parent):
+            if not sweep_parent:
+                params = {f"override.{param_key(k)}": v for k, v in overrides}
+                self.tracker.log_new_params(parent, {**params, **parent_settings(self.cfg)})
             return self._run(parent, sweep_parent is not None, t0)
 
     def _run(self, parent: str, in_sweep: bool, t0: float) -> dict:
@@ -161,12 +200,100 @@ class Experiment:
             summary["table"] = text
             if text:
                 print(text)
-            t.end_run(parent, "FINISHED")
-            print(where_to_look(t.uri, t.experiment_name, t.experiment_id, parent))
+            print(finish_parent(t, parent, text))
             failed = [n for n, r in results.items() if r["status"] == "failed"]
             if failed:
                 log.warning("%d cell(s) failed: %s", len(failed), ", ".join(failed))
         return summary
+
+
+def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True) -> str:
+    """Close a parent run once its tables are built: its description is their markdown
+    (``text``, what the run prints), the experiment's view of the evaluation runs is saved and
+    its URL tagged ``oca_bench.runs_url``; ``end``: the run ends FINISHED. Returns what the run
+    prints last (:func:`oca_bench.console.where_to_look`)."""
+    if not text:
+        text = "No paper table regenerated (`experiment.tables` is empty): see the evaluation runs."
+    tracker.set_description(parent, text)
+    tracker.save_view(EVAL_VIEW_ID, EVAL_VIEW_NAME, eval_view_state())
+    url = runs_view_url(tracker.experiment_id)
+    tracker.client.set_tag(parent, TAG + "runs_url", url)
+    if end:
+        tracker.end_run(parent, "FINISHED")
+    return where_to_look(tracker.uri, tracker.experiment_name, tracker.experiment_id, parent, url)
+
+
+def swept_values(cfg: DictConfig, overrides, swept_keys) -> tuple[tuple[str, str], ...]:
+    """What sets this job's runs apart, ``((key, value), ...)``: the job's values of the keys
+    its sweep varies (``overrides``: :func:`oca_bench.sweep.parse_overrides` of the job's),
+    then the OCA settings that differ from ``conf/oca/default.yaml``."""
+    out = {k: v for k, v, _ in overrides if k in set(swept_keys)}
+    default = load_option("oca", "default")
+    for k in OCA_KEYS:
+        key = f"oca.{k}"
+        if key not in out and k in default and cfg.oca.get(k) != default[k]:
+            out[key] = str(cfg.oca.get(k))
+    return tuple(out.items())
+
+
+def parent_settings(cfg: DictConfig) -> dict:
+    """The main resolved settings of an invocation, as a parent run's params: scale, recipe,
+    protocol, seed(s), source, baselines, variants, targets, tables, ``oca.<k>``."""
+    exp = cfg.experiment
+    seeds = exp.get("seeds") or [cfg.seed]
+    out = {
+        "scale": cfg.scale.get("name"),
+        "recipe": cfg.get("recipe"),
+        "protocol": exp.get("protocol"),
+        "seed": cfg.get("seed"),
+        "seeds": ",".join(str(s) for s in seeds),
+        "source": cfg.get("source", {}).get("format"),
+        "baselines": ",".join(exp.get("baselines") or []),
+        "variants": ",".join(exp.get("variants") or []),
+        "targets": ",".join(exp.get("targets") or []),
+        "tables": ",".join(exp.get("tables") or []),
+        **{f"oca.{k}": cfg.oca.get(k) for k in OCA_KEYS},
+    }
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def experiment_description(cfg: DictConfig, sweep: dict | None = None) -> str:
+    """The MLflow experiment's description (markdown): the caption of each paper table it
+    regenerates (``experiments/<table>.yaml``), then what it runs: protocol, source and
+    targets, baselines, variants, the sweep (``sweep``: key -> values; default: the config's
+    ``hydra.sweeper.params`` where there are any) and the command."""
+    from oca_bench import paper
+
+    exp = cfg.experiment
+    name = str(exp.name)
+    lines = []
+    for t in exp.get("tables") or []:
+        spec = paper.load_paper_table(str(t))
+        lines.append(f"**{spec['paper_label']}** ({t}): {spec['caption']}")
+    if not lines:
+        lines.append(f"**{name}**: no table of the paper (`experiment.tables` is empty).")
+    source = cfg.get("source", {}).get("format")
+    targets = [source if t == "source" else str(t) for t in exp.get("targets") or []]
+    labels = ", ".join(paper.baseline_label(str(b), str(b)) for b in exp.get("baselines") or [])
+    variants = ", ".join("X" + paper.VARIANT_SUFFIXES.get(str(v), f"/{v}") for v in exp.variants)
+    if sweep is None:
+        hydra = cfg.get("hydra") if "hydra" in cfg else None
+        grid = (hydra.get("sweeper") or {}).get("params") if hydra is not None else None
+        sweep = {str(k): str(v) for k, v in (grid or {}).items()}
+    lines += [
+        "",
+        f"- protocol: {exp.protocol}; trained on {source}, tested on {', '.join(targets)}",
+        f"- baselines: {labels}",
+        f"- variants: {variants}",
+    ]
+    if sweep:
+        lines.append("- sweep: " + "; ".join(f"{k} over {v}" for k, v in sweep.items()))
+    lines += [
+        f"- command: `python -m oca_bench +experiment={name}`",
+        "- runs: one parent per invocation or sweep (`oca_bench.kind = table`, the tables in its "
+        "description), its `train` and `eval` children",
+    ]
+    return "\n".join(lines)
 
 
 def _baseline_options(cfg: DictConfig, scale: dict) -> tuple[dict, frozenset]:

@@ -13,12 +13,19 @@ hydra-core is pinned below 1.4.
 
 from __future__ import annotations
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from oca_bench.options import searching, sources_of
 from oca_bench.validate import CONF, UsageError, validate
 
 MAX_SWEEP_CHECKS = 50  # larger sweeps: every swept value is validated once, not every job
+
+
+def experiment_spelling(overrides: list[str]) -> list[str]:
+    """``experiment=NAME`` (lightning-hydra-template's spelling) as ``+experiment=NAME``:
+    the experiment group is not in the primary defaults list (Hydra's experiment pattern, and
+    ``+experiment=`` in the compose API), so the two spellings compose the same config."""
+    return [f"+{o}" if o.split("=", 1)[0] == "experiment" and "=" in o else o for o in overrides]
 
 
 def preflight(argv: list[str]) -> None:
@@ -47,13 +54,16 @@ def check_command_line(overrides: list[str], multirun: bool = False, show: bool 
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
+    overrides = experiment_spelling(list(overrides))
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3", job_name="oca_bench"):
         parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
 
-        def composed(job: list[str], hydra_cfg: bool = False) -> DictConfig:
+        def composed(job: list[str], hydra_cfg: bool = False, explain: bool = True) -> DictConfig:
             try:
                 return compose("config", overrides=job, return_hydra_config=hydra_cfg)
             except (HydraException, OmegaConfBaseException) as e:
+                if not explain:  # composing for a message's sake: no message about that
+                    raise UsageError(_first_line(e)) from None
                 raise UsageError(_hydra_message(e, job, composed)) from None
 
         parsed = _parse(parser, overrides)
@@ -159,6 +169,14 @@ def _dims(parsed) -> dict[str, list[str]]:
     return dims
 
 
+def _under(key: str, prefix: str) -> bool:
+    return key == prefix or key.startswith(prefix + ".")
+
+
+def _join(parent: str, key: str) -> str:
+    return f"{parent}.{key}" if parent else key
+
+
 def _first_line(e: BaseException) -> str:
     lines = [s.strip() for s in str(e).splitlines() if s.strip()]
     return lines[0] if lines else type(e).__name__
@@ -178,15 +196,27 @@ def _hydra_message(e: BaseException, job: list[str], composed) -> str:
     cause = e.__cause__
     full_key = getattr(cause, "full_key", None)
     if full_key and "not in struct" in str(cause):  # ``oca.tua=1``: a key that does not exist
+        import difflib
+
         parent, _, leaf = str(full_key).rpartition(".")
-        rest = [o for o in job if o.split("=")[0].lstrip("+~") != full_key]
+        mine = [o for o in job if _under(o.split("=")[0].lstrip("+~"), str(full_key))]
+        rest = [o for o in job if o not in mine]
         try:
-            node = composed(rest)
+            node = root = composed(rest, explain=False)
             for part in parent.split(".") if parent else []:
                 node = node[part]
-            keys = f"; valid keys of {parent or 'the config'}: {', '.join(map(str, node))}"
         except Exception:  # noqa: BLE001 - the key list is a courtesy
-            keys = ""
+            node = root = None
+        if node is None and parent in ("baseline", "variant") and root is not None:
+            from oca_bench.validate import no_selection_message
+
+            given = mine[0].split("=")[0].lstrip("+~") if mine else str(full_key)
+            return no_selection_message(parent, given, root.get("experiment"))
+        names = [str(k) for k in node] if OmegaConf.is_dict(node) else []
+        close = difflib.get_close_matches(leaf, names, n=1)
+        if close:
+            return f"{full_key}: unknown key; did you mean {_join(parent, close[0])}?"
+        keys = f"; valid keys of {parent or 'the config'}: {', '.join(names)}" if names else ""
         return f"{full_key}: unknown key{keys} (a new key is added with +{full_key}=...)"
     text = []
     for line in str(e).splitlines():

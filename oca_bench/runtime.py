@@ -10,15 +10,37 @@ Out:
 - ``make_module(stage_cfg, oca, scale_eval, num_examples) -> I2PLitModule``: the test-time
   settings (``scale.eval``: matching thresholds and top-k of :data:`EVAL_MODEL_KEYS`, PnP) come
   from ``scale_eval``, never from the stage, so they never enter a stage key;
-- ``trainer_kwargs(trainer) -> dict``: ``lightning.Trainer`` arguments (accelerator, devices,
-  strategy, precision, logging, determinism, gradient clipping);
+- ``trainer_kwargs(trainer) -> dict``: ``lightning.Trainer`` arguments: every key of the node
+  that is an argument of ``lightning.Trainer.__init__`` (:func:`lightning_trainer_args`) and not
+  null, except ``max_epochs`` (it replaces each stage's epoch count, :class:`oca_bench.chain.Plan`)
+  and the ones oca_bench sets itself (:data:`SET_BY_OCA_BENCH`); ``enable_progress_bar: null``
+  = on when stdout is a terminal. Which of them enter the stage and evaluation keys:
+  :data:`oca_bench.chain.STAGE_TRAINER_ARGS`, :data:`oca_bench.chain.EVAL_TRAINER_ARGS`;
 - ``apply_trainer_settings(trainer)``: the process-wide torch settings of the trainer node
   (``num_threads``; the tensor sharing strategy of ``ddp_spawn``).
 """
 
 from __future__ import annotations
 
-from oca_bench.chain import stage_seed
+import functools
+import inspect
+import sys
+from typing import Any
+
+from oca_bench.options import UsageError
+
+# conf/trainer keys that are oca_bench's own, not Trainer arguments
+OWN_KEYS = ("num_threads", "num_workers")
+# Trainer arguments that oca_bench sets for every stage / evaluation (not settable)
+SET_BY_OCA_BENCH = {
+    "logger": "every stage logs to its MLflow run",
+    "callbacks": "oca_bench adds its own (epoch clock, loss guard, learning-rate monitor)",
+    "enable_checkpointing": "stages are cached by content key, not by Lightning checkpoints",
+    "default_root_dir": "each stage writes into its cache folder",
+    "enable_model_summary": "off",
+    "num_sanity_val_steps": "stages have no validation loader",
+    "barebones": "it forbids the MLflow logger every stage uses",
+}
 
 # scale.eval keys that are skeleton arguments (matching at test time); training never matches
 EVAL_MODEL_KEYS = (
@@ -34,6 +56,7 @@ def make_module(stage_cfg: dict, oca: dict | None, scale_eval: dict, num_example
     """The ``I2PLitModule`` of a stage, running OCA with ``oca`` (None: no OCA); keeps
     ``num_examples`` test pairs for the plots. Keys of :data:`EVAL_MODEL_KEYS` that
     ``scale_eval`` leaves out keep the skeleton's own defaults."""
+    from oca_bench.chain import stage_seed
     from oca_bench.lit import I2PLitModule
 
     ev = scale_eval
@@ -54,23 +77,54 @@ def make_module(stage_cfg: dict, oca: dict | None, scale_eval: dict, num_example
     )
 
 
+@functools.cache
+def lightning_trainer_args() -> dict[str, Any]:
+    """The arguments of ``lightning.Trainer.__init__`` with their defaults (this Lightning)."""
+    import lightning
+
+    params = inspect.signature(lightning.Trainer.__init__).parameters
+    named = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return {n: p.default for n, p in params.items() if n != "self" and p.kind in named}
+
+
 def trainer_kwargs(trainer: dict) -> dict:
-    """``lightning.Trainer`` arguments from a ``conf/trainer`` node (``deterministic`` may be
-    ``"warn"``; ``gradient_clip_val: null`` = no clipping)."""
-    t = trainer
-    kw = {
-        "accelerator": t["accelerator"],
-        "devices": t["devices"],
-        "strategy": t["strategy"],
-        "precision": t["precision"],
-        "log_every_n_steps": int(t["log_every_n_steps"]),
-        "enable_progress_bar": bool(t["enable_progress_bar"]),
-    }
-    d = t["deterministic"]
-    kw["deterministic"] = d if d == "warn" else bool(d)
-    if t["gradient_clip_val"] is not None:
-        kw["gradient_clip_val"] = float(t["gradient_clip_val"])
+    """``lightning.Trainer`` arguments from a ``conf/trainer`` node: its Lightning arguments
+    that are not null (``deterministic`` may be ``"warn"``; ``enable_progress_bar: null`` = on
+    when stdout is a terminal), without ``max_epochs`` (each stage's epoch count) and the
+    node's own keys (:data:`OWN_KEYS`)."""
+    known = lightning_trainer_args()
+    kw: dict[str, Any] = {}
+    for name, value in trainer.items():
+        if name in OWN_KEYS or name == "max_epochs":
+            continue
+        if name not in known or name in SET_BY_OCA_BENCH:
+            raise UsageError(f"trainer.{name}: {trainer_arg_problem(name)}")
+        if name == "enable_progress_bar" and value is None:
+            value = sys.stdout.isatty()
+        if value is None:
+            continue
+        if name == "deterministic":
+            value = value if value == "warn" else bool(value)
+        elif name == "log_every_n_steps":
+            value = int(value)
+        elif name == "gradient_clip_val":
+            value = float(value)
+        kw[name] = value
     return kw
+
+
+def trainer_arg_problem(name: str) -> str:
+    """Why ``trainer.<name>`` cannot be set (a one-line reason with the closest argument)."""
+    import difflib
+
+    import lightning
+
+    if name in SET_BY_OCA_BENCH:
+        return f"set by oca_bench ({SET_BY_OCA_BENCH[name]})"
+    names = [n for n in lightning_trainer_args() if n not in SET_BY_OCA_BENCH] + list(OWN_KEYS)
+    close = difflib.get_close_matches(name, names, n=1)
+    hint = f"; did you mean trainer.{close[0]}?" if close else ""
+    return f"not an argument of lightning.Trainer (Lightning {lightning.__version__}){hint}"
 
 
 def apply_trainer_settings(trainer: dict) -> None:
@@ -86,4 +140,13 @@ def apply_trainer_settings(trainer: dict) -> None:
         torch.set_num_threads(int(trainer["num_threads"]))
 
 
-__all__ = ["EVAL_MODEL_KEYS", "apply_trainer_settings", "make_module", "trainer_kwargs"]
+__all__ = [
+    "EVAL_MODEL_KEYS",
+    "OWN_KEYS",
+    "SET_BY_OCA_BENCH",
+    "apply_trainer_settings",
+    "lightning_trainer_args",
+    "make_module",
+    "trainer_arg_problem",
+    "trainer_kwargs",
+]

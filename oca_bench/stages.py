@@ -11,18 +11,28 @@ RUNNING train runs of the same stage; a FINISHED run is never changed). Each che
 SHA-256 sits in its ``meta.json``; a checkpoint that does not match it or does not load as plain
 tensors (``weights_only=True``) is moved aside to ``quarantine/`` and its stage retrained.
 
+Each train run also carries MLflow's own fields (the ``tracking`` settings, conf/tracking, never
+part of a stage key): its training data as a dataset input (context ``training``), MLflow's
+system metrics (``system/*``) sampled during the fit, and its checkpoint: tags
+``oca_bench.checkpoint`` (the cached ``model.pt``'s absolute path) and
+``oca_bench.checkpoint_sha256``, the artifact ``checkpoint/meta.json`` (the cache's meta, the
+module's constructor arguments, how to load it) and, with ``tracking.log_checkpoints``, the
+checkpoint itself (``checkpoint/model.pt``). :func:`load_stage_module` rebuilds a trained
+stage's ``I2PLitModule`` from a stage key, a train run id or a checkpoint path.
+
 Library code: everything arrives as explicit arguments and plain dicts.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,12 +42,34 @@ from filelock import FileLock
 
 from oca_bench.atomic import atomic_open, atomic_write_text, move_aside
 from oca_bench.determinism import seed_all, state_dict_sha256
+from oca_bench.mlflow_fields import TRAINING, dataset_input, log_datasets, system_metrics
+from oca_bench.options import UsageError
 from oca_bench.tracking import TAG, Tracker
 
 log = logging.getLogger(__name__)
 
 STAGE_KINDS = ("pretrain", "continue", "finetune")
 ADAPTER_PREFIX = "model.adapter."  # the baseline's own parameters in the Lightning state dict
+CHECKPOINT_TAG = TAG + "checkpoint"  # a train run's checkpoint: absolute path of model.pt
+CHECKPOINT_SHA_TAG = TAG + "checkpoint_sha256"  # ... and its file's SHA-256
+TRACKING_KEYS = ("system_metrics", "system_metrics_interval_s", "log_checkpoints")
+TRACKING_URI_ENV = "MLFLOW_TRACKING_URI"  # conf/tracking/mlflow.yaml's uri reads it
+
+
+@contextlib.contextmanager
+def env_kept(name: str) -> Iterator[None]:
+    """The environment variable ``name`` as it was before the body, after it. Lightning's
+    ``MLFlowLogger`` calls ``mlflow.set_tracking_uri``, which exports ``MLFLOW_TRACKING_URI``
+    into this process's environment: left there, every config composed later in the process
+    (the next job of a basic-launcher sweep, a test) would take the first stage's store."""
+    before = os.environ.get(name)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = before
 
 
 class StageFailed(RuntimeError):
@@ -282,6 +314,11 @@ class StageRunner:
         trainer_kwargs: extra ``lightning.Trainer`` arguments (accelerator, devices, ...).
         nan_stages: stage names whose weights get poisoned (tests of failure handling).
         max_loss: a training loss above this fails the stage as exploding.
+        tracking: the ``conf/tracking`` node (``system_metrics``, ``system_metrics_interval_s``,
+            ``log_checkpoints``; none of them enters a stage key); None: no system metrics, no
+            checkpoint copy (the evaluator sets the experiment's before training anything).
+        data: the :class:`oca_bench.data_roles.DataRoles` the stages read (their roots for the
+            dataset inputs); None: the object ``make_loaders`` is a method of, where it is one.
     """
 
     cache: StageCache
@@ -292,6 +329,8 @@ class StageRunner:
     trainer_kwargs: dict = field(default_factory=dict)
     nan_stages: tuple[str, ...] = ()
     max_loss: float = 1e6
+    tracking: dict | None = None
+    data: Any = None
     trained: list[str] = field(default_factory=list)
     reused: list[str] = field(default_factory=list)
     quarantined: list[str] = field(default_factory=list)
@@ -319,6 +358,53 @@ class StageRunner:
             self.trained.append(key)
             self._verified.add(key)
             return self.cache.ckpt(key)
+
+    def setting(self, key: str):
+        """``tracking.<key>`` (:data:`TRACKING_KEYS`); None without tracking settings."""
+        if self.tracking is None:
+            return None
+        if key not in self.tracking:
+            raise UsageError(f"tracking.{key}: missing (conf/tracking/mlflow.yaml sets it)")
+        return self.tracking[key]
+
+    def _data_roles(self):
+        roles = self.data if self.data is not None else getattr(self.make_loaders, "__self__", None)
+        return roles if hasattr(roles, "config") and hasattr(roles, "fingerprint") else None
+
+    def training_input(self, cfg: dict, num_pairs: int | None):
+        """The stage's training data as an MLflow dataset input (context ``training``): name
+        ``<dataset>/train`` (the source's format, or the target's name for a fine-tuning stage),
+        digest and source from its data identity (``cfg["data"]``) and root."""
+        role, ident = cfg["train"]["role"], cfg["data"]
+        name = ident["data"]["format"] if role == "source" else role
+        roles, root, extra = self._data_roles(), None, None
+        if roles is not None:
+            root = roles.config(role)["root"]
+            if "fingerprint" in ident:
+                fp = roles.fingerprint(role)
+                extra = {"files": fp.get("files"), "bytes": fp.get("bytes")}
+        return dataset_input(
+            name, "train", ident, TRAINING, root=root, role=role, num_pairs=num_pairs, extra=extra
+        )
+
+    def log_checkpoint(self, run_id: str, spec: StageSpec, module) -> None:
+        """Make the stage's cached checkpoint reachable from its train run: tags
+        :data:`CHECKPOINT_TAG` / :data:`CHECKPOINT_SHA_TAG`, ``checkpoint/meta.json`` and, with
+        ``tracking.log_checkpoints``, ``checkpoint/model.pt`` (a copy; a failure is a
+        warning)."""
+        key = spec.key
+        path = self.cache.ckpt(key).resolve()
+        meta = self.cache.meta(key)
+        c = self.tracker.client
+        c.set_tag(run_id, CHECKPOINT_TAG, str(path))
+        c.set_tag(run_id, CHECKPOINT_SHA_TAG, meta["sha256"])
+        hparams = dict(getattr(module, "hparams", {}))
+        self.tracker.log_dict(run_id, checkpoint_card(path, meta, hparams), "checkpoint/meta.json")
+        if self.setting("log_checkpoints"):
+            try:
+                self.tracker.log_file(run_id, path, "checkpoint")
+            except Exception as e:  # noqa: BLE001 - the cached checkpoint is still there
+                log.warning("stage %s: copying its checkpoint to MLflow failed: %s", spec.name, e)
 
     def _reuse(self, spec: StageSpec) -> None:
         if spec.key not in self.reused:  # one line per stage and run
@@ -355,7 +441,9 @@ class StageRunner:
             TAG + "parent_stage_key": spec.parent.key if spec.parent else "",
             **{TAG + k: v for k, v in spec.tags.items()},
         }
-        run_id = self.tracker.create_run(spec.name, tags, self.parent_run_id)
+        from oca_bench.chain import train_run_name  # chain imports this module
+
+        run_id = self.tracker.create_run(train_run_name(spec), tags, self.parent_run_id)
         self.tracker.log_params(run_id, flatten(cfg))
         t0 = time.time()
         try:
@@ -369,6 +457,8 @@ class StageRunner:
                 if fresh:
                     log.info("stage %s: %d new baseline tensors", spec.name, len(fresh))
             train_loader, val_loader = self.make_loaders(cfg)
+            n_pairs = len(train_loader.dataset) if hasattr(train_loader, "dataset") else None
+            log_datasets(self.tracker.client, run_id, [self.training_input(cfg, n_pairs)])
             logger = MLFlowLogger(
                 experiment_name=self.tracker.experiment_name,
                 tracking_uri=self.tracker.uri,
@@ -387,7 +477,11 @@ class StageRunner:
                 enable_model_summary=False,
                 **self.trainer_kwargs,
             )
-            trainer.fit(module, train_loader, val_loader)
+            interval = self.setting("system_metrics_interval_s")
+            if not self.setting("system_metrics"):
+                interval = None
+            with env_kept(TRACKING_URI_ENV), system_metrics(run_id, self.tracker.uri, interval):
+                trainer.fit(module, train_loader, val_loader)
             if trainer.interrupted:
                 raise KeyboardInterrupt(f"stage {spec.name} interrupted")
             bad = [
@@ -423,6 +517,156 @@ class StageRunner:
             "weights_sha256": state_dict_sha256(module.state_dict()),
         }
         self.cache.save(spec.key, module.state_dict(), meta)
+        self.log_checkpoint(run_id, spec, module)
         self.tracker.log_metrics(run_id, {"train/stage_time_s": meta["train_time_s"]})
         self.tracker.end_run(run_id, "FINISHED")
         log.info("stage %s (%s) trained in %.1f s", spec.name, spec.key, meta["train_time_s"])
+
+
+# ---------------------------------------------------------------------------- loading a stage
+
+STAGE_OCA = "stage"  # load_stage_module's default: the OCA settings the stage trained with
+
+
+def checkpoint_card(path: Path, meta: dict, module_kwargs: dict) -> dict:
+    """``checkpoint/meta.json`` of a train run: the cache's meta (key, config, SHA-256s, ...),
+    the checkpoint's absolute path, the module's class and constructor arguments, and how to
+    load it."""
+    run = meta.get("run_id")
+    return {
+        **meta,
+        "path": str(path),
+        "module_class": "oca_bench.lit.I2PLitModule",
+        "module_kwargs": module_kwargs,
+        "load": [
+            "from oca_bench.stages import load_stage_module",
+            f"module = load_stage_module({run!r}, tracking_uri=URI)  # or the stage key "
+            f"{meta.get('key')!r} with cache_root=<outputs>/cache/stages, or the path",
+            "# by hand: module = I2PLitModule(**module_kwargs); "
+            "module.load_state_dict(torch.load(path, weights_only=True)['state_dict'])",
+        ],
+    }
+
+
+def _resolve_checkpoint(
+    ref: str | os.PathLike, cache_root, tracking_uri
+) -> tuple[Path, str | None, dict | None, dict | None]:
+    """``(model.pt, its expected SHA-256, the cache meta, the run's checkpoint card)`` of a
+    checkpoint path, a stage key (in ``cache_root``) or a train run id (``tracking_uri``)."""
+    ref_s = str(ref)
+    if Path(ref_s).is_file():
+        path = Path(ref_s).resolve()
+        side = path.parent / "meta.json"
+        meta = json.loads(side.read_text()) if side.is_file() else None
+        return path, (meta or {}).get("sha256"), meta, None
+    if cache_root is not None and StageCache(cache_root).done(ref_s):
+        cache = StageCache(cache_root)
+        meta = cache.meta(ref_s)
+        card = _card(tracking_uri, meta.get("run_id")) if tracking_uri else None
+        return cache.ckpt(ref_s).resolve(), meta.get("sha256"), meta, card
+    if tracking_uri is None:
+        raise ValueError(
+            f"load_stage_module({ref_s!r}): not a checkpoint file, not a stage key in "
+            f"cache_root={cache_root!r}; a train run id needs tracking_uri"
+        )
+    from mlflow.tracking import MlflowClient
+
+    tags = MlflowClient(tracking_uri).get_run(ref_s).data.tags
+    if CHECKPOINT_TAG not in tags:
+        raise ValueError(f"run {ref_s} has no {CHECKPOINT_TAG} tag (not a trained stage's run)")
+    card = _card(tracking_uri, ref_s)
+    path = Path(tags[CHECKPOINT_TAG])
+    if not path.is_file():  # the cache moved or is gone: the run's copy, where it has one
+        import tempfile
+
+        try:
+            got = MlflowClient(tracking_uri).download_artifacts(
+                ref_s, "checkpoint/model.pt", tempfile.mkdtemp(prefix="oca_ckpt_")
+            )
+        except Exception as e:  # noqa: BLE001
+            raise CheckpointError(
+                f"run {ref_s}: checkpoint {path} is gone and the run has no copy "
+                f"(tracking.log_checkpoints=true logs one): {e}"
+            ) from e
+        path = Path(got)
+    return path, tags.get(CHECKPOINT_SHA_TAG), None, card
+
+
+def _card(tracking_uri: str, run_id: str | None) -> dict | None:
+    if not run_id:
+        return None
+    import tempfile
+
+    from mlflow.tracking import MlflowClient
+
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            p = MlflowClient(tracking_uri).download_artifacts(run_id, "checkpoint/meta.json", tmp)
+        except Exception:  # noqa: BLE001 - an older run without the card
+            return None
+        return json.loads(Path(p).read_text())
+
+
+def _scale_eval(scale: str) -> dict:
+    """``scale.eval`` of a scale option (``smoke`` | ``cpu`` | ``paper``) of the package's
+    config."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from oca_bench import CONF_DIR
+    from oca_bench.options import plain
+
+    if GlobalHydra.instance().is_initialized():
+        return plain(compose("config", overrides=[f"scale={scale}"]).scale.eval)
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return plain(compose("config", overrides=[f"scale={scale}"]).scale.eval)
+
+
+def load_stage_module(
+    ref: str | os.PathLike,
+    *,
+    cache_root: str | os.PathLike | None = None,
+    tracking_uri: str | None = None,
+    scale_eval: dict | str | None = None,
+    oca: dict | str | None = STAGE_OCA,
+    num_examples: int = 0,
+):
+    """A trained stage's ``I2PLitModule`` with its weights, in eval mode.
+
+    ``ref``: a train run id (with ``tracking_uri``; its tag ``oca_bench.checkpoint``, or its
+    ``checkpoint/model.pt`` copy when the cache is gone), a stage key (with ``cache_root`` =
+    ``<outputs>/cache/stages``) or a ``model.pt`` path. The file must match its recorded
+    SHA-256 and loads with ``torch.load(weights_only=True)``. The module is built as the
+    evaluation builds it (:func:`oca_bench.runtime.make_module` with the stage config) when
+    ``scale_eval`` (a ``scale.eval`` dict, or a scale name such as ``"cpu"``) is given, else from
+    the constructor arguments on the run's ``checkpoint/meta.json`` (the test-time settings the
+    stage trained under). ``oca``: OCA at test time (default: the stage's training OCA; None:
+    off; a ``{T, tau, gamma, omega, form}`` dict, e.g. for Zero-OCA)."""
+    from oca_bench.lit import I2PLitModule
+    from oca_bench.runtime import make_module
+
+    path, want, meta, card = _resolve_checkpoint(ref, cache_root, tracking_uri)
+    if want is not None and file_sha256(path) != want:
+        raise CheckpointError(f"checkpoint {path}: SHA-256 is not the recorded {want[:12]}")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - name the file
+        raise CheckpointError(f"stage checkpoint {path} is unreadable: {e}") from e
+    stage_cfg = (obj.get("meta") or meta or card or {}).get("config")
+    if not isinstance(stage_cfg, dict):
+        raise CheckpointError(f"stage checkpoint {path} names no stage config")
+    test_oca = stage_cfg.get("oca") if oca == STAGE_OCA else oca
+    if scale_eval is not None:
+        ev = _scale_eval(scale_eval) if isinstance(scale_eval, str) else scale_eval
+        module = make_module(stage_cfg, test_oca, ev, num_examples)
+    elif card is not None and card.get("module_kwargs"):
+        kwargs = {**card["module_kwargs"], "oca": test_oca, "num_examples": int(num_examples)}
+        module = I2PLitModule(**kwargs)
+    else:
+        raise ValueError(
+            f"load_stage_module({str(ref)!r}): pass scale_eval= (a scale.eval dict or a scale "
+            "name such as 'cpu'), or a train run id / stage key with tracking_uri (its "
+            "checkpoint/meta.json has the module's arguments)"
+        )
+    module.load_state_dict(obj["state_dict"])
+    return module.eval()

@@ -10,7 +10,14 @@
   hijack fluent calls) and in ``<sweep dir>/`` :data:`PARENT_FILE` (``{"run_id", "uri"}``) for
   remote launchers, where the environment does not travel: :func:`sweep_parent_run` reads it
   back in a job (None outside a sweep).
-- :func:`command_line`: the command that runs this job (``python -m oca_bench`` + overrides).
+- :func:`command_line`: the command that runs this job (``python -m oca_bench`` + overrides);
+  :func:`job_overrides`: its overrides; :func:`parse_overrides`: ``(key, value, is_sweep)``.
+- The keys a sweep varies (:func:`sweep_keys`: its command line's sweep overrides and
+  ``hydra.sweeper.params``) travel to the jobs in ``parent_run.json`` (``"swept"``) and in
+  :data:`SWEPT_ENV`; jobs name their runs by them (``eval matr+oca T=1 @seven_scenes``).
+- The sweep's parent run is named ``<experiment> sweep scale=.. seed=.. <swept>``, holds the
+  overrides (``override.<key>``), the sweeper's grid (``sweep.<key>``) and the main settings as
+  params, and, when the sweep ends, the regenerated tables as its description.
 
 In: the composed config (a DictConfig with its ``hydra`` node, as Hydra hands it to callbacks).
 """
@@ -27,6 +34,7 @@ from oca_bench.tracking import TAG, Tracker, git_revision
 log = logging.getLogger(__name__)
 
 PARENT_ENV = "OCA_BENCH_PARENT_RUN_ID"
+SWEPT_ENV = "OCA_BENCH_SWEPT_KEYS"  # JSON list of the keys the sweep varies
 PARENT_FILE = "parent_run.json"
 
 try:
@@ -54,6 +62,59 @@ def sweep_parent_run() -> str | None:
     return None
 
 
+def _hydra_config():
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return HydraConfig.get()
+    except (ImportError, ValueError):
+        return None
+
+
+def sweep_keys() -> list[str]:
+    """The keys this job's sweep varies (``oca.T``, ...; as :func:`parse_overrides` names
+    them): from ``<sweep dir>/parent_run.json`` or, failing that, the environment; [] outside a
+    sweep."""
+    hc = _hydra_config()
+    if hc is not None and str(hc.mode) == "RunMode.MULTIRUN":
+        path = Path(hc.sweep.dir) / PARENT_FILE
+        if path.is_file():
+            return list(json.loads(path.read_text()).get("swept", []))
+    return list(json.loads(os.environ.get(SWEPT_ENV) or "[]"))
+
+
+def job_overrides() -> list[str]:
+    """This job's task overrides as Hydra hands them over (``["oca.T=1", ...]``; [] when the
+    config was composed in-process)."""
+    hc = _hydra_config()
+    return [] if hc is None else [str(o) for o in hc.overrides.task]
+
+
+def parse_overrides(lines) -> list[tuple[str, str, bool]]:
+    """``(key, value, is_sweep)`` of each override line: the key without ``+`` / ``~`` and
+    with its package (``data@source``), the value as written (``1,2``; ``~key`` deletes:
+    value ""), whether it sweeps (``a,b``, ``range(..)``, ``glob(..)``)."""
+    lines = [str(x) for x in lines]
+    try:
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        parsed = OverridesParser.create().parse_overrides(lines)
+    except Exception:  # noqa: BLE001 - not Hydra's syntax: key=value as written
+        parsed = None
+    if parsed is None:
+        out = []
+        for line in lines:
+            key, _, value = line.partition("=")
+            out.append((key.lstrip("+~"), value, "," in value))
+        return out
+    out = []
+    for o in parsed:
+        key = o.key_or_group + (f"@{o.package}" if o.package else "")
+        value = o.input_line.split("=", 1)[1] if "=" in o.input_line else ""
+        out.append((key, value, o.is_sweep_override()))
+    return out
+
+
 def command_line() -> str | None:
     """The command that runs this job: ``python -m oca_bench``, its overrides and the
     ``hydra.searchpath`` it needs (from Hydra; None when composed in-process)."""
@@ -68,8 +129,18 @@ def command_line() -> str | None:
     return " ".join(["python -m oca_bench", *task, *search])
 
 
-def _tracker(config) -> Tracker:
-    return Tracker(config.tracking.uri, config.tracking.artifact_root, str(config.experiment.name))
+def _tracker(config, description: str | None = None) -> Tracker:
+    return Tracker(
+        config.tracking.uri,
+        config.tracking.artifact_root,
+        str(config.experiment.name),
+        description=description,
+    )
+
+
+def param_key(key: str) -> str:
+    """A config key as an MLflow param name (``data@source`` -> ``data_source``)."""
+    return "".join(c if c.isalnum() or c in "_-. /:" else "_" for c in key)
 
 
 class MultirunCallback(Callback):
@@ -79,14 +150,24 @@ class MultirunCallback(Callback):
     def on_multirun_start(self, config, **kwargs) -> None:
         from omegaconf import OmegaConf
 
+        from oca_bench.chain import parent_run_name
+        from oca_bench.experiment import experiment_description, parent_settings
+
         if config.get("experiment") is None:
             return
         name = str(config.experiment.name)
-        tracker = _tracker(config)
         sweep_dir = Path(config.hydra.sweep.dir)
         overrides = list(config.hydra.overrides.task)
+        grid = {str(k): str(v) for k, v in (config.hydra.sweeper.get("params") or {}).items()}
+        given = parse_overrides(overrides)
+        from_file = parse_overrides(f"{k}={v}" for k, v in grid.items())
+        swept = {k: v for k, v, sweeps in [*from_file, *given] if sweeps}  # command line wins
+        tracker = _tracker(config, experiment_description(config, swept))
+        seeds = config.experiment.get("seeds") or [config.seed]
+        named = {k: v for k, v, _ in from_file} | {k: v for k, v, _ in given}
+        run_name = parent_run_name(name, str(config.scale.name), seeds, named.items(), sweep=True)
         parent = tracker.create_run(
-            f"{name} sweep",
+            run_name,
             {
                 TAG + "kind": "table",
                 TAG + "experiment": name,
@@ -95,11 +176,21 @@ class MultirunCallback(Callback):
                 TAG + "command": " ".join(["python -m oca_bench -m", *overrides])[:5000],
                 TAG + "git": git_revision(),
                 TAG + "recipe": config.get("recipe"),  # None: no tag
+                TAG + "debug": config.debug.get("name"),
+                TAG + "debug_note": config.debug.get("note"),
             },
         )
         os.environ[PARENT_ENV] = parent
+        os.environ[SWEPT_ENV] = json.dumps(list(swept))
         sweep_dir.mkdir(parents=True, exist_ok=True)
-        (sweep_dir / PARENT_FILE).write_text(json.dumps({"run_id": parent, "uri": tracker.uri}))
+        (sweep_dir / PARENT_FILE).write_text(
+            json.dumps({"run_id": parent, "uri": tracker.uri, "swept": list(swept)})
+        )
+        params = {f"override.{param_key(k)}": v for k, v, _ in given}
+        params.update({f"sweep.{param_key(k)}": v for k, v, _ in from_file})
+        settings = parent_settings(config)
+        settings.update({k: v for k, v in swept.items() if k in settings})  # the grid, not 3
+        tracker.log_new_params(parent, {**params, **settings})
         tracker.log_dict(
             parent,
             OmegaConf.to_container(config.hydra.sweeper, resolve=False) or {},
@@ -132,8 +223,10 @@ class MultirunCallback(Callback):
 
     def on_multirun_end(self, config, **kwargs) -> None:
         parent = os.environ.pop(PARENT_ENV, None)
+        os.environ.pop(SWEPT_ENV, None)
         if not parent or config.get("experiment") is None:
             return
+        from oca_bench.experiment import finish_parent
         from oca_bench.tables import regenerate
 
         tracker = _tracker(config)
@@ -141,8 +234,8 @@ class MultirunCallback(Callback):
             text = regenerate(tracker, parent, list(config.experiment.tables))
             if text:
                 print(text)
-            if tracker.status(parent) == "RUNNING":  # a failed job already ended it
-                tracker.end_run(parent, "FINISHED")
+            running = tracker.status(parent) == "RUNNING"  # a failed job already ended it
+            print(finish_parent(tracker, parent, text, end=running))
         except Exception as e:  # noqa: BLE001 - report, mark, re-raise
             tracker.end_run(parent, "FAILED", f"table regeneration failed: {e}")
             raise
@@ -151,4 +244,14 @@ class MultirunCallback(Callback):
             raise
 
 
-__all__ = ["PARENT_ENV", "PARENT_FILE", "MultirunCallback", "command_line", "sweep_parent_run"]
+__all__ = [
+    "PARENT_ENV",
+    "PARENT_FILE",
+    "SWEPT_ENV",
+    "MultirunCallback",
+    "command_line",
+    "job_overrides",
+    "parse_overrides",
+    "sweep_keys",
+    "sweep_parent_run",
+]

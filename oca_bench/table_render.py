@@ -92,7 +92,7 @@ def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> 
     ]
 
 
-def to_markdown(name: str, df: pd.DataFrame, command: str | None = None) -> str:
+def to_markdown(name: str, df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> str:
     spec = paper_mod.load_paper_table(name)
     shown = display_frame(name, df)
     cols = list(shown.columns)
@@ -105,7 +105,7 @@ def to_markdown(name: str, df: pd.DataFrame, command: str | None = None) -> str:
     for _, r in shown.iterrows():
         lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
     lines.append("")
-    lines += [x for x in footer(df, command or spec["command"]) if x]
+    lines += [x for x in footer(df, command or spec["command"], n_boot=n_boot) if x]
     lines.append("'—' = no value; paper: the published number.")
     lines += [f"Note: {label}: {note}" for label, note in baseline_notes(df)]
     return "\n".join(lines) + "\n"

@@ -5,16 +5,35 @@ artifacts under ``<outputs>/mlartifacts/<experiment>`` (absolute paths, never th
 One MLflow experiment per paper experiment; one parent run per invocation (or per Hydra sweep,
 created by :class:`oca_bench.sweep.MultirunCallback` in the launching process before any job
 starts); child runs carry ``mlflow.parentRunId`` and the ``oca_bench.*`` tags.
+
+What the MLflow UI reads (checked against the bundled 3.18 UI):
+
+- experiment tags: ``mlflow.experimentKind = custom_model_development`` (the experiment holds
+  training runs, not GenAI traces) and ``mlflow.note.content`` (its description), set when the
+  experiment is created or found with a ``description`` (:class:`Tracker`). MLflow 3.18's UI
+  lets its GenAI / "Model training" switch (``?workflowType=machine_learning``, else the
+  browser's last choice, GenAI at first) decide an experiment's page over that tag, so the URLs
+  we print carry the parameter (:mod:`oca_bench.console`);
+- every run created here carries MLflow's source fields (:func:`source_tags`:
+  ``mlflow.source.type = LOCAL``, ``mlflow.source.name = oca_bench``,
+  ``mlflow.source.git.commit``, ``mlflow.user``) and short column aliases of its long tags
+  (:data:`SHORT_TAGS`: ``oca_bench.method`` is also tagged ``method``, ...);
+- a run's description is its ``mlflow.note.content`` tag (:meth:`Tracker.set_description`);
+- a saved view of the runs page is the experiment tag ``mlflow.sharedViewState.<id>``
+  (:meth:`Tracker.save_view`), opened by ``#/experiments/<id>/runs?viewStateShareKey=<id>``.
 """
 
 from __future__ import annotations
 
+import functools
+import getpass
 import json
 import logging
 import os
 import socket
 import subprocess
 import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -34,6 +53,15 @@ NAME_TAG = "mlflow.runName"
 HOST_TAG = TAG + "host"
 PID_TAG = TAG + "pid"
 HOST = socket.gethostname()
+NOTE_TAG = "mlflow.note.content"  # a run's or an experiment's description (markdown)
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+EXPERIMENT_KIND = "custom_model_development"  # runs, not GenAI traces (see the docstring)
+VIEW_TAG = "mlflow.sharedViewState."  # + view id: a saved view of the experiment's runs page
+SOURCE_NAME = "oca_bench"
+MAX_NOTE = 8000  # MLflow's run tag value limit (longer values are cut by the store)
+# Short column aliases: ``oca_bench.<k>`` is also tagged ``<k>`` (the UI heads a tag column
+# with its full key); the ``oca_bench.*`` tags stay (filters and outside checks use them).
+SHORT_TAGS = ("kind", "method", "target", "seed", "swept", "stage", "scale")
 
 
 def process_gone(run) -> bool:
@@ -75,6 +103,50 @@ def git_revision() -> str:
         return "unknown"
 
 
+def _git(*args: str) -> str:
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), *args], capture_output=True, text=True, timeout=10
+        )
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return out.stdout.strip() if out.returncode == 0 else ""
+
+
+@functools.lru_cache(maxsize=1)
+def source_tags() -> dict[str, str]:
+    """MLflow's own source fields for every run of this process: ``mlflow.source.type``
+    (LOCAL), ``.name`` (oca_bench), ``.git.commit`` (HEAD; absent outside a git checkout; the
+    ``oca_bench.git`` tag adds ``-dirty`` where the tree has changes), ``.git.repoURL`` (the
+    ``origin`` remote, where there is one) and ``mlflow.user``."""
+    tags = {"mlflow.source.type": "LOCAL", "mlflow.source.name": SOURCE_NAME}
+    commit = _git("rev-parse", "HEAD")
+    if commit:
+        tags["mlflow.source.git.commit"] = commit
+        remote = _git("config", "--get", "remote.origin.url")
+        if remote:
+            tags["mlflow.source.git.repoURL"] = remote
+    try:
+        tags["mlflow.user"] = getpass.getuser()
+    except (KeyError, OSError):  # no passwd entry, no USER
+        pass
+    return tags
+
+
+def short_aliases(tags: dict[str, str]) -> dict[str, str]:
+    """``{k: tags["oca_bench.<k>"]}`` for the keys of :data:`SHORT_TAGS` that ``tags`` has."""
+    return {k: tags[TAG + k] for k in SHORT_TAGS if TAG + k in tags}
+
+
+def note(text: str, limit: int = MAX_NOTE) -> str:
+    """``text`` cut to ``limit`` characters at a line end, saying where the rest is."""
+    if len(text) <= limit:
+        return text
+    tail = "\n\n... (cut here: the full text is in the run's artifacts, tables/*.md)"
+    cut = text[: limit - len(tail)]
+    return cut[: cut.rfind("\n") if "\n" in cut else len(cut)] + tail
+
+
 def sqlite_path(uri: str) -> Path | None:
     return Path(uri[len("sqlite:///") :]) if uri.startswith("sqlite:///") else None
 
@@ -86,9 +158,18 @@ class Tracker:
         uri: tracking URI (``sqlite:////abs/path/mlflow.db`` or ``http://host:port``).
         artifact_root: absolute folder for artifacts (used when the experiment is created).
         experiment_name: the MLflow experiment (the paper experiment's name).
+        description: the experiment's description (markdown, ``mlflow.note.content``); None
+            leaves it as it is. The experiment is tagged ``mlflow.experimentKind =
+            custom_model_development`` either way (a UI that reads it opens the runs).
     """
 
-    def __init__(self, uri: str, artifact_root: str | os.PathLike, experiment_name: str):
+    def __init__(
+        self,
+        uri: str,
+        artifact_root: str | os.PathLike,
+        experiment_name: str,
+        description: str | None = None,
+    ):
         if uri.startswith("file:") or "://" not in uri:
             raise ValueError(
                 f"tracking uri {uri!r}: use sqlite:////abs/mlflow.db or a server URL "
@@ -103,25 +184,37 @@ class Tracker:
             # Schema creation/migration must never run in two processes at once.
             with FileLock(str(db) + ".init.lock"):
                 self.client = MlflowClient(tracking_uri=uri)
-                self.experiment_id = self._ensure_experiment()
+                self.experiment_id = self._ensure_experiment(description)
         else:
             self.client = MlflowClient(tracking_uri=uri)
-            self.experiment_id = self._ensure_experiment()
+            self.experiment_id = self._ensure_experiment(description)
 
-    def _ensure_experiment(self) -> str:
+    def _ensure_experiment(self, description: str | None) -> str:
+        want = {EXPERIMENT_KIND_TAG: EXPERIMENT_KIND}
+        if description is not None:
+            want[NOTE_TAG] = description[:20000]  # MLflow's experiment tag value limit
         exp = self.client.get_experiment_by_name(self.experiment_name)
-        if exp is not None:
-            return exp.experiment_id
-        location = (self.artifact_root / self.experiment_name).as_uri()
-        try:
-            return self.client.create_experiment(self.experiment_name, artifact_location=location)
-        except mlflow.exceptions.MlflowException:  # created concurrently
-            return self.client.get_experiment_by_name(self.experiment_name).experiment_id
+        if exp is None:
+            location = (self.artifact_root / self.experiment_name).as_uri()
+            try:
+                return self.client.create_experiment(
+                    self.experiment_name, artifact_location=location, tags=want
+                )
+            except mlflow.exceptions.MlflowException:  # created concurrently
+                exp = self.client.get_experiment_by_name(self.experiment_name)
+        for k, v in want.items():  # only what differs: parallel jobs write nothing
+            if exp.tags.get(k) != v:
+                self.client.set_experiment_tag(exp.experiment_id, k, v)
+        return exp.experiment_id
 
     # ------------------------------------------------------------------ runs
 
     def create_run(self, name: str, tags: dict[str, Any], parent_id: str | None = None) -> str:
+        """A new run named ``name`` with ``tags`` (None values dropped), MLflow's source fields
+        (:func:`source_tags`), the short aliases of its long tags (:data:`SHORT_TAGS`), this
+        process's host and pid, and ``mlflow.parentRunId`` where ``parent_id`` is given."""
         tags = {k: str(v) for k, v in tags.items() if v is not None}
+        tags = {**source_tags(), **short_aliases(tags), **tags}
         tags[NAME_TAG] = name
         tags[HOST_TAG], tags[PID_TAG] = HOST, str(os.getpid())
         if parent_id:
@@ -184,9 +277,42 @@ class Tracker:
         for i in range(0, len(items), 100):
             self.client.log_batch(run_id, params=items[i : i + 100])
 
+    def log_new_params(self, run_id: str, params: dict[str, Any]) -> None:
+        """Log the params the run does not have yet (a resumed run keeps its values; MLflow
+        refuses to change a param, so a differing value is reported and left)."""
+        have = self.client.get_run(run_id).data.params
+        new = {k: v for k, v in params.items() if v is not None and k not in have}
+        changed = [k for k, v in params.items() if k in have and have[k] != str(v)[:6000]]
+        if changed:
+            log.warning("run %s keeps its logged params %s", run_id, ", ".join(changed))
+        self.log_params(run_id, new)
+
+    def set_description(self, run_id: str, text: str) -> None:
+        """The run's description (markdown; MLflow's ``mlflow.note.content`` tag)."""
+        self.client.set_tag(run_id, NOTE_TAG, note(text))
+
+    def save_view(self, view_id: str, name: str, state: dict) -> None:
+        """A saved view of this experiment's runs page (the UI's "Save view"): the experiment
+        tag ``mlflow.sharedViewState.<view_id>`` holding ``{name, createdAt, updatedAt,
+        state}`` with ``state`` the view's JSON (search filter, sort, columns); the UI lists it
+        among the experiment's views and opens it from ``?viewStateShareKey=<view_id>``."""
+        key = VIEW_TAG + view_id
+        old = self.client.get_experiment(self.experiment_id).tags.get(key)
+        body = json.dumps(state, sort_keys=True)
+        try:
+            prev = json.loads(old) if old else {}
+        except ValueError:
+            prev = {}
+        if prev.get("state") == body and prev.get("name") == name:
+            return
+        now = int(time.time() * 1000)
+        envelope = {"name": name, "createdAt": prev.get("createdAt", now), "updatedAt": now}
+        self.client.set_experiment_tag(
+            self.experiment_id, key, json.dumps({**envelope, "state": body})
+        )
+
     def log_metrics(self, run_id: str, metrics: dict[str, float], step: int = 0) -> None:
         import math
-        import time
 
         from mlflow.entities import Metric
 

@@ -54,8 +54,9 @@ ACCELERATORS = ("cpu", "gpu", "cuda", "mps", "auto")
 def no_experiment_message() -> str:
     names = ", ".join(available("experiment"))
     return (
-        "no experiment given: run `python -m oca_bench +experiment=NAME` with NAME one of "
-        f"{names} (e.g. `python -m oca_bench +experiment=zero_shot scale=smoke`)"
+        "no experiment given: run `python -m oca_bench experiment=NAME` (or +experiment=NAME) "
+        f"with NAME one of {names} (e.g. `python -m oca_bench experiment=zero_shot scale=smoke`;"
+        " --help lists every option)"
     )
 
 
@@ -146,11 +147,47 @@ class ExperimentSchema:
     seeds: list[int] | None = spec(optional=True, min_items=1, ge=0)
 
 
+def _trainer_arguments(node: DictConfig, path: str, root: DictConfig) -> None:
+    """A ``trainer`` key the schema does not list (``+trainer.X=...``, a user's trainer config)
+    must be an argument of ``lightning.Trainer`` that oca_bench does not set itself."""
+    listed = {f.name for f in dataclasses.fields(TrainerSchema)}
+    extra = [str(k) for k in node if k not in listed]
+    if not extra:
+        return
+    from oca_bench.runtime import SET_BY_OCA_BENCH, lightning_trainer_args, trainer_arg_problem
+
+    for name in extra:
+        if name not in lightning_trainer_args() or name in SET_BY_OCA_BENCH:
+            raise UsageError(f"{_join(path, name)}: {trainer_arg_problem(name)}")
+
+
+def _batch_limits(node: DictConfig, path: str, root: DictConfig) -> None:
+    """Lightning's batch limits: an int is a number of batches, a float a fraction <= 1."""
+    for name in BATCH_LIMITS:
+        v = node.get(name)
+        if isinstance(v, float) and v > 1:
+            raise UsageError(
+                f"{_join(path, name)}={_show(v)}: a float is a fraction of the batches, in "
+                f"[0, 1]; a number of batches is an int ({_join(path, name)}={int(v)})"
+            )
+
+
+BATCH_LIMITS = (
+    "limit_train_batches",
+    "limit_val_batches",
+    "limit_test_batches",
+    "limit_predict_batches",
+    "overfit_batches",
+)
+
+
 @dataclass(kw_only=True)
 class TrainerSchema:
-    """``trainer`` (conf/trainer/*.yaml): Lightning Trainer and DataLoader settings."""
+    """``trainer`` (conf/trainer/*.yaml): Lightning Trainer and DataLoader settings. Besides
+    those listed, a key may be any other argument of ``lightning.Trainer`` (passed through,
+    :func:`oca_bench.runtime.trainer_kwargs`)."""
 
-    checks: ClassVar[tuple] = (_trainer_devices,)
+    checks: ClassVar[tuple] = (_trainer_devices, _trainer_arguments, _batch_limits)
     accelerator: str = spec(choices=ACCELERATORS)
     devices: int | list[int] = spec(ge=1, special=(-1, "auto"), item=Spec(ge=0), min_items=1)
     strategy: str = spec()
@@ -158,9 +195,36 @@ class TrainerSchema:
     num_workers: int = spec(ge=0)
     num_threads: int | None = spec(ge=1)
     log_every_n_steps: int = spec(ge=1)
-    enable_progress_bar: bool = spec()
+    enable_progress_bar: bool | None = spec()
     gradient_clip_val: float | None = spec(gt=0)
     deterministic: bool = spec(special=("warn",))
+    # the other Lightning arguments (conf/trainer/cpu.yaml; null = Lightning's default)
+    max_epochs: int | None = spec(optional=True, ge=1)
+    fast_dev_run: bool | int | None = spec(optional=True, ge=0)
+    max_steps: int | None = spec(optional=True, ge=-1)
+    min_epochs: int | None = spec(optional=True, ge=0)
+    min_steps: int | None = spec(optional=True, ge=0)
+    max_time: str | dict[str, Any] | None = spec(optional=True)
+    limit_train_batches: int | float | None = spec(optional=True, ge=0)
+    overfit_batches: int | float | None = spec(optional=True, ge=0)
+    accumulate_grad_batches: int | None = spec(optional=True, ge=1)
+    gradient_clip_algorithm: str | None = spec(optional=True, choices=("norm", "value"))
+    reload_dataloaders_every_n_epochs: int | None = spec(optional=True, ge=0)
+    sync_batchnorm: bool | None = spec(optional=True)
+    plugins: Any = spec(optional=True)
+    limit_test_batches: int | float | None = spec(optional=True, ge=0)
+    num_nodes: int | None = spec(optional=True, ge=1)
+    benchmark: bool | None = spec(optional=True)
+    inference_mode: bool | None = spec(optional=True)
+    use_distributed_sampler: bool | None = spec(optional=True)
+    profiler: str | None = spec(optional=True, choices=("simple", "advanced", "pytorch", "xla"))
+    detect_anomaly: bool | None = spec(optional=True)
+    enable_autolog_hparams: bool | None = spec(optional=True)
+    model_registry: str | None = spec(optional=True)
+    limit_val_batches: int | float | None = spec(optional=True, ge=0)
+    val_check_interval: int | float | None = spec(optional=True, ge=0)
+    check_val_every_n_epoch: int | None = spec(optional=True, ge=1)
+    limit_predict_batches: int | float | None = spec(optional=True, ge=0)
 
 
 @dataclass(kw_only=True)
@@ -264,10 +328,41 @@ class TrackingSchema:
     overlay_pairs: int = spec(ge=0)
 
 
+def _selected_options(node: DictConfig, path: str, root: DictConfig) -> None:
+    """``baseline`` / ``variant`` hold one option's node, or null where none is selected (an
+    experiment of several baselines): an override such as ``baseline.adapter.tau=0.3`` then
+    has no baseline to apply to."""
+    exp = node.get("experiment")
+    for group in ("baseline", "variant"):
+        sel = node.get(group)
+        if not isinstance(sel, DictConfig) or "name" in sel:
+            continue
+        raise UsageError(no_selection_message(group, _first_leaf(sel, group), exp))
+
+
+def no_selection_message(group: str, key: str, exp: Any) -> str:
+    """``baseline.adapter.tau``: no ``baseline`` is selected to apply it to."""
+    listed = exp.get(f"{group}s") if isinstance(exp, DictConfig) else None
+    names = [str(n) for n in listed or []]
+    runs = f" (experiment {exp.get('name')} runs {', '.join(names)})" if names else ""
+    return (
+        f"{key}: no single {group} is selected{runs}; select the one to change with "
+        f"{group}=NAME, e.g. {group}={names[0] if names else 'NAME'} {key}=..."
+    )
+
+
+def _first_leaf(node: Any, path: str) -> str:
+    while isinstance(node, DictConfig) and len(node):
+        key = next(iter(node))
+        node, path = node._get_node(key), _join(path, key)
+    return path
+
+
 @dataclass(kw_only=True)
 class ConfigSchema:
     """The composed config (conf/config.yaml); sections not listed are not checked here."""
 
+    checks: ClassVar[tuple] = (_selected_options,)
     seed: int = spec()
     recipe: str = spec(
         choices=lambda root: available("recipe"), hint="chosen with recipe=NAME (conf/recipe/)"
@@ -503,4 +598,12 @@ def _describe(ann: Any, sp: Spec, root: DictConfig) -> str:
     return f"{text} ({sp.hint})" if sp.hint else text
 
 
-__all__ = ["ConfigSchema", "Spec", "UsageError", "available", "spec", "validate"]
+__all__ = [
+    "ConfigSchema",
+    "Spec",
+    "UsageError",
+    "available",
+    "no_selection_message",
+    "spec",
+    "validate",
+]

@@ -24,6 +24,9 @@ no pyplot state, no screen, no global backend switch; the figure is dropped afte
 - ``plot_forest(rows, path, title=None, metric_label=None)``: a forest plot of paired gains
   (X+OCA / X+Zero-OCA over X+Ref): one panel per metric, a point and 95 % interval per row,
   the paper's gain as a red diamond, filled points for p < 0.05, verdicts as colour and mark.
+- ``plot_summary(rows, path, title=None, metric_label=None)``: a table at a glance: one panel
+  per metric, every cell's value with its 95 % interval, the paper's number as a red diamond,
+  missing / failed cells said in grey.
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ __all__ = [
     "plot_attention_evolution",
     "plot_table_heatmap",
     "plot_forest",
+    "plot_summary",
     "TRACE_KEYS",
 ]
 
@@ -797,24 +801,7 @@ def plot_forest(
     metrics += list(dict.fromkeys(r["metric"] for r in rows if r["metric"] not in metrics))
 
     # y slots: one per label, in order; a (label, metric) seen again opens a new slot
-    slots: list[str] = []
-    taken: list[set] = []
-    where: list[int] = []
-    for r in rows:
-        y = next(
-            (
-                j
-                for j, (lab, t) in enumerate(zip(slots, taken))
-                if lab == r["label"] and r["metric"] not in t
-            ),
-            None,
-        )
-        if y is None:
-            slots.append(r["label"])
-            taken.append(set())
-            y = len(slots) - 1
-        taken[y].add(r["metric"])
-        where.append(y)
+    slots, where = _label_slots(rows)
     n = len(slots)
     has_value = [False] * n
     for r, y in zip(rows, where):
@@ -973,6 +960,200 @@ def plot_forest(
             loc="upper center",
             bbox_to_anchor=(0.5, 0.0),
             ncol=min(len(handles), 4),
+            fontsize=8,
+            frameon=False,
+        )
+    return _save(fig, path)
+
+
+# ----------------------------------------------------------------------------- table summary
+
+
+def _summary_rows(rows) -> list[dict]:
+    """Validate ``plot_summary``'s rows into dicts with float value / lo / hi / paper."""
+    if isinstance(rows, (str, bytes, Mapping)) or not isinstance(rows, Sequence):
+        raise TypeError(f"plot_summary: rows must be a list of dicts, got {type(rows).__name__}")
+    out = []
+    for i, r in enumerate(rows):
+        if not isinstance(r, Mapping):
+            raise TypeError(f"plot_summary: row {i} must be a dict, got {type(r).__name__}")
+        for k in ("label", "metric"):
+            if k not in r or r[k] is None:
+                raise ValueError(f"plot_summary: row {i} has no {k!r}")
+        row = {"label": str(r["label"]), "metric": str(r["metric"])}
+        for k in ("value", "lo", "hi", "paper"):
+            v = r.get(k)
+            try:
+                row[k] = math.nan if _is_missing(v) else _as_float(v)
+            except ValueError as e:
+                raise ValueError(f"plot_summary: row {i} key {k!r}: {e}") from None
+        status, group = r.get("status"), r.get("group")
+        row["status"] = None if _is_missing(status) else str(status)
+        row["group"] = None if _is_missing(group) else str(group)
+        out.append(row)
+    return out
+
+
+def _label_slots(rows: list[dict]) -> tuple[list[str], list[int]]:
+    """One y slot per label in order of first appearance; a (label, metric) seen again opens a
+    slot of its own. Returns (slot labels, each row's slot)."""
+    slots: list[str] = []
+    taken: list[set] = []
+    where: list[int] = []
+    for r in rows:
+        y = next(
+            (
+                j
+                for j, (lab, t) in enumerate(zip(slots, taken))
+                if lab == r["label"] and r["metric"] not in t
+            ),
+            None,
+        )
+        if y is None:
+            slots.append(r["label"])
+            taken.append(set())
+            y = len(slots) - 1
+        taken[y].add(r["metric"])
+        where.append(y)
+    return slots, where
+
+
+def plot_summary(
+    rows: Sequence[Mapping],
+    path: str | os.PathLike,
+    title: str | None = None,
+    metric_label: str | Mapping[str, str] | None = None,
+) -> Path:
+    """A table at a glance: every cell's value with its 95 % interval beside the paper's number.
+
+    rows: one dict per cell and metric, with keys
+          ``label``   str, the cell, e.g. "Matr+OCA";
+          ``metric``  str, "IR" | "RR" | "FMR" (any other name gets a panel too);
+          ``value``, ``lo``, ``hi``  floats, ours and its 95 % interval (NaN / None = none);
+          ``paper``   float or None / NaN, the paper's number;
+          ``status``  optional str, "ok" | "missing" | "failed: ..." (said where no value);
+          ``group``   optional str, e.g. the baseline: a thin line separates the groups.
+          Only ``label`` and ``metric`` are required.
+    One panel per metric (IR, RR, FMR first, side by side), rows sharing the y axis, one row per
+    label in order of first appearance. Ours is a blue point with a line over [lo, hi] (caps at
+    the ends); the paper's number a red diamond. A cell without our value says its status
+    ("missing", "failed") in grey at the panel's left edge; a label with no value in any panel
+    is grey with " —".
+    metric_label: the x-axis label, one string or a dict metric -> string (default the metric).
+    Returns ``Path(path)``.
+    """
+    rows = _summary_rows(rows)
+    metrics = [m for m in METRIC_ORDER if any(r["metric"] == m for r in rows)]
+    metrics += list(dict.fromkeys(r["metric"] for r in rows if r["metric"] not in metrics))
+    slots, where = _label_slots(rows)
+    n = len(slots)
+    has_value = [False] * n
+    group = [None] * n
+    for r, y in zip(rows, where):
+        has_value[y] = has_value[y] or any(np.isfinite(r[k]) for k in ("value", "lo", "hi"))
+        group[y] = group[y] if group[y] is not None else r["group"]
+
+    npan = max(len(metrics), 1)
+    fig = Figure(figsize=(1.4 + 3.2 * npan, 1.6 + 0.3 * max(n, 1)), dpi=100)
+    axes = fig.subplots(1, npan, squeeze=False, sharey=True)[0]
+    used = set()
+    breaks = [y for y in range(1, n) if group[y] != group[y - 1]]
+    for ax, m in zip(axes, metrics):
+        mine = [(r, y) for r, y in zip(rows, where) if r["metric"] == m]
+        vals = [
+            v for r, _ in mine for v in (r["value"], r["lo"], r["hi"], r["paper"]) if np.isfinite(v)
+        ]
+        lo_x, hi_x = min(vals + [0.0]), max(vals + [0.0])
+        pad = 0.06 * (hi_x - lo_x) or 0.05 * max(abs(lo_x), abs(hi_x)) or 0.05
+        ax.set_xlim(lo_x - (pad if lo_x < 0 else 0.0), hi_x + pad)
+        if not breaks:
+            for y in range(1, n, 2):  # zebra stripes guide the eye across panels
+                ax.axhspan(y - 0.5, y + 0.5, color="0.95", lw=0, zorder=0)
+        for y in breaks:
+            ax.axhline(y - 0.5, color="0.7", lw=0.7, zorder=1)
+        for r, y in mine:
+            v, lo, hi = r["value"], r["lo"], r["hi"]
+            caps = [x for x in (lo, hi) if np.isfinite(x)]
+            if len(caps) == 2:
+                ax.plot(caps, [y, y], color=OURS_RGB, lw=1.8, zorder=2, solid_capstyle="butt")
+                used.add("ci")
+            if caps:
+                ax.plot(
+                    caps,
+                    [y] * len(caps),
+                    linestyle="none",
+                    marker="|",
+                    ms=8,
+                    mew=1.6,
+                    color=OURS_RGB,
+                    zorder=2,
+                )
+            if np.isfinite(v):
+                ax.plot([v], [y], linestyle="none", marker="o", ms=6, color=OURS_RGB, zorder=3)
+                used.add("ours")
+            elif not caps:
+                status = (r["status"] or "no value").split(":")[0]
+                ax.text(
+                    0.02,
+                    y,
+                    "no value" if status == "ok" else status,
+                    transform=ax.get_yaxis_transform(),
+                    ha="left",
+                    va="center",
+                    fontsize=7,
+                    color=NO_VALUE_RGB,
+                    style="italic",
+                    zorder=3,
+                    bbox={"facecolor": "white", "edgecolor": "none", "pad": 1.0, "alpha": 0.85},
+                )
+            if np.isfinite(r["paper"]):
+                ax.plot(
+                    [r["paper"]],
+                    [y],
+                    linestyle="none",
+                    marker="D",
+                    ms=6,
+                    color=MISSING_RGB,
+                    mec="white",
+                    mew=0.6,
+                    zorder=4,
+                )
+                used.add("paper")
+        if isinstance(metric_label, Mapping):
+            ax.set_xlabel(metric_label.get(m, m))
+        else:
+            ax.set_xlabel(metric_label or m)
+        ax.set_title(m)
+        ax.grid(axis="x", alpha=0.3)
+    if n:
+        axes[0].set_yticks(
+            range(n), [lab if ok else f"{lab} —" for lab, ok in zip(slots, has_value)]
+        )
+        for tick, ok in zip(axes[0].get_yticklabels(), has_value):
+            if not ok:
+                tick.set_color(NO_VALUE_RGB)
+        axes[0].set_ylim(n - 0.5, -0.5)
+    else:
+        ax = axes[0]
+        ax.text(0.5, 0.5, "no cells", transform=ax.transAxes, ha="center", va="center")
+        ax.set_yticks([])
+        ax.set_xticks([])
+    handles = []
+    if "ours" in used or "ci" in used:
+        label = "ours, 95 % interval" if "ci" in used else "ours"
+        handles.append(Line2D([], [], color=OURS_RGB, lw=1.8, marker="o", label=label))
+    if "paper" in used:
+        handles.append(
+            Line2D([], [], linestyle="none", marker="D", color=MISSING_RGB, label="paper")
+        )
+    fig.suptitle(title or "ours (95 % interval) and the paper")
+    fig.tight_layout()
+    if handles:
+        fig.legend(
+            handles=handles,
+            loc="upper center",
+            bbox_to_anchor=(0.5, 0.0),
+            ncol=len(handles),
             fontsize=8,
             frameon=False,
         )

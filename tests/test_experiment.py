@@ -42,7 +42,7 @@ def test_zero_shot_runs_tags_and_table(zero_shot):
         assert t["oca_bench.protocol"] == "zero_shot" and t["oca_bench.target"] == "scannet"
         assert t["oca_bench.variant"] in ("ref", "oca", "zero_oca")
         suffix = {"ref": "+ref", "oca": "+oca", "zero_oca": "+zero-oca"}[t["oca_bench.variant"]]
-        assert t["mlflow.runName"] == f"{t['oca_bench.baseline']}{suffix}@scannet"
+        assert t["mlflow.runName"] == f"eval {t['oca_bench.baseline']}{suffix}@scannet"
         assert t["mlflow.parentRunId"] == summary["parent_run_id"]
         for m in ("IR", "RR", "PIR", "FMR"):
             assert 0.0 <= r.data.metrics[f"test/{m}"] <= 1.0

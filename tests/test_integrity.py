@@ -254,7 +254,7 @@ def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err[-3000:]
     _, evals = runs_of(tmp_path, "standard", "eval")
-    assert [r.data.tags["mlflow.runName"] for r in evals] == ["matr@seven_scenes"]
+    assert [r.data.tags["mlflow.runName"] for r in evals] == ["eval matr@seven_scenes"]
     _, trains = runs_of(tmp_path, "standard", "train")
     assert len(trains) == 1 and trains[0].info.status == "FINISHED"
     _, parents = runs_of(tmp_path, "standard", "table")

@@ -131,7 +131,11 @@ def test_mlflow_server_serves_the_runs_over_rest(tmp_path):
         names = {
             t["value"] for r in runs for t in r["data"]["tags"] if t["key"] == "mlflow.runName"
         }
-        assert names == {"matr+ref@scannet", "matr+oca@scannet", "matr+zero-oca@scannet"}
+        assert names == {
+            "eval matr+ref@scannet",
+            "eval matr+oca@scannet",
+            "eval matr+zero-oca@scannet",
+        }
         assert all(any(m["key"] == "test/RR" for m in r["data"]["metrics"]) for r in runs)
     finally:
         server.terminate()

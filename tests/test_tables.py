@@ -159,7 +159,8 @@ def test_empty_runs_give_an_all_missing_table():
 
 
 def test_forest_rows_carry_the_claims_verdicts(tmp_path):
-    """The forest plot marks every printed gain's verdict, the proxy's rows too."""
+    """The forest plot marks every printed gain's verdict, the proxy's rows too; the summary
+    plot has every cell of the table, missing ones with their status, beside the paper."""
     from oca_bench import paper as paper_mod
     from oca_bench import tables
 
@@ -182,10 +183,27 @@ def test_forest_rows_carry_the_claims_verdicts(tmp_path):
             seen["rows"] = rows
             return path
 
+        def plot_summary(self, rows, path, title=None):
+            seen["cells"] = rows
+            return path
+
     spec = paper_mod.load_paper_table("zero_shot")
-    tables._plots("zero_shot", spec, df, table_claims("zero_shot", df), tmp_path, FakeViz())
+    paths = tables._plots("zero_shot", spec, df, table_claims("zero_shot", df), tmp_path, FakeViz())
+    assert [p.name for p in paths] == ["zero_shot_summary.png", "zero_shot_gains.png"]
     (rr,) = [r for r in seen["rows"] if r["label"] == "LDF-I2P (proxy)+OCA" and r["metric"] == "RR"]
     assert rr["verdict"] == "reproduced" and rr["paper"] == pytest.approx(0.04)
+    cells = {(c["label"], c["metric"]): c for c in seen["cells"]}
+    assert len(cells) == len(df) * 2  # every cell, IR and RR (Table 5's metrics)
+    ldf = cells["LDF-I2P (proxy)+OCA", "RR"]
+    assert ldf["value"] == pytest.approx(0.5) and ldf["lo"] < 0.5 < ldf["hi"]
+    assert ldf["paper"] == df.set_index("method").loc["LDF-I2P (proxy)+OCA", "RR_paper"]
+    assert ldf["status"] == "ok" and ldf["group"] == "ldf_i2p"
+    assert cells["Matr+OCA", "RR"]["status"] == "missing"
+    # the real plot of the same rows
+    from oca_bench import viz
+
+    png = viz.plot_summary(seen["cells"], tmp_path / "s.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_unprinted_baselines_are_rows_with_labels_and_notes_from_the_registry(monkeypatch):

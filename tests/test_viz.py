@@ -461,3 +461,74 @@ def test_forest_bad_input(tmp_path, rows, exc, match):
     with pytest.raises(exc, match=match):
         viz.plot_forest(rows, tmp_path / "x.png")
     assert not any(tmp_path.iterdir())
+
+
+# ----------------------------------------------------------------------------- table summary
+
+
+def summary_rows():
+    rows = []
+    for b in ("Matr", "Flow"):
+        for k, v in enumerate(("+Ref", "+OCA")):
+            for m, ours in (("IR", 0.2), ("RR", 0.5)):
+                x = ours + 0.05 * k
+                rows.append(
+                    {
+                        "label": b + v,
+                        "metric": m,
+                        "value": x,
+                        "lo": x - 0.04,
+                        "hi": x + 0.04,
+                        "paper": ours + 0.1,
+                        "status": "ok",
+                        "group": b,
+                    }
+                )
+    rows.append(
+        {"label": "LDF+OCA", "metric": "RR", "value": NAN, "paper": 0.6, "status": "missing"}
+    )
+    rows.append({"label": "LDF+OCA", "metric": "IR", "status": "failed: non-finite loss"})
+    return rows
+
+
+def test_summary_png_ours_and_paper(tmp_path):
+    path = viz.plot_summary(summary_rows(), tmp_path / "s" / "summary.png", title="Table 5")
+    assert path == tmp_path / "s" / "summary.png"
+    img = read_png(path)
+    only_file(tmp_path / "s", "summary.png")
+    blue = (0x1F / 255, 0x77 / 255, 0xB4 / 255)
+    assert count_near(img, blue, 0.04) > 300  # 8 points with their intervals, the legend's
+    assert count_near(img, PAPER_RED, 0.04) > 150  # 9 diamonds and the legend's
+    bare = [{**r, "paper": None} for r in summary_rows()]
+    no_paper = read_png(viz.plot_summary(bare, tmp_path / "b.png"))
+    assert count_near(no_paper, PAPER_RED, 0.1) == 0
+    # a cell's interval is drawn: without it, fewer blue pixels
+    points = [{**r, "lo": None, "hi": None} for r in summary_rows()]
+    assert count_near(read_png(viz.plot_summary(points, tmp_path / "p.png")), blue, 0.04) < (
+        count_near(img, blue, 0.04)
+    )
+
+
+def test_summary_edge_cases(tmp_path):
+    read_png(viz.plot_summary([], tmp_path / "empty.png"))
+    read_png(viz.plot_summary([{"label": "x", "metric": "time_s"}], tmp_path / "one.png"))
+    dup = [{"label": "x", "metric": "IR", "value": 0.1}, {"label": "x", "metric": "IR"}]
+    read_png(viz.plot_summary(dup, tmp_path / "dup.png"))
+    neg = [{"label": "x", "metric": "IR", "value": -0.1, "lo": -0.2, "hi": np.float32(0.0)}]
+    read_png(viz.plot_summary(neg, tmp_path / "neg.png", metric_label={"IR": "inlier ratio"}))
+    assert len(list(tmp_path.iterdir())) == 4
+
+
+@pytest.mark.parametrize(
+    "rows, exc, match",
+    [
+        ({"label": "a", "metric": "IR"}, TypeError, "list of dicts"),
+        (["a"], TypeError, "row 0 must be a dict"),
+        ([{"label": "a"}], ValueError, "row 0 has no 'metric'"),
+        ([{"label": "a", "metric": "IR", "value": "high"}], ValueError, "row 0 key 'value'"),
+    ],
+)
+def test_summary_bad_input(tmp_path, rows, exc, match):
+    with pytest.raises(exc, match=match):
+        viz.plot_summary(rows, tmp_path / "x.png")
+    assert not any(tmp_path.iterdir())

@@ -1,18 +1,19 @@
-# oca_bench primary config. Select what to run with `+experiment=NAME`
-# (standard, fine_tuning, zero_shot, ablation, ablation_T, ablation_tau, ablation_gamma,
-# ablation_omega, runtime).
+# oca_bench primary config. Select what to run with `experiment=NAME` (or `+experiment=NAME`):
+# standard, fine_tuning, zero_shot, ablation, ablation_T, ablation_tau, ablation_gamma,
+# ablation_omega, runtime. `python -m oca_bench --help` lists every option.
 defaults:
+  - _self_
   - paths: default
   - hydra: default
   - recipe: ???             # chosen by the scale (conf/scale/*.yaml); recipe=NAME overrides it
   - scale: cpu
-  - baseline: matr
-  - variant: base
+  - baseline: null          # one baseline's node, selected by the experiments of one baseline
+  - variant: null           # (ablation, runtime) or with baseline=NAME; see below
   - oca: default
   - data@source: synthetic
   - trainer: cpu
   - tracking: mlflow
-  - _self_
+  - debug: none             # debug=fdr | limit | overfit shorten the training (conf/debug/)
 
 seed: 7351
 # Set by the experiment files (conf/experiment/); `python -m oca_bench` without one exits with a
@@ -21,7 +22,9 @@ seed: 7351
 # `recipe` (the recipe's name, a string) is set by the recipe file (conf/recipe/).
 experiment: null
 targets: {}
-
-# Test hooks (used by the test-suite; leave empty): make one stage's loss non-finite.
-debug:
-  nan_stage: null     # a stage name such as "matr/pretrain" -> its weights are poisoned with NaN
+# An experiment runs the baselines and variants of experiment.baselines / experiment.variants
+# (their conf/baseline, conf/variant files). `baseline` / `variant` hold one option's node only
+# where one is selected (baseline=flow_i2p, or an experiment of one baseline such as ablation):
+# its command-line overrides (baseline.adapter.tau=0.3) apply to that baseline. null: none.
+baseline: null
+variant: null

@@ -58,6 +58,7 @@ from .errors import (
     check_on_bad_frame,
 )
 from .frames import FrameRef, load_frame, scale_K
+from .pairs import progress_bar
 from .point_pyramid import build_pyramid, grid_subsample, neighbor_counts
 
 # ----------------------------------------------------------------------------- helpers
@@ -337,6 +338,7 @@ def calibrate_neighbors(
     hists = np.zeros((num_stages, hist_n), np.int64)
     n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
     seed = int(getattr(dataset, "seed", 0))
+    bar = progress_bar(n, "neighbour calibration", "sample")
     for i in range(n):
         if hasattr(dataset, "load_points"):
             # its own draws: the training samples' augmentation stays as without calibration
@@ -349,8 +351,10 @@ def calibrate_neighbors(
         for s in range(num_stages):
             c = np.minimum(neighbor_counts(pts[s], pts[s], base * rf * 2**s), hist_n)
             hists[s] += np.bincount(c, minlength=hist_n)[:hist_n]
+        bar.update()
         if np.min(hists.sum(1)) > sample_threshold:
             break
+    bar.close()
     cum = np.cumsum(hists.T, axis=0)
     limits = np.sum(cum < (keep_ratio * cum[hist_n - 1, :]), axis=0)
     return [int(v) for v in limits]

@@ -39,6 +39,7 @@ The pair index (records + build-time skip counts) lives in
 the format, root, the root's content fingerprint (:mod:`.fingerprint`), the split
 protocol and all parameters. It is built in a temporary folder, renamed into place (atomic) under
 a file lock, and rebuilt when stale or incomplete; older indexes of the same inputs are removed.
+Building it shows a progress bar over the frames read (:func:`progress_bar`; on a terminal only).
 """
 
 from __future__ import annotations
@@ -193,15 +194,21 @@ def build_segment(
     fragment_dir: Path,
     on_bad_frame: str,
     skips: SkipCounter,
+    bar=None,
 ) -> list[dict]:
-    """Fragments and pairs of frames ``refs[lo:hi]`` (see module doc). Returns pair records."""
+    """Fragments and pairs of frames ``refs[lo:hi]`` (see module doc). Returns pair records.
+    ``bar``: a tqdm bar advanced by one per frame of the range (read or skipped)."""
     F, stride = params.fragment_frames, params.stride
     good: list[FrameRef] = []  # good frames, in order
     poses: list[np.ndarray] = []
     samples: list[np.ndarray] = []  # overlap samples, world frame
     window: deque = deque(maxlen=F)
     fragments = []  # (first good index, T_world_frag, path)
+    seen = 0  # frames of the range the bar has counted
     for pos, frame in iter_frames(refs[lo:hi], on_bad_frame, skips):
+        if bar is not None:
+            bar.update(pos + 1 - seen)
+            seen = pos + 1
         good.append(refs[lo + pos])
         T = frame.T_world_cam
         poses.append(T)
@@ -228,6 +235,9 @@ def build_segment(
             path = fragment_dir / f"{_safe(sequence)}_{_safe(first)}.npy"
             np.save(path, cloud.astype(np.float32))
             fragments.append((start, T_world_frag, path, first, last))
+    if bar is not None:
+        bar.update(hi - lo - seen)  # the skipped frames at the end
+        bar.set_postfix_str(f"{sequence}: overlaps of {len(fragments)} fragments")
     records = []
     n = len(good)
     for start, T_world_frag, path, first, last in fragments:
@@ -403,6 +413,14 @@ def finetune_split(records: list[dict], ratio: int = 10) -> list[dict]:
     return out
 
 
+def progress_bar(total: int, desc: str, unit: str):
+    """A tqdm bar (the one of ``tqdm.auto``, as the experiment's other bars) that shows on a
+    terminal only (``disable=None``) and leaves no trace when nested under another bar."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, disable=None, leave=None, dynamic_ncols=True)
+
+
 def _build(fmt, root, protocol, params, fragment_dir, on_bad_frame, skips, val_fraction, ratio):
     mod = format_module(fmt)
     seqs = list_sequences(fmt, root)
@@ -421,19 +439,22 @@ def _build(fmt, root, protocol, params, fragment_dir, on_bad_frame, skips, val_f
         gap=params.fragment_frames,
     )
     records = []
-    for split in segments:
-        for seq, lo, hi in segments[split]:
-            recs = build_segment(
-                refs[seq],
-                lo,
-                hi,
-                sequence=seq,
-                scene=mod.scene_of(seq),
-                split=split,
-                params=params,
-                fragment_dir=fragment_dir,
-                on_bad_frame=on_bad_frame,
-                skips=skips,
-            )
-            records.extend(recs)
+    total = sum(hi - lo for split in segments for _, lo, hi in segments[split])
+    with progress_bar(total, f"pairs of {fmt} {Path(root).name}", "frame") as bar:
+        for split in segments:
+            for seq, lo, hi in segments[split]:
+                recs = build_segment(
+                    refs[seq],
+                    lo,
+                    hi,
+                    sequence=seq,
+                    scene=mod.scene_of(seq),
+                    split=split,
+                    params=params,
+                    fragment_dir=fragment_dir,
+                    on_bad_frame=on_bad_frame,
+                    skips=skips,
+                    bar=bar,
+                )
+                records.extend(recs)
     return finetune_split(records, ratio) if protocol == "finetune" else records

@@ -215,6 +215,35 @@ def test_cache_reused_rebuilt_when_stale_and_atomic(tiny_datasets, tmp_path, mon
     assert e["key"] == d["key"] and os.path.exists(frag)
 
 
+def test_pair_building_shows_a_progress_bar(tiny_datasets, tmp_path, monkeypatch):
+    """One bar over the frames read (tqdm.auto, as the experiment's cell bar), on a terminal
+    only (``disable=None``; forced on here); a cached index shows none."""
+    import io
+    import re
+
+    import tqdm.auto
+
+    made, out, real = [], io.StringIO(), tqdm.auto.tqdm
+
+    def forced(*args, **kw):
+        made.append(kw)
+        return real(*args, **{**kw, "disable": False, "file": out})
+
+    monkeypatch.setattr(tqdm.auto, "tqdm", forced)
+    index = build_pair_index(
+        "seven_scenes", tiny_datasets["seven_scenes"], params=pp(), cache_dir=tmp_path
+    )
+    assert len(made) == 1 and made[0]["disable"] is None and made[0]["unit"] == "frame"
+    text = out.getvalue()
+    assert "pairs of seven_scenes" in text and "overlaps of" in text
+    done = re.findall(r"(\d+)/(\d+) ", text)[-1]
+    assert done[0] == done[1] and 0 < int(done[1]) <= 28  # 2 sequences x 14 frames
+    again = build_pair_index(
+        "seven_scenes", tiny_datasets["seven_scenes"], params=pp(), cache_dir=tmp_path
+    )
+    assert again["key"] == index["key"] and len(made) == 1
+
+
 # ----------------------------------------------------------------------------- dataset
 
 

@@ -1,5 +1,8 @@
 # @package _global_
 # Table 11: inference time per pair of Matr and Matr+OCA (forward + matching; PnP timed apart).
+defaults:
+  - override /baseline: matr   # one baseline: baseline.adapter.* overrides apply to it
+
 experiment:
   name: runtime
   protocol: standard

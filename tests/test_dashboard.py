@@ -1,0 +1,215 @@
+"""The MLflow dashboard: what the UI shows of our experiments and runs (experiment kind and
+description, parent descriptions and params, run names, source fields, the evaluation runs'
+view and its URL), on a smoke ablation sweep, a smoke zero-shot invocation and a bare Tracker."""
+
+import json
+import re
+import subprocess
+from urllib.parse import parse_qs, urlsplit
+
+import pytest
+from e2e_utils import FAST, cli, compose_cfg, runs_of
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
+
+from oca_bench import CONF_DIR, REPO_ROOT
+from oca_bench.chain import parent_run_name, short_key, swept_label
+from oca_bench.console import EVAL_FILTER, EVAL_VIEW_ID, runs_view_url, where_to_look
+from oca_bench.experiment import run_experiment
+from oca_bench.tracking import NOTE_TAG, VIEW_TAG, Tracker, note
+
+KIND = "mlflow.experimentKind"
+HEAD = subprocess.run(
+    ["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"], capture_output=True, text=True
+).stdout.strip()
+
+
+def _source_fields(run):
+    t = run.data.tags
+    assert t["mlflow.source.type"] == "LOCAL", t
+    assert t["mlflow.source.name"] == "oca_bench"
+    assert t.get("mlflow.user")
+    if HEAD:  # a git checkout
+        assert t["mlflow.source.git.commit"] == HEAD
+
+
+def _view(client, experiment_id: str, url: str) -> dict:
+    """The saved view the URL opens, checked against the UI's URL format."""
+    parts = urlsplit(url)
+    assert parts.scheme == "http" and parts.netloc == "127.0.0.1:5000"
+    path, _, query = parts.fragment.partition("?")
+    assert path == f"/experiments/{experiment_id}/runs"
+    q = parse_qs(query)
+    assert q["workflowType"] == ["machine_learning"] and q["viewStateShareKey"] == [EVAL_VIEW_ID]
+    envelope = json.loads(client.get_experiment(experiment_id).tags[VIEW_TAG + EVAL_VIEW_ID])
+    assert isinstance(envelope["name"], str) and isinstance(envelope["createdAt"], int)
+    return json.loads(envelope["state"])
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    r = cli(["+experiment=ablation", "-m", "oca.T=1,2", "experiment.tables=[ablation_T]"], out)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return out, r
+
+
+def test_sweep_experiment_parent_and_names(sweep):
+    out, r = sweep
+    client, runs = runs_of(out, "ablation")
+    exp = client.get_experiment_by_name("ablation")
+    assert exp.tags[KIND] == "custom_model_development"
+    desc = exp.tags[NOTE_TAG]
+    assert "Table 7" in desc and "iteration number T" in desc and "oca.T over 1,2" in desc
+    assert "protocol: standard" in desc and "Matr" in desc and "X+OCA" in desc
+    (parent,) = [x for x in runs if x.data.tags["oca_bench.kind"] == "table"]
+    name = parent.data.tags["mlflow.runName"]
+    assert re.fullmatch(r"ablation sweep scale=smoke seed=\d+ T=1,2", name), name
+    table = parent.data.tags[NOTE_TAG]
+    assert "Table 7" in table and table.strip() in r.stdout  # the printed markdown
+    p = parent.data.params
+    assert p["override.oca.T"] == "1,2" and p["override.experiment.tables"] == "[ablation_T]"
+    assert p["override.scale"] == "smoke" and p["scale"] == "smoke"
+    assert p["oca.T"] == "1,2" and p["oca.tau"] == "0.1" and p["protocol"] == "standard"
+    assert p["baselines"] == "matr" and p["variants"] == "oca" and p["recipe"] == "matr_usac"
+    evals = [x for x in runs if x.data.tags["oca_bench.kind"] == "eval"]
+    names = sorted(x.data.tags["mlflow.runName"] for x in evals)
+    assert names == ["eval matr+oca T=1 @seven_scenes", "eval matr+oca T=2 @seven_scenes"]
+    for x in evals:  # the short column aliases beside the contract's tags
+        t = x.data.tags
+        assert t["swept"] == f"T={x.data.params['oca.T']}" and t["method"] == "Matr+OCA"
+        assert t["target"] == t["oca_bench.target"] == "seven_scenes"
+        assert t["oca_bench.variant"] == "oca" and t["oca_bench.baseline"] == "matr"
+    trains = sorted(
+        x.data.tags["mlflow.runName"] for x in runs if x.data.tags["oca_bench.kind"] == "train"
+    )
+    assert trains == [
+        "train matr+oca/continue T=1",
+        "train matr+oca/continue T=2",
+        "train matr/pretrain",
+    ]
+    for x in runs:
+        _source_fields(x)
+
+
+def test_sweep_prints_the_evaluation_runs_url(sweep):
+    out, r = sweep
+    client, runs = runs_of(out, "ablation")
+    exp = client.get_experiment_by_name("ablation")
+    lines = r.stdout.strip().splitlines()
+    assert lines[-1].startswith("results: MLflow sqlite:///")
+    url = re.findall(r"http://127\.0\.0\.1:\d+/\S+", r.stdout)[-1]  # the last one printed
+    assert lines[-1].split(" -> ", 1)[1].startswith(url) and "/runs/" in lines[-2]
+    (parent,) = [x for x in runs if x.data.tags["oca_bench.kind"] == "table"]
+    assert parent.data.tags["oca_bench.runs_url"] == url
+    state = _view(client, exp.experiment_id, url)
+    assert state["searchFilter"] == EVAL_FILTER == "tags.\"oca_bench.kind\" = 'eval'"
+    assert state["orderByKey"] == "metrics.`test/RR`" and state["orderByAsc"] is False
+    assert {"metrics.`test/RR`", "metrics.`test/IR`", "tags.`method`"} <= set(
+        state["selectedColumns"]
+    )
+    # what the UI sends: the filter and sort select exactly the evaluation runs
+    got = client.search_runs(
+        [exp.experiment_id], state["searchFilter"], order_by=["metrics.`test/RR` DESC"]
+    )
+    assert len(got) == 2 and {x.data.tags["oca_bench.kind"] for x in got} == {"eval"}
+
+
+def test_invocation_parent_name_params_and_description(tmp_path, capsys):
+    overrides = [
+        "+experiment=zero_shot",
+        f"paths.outputs={tmp_path}",
+        *FAST,
+        "experiment.baselines=[matr]",
+        "experiment.variants=[ref]",
+    ]
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        hydra_cfg = compose("config", overrides=overrides, return_hydra_config=True)
+    HydraConfig.instance().set_config(hydra_cfg)  # as `python -m oca_bench ...` runs it
+    try:
+        summary = run_experiment(compose_cfg(overrides))
+    finally:
+        HydraConfig.instance().cfg = None
+    printed = capsys.readouterr().out
+    client, runs = runs_of(tmp_path, "zero_shot")
+    exp = client.get_experiment_by_name("zero_shot")
+    assert exp.tags[KIND] == "custom_model_development"
+    assert "Table 5" in exp.tags[NOTE_TAG] and "tested on scannet" in exp.tags[NOTE_TAG]
+    parent = client.get_run(summary["parent_run_id"])
+    name = parent.data.tags["mlflow.runName"]
+    assert re.fullmatch(r"zero_shot scale=smoke seed=\d+ baselines=\[matr\] variants=\[ref\]", name)
+    assert parent.data.tags[NOTE_TAG] == summary["table"] and "Table 5" in summary["table"]
+    p = parent.data.params
+    assert p["override.experiment.baselines"] == "[matr]" and p["override.scale"] == "smoke"
+    assert p["override.experiment"] == "zero_shot"  # +experiment=zero_shot
+    assert p["baselines"] == "matr" and p["targets"] == "scannet" and p["oca.form"] == "paper"
+    assert "data.source.fingerprint" in p  # still there
+    names = {x.data.tags["mlflow.runName"] for x in runs}
+    assert {"eval matr+ref@scannet", "train matr/pretrain", "train matr+ref/continue"} <= names
+    for x in runs:
+        _source_fields(x)
+    url = parent.data.tags["oca_bench.runs_url"]
+    last = printed.strip().splitlines()[-1]
+    assert url == runs_view_url(exp.experiment_id) and f" -> {url} " in last
+    assert last.startswith("results: MLflow sqlite:///")
+
+
+def test_names_carry_what_differs():
+    assert short_key("oca.T") == "T" and short_key("+experiment.baselines") == "baselines"
+    assert short_key("scale.train.lr") == "lr" and short_key("data@source") == "source"
+    assert short_key("scale.eval.max_test_pairs") == "eval.max_test_pairs"
+    assert swept_label([("oca.T", "1"), ("oca.tau", "0.05")]) == "T=1 tau=0.05"
+    over = [("experiment", "zero_shot"), ("scale", "cpu"), ("paths.outputs", "/x")]
+    assert parent_run_name("zero_shot", "cpu", [0], over) == "zero_shot scale=cpu seed=0"
+    over = [("oca.T", "1,2"), ("trainer.enable_progress_bar", "false"), ("seed", "0,1")]
+    assert parent_run_name("ablation", "smoke", [7], over, sweep=True) == (
+        "ablation sweep scale=smoke seed=0,1 T=1,2"
+    )
+    assert parent_run_name("standard", "cpu", [0, 1, 2]) == "standard scale=cpu seeds=0,1,2"
+
+
+def test_plan_names_swept_values_only_where_they_act(tmp_path):
+    cfg = compose_cfg(
+        ["+experiment=zero_shot", "scale=smoke", "oca.T=5", f"paths.outputs={tmp_path}"]
+    )
+    from oca_bench.experiment import Experiment
+
+    plan = Experiment(cfg).plan
+    names = {c.variant: plan.eval_run_name(c) for c in plan.cells if c.baseline == "matr"}
+    assert names == {
+        "ref": "eval matr+ref@scannet",  # no OCA: T does not act on it
+        "oca": "eval matr+oca T=5 @scannet",
+        "zero_oca": "eval matr+zero-oca T=5 @scannet",
+    }
+    from oca_bench.chain import train_run_name
+
+    oca = next(c for c in plan.cells if c.baseline == "matr" and c.variant == "oca")
+    chain = [train_run_name(s) for s in plan.chain(oca).chain()]
+    assert chain == ["train matr/pretrain", "train matr+oca/continue T=5"]
+
+
+def test_tracker_experiment_tags_source_fields_and_view(tmp_path):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    t = Tracker(uri, tmp_path / "art", "demo", description="**Table 0**: a caption")
+    exp = t.client.get_experiment(t.experiment_id)
+    assert exp.tags[KIND] == "custom_model_development" and exp.tags[NOTE_TAG].startswith("**")
+    again = Tracker(uri, tmp_path / "art", "demo")  # found, description left as it is
+    assert again.client.get_experiment(t.experiment_id).tags[NOTE_TAG] == "**Table 0**: a caption"
+    rid = t.create_run("eval x", {"oca_bench.kind": "eval", "oca_bench.method": "Matr+OCA"})
+    run = t.client.get_run(rid)
+    _source_fields(run)
+    assert run.data.tags["kind"] == "eval" and run.data.tags["method"] == "Matr+OCA"
+    t.set_description(rid, "| a | b |\n" * 2000)  # over MLflow's 8000 characters
+    text = t.client.get_run(rid).data.tags[NOTE_TAG]
+    assert len(text) <= 8000 and text.endswith("tables/*.md)") and note("short") == "short"
+    t.log_new_params(rid, {"a": 1})
+    t.log_new_params(rid, {"a": 2, "b": 3})  # a is kept, b is added
+    assert t.client.get_run(rid).data.params == {"a": "1", "b": "3"}
+    t.save_view(EVAL_VIEW_ID, "v", {"searchFilter": EVAL_FILTER})
+    url = runs_view_url(t.experiment_id)
+    assert _view(t.client, t.experiment_id, url)["searchFilter"] == EVAL_FILTER
+    lines = where_to_look(uri, "demo", t.experiment_id, rid, url).splitlines()
+    assert lines[0].endswith(f"/runs/{rid}?workflowType=machine_learning")
+    assert lines[1].startswith("results:") and f" -> {url} " in lines[1]

@@ -107,7 +107,7 @@ def claims_markdown(items: list[dict], title: str = "Claims") -> str:
 def summarise(uri: str, artifact_root=None) -> str:
     """The claims of the newest finished table run of every experiment in the store (read-only:
     ``artifact_root`` is not used; each experiment keeps its own artifact location)."""
-    from oca_bench.tables import ExperimentReader, open_store, store_experiments
+    from oca_bench.tables_cli import ExperimentReader, open_store, store_experiments
     from oca_bench.tracking import TAG
 
     client = open_store(uri)

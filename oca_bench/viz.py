@@ -769,6 +769,54 @@ def _forest_rows(rows) -> list[dict]:
     return out
 
 
+def _paper_marker(ax, value: float, y: float) -> None:
+    """The paper's number at (value, y): a grey diamond with a white rim."""
+    ax.plot(
+        [value], [y], linestyle="none", marker="D", ms=6, color=MISSING_RGB, mec="white",
+        mew=0.6, zorder=4,
+    )  # fmt: skip
+
+
+def _no_value_label(ax, x_axes: float, y: float, text: str, ha: str) -> None:
+    """A grey italic note at ``x_axes`` (axes fraction) on row ``y`` where a cell has no value."""
+    ax.text(
+        x_axes, y, text, transform=ax.get_yaxis_transform(), ha=ha, va="center", fontsize=7,
+        color=NO_VALUE_RGB, style="italic", zorder=3,
+        bbox={"facecolor": "white", "edgecolor": "none", "pad": 1.0, "alpha": 0.85},
+    )  # fmt: skip
+
+
+def _row_labels(ax, slots: list[str], has_value: list[bool], empty: str) -> None:
+    """One row per slot, top down; rows without a value greyed and marked "—"; ``empty`` when
+    there are no rows."""
+    n = len(slots)
+    if n:
+        ax.set_yticks(range(n), [lab if ok else f"{lab} —" for lab, ok in zip(slots, has_value)])
+        for tick, ok in zip(ax.get_yticklabels(), has_value):
+            if not ok:
+                tick.set_color(NO_VALUE_RGB)
+        ax.set_ylim(n - 0.5, -0.5)
+    else:
+        ax.text(0.5, 0.5, empty, transform=ax.transAxes, ha="center", va="center")
+        ax.set_yticks([])
+        ax.set_xticks([])
+
+
+def _interval(ax, lo: float, hi: float, y: float, color, used: set) -> list[float]:
+    """An interval [lo, hi] on row ``y`` with end caps (one-sided: the cap only); adds "ci" to
+    ``used`` when both ends exist. Returns the finite ends."""
+    caps = [x for x in (lo, hi) if np.isfinite(x)]
+    if len(caps) == 2:
+        ax.plot(caps, [y, y], color=color, lw=1.8, zorder=2, solid_capstyle="butt")
+        used.add("ci")
+    if caps:
+        ax.plot(
+            caps, [y] * len(caps), linestyle="none", marker="|", ms=8, mew=1.6, color=color,
+            zorder=2,
+        )  # fmt: skip
+    return caps
+
+
 def plot_forest(
     rows: Sequence[Mapping],
     path: str | os.PathLike,
@@ -833,21 +881,7 @@ def plot_forest(
             col, mark = VERDICTS[r["verdict"]]
             used.add(("verdict", r["verdict"]))
             g, lo, hi = r["gain"], r["lo"], r["hi"]
-            caps = [x for x in (lo, hi) if np.isfinite(x)]  # one-sided: a cap only
-            if len(caps) == 2:
-                ax.plot(caps, [y, y], color=col, lw=1.8, zorder=2, solid_capstyle="butt")
-                used.add("ci")
-            if caps:
-                ax.plot(
-                    caps,
-                    [y] * len(caps),
-                    linestyle="none",
-                    marker="|",
-                    ms=8,
-                    mew=1.6,
-                    color=col,
-                    zorder=2,
-                )
+            _interval(ax, lo, hi, y, col, used)
             if np.isfinite(g):
                 sig = np.isfinite(r["p"]) and r["p"] < SIGNIFICANCE
                 ax.plot(
@@ -863,31 +897,9 @@ def plot_forest(
                 )
                 used.add("sig" if sig else "nonsig")
             elif not (np.isfinite(lo) or np.isfinite(hi)):
-                ax.text(
-                    0.5,
-                    y,
-                    "no value",
-                    transform=ax.get_yaxis_transform(),
-                    ha="center",
-                    va="center",
-                    fontsize=7,
-                    color=NO_VALUE_RGB,
-                    style="italic",
-                    zorder=3,
-                    bbox={"facecolor": "white", "edgecolor": "none", "pad": 1.0, "alpha": 0.85},
-                )
+                _no_value_label(ax, 0.5, y, "no value", "center")
             if np.isfinite(r["paper"]):
-                ax.plot(
-                    [r["paper"]],
-                    [y],
-                    linestyle="none",
-                    marker="D",
-                    ms=6,
-                    color=MISSING_RGB,
-                    mec="white",
-                    mew=0.6,
-                    zorder=4,
-                )
+                _paper_marker(ax, r["paper"], y)
                 used.add("paper")
             if mark:
                 ax.text(
@@ -908,19 +920,7 @@ def plot_forest(
         ax.set_xlabel(xl)
         ax.set_title(m)
         ax.grid(axis="x", alpha=0.3)
-    if n:
-        axes[0].set_yticks(
-            range(n), [lab if ok else f"{lab} —" for lab, ok in zip(slots, has_value)]
-        )
-        for tick, ok in zip(axes[0].get_yticklabels(), has_value):
-            if not ok:
-                tick.set_color(NO_VALUE_RGB)
-        axes[0].set_ylim(n - 0.5, -0.5)
-    else:
-        ax = axes[0]
-        ax.text(0.5, 0.5, "no gains", transform=ax.transAxes, ha="center", va="center")
-        ax.set_yticks([])
-        ax.set_xticks([])
+    _row_labels(axes[0], slots, has_value, "no gains")
 
     handles = []
     verdicts_used = [v for v in VERDICTS if ("verdict", v) in used]
@@ -1073,51 +1073,15 @@ def plot_summary(
             ax.axhline(y - 0.5, color="0.7", lw=0.7, zorder=1)
         for r, y in mine:
             v, lo, hi = r["value"], r["lo"], r["hi"]
-            caps = [x for x in (lo, hi) if np.isfinite(x)]
-            if len(caps) == 2:
-                ax.plot(caps, [y, y], color=OURS_RGB, lw=1.8, zorder=2, solid_capstyle="butt")
-                used.add("ci")
-            if caps:
-                ax.plot(
-                    caps,
-                    [y] * len(caps),
-                    linestyle="none",
-                    marker="|",
-                    ms=8,
-                    mew=1.6,
-                    color=OURS_RGB,
-                    zorder=2,
-                )
+            caps = _interval(ax, lo, hi, y, OURS_RGB, used)
             if np.isfinite(v):
                 ax.plot([v], [y], linestyle="none", marker="o", ms=6, color=OURS_RGB, zorder=3)
                 used.add("ours")
             elif not caps:
                 status = (r["status"] or "no value").split(":")[0]
-                ax.text(
-                    0.02,
-                    y,
-                    "no value" if status == "ok" else status,
-                    transform=ax.get_yaxis_transform(),
-                    ha="left",
-                    va="center",
-                    fontsize=7,
-                    color=NO_VALUE_RGB,
-                    style="italic",
-                    zorder=3,
-                    bbox={"facecolor": "white", "edgecolor": "none", "pad": 1.0, "alpha": 0.85},
-                )
+                _no_value_label(ax, 0.02, y, "no value" if status == "ok" else status, "left")
             if np.isfinite(r["paper"]):
-                ax.plot(
-                    [r["paper"]],
-                    [y],
-                    linestyle="none",
-                    marker="D",
-                    ms=6,
-                    color=MISSING_RGB,
-                    mec="white",
-                    mew=0.6,
-                    zorder=4,
-                )
+                _paper_marker(ax, r["paper"], y)
                 used.add("paper")
         if isinstance(metric_label, Mapping):
             ax.set_xlabel(metric_label.get(m, m))
@@ -1125,19 +1089,7 @@ def plot_summary(
             ax.set_xlabel(metric_label or m)
         ax.set_title(m)
         ax.grid(axis="x", alpha=0.3)
-    if n:
-        axes[0].set_yticks(
-            range(n), [lab if ok else f"{lab} —" for lab, ok in zip(slots, has_value)]
-        )
-        for tick, ok in zip(axes[0].get_yticklabels(), has_value):
-            if not ok:
-                tick.set_color(NO_VALUE_RGB)
-        axes[0].set_ylim(n - 0.5, -0.5)
-    else:
-        ax = axes[0]
-        ax.text(0.5, 0.5, "no cells", transform=ax.transAxes, ha="center", va="center")
-        ax.set_yticks([])
-        ax.set_xticks([])
+    _row_labels(axes[0], slots, has_value, "no cells")
     handles = []
     if "ours" in used or "ci" in used:
         label = "ours, 95 % interval" if "ci" in used else "ours"

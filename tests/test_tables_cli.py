@@ -11,7 +11,7 @@ import pytest
 from mlflow.entities import ViewType
 from mlflow.tracking import MlflowClient
 
-from oca_bench import tables
+from oca_bench import tables, tables_cli
 from oca_bench.tracking import PARENT_TAG, TAG, Tracker
 
 N_BOOT = ["--n-boot", "100"]
@@ -73,7 +73,7 @@ def store(out: Path, experiment="zero_shot", target="scannet", when=0) -> tuple[
 
 def cli(capsys, *argv) -> tuple[int, str, str]:
     capsys.readouterr()  # what making the store printed
-    code = tables.main([*argv, *N_BOOT])
+    code = tables_cli.main([*argv, *N_BOOT])
     got = capsys.readouterr()
     return code, got.out, got.err
 
@@ -283,7 +283,7 @@ def test_outputs_default_to_the_main_commands(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri_of(other))
     code, _, stderr = cli(capsys, "--experiment", "zero_shot")
     assert code == 0 and p in stderr and uri_of(other) in stderr
-    where = tables.locate("zero_shot", None, None)
+    where = tables_cli.locate("zero_shot", None, None)
     assert where["uri"] == uri_of(other) and where["outputs"] == (root / "outputs").resolve()
 
 
@@ -301,7 +301,7 @@ def test_bad_tables_and_run_ids_are_one_line_errors(shared, capsys):
     )
     assert code == 2 and "belongs to experiment 'zero_shot'" in stderr
     with pytest.raises(SystemExit) as e:
-        tables.main([])
+        tables_cli.main([])
     assert e.value.code == 2
     assert snapshot(out) == before
 
@@ -315,6 +315,6 @@ def test_swept_tables():
             "param:oca.tau": [0.1] * 3,
         }
     )
-    assert tables.swept_tables(runs) == ["ablation_T"]
-    assert tables.swept_tables(runs.iloc[:1]) == ["ablation_T", "ablation_tau"]  # one cell
-    assert tables.swept_tables(runs.assign(variant="ref")) == []
+    assert tables_cli.swept_tables(runs) == ["ablation_T"]
+    assert tables_cli.swept_tables(runs.iloc[:1]) == ["ablation_T", "ablation_tau"]  # one cell
+    assert tables_cli.swept_tables(runs.assign(variant="ref")) == []

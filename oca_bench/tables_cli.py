@@ -1,0 +1,336 @@
+"""``python -m oca_bench.tables``: rebuild tables from an MLflow store alone, read-only.
+
+In: ``--experiment NAME`` (any experiment of the main command, ``+experiment=NAME``, mapped to
+its MLflow experiment and tables through the composed config, or an MLflow experiment name),
+optionally ``--run-id``, ``--tables``, ``--out DIR``, ``--log``, ``--outputs``, ``--uri``; the
+store is the main command's (``paths.outputs``, ``$OCA_BENCH_ROOT``, ``$MLFLOW_TRACKING_URI``).
+Out: the tables of the experiment's newest FINISHED parent run with evaluations printed
+(``--run-id`` picks any), written into ``--out DIR`` and logged on that parent only with
+``--log`` (:func:`oca_bench.tables.build_tables` / :func:`~oca_bench.tables.log_tables`).
+``--claims`` summarises the verdicts on the paper's claims over every experiment in the store.
+Nothing is created when reading: an unknown experiment, run, table or store is a one-line
+error (exit code 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shutil
+import sys
+import tempfile
+from collections import Counter
+from pathlib import Path
+
+import pandas as pd
+
+from oca_bench import claims as claims_mod
+from oca_bench import paper as paper_mod
+from oca_bench.tables import (
+    PROGRESS_ENV,
+    build_tables,
+    cell_runs,
+    log_tables,
+)
+from oca_bench.tracking import NAME_TAG, PARENT_TAG, TAG, Tracker, sqlite_path
+
+log = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------------- reading a store
+
+
+class StoreError(Exception):
+    """Nothing to read where the command points (no store, no such experiment or run); ``str()``
+    is the one-line message."""
+
+
+class ExperimentReader(Tracker):
+    """A :class:`~oca_bench.tracking.Tracker` over an MLflow experiment that already exists,
+    looked up by name: making one creates nothing (no store, folder, lock file or experiment),
+    unlike ``Tracker(...)``, which creates its experiment. Its writing methods still work (the
+    table CLI's ``--log``)."""
+
+    def __init__(self, client, uri: str, experiment):  # not Tracker.__init__: it creates
+        self.client, self.uri, self.artifact_root = client, uri, None
+        self.experiment_name, self.experiment_id = experiment.name, experiment.experiment_id
+
+
+def store_experiments(client) -> list[str]:
+    """The names of the (active) experiments in a store, MLflow's own ``Default`` left out."""
+    return sorted(e.name for e in client.search_experiments() if e.name != "Default")
+
+
+def open_store(uri: str):
+    """An ``MlflowClient`` on an existing store; :class:`StoreError` when a SQLite store's file
+    is absent (reading never creates one)."""
+    from mlflow.tracking import MlflowClient
+
+    db = sqlite_path(uri)
+    if db is not None and not db.is_file():
+        raise StoreError(f"no MLflow store at {uri}")
+    return MlflowClient(tracking_uri=uri)
+
+
+def open_experiment(client, uri: str, name: str) -> ExperimentReader:
+    """The MLflow experiment ``name`` of the store (``get_experiment_by_name``, never created);
+    :class:`StoreError` listing the store's experiments when it is not there."""
+    exp = client.get_experiment_by_name(name)
+    if exp is None or exp.lifecycle_stage != "active":
+        there = ", ".join(store_experiments(client)) or "none"
+        raise StoreError(f"no MLflow experiment {name!r} in {uri} (experiments there: {there})")
+    return ExperimentReader(client, uri, exp)
+
+
+def pick_parent(reader: ExperimentReader):
+    """The newest FINISHED parent (table) run of the experiment that has at least one evaluation
+    (a ``kind=eval`` child, or reused evaluations listed in its ``cells/*.json``): a newer
+    parent still RUNNING, FAILED or KILLED, or one without evaluations, is passed over."""
+    parents = reader.search({TAG + "kind": "table"})
+    with_evals = {r.data.tags.get(PARENT_TAG) for r in reader.search({TAG + "kind": "eval"})}
+    for r in parents:
+        if r.info.status != "FINISHED":
+            continue
+        if r.info.run_id in with_evals or reader.list_artifacts(r.info.run_id, "cells"):
+            return r
+    states = Counter(r.info.status for r in parents)
+    seen = ", ".join(f"{n} {s}" for s, n in sorted(states.items())) or "none"
+    raise StoreError(
+        f"experiment {reader.experiment_name!r} in {reader.uri} has no FINISHED parent run with "
+        f"evaluations (parent runs: {seen}); pick one with --run-id"
+    )
+
+
+def swept_tables(runs: pd.DataFrame) -> list[str]:
+    """The paper's ablation tables whose swept parameter (``param.config_key``) takes several
+    values among the runs; when none does, those whose parameter the runs logged at all
+    (``+experiment=ablation`` run once, or swept with ``-m oca.T=1,2,3`` -> ``ablation_T``)."""
+    varied, logged = [], []
+    for name in paper_mod.list_paper_tables():
+        spec = paper_mod.load_paper_table(name)
+        key = (spec.get("param") or {}).get("config_key")
+        if spec["experiment"] is None or not key or f"param:{key}" not in runs:
+            continue
+        b, v = spec["rows"]["baselines"][0], spec["rows"]["variants"][0]
+        mine = runs[(runs["baseline"] == b) & (runs["variant"] == v)][f"param:{key}"].dropna()
+        if len(mine):
+            logged.append(name)
+        if mine.astype(str).nunique() > 1:
+            varied.append(name)
+    return varied or logged
+
+
+def _compose(experiment: str | None):
+    """The main command's config (``+experiment=NAME`` when NAME is one of its experiments),
+    composed with Hydra's compose API from :data:`oca_bench.CONF_DIR`, unresolved; None when
+    NAME does not compose."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from oca_bench import CONF_DIR
+
+    overrides = [f"+experiment={experiment}"] if experiment else []
+    try:
+        if GlobalHydra.instance().is_initialized():  # inside a Hydra app: its search path
+            return compose("config", overrides=overrides)
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            return compose("config", overrides=overrides)
+    except (HydraException, OmegaConfBaseException) as e:
+        log.warning(
+            "+experiment=%s does not compose (%s); reading it as an MLflow name", experiment, e
+        )
+        return None
+
+
+def locate(experiment: str | None, outputs: str | None, uri: str | None) -> dict:
+    """Where the main command would log ``+experiment=NAME``: {"outputs", "uri", "experiment"
+    (the MLflow experiment), "tables" (its ``experiment.tables``; [] = none listed)}.
+
+    ``outputs``: ``paths.outputs`` (default: the composed one, ``$OCA_BENCH_ROOT/outputs`` or
+    ``<checkout>/outputs``); ``uri``: the given one, else ``$MLFLOW_TRACKING_URI``, else the
+    composed ``tracking.uri`` (``sqlite:///<outputs>/mlflow.db``). A NAME that is not one of
+    the main command's experiments (:func:`oca_bench.options.available`) is taken as an MLflow
+    experiment name, with no tables listed."""
+    from omegaconf import OmegaConf
+
+    from oca_bench.options import available
+
+    is_option = experiment is not None and experiment in available("experiment")
+    cfg = _compose(experiment) if is_option else None
+    if cfg is None:
+        cfg = _compose(None)
+    if cfg is None:  # the package's own config does not compose: its default paths
+        from oca_bench import default_root
+
+        cfg = OmegaConf.create({"paths": {"outputs": str(default_root() / "outputs")}})
+        cfg.tracking = {"uri": "sqlite:///${paths.outputs}/mlflow.db"}
+    if outputs is not None:
+        OmegaConf.update(cfg, "paths.outputs", str(Path(outputs).resolve()), force_add=True)
+    found = {
+        "outputs": Path(str(cfg.paths.outputs)).resolve(),
+        "uri": uri or os.environ.get("MLFLOW_TRACKING_URI") or str(cfg.tracking.uri),
+        "experiment": experiment,
+        "tables": [],
+    }
+    exp = OmegaConf.select(cfg, "experiment") if is_option else None
+    if exp is not None:
+        found["experiment"] = str(exp.name)
+        found["tables"] = [str(t) for t in exp.get("tables") or []]
+    return found
+
+
+def _describe(run, reader: ExperimentReader, tables: list[str]) -> str:
+    import datetime as dt
+
+    started = dt.datetime.fromtimestamp(run.info.start_time / 1000).strftime("%Y-%m-%d %H:%M")
+    name = run.data.tags.get(NAME_TAG, "")
+    return (
+        f"reading parent run {run.info.run_id} ({name!r}, {run.info.status}, started {started}) "
+        f"of experiment {reader.experiment_name!r} in {reader.uri}; tables: "
+        + (", ".join(tables) or "none")
+    )
+
+
+USAGE = """\
+examples:
+  python -m oca_bench.tables --experiment zero_shot          # print Table 5 (read-only)
+  python -m oca_bench.tables --experiment ablation_T --out t # also write t/tables/*.md|csv|tex
+  python -m oca_bench.tables --experiment standard --log     # log the rebuild on its parent run
+  python -m oca_bench.tables --run-id RUN_ID                 # any parent run, any status
+  python -m oca_bench.tables --claims                        # the paper's claims, every table
+"""
+
+
+def main(argv: list[str] | None = None) -> int:
+    from oca_bench.options import available
+
+    ap = argparse.ArgumentParser(
+        prog="python -m oca_bench.tables",
+        description="Rebuild the paper's tables from MLflow alone (the per-pair records of the\n"
+        "evaluation runs): prints the tables of an experiment's newest FINISHED parent run.\n"
+        "Read-only unless --log; --out DIR writes them into a folder.",
+        epilog=USAGE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument(
+        "--experiment",
+        help="an experiment of the main command (+experiment=NAME: "
+        + ", ".join(available("experiment"))
+        + ") or an MLflow experiment name in the store",
+    )
+    ap.add_argument(
+        "--run-id",
+        help="the parent run to read, whatever its status (default: the experiment's newest "
+        "FINISHED parent run with evaluations)",
+    )
+    ap.add_argument("--tables", help="comma-separated table names (default: the parent's)")
+    ap.add_argument(
+        "--outputs",
+        help="paths.outputs of the runs (default: the main command's, $OCA_BENCH_ROOT/outputs "
+        "or <checkout>/outputs)",
+    )
+    ap.add_argument(
+        "--uri",
+        help="tracking URI (default: $MLFLOW_TRACKING_URI, else sqlite:///<outputs>/mlflow.db)",
+    )
+    ap.add_argument("--out", metavar="DIR", help="also write the tables, plots and claims into DIR")
+    ap.add_argument(
+        "--log",
+        action="store_true",
+        help="log the rebuilt tables on the parent run read (and make them its description), "
+        "replacing the earlier ones",
+    )
+    ap.add_argument(
+        "--claims",
+        action="store_true",
+        help="summarise the paper's claims over every experiment in the store",
+    )
+    ap.add_argument("--n-boot", type=int, default=2000, help="bootstrap replicates (2000)")
+    args = ap.parse_args(argv)
+    if not (args.claims or args.experiment or args.run_id):
+        ap.error("--experiment or --run-id is required (or --claims)")
+    # stderr carries our own lines only: no progress bar per downloaded artifact
+    quiet = os.environ.get(PROGRESS_ENV)
+    os.environ[PROGRESS_ENV] = "false"
+    try:
+        return _main(args)
+    except StoreError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if quiet is None:
+            os.environ.pop(PROGRESS_ENV, None)
+        else:
+            os.environ[PROGRESS_ENV] = quiet
+
+
+def _main(args) -> int:
+    where = locate(args.experiment, args.outputs, args.uri)
+    uri = where["uri"]
+    client = open_store(uri)
+    if args.claims:
+        print(claims_mod.summarise(uri))
+        return 0
+    if args.run_id:
+        try:
+            run = client.get_run(args.run_id)
+        except Exception as e:  # noqa: BLE001 - MLflow's "not found"
+            raise StoreError(f"no run {args.run_id!r} in {uri}: {e}".splitlines()[0]) from None
+        exp = client.get_experiment(run.info.experiment_id)
+        if where["experiment"] not in (None, exp.name):
+            raise StoreError(
+                f"run {args.run_id} belongs to experiment {exp.name!r}, not {where['experiment']!r}"
+            )
+        if where["experiment"] is None:
+            where = {**locate(exp.name, args.outputs, args.uri), "uri": uri}
+        reader = ExperimentReader(client, uri, exp)
+    else:
+        reader = open_experiment(client, uri, where["experiment"])
+        run = pick_parent(reader)
+    parent = run.info.run_id
+    runs = cell_runs(reader, parent)
+    names = _table_names(args.tables, run, where, runs)
+    print(_describe(run, reader, names), file=sys.stderr)
+    with tempfile.TemporaryDirectory() as tmp:
+        plots = bool(args.out or args.log)
+        texts = build_tables(reader, parent, names, tmp, n_boot=args.n_boot, plots=plots, runs=runs)
+        if args.out:
+            shutil.copytree(tmp, args.out, dirs_exist_ok=True)
+            print(f"wrote the tables into {Path(args.out).resolve()}", file=sys.stderr)
+        if args.log:
+            log_tables(reader, parent, tmp, names)
+            reader.set_description(parent, "\n".join(texts))  # as the main command leaves it
+            print(f"logged the tables on parent run {parent}", file=sys.stderr)
+    print("\n".join(texts))
+    return 0
+
+
+def _table_names(given: str | None, run, where: dict, runs: pd.DataFrame) -> list[str]:
+    """``--tables``, else what the parent's tables were built as (tag ``oca_bench.tables``),
+    else the experiment's ``experiment.tables``, else the tables of the paper experiment of
+    that name, else the ablation tables the runs sweep (:func:`swept_tables`)."""
+    known = paper_mod.list_paper_tables()
+    tag = run.data.tags.get(TAG + "tables")
+    name = where["experiment"]
+    if given:
+        names, what = [n.strip() for n in given.split(",") if n.strip()], "--tables"
+    elif tag:
+        names, what = tag.split(","), f"tag {TAG}tables of run {run.info.run_id}"
+    elif where["tables"]:
+        names, what = where["tables"], f"experiment.tables of {name}"
+    elif name in paper_mod.EXPERIMENTS:
+        names, what = paper_mod.paper_tables_for(name), name
+    else:
+        names, what = swept_tables(runs), name
+    if not names:
+        raise StoreError(
+            f"parent run {run.info.run_id} of {name!r} lists no tables and its runs sweep no "
+            f"ablation parameter; name them with --tables (known: {', '.join(known)})"
+        )
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise StoreError(f"{what}: unknown table(s) {', '.join(bad)} (known: {', '.join(known)})")
+    return names

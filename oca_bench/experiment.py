@@ -11,14 +11,13 @@ Out: ``Experiment(cfg).run() -> {parent_run_id, cells: name -> {run_id, status},
 stages_reused, checkpoints_quarantined, skips, data_sources, wall_time_s[, table]}``; a rerun of
 an interrupted experiment finishes it in place without duplicating anything.
 
-The dashboard: the MLflow experiment's description says which paper tables it regenerates and
-what it runs (:func:`experiment_description`); the parent run is named by what sets it apart
+The dashboard (:mod:`oca_bench.run_info`): the MLflow experiment's description says which paper
+tables it regenerates and what it runs; the parent run is named by what sets it apart
 (:func:`oca_bench.chain.parent_run_name`), holds the command-line overrides
-(``override.<key>``) and the main settings (:func:`parent_settings`) as params and, once the
-tables are built, their markdown as its description (:func:`finish_parent`, which also saves the
-evaluation runs' view and tags the parent ``oca_bench.runs_url``). Runs of a job that differs
-from the experiment's defaults (a sweep's values, OCA settings off their defaults) carry them in
-their names (:func:`swept_values`).
+(``override.<key>``) and the main settings as params and, once the tables are built, their
+markdown as its description (which also saves the evaluation runs' view and tags the parent
+``oca_bench.runs_url``). Runs of a job that differs from the experiment's defaults (a sweep's
+values, OCA settings off their defaults) carry them in their names.
 """
 
 from __future__ import annotations
@@ -29,20 +28,16 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from oca_bench.chain import OCA_KEYS, Cell, Plan, parent_run_name, stage_seed
+from oca_bench.chain import Cell, Plan, parent_run_name, stage_seed
 from oca_bench.console import (
-    EVAL_VIEW_ID,
-    EVAL_VIEW_NAME,
-    eval_view_state,
     quiet_libraries,
-    runs_view_url,
-    where_to_look,
 )
 from oca_bench.data_roles import DataRoles, role_key
 from oca_bench.eval_cache import EvalCache
 from oca_bench.evaluation import Evaluator
 from oca_bench.interrupts import sigterm_interrupts
 from oca_bench.options import UsageError, load_option, plain
+from oca_bench.run_info import experiment_description, finish_parent, parent_settings, swept_values
 from oca_bench.runtime import EVAL_MODEL_KEYS, apply_trainer_settings, make_module, trainer_kwargs
 from oca_bench.stages import StageCache, StageRunner, content_key
 from oca_bench.sweep import (
@@ -205,95 +200,6 @@ class Experiment:
             if failed:
                 log.warning("%d cell(s) failed: %s", len(failed), ", ".join(failed))
         return summary
-
-
-def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True) -> str:
-    """Close a parent run once its tables are built: its description is their markdown
-    (``text``, what the run prints), the experiment's view of the evaluation runs is saved and
-    its URL tagged ``oca_bench.runs_url``; ``end``: the run ends FINISHED. Returns what the run
-    prints last (:func:`oca_bench.console.where_to_look`)."""
-    if not text:
-        text = "No paper table regenerated (`experiment.tables` is empty): see the evaluation runs."
-    tracker.set_description(parent, text)
-    tracker.save_view(EVAL_VIEW_ID, EVAL_VIEW_NAME, eval_view_state())
-    url = runs_view_url(tracker.experiment_id)
-    tracker.client.set_tag(parent, TAG + "runs_url", url)
-    if end:
-        tracker.end_run(parent, "FINISHED")
-    return where_to_look(tracker.uri, tracker.experiment_name, tracker.experiment_id, parent, url)
-
-
-def swept_values(cfg: DictConfig, overrides, swept_keys) -> tuple[tuple[str, str], ...]:
-    """What sets this job's runs apart, ``((key, value), ...)``: the job's values of the keys
-    its sweep varies (``overrides``: :func:`oca_bench.sweep.parse_overrides` of the job's),
-    then the OCA settings that differ from ``conf/oca/default.yaml``."""
-    out = {k: v for k, v, _ in overrides if k in set(swept_keys)}
-    default = load_option("oca", "default")
-    for k in OCA_KEYS:
-        key = f"oca.{k}"
-        if key not in out and k in default and cfg.oca.get(k) != default[k]:
-            out[key] = str(cfg.oca.get(k))
-    return tuple(out.items())
-
-
-def parent_settings(cfg: DictConfig) -> dict:
-    """The main resolved settings of an invocation, as a parent run's params: scale, recipe,
-    protocol, seed(s), source, baselines, variants, targets, tables, ``oca.<k>``."""
-    exp = cfg.experiment
-    seeds = exp.get("seeds") or [cfg.seed]
-    out = {
-        "scale": cfg.scale.get("name"),
-        "recipe": cfg.get("recipe"),
-        "protocol": exp.get("protocol"),
-        "seed": cfg.get("seed"),
-        "seeds": ",".join(str(s) for s in seeds),
-        "source": cfg.get("source", {}).get("format"),
-        "baselines": ",".join(exp.get("baselines") or []),
-        "variants": ",".join(exp.get("variants") or []),
-        "targets": ",".join(exp.get("targets") or []),
-        "tables": ",".join(exp.get("tables") or []),
-        **{f"oca.{k}": cfg.oca.get(k) for k in OCA_KEYS},
-    }
-    return {k: v for k, v in out.items() if v is not None}
-
-
-def experiment_description(cfg: DictConfig, sweep: dict | None = None) -> str:
-    """The MLflow experiment's description (markdown): the caption of each paper table it
-    regenerates (``experiments/<table>.yaml``), then what it runs: protocol, source and
-    targets, baselines, variants, the sweep (``sweep``: key -> values; default: the config's
-    ``hydra.sweeper.params`` where there are any) and the command."""
-    from oca_bench import paper
-
-    exp = cfg.experiment
-    name = str(exp.name)
-    lines = []
-    for t in exp.get("tables") or []:
-        spec = paper.load_paper_table(str(t))
-        lines.append(f"**{spec['paper_label']}** ({t}): {spec['caption']}")
-    if not lines:
-        lines.append(f"**{name}**: no table of the paper (`experiment.tables` is empty).")
-    source = cfg.get("source", {}).get("format")
-    targets = [source if t == "source" else str(t) for t in exp.get("targets") or []]
-    labels = ", ".join(paper.baseline_label(str(b), str(b)) for b in exp.get("baselines") or [])
-    variants = ", ".join("X" + paper.VARIANT_SUFFIXES.get(str(v), f"/{v}") for v in exp.variants)
-    if sweep is None:
-        hydra = cfg.get("hydra") if "hydra" in cfg else None
-        grid = (hydra.get("sweeper") or {}).get("params") if hydra is not None else None
-        sweep = {str(k): str(v) for k, v in (grid or {}).items()}
-    lines += [
-        "",
-        f"- protocol: {exp.protocol}; trained on {source}, tested on {', '.join(targets)}",
-        f"- baselines: {labels}",
-        f"- variants: {variants}",
-    ]
-    if sweep:
-        lines.append("- sweep: " + "; ".join(f"{k} over {v}" for k, v in sweep.items()))
-    lines += [
-        f"- command: `python -m oca_bench +experiment={name}`",
-        "- runs: one parent per invocation or sweep (`oca_bench.kind = table`, the tables in its "
-        "description), its `train` and `eval` children",
-    ]
-    return "\n".join(lines)
 
 
 def _baseline_options(cfg: DictConfig, scale: dict) -> tuple[dict, frozenset]:

@@ -151,7 +151,7 @@ class MultirunCallback(Callback):
         from omegaconf import OmegaConf
 
         from oca_bench.chain import parent_run_name
-        from oca_bench.experiment import experiment_description, parent_settings
+        from oca_bench.run_info import experiment_description, parent_settings
 
         if config.get("experiment") is None:
             return
@@ -226,7 +226,7 @@ class MultirunCallback(Callback):
         os.environ.pop(SWEPT_ENV, None)
         if not parent or config.get("experiment") is None:
             return
-        from oca_bench.experiment import finish_parent
+        from oca_bench.run_info import finish_parent
         from oca_bench.tables import regenerate
 
         tracker = _tracker(config)

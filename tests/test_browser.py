@@ -159,7 +159,8 @@ def test_dashboard_shows_runs_tables_and_metrics(store, server, runs):
         # an evaluation run: params, our metrics beside the paper's, plots among its artifacts
         base = f"{server}/#/experiments/{exp.experiment_id}/runs/{oca.info.run_id}"
         text = _open(page, base + ML, "test/IR")
-        for needle in ("paper/IR", "paper/RR", "baseline", "matr"):
+        assert "No description" not in text  # ours beside the paper's, the pair count
+        for needle in ("paper/IR", "paper/RR", "baseline", "matr", "test pairs of"):
             assert needle in text, needle
         _shoot(page, "eval_run")
         text = _open(page, f"{base}/artifacts{ML}", "plots")

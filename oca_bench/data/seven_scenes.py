@@ -1,6 +1,7 @@
 """Microsoft 7-Scenes raw format.
 
-Layout: ``<root>/<scene>/seq-XX/frame-NNNNNN.{color.png,depth.png,pose.txt}`` plus
+Layout: ``<root>/<scene>/seq-XX/frame-NNNNNN.{color.png,depth.png,pose.txt}`` (colour also as
+``color.jpg``, as many public copies re-encode it; read in place) plus
 ``<root>/<scene>/TrainSplit.txt`` / ``TestSplit.txt`` (lines ``sequence1``, ``sequence2`` ... =
 ``seq-01``, ``seq-02`` ...). Sequences are named ``<scene>/seq-XX``.
 
@@ -53,7 +54,9 @@ from .frames import (
 K_640 = make_K(585.0, 585.0, 320.0, 240.0)
 DEPTH_SCALE = 1000.0
 INVALID = (0, 65535)
-_FRAME_RE = re.compile(r"^frame-(\d+)\.(color\.png|depth\.png|pose\.txt)$")
+# colour as PNG (the official archives) or JPEG (many public copies of 7-Scenes / 3DMatch)
+_FRAME_RE = re.compile(r"^frame-(\d+)\.(color\.png|color\.jpg|depth\.png|pose\.txt)$")
+COLOUR_KINDS = ("color.png", "color.jpg")  # the PNG wins where a frame has both
 _SPLIT_RE = re.compile(r"^sequence(\d+)$")
 
 
@@ -144,9 +147,14 @@ def index_sequence(
     for idx in sorted(files):
         stem = seq_dir / f"frame-{idx:06d}"
         try:
-            for kind, what in (("color.png", "colour image"), ("depth.png", "depth image")):
-                if kind not in files[idx]:
-                    raise MissingFileError(f"{stem}.{kind}", f"{what} file is missing")
+            colour = next((k for k in COLOUR_KINDS if k in files[idx]), None)
+            if colour is None:
+                raise MissingFileError(
+                    f"{stem}.color.png",
+                    "colour image file is missing (no .color.png or .color.jpg)",
+                )
+            if "depth.png" not in files[idx]:
+                raise MissingFileError(f"{stem}.depth.png", "depth image file is missing")
             pose_file = f"{stem}.pose.txt"
             T = check_pose(read_matrix(pose_file, (4, 4), "7-Scenes pose"), pose_file)
         except DatasetError as err:
@@ -155,7 +163,7 @@ def index_sequence(
         refs.append(
             FrameRef(
                 frame_id=f"{idx:06d}",
-                rgb_path=f"{stem}.color.png",
+                rgb_path=f"{stem}.{colour}",
                 depth_path=f"{stem}.depth.png",
                 K=None,  # set by settle_sizes
                 T_world_cam=T,

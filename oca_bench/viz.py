@@ -736,24 +736,33 @@ def _is_missing(v) -> bool:
         return False
 
 
-def _forest_rows(rows) -> list[dict]:
-    """Validate ``plot_forest``'s rows into dicts with float gain / lo / hi / paper / p."""
+def _rows(rows, fn: str, numbers: tuple[str, ...]) -> list[tuple[int, Mapping, dict]]:
+    """Check a plot's rows: a list of dicts, each with a ``label`` and a ``metric``; returns
+    (index, row as given, {label, metric, each of ``numbers`` as a float, NaN when missing})."""
     if isinstance(rows, (str, bytes, Mapping)) or not isinstance(rows, Sequence):
-        raise TypeError(f"plot_forest: rows must be a list of dicts, got {type(rows).__name__}")
+        raise TypeError(f"{fn}: rows must be a list of dicts, got {type(rows).__name__}")
     out = []
     for i, r in enumerate(rows):
         if not isinstance(r, Mapping):
-            raise TypeError(f"plot_forest: row {i} must be a dict, got {type(r).__name__}")
+            raise TypeError(f"{fn}: row {i} must be a dict, got {type(r).__name__}")
         for k in ("label", "metric"):
             if k not in r or r[k] is None:
-                raise ValueError(f"plot_forest: row {i} has no {k!r}")
+                raise ValueError(f"{fn}: row {i} has no {k!r}")
         row = {"label": str(r["label"]), "metric": str(r["metric"])}
-        for k in ("gain", "lo", "hi", "paper", "p"):
+        for k in numbers:
             v = r.get(k)
             try:
                 row[k] = math.nan if _is_missing(v) else _as_float(v)
             except ValueError as e:
-                raise ValueError(f"plot_forest: row {i} key {k!r}: {e}") from None
+                raise ValueError(f"{fn}: row {i} key {k!r}: {e}") from None
+        out.append((i, r, row))
+    return out
+
+
+def _forest_rows(rows) -> list[dict]:
+    """Validate ``plot_forest``'s rows into dicts with float gain / lo / hi / paper / p."""
+    out = []
+    for i, r, row in _rows(rows, "plot_forest", ("gain", "lo", "hi", "paper", "p")):
         v = r.get("verdict")
         if _is_missing(v):
             v = None
@@ -971,22 +980,8 @@ def plot_forest(
 
 def _summary_rows(rows) -> list[dict]:
     """Validate ``plot_summary``'s rows into dicts with float value / lo / hi / paper."""
-    if isinstance(rows, (str, bytes, Mapping)) or not isinstance(rows, Sequence):
-        raise TypeError(f"plot_summary: rows must be a list of dicts, got {type(rows).__name__}")
     out = []
-    for i, r in enumerate(rows):
-        if not isinstance(r, Mapping):
-            raise TypeError(f"plot_summary: row {i} must be a dict, got {type(r).__name__}")
-        for k in ("label", "metric"):
-            if k not in r or r[k] is None:
-                raise ValueError(f"plot_summary: row {i} has no {k!r}")
-        row = {"label": str(r["label"]), "metric": str(r["metric"])}
-        for k in ("value", "lo", "hi", "paper"):
-            v = r.get(k)
-            try:
-                row[k] = math.nan if _is_missing(v) else _as_float(v)
-            except ValueError as e:
-                raise ValueError(f"plot_summary: row {i} key {k!r}: {e}") from None
+    for _, r, row in _rows(rows, "plot_summary", ("value", "lo", "hi", "paper")):
         status, group = r.get("status"), r.get("group")
         row["status"] = None if _is_missing(status) else str(status)
         row["group"] = None if _is_missing(group) else str(group)

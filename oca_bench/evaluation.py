@@ -136,7 +136,8 @@ class Evaluator:
         return {"metrics": m, "params": params, "records": recs}
 
     def log_eval(self, run_id: str, cell: Cell, ident: dict, result: dict) -> None:
-        self.tracker.log_metrics(run_id, {**result["metrics"], **self.paper_metrics(cell)})
+        paper = self.paper_metrics(cell)
+        self.tracker.log_metrics(run_id, {**result["metrics"], **paper})
         self.tracker.log_params(run_id, result["params"])
         self.tracker.log_dict(run_id, self.config, "config/resolved.json")
         self.tracker.log_dict(run_id, ident, "config/eval_identity.json")
@@ -145,11 +146,12 @@ class Evaluator:
         self.tracker.client.set_tag(run_id, TAG + "git", git_revision())
         n = result["params"].get("num_test_pairs")
         log_datasets(self.tracker.client, run_id, [self.test_input(cell, ident, n)])
-        self.tracker.set_description(run_id, self.describe(cell, result))
+        self.tracker.set_description(run_id, self.describe(cell, result, paper))
 
-    def describe(self, cell: Cell, result: dict) -> str:
-        """The run's description: what was evaluated on what, ours beside the paper's."""
-        m, paper = result["metrics"], self.paper_metrics(cell)
+    def describe(self, cell: Cell, result: dict, paper: dict[str, float]) -> str:
+        """The run's description: what was evaluated on what, ours beside the paper's
+        (``paper``: the cell's ``paper/<metric>`` values)."""
+        m = result["metrics"]
         p = result["params"]
         rows = [
             f"| {k} | {m[f'test/{k}']:.3f} | "

@@ -84,23 +84,10 @@ def process_gone(run) -> bool:
 
 
 def git_revision() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-        rev = out.stdout.strip() or "unknown"
-        dirty = subprocess.run(
-            ["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        ).stdout.strip()
-        return rev + ("-dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+    """HEAD's commit, with ``-dirty`` where tracked files have changes; "unknown" outside git."""
+    rev = _git("rev-parse", "HEAD") or "unknown"
+    dirty = _git("status", "--porcelain", "--untracked-files=no")
+    return rev + ("-dirty" if dirty else "")
 
 
 def _git(*args: str) -> str:

@@ -434,6 +434,8 @@ def build_pair_datasets(
     gt_correspondences: bool = True,
     val_fraction: float = 0.1,
     finetune_ratio: int = 10,
+    temporal_train_fraction: float = 0.7,
+    temporal_test_fraction: float = 0.3,
     cache_dir: str | Path,
     on_bad_frame: str = "skip",
     seed: int = 0,
@@ -441,7 +443,8 @@ def build_pair_datasets(
     """``{"train", "val", "test"}`` -> :class:`PairDataset` for a raw dataset (``fmt`` in
     seven_scenes / tum / scannet / rgbd_v2, pairs built and cached by :mod:`.pairs`) or for
     2D3D-MATR's preprocessed pairs (``fmt="matr_pkl"``; the fragment parameters are then unused
-    and ``overlap_threshold`` filters the metadata). All splits share one skip counter
+    and ``overlap_threshold`` filters the metadata). ``temporal_*_fraction``: the parts of
+    ``split_protocol="temporal"`` (:mod:`.pairs`). All splits share one skip counter
     (``dataset.skips``). Only ``train`` is augmented."""
     check_on_bad_frame(on_bad_frame)
     skips = SkipCounter()
@@ -488,6 +491,7 @@ def build_pair_datasets(
         on_bad_frame=on_bad_frame,
         val_fraction=val_fraction,
         finetune_ratio=finetune_ratio,
+        temporal_fractions=(temporal_train_fraction, temporal_test_fraction),
     )
     for reason, n in index["skips"].items():
         skips.counts[reason] += n

@@ -24,6 +24,12 @@ their images never cross a segment:
   sequences give test. Without one and with >= 3 sequences: sorted sequences, the last
   ``round(0.3 n)`` test, the ``round(0.15 n)`` before them val (n >= 6) or val taken from the tail
   of the train sequences. With 1-2 sequences: frames 0-70 % train, 70-80 % val, 80-100 % test.
+- ``temporal`` (any format; meant for one-sequence datasets such as a single 7-Scenes sequence):
+  every sequence is cut in time, the first ``train_fraction`` of its frames train (the last
+  ``val_fraction`` of those val), the last ``test_fraction`` test (defaults 0.7 / 0.3), with a
+  gap of at least ``fragment_frames`` frames before the test part, so no test pair shares a
+  frame or a fragment with a training pair and no test fragment is a neighbour of a training
+  one. Official split files are ignored.
 - ``finetune`` (train : test = 1 : ``finetune_ratio`` = 1 : 10 by pairs): pairs are built over
   whole sequences; per sequence, the earliest ``1 / (finetune_ratio + 1)`` of the pairs (in time
   order) go to train, and test keeps the pairs whose frames (fragment window and image) all come
@@ -65,8 +71,8 @@ from .point_pyramid import grid_subsample
 
 log = logging.getLogger("oca_bench.data")
 
-INDEX_VERSION = 4  # bump when the pairs change for the same inputs
-PROTOCOLS = ("official", "finetune")
+INDEX_VERSION = 5  # bump when the pairs change for the same inputs
+PROTOCOLS = ("official", "temporal", "finetune")
 SPLITS = ("train", "val", "test")
 
 
@@ -101,13 +107,31 @@ def split_segments(
     val_fraction: float = 0.1,
     finetune_ratio: int = 10,
     gap: int = 0,
+    train_fraction: float = 0.7,
+    test_fraction: float = 0.3,
 ) -> dict[str, list[tuple[str, int, int]]]:
     """split -> [(sequence, first frame, end frame)] (frame positions in the sequence's index);
-    ``finetune`` gives ``{"all": whole sequences}``, split later by :func:`finetune_split`."""
+    ``finetune`` gives ``{"all": whole sequences}``, split later by :func:`finetune_split`.
+    ``train_fraction`` / ``test_fraction``: the ``temporal`` protocol's parts (module doc)."""
     if protocol not in PROTOCOLS:
         raise ValueError(f"split protocol must be one of {PROTOCOLS}, got {protocol!r}")
     out: dict[str, list[tuple[str, int, int]]] = {s: [] for s in SPLITS}
     seqs = sorted(seq_lengths)
+    if protocol == "temporal":
+        check_temporal_fractions(train_fraction, test_fraction)
+        for s in seqs:
+            n = seq_lengths[s]
+            train_end = int(round(n * train_fraction))
+            val_start = int(round(train_end * (1 - val_fraction)))
+            test_start = max(train_end + gap, n - int(round(n * test_fraction)))
+            for split, lo, hi in (
+                ("train", 0, val_start),
+                ("val", val_start, train_end),
+                ("test", test_start, n),
+            ):
+                if hi > lo:
+                    out[split].append((s, lo, hi))
+        return out
 
     def cut(seq, parts):  # parts: [(split, fraction_end)], fractions increasing
         n, lo = seq_lengths[seq], 0
@@ -150,6 +174,18 @@ def split_segments(
     for s in seqs:
         cut(s, [("train", 0.7), ("val", 0.8), ("test", 1.0)])
     return out
+
+
+def check_temporal_fractions(train_fraction: float, test_fraction: float) -> None:
+    """A ``ValueError`` naming the setting unless both fractions lie in (0, 1) and sum to <= 1."""
+    for name, f in (("train_fraction", train_fraction), ("test_fraction", test_fraction)):
+        if not 0 < f < 1:
+            raise ValueError(f"temporal split: {name} must lie in (0, 1), got {f}")
+    if train_fraction + test_fraction > 1 + 1e-9:
+        raise ValueError(
+            f"temporal split: train_fraction + test_fraction = {train_fraction + test_fraction}"
+            " > 1 (the parts would overlap)"
+        )
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -214,8 +250,9 @@ def build_segment(
         poses.append(T)
         pts = frame_points(frame, params.max_depth_m, params.overlap_pixel_stride)
         samples.append(transform(T, pts).astype(np.float32))
+        # thinned at half the voxel in the camera frame (the barycentres move with the frame)
         fused = frame_points(frame, params.max_depth_m, params.fragment_pixel_stride)
-        window.append(grid_subsample(transform(T, fused), params.fragment_voxel_m / 2))
+        window.append(transform(T, grid_subsample(fused, params.fragment_voxel_m / 2)))
         start = len(good) - F
         if start >= 0 and start % stride == 0:
             T_world_frag = poses[start]
@@ -279,8 +316,10 @@ def build_segment(
 # ----------------------------------------------------------------------------- cache
 
 
-def _inputs(fmt, root, protocol, params, on_bad_frame, val_fraction, finetune_ratio) -> dict:
+def _inputs(fmt, root, protocol, params, on_bad_frame, val_fraction, finetune_ratio, temporal):
+    extra = {"temporal": list(temporal)} if protocol == "temporal" else {}
     return {
+        **extra,
         "version": INDEX_VERSION,
         "fmt": fmt,
         "root": str(Path(root).resolve()),
@@ -306,6 +345,7 @@ def build_pair_index(
     on_bad_frame: str = "skip",
     val_fraction: float = 0.1,
     finetune_ratio: int = 10,
+    temporal_fractions: tuple[float, float] = (0.7, 0.3),
 ) -> dict:
     """The (cached) pair index: ``{"key", "records": [...], "skips": {reason: n},
     "skip_examples", "dir"}``; each record holds ``split``, ``scene``, ``sequence``, ``pair_id``,
@@ -315,7 +355,18 @@ def build_pair_index(
 
     check_on_bad_frame(on_bad_frame)
     root = Path(root)
-    inputs = _inputs(fmt, root, split_protocol, params, on_bad_frame, val_fraction, finetune_ratio)
+    if split_protocol == "temporal":
+        check_temporal_fractions(*temporal_fractions)
+    inputs = _inputs(
+        fmt,
+        root,
+        split_protocol,
+        params,
+        on_bad_frame,
+        val_fraction,
+        finetune_ratio,
+        temporal_fractions,
+    )
     inputs_id = _hash(inputs)
     key = _hash({**inputs, "fingerprint": fingerprint(root)["sha256"]})
     cache_dir = Path(cache_dir)
@@ -345,6 +396,7 @@ def build_pair_index(
                 skips,
                 val_fraction,
                 finetune_ratio,
+                temporal_fractions,
             )
             meta = {
                 "key": key,
@@ -421,7 +473,9 @@ def progress_bar(total: int, desc: str, unit: str):
     return tqdm(total=total, desc=desc, unit=unit, disable=None, leave=None, dynamic_ncols=True)
 
 
-def _build(fmt, root, protocol, params, fragment_dir, on_bad_frame, skips, val_fraction, ratio):
+def _build(
+    fmt, root, protocol, params, fragment_dir, on_bad_frame, skips, val_fraction, ratio, temporal
+):
     mod = format_module(fmt)
     seqs = list_sequences(fmt, root)
     refs = {}
@@ -433,10 +487,12 @@ def _build(fmt, root, protocol, params, fragment_dir, on_bad_frame, skips, val_f
     segments = split_segments(
         {s: len(r) for s, r in refs.items() if r},
         protocol,
-        official=mod.official_split(root),
+        official=mod.official_split(root) if protocol == "official" else None,
         val_fraction=val_fraction,
         finetune_ratio=ratio,
         gap=params.fragment_frames,
+        train_fraction=temporal[0],
+        test_fraction=temporal[1],
     )
     records = []
     total = sum(hi - lo for split in segments for _, lo, hi in segments[split])

@@ -75,17 +75,24 @@ _DENSE_KEYS_PER_POINT = 8
 
 
 def grid_subsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """(N, 3) -> (M, 3) barycentres of the occupied voxels (float32), in voxel-key order."""
+    """(N, 3) -> (M, 3) barycentres of the occupied voxels (float32), in voxel-key order.
+
+    Voxel keys are ``floor((p - origin) / voxel_m)`` per axis, origin = the grid line at or below
+    the minimum, flattened row-major; the work is done per coordinate column (numpy's reductions
+    over the short axis of an (N, 3) array are slow)."""
     points = np.asarray(points)
     if len(points) == 0:
         return np.zeros((0, 3), np.float32)
-    p = points.astype(np.float64)
-    origin = np.floor(p.min(0) / voxel_m) * voxel_m
-    keys = np.floor((p - origin) / voxel_m).astype(np.int64)
-    dims = keys.max(0) + 1
-    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
-    n_keys = int(dims[0] * dims[1] * dims[2])
-    if n_keys <= max(_DENSE_KEYS_PER_POINT * len(flat), 1 << 16):
+    cols = np.ascontiguousarray(points.T, dtype=np.float64)  # (3, N)
+    flat, n_keys = None, 1
+    for c in cols:
+        origin = np.floor(c.min() / voxel_m) * voxel_m
+        k = np.floor((c - origin) / voxel_m).astype(np.int64)
+        dim = int(k.max()) + 1
+        flat = k if flat is None else flat * dim + k
+        n_keys *= dim
+    n = len(flat)
+    if n_keys <= max(_DENSE_KEYS_PER_POINT * n, 1 << 16):
         # the same sorted unique keys and inverse as np.unique, by counting (no sort)
         counts = np.bincount(flat, minlength=n_keys)
         occupied = np.flatnonzero(counts)
@@ -94,12 +101,32 @@ def grid_subsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
         inverse = lookup[flat]
         counts = counts[occupied]
     else:
-        _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
-        inverse = inverse.reshape(-1)
-    out = np.zeros((len(counts), 3), np.float64)
+        inverse, counts = _sorted_groups(flat, n_keys)
+    out = np.empty((len(counts), 3), np.float64)
     for d in range(3):
-        out[:, d] = np.bincount(inverse, weights=p[:, d], minlength=len(counts))
+        out[:, d] = np.bincount(inverse, weights=cols[d], minlength=len(counts))
     return (out / counts[:, None]).astype(np.float32)
+
+
+def _sorted_groups(flat: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.unique's ``inverse`` and ``counts`` of non-negative int64 keys below ``n_keys``: one
+    sort of ``key << b | position`` where both fit in 63 bits (a plain sort is faster than an
+    argsort), else an argsort."""
+    n = len(flat)
+    bits = max(1, int(n - 1).bit_length())
+    if n_keys < (1 << (63 - bits)):
+        packed = np.sort((flat << bits) | np.arange(n, dtype=np.int64))
+        order, keys = packed & ((1 << bits) - 1), packed >> bits
+    else:
+        order = np.argsort(flat)
+        keys = flat[order]
+    start = np.empty(n, bool)
+    start[0] = True
+    np.not_equal(keys[1:], keys[:-1], out=start[1:])
+    group = np.cumsum(start) - 1
+    inverse = np.empty(n, np.int64)
+    inverse[order] = group
+    return inverse, np.bincount(group)
 
 
 @contextlib.contextmanager

@@ -5,6 +5,15 @@ Layout: ``<root>/<scene>/seq-XX/frame-NNNNNN.{color.png,depth.png,pose.txt}`` (c
 ``<root>/<scene>/TrainSplit.txt`` / ``TestSplit.txt`` (lines ``sequence1``, ``sequence2`` ... =
 ``seq-01``, ``seq-02`` ...). Sequences are named ``<scene>/seq-XX``.
 
+Also read in place:
+
+- the 3DMatch layout (``<root>/7-scenes-redkitchen/seq-01/...`` with a
+  ``camera-intrinsics.txt`` beside the sequences and no split files: the split then comes from
+  ``split_protocol``, see :mod:`.pairs`);
+- a flat folder of frames (``<root>/frame-NNNNNN.*`` + ``<root>/camera-intrinsics.txt``, as
+  ``andyzeng/tsdf-fusion-python``'s ``data/`` holds 1000 redkitchen frames): one sequence, and
+  scene, named after the folder. A one-sequence dataset wants ``split_protocol: temporal``.
+
 - depth: 16-bit PNG in millimetres; 0 and 65535 mean "no depth".
 - pose: 4x4 camera-to-world (``T_world_cam``) as text.
 - a sequence named in a split file whose folder is missing is reported by the reader
@@ -16,7 +25,8 @@ Layout: ``<root>/<scene>/seq-XX/frame-NNNNNN.{color.png,depth.png,pose.txt}`` (c
   intrinsics for both images and accepts the small misregistration of the raw colour; users with
   RGB-registered rendered depth can drop a ``<scene>/camera-intrinsics.txt`` (3x3) next to the
   sequences and it overrides the default (the synthetic generator writes one when its camera
-  differs).
+  differs). The file is looked up in the sequence folder first, then in the scene folder (the
+  3DMatch layout); a flat folder's own file is used.
 """
 
 from __future__ import annotations
@@ -60,9 +70,26 @@ COLOUR_KINDS = ("color.png", "color.jpg")  # the PNG wins where a frame has both
 _SPLIT_RE = re.compile(r"^sequence(\d+)$")
 
 
+def _is_flat(root: Path) -> bool:
+    """Does ``root`` hold frames itself (a flat folder, see module doc)?"""
+    return any(_FRAME_RE.match(p.name) for p in Path(root).glob("frame-*.pose.txt"))
+
+
+def sequence_dir(root: Path, sequence: str) -> Path:
+    """The folder of ``sequence``: ``root`` itself for a flat folder's one sequence."""
+    root = Path(root)
+    if sequence == root.name and _is_flat(root):
+        return root
+    return root / sequence
+
+
 def list_sequences(root: Path) -> list[str]:
     """``<scene>/seq-XX`` of every sequence folder, and of every sequence a scene's split file
-    names even when its folder is missing (the reader then reports it, see module doc)."""
+    names even when its folder is missing (the reader then reports it, see module doc); a flat
+    folder gives its one sequence, named after the folder."""
+    root = Path(root)
+    if _is_flat(root):
+        return [root.name]
     out = set()
     for scene in sorted(p for p in Path(root).iterdir() if p.is_dir()):
         for seq in sorted(p for p in scene.iterdir() if p.is_dir() and p.name.startswith("seq-")):
@@ -124,8 +151,10 @@ def official_split(root: Path) -> dict[str, str]:
 def index_sequence(
     root: Path, sequence: str, on_bad_frame: str = "skip", skips: SkipCounter | None = None
 ) -> list[FrameRef]:
-    seq_dir = Path(root) / sequence
-    K_file = seq_dir.parent / INTRINSICS_FILE
+    seq_dir = sequence_dir(root, sequence)
+    flat = seq_dir == Path(root)
+    K_files = [seq_dir / INTRINSICS_FILE] + ([] if flat else [seq_dir.parent / INTRINSICS_FILE])
+    K_file = next((f for f in K_files if f.is_file()), None)
     files: dict[int, set[str]] = {}
     try:
         if not seq_dir.is_dir():
@@ -139,7 +168,7 @@ def index_sequence(
                 files.setdefault(int(m.group(1)), set()).add(m.group(2))
         if not files:
             raise EmptySequenceError(seq_dir, "7-Scenes sequence folder holds no frame files")
-        K_override = read_K_file(K_file) if K_file.is_file() else None
+        K_override = read_K_file(K_file) if K_file is not None else None
     except DatasetError as err:
         handle(err, on_bad_frame, skips)
         return []

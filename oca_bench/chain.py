@@ -12,7 +12,10 @@ In: a :class:`Plan`, i.e. the experiment's resolved settings as plain values
   every baseline a stage trains: the experiment's, plus ``matr`` when a chain starts from
   Matr's pretraining; ``cell_baselines`` lists the experiment's, in its order;
 - ``protocol`` (standard | fine_tuning | zero_shot), ``targets`` ("source" or a target name),
-  ``seeds`` (one chain per training seed), ``run_seed``, ``source_format``;
+  ``seeds`` (one chain per training seed), ``run_seed``;
+- ``datasets``: data role ("source" or a target name) -> WHICH dataset it reads (its data
+  config's ``dataset``: ``seven_scenes`` for 2D3D-MATR's 7-Scenes pickles as for the raw
+  download); runs are named and tagged (``source``, ``target``) with it, never with a format;
 - ``data_identity(role) -> dict``: what decides a data role's data, by content
   (:meth:`oca_bench.data_roles.DataRoles.identity`); called lazily, when a chain is built;
 - ``swept``: ``((key, value), ...)``, what sets this job's runs apart from the experiment's
@@ -277,7 +280,7 @@ class Plan:
     targets: tuple[str, ...]
     seeds: tuple[int, ...]
     run_seed: int
-    source_format: str
+    datasets: dict[str, str]  # data role -> the dataset it reads (run names, tags)
     data_identity: Callable[[str], dict]
     two_stage: frozenset[str] = frozenset()  # baselines whose chain starts from Matr's stage
     swept: tuple[tuple[str, str], ...] = ()  # (key, value): what sets this job's runs apart
@@ -319,7 +322,12 @@ class Plan:
         return int(self.run_seed if cell.seed is None else cell.seed)
 
     def target_name(self, cell: Cell) -> str:
-        return self.source_format if cell.target == "source" else cell.target
+        """The dataset the cell is tested on (its runs' ``target`` tag, its name's ``@...``)."""
+        return self.datasets[cell.target]
+
+    @property
+    def source_dataset(self) -> str:
+        return self.datasets["source"]
 
     def cell_name(self, cell: Cell) -> str:
         suffix = self.variants[cell.variant]["suffix"]
@@ -364,7 +372,7 @@ class Plan:
             "swept": self.run_label(self._uses_oca(cell)) or None,
             "variant": cell.variant,
             "protocol": self.protocol,
-            "source": self.source_format,
+            "source": self.source_dataset,
             "target": self.target_name(cell),
             "experiment": self.name,
             "scale": self.scale["name"],
@@ -392,7 +400,7 @@ class Plan:
         b, v = cell.baseline, self.variants[cell.variant]
         t = self.scale["train"]
         e1, e2 = int(t["epochs_pretrain"]), int(t["epochs_continue"])
-        tags = {"baseline": b, "protocol": self.protocol, "source": self.source_format}
+        tags = {"baseline": b, "protocol": self.protocol, "source": self.source_dataset}
         seed = tags["seed"] = self.cell_seed(cell)
         # the swept values each stage's key holds (run names and tags only, never keys)
         tags["swept"] = self.run_label(False, trains=True) or None
@@ -427,8 +435,8 @@ class Plan:
             e_ft = int(t["epochs_finetune"])
             label = "+oca" if v["train_oca"] else ("+ref" if v["continue_stage"] else "")
             cfg = self._stage(b, cell.target, e_ft, train_oca, seed, epochs_done=done)
-            name = f"{b}{label}/finetune@{cell.target}{tail}"
-            stage_tags = {**(oca_tags if train_oca else tags), "target": cell.target}
+            name = f"{b}{label}/finetune@{self.target_name(cell)}{tail}"
+            stage_tags = {**(oca_tags if train_oca else tags), "target": self.target_name(cell)}
             spec = StageSpec(name, "finetune", cfg, spec, stage_tags)
         return spec
 

@@ -1,19 +1,24 @@
 """The data roles of an experiment (``source`` and each target): configs, identities, loaders.
 
 In (plain dicts): ``source`` and ``targets`` (name -> node), each a ``conf/data/*.yaml`` node
-(``format``, ``synthetic``, ``root``, ``split_protocol``, ``domain`` for synthetic data,
-``pairs``, ...); the ``scale`` node (its ``name``, ``data`` and ``model.loss`` sections); the
+(``format``, ``dataset``, ``synthetic``, ``root``, ``split_protocol``, ``domain`` for synthetic
+data, ``pairs``, ...); the ``scale`` node (its ``name``, ``data`` and ``model.loss`` sections); the
 ``protocol``; ``data_dir`` (where synthetic data is generated), ``cache_dir`` (pair index,
 neighbour limits), the run's ``seed`` and the loaders' ``num_workers``.
 
 Out (:class:`DataRoles`, every result computed once per run):
 
 - ``config(role) -> dict``: the role's data config with its root decided (synthetic data:
-  ``<data_dir>/<domain>-<format>-<scale>``; a root given by the user is real data);
+  ``<data_dir>/<domain>-<format>-<scale>``; a root given by the user is real data) and
+  2D3D-MATR's ``pairs.overlap_threshold: auto`` replaced by its value for the role's dataset
+  (:func:`oca_bench.data.matr_pkl.overlap_threshold`);
+- ``dataset(role) -> str``: WHICH dataset the role reads (its config's ``dataset``: the name
+  its runs are tagged and its tables filtered with), whatever its ``format``;
 - ``split_protocol(role)``: ``finetune`` for the targets of the fine-tuning protocol, else the
   config's ``split_protocol``;
 - ``identity(role) -> {data, scale_data, split, generator | fingerprint}``: what decides the
-  role's data, by content (it enters stage and evaluation keys);
+  role's data, by content (it enters stage and evaluation keys); ``data`` leaves ``dataset``
+  out where it equals ``format`` (raw readers, synthetic data: implied by the format);
 - ``fingerprint(role)``: ``{root, sha256, files, ...}`` of a real data root;
   ``sources() -> role -> {root, synthetic, domain} | fingerprint``, for the logs;
 - ``datasets(role, split_protocol) -> split -> PairDataset``; ``skips``: ``"role:split" ->
@@ -35,6 +40,7 @@ from pathlib import Path
 
 from oca_bench.atomic import atomic_write_text
 from oca_bench.chain import stage_seed
+from oca_bench.data.names import DATASETS, implied_dataset
 from oca_bench.determinism import seed_worker
 from oca_bench.options import UsageError
 from oca_bench.stages import content_key
@@ -90,7 +96,20 @@ class DataRoles:
             else:
                 name = f"{cfg['domain']}-{cfg['format']}-{self.scale['name']}"
                 cfg["root"] = str(self.data_dir / name)
+        pairs = cfg.get("pairs") or {}
+        if cfg["format"] == "matr_pkl" and "overlap_threshold" in pairs:
+            from oca_bench.data.matr_pkl import overlap_threshold
+
+            value = overlap_threshold(pairs["overlap_threshold"], self.dataset(role))
+            cfg["pairs"] = {**pairs, "overlap_threshold": value}
         return cfg
+
+    def dataset(self, role: str) -> str:
+        """Which dataset the role reads (``seven_scenes`` for 2D3D-MATR's 7-Scenes pickles)."""
+        node = self._node(role)
+        if node.get("dataset") is None:
+            raise UsageError(f"{role_key(role)}.dataset: missing (one of {', '.join(DATASETS)})")
+        return str(node["dataset"])
 
     def split_protocol(self, role: str) -> str:
         if self.protocol == "fine_tuning" and role != "source":
@@ -102,9 +121,12 @@ class DataRoles:
         its root), the scale's data section, the split, and for real data the root's content
         fingerprint (:mod:`oca_bench.data.fingerprint`), for synthetic data the generator's
         identity. The root's path never enters: a moved dataset or outputs folder keeps its
-        keys, a dataset fixed in place gets new ones."""
+        keys, a dataset fixed in place gets new ones. The dataset's name enters only where its
+        format does not imply it (2D3D-MATR's pickles), so raw and synthetic keys stay as
+        they were before ``dataset`` was a key."""
         data = self.config(role)
-        reader = {k: v for k, v in data.items() if k != "root"}
+        implied = ("root", "dataset") if implied_dataset(data) else ("root",)
+        reader = {k: v for k, v in data.items() if k not in implied}
         split = self.split_protocol(role)
         ident = {"data": reader, "scale_data": self.scale["data"], "split": split}
         if data["synthetic"]:

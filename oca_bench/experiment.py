@@ -95,7 +95,7 @@ class Experiment:
             # one chain per training seed (experiment.seeds; default: the run's seed)
             seeds=tuple(int(s) for s in (exp.get("seeds") or [cfg.seed])),
             run_seed=int(cfg.seed),
-            source_format=source["format"],
+            datasets={role: self.data.dataset(role) for role in self.data.roles},
             data_identity=self.data.identity,
             two_stage=two_stage,
             swept=swept_values(cfg, parse_overrides(job_overrides()), sweep_keys()),

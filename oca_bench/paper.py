@@ -21,8 +21,9 @@ A table file (keys; `?` = optional):
     command         str containing "+experiment=<experiment>", or null with experiment null
     alt_commands?   list of str
     protocol        standard | fine_tuning | zero_shot
-    source, target  dataset keys (the reader formats, oca_bench.data.frames.FORMATS, or
-                    extra_names.datasets)
+    source, target  dataset names (oca_bench.data.names.DATASETS: which dataset, as the runs'
+                    oca_bench.source / oca_bench.target tags, whatever format it was read in,
+                    e.g. 2D3D-MATR's matr_pkl; or extra_names.datasets)
     metrics         list of {name (METRICS), unit, better: higher | lower, description?}
     units           {metric: unit}, the same units as `metrics`
     param?          {name, config_key, default, values}: the swept parameter of an ablation
@@ -38,11 +39,11 @@ A table file (keys; `?` = optional):
 Any problem (unparsable YAML, a missing or unknown key, an unknown baseline / variant / dataset /
 metric name, a missing grid cell, a non-numeric value) raises `PaperTableError` naming the file.
 Baselines are checked against the adapter registry (`oca_bench.models.baselines`), datasets
-against the reader formats: neither list is kept here. Derived from them, for reading:
+against `oca_bench.data.names.DATASETS`: neither list is kept here. Derived from them, for reading:
 
     BASELINES        the baselines of the regenerated tables, in the paper's order
     BASELINE_LABELS  name -> label of every registered adapter (the paper's five first)
-    DATASETS         the reader formats
+    DATASETS         the dataset names (seven_scenes, tum, scannet, rgbd_v2)
 """
 
 from __future__ import annotations
@@ -191,10 +192,10 @@ def _registered_baselines() -> tuple[str, ...]:
     return tuple(available_adapters())
 
 
-def _formats() -> tuple[str, ...]:
-    from oca_bench.data.frames import FORMATS
+def _datasets() -> tuple[str, ...]:
+    from oca_bench.data.names import DATASETS
 
-    return tuple(FORMATS)
+    return tuple(DATASETS)
 
 
 def __getattr__(name: str):
@@ -207,7 +208,7 @@ def __getattr__(name: str):
         names = list(paper) + [b for b in _registered_baselines() if b not in paper]
         return {b: baseline_label(b) for b in names}
     if name == "DATASETS":
-        return _formats()
+        return _datasets()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -318,7 +319,7 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
         _str_list(where, f"extra_names.{key}", extra[key])
     baselines = _registered_baselines() + tuple(extra.get("baselines", ()))
     variants = VARIANTS + tuple(extra.get("variants", ()))
-    datasets = _formats() + tuple(extra.get("datasets", ()))
+    datasets = _datasets() + tuple(extra.get("datasets", ()))
 
     _check_name(where, "protocol", table["protocol"], PROTOCOLS)
     _check_name(where, "source dataset", table["source"], datasets)

@@ -65,7 +65,8 @@ def parent_settings(cfg: DictConfig) -> dict:
         "protocol": exp.get("protocol"),
         "seed": cfg.get("seed"),
         "seeds": ",".join(str(s) for s in seeds),
-        "source": cfg.get("source", {}).get("format"),
+        "source": cfg.get("source", {}).get("dataset"),  # which dataset; source_format: its reader
+        "source_format": cfg.get("source", {}).get("format"),
         "baselines": ",".join(exp.get("baselines") or []),
         "variants": ",".join(exp.get("variants") or []),
         "targets": ",".join(exp.get("targets") or []),
@@ -73,6 +74,13 @@ def parent_settings(cfg: DictConfig) -> dict:
         **{f"oca.{k}": cfg.oca.get(k) for k in OCA_KEYS},
     }
     return {k: v for k, v in out.items() if v is not None}
+
+
+def _read_as(data, default: str | None = None) -> str | None:
+    """A data config as the description names it: its dataset (``seven_scenes``), with its
+    format where that is not the dataset's own reader (``seven_scenes (matr_pkl)``)."""
+    dataset, fmt = data.get("dataset", default), data.get("format")
+    return f"{dataset} ({fmt})" if fmt and dataset != fmt else dataset
 
 
 def experiment_description(cfg: DictConfig, sweep: dict | None = None) -> str:
@@ -90,8 +98,12 @@ def experiment_description(cfg: DictConfig, sweep: dict | None = None) -> str:
         lines.append(f"**{spec['paper_label']}** ({t}): {spec['caption']}")
     if not lines:
         lines.append(f"**{name}**: no table of the paper (`experiment.tables` is empty).")
-    source = cfg.get("source", {}).get("format")
-    targets = [source if t == "source" else str(t) for t in exp.get("targets") or []]
+    source = _read_as(cfg.get("source") or {})
+    nodes = cfg.get("targets") or {}
+    targets = [
+        source if t == "source" else _read_as(nodes.get(t) or {}, str(t))
+        for t in exp.get("targets") or []
+    ]
     labels = ", ".join(paper.baseline_label(str(b), str(b)) for b in exp.get("baselines") or [])
     variants = ", ".join("X" + paper.VARIANT_SUFFIXES.get(str(v), f"/{v}") for v in exp.variants)
     if sweep is None:

@@ -41,6 +41,7 @@ import torch
 from filelock import FileLock
 
 from oca_bench.atomic import atomic_open, atomic_write_text, move_aside
+from oca_bench.data.names import dataset_name
 from oca_bench.determinism import seed_all, state_dict_sha256
 from oca_bench.mlflow_fields import TRAINING, dataset_input, log_datasets, system_metrics
 from oca_bench.options import UsageError
@@ -373,10 +374,11 @@ class StageRunner:
 
     def training_input(self, cfg: dict, num_pairs: int | None):
         """The stage's training data as an MLflow dataset input (context ``training``): name
-        ``<dataset>/train`` (the source's format, or the target's name for a fine-tuning stage),
-        digest and source from its data identity (``cfg["data"]``) and root."""
+        ``<dataset>/train`` (the dataset the role reads, :func:`oca_bench.data.names.
+        dataset_name`, whatever its format), digest and source from its data identity
+        (``cfg["data"]``) and root."""
         role, ident = cfg["train"]["role"], cfg["data"]
-        name = ident["data"]["format"] if role == "source" else role
+        name = dataset_name(ident["data"])
         roles, root, extra = self._data_roles(), None, None
         if roles is not None:
             root = roles.config(role)["root"]

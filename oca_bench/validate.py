@@ -38,7 +38,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from oca_bench import CONF_DIR, PAPER_DIR
-from oca_bench.data.frames import FORMATS
+from oca_bench.data.names import DATA_FORMATS, DATASETS, SPLIT_PROTOCOLS
 from oca_bench.options import UsageError, available
 
 CONF = CONF_DIR
@@ -46,7 +46,7 @@ PAPER_TABLES = PAPER_DIR
 # the fixed choices (the group options are read from conf/ at validation time)
 OCA_FORMS = ("paper", "reference")
 PROTOCOLS = ("standard", "fine_tuning", "zero_shot")
-DATA_FORMATS = (*FORMATS, "matr_pkl")  # the raw readers and 2D3D-MATR's pickled pairs
+# DATA_FORMATS (the raw readers and 2D3D-MATR's pickled pairs) and DATASETS: oca_bench.data.names
 ON_BAD_FRAME = ("skip", "raise")
 ACCELERATORS = ("cpu", "gpu", "cuda", "mps", "auto")
 
@@ -289,16 +289,38 @@ def _synthetic_source(node: DictConfig, path: str, root: DictConfig) -> None:
         _check_node(node, SyntheticSchema, path, root)
 
 
+def _matr_dataset(node: DictConfig, path: str, root: DictConfig) -> None:
+    """2D3D-MATR's preprocessed pairs (``format: matr_pkl``) are one of the datasets it ships,
+    and only they take ``pairs.overlap_threshold: auto`` (its own filter for that dataset)."""
+    from oca_bench.data.matr_pkl import AUTO, MATR_DATASETS
+
+    fmt, dataset = node.get("format"), node.get("dataset")
+    if fmt == "matr_pkl" and dataset not in MATR_DATASETS:
+        raise UsageError(
+            f"{_join(path, 'dataset')}={_show(dataset)}: expected one of "
+            f"{', '.join(MATR_DATASETS)} (the datasets 2D3D-MATR ships as {path}.format=matr_pkl)"
+        )
+    pairs = node.get("pairs")
+    auto = isinstance(pairs, DictConfig) and pairs.get("overlap_threshold") == AUTO
+    if auto and fmt != "matr_pkl":
+        raise UsageError(
+            f"{_join(path, 'pairs.overlap_threshold')}='auto': only {path}.format=matr_pkl "
+            "has a filter of its own; expected a number or null"
+        )
+
+
 @dataclass(kw_only=True)
 class DataSchema:
-    """A data source: ``source`` and each of ``targets.*`` (conf/data/*.yaml)."""
+    """A data source: ``source`` and each of ``targets.*`` (conf/data/*.yaml): which dataset
+    (``dataset``, the runs' ``oca_bench.target`` tag) read in which format (``format``)."""
 
-    checks: ClassVar[tuple] = (_synthetic_source,)
+    checks: ClassVar[tuple] = (_synthetic_source, _matr_dataset)
     format: str = spec(choices=DATA_FORMATS)
+    dataset: str = spec(choices=DATASETS, hint="which dataset it is; format: how it is read")
     on_bad_frame: str = spec(choices=ON_BAD_FRAME)
     root: str | None = spec(example="{key}=/data/{format}")
     synthetic: bool = spec()
-    split_protocol: str = spec()
+    split_protocol: str = spec(choices=SPLIT_PROTOCOLS)
     pairs: dict[str, Any] = spec(hint="pair settings, {} for none")
 
 
@@ -358,11 +380,34 @@ def _first_leaf(node: Any, path: str) -> str:
     return path
 
 
+def _target_datasets(node: DictConfig, path: str, root: DictConfig) -> None:
+    """The experiment's targets read distinct datasets (their runs are tagged, named and put in
+    tables by dataset), and a real-data target named after a dataset reads that one (so that
+    ``data@targets.rgbd_v2=matr_pkl`` without ``targets.rgbd_v2.dataset=rgbd_v2`` is caught)."""
+    exp, targets = node.get("experiment"), node.get("targets") or {}
+    seen: dict[str, str] = {}
+    for t in exp.get("targets") or []:
+        key = "source" if t == "source" else f"targets.{t}"
+        data = node.get("source") if t == "source" else targets.get(t)
+        dataset = data.get("dataset")
+        if t != "source" and t in DATASETS and dataset != t and data.get("synthetic") is not True:
+            raise UsageError(
+                f"{key}.dataset={_show(dataset)}: the target {t} reads another dataset; set "
+                f"{key}.dataset={t} (or name the target after its dataset)"
+            )
+        if dataset in seen:
+            raise UsageError(
+                f"experiment.targets={_show(list(exp.targets))}: {seen[dataset]} and {key} both "
+                f"read dataset {dataset} (runs are tagged by dataset); test on one of them"
+            )
+        seen[dataset] = key
+
+
 @dataclass(kw_only=True)
 class ConfigSchema:
     """The composed config (conf/config.yaml); sections not listed are not checked here."""
 
-    checks: ClassVar[tuple] = (_selected_options,)
+    checks: ClassVar[tuple] = (_selected_options, _target_datasets)
     seed: int = spec()
     recipe: str = spec(
         choices=lambda root: available("recipe"), hint="chosen with recipe=NAME (conf/recipe/)"

@@ -210,7 +210,7 @@ REQUIRED = {  # what the experiment reads by index: every scale x recipe sets it
     "tracking.overlay_pairs": "an int >= 0",
     "trainer.deterministic": "true or false or 'warn'",
     "trainer.num_threads": "an int >= 1 or null",
-    "source.split_protocol": "a string",
+    "source.split_protocol": "one of official, temporal, finetune",
     "source.synthetic": "true or false",
     "source.pairs": "a mapping (pair settings, {} for none)",
     "source.seed": "an int >= 0",

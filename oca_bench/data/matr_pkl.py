@@ -7,6 +7,11 @@ each a pickled list of dicts with ``scene_name``, ``image_file``, ``depth_file``
 ``.npy`` (N, 3). The records returned use the schema of :mod:`oca_bench.data.pairs`, so
 :class:`~oca_bench.data.dataset.PairDataset` serves the official pairs unchanged.
 
+2D3D-MATR ships two datasets in this layout (:data:`MATR_DATASETS`) and filters their metadata
+differently (reference/matr.md 0 and 1.2): 7-Scenes keeps the pairs with ``overlap >= 0.5``,
+RGB-D V2 keeps all. ``overlap_threshold(value, dataset)`` is that rule for the config value
+``auto`` (conf/data/matr_pkl.yaml's default); any other value is used as it is.
+
 The metadata files are pickles: only read downloads you trust.
 """
 
@@ -21,6 +26,24 @@ from .errors import DatasetError, MissingFileError, ParseError, SkipCounter, han
 from .frames import FrameRef, check_pose, read_K_file
 
 FIELDS = ("scene_name", "image_file", "depth_file", "cloud_file", "overlap", "cloud_to_image")
+# 2D3D-MATR's own metadata filter per dataset (reference/matr.md 0, its config.py:35): what the
+# value ``auto`` of ``pairs.overlap_threshold`` stands for
+OVERLAP_THRESHOLDS = {"seven_scenes": 0.5, "rgbd_v2": None}
+MATR_DATASETS = tuple(OVERLAP_THRESHOLDS)  # the datasets 2D3D-MATR ships preprocessed
+AUTO = "auto"
+
+
+def overlap_threshold(value: float | str | None, dataset: str) -> float | None:
+    """The metadata overlap filter: ``value``, or for ``"auto"`` 2D3D-MATR's own for
+    ``dataset`` (:data:`OVERLAP_THRESHOLDS`: 0.5 for seven_scenes, None for rgbd_v2)."""
+    if value != AUTO:
+        return value
+    if dataset not in OVERLAP_THRESHOLDS:
+        raise ValueError(
+            f"overlap_threshold=auto: 2D3D-MATR has no filter for dataset {dataset!r} "
+            f"(it ships {', '.join(MATR_DATASETS)})"
+        )
+    return OVERLAP_THRESHOLDS[dataset]
 
 
 def metadata_file(root: Path, subset: str) -> Path:
@@ -41,6 +64,11 @@ def read_records(
     overlap_threshold: float | None = None,
 ) -> list[dict]:
     """Pair records of one metadata subset (``train`` / ``val`` / ``test`` / ``trainval``)."""
+    if isinstance(overlap_threshold, str):  # "auto": resolved by the caller, who knows the dataset
+        raise ValueError(
+            f"overlap_threshold={overlap_threshold!r}: expected a number or None "
+            "(resolve 'auto' with oca_bench.data.matr_pkl.overlap_threshold(value, dataset))"
+        )
     root = Path(root)
     path = metadata_file(root, subset)
     try:

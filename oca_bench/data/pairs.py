@@ -67,12 +67,13 @@ from oca_bench.geometry import back_project, invert_T, transform
 from .errors import DatasetError, EmptyFragmentError, SkipCounter, check_on_bad_frame, handle
 from .fingerprint import fingerprint
 from .frames import Frame, FrameRef, format_module, index_sequence, iter_frames, list_sequences
+from .names import SPLIT_PROTOCOLS
 from .point_pyramid import grid_subsample
 
 log = logging.getLogger("oca_bench.data")
 
 INDEX_VERSION = 5  # bump when the pairs change for the same inputs
-PROTOCOLS = ("official", "temporal", "finetune")
+PROTOCOLS = SPLIT_PROTOCOLS  # official | temporal | finetune
 SPLITS = ("train", "val", "test")
 
 

@@ -2,6 +2,7 @@
 # {color/,depth/,pose/,intrinsic/intrinsic_depth.txt}. Colour resized to the depth resolution;
 # frames with -inf / NaN poses are skipped and counted.
 format: scannet
+dataset: scannet            # which dataset (the runs' oca_bench.target tag); format: its reader
 synthetic: false
 root: ???                   # e.g. targets.scannet.root=/data/scannet/exported
 split_protocol: official

@@ -119,3 +119,16 @@ def test_temporal_split_of_a_flat_copy_shares_no_frame(tmp_path):
     assert min(used_test) >= 42  # the last 30 % of 60 frames
     train_frags = {r["cloud_file"] for r in recs["train"]}
     assert not train_frags & {r["cloud_file"] for r in recs["test"]}
+
+
+def test_bench_pairs_builds_then_reuses(tmp_path, monkeypatch):
+    import json
+
+    from oca_bench.bench.pairs import main
+
+    monkeypatch.setenv("OCA_BENCH_OUTPUTS", str(tmp_path / "out"))
+    out = main(["--frames", "16", "--reps", "1", "--scale", "smoke"])
+    written = json.loads((tmp_path / "out" / "bench" / "pairs.json").read_text())
+    assert written["pairs"] == out["pairs"] and sum(out["pairs"].values()) > 0
+    assert out["reuse_median_s"] < out["build_median_s"]
+    assert written["params"]["fragment_frames"] == 3  # scale=smoke's pair settings

@@ -66,12 +66,21 @@ from oca_bench.geometry import back_project, invert_T, transform
 
 from .errors import DatasetError, EmptyFragmentError, SkipCounter, check_on_bad_frame, handle
 from .fingerprint import fingerprint
-from .frames import Frame, FrameRef, format_module, index_sequence, iter_frames, list_sequences
+from .frames import (
+    Frame,
+    FrameRef,
+    format_module,
+    index_sequence,
+    iter_frames,
+    list_sequences,
+    load_frame,
+)
 from .names import SPLIT_PROTOCOLS
 from .point_pyramid import grid_subsample
 
 log = logging.getLogger("oca_bench.data")
 
+PAIR_WORKERS = 2  # threads that read and thin frames while the fragments are fused
 INDEX_VERSION = 5  # bump when the pairs change for the same inputs
 PROTOCOLS = SPLIT_PROTOCOLS  # official | temporal | finetune
 SPLITS = ("train", "val", "test")
@@ -219,6 +228,50 @@ def _safe(name: str) -> str:
     return name.replace("/", "-").replace(os.sep, "-")
 
 
+def _frame_work(frame: Frame, params: PairParams) -> tuple:
+    """One frame's share of the building: (its overlap samples, its depth thinned at half the
+    fragment voxel), both in the world frame. The thinning runs in the camera frame: a voxel's
+    barycentre moves with the frame."""
+    T = frame.T_world_cam
+    pts = frame_points(frame, params.max_depth_m, params.overlap_pixel_stride)
+    fused = frame_points(frame, params.max_depth_m, params.fragment_pixel_stride)
+    thinned = grid_subsample(fused, params.fragment_voxel_m / 2)
+    return T, transform(T, pts).astype(np.float32), transform(T, thinned)
+
+
+def _frame_points_in_order(refs, params, on_bad_frame, skips, workers: int | None = None):
+    """``(position in refs, T_world_cam, samples, thinned)`` of each good frame, in order: the
+    frames are read and processed by ``workers`` threads (default :data:`PAIR_WORKERS`; decoding
+    and numpy release the GIL),
+    ``2 * workers`` frames ahead; a bad frame is handled (counted or raised) in order, as
+    :func:`~.frames.iter_frames` does. Refs whose reader did not settle their size take the
+    sequential path (iter_frames checks them against the first good frame)."""
+    workers = PAIR_WORKERS if workers is None else workers
+    if workers <= 1 or not all("depth_hw" in r.extra for r in refs):
+        for pos, frame in iter_frames(refs, on_bad_frame, skips):
+            yield (pos, *_frame_work(frame, params))
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    def work(ref):
+        try:
+            return _frame_work(load_frame(ref, expected_hw=ref.extra["depth_hw"]), params)
+        except DatasetError as err:
+            return err
+
+    with ThreadPoolExecutor(workers) as pool:
+        pending: deque = deque()
+        for pos, ref in enumerate(refs):
+            pending.append((pos, pool.submit(work, ref)))
+            while len(pending) > 2 * workers or (pending and pos == len(refs) - 1):
+                p, fut = pending.popleft()
+                res = fut.result()
+                if isinstance(res, DatasetError):
+                    handle(res, on_bad_frame, skips)
+                    continue
+                yield (p, *res)
+
+
 def build_segment(
     refs: list[FrameRef],
     lo: int,
@@ -242,18 +295,16 @@ def build_segment(
     window: deque = deque(maxlen=F)
     fragments = []  # (first good index, T_world_frag, path)
     seen = 0  # frames of the range the bar has counted
-    for pos, frame in iter_frames(refs[lo:hi], on_bad_frame, skips):
+    for pos, T, pts_world, thinned_world in _frame_points_in_order(
+        refs[lo:hi], params, on_bad_frame, skips
+    ):
         if bar is not None:
             bar.update(pos + 1 - seen)
             seen = pos + 1
         good.append(refs[lo + pos])
-        T = frame.T_world_cam
         poses.append(T)
-        pts = frame_points(frame, params.max_depth_m, params.overlap_pixel_stride)
-        samples.append(transform(T, pts).astype(np.float32))
-        # thinned at half the voxel in the camera frame (the barycentres move with the frame)
-        fused = frame_points(frame, params.max_depth_m, params.fragment_pixel_stride)
-        window.append(transform(T, grid_subsample(fused, params.fragment_voxel_m / 2)))
+        samples.append(pts_world)
+        window.append(thinned_world)
         start = len(good) - F
         if start >= 0 and start % stride == 0:
             T_world_frag = poses[start]

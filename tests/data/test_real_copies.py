@@ -132,3 +132,23 @@ def test_bench_pairs_builds_then_reuses(tmp_path, monkeypatch):
     assert written["pairs"] == out["pairs"] and sum(out["pairs"].values()) > 0
     assert out["reuse_median_s"] < out["build_median_s"]
     assert written["params"]["fragment_frames"] == 3  # scale=smoke's pair settings
+
+
+def test_threaded_frame_reading_gives_the_sequential_index(tmp_path, monkeypatch):
+    import oca_bench.data.pairs as pairs
+
+    _, _, flat = _flat_copy(tmp_path, frames=40)
+    (flat / "frame-000007.depth.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")  # a bad frame
+    out = {}
+    for workers in (1, 2):
+        monkeypatch.setattr(pairs, "PAIR_WORKERS", workers)
+        index = pairs.build_pair_index(
+            "seven_scenes",
+            flat,
+            split_protocol="temporal",
+            params=pairs.PairParams(fragment_frames=4, image_stride=2, max_image_offset=6),
+            cache_dir=tmp_path / f"cache{workers}",
+        )
+        out[workers] = (index["records"], index["skips"])
+    assert out[1][1] == out[2][1] == {"corrupt_image": 1}, out[1][1]
+    assert out[1][0] == out[2][0] and out[1][0]

@@ -23,7 +23,10 @@ exposure jitter, blur, noisier and sparser depth, another focal; the same slow h
 as ScanNet's scans),
 ``tum_like`` (office, cool tint, motion blur, 525 px focal, noisier depth), ``rgbd_v2_like``
 (a table with objects seen from an orbit, low texture contrast, sparse noisy depth) and
-``textureless`` (source geometry with flat colours: the paper's failure case).
+``textureless`` (the paper's failure case, Fig. 8: the source's own rooms, trajectories and
+depth maps, a *twin* built from the source's draws, repainted by :func:`plain_paint` with
+white walls and uniform furniture, lit more evenly; its inside-surface texture,
+:mod:`oca_bench.data.texture`, is ~10 % of the source's at 160x120).
 
 Structure: a :class:`Scene` is built by placer functions (``_room``, ``_furniture``, ...) on a
 :class:`Layout` that holds the objects placed so far, in a fixed order and from one random
@@ -35,6 +38,7 @@ into place, with a completion marker holding the parameters.
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import os
@@ -177,14 +181,31 @@ DOMAINS: dict[str, Domain] = {
         yaw_deg_per_frame=(1.0, 1.8),
     ),
 }
-# the source's rooms, camera and geometry with flat colours and no posters
+# The paper's failure case (Fig. 8: texture-less scenes): the source's very rooms, camera
+# trajectories and depth maps (``twin_of``: built from the source's draws, so for the same seed
+# and sizes every depth map and pose equals the source's), repainted with plain paint
+# (:func:`plain_paint`): one off-white for the walls, the ceiling and everything fixed to the
+# walls (panels, relief boxes, posters), a light grey floor, one uniform low-saturation colour
+# per piece of furniture, clutter item and block, and albedo noise of 0.4 % per texel, lit more
+# evenly (ambient 0.5, direct 0.7: the source's 0.35, 0.9). The images keep the geometry (object
+# boundaries, shading steps at creases, smooth Lambertian shading) and lose the texture. Its
+# camera, motion and depth-sensor settings must stay the source's (the twin's draws follow them).
 DOMAINS["textureless"] = replace(
     DOMAINS["seven_scenes_like"],
-    textures=("flat",),
+    textures=("flat",),  # Scene(DOMAINS["textureless"], ...) alone: flat colours
     contrast=0.0,
-    saturation=(0.05, 0.2),
-    value=(160, 215),
-    n_posters=(0, 0),
+    saturation=(0.0, 0.12),
+    value=(115, 205),  # furniture, clutter, blocks (HSV value, 0-255)
+    # white rooms are lit evenly (light bounces off every wall): more ambient, less direct light
+    ambient=0.5,
+    light=0.7,
+    extra={
+        "twin_of": "seven_scenes_like",
+        "wall_saturation": (0.0, 0.05),
+        "wall_value": (180, 205),
+        "floor_value": (130, 165),
+        "texel_noise": 0.004,
+    },
 )
 
 # ----------------------------------------------------------------------------- textures
@@ -559,6 +580,10 @@ def _posters(lay: Layout, Lx, Ly):
         lay.add(_box((w, 0.01, h), c, yaw), c, obj_tex, max(w, h))
 
 
+# the placers' object groups, in the order Scene runs them (Scene.groups: name -> index range)
+GROUPS = ("room", "furniture", "table", "clutter", "panels", "relief", "blocks", "posters")
+
+
 class Scene:
     """A procedural room: objects with textures, light positions, the camera's free zone.
 
@@ -572,16 +597,27 @@ class Scene:
         H = float(rng.uniform(*dom.room_h))
         self.size = np.array([Lx, Ly, H])
         lay = Layout(dom, rng, self.size)
+        marks = []
         _room(lay, Lx, Ly, H)
+        marks.append(len(lay.objects))
         _furniture(lay, Lx, Ly)
+        marks.append(len(lay.objects))
         if dom.layout == "tabletop":
             _table_with_objects(lay, Lx, Ly)
+        marks.append(len(lay.objects))
         _clutter(lay)
+        marks.append(len(lay.objects))
         _panels(lay, Lx, Ly, H)
+        marks.append(len(lay.objects))
         _relief(lay, Lx, Ly, H)
+        marks.append(len(lay.objects))
         _blocks(lay, Lx, Ly)
+        marks.append(len(lay.objects))
         _posters(lay, Lx, Ly)
         self.objects: list[Obj] = lay.objects
+        # which placer made which objects (object index ranges; no draws)
+        bounds = itertools.pairwise([0, *marks, len(lay.objects)])
+        self.groups: dict[str, range] = {g: range(a, b) for g, (a, b) in zip(GROUPS, bounds)}
         self.tops, self.relief, self.centre_table = lay.tops, lay.relief, lay.centre_table
         nl = 2 if Lx * Ly > 20 else 1
         self.lights = np.array(
@@ -590,7 +626,14 @@ class Scene:
         self.raycast = o3d.t.geometry.RaycastingScene()
         for o in self.objects:
             self.raycast.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(o.mesh))
-        # textures shared between objects (wall panels) are stored once
+        self._store_textures()
+        self.R_all = np.stack([o.R for o in self.objects])
+        self.c_all = np.stack([o.c for o in self.objects])
+        self.scale_all = np.array([o.scale_m for o in self.objects])
+        self.offset_all = np.stack([o.offset for o in self.objects])
+
+    def _store_textures(self) -> None:
+        """The texture atlas: textures shared between objects (wall panels) stored once."""
         slot: dict[int, int] = {}  # id(texture) -> atlas row
         textures = []
         for o in self.objects:
@@ -599,14 +642,45 @@ class Scene:
                 textures.append(o.tex)
         self.atlas = np.stack(textures)  # (n_textures, TEX, TEX, 3)
         self.tex_of = np.array([slot[id(o.tex)] for o in self.objects])
-        self.R_all = np.stack([o.R for o in self.objects])
-        self.c_all = np.stack([o.c for o in self.objects])
-        self.scale_all = np.array([o.scale_m for o in self.objects])
-        self.offset_all = np.stack([o.offset for o in self.objects])
 
     def render(self, K: np.ndarray, hw: tuple[int, int], T_world_cam: np.ndarray, rng) -> Frame:
         """One RGB-D frame seen from ``T_world_cam`` (:func:`render_frame`)."""
         return render_frame(self, K, hw, T_world_cam, rng)
+
+
+def plain_paint(scene: Scene, dom: Domain, rng: np.random.Generator) -> Scene:
+    """Repaint ``scene`` in place with plain paint, as domain ``dom`` says (its ``extra``:
+    ``wall_saturation``, ``wall_value``, ``floor_value``, ``texel_noise``; ``saturation`` and
+    ``value`` for the objects): one off-white for the walls, the ceiling and what is fixed to
+    the walls (panels, relief, posters), a grey floor, one uniform colour per object texture
+    of the furniture, clutter and blocks (objects that shared a texture share a paint). The
+    geometry is kept; ``scene.dom`` becomes ``dom``. Draws from ``rng`` only."""
+    ex = dom.extra
+    noise = float(ex.get("texel_noise", 0.0))
+
+    def paint(colour: np.ndarray) -> np.ndarray:
+        tex = np.broadcast_to(colour, (TEX, TEX, 3)).astype(np.float32)
+        tex = tex + (rng.random((TEX, TEX, 1)).astype(np.float32) - 0.5) * noise
+        return np.clip(tex, 0, 1)
+
+    wall = paint(_hsv_colour(rng, tuple(ex["wall_saturation"]), tuple(ex["wall_value"])))
+    floor = paint(_hsv_colour(rng, tuple(ex["wall_saturation"]), tuple(ex["floor_value"])))
+    by_tex: dict[int, np.ndarray] = {}  # id(old texture) -> its paint
+    for group in GROUPS:
+        for i in scene.groups[group]:
+            o = scene.objects[i]
+            if group == "room":
+                o.tex = floor if i == 0 else wall  # the floor is _room's first box
+            elif group in ("panels", "relief", "posters"):
+                o.tex = wall
+            else:
+                key = id(o.tex)
+                if key not in by_tex:
+                    by_tex[key] = paint(_hsv_colour(rng, dom.saturation, dom.value))
+                o.tex = by_tex[key]
+    scene.dom = dom
+    scene._store_textures()
+    return scene
 
 
 # ----------------------------------------------------------------------------- trajectories
@@ -759,14 +833,19 @@ def generate(
     K = nominal_K(make_K(*dom.K640), hw)
     t_start = time.perf_counter()
     names = []
+    # a twin domain (extra["twin_of"]) builds its rooms and trajectories from the draws of the
+    # domain it twins, then repaints them: same geometry, poses and depth, other appearance
+    geo = str(dom.extra.get("twin_of") or domain)
     for sc in range(scenes):
-        rng = np.random.default_rng(_seed(seed, sc, domain, "scene"))
-        scene = Scene(dom, rng)
+        rng = np.random.default_rng(_seed(seed, sc, geo, "scene"))
+        scene = Scene(DOMAINS[geo], rng)
         # an arbitrary world frame per scene, as real datasets have
         G = make_T(quat_to_R(rng.normal(size=4) * [0.05, 0.05, 1, 1]), rng.uniform(-2, 2, 3))
+        if geo != domain:
+            plain_paint(scene, dom, np.random.default_rng(_seed(seed, sc, domain, "paint")))
         seq_names = sequence_names(fmt, sc, sequences_per_scene)
         for q, name in enumerate(seq_names):
-            srng = np.random.default_rng(_seed(seed, sc, q, domain, "seq"))
+            srng = np.random.default_rng(_seed(seed, sc, q, geo, "seq"))
             poses = trajectory(scene, frames, srng)
             frames_it = _render_frames(scene, K, hw, poses, G, srng)  # one frame at a time
             _write(fmt, root, name, frames_it, [G @ T for T in poses], srng)
@@ -787,7 +866,11 @@ def generator_identity(domain: str) -> dict:
     other code or another domain definition never reuses their results)."""
     if domain not in DOMAINS:
         raise ValueError(f"unknown synthetic domain {domain!r}; expected one of {sorted(DOMAINS)}")
-    return {"version": GENERATOR_VERSION, "domain_params": asdict(DOMAINS[domain])}
+    ident = {"version": GENERATOR_VERSION, "domain_params": asdict(DOMAINS[domain])}
+    twin = DOMAINS[domain].extra.get("twin_of")
+    if twin:  # its geometry is the twinned domain's: that domain's parameters decide it too
+        ident["twin_params"] = asdict(DOMAINS[twin])
+    return ident
 
 
 def ensure_synthetic(

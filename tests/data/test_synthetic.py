@@ -111,3 +111,40 @@ def test_source_walls_carry_relief_at_every_height():
     assert len(scene.objects) > len(bare.objects) + 200
     assert len(scene.objects) - len(scene.atlas) > 50  # shared textures stored once
     assert scene.tex_of.max() == len(scene.atlas) - 1
+
+
+def test_textureless_is_the_sources_twin_repainted(tmp_path):
+    """Same seed and sizes: the textureless domain's poses and depth maps are the source's,
+    its colours plain (walls, and what is fixed to them, one paint)."""
+    kw = dict(scenes=1, frames=3, seed=2, image_hw=(24, 32), sequences_per_scene=1)
+    frames = {}
+    for domain in ("seven_scenes_like", "textureless"):
+        synthetic.generate(tmp_path / domain, "seven_scenes", domain=domain, **kw)
+        (seq,) = list_sequences("seven_scenes", tmp_path / domain)
+        frames[domain] = read_sequence("seven_scenes", tmp_path / domain, seq, on_bad_frame="raise")
+    for a, b in zip(frames["seven_scenes_like"], frames["textureless"], strict=True):
+        assert np.array_equal(a.depth_m, b.depth_m) and np.allclose(a.T_world_cam, b.T_world_cam)
+        assert not np.array_equal(a.rgb, b.rgb)
+    dom = synthetic.DOMAINS["textureless"]
+    scene = synthetic.Scene(synthetic.DOMAINS["seven_scenes_like"], np.random.default_rng(0))
+    n_textures = len(scene.atlas)
+    synthetic.plain_paint(scene, dom, np.random.default_rng(1))
+    assert scene.dom is dom and len(scene.atlas) < n_textures
+    walls = [i for g in ("panels", "relief", "posters") for i in scene.groups[g]]
+    assert len(walls) > 100 and {scene.tex_of[i] for i in [*walls, 1, 2, 3, 4, 5]} == {
+        scene.tex_of[2]
+    }
+    assert scene.tex_of[0] != scene.tex_of[2]  # the floor
+    spread = scene.atlas.reshape(len(scene.atlas), -1, 3).std(1).max()
+    assert spread < 0.003  # no albedo texture, only a faint texel noise
+    # the groups partition the objects, in the placers' order
+    ranges = [scene.groups[g] for g in synthetic.GROUPS]
+    assert [i for r in ranges for i in r] == list(range(len(scene.objects)))
+
+
+def test_generator_identity_of_the_twin_names_the_source():
+    src = synthetic.generator_identity("seven_scenes_like")
+    assert set(src) == {"version", "domain_params"}  # unchanged for the untwinned domains
+    twin = synthetic.generator_identity("textureless")
+    assert twin["twin_params"] == src["domain_params"]
+    assert twin["domain_params"]["extra"]["twin_of"] == "seven_scenes_like"

@@ -7,7 +7,8 @@ In: a :class:`Plan`, i.e. the experiment's resolved settings as plain values
   ``lr_decay``, ``weight_decay``, optional ``max_continue_pairs`` / ``max_second_stage_pairs``
   (default: ``max_train_pairs``)), ``model`` (the skeleton's arguments), ``eval``;
 - ``oca``: ``{T, tau, gamma, omega, form, ...}`` (``conf/oca/``);
-- ``variants``: name -> ``{name, suffix, continue_stage, train_oca, eval_oca}``;
+- ``variants``: name -> ``{name, suffix, continue_stage, train_oca, eval_oca[, oca]}`` (``oca``:
+  the variant's own OCA settings over ``oca``, e.g. ``{form: simple_ddpm}``);
 - ``baselines``: name -> ``conf/baseline/<name>.yaml`` (``adapter``: the adapter's kwargs), for
   every baseline a stage trains: the experiment's, plus ``matr`` when a chain starts from
   Matr's pretraining; ``cell_baselines`` lists the experiment's, in its order;
@@ -73,6 +74,9 @@ from oca_bench.determinism import derive_seed
 from oca_bench.stages import StageSpec, content_key
 
 OCA_KEYS = ("T", "tau", "gamma", "omega", "form")  # the OCA settings a stage or eval records
+# the design switches (conf/oca): recorded only where they differ from these defaults (``k``
+# only with ``prune: topk``), so that the default configs' stage and eval keys stay as they were
+OCA_SWITCHES = {"prune": "softmax", "normalise": True}
 # overrides a parent's name leaves out: shown already, or they change where and how it runs,
 # not what it computes (the Trainer arguments that change training or testing are named)
 _UNNAMED = (
@@ -284,6 +288,7 @@ class Plan:
     data_identity: Callable[[str], dict]
     two_stage: frozenset[str] = frozenset()  # baselines whose chain starts from Matr's stage
     swept: tuple[tuple[str, str], ...] = ()  # (key, value): what sets this job's runs apart
+    only: tuple[tuple[str, str], ...] = ()  # (baseline, variant) cells to run; () = the grid
     # the conf/trainer node: its Lightning arguments of STAGE_TRAINER_ARGS enter the stage keys,
     # those of EVAL_TRAINER_ARGS the evaluation keys (as scale.eval.<name>), and max_epochs
     # replaces the epoch count of every stage (pretrain, continue, fine-tune, second stage)
@@ -305,17 +310,27 @@ class Plan:
 
     @property
     def cells(self) -> list[Cell]:
+        """baselines x variants x targets x seeds, or only the (baseline, variant) pairs of
+        :attr:`only` where it lists any (an experiment's ``cells``)."""
         return [
             Cell(b, v, t, s)
             for s in self.seeds
             for t in self.targets
             for b in self.cell_baselines
             for v in self.variants
+            if not self.only or (b, v) in self.only
         ]
 
-    def oca_settings(self, trace: bool = False) -> dict:
-        """``{T, tau, gamma, omega, form}`` (+ ``trace: True``: record the attention)."""
-        o = {k: self.oca[k] for k in OCA_KEYS}
+    def oca_settings(self, trace: bool = False, variant: str | None = None) -> dict:
+        """``{T, tau, gamma, omega, form}``, the switches of :data:`OCA_SWITCHES` that differ
+        from their defaults (``prune: topk`` with its ``k``) (+ ``trace: True``: record the
+        attention). ``variant``: with that variant's own OCA settings (its ``oca:`` node, e.g.
+        ``form: simple_ddpm``) over the config's."""
+        oca = {**self.oca, **(self.variants[variant].get("oca") or {})} if variant else self.oca
+        o = {k: oca[k] for k in OCA_KEYS}
+        o.update({k: oca[k] for k, d in OCA_SWITCHES.items() if oca.get(k, d) != d})
+        if o.get("prune") == "topk":
+            o["k"] = int(oca.get("k", 8))
         return {**o, "trace": trace} if trace else o
 
     def cell_seed(self, cell: Cell) -> int:
@@ -424,16 +439,18 @@ class Plan:
         cfg = self._stage(b, "source", e1, None, seed, cap=cap, epochs_done=done)
         spec = StageSpec(f"{b}/pretrain{tail}", "pretrain", cfg, spec, tags)
         done += e1
-        train_oca = self.oca_settings() if v["train_oca"] else None
+        train_oca = self.oca_settings(variant=cell.variant) if v["train_oca"] else None
+        # a variant with OCA settings of its own names its stages (matr+simple_ddpm/continue)
+        oca_label = f"+{cell.variant}" if v.get("oca") else "+oca"
         if v["continue_stage"]:
-            label = "+oca" if v["train_oca"] else "+ref"
+            label = oca_label if v["train_oca"] else "+ref"
             cfg = self._stage(b, "source", e2, train_oca, seed, cap="continue", epochs_done=done)
             stage_tags = oca_tags if train_oca else tags
             spec = StageSpec(f"{b}{label}/continue{tail}", "continue", cfg, spec, stage_tags)
             done += e2
         if self.protocol == "fine_tuning" and cell.target != "source":
             e_ft = int(t["epochs_finetune"])
-            label = "+oca" if v["train_oca"] else ("+ref" if v["continue_stage"] else "")
+            label = oca_label if v["train_oca"] else ("+ref" if v["continue_stage"] else "")
             cfg = self._stage(b, cell.target, e_ft, train_oca, seed, epochs_done=done)
             name = f"{b}{label}/finetune@{self.target_name(cell)}{tail}"
             stage_tags = {**(oca_tags if train_oca else tags), "target": self.target_name(cell)}
@@ -446,7 +463,7 @@ class Plan:
         v = self.variants[cell.variant]
         return {
             "stage": last.key,
-            "oca": self.oca_settings() if v["eval_oca"] else None,
+            "oca": self.oca_settings(variant=cell.variant) if v["eval_oca"] else None,
             "test": self.data_identity(cell.target),
             "eval": self.scale["eval"],
         }
@@ -455,6 +472,7 @@ class Plan:
 __all__ = [
     "EVAL_TRAINER_ARGS",
     "OCA_KEYS",
+    "OCA_SWITCHES",
     "STAGE_TRAINER_ARGS",
     "Cell",
     "Plan",

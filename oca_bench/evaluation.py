@@ -84,7 +84,8 @@ class Evaluator:
         try:
             eval_oca = plan.variants[cell.variant]["eval_oca"]
             module = self.make_module(
-                last.config, plan.oca_settings(trace=True) if eval_oca else None
+                last.config,
+                plan.oca_settings(trace=True, variant=cell.variant) if eval_oca else None,
             )
             module.load_state_dict(runner.cache.load(last.key)["state_dict"])
             role = cell.target
@@ -129,7 +130,7 @@ class Evaluator:
             "eval_oca": bool(ident["oca"]),
             "num_test_pairs": len(recs),
             "seed": plan.cell_seed(cell),
-            **{f"oca.{k}": v for k, v in plan.oca_settings().items()},
+            **{f"oca.{k}": v for k, v in plan.oca_settings(variant=cell.variant).items()},
             **{f"eval.{k}": v for k, v in ident["eval"].items()},
             **{f"env.{k}": v for k, v in environment().items()},
         }
@@ -200,7 +201,7 @@ class Evaluator:
 
     def log_examples(self, run_id: str, cell: Cell, module) -> None:
         """Correspondence overlays of ``module.test_examples`` and, where OCA traced, the
-        attention evolution (``plots/``, ``records/oca_trace.json``)."""
+        attention evolution and Fig. 7's maps (``plots/``, ``records/oca_trace.json``)."""
         from oca_bench import viz
 
         name = self.plan.cell_name(cell)
@@ -221,6 +222,17 @@ class Evaluator:
                 )
                 self.tracker.log_file(run_id, p, "plots")
                 self.tracker.log_dict(run_id, traces, "records/oca_trace.json")
+                self.log_attention_maps(run_id, traces, Path(tmp), name)
+
+    def log_attention_maps(self, run_id: str, traces: list, tmp: Path, name: str) -> None:
+        """Fig. 7's maps of the first traced example: Ŷ[k] and ρ(A[k]) blocks over the steps
+        (``plots/oca_attention_maps.png``, :func:`oca_bench.viz_oca.plot_attention_maps`)."""
+        from oca_bench import viz_oca
+
+        first = next((t for t in traces if viz_oca.has_blocks(t)), None)
+        if first is not None:
+            p = viz_oca.plot_attention_maps(first, tmp / "oca_attention_maps.png", title=name)
+            self.tracker.log_file(run_id, p, "plots")
 
     def restore_eval(
         self, cell: Cell, last: StageSpec, ident: dict, parent: str, result: dict

@@ -99,6 +99,8 @@ class Experiment:
             data_identity=self.data.identity,
             two_stage=two_stage,
             swept=swept_values(cfg, parse_overrides(job_overrides()), sweep_keys()),
+            # experiment.cells ("baseline/variant"): the cells to run where not the whole grid
+            only=tuple(tuple(str(c).split("/", 1)) for c in exp.get("cells") or []),
             trainer=trainer,  # Lightning arguments that change training enter the stage keys
         )
         self.cells = self.plan.cells

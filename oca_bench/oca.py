@@ -24,6 +24,13 @@ and from every aggregation, and their features are returned unchanged. ``tau = 0
 returns the inputs themselves (the identity), which is how stage 1 of the two-stage recipe trains.
 
 Shapes: (N, c) and (M, c), or batched (B, N, c) and (B, M, c) with masks (B, N) / (B, M).
+
+Other forms and design switches (``oca_bench.oca_forms``, a plain loop; this module's fast path
+runs only the two forms above with the paper's design): ``form="simple_ddpm" | "simple_fm"``,
+our reconstructions of the paper's Table 6 "simple" DDPM and flow-matching propagations of A;
+``prune="topk"`` with ``k`` (S1: ρ_sparse = the K largest of each row of ρ(A), renormalised;
+default ``"softmax"``, the paper's choice) and ``normalise=False`` (S2: A from the raw features;
+default True, the paper's row-normalised x̂, ŷ). The exact updates are in ``oca_forms``.
 """
 
 from __future__ import annotations
@@ -34,7 +41,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-FORMS = ("paper", "reference")
+FORMS = ("paper", "reference", "simple_ddpm", "simple_fm")
+FAST_FORMS = ("paper", "reference")  # the forms this module's fast path runs
+PRUNES = ("softmax", "topk")  # ρ(A): softmax(γA) (the paper's) or its top-K, renormalised
+TRACE_BLOCK = 16  # side of the Ŷ[k] / ρ(A[k]) blocks the trace records (Fig. 7)
 
 
 def masked_softmax(
@@ -116,14 +126,20 @@ def attention_stats(
     y_mask: Tensor | None = None,
     sample_rows: int = 64,
     sparsity_eps: float = 0.1,
-) -> dict[str, float]:
+    block: int = TRACE_BLOCK,
+) -> dict:
     """Per-step trace numbers (the paper's Fig. 7 kind of plot).
 
     Returns:
         entropy: mean row entropy of ρ(A[k]) over valid rows (nats);
         top1: mean top-1 mass of those rows;
         y_sparsity: fraction of entries of Ŷ[k] = ŷŷᵀ with |value| < sparsity_eps, estimated on
-            up to ``sample_rows`` evenly spaced valid rows (Ŷ is never materialised).
+            up to ``sample_rows`` evenly spaced valid rows (Ŷ is never materialised);
+        y_block: Ŷ[k] on the first ``block`` valid point nodes (rows and columns), a list of
+            lists (at most block x block; batched input: its first element);
+        rho_block: ρ(A[k]) on the first ``block`` valid image nodes (rows) and the same point
+            nodes as ``y_block`` (columns), a list of lists.
+    The blocks' nodes depend on the masks only, so they are the same at every step k.
     """
     rho2 = rho.reshape(-1, rho.shape[-1])
     valid = (rho2.sum(-1) > 0) if x_mask is None else x_mask.reshape(-1)
@@ -136,13 +152,21 @@ def attention_stats(
     if len(rows) > sample_rows:
         idx = torch.linspace(0, len(rows) - 1, sample_rows, device=rows.device).long()
         rows = rows[idx]
-    block = rows @ cols.T  # (s, M) rows of Ŷ
+    sampled = rows @ cols.T  # (s, M) rows of Ŷ
+    first = cols[:block]
+    rho0 = rho.reshape(-1, rho.shape[-2], rho.shape[-1])[0]
+    xm = None if x_mask is None else x_mask.reshape(-1, rho.shape[-2])[0]
+    x_idx = torch.nonzero(rho0.sum(-1) > 0 if xm is None else xm).flatten()[:block]
+    y_idx = torch.arange(y2.shape[0], device=y2.device) if ym is None else torch.nonzero(ym)
+    rho_blk = rho0[x_idx][:, y_idx.flatten()[:block]]
     return {
         "entropy": float(ent.mean()) if len(p) else float("nan"),
         "top1": float(p.max(-1).values.mean()) if len(p) else float("nan"),
-        "y_sparsity": float((block.abs() < sparsity_eps).double().mean())
+        "y_sparsity": float((sampled.abs() < sparsity_eps).double().mean())
         if len(cols)
         else float("nan"),
+        "y_block": (first @ first.T).double().cpu().tolist(),
+        "rho_block": rho_blk.double().cpu().tolist(),
     }
 
 
@@ -154,10 +178,16 @@ class OCA(nn.Module):
         tau: step size (0 = identity).
         gamma: softmax sharpness, ρ(A) = softmax(γA) (the released code's temperature 0.5 = γ 2).
         omega: output weight of the propagated features.
-        form: "paper" (the equations) or "reference" (the authors' released layer).
+        form: "paper" (the equations), "reference" (the authors' released layer),
+            "simple_ddpm" or "simple_fm" (Table 6's propagations of A, ``oca_forms``).
         trace: record per-step attention statistics (``attention_stats``, k = 0..T); ``refine``
             returns them as "trace" (``forward`` drops them, the skeleton puts them in its
             output dict as "oca_trace").
+        prune: "softmax" (ρ(A) = softmax(γA), the paper's) or "topk" (its ``k`` largest
+            entries per row, renormalised: strategy S1's naive pruning).
+        k: K of ``prune="topk"`` (>= 1; unused with softmax).
+        normalise: A from row-normalised features (True, the paper's, strategy S2) or from
+            the raw ones (False).
     """
 
     def __init__(
@@ -168,19 +198,36 @@ class OCA(nn.Module):
         omega: float = 0.1,
         form: str = "paper",
         trace: bool = False,
+        prune: str = "softmax",
+        k: int = 8,
+        normalise: bool = True,
     ):
         super().__init__()
         if form not in FORMS:
             raise ValueError(f"OCA form must be one of {FORMS}, got {form!r}")
         if int(T) < 0 or tau < 0:
             raise ValueError(f"OCA needs T >= 0 and tau >= 0, got T={T}, tau={tau}")
+        if prune not in PRUNES:
+            raise ValueError(f"OCA prune must be one of {PRUNES}, got {prune!r}")
+        if isinstance(k, bool) or int(k) != k or k < 1:
+            raise ValueError(f"OCA needs an integer k >= 1, got k={k!r}")
+        if not isinstance(normalise, bool):
+            raise ValueError(f"OCA normalise must be true or false, got {normalise!r}")
         self.T, self.tau, self.gamma, self.omega = int(T), float(tau), float(gamma), float(omega)
         self.form, self.trace = form, bool(trace)
+        self.prune, self.k, self.normalise = prune, int(k), normalise
 
     def extra_repr(self) -> str:
         return (
             f"T={self.T}, tau={self.tau}, gamma={self.gamma}, omega={self.omega}, form={self.form}"
+            + (f", prune=topk, k={self.k}" if self.prune == "topk" else "")
+            + ("" if self.normalise else ", normalise=False")
         )
+
+    @property
+    def fast(self) -> bool:
+        """Whether this module's fast path runs the layer (else ``oca_forms.propagate``)."""
+        return self.form in FAST_FORMS and self.prune == "softmax" and self.normalise
 
     @property
     def is_identity(self) -> bool:
@@ -223,6 +270,13 @@ class OCA(nn.Module):
         want_trace = self.trace
         if self.is_identity and not (return_attention or want_trace):
             return {"x": x, "y": y}
+        if not self.fast:
+            from oca_bench import oca_forms
+
+            settings = {k: getattr(self, k) for k in SETTINGS_KEYS}
+            return oca_forms.propagate(
+                x, y, x_mask, y_mask, **settings, return_attention=return_attention
+            )
 
         g, tau = self.gamma, self.tau
         # Without autograd the N x M matrices are updated in place (a few buffers in all).
@@ -283,13 +337,14 @@ class OCA(nn.Module):
         return out
 
 
-SETTINGS_KEYS = ("T", "tau", "gamma", "omega", "form", "trace")
+SETTINGS_KEYS = ("T", "tau", "gamma", "omega", "form", "trace", "prune", "k", "normalise")
 
 
 def build_oca(settings: Mapping | None) -> OCA | None:
-    """OCA settings (conf/oca: "T", "tau", "gamma", "omega", "form", optional "trace" and
-    "enabled") -> the layer, or None for no OCA (None, empty, or ``enabled`` false). An unknown
-    key is an error that names it; missing keys take ``OCA``'s defaults."""
+    """OCA settings (conf/oca: "T", "tau", "gamma", "omega", "form", optional "trace", "prune",
+    "k", "normalise" and "enabled") -> the layer, or None for no OCA (None, empty, or
+    ``enabled`` false). An unknown key is an error that names it; missing keys take ``OCA``'s
+    defaults."""
     if not settings or not settings.get("enabled", True):
         return None
     unknown = set(settings) - set(SETTINGS_KEYS) - {"enabled"}

@@ -15,7 +15,7 @@ A table file (keys; `?` = optional):
 
     name            str, equal to the file stem
     caption         str, short
-    paper_label     str, "Table 5"
+    paper_label     str, "Table 5" (a figure's printed numbers: "Fig. 8")
     tex_label?      str, the \\label in the tex
     experiment      one of EXPERIMENTS, or null when oca_bench does not regenerate the table
     command         str containing "+experiment=<experiment>", or null with experiment null
@@ -28,6 +28,13 @@ A table file (keys; `?` = optional):
     units           {metric: unit}, the same units as `metrics`
     param?          {name, config_key, default, values}: the swept parameter of an ablation
     rows            {baselines: [...], variants: [...]}: the table's row keys
+    cells?          ["baseline/variant", ...]: the table's rows where they are not the whole
+                    baselines x variants grid (Table 6: Matr+OCA, Matr+Simple DDPM, ...,
+                    Diff-Reg); a regenerated table then needs a record for each of these only
+    gains_over?     {variant: reference variant}: the gains a built table reports (paired
+                    intervals), default {oca: ref, zero_oca: ref}
+    published?      false: the paper prints no numbers for this table (values is []), e.g.
+                    the design ablation of Sec. 4.2 that oca_bench adds; default true
     extra_names?    {baselines, variants, datasets}: names outside ours, only for tables with
                     experiment null (Top-I2P, Diff-Reg, GeoTransformer, 3DMatch, ...)
     values          list of records {baseline, variant, [<param name>], [scene], [method],
@@ -38,8 +45,9 @@ A table file (keys; `?` = optional):
 
 Any problem (unparsable YAML, a missing or unknown key, an unknown baseline / variant / dataset /
 metric name, a missing grid cell, a non-numeric value) raises `PaperTableError` naming the file.
-Baselines are checked against the adapter registry (`oca_bench.models.baselines`), datasets
-against `oca_bench.data.names.DATASETS`: neither list is kept here. Derived from them, for reading:
+Baselines are checked against the adapter registry (`oca_bench.models.baselines`), variants
+against the paper's four (VARIANTS) and the options of `conf/variant/`, datasets against
+`oca_bench.data.names.DATASETS`. Derived from them, for reading:
 
     BASELINES        the baselines of the regenerated tables, in the paper's order
     BASELINE_LABELS  name -> label of every registered adapter (the paper's five first)
@@ -69,6 +77,9 @@ EXPERIMENTS = (
     "ablation_gamma",
     "ablation_omega",
     "runtime",
+    "propagation_methods",
+    "ablation_design",
+    "failure_textureless",
 )
 METRICS = ("IR", "RR", "RRE", "RTE", "PIR", "FMR", "time_s")
 DIRECTIONS = ("higher", "lower")
@@ -88,7 +99,18 @@ REQUIRED_KEYS = (
     "rows",
     "values",
 )
-OPTIONAL_KEYS = ("tex_label", "alt_commands", "param", "extra_names", "printed_gains", "notes")
+OPTIONAL_KEYS = (
+    "tex_label",
+    "alt_commands",
+    "param",
+    "extra_names",
+    "printed_gains",
+    "notes",
+    "cells",
+    "gains_over",
+    "published",
+)
+GAINS_OVER = {"oca": "ref", "zero_oca": "ref"}  # the gains a table reports by default
 PARAM_KEYS = ("name", "config_key", "default", "values")
 EXTRA_NAME_KEYS = ("baselines", "variants", "datasets")
 GAIN_KEYS = ("baseline", "variant", "metric", "relative_to", "gain_pct")
@@ -168,9 +190,34 @@ def baseline_label(baseline: str, default: str | None = None) -> str:
         return default or baseline
 
 
+def variant_suffix(variant: str) -> str:
+    """A variant's row suffix: the paper's four (VARIANT_SUFFIXES), else its
+    ``conf/variant/<name>.yaml`` ``suffix``, else ``+<name>``."""
+    if variant in VARIANT_SUFFIXES:
+        return VARIANT_SUFFIXES[variant]
+    from oca_bench.options import UsageError, load_option
+
+    try:
+        return str(load_option("variant", variant).get("suffix", f"+{variant}"))
+    except UsageError:
+        return f"+{variant}"
+
+
 def method_label(baseline: str, variant: str, default: str | None = None) -> str:
     """A table row's label, e.g. ("flow_i2p", "zero_oca") -> "Flow-I2P+Zero-OCA"."""
-    return baseline_label(baseline, default) + VARIANT_SUFFIXES.get(variant, f"+{variant}")
+    return baseline_label(baseline, default) + variant_suffix(variant)
+
+
+def table_cells(table: dict) -> list[tuple[str, str]]:
+    """A table's (baseline, variant) rows: its ``cells``, else baselines x variants."""
+    if table.get("cells"):
+        return [tuple(c.split("/", 1)) for c in table["cells"]]
+    return [(b, v) for b in table["rows"]["baselines"] for v in table["rows"]["variants"]]
+
+
+def gains_over(table: dict) -> dict[str, str]:
+    """variant -> the variant its gain is measured over (``gains_over``, default GAINS_OVER)."""
+    return dict(table.get("gains_over") or GAINS_OVER)
 
 
 @functools.cache
@@ -184,6 +231,12 @@ def _paper_baselines() -> tuple[str, ...]:
     for table in tables:
         names.update(dict.fromkeys(table["rows"]["baselines"]))
     return tuple(names)
+
+
+def _registered_variants() -> tuple[str, ...]:
+    from oca_bench.options import available
+
+    return tuple(available("variant"))
 
 
 def _registered_baselines() -> tuple[str, ...]:
@@ -318,7 +371,7 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
         _check_name(where, "extra_names key", key, EXTRA_NAME_KEYS)
         _str_list(where, f"extra_names.{key}", extra[key])
     baselines = _registered_baselines() + tuple(extra.get("baselines", ()))
-    variants = VARIANTS + tuple(extra.get("variants", ()))
+    variants = VARIANTS + _registered_variants() + tuple(extra.get("variants", ()))
     datasets = _datasets() + tuple(extra.get("datasets", ()))
 
     _check_name(where, "protocol", table["protocol"], PROTOCOLS)
@@ -366,9 +419,25 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
     for v in _str_list(where, "rows.variants", rows["variants"]):
         _check_name(where, "variant in rows", v, variants)
 
+    cells = table.get("cells")
+    if cells is not None:
+        for c in _str_list(where, "cells", cells):
+            b, _, v = c.partition("/")
+            if b not in rows["baselines"] or v not in rows["variants"]:
+                _fail(where, f"cells: {c!r} is not 'baseline/variant' of rows")
+    for v, ref in (table.get("gains_over") or {}).items():
+        _check_name(where, "variant in gains_over", v, rows["variants"])
+        _check_name(where, f"gains_over.{v}", ref, rows["variants"])
+    published = table.get("published", True)
+    if not isinstance(published, bool):
+        _fail(where, f"published must be true or false, got {published!r}")
+
     # values
     records = table["values"]
-    if not isinstance(records, list) or not records:
+    if not published:
+        if records != [] or table.get("printed_gains"):
+            _fail(where, "published: false: values must be [] and printed_gains absent")
+    elif not isinstance(records, list) or not records:
         _fail(where, "values must be a non-empty list of records")
     allowed_keys = {"baseline", "variant", "scene", "method", *metric_names}
     if param_name:
@@ -390,6 +459,8 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
             )
         _check_name(where, f"{at} baseline", record["baseline"], rows["baselines"])
         _check_name(where, f"{at} variant", record["variant"], rows["variants"])
+        if cells is not None and f"{record['baseline']}/{record['variant']}" not in cells:
+            _fail(where, f"{at}: {record['baseline']}/{record['variant']} is not one of cells")
         if param_name and record[param_name] not in param["values"]:
             _fail(where, f"{at} {param_name}={record[param_name]!r} not in param values")
         present = [m for m in metric_names if m in record]
@@ -405,15 +476,15 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
             _fail(where, f"{at} duplicates the cell {key}")
         seen.add(key)
 
-    # a regenerated table is a full grid: every baseline x variant (x param value) appears
-    if experiment is not None:
-        cells = {k[:3] for k in seen}
-        for b in rows["baselines"]:
-            for v in rows["variants"]:
-                for p in param["values"] if param_name else [None]:
-                    if (b, v, p) not in cells:
-                        suffix = f", {param_name}={p}" if param_name else ""
-                        _fail(where, f"values has no record for {b}+{v}{suffix}")
+    # a regenerated table is a full grid: every baseline x variant (or each of its cells)
+    # (x param value) appears
+    if experiment is not None and published:
+        have = {k[:3] for k in seen}
+        for b, v in table_cells(table):
+            for p in param["values"] if param_name else [None]:
+                if (b, v, p) not in have:
+                    suffix = f", {param_name}={p}" if param_name else ""
+                    _fail(where, f"values has no record for {b}+{v}{suffix}")
 
     for i, gain in enumerate(table.get("printed_gains") or []):
         at = f"printed_gains[{i}]"

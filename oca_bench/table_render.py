@@ -41,6 +41,11 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
     param = spec.get("param")
     head = param["name"] if param else "method"
     gains = not param and any(f"{m}_gain" in df for m in _metrics(spec))
+    # the variant(s) the gains are over: "Ref", or a table's gains_over (Table 6: "OCA")
+    ref = " / ".join(
+        paper_mod.variant_suffix(v).lstrip("+") or v
+        for v in dict.fromkeys(paper_mod.gains_over(spec).values())
+    )
     out = pd.DataFrame({head: df[head].map(_num), "status": df["status"]})
     out["pairs x seeds"] = [
         f"{int(p)} x {int(s)}" if s else "—" for p, s in zip(df["pairs"], df["seeds"])
@@ -57,7 +62,7 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
             ]
         out[f"{m} paper"] = df[f"{m}_paper"].map(_num)
         if gains:
-            out[f"{m} gain vs Ref"] = [
+            out[f"{m} gain vs {ref}"] = [
                 stats.format_gain(g, lo, hi, p)
                 if not stats.is_missing(lo)
                 else (stats.format_number(g, plus=True) if not stats.is_missing(g) else "")
@@ -84,7 +89,8 @@ def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> 
         f"Cells rest on {span(pairs)} test pairs and {span(seeds)} training seed(s) each. "
         f"± = 95% interval (stratified bootstrap over test pairs within scenes"
         f"{' and over seeds' if seeds and seeds[-1] > 1 else ''}, {n_boot} replicates, "
-        "larger half-width shown). Gains vs X+Ref: the same pairs for both, paired bootstrap "
+        "larger half-width shown). Gains vs X+Ref (or the variant a gain column names): the "
+        "same pairs for both, paired bootstrap "
         "interval; p from an exact McNemar test (RR, FMR) or the paired bootstrap (IR); "
         "* = p < 0.05. Verdict on the paper's printed gain: reproduced (our interval excludes 0 "
         "on the paper's side), contradicted (on the other side), inconclusive (contains 0).",

@@ -146,7 +146,7 @@ def build_table(
             pv = paper[paper["param"].astype(float) == float(val)]
             cells.append(({param["name"]: val, "baseline": b, "variant": v}, mine, pv))
     else:
-        pairs = [(b, v) for b in spec["rows"]["baselines"] for v in spec["rows"]["variants"]]
+        pairs = paper_mod.table_cells(spec)  # the grid, or the table's own cells
         pairs += _unprinted_cells(sel, spec, pairs)
         for b, v in pairs:
             mine = sel[(sel["baseline"] == b) & (sel["variant"] == v)] if not sel.empty else sel
@@ -276,15 +276,17 @@ def _paired(a: dict | None, b: dict | None, m: str):
 
 
 def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> None:
-    """In place: X+OCA / X+Zero-OCA gains over X+Ref of the same baseline with paired
-    intervals and p-values and, for the paper's printed gains, verdicts."""
+    """In place: X+OCA / X+Zero-OCA gains over X+Ref of the same baseline (or those of the
+    table's ``gains_over``) with paired intervals and p-values and, for the paper's printed
+    gains, verdicts."""
     printed = claims_mod.printed_gains(spec)
+    over = paper_mod.gains_over(spec)
     cols = {c: [math.nan] * len(df) for m in metrics for c in _gain_cols(m)}
     verdicts: dict[str, list] = {m: [None] * len(df) for m in metrics}
     for i, r in df.iterrows():
-        if r["variant"] not in ("oca", "zero_oca"):
+        if r["variant"] not in over:
             continue
-        ref = df.index[(df["baseline"] == r["baseline"]) & (df["variant"] == "ref")]
+        ref = df.index[(df["baseline"] == r["baseline"]) & (df["variant"] == over[r["variant"]])]
         if not len(ref):
             continue
         j = ref[0]
@@ -312,6 +314,12 @@ def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> 
         "; ".join(f"{m}: {verdicts[m][i]}" for m in metrics if verdicts[m][i]) or None
         for i in range(len(df))
     ]
+
+
+def _over_suffix(spec: dict) -> str:
+    """The suffix of the variant a table's gains are over ("+Ref"; several: "+Ref / +OCA")."""
+    refs = dict.fromkeys(paper_mod.gains_over(spec).values())
+    return " / ".join(paper_mod.variant_suffix(v) or v for v in refs)
 
 
 def _gain_cols(m: str) -> list[str]:
@@ -490,7 +498,8 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
             )
         )
     rows = []
-    for _, r in df[df["variant"].isin(["oca", "zero_oca"])].iterrows():
+    over = paper_mod.gains_over(spec)
+    for _, r in df[df["variant"].isin(list(over))].iterrows():
         b, v = r["baseline"], r["variant"]
         for m in metrics:
             if f"{m}_gain" not in df:
@@ -513,7 +522,7 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
             viz.plot_forest(
                 rows,
                 tmp / f"{name}_gains.png",
-                title=f"{spec['paper_label']}: gains over X+Ref",
+                title=f"{spec['paper_label']}: gains over X{_over_suffix(spec)}",
             )
         )
     return out

@@ -44,7 +44,8 @@ from oca_bench.options import UsageError, available
 CONF = CONF_DIR
 PAPER_TABLES = PAPER_DIR
 # the fixed choices (the group options are read from conf/ at validation time)
-OCA_FORMS = ("paper", "reference")
+OCA_FORMS = ("paper", "reference", "simple_ddpm", "simple_fm")  # = oca_bench.oca.FORMS
+OCA_PRUNES = ("softmax", "topk")  # = oca_bench.oca.PRUNES
 PROTOCOLS = ("standard", "fine_tuning", "zero_shot")
 # DATA_FORMATS (the raw readers and 2D3D-MATR's pickled pairs) and DATASETS: oca_bench.data.names
 ON_BAD_FRAME = ("skip", "raise")
@@ -125,11 +126,45 @@ class OcaSchema:
     gamma: float = spec(gt=0)
     omega: float = spec(ge=0, le=1)
     form: str = spec(choices=OCA_FORMS)
+    # the design switches; absent = the paper's design (oca_bench.chain.OCA_SWITCHES)
+    prune: str = spec(optional=True, choices=OCA_PRUNES)
+    k: int = spec(optional=True, ge=1, hint="K of oca.prune=topk")
+    normalise: bool = spec(optional=True)
+
+
+def _experiment_cells(node: DictConfig, path: str, root: DictConfig) -> None:
+    """``experiment.cells``: ``baseline/variant`` pairs of the experiment's own lists."""
+    for i, c in enumerate(node.get("cells") or []):
+        b, _, v = str(c).partition("/")
+        if b not in (node.get("baselines") or []) or v not in (node.get("variants") or []):
+            raise UsageError(
+                f"{path}.cells[{i}]={_show(c)}: expected 'BASELINE/VARIANT' with BASELINE one of "
+                f"{path}.baselines and VARIANT one of {path}.variants"
+            )
+
+
+def _variant_oca(node: DictConfig, path: str, root: DictConfig) -> None:
+    """A variant's own OCA settings (``oca:`` of conf/variant/<name>.yaml, e.g. ``form:
+    simple_ddpm``) over ``oca``: the same schema, the error naming the variant's key."""
+    from oca_bench.options import load_option
+
+    exp = node.get("experiment")
+    for v in exp.get("variants") or []:
+        content = load_option("variant", str(v), node.get("variant"))
+        own = content.get("oca")
+        if own is None:
+            continue
+        if not isinstance(own, dict):
+            raise UsageError(f"variant/{v}.yaml: oca={_show(own)}: expected a mapping")
+        merged = OmegaConf.merge(node.get("oca") or {}, OmegaConf.create(own))
+        _check_node(merged, OcaSchema, f"variant/{v}.yaml: oca", root)
 
 
 @dataclass(kw_only=True)
 class ExperimentSchema:
     """``experiment`` (set by conf/experiment/*.yaml): what to run."""
+
+    checks: ClassVar[tuple] = (_experiment_cells,)
 
     name: str = spec()
     protocol: str = spec(choices=PROTOCOLS)
@@ -145,6 +180,8 @@ class ExperimentSchema:
     )
     sweep_params: list[str] = spec(optional=True)
     seeds: list[int] | None = spec(optional=True, min_items=1, ge=0)
+    # the cells to run where not every baseline x variant ("matr/simple_ddpm", "diff_reg/base")
+    cells: list[str] | None = spec(optional=True, min_items=1)
 
 
 def _trainer_arguments(node: DictConfig, path: str, root: DictConfig) -> None:
@@ -407,7 +444,7 @@ def _target_datasets(node: DictConfig, path: str, root: DictConfig) -> None:
 class ConfigSchema:
     """The composed config (conf/config.yaml); sections not listed are not checked here."""
 
-    checks: ClassVar[tuple] = (_selected_options, _target_datasets)
+    checks: ClassVar[tuple] = (_selected_options, _target_datasets, _variant_oca)
     seed: int = spec()
     recipe: str = spec(
         choices=lambda root: available("recipe"), hint="chosen with recipe=NAME (conf/recipe/)"

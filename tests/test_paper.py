@@ -88,12 +88,16 @@ def test_every_table_loads_and_validates():
     for name in names:
         table = load_paper_table(name)
         assert table["name"] == name
-        labels.add(table["paper_label"])
         df = paper_values(name)
         assert list(df.columns) == LONG_COLUMNS
+        if not table.get("published", True):  # a table of ours (ablation_design): no numbers
+            assert df.empty and table["experiment"] is not None
+            continue
+        labels.add(table["paper_label"])
         assert len(df) > 0 and df["value"].notna().all()
-    # the paper has 13 table environments, each recorded once
-    assert labels == {f"Table {i}" for i in range(1, 14)}
+    # the paper has 13 table environments, each recorded once; figures with printed numbers too
+    assert {x for x in labels if x.startswith("Table")} == {f"Table {i}" for i in range(1, 14)}
+    assert {x for x in labels if not x.startswith("Table")} == {"Fig. 8"}
     # every experiment the paper has a table for is mapped
     for experiment in EXPERIMENTS:
         assert paper_tables_for(experiment), experiment
@@ -278,7 +282,8 @@ def test_regenerated_tables_use_our_names():
 def test_names_derive_from_the_registry_and_the_readers():
     """No name list of its own: the paper's baselines in Table 1's order, labels from the
     adapter classes, datasets = the reader formats."""
-    assert BASELINES == ("matr", "flow_i2p", "bridge", "ca_i2p", "ldf_i2p")
+    # the paper's five X baselines (Table 1 first), then Table 6's Diff-Reg
+    assert BASELINES == ("matr", "flow_i2p", "bridge", "ca_i2p", "ldf_i2p", "diff_reg")
     assert paper.BASELINE_LABELS == {n: adapter_class(n).label for n in BASELINES}
     assert paper.DATASETS == FORMATS
     assert paper.method_label("ldf_i2p", "zero_oca") == "LDF-I2P (proxy)+Zero-OCA"

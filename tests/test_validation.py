@@ -42,8 +42,8 @@ def test_every_job_of_the_paper_grids_validates():
 
 
 def test_a_large_sweep_validates_each_swept_value_once():
-    big = ["+experiment=ablation", "baseline=glob(*)", "oca.T=range(0,11)"]  # 5 x 11 x 2 jobs
-    assert check_command_line([*big, "oca.tau=0.1,0.2"], multirun=True) == 1 + 4 + 10 + 1
+    big = ["+experiment=ablation", "baseline=glob(*)", "oca.T=range(0,11)"]  # 6 x 11 x 2 jobs
+    assert check_command_line([*big, "oca.tau=0.1,0.2"], multirun=True) == 1 + 5 + 10 + 1
     with pytest.raises(UsageError, match=r"oca.tau=-1: expected a number >= 0 \(sweep job"):
         check_command_line([*big, "oca.tau=0.1,-1"], multirun=True)
 
@@ -100,7 +100,7 @@ def test_experiment_rules(override, expected):
     msg = _error(["+experiment=standard", override])
     assert expected in msg
     if "baselines[1]" in msg:
-        assert "bridge, ca_i2p, flow_i2p, ldf_i2p, matr" in msg
+        assert "bridge, ca_i2p, diff_reg, flow_i2p, ldf_i2p, matr" in msg
 
 
 def test_targets_are_source_or_data_configs():

@@ -18,7 +18,8 @@ batch of ``oca_bench.data.dataset.PyramidCollate`` (batch size 1). ``out`` holds
 listed in ``baselines/base.py`` plus, with ``match``: "coarse_img_idx", "coarse_pcd_idx",
 "coarse_scores" (M,), "corr_uv" (C, 2) int64 pixels (u, v), "corr_pixel" (C,),
 "corr_point_idx" (C,), "corr_points" (C, 3) cloud frame, "corr_scores" (C,); with an OCA layer
-that traces, "oca_trace" (list over its steps k = 0..T of dicts "entropy", "top1", "y_sparsity");
+that traces, "oca_trace" (list over its steps k = 0..T of dicts "entropy", "top1", "y_sparsity",
+"y_block", "rho_block": ``oca.attention_stats``);
 "generator" (the ``torch.Generator`` given, if any: the loss and the adapters draw from it).
 ``I2PSkeleton.loss(out, batch) -> {"loss", "coarse_loss", "fine_loss", <adapter extras>}``.
 

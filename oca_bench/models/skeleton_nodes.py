@@ -90,7 +90,7 @@ def apply_oca(oca: nn.Module, out: dict, use_masks: bool) -> dict:
     Returns:
         img_feats_c (N_img, d), pcd_feats_c (Nc, d): the refined features;
         oca_trace (only when the layer traces): list over the steps k = 0..T of dicts
-            ("entropy", "top1", "y_sparsity"; ``oca.attention_stats``).
+            ("entropy", "top1", "y_sparsity", "y_block", "rho_block"; ``oca.attention_stats``).
     """
     masks = {"x_mask": out["img_node_mask"], "y_mask": out["pcd_node_mask"]} if use_masks else {}
     x, y = out["img_feats_c"], out["pcd_feats_c"]

@@ -14,13 +14,14 @@ from oca_bench.models.baselines.base import check_adapter_class, register_adapte
 from oca_bench.options import available
 
 PAPER_ORDER = ("matr", "flow_i2p", "bridge", "ca_i2p", "ldf_i2p")
+COMPARED = ("diff_reg",)  # Table 6's Diff-Reg: a compared method, after the paper's five
 YAMLS = sorted((CONF_DIR / "baseline").glob("*.yaml"))
 
 
 def test_the_package_registers_the_five_paper_baselines():
-    assert available_adapters() == sorted(PAPER_ORDER)
-    assert paper.BASELINES == PAPER_ORDER
-    assert list(paper.BASELINE_LABELS) == list(PAPER_ORDER)
+    assert available_adapters() == sorted(PAPER_ORDER + COMPARED)
+    assert paper.BASELINES == PAPER_ORDER + COMPARED
+    assert list(paper.BASELINE_LABELS) == list(PAPER_ORDER + COMPARED)
     assert paper.BASELINE_LABELS["ldf_i2p"] == "LDF-I2P (proxy)"
 
 

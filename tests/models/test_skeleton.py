@@ -114,7 +114,7 @@ def test_oca_layer_output_and_trace_in_the_output_dict(smoke_batch, trace):
     assert torch.equal(out["img_feats_c"], want["x"]) and torch.equal(out["pcd_feats_c"], want["y"])
     if trace:
         assert out["oca_trace"] == want["trace"] and len(out["oca_trace"]) == 4  # k = 0..T
-        assert set(out["oca_trace"][0]) == {"entropy", "top1", "y_sparsity"}
+        assert set(out["oca_trace"][0]) == {"entropy", "top1", "y_sparsity", "y_block", "rho_block"}
     else:
         assert "oca_trace" not in out
 

@@ -222,7 +222,7 @@ RECIPE_KEYS = {
     "scale.eval.pnp_refine",
 }
 OPTIONAL_RECIPE_PREFIX = "scale.model.loss.fine_patches"
-DEFAULT_RECIPE = {"smoke": "matr_usac", "cpu": "cpu_fast", "paper": "matr"}
+DEFAULT_RECIPE = {"smoke": "matr_usac", "cpu": "cpu_fast", "cpu_real": "cpu_real", "paper": "matr"}
 SCALES = sorted(DEFAULT_RECIPE)
 
 

@@ -47,7 +47,7 @@ scale:
   eval:
     coarse_topk: 3            # as MATR
     coarse_threshold: 0.75    # as MATR
-    num_correspondences: 96   # as MATR
+    num_correspondences: 256  # coarse-to-fine matches per pair (MATR: 96)
     fine_topk: 1              # as MATR
     fine_threshold: 0.6       # (cos + 1) / 2; MATR: 0.75
     pnp_method: usac          # OpenCV USAC (P3P + MSAC); MATR: ransac

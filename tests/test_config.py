@@ -246,7 +246,7 @@ def _composed(scale: str, recipe: str | None = None) -> dict:
 
 
 def test_every_scale_selects_its_default_recipe():
-    assert set(available("recipe")) == {"cpu_fast", "matr", "matr_usac"}
+    assert set(available("recipe")) == {"cpu_fast", "cpu_real", "matr", "matr_usac"}
     for scale, recipe in DEFAULT_RECIPE.items():
         cfg = _compose(["+experiment=standard", f"scale={scale}"], hydra_cfg=True)
         assert cfg.recipe == recipe and cfg.hydra.runtime.choices.recipe == recipe
@@ -274,6 +274,7 @@ def test_the_recipes_pin_their_published_or_chosen_values():
         "scale.train.lr": 6e-4,
         "scale.train.lr_decay": 0.3,
         "scale.train.start_from_matr": ["bridge", "ca_i2p"],
+        "scale.eval.num_correspondences": 256,
         "scale.eval.fine_threshold": 0.6,
         "scale.eval.pnp_method": "usac",
         "scale.eval.pnp_refine": True,
@@ -282,12 +283,14 @@ def test_the_recipes_pin_their_published_or_chosen_values():
         "scale.model.loss.fine_patches.temperature": 0.05,
     }
     usac = {**matr, "scale.eval.pnp_method": "usac", "scale.eval.pnp_refine": True}
-    for recipe, want in (("matr", matr), ("cpu_fast", cpu_fast), ("matr_usac", usac)):
+    cpu_real = {**cpu_fast, "scale.train.lr": 1.2e-3, "scale.train.lr_decay": 0.6}
+    recipes = (("matr", matr), ("cpu_fast", cpu_fast), ("matr_usac", usac), ("cpu_real", cpu_real))
+    for recipe, want in recipes:
         got = _composed("smoke", recipe)
         assert {k: got[k] for k in want} == want
         assert got["recipe"] == recipe
         has_patches = any(k.startswith(OPTIONAL_RECIPE_PREFIX) for k in got)
-        assert has_patches == (recipe == "cpu_fast")  # absent: MATR's fine loss
+        assert has_patches == recipe.startswith("cpu_")  # absent: MATR's fine loss
 
 
 def test_scale_files_hold_no_recipe_key_and_recipes_set_every_one():

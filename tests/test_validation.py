@@ -262,7 +262,7 @@ def test_recipe_is_an_available_recipe():
     with pytest.raises(UsageError) as info:
         validate(cfg)
     assert str(info.value) == (
-        "recipe='slow': expected one of cpu_fast, matr, matr_usac (chosen with recipe=NAME "
+        "recipe='slow': expected one of cpu_fast, cpu_real, matr, matr_usac (chosen with recipe=NAME "
         "(conf/recipe/))"
     )
     OmegaConf.update(cfg, "recipe", 3)

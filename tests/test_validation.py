@@ -262,8 +262,8 @@ def test_recipe_is_an_available_recipe():
     with pytest.raises(UsageError) as info:
         validate(cfg)
     assert str(info.value) == (
-        "recipe='slow': expected one of cpu_fast, cpu_real, matr, matr_usac (chosen with recipe=NAME "
-        "(conf/recipe/))"
+        "recipe='slow': expected one of cpu_fast, cpu_real, matr, matr_usac "
+        "(chosen with recipe=NAME (conf/recipe/))"
     )
     OmegaConf.update(cfg, "recipe", 3)
     with pytest.raises(UsageError, match=r"^recipe=3: expected one of cpu_fast"):

@@ -197,12 +197,13 @@ def test_trace_sparsity_matches_materialised_y_hat():
 @pytest.mark.parametrize("form", ["paper", "reference"])
 @pytest.mark.parametrize("big", [False, True])
 def test_autograd_path_equals_in_place_path(form, big, monkeypatch):
-    """With autograd the N x M matrices are new tensors; without it they are updated in place
-    (and, for big ones, softmax buffers are recycled and ρ(Aᵀ) is chunked): same numbers, with
-    and without masks, batched or not."""
+    """With autograd (``_FastOCA``) the N x M matrices are kept; without it they are updated in
+    place and the ρ buffer recycled (and, where the explicit column softmax serves, ρ(Aᵀ) x is
+    chunked for big ones): same numbers, with and without masks, batched or not."""
     import oca_bench.oca as oca_mod
 
-    if big:
+    if big:  # the explicit column softmax (the shared exponential's fallback), chunked
+        _force_fallback(monkeypatch)
         monkeypatch.setattr(oca_mod, "BIG_ATTENTION", 0)
         monkeypatch.setattr(oca_mod, "COLUMN_CHUNK", 3)
     for batch in (None, 2):
@@ -246,3 +247,183 @@ def test_build_oca_from_settings():
     assert build_oca({**settings, "enabled": False}) is None
     with pytest.raises(ValueError, match="unknown keys.*bogus"):
         build_oca({"T": 3, "bogus": 1})
+
+
+# --- the fast path's explicit backward (``oca._FastOCA``) against autograd through the equations
+
+
+def _weights(outs, seed=11):
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randn(o.shape, generator=g, dtype=o.dtype) for o in outs]
+
+
+def _grads(fn, x, y, seed=11):
+    """(outputs, ∂L/∂x, ∂L/∂y) for L = Σ w ⊙ outputs with fixed random weights."""
+    xg, yg = x.clone().requires_grad_(True), y.clone().requires_grad_(True)
+    outs = fn(xg, yg)
+    loss = sum((w * o).sum() for w, o in zip(_weights(outs, seed), outs))
+    gx, gy = torch.autograd.grad(loss, (xg, yg))
+    return [o.detach() for o in outs], gx, gy
+
+
+def _force_fallback(monkeypatch):
+    """Every level takes the explicit column softmax instead of the shared exponential."""
+    import oca_bench.oca as oca_mod
+
+    monkeypatch.setattr(oca_mod, "_shared_floor", lambda dtype, n: float("inf"))
+
+
+@pytest.mark.parametrize("form", ["paper", "reference"])
+@pytest.mark.parametrize("gram", [None, True, False])
+@pytest.mark.parametrize("T,tau,gamma,omega", PARAMS)
+def test_fast_backward_equals_autograd_through_the_literal(
+    form, gram, T, tau, gamma, omega, monkeypatch
+):
+    import oca_bench.oca as oca_mod
+
+    monkeypatch.setattr(oca_mod, "GRAM", gram)
+    x, y = _inputs(11, 6, 8, seed=12)
+    literal = literal_paper if form == "paper" else literal_reference
+    layer = OCA(T, tau, gamma, omega, form=form)
+    got = _grads(lambda a, b: layer(a, b), x, y)
+    want = _grads(lambda a, b: literal(a, b, T, tau, gamma, omega), x, y)
+    for g_, w_ in zip([*got[0], *got[1:]], [*want[0], *want[1:]]):
+        assert torch.allclose(g_, w_, atol=1e-10, rtol=1e-10)
+
+
+@pytest.mark.parametrize("form", ["paper", "reference"])
+@pytest.mark.parametrize("gram", [True, False])
+@pytest.mark.parametrize("fallback", [False, True])
+@pytest.mark.parametrize("batch", [None, 3])
+def test_fast_backward_with_masks_batches_and_attention(form, gram, fallback, batch, monkeypatch):
+    """Against autograd through the plain loop (``oca_forms.propagate``), with the outputs
+    ρ(A[0]) and ρ(A[T]) in the loss too; one image row and one point column invalid
+    everywhere, and (batched) an element with no valid point node."""
+    import oca_bench.oca as oca_mod
+    from oca_bench import oca_forms
+
+    monkeypatch.setattr(oca_mod, "GRAM", gram)
+    if fallback:
+        _force_fallback(monkeypatch)
+    x, y = _inputs(9, 7, 5, seed=13, batch=batch)
+    shape = (9,) if batch is None else (batch, 9)
+    gen = torch.Generator().manual_seed(4)
+    x_mask = torch.rand(*shape, generator=gen) > 0.3
+    y_mask = torch.rand(*shape[:-1], 7, generator=gen) > 0.3
+    x_mask[..., 0], y_mask[..., 1] = False, False
+    if batch is not None:
+        y_mask[1] = False
+    kw = {"T": 3, "tau": 0.3, "gamma": 2.5, "omega": 0.4, "form": form}
+    layer = OCA(**kw)
+    keys = ("x", "y", "rho0", "rhoT")
+    for masks in ((None, None), (x_mask, y_mask)):
+
+        def fast(a, b, masks=masks):
+            out = layer.propagate(a, b, *masks, return_attention=True)
+            return [out[k] for k in keys]
+
+        def plain(a, b, masks=masks):
+            out = oca_forms.propagate(a, b, *masks, **kw, return_attention=True)
+            return [out[k] for k in keys]
+
+        got, want = _grads(fast, x, y), _grads(plain, x, y)
+        for g_, w_ in zip([*got[0], *got[1:]], [*want[0], *want[1:]]):
+            assert torch.allclose(g_, w_, atol=1e-10, rtol=1e-10), masks[0] is None
+        if masks[0] is not None:  # invalid nodes: output = input, gradient passed through
+            w = _weights(got[0])
+            assert torch.equal(got[1][~x_mask], w[0][~x_mask])
+            assert torch.equal(got[2][~y_mask], w[1][~y_mask])
+
+
+@pytest.mark.parametrize("form", ["paper", "reference"])
+@pytest.mark.parametrize("gram", [True, False])
+def test_gradcheck_masks_batched_attention(form, gram, monkeypatch):
+    import oca_bench.oca as oca_mod
+
+    monkeypatch.setattr(oca_mod, "GRAM", gram)
+    x, y = _inputs(5, 4, 3, seed=14, batch=2)
+    x_mask = torch.tensor([[1, 1, 0, 1, 1], [1, 0, 1, 1, 1]], dtype=torch.bool)
+    y_mask = torch.tensor([[1, 0, 1, 1], [1, 1, 1, 0]], dtype=torch.bool)
+    layer = OCA(T=2, tau=0.3, gamma=1.5, omega=0.4, form=form)
+
+    def fn(a, b):
+        out = layer.propagate(a, b, x_mask, y_mask, return_attention=True)
+        return out["x"], out["y"], out["rho0"], out["rhoT"]
+
+    x.requires_grad_(True)
+    y.requires_grad_(True)
+    assert torch.autograd.gradcheck(fn, (x, y), eps=1e-6, atol=1e-6)
+
+
+def test_identity_passes_gradients_through():
+    x, y = _inputs(6, 5, 4, seed=15)
+    for layer in (OCA(tau=0.0), OCA(T=0)):
+        got = _grads(lambda a, b, layer=layer: layer(a, b), x, y)
+        w = _weights(got[0])
+        assert torch.equal(got[1], w[0]) and torch.equal(got[2], w[1])
+        xg = x.clone().requires_grad_(True)
+        out = OCA(tau=0.0, trace=True).propagate(xg, y, return_attention=True)
+        assert out["x"] is xg and len(out["trace"]) == 1
+        assert torch.equal(out["rho0"], out["rhoT"]) and out["rho0"].requires_grad
+
+
+@pytest.mark.parametrize("form", ["paper", "reference"])
+@pytest.mark.parametrize("gamma", [2.0, 50.0])
+def test_float32_gradients_as_accurate_as_autograd(form, gamma):
+    """Near one-hot rows (large γ): the fast path's float32 gradient is within a small factor of
+    the float32 error of autograd through the plain loop (both against float64)."""
+    from oca_bench import oca_forms
+
+    x, y = _inputs(40, 30, 16, seed=16, batch=2)
+    x = 3 * x
+    kw = {"T": 3, "tau": 0.5, "gamma": gamma, "omega": 0.5, "form": form}
+    layer = OCA(**kw)
+
+    def plain(a, b):
+        out = oca_forms.propagate(a, b, **kw)
+        return [out["x"], out["y"]]
+
+    exact = _grads(plain, x, y)
+    err = {}
+    for name, fn in (("fast", lambda a, b: list(layer(a, b))), ("plain", plain)):
+        got = _grads(fn, x.float(), y.float())
+        err[name] = max(
+            float((a.double() - b).abs().max() / b.abs().max()) for a, b in zip(got[1:], exact[1:])
+        )
+    assert err["fast"] <= 3 * err["plain"] + 1e-6, err
+
+
+def test_shared_exponential_falls_back_where_it_would_underflow(monkeypatch):
+    """γ = 500 in float32: some column sums of the shared exponential fall below the floor, the
+    level takes the explicit column softmax, and the result is finite and right."""
+    import oca_bench.oca as oca_mod
+    from oca_bench import oca_forms
+
+    calls = []
+    real = oca_mod._column_factors
+    monkeypatch.setattr(
+        oca_mod, "_column_factors", lambda *a: calls.append(real(*a) is None) or real(*a)
+    )
+    x, y = _inputs(40, 30, 16, seed=17)
+    kw = {"T": 3, "tau": 0.5, "gamma": 500.0, "omega": 0.5, "form": "paper"}
+    want = oca_forms.propagate(x, y, **kw)
+    for grad in (False, True):
+        xf, yf = x.float().requires_grad_(grad), y.float().requires_grad_(grad)
+        xo, yo = OCA(**kw)(xf, yf)
+        if grad:
+            (xo.sum() + yo.sum()).backward()
+            assert torch.isfinite(xf.grad).all() and torch.isfinite(yf.grad).all()
+        assert torch.allclose(xo.double(), want["x"], atol=1e-5)
+        assert torch.allclose(yo.double(), want["y"], atol=1e-5)
+    assert any(calls) and len(calls) == 6
+    calls.clear()
+    OCA(T=3, gamma=2.0)(x.float(), y.float())  # the default γ: no fallback
+    assert calls == [False] * 3
+
+
+def test_use_gram_picks_the_fewer_multiply_adds():
+    from oca_bench.oca import use_gram
+
+    assert use_gram(252, 128, 256, backward=True) and use_gram(252, 128, 256, backward=False)
+    for n, m, c in ((252, 148, 64), (1008, 512, 256), (3072, 3072, 256)):
+        assert not use_gram(n, m, c, backward=True) and not use_gram(n, m, c, backward=False)

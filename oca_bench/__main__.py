@@ -1,4 +1,4 @@
-"""``python -m oca_bench experiment=NAME [scale=smoke|cpu|paper] [overrides]``: the Hydra app.
+"""``python -m oca_bench experiment=NAME [scale=NAME] [overrides]``: the Hydra app.
 
 ``experiment=NAME`` and ``+experiment=NAME`` are the same (:func:`oca_bench.preflight.
 experiment_spelling`). ``--help`` lists the experiments, scales, recipes and debug options, with

@@ -1,6 +1,7 @@
 # oca_bench primary config. Select what to run with `experiment=NAME` (or `+experiment=NAME`):
 # standard, fine_tuning, zero_shot, ablation, ablation_T, ablation_tau, ablation_gamma,
-# ablation_omega, runtime. `python -m oca_bench --help` lists every option.
+# ablation_omega, runtime, propagation_methods, ablation_design, failure_textureless.
+# `python -m oca_bench --help` lists every option.
 defaults:
   - _self_
   - paths: default

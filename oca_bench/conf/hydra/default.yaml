@@ -26,7 +26,7 @@ help:
     oca_bench: regenerate, extend and stress-test the OCA paper's tables (ODE-driven
     cross-attention for image-to-point-cloud registration).
 
-    Usage: python -m oca_bench experiment=NAME [scale=smoke|cpu|paper] [recipe=NAME] [debug=NAME]
+    Usage: python -m oca_bench experiment=NAME [scale=NAME] [recipe=NAME] [debug=NAME]
                                [key=value ...] [-m key=v1,v2 ...]
            (+experiment=NAME works too; without an experiment nothing runs)
   footer: |-

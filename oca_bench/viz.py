@@ -854,8 +854,7 @@ def plot_forest(
     Returns ``Path(path)``.
     """
     rows = _forest_rows(rows)
-    metrics = [m for m in METRIC_ORDER if any(r["metric"] == m for r in rows)]
-    metrics += list(dict.fromkeys(r["metric"] for r in rows if r["metric"] not in metrics))
+    metrics = _panel_metrics(rows)
 
     # y slots: one per label, in order; a (label, metric) seen again opens a new slot
     slots, where = _label_slots(rows)
@@ -989,6 +988,13 @@ def _summary_rows(rows) -> list[dict]:
     return out
 
 
+def _panel_metrics(rows: list[dict]) -> list[str]:
+    """The metrics of ``rows`` in panel order: those of :data:`METRIC_ORDER` first, then the
+    others in order of first appearance."""
+    metrics = [m for m in METRIC_ORDER if any(r["metric"] == m for r in rows)]
+    return metrics + list(dict.fromkeys(r["metric"] for r in rows if r["metric"] not in metrics))
+
+
 def _label_slots(rows: list[dict]) -> tuple[list[str], list[int]]:
     """One y slot per label in order of first appearance; a (label, metric) seen again opens a
     slot of its own. Returns (slot labels, each row's slot)."""
@@ -1038,8 +1044,7 @@ def plot_summary(
     Returns ``Path(path)``.
     """
     rows = _summary_rows(rows)
-    metrics = [m for m in METRIC_ORDER if any(r["metric"] == m for r in rows)]
-    metrics += list(dict.fromkeys(r["metric"] for r in rows if r["metric"] not in metrics))
+    metrics = _panel_metrics(rows)
     slots, where = _label_slots(rows)
     n = len(slots)
     has_value = [False] * n

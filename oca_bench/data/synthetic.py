@@ -21,7 +21,8 @@ edges are geometric edges; 585 px focal at 640),
 furniture, less wall relief, few posters, wood / noise / tile / stripe textures, warm tint,
 exposure jitter, blur, noisier and sparser depth, another focal; the same slow hand-held camera,
 as ScanNet's scans),
-``tum_like`` (office, cool tint, motion blur, 525 px focal, noisier depth), ``rgbd_v2_like``
+``tum_like`` (offices at the source's range, 525 px focal, cool tint, motion blur, noisier
+depth, a faster camera), ``rgbd_v2_like``
 (a table with objects seen from an orbit, low texture contrast, sparse noisy depth) and
 ``textureless`` (the paper's failure case, Fig. 8: the source's own rooms, trajectories and
 depth maps, a *twin* built from the source's draws, repainted by :func:`plain_paint` with
@@ -142,12 +143,22 @@ DOMAINS: dict[str, Domain] = {
     ),
     "tum_like": Domain(
         K640=(525.0, 525.0, 319.5, 239.5),
-        room_xy=(4.0, 6.5),
+        # offices and desks (TUM's fr1/fr2 desk, room and office scenes), at the source's close
+        # range (median depth ~1.6 m) with wall relief and blocks: with 4-6.5 m rooms, no relief
+        # and 1.4-2.4 deg/frame at full camera speed, Matr fine-tuned on it reached IR 0.009,
+        # RR 0 at scale=cpu (240 pairs), so Tables 3 and 6 measured nothing. What makes it TUM:
+        # the wider field of view, a cool tint, motion blur on half the frames, strong exposure
+        # jitter, noisier and sparser depth, and a camera 1.8x faster than the source's
+        room_xy=(2.8, 3.8),
+        room_h=(2.4, 2.8),
         n_furniture=(5, 9),
-        n_clutter=(10, 18),
+        n_clutter=(12, 22),
         n_posters=(2, 5),
+        n_relief=(16, 28),
+        n_blocks=(4, 10),
+        panel_prob=0.5,
         textures=("noise", "checker", "poster", "tiles", "stripes"),
-        contrast=0.9,
+        contrast=0.8,
         saturation=(0.1, 0.45),
         ambient=0.45,
         light=0.7,
@@ -159,6 +170,7 @@ DOMAINS: dict[str, Domain] = {
         depth_dropout=0.04,
         depth_max_m=5.0,
         yaw_deg_per_frame=(1.4, 2.4),
+        motion_scale=0.6,
     ),
     "rgbd_v2_like": Domain(
         K640=(570.3, 570.3, 320.0, 240.0),

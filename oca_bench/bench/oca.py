@@ -23,6 +23,11 @@ OCA's share of a scale's inference and training step.
   GT, losses, backward and the optimiser step without and with OCA, and the OCA layer's
   forward + backward alone on the same features. Share = OCA layer / the with-OCA total;
   ``delta`` = (with - without) / with (noisier: two large numbers).
+- Multiply-adds (``count_macs``): every matrix product each implementation runs in one pass
+  (forward, or forward + backward), counted exactly from the GEMMs dispatched (a
+  ``TorchDispatchMode``; elementwise work left out), in units of N·M·c, and ``mac_ratio`` =
+  literal / oca: the speed-up an implementation would get if GEMMs were all its time at equal
+  GEMM throughput. ``gemm_gflops`` is what each one achieved (2 x multiply-adds / its median).
 - The load average (``os.getloadavg``) is recorded before and after every row: on a shared
   machine quote the ratios, and say when it was loaded.
 
@@ -41,6 +46,7 @@ import time
 from functools import partial
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from oca_bench.bench import machine_info, median, write_json
 from oca_bench.oca import OCA, SETTINGS_KEYS, oca_literal
@@ -56,6 +62,36 @@ def parse_size(spec: str, c: int) -> tuple[int, int, int, tuple[bool, ...]]:
         raise ValueError(f"bench oca: a size is NxM[xC][:fwd], got {spec!r}")
     n, m = parts[:2]
     return n, m, parts[2] if len(parts) == 3 else c, (False,) if mode else (False, True)
+
+
+class _GemmCounter(TorchDispatchMode):
+    """Sums the multiply-adds of every (batched) matrix product dispatched inside it."""
+
+    # aten op -> (index of the left operand in args, batched)
+    OPS = {"mm": (0, False), "addmm": (1, False), "addmm_": (1, False), "bmm": (0, True),
+           "baddbmm": (1, True), "baddbmm_": (1, True)}  # fmt: skip
+    UNCOUNTED = ("mv", "addmv", "addmv_", "dot", "vdot", "addr", "addbmm", "_addmm_activation")
+
+    def __init__(self):
+        super().__init__()
+        self.macs = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        name = func.overloadpacket.__name__
+        if name in self.UNCOUNTED:
+            raise NotImplementedError(f"count_macs: aten::{name} is not counted")
+        if name in self.OPS:
+            i, batched = self.OPS[name]
+            a, b = args[i], args[i + 1]
+            self.macs += (a.shape[0] if batched else 1) * a.shape[-2] * a.shape[-1] * b.shape[-1]
+        return func(*args, **(kwargs or {}))
+
+
+def count_macs(fn, x, y, backward: bool) -> int:
+    """Multiply-adds of the matrix products of one ``_run_once(fn, x, y, backward)``."""
+    with _GemmCounter() as counter:
+        _run_once(fn, x, y, backward)
+    return counter.macs
 
 
 def _impl(name: str):
@@ -171,6 +207,13 @@ def bench_layer(sizes: list[str], c: int, reps: int, memory: bool) -> list[dict]
                 "load_avg_end": _load(),
             }
             row["speedup"] = row["literal_ms"] / row["oca_ms"]
+            unit = n * m * cc
+            macs = {k: count_macs(fn, x, y, backward) for k, fn in fns.items()}
+            row["macs_per_NMc"] = {k: round(v / unit, 3) for k, v in macs.items()}
+            row["mac_ratio"] = macs["literal"] / macs["oca"]
+            row["gemm_gflops"] = {
+                k: round(2 * macs[k] / (row[f"{k}_ms"] * 1e6), 1) for k in fns
+            }
             if memory:
                 for k in fns:
                     row[f"{k}_peak_mb"] = _peak_mb_fresh(k, n, m, cc, backward)
@@ -182,7 +225,8 @@ def bench_layer(sizes: list[str], c: int, reps: int, memory: bool) -> list[dict]
             )
             print(
                 f"N={n:5d} M={m:5d} c={cc:4d} {mode:8s} oca {row['oca_ms']:9.2f} ms  "
-                f"literal {row['literal_ms']:9.2f} ms  speedup x{row['speedup']:.2f}{mem}  "
+                f"literal {row['literal_ms']:9.2f} ms  speedup x{row['speedup']:.2f} "
+                f"(multiply-adds x{row['mac_ratio']:.2f}){mem}  "
                 f"load {load0[0]:.2f}",
                 flush=True,
             )
@@ -318,6 +362,9 @@ def main(argv: list[str]) -> dict:
         "rows": rows,
         "speedup": {
             f"{r['N']}x{r['M']}x{r['c']} {r['mode']}": round(r["speedup"], 3) for r in rows
+        },
+        "mac_ratio": {
+            f"{r['N']}x{r['M']}x{r['c']} {r['mode']}": round(r["mac_ratio"], 3) for r in rows
         },
     }
     if not args.no_share:

@@ -211,9 +211,7 @@ def bench_layer(sizes: list[str], c: int, reps: int, memory: bool) -> list[dict]
             macs = {k: count_macs(fn, x, y, backward) for k, fn in fns.items()}
             row["macs_per_NMc"] = {k: round(v / unit, 3) for k, v in macs.items()}
             row["mac_ratio"] = macs["literal"] / macs["oca"]
-            row["gemm_gflops"] = {
-                k: round(2 * macs[k] / (row[f"{k}_ms"] * 1e6), 1) for k in fns
-            }
+            row["gemm_gflops"] = {k: round(2 * macs[k] / (row[f"{k}_ms"] * 1e6), 1) for k in fns}
             if memory:
                 for k in fns:
                     row[f"{k}_peak_mb"] = _peak_mb_fresh(k, n, m, cc, backward)

@@ -346,12 +346,31 @@ def _matr_dataset(node: DictConfig, path: str, root: DictConfig) -> None:
         )
 
 
+def _pair_settings(node: DictConfig, path: str, root: DictConfig) -> None:
+    """``<path>.pairs`` and ``scale.data`` name known settings, and the temporal split's
+    fractions they set are valid (:func:`oca_bench.data.dataset.check_data_settings`)."""
+    from oca_bench.data.dataset import check_data_settings
+
+    pairs = node.get("pairs")
+    scale = root.get("scale") if isinstance(root, DictConfig) else None
+    data = scale.get("data") if isinstance(scale, DictConfig) else None
+    if not isinstance(pairs, (DictConfig, type(None))) or not isinstance(
+        data, (DictConfig, type(None))
+    ):
+        return  # the schema reports a pairs / data node of the wrong type
+    plain = OmegaConf.to_container(node, resolve=True)
+    try:
+        check_data_settings(plain, OmegaConf.to_container(data, resolve=True) if data else {}, path)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
 @dataclass(kw_only=True)
 class DataSchema:
     """A data source: ``source`` and each of ``targets.*`` (conf/data/*.yaml): which dataset
     (``dataset``, the runs' ``oca_bench.target`` tag) read in which format (``format``)."""
 
-    checks: ClassVar[tuple] = (_synthetic_source, _matr_dataset)
+    checks: ClassVar[tuple] = (_synthetic_source, _matr_dataset, _pair_settings)
     format: str = spec(choices=DATA_FORMATS)
     dataset: str = spec(choices=DATASETS, hint="which dataset it is; format: how it is read")
     on_bad_frame: str = spec(choices=ON_BAD_FRAME)

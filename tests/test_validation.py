@@ -296,6 +296,31 @@ def test_source_rules(overrides, expected):
     assert expected in _error(["+experiment=standard", *overrides])
 
 
+def test_pair_settings_are_checked_with_the_config():
+    """Unknown pair settings and bad temporal fractions are usage errors before anything runs,
+    naming the key that set them (a source's, a target's or the scale's)."""
+    std, ft = ["+experiment=standard"], ["+experiment=fine_tuning"]
+    assert "source.pairs.temporal_train_fraction=1.5: temporal split: train_fraction must" in (
+        _error([*std, "+source.pairs.temporal_train_fraction=1.5"])
+    )
+    assert "scale.data.temporal_test_fraction=0.6: temporal split: train_fraction + " in (
+        _error([*std, "+scale.data.temporal_test_fraction=0.6"])
+    )
+    assert "targets.tum.pairs.temporal_test_fraction='x': expected a number" in (
+        _error([*ft, "+targets.tum.pairs.temporal_test_fraction=x"])
+    )
+    assert "targets.tum.pairs.foo: unknown pair setting" in _error(
+        [*ft, "+targets.tum.pairs.foo=1"]
+    )
+    _ok(
+        [
+            *std,
+            "+source.pairs.temporal_train_fraction=0.6",
+            "+source.pairs.temporal_test_fraction=0.4",
+        ]
+    )
+
+
 def test_each_target_is_a_data_source():
     over = ["+experiment=fine_tuning"]
     assert "targets.tum.format='x'" in _error([*over, "targets.tum.format=x"])
@@ -339,6 +364,10 @@ def test_command_line_errors_are_usage_errors(overrides, multirun, expected):
         (["+experiment=ablation", "recipe=slow"], "recipe=slow"),
         (["+experiment=ablation", "-m", "oca.T=1,-1"], "oca.T=-1"),
         (["+experiment=ablation_omega", "oca.omega=2"], "oca.omega=2"),
+        (
+            ["+experiment=ablation", "+source.pairs.temporal_test_fraction=0.9"],
+            "source.pairs.temporal_test_fraction=0.9",
+        ),
     ],
 )
 def test_cli_usage_error_is_one_line_exit_2_and_nothing_is_made(args, key, tmp_path):

@@ -512,6 +512,17 @@ def _parameters(fn) -> tuple[str, ...]:
     return tuple(inspect.signature(fn).parameters)
 
 
+def inspect_defaults(fn) -> dict:
+    """A function's keyword defaults."""
+    import inspect
+
+    return {
+        k: p.default
+        for k, p in inspect.signature(fn).parameters.items()
+        if p.default is not inspect.Parameter.empty
+    }
+
+
 # build_pair_datasets arguments that build_source_datasets sets itself (from the source node's
 # own keys or its caller), so neither source.pairs nor scale.data may carry them
 SET_BY_CALLER = (
@@ -556,6 +567,33 @@ def check_data_settings(source: Mapping, scale_data: Mapping, name: str = "sourc
         if key not in PAIR_SETTINGS and key not in DATA_LAYER_KEYS:
             valid = ", ".join(PAIR_SETTINGS + DATA_LAYER_KEYS)
             raise ValueError(f"scale.data.{key}: unknown data setting (valid: {valid})")
+    _check_temporal_settings(source, scale_data, name)
+
+
+TEMPORAL_KEYS = ("temporal_train_fraction", "temporal_test_fraction")
+
+
+def _check_temporal_settings(source: Mapping, scale_data: Mapping, name: str) -> None:
+    """The temporal split's fractions as :func:`build_source_datasets` will pass them (the
+    defaults, then ``scale.data``, then ``<name>.pairs``), checked by
+    :func:`~oca_bench.data.pairs.check_temporal_fractions`; the message names the keys set."""
+    from .pairs import check_temporal_fractions
+
+    defaults = inspect_defaults(build_pair_datasets)
+    value = {k: defaults[k] for k in TEMPORAL_KEYS}
+    where: dict[str, str] = {}
+    for prefix, node in (("scale.data", scale_data), (f"{name}.pairs", source.get("pairs"))):
+        for k in TEMPORAL_KEYS:
+            if k in dict(node or {}):
+                value[k], where[k] = node[k], f"{prefix}.{k}"
+    for k in where:
+        if isinstance(value[k], bool) or not isinstance(value[k], (int, float)):
+            raise ValueError(f"{where[k]}={value[k]!r}: expected a number in (0, 1)")
+    try:
+        check_temporal_fractions(*(float(value[k]) for k in TEMPORAL_KEYS))
+    except ValueError as e:
+        keys = ", ".join(f"{where[k]}={value[k]}" for k in TEMPORAL_KEYS if k in where)
+        raise ValueError(f"{keys}: {e}") from None
 
 
 def build_source_datasets(

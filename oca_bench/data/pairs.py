@@ -193,7 +193,7 @@ def check_temporal_fractions(train_fraction: float, test_fraction: float) -> Non
             raise ValueError(f"temporal split: {name} must lie in (0, 1), got {f}")
     if train_fraction + test_fraction > 1 + 1e-9:
         raise ValueError(
-            f"temporal split: train_fraction + test_fraction = {train_fraction + test_fraction}"
+            f"temporal split: train_fraction + test_fraction = {train_fraction + test_fraction:g}"
             " > 1 (the parts would overlap)"
         )
 

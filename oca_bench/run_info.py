@@ -105,7 +105,7 @@ def experiment_description(cfg: DictConfig, sweep: dict | None = None) -> str:
         for t in exp.get("targets") or []
     ]
     labels = ", ".join(paper.baseline_label(str(b), str(b)) for b in exp.get("baselines") or [])
-    variants = ", ".join("X" + paper.VARIANT_SUFFIXES.get(str(v), f"/{v}") for v in exp.variants)
+    variants = ", ".join("X" + paper.variant_suffix(str(v)) for v in exp.variants)
     if sweep is None:
         hydra = cfg.get("hydra") if "hydra" in cfg else None
         grid = (hydra.get("sweeper") or {}).get("params") if hydra is not None else None
@@ -116,6 +116,9 @@ def experiment_description(cfg: DictConfig, sweep: dict | None = None) -> str:
         f"- baselines: {labels}",
         f"- variants: {variants}",
     ]
+    if exp.get("cells"):
+        cells = [str(c).split("/", 1) for c in exp.cells]
+        lines.append("- cells: " + ", ".join(paper.method_label(b, v, b) for b, v in cells))
     if sweep:
         lines.append("- sweep: " + "; ".join(f"{k} over {v}" for k, v in sweep.items()))
     lines += [

@@ -242,3 +242,11 @@ def test_ablation_design_end_to_end(tmp_path):
     params = {r.data.tags["oca_bench.variant"]: r.data.params for r in evals}
     assert params["oca_topk"]["oca.prune"] == "topk" and params["oca_topk"]["oca.k"] == "8"
     assert params["oca_raw"]["oca.normalise"] == "False" and "oca.prune" not in params["oca"]
+
+
+def test_experiment_description_names_the_variants_and_cells():
+    from oca_bench.run_info import experiment_description
+
+    text = experiment_description(compose_cfg(["+experiment=propagation_methods"]))
+    assert "- variants: X+OCA, X+Simple DDPM, X+Simple FM, X" in text
+    assert "- cells: Matr+OCA, Matr+Simple DDPM, Matr+Simple FM, Diff-Reg" in text

@@ -26,12 +26,14 @@ VERDICTS = ("reproduced", "contradicted", "inconclusive")
 
 
 def printed_gains(spec: dict) -> dict[tuple[str, str, str], float]:
-    """The paper's printed gains over X+Ref of a table: (baseline, variant, metric) -> gain as
-    a fraction (``gain_pct`` points / 100)."""
+    """The paper's printed gains of a table over each row's reference (X+Ref, or its
+    ``gains_over`` entry): (baseline, variant, metric) -> gain as a fraction (``gain_pct``
+    points / 100)."""
     return {
         (g["baseline"], g["variant"], g["metric"]): float(g["gain_pct"]) / 100.0
         for g in spec.get("printed_gains") or []
-        if g.get("relative_to", "ref") == "ref"
+        if g.get("relative_to", "ref")
+        == paper_mod.gain_reference_name(spec, g["baseline"], g["variant"])
     }
 
 

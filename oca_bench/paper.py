@@ -32,7 +32,9 @@ A table file (keys; `?` = optional):
                     baselines x variants grid (Table 6: Matr+OCA, Matr+Simple DDPM, ...,
                     Diff-Reg); a regenerated table then needs a record for each of these only
     gains_over?     {variant: reference variant}: the gains a built table reports (paired
-                    intervals), default {oca: ref, zero_oca: ref}
+                    intervals), default {oca: ref, zero_oca: ref}; a key and its value may
+                    also be cells, "baseline/variant", for a gain across baselines on the
+                    same test pairs (Table 6: {"diff_reg/base": "matr/oca"})
     published?      false: the paper prints no numbers for this table (values is []), e.g.
                     the design ablation of Sec. 4.2 that oca_bench adds; default true
     extra_names?    {baselines, variants, datasets}: names outside ours, only for tables with
@@ -40,7 +42,8 @@ A table file (keys; `?` = optional):
     values          list of records {baseline, variant, [<param name>], [scene], [method],
                     <metric>: number, ...}; scene absent = the paper's mean over scenes
     printed_gains?  list of {baseline, variant, metric, relative_to, gain_pct}: the paper's
-                    blue superscripts (percentage points over `relative_to`)
+                    blue superscripts (percentage points over `relative_to`: a variant, or
+                    a cell "baseline/variant"; the row's gains_over reference)
     notes?          str: ambiguities and typos of the paper
 
 Any problem (unparsable YAML, a missing or unknown key, an unknown baseline / variant / dataset /
@@ -216,8 +219,33 @@ def table_cells(table: dict) -> list[tuple[str, str]]:
 
 
 def gains_over(table: dict) -> dict[str, str]:
-    """variant -> the variant its gain is measured over (``gains_over``, default GAINS_OVER)."""
+    """variant (or cell) -> the variant (or cell) its gain is measured over (``gains_over``,
+    default GAINS_OVER)."""
     return dict(table.get("gains_over") or GAINS_OVER)
+
+
+def gain_reference_name(table: dict, baseline: str, variant: str) -> str | None:
+    """The ``gains_over`` entry of a row: its cell's (``"baseline/variant"``) else its
+    variant's; None where the row reports no gain."""
+    over = gains_over(table)
+    return over.get(f"{baseline}/{variant}", over.get(variant))
+
+
+def gain_reference(table: dict, baseline: str, variant: str) -> tuple[str, str] | None:
+    """(baseline, variant) of the row a row's gain is over (:func:`gain_reference_name`; a
+    variant names a row of the same baseline), or None."""
+    ref = gain_reference_name(table, baseline, variant)
+    if ref is None:
+        return None
+    b, sep, v = ref.partition("/")
+    return (b, v) if sep else (baseline, ref)
+
+
+def reference_label(ref: str) -> str:
+    """How a table names a gains_over reference: a variant by its suffix ("Ref", "OCA"), a
+    cell by its row label ("Matr+OCA")."""
+    b, sep, v = ref.partition("/")
+    return method_label(b, v, b) if sep else (variant_suffix(ref).lstrip("+") or ref)
 
 
 @functools.cache
@@ -425,7 +453,12 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
             b, _, v = c.partition("/")
             if b not in rows["baselines"] or v not in rows["variants"]:
                 _fail(where, f"cells: {c!r} is not 'baseline/variant' of rows")
+    grid = [f"{b}/{v}" for b, v in table_cells(table)]
     for v, ref in (table.get("gains_over") or {}).items():
+        if "/" in v or "/" in ref:
+            _check_name(where, "cell in gains_over", v, grid)
+            _check_name(where, f"gains_over.{v}", ref, grid)
+            continue
         _check_name(where, "variant in gains_over", v, rows["variants"])
         _check_name(where, f"gains_over.{v}", ref, rows["variants"])
     published = table.get("published", True)
@@ -492,7 +525,13 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
             _fail(where, f"{at} must be a mapping with exactly {', '.join(GAIN_KEYS)}")
         _check_name(where, f"{at} baseline", gain["baseline"], rows["baselines"])
         _check_name(where, f"{at} variant", gain["variant"], rows["variants"])
-        _check_name(where, f"{at} relative_to", gain["relative_to"], rows["variants"])
+        ref = gain_reference_name(table, gain["baseline"], gain["variant"])
+        if gain["relative_to"] != ref:
+            _fail(
+                where,
+                f"{at} relative_to: {gain['relative_to']!r} is not the row's gains_over "
+                f"reference ({ref!r})",
+            )
         _check_name(where, f"{at} metric", gain["metric"], metric_names)
         if not _is_number(gain["gain_pct"]):
             _fail(where, f"{at} gain_pct must be a number")

@@ -43,8 +43,7 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
     gains = not param and any(f"{m}_gain" in df for m in _metrics(spec))
     # the variant(s) the gains are over: "Ref", or a table's gains_over (Table 6: "OCA")
     ref = " / ".join(
-        paper_mod.variant_suffix(v).lstrip("+") or v
-        for v in dict.fromkeys(paper_mod.gains_over(spec).values())
+        paper_mod.reference_label(v) for v in dict.fromkeys(paper_mod.gains_over(spec).values())
     )
     out = pd.DataFrame({head: df[head].map(_num), "status": df["status"]})
     out["pairs x seeds"] = [

@@ -280,13 +280,13 @@ def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> 
     table's ``gains_over``) with paired intervals and p-values and, for the paper's printed
     gains, verdicts."""
     printed = claims_mod.printed_gains(spec)
-    over = paper_mod.gains_over(spec)
     cols = {c: [math.nan] * len(df) for m in metrics for c in _gain_cols(m)}
     verdicts: dict[str, list] = {m: [None] * len(df) for m in metrics}
     for i, r in df.iterrows():
-        if r["variant"] not in over:
+        over = paper_mod.gain_reference(spec, r["baseline"], r["variant"])
+        if over is None:
             continue
-        ref = df.index[(df["baseline"] == r["baseline"]) & (df["variant"] == over[r["variant"]])]
+        ref = df.index[(df["baseline"] == over[0]) & (df["variant"] == over[1])]
         if not len(ref):
             continue
         j = ref[0]
@@ -316,10 +316,14 @@ def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> 
     ]
 
 
-def _over_suffix(spec: dict) -> str:
-    """The suffix of the variant a table's gains are over ("+Ref"; several: "+Ref / +OCA")."""
+def _over_label(spec: dict) -> str:
+    """What a table's gains are over: "X+Ref" (several: "X+Ref / X+OCA"), a cell by its row
+    label ("Matr+OCA")."""
     refs = dict.fromkeys(paper_mod.gains_over(spec).values())
-    return " / ".join(paper_mod.variant_suffix(v) or v for v in refs)
+    return " / ".join(
+        paper_mod.reference_label(v) if "/" in v else f"X+{paper_mod.reference_label(v)}"
+        for v in refs
+    )
 
 
 def _gain_cols(m: str) -> list[str]:
@@ -498,9 +502,10 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
             )
         )
     rows = []
-    over = paper_mod.gains_over(spec)
-    for _, r in df[df["variant"].isin(list(over))].iterrows():
+    for _, r in df.iterrows():
         b, v = r["baseline"], r["variant"]
+        if paper_mod.gain_reference(spec, b, v) is None:
+            continue
         for m in metrics:
             if f"{m}_gain" not in df:
                 continue
@@ -522,7 +527,7 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
             viz.plot_forest(
                 rows,
                 tmp / f"{name}_gains.png",
-                title=f"{spec['paper_label']}: gains over X{_over_suffix(spec)}",
+                title=f"{spec['paper_label']}: gains over {_over_label(spec)}",
             )
         )
     return out

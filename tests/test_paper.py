@@ -248,13 +248,16 @@ def test_runtime_and_appendix_match_tex(tex):
 
 
 def test_printed_gains_are_ocas_margin_over_ref():
-    """Every blue superscript is RR(variant) - RR(ref) in points, except the one the notes flag."""
+    """Every blue superscript is RR(variant) - RR(ref) in points, except the one the notes flag
+    (Table 6's gains over Matr+OCA, read off its values, too)."""
     mismatches = []
     for name in list_paper_tables():
         table = load_paper_table(name)
         for g in table.get("printed_gains") or []:
             new = cell(table, g["metric"], baseline=g["baseline"], variant=g["variant"])
-            old = cell(table, g["metric"], baseline=g["baseline"], variant=g["relative_to"])
+            rb, sep, rv = g["relative_to"].partition("/")  # a cell "baseline/variant" or a variant
+            rb, rv = (rb, rv) if sep else (g["baseline"], g["relative_to"])
+            old = cell(table, g["metric"], baseline=rb, variant=rv)
             if abs(100 * (new - old) - g["gain_pct"]) > 0.7:
                 mismatches.append((name, g["baseline"]))
     assert mismatches == [("fine_tuning_tum", "matr")]
@@ -363,3 +366,25 @@ def test_bad_files_raise_naming_the_file(fake_root, old, new, message):
 def test_missing_table_lists_known(fake_root):
     with pytest.raises(FileNotFoundError, match="known: zero_shot"):
         load_paper_table("table_99", root=fake_root)
+
+
+def test_cell_gains_and_their_printed_gains_are_checked():
+    """``gains_over`` may pair cells across baselines (Table 6: Diff-Reg over Matr+OCA), and a
+    printed gain must be relative to its row's reference."""
+    import copy
+
+    from oca_bench.paper import gain_reference, reference_label, validate_paper_table
+
+    table = load_paper_table("propagation_methods")
+    assert gain_reference(table, "diff_reg", "base") == ("matr", "oca")
+    assert gain_reference(table, "matr", "simple_fm") == ("matr", "oca")
+    assert gain_reference(table, "matr", "oca") is None
+    assert reference_label("matr/oca") == "Matr+OCA" and reference_label("ref") == "Ref"
+    bad = copy.deepcopy(table)
+    bad["gains_over"]["diff_reg/base"] = "matr/ref"  # not a cell of the table
+    with pytest.raises(PaperTableError, match="gains_over.diff_reg/base"):
+        validate_paper_table(bad)
+    bad = copy.deepcopy(table)
+    bad["printed_gains"][0]["relative_to"] = "oca"
+    with pytest.raises(PaperTableError, match="not the row's gains_over reference"):
+        validate_paper_table(bad)

@@ -211,10 +211,13 @@ def test_propagation_methods_end_to_end(tmp_path):
     df = _table(tmp_path, "propagation_methods", summary)
     assert list(df["method"]) == TABLE6 and (df["status"] == "ok").all()
     assert df["IR_paper"].tolist() == [0.703, 0.465, 0.448, 0.623]
-    # the simple forms' gains are over Matr+OCA on the same pairs (paper: 0.465 - 0.703)
-    assert df["IR_gain_paper"].tolist()[1] == pytest.approx(0.465 - 0.703)
-    assert df["IR_gain"].notna().tolist() == [False, True, True, False]
-    assert "Table 6" in summary["table"] and "gain vs OCA" in summary["table"]
+    # every alternative's gain is over Matr+OCA on the same pairs (paper: 0.465 - 0.703), Diff-Reg
+    # across baselines; each with a verdict on the paper's claim (its values' differences)
+    assert df["IR_gain_paper"].tolist()[1:] == pytest.approx([0.465 - 0.703, 0.448 - 0.703, -0.08])
+    assert df["IR_gain"].notna().tolist() == [False, True, True, True]
+    assert df["verdict"].notna().tolist() == [False, True, True, True]
+    assert set(df["RR_verdict"].dropna()) <= {"reproduced", "contradicted", "inconclusive"}
+    assert "Table 6" in summary["table"] and "gain vs Matr+OCA" in summary["table"]
     client, evals = runs_of(tmp_path, "propagation_methods", "eval")
     forms = {r.data.tags["oca_bench.variant"]: r.data.params.get("oca.form") for r in evals}
     assert forms == {"oca": "paper", "simple_ddpm": "simple_ddpm", "simple_fm": "simple_fm",

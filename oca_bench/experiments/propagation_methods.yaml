@@ -16,12 +16,22 @@ rows:
   baselines: [matr, diff_reg]
   variants: [oca, simple_ddpm, simple_fm, base]
 cells: [matr/oca, matr/simple_ddpm, matr/simple_fm, diff_reg/base]
-gains_over: {simple_ddpm: oca, simple_fm: oca}
+# every alternative against Matr+OCA on the same test pairs (Diff-Reg across baselines)
+gains_over: {"matr/simple_ddpm": "matr/oca", "matr/simple_fm": "matr/oca", "diff_reg/base": "matr/oca"}
 values:
   - {method: "Matr+OCA", baseline: matr, variant: oca, IR: 0.703, RR: 0.705}
   - {method: "Matr+Simple DDPM", baseline: matr, variant: simple_ddpm, IR: 0.465, RR: 0.460}
   - {method: "Matr+Simple FM", baseline: matr, variant: simple_fm, IR: 0.448, RR: 0.459}
   - {method: "Diff-Reg", baseline: diff_reg, variant: base, IR: 0.623, RR: 0.602}
+# The paper's claim, read off its values (Table 6 prints no gains): each alternative lies below
+# Matr+OCA, by these differences of the printed numbers (points).
+printed_gains:
+  - {baseline: matr, variant: simple_ddpm, metric: IR, relative_to: matr/oca, gain_pct: -23.8}
+  - {baseline: matr, variant: simple_ddpm, metric: RR, relative_to: matr/oca, gain_pct: -24.5}
+  - {baseline: matr, variant: simple_fm, metric: IR, relative_to: matr/oca, gain_pct: -25.5}
+  - {baseline: matr, variant: simple_fm, metric: RR, relative_to: matr/oca, gain_pct: -24.6}
+  - {baseline: diff_reg, variant: base, metric: IR, relative_to: matr/oca, gain_pct: -8.0}
+  - {baseline: diff_reg, variant: base, metric: RR, relative_to: matr/oca, gain_pct: -10.3}
 notes: >-
   The protocol is not stated; Matr+OCA's numbers are identical to Table 3 (fine-tuned on TUM), so
   the fine-tuning protocol is assumed. The paper gives no equations for its "simple" DDPM and
@@ -29,4 +39,5 @@ notes: >-
   simple_ddpm / simple_fm forms are reconstructions (oca_bench/oca_forms.py). Diff-Reg was
   modified by the authors to denoise A with a U-Net only, without metric depth (Appendix E);
   oca_bench's diff_reg adapter is a reconstruction of that modification (no code is public).
-  Gains of the simple forms are over Matr+OCA on the same test pairs.
+  Gains of the three alternatives are over Matr+OCA on the same test pairs; the paper's
+  "gains" are differences of its printed values.

@@ -53,4 +53,6 @@ def test_target_sources_are_named_in_the_message():
 def test_every_shipped_scale_and_the_known_data_layer_keys_pass(scale):
     data = scale_config(scale)["data"]
     check_data_settings({"pairs": {"overlap_threshold": None, "augment_train": False}}, data)
-    check_data_settings({"pairs": dict.fromkeys(PAIR_SETTINGS)}, dict.fromkeys(DATA_LAYER_KEYS))
+    fractions = {"temporal_train_fraction": 0.7, "temporal_test_fraction": 0.3}  # checked values
+    every = {**dict.fromkeys(PAIR_SETTINGS), **fractions}
+    check_data_settings({"pairs": every}, dict.fromkeys(DATA_LAYER_KEYS))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -105,7 +106,8 @@ def test_source_walls_carry_relief_at_every_height():
     assert z.min() < 0.6 and z.max() > 1.8  # below and above the camera's height (~1.45 m)
     assert (depth >= 0.02).all() and (depth <= 0.3).all()
     assert (depth < 0.1).mean() > 0.3  # many small boxes: structure at the cm scale
-    bare = synthetic.Scene(synthetic.DOMAINS["rgbd_v2_like"], np.random.default_rng(0))
+    plain = replace(synthetic.DOMAINS["seven_scenes_like"], n_relief=(0, 0), panel_prob=0.0)
+    bare = synthetic.Scene(plain, np.random.default_rng(0))
     assert bare.relief == []
     # panel-clad walls: many more objects than textures (panels share their wall's few)
     assert len(scene.objects) > len(bare.objects) + 200

@@ -1,7 +1,8 @@
 """The paper's claims against our measurements.
 
 A claim is a gain the paper printed (``printed_gains`` of ``experiments/<table>.yaml``: X+OCA or
-X+Zero-OCA over X+Ref, in points of a metric). Its verdict comes from our paired interval of
+X+Zero-OCA over X+Ref, in points of a metric) or argued for in words with a sign only
+(``argued_gains``: Sec. 4.2's design choices). Its verdict comes from our paired interval of
 the same gain (:func:`oca_bench.tables.build_table`): **reproduced** (it excludes 0 on the
 paper's side), **contradicted** (on the other side), **inconclusive** (it contains 0, or the
 cell is missing / failed).
@@ -37,12 +38,24 @@ def printed_gains(spec: dict) -> dict[tuple[str, str, str], float]:
     }
 
 
+def argued_gains(spec: dict) -> dict[tuple[str, str, str], float]:
+    """The gains a table's paper argues for without a number: (baseline, variant, metric) ->
+    +1.0 or -1.0, the sign it argues."""
+    return {
+        (g["baseline"], g["variant"], g["metric"]): paper_mod.SIGNS[g["sign"]]
+        for g in spec.get("argued_gains") or []
+    }
+
+
 def table_claims(name: str, df: pd.DataFrame) -> list[dict]:
-    """One dict per printed gain of table ``name``, with our gain and the verdict the built
-    table ``df`` gave it (``M_verdict``; a missing or failed cell is inconclusive)."""
+    """One dict per printed (or argued) gain of table ``name``, with our gain and the verdict
+    the built table ``df`` gave it (``M_verdict``; a missing or failed cell is inconclusive);
+    an argued gain has ``paper_gain`` NaN and its ``paper_sign``."""
     spec = paper_mod.load_paper_table(name)
     out = []
-    for (b, v, m), paper_gain in printed_gains(spec).items():
+    claims = [(k, g, None) for k, g in printed_gains(spec).items()]
+    claims += [(k, math.nan, "+" if g > 0 else "-") for k, g in argued_gains(spec).items()]
+    for (b, v, m), paper_gain, sign in claims:
         row = df[(df.get("baseline") == b) & (df.get("variant") == v)]
         item = {
             "table": name,
@@ -52,6 +65,7 @@ def table_claims(name: str, df: pd.DataFrame) -> list[dict]:
             "variant": v,
             "metric": m,
             "paper_gain": paper_gain,
+            "paper_sign": sign,
             "gain": math.nan,
             "lo": math.nan,
             "hi": math.nan,
@@ -80,12 +94,22 @@ def _float(v) -> float:
         return math.nan
 
 
+def _claim_count(items: list[dict]) -> str:
+    """ "8 printed gains", or with gains argued in words "6 claims (4 printed gains, 2 argued)"."""
+    argued = sum(1 for i in items if i.get("paper_sign"))
+    if not argued:
+        return f"{len(items)} printed gains"
+    if argued == len(items):
+        return f"{argued} claims argued in words"
+    return f"{len(items)} claims ({len(items) - argued} printed gains, {argued} argued)"
+
+
 def claims_markdown(items: list[dict], title: str = "Claims") -> str:
     counts = Counter(i["verdict"] for i in items)
     lines = [
         f"### {title}",
         "",
-        ", ".join(f"{counts.get(v, 0)} {v}" for v in VERDICTS) + f" of {len(items)} printed gains.",
+        ", ".join(f"{counts.get(v, 0)} {v}" for v in VERDICTS) + f" of {_claim_count(items)}.",
         "",
         "| table | method | metric | paper gain | our gain [95% interval] | p (test) "
         "| pairs x seeds | verdict |",
@@ -99,6 +123,8 @@ def claims_markdown(items: list[dict], title: str = "Claims") -> str:
         )
         p = "—" if math.isnan(i["p"]) else f"{i['p']:.3g} ({i['test']})"
         paper = stats.format_number(i["paper_gain"], plus=True)
+        if i.get("paper_sign"):
+            paper = f"{i['paper_sign']} (argued)"
         lines.append(
             f"| {i['paper_label']} | {i['method']} | {i['metric']} | {paper} | {ours} | {p} | "
             f"{i['pairs']} x {i['seeds']} | **{i['verdict']}** |"

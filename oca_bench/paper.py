@@ -44,6 +44,9 @@ A table file (keys; `?` = optional):
     printed_gains?  list of {baseline, variant, metric, relative_to, gain_pct}: the paper's
                     blue superscripts (percentage points over `relative_to`: a variant, or
                     a cell "baseline/variant"; the row's gains_over reference)
+    argued_gains?   list of {baseline, variant, metric, relative_to, sign, quote}: a gain the
+                    paper argues for in words without printing it (sign "+" or "-"; quote: its
+                    words), judged like a printed one (Sec. 4.2's design choices)
     notes?          str: ambiguities and typos of the paper
 
 Any problem (unparsable YAML, a missing or unknown key, an unknown baseline / variant / dataset /
@@ -108,6 +111,7 @@ OPTIONAL_KEYS = (
     "param",
     "extra_names",
     "printed_gains",
+    "argued_gains",
     "notes",
     "cells",
     "gains_over",
@@ -117,6 +121,8 @@ GAINS_OVER = {"oca": "ref", "zero_oca": "ref"}  # the gains a table reports by d
 PARAM_KEYS = ("name", "config_key", "default", "values")
 EXTRA_NAME_KEYS = ("baselines", "variants", "datasets")
 GAIN_KEYS = ("baseline", "variant", "metric", "relative_to", "gain_pct")
+ARGUED_KEYS = ("baseline", "variant", "metric", "relative_to", "sign", "quote")
+SIGNS = {"+": 1.0, "-": -1.0}
 LONG_COLUMNS = [
     "baseline",
     "variant",
@@ -519,10 +525,14 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
                     suffix = f", {param_name}={p}" if param_name else ""
                     _fail(where, f"values has no record for {b}+{v}{suffix}")
 
-    for i, gain in enumerate(table.get("printed_gains") or []):
-        at = f"printed_gains[{i}]"
-        if not isinstance(gain, dict) or set(gain) != set(GAIN_KEYS):
-            _fail(where, f"{at} must be a mapping with exactly {', '.join(GAIN_KEYS)}")
+    gains = [("printed_gains", GAIN_KEYS, g) for g in table.get("printed_gains") or []]
+    gains += [("argued_gains", ARGUED_KEYS, g) for g in table.get("argued_gains") or []]
+    counts: dict[str, int] = {}
+    for kind, keys, gain in gains:
+        at = f"{kind}[{counts.setdefault(kind, 0)}]"
+        counts[kind] += 1
+        if not isinstance(gain, dict) or set(gain) != set(keys):
+            _fail(where, f"{at} must be a mapping with exactly {', '.join(keys)}")
         _check_name(where, f"{at} baseline", gain["baseline"], rows["baselines"])
         _check_name(where, f"{at} variant", gain["variant"], rows["variants"])
         ref = gain_reference_name(table, gain["baseline"], gain["variant"])
@@ -533,7 +543,10 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
                 f"reference ({ref!r})",
             )
         _check_name(where, f"{at} metric", gain["metric"], metric_names)
-        if not _is_number(gain["gain_pct"]):
+        if kind == "argued_gains":
+            if gain["sign"] not in SIGNS or not isinstance(gain["quote"], str):
+                _fail(where, f"{at} sign must be '+' or '-' and quote a string")
+        elif not _is_number(gain["gain_pct"]):
             _fail(where, f"{at} gain_pct must be a number")
     if "notes" in table and not isinstance(table["notes"], str):
         _fail(where, "notes must be a string")

@@ -88,11 +88,12 @@ def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> 
         f"Cells rest on {span(pairs)} test pairs and {span(seeds)} training seed(s) each. "
         f"± = 95% interval (stratified bootstrap over test pairs within scenes"
         f"{' and over seeds' if seeds and seeds[-1] > 1 else ''}, {n_boot} replicates, "
-        "larger half-width shown). Gains vs X+Ref (or the variant a gain column names): the "
+        "larger half-width shown). Gains vs X+Ref (or what a gain column names): the "
         "same pairs for both, paired bootstrap "
         "interval; p from an exact McNemar test (RR, FMR) or the paired bootstrap (IR); "
-        "* = p < 0.05. Verdict on the paper's printed gain: reproduced (our interval excludes 0 "
-        "on the paper's side), contradicted (on the other side), inconclusive (contains 0).",
+        "* = p < 0.05. Verdict on the paper's printed (or argued) gain: reproduced (our "
+        "interval excludes 0 on the paper's side), contradicted (on the other side), "
+        "inconclusive (contains 0).",
         f"Regenerate: `{command}`." if command else "",
     ]
 

@@ -279,7 +279,7 @@ def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> 
     """In place: X+OCA / X+Zero-OCA gains over X+Ref of the same baseline (or those of the
     table's ``gains_over``) with paired intervals and p-values and, for the paper's printed
     gains, verdicts."""
-    printed = claims_mod.printed_gains(spec)
+    printed = {**claims_mod.argued_gains(spec), **claims_mod.printed_gains(spec)}
     cols = {c: [math.nan] * len(df) for m in metrics for c in _gain_cols(m)}
     verdicts: dict[str, list] = {m: [None] * len(df) for m in metrics}
     for i, r in df.iterrows():
@@ -528,6 +528,7 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
                 rows,
                 tmp / f"{name}_gains.png",
                 title=f"{spec['paper_label']}: gains over {_over_label(spec)}",
+                metric_label={m: f"{m} gain over {_over_label(spec)}" for m in metrics},
             )
         )
     return out

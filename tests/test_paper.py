@@ -388,3 +388,26 @@ def test_cell_gains_and_their_printed_gains_are_checked():
     bad["printed_gains"][0]["relative_to"] = "oca"
     with pytest.raises(PaperTableError, match="not the row's gains_over reference"):
         validate_paper_table(bad)
+
+
+def test_argued_gains_are_claims_with_a_sign():
+    """Sec. 4.2 argues for softmax and normalised features in words: each alternative's gain
+    over Matr+OCA is a claim with a sign and no number, and a bad entry is an error."""
+    import copy
+
+    from oca_bench.claims import argued_gains, printed_gains
+    from oca_bench.paper import validate_paper_table
+
+    table = load_paper_table("ablation_design")
+    assert argued_gains(table) == {
+        ("matr", v, m): -1.0 for v in ("oca_topk", "oca_raw") for m in ("IR", "RR")
+    }
+    assert printed_gains(table) == {} and table["published"] is False
+    bad = copy.deepcopy(table)
+    bad["argued_gains"][0]["sign"] = "down"
+    with pytest.raises(PaperTableError, match=r"argued_gains\[0\] sign must be"):
+        validate_paper_table(bad)
+    bad = copy.deepcopy(table)
+    bad["argued_gains"][1]["relative_to"] = "ref"
+    with pytest.raises(PaperTableError, match=r"argued_gains\[1\] relative_to"):
+        validate_paper_table(bad)

@@ -5,7 +5,9 @@ scale=smoke (each ~20 s) with every table row ok."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -241,6 +243,13 @@ def test_ablation_design_end_to_end(tmp_path):
     for m in ("IR", "RR"):  # paired gains over Matr+OCA, with intervals
         assert df[f"{m}_gain"].notna().tolist() == [False, True, True]
         assert df[f"{m}_gain_lo"].notna().tolist() == [False, True, True]
+        assert df[f"{m}_verdict"].notna().tolist() == [False, True, True]  # Sec. 4.2's argument
+    client, _ = runs_of(tmp_path, "ablation_design")
+    got = client.download_artifacts(summary["parent_run_id"], "claims.json", str(tmp_path / "c"))
+    claims = json.loads(Path(got).read_text())
+    assert {(c["variant"], c["metric"], c["paper_sign"]) for c in claims} == {
+        (v, m, "-") for v in ("oca_topk", "oca_raw") for m in ("IR", "RR")
+    }
     _, evals = runs_of(tmp_path, "ablation_design", "eval")
     params = {r.data.tags["oca_bench.variant"]: r.data.params for r in evals}
     assert params["oca_topk"]["oca.prune"] == "topk" and params["oca_topk"]["oca.k"] == "8"

@@ -179,8 +179,8 @@ def test_forest_rows_carry_the_claims_verdicts(tmp_path):
     seen = {}
 
     class FakeViz:
-        def plot_forest(self, rows, path, title=None):
-            seen["rows"] = rows
+        def plot_forest(self, rows, path, title=None, metric_label=None):
+            seen["rows"], seen["axes"] = rows, metric_label
             return path
 
         def plot_summary(self, rows, path, title=None):
@@ -192,6 +192,7 @@ def test_forest_rows_carry_the_claims_verdicts(tmp_path):
     assert [p.name for p in paths] == ["zero_shot_summary.png", "zero_shot_gains.png"]
     (rr,) = [r for r in seen["rows"] if r["label"] == "LDF-I2P (proxy)+OCA" and r["metric"] == "RR"]
     assert rr["verdict"] == "reproduced" and rr["paper"] == pytest.approx(0.04)
+    assert seen["axes"] == {"IR": "IR gain over X+Ref", "RR": "RR gain over X+Ref"}
     cells = {(c["label"], c["metric"]): c for c in seen["cells"]}
     assert len(cells) == len(df) * 2  # every cell, IR and RR (Table 5's metrics)
     ldf = cells["LDF-I2P (proxy)+OCA", "RR"]

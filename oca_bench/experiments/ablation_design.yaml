@@ -18,6 +18,12 @@ rows:
   variants: [oca, oca_topk, oca_raw]
 gains_over: {oca_topk: oca, oca_raw: oca}
 values: []
+# what Sec. 4.2 argues, in words only: each alternative does worse than Matr+OCA's choice
+argued_gains:
+  - {baseline: matr, variant: oca_topk, metric: IR, relative_to: oca, sign: "-", quote: "this scheme risks gradient vanishing in the initial training phase"}
+  - {baseline: matr, variant: oca_topk, metric: RR, relative_to: oca, sign: "-", quote: "this scheme risks gradient vanishing in the initial training phase"}
+  - {baseline: matr, variant: oca_raw, metric: IR, relative_to: oca, sign: "-", quote: "Eq. 8 [A from L2-normalised features] is more accurate than Eq. 4"}
+  - {baseline: matr, variant: oca_raw, metric: RR, relative_to: oca, sign: "-", quote: "Eq. 8 [A from L2-normalised features] is more accurate than Eq. 4"}
 notes: >-
   Sec. 4.2, S1: top-K pruning, rho_sparse(A) = norm_row(prune(softmax(A), K)), "risks gradient
   vanishing in the initial training phase, since the correct correspondence easily does not

@@ -95,7 +95,8 @@ def _float(v) -> float:
 
 
 def _claim_count(items: list[dict]) -> str:
-    """ "8 printed gains", or with gains argued in words "6 claims (4 printed gains, 2 argued)"."""
+    """How many claims: "8 printed gains"; with gains argued in words "6 claims (4 printed
+    gains, 2 argued)" or "4 claims argued in words"."""
     argued = sum(1 for i in items if i.get("paper_sign"))
     if not argued:
         return f"{len(items)} printed gains"

@@ -512,7 +512,7 @@ def _parameters(fn) -> tuple[str, ...]:
     return tuple(inspect.signature(fn).parameters)
 
 
-def inspect_defaults(fn) -> dict:
+def _keyword_defaults(fn) -> dict:
     """A function's keyword defaults."""
     import inspect
 
@@ -579,7 +579,7 @@ def _check_temporal_settings(source: Mapping, scale_data: Mapping, name: str) ->
     :func:`~oca_bench.data.pairs.check_temporal_fractions`; the message names the keys set."""
     from .pairs import check_temporal_fractions
 
-    defaults = inspect_defaults(build_pair_datasets)
+    defaults = _keyword_defaults(build_pair_datasets)
     value = {k: defaults[k] for k in TEMPORAL_KEYS}
     where: dict[str, str] = {}
     for prefix, node in (("scale.data", scale_data), (f"{name}.pairs", source.get("pairs"))):

@@ -1,7 +1,7 @@
 """Download the public raw datasets and unpack them into the layouts our readers take.
 
 ``python -m oca_bench.data.download seven_scenes|tum|rgbd_v2|scannet [--scenes A B ...]
---root DIR [--base-url URL] [--keep-archives]``
+--root DIR [--base-url URL] [--keep-archives] [--max-unpacked-gb GB]``
 
 What comes from where (addresses checked against public download scripts):
 
@@ -58,19 +58,42 @@ Mechanics (all under ``<root>/.downloads/``; run one download per root at a time
   200) restarts the file from byte 0. A dropped connection is resumed up to ``retries`` times,
   then reported as an error naming the URL (run again to resume).
 - an archive already present (and verified, when a digest is known) is not fetched again.
-- each scene is unpacked into a staging folder ``unpack-*`` and renamed into place, the part that
+- a server answering with an HTML page (a login wall, an error page: ``Content-Type:
+  text/html`` or a body starting like HTML) is a one-line error naming the URL; nothing of it is
+  saved, a ``.part`` being resumed is left as it was.
+- each scene is unpacked into a staging folder ``unpack-*`` and moved into place, the part that
   makes the scene visible to the readers last; ``<dataset>-<scene>.done`` is written after that.
-  A scene with a marker whose paths exist is skipped; an interrupted unpack leaves no marker and
-  is redone (a half-moved scene is replaced). Unpacked archives are deleted unless
+  A scene with a marker whose paths exist is skipped. Unpacked archives are deleted unless
   ``keep_archives``.
+- nothing already under the root is deleted or overwritten. A path the archive brings that is
+  not there yet is moved in (a whole folder in one rename); a folder that exists (your scene
+  folder with your own notes, an earlier unpack cut short) is merged into member by member; a
+  file that exists with the same content is left, one with other content is *kept as yours*:
+  the run goes on, a one-line warning counts and names those files, and the marker lists them,
+  so moving one away and running again installs the archive's version (the archive is fetched
+  again unless kept). Files you added are never touched.
+- unpacked size is limited (a zip bomb check): an archive whose declared members (zip) or
+  written bytes (tar, and every archive while it unpacks, nested ``seq-XX.zip`` counting
+  towards their outer archive) exceed ``max_unpacked_gb`` (``--max-unpacked-gb``, default
+  :data:`DEFAULT_MAX_UNPACKED_GB`, above what one of these archives should unpack to), or more
+  than :data:`MAX_RATIO` times the downloaded file once past :data:`RATIO_FLOOR` bytes, is
+  refused with a one-line :class:`UnpackLimitError` naming it; its staging folder is removed,
+  nothing of it is moved in, and the archive is kept (raise the limit and run again).
 - archive members with absolute paths, ``..`` parts or links are refused
-  (:class:`UnsafeArchiveError`, naming the archive and the member); an archive that turns out
-  corrupt while unpacking is moved aside so that the next run downloads it again.
+  (:class:`UnsafeArchiveError`, naming the archive and the member); a member whose path another
+  member already wrote (a duplicate, or a file where another member has a folder) is refused
+  the same way (:class:`DuplicateMemberError`); an archive that turns out corrupt while
+  unpacking is moved aside so that the next run downloads it again.
+
+Errors: every failure is one line (``<prog>: error: <file or URL>: <problem>``) with exit code 1
+(a usage error: exit code 2); no traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
+import filecmp
 import hashlib
 import http.client
 import logging
@@ -91,12 +114,20 @@ from urllib.request import Request, urlopen
 
 from tqdm.auto import tqdm
 
+from oca_bench.atomic import atomic_write_text
+
 log = logging.getLogger("oca_bench.data.download")
 
 DOWNLOADS = ".downloads"
 CHUNK = 1 << 20
 TIMEOUT_S = 60.0
 PROG = "python -m oca_bench.data.download"
+GB = 10**9
+DEFAULT_MAX_UNPACKED_GB = 100.0  # per downloaded archive, nested archives included
+MAX_RATIO = 100  # unpacked bytes per downloaded byte beyond which an archive is a zip bomb
+RATIO_FLOOR = 64 << 20  # ... checked only once this many bytes are declared or written
+HTML_TYPES = ("text/html", "application/xhtml+xml")
+ARCHIVE_MAGIC = (b"PK\x03\x04", b"PK\x05\x06", b"\x1f\x8b")  # zip, empty zip, gzip
 
 SEVEN_SCENES = ("chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs")
 TUM_DEFAULT = (
@@ -141,6 +172,14 @@ class CorruptArchiveError(DownloadError):
         super().__init__(message)
 
 
+class DuplicateMemberError(DownloadError):
+    """Two archive members write the same path (or a file where another has a folder)."""
+
+
+class UnpackLimitError(DownloadError):
+    """An archive unpacks to more than the limit or the ratio allows (see :class:`UnpackBudget`)."""
+
+
 class ManualDownloadError(DownloadError):
     """The dataset cannot be fetched automatically (ScanNet); the message says how to get it."""
 
@@ -165,7 +204,7 @@ class DatasetInfo:
     base_url: str
     scenes: tuple[str, ...]  # the valid names (TUM: the default list; any matching name is valid)
     archives: Callable[[str], list[str]]
-    unpack: Callable[[str, dict[str, Path], Path], list[str]]
+    unpack: Callable[[str, dict[str, Path], Path, int], list[str]]  # (..., staging, max bytes)
     licence: str
 
 
@@ -258,6 +297,36 @@ def _open(url: str, offset: int):
         raise DownloadError(f"{url}: {reason}") from None
 
 
+def looks_like_html(head: bytes) -> bool:
+    """True when the first bytes of a body are an HTML page (no zip, gzip or tar starts so)."""
+    text = head[:2048].lstrip(b"\xef\xbb\xbf \t\r\n").lower()
+    return text.startswith(b"<") and (
+        text.startswith(b"<!doctype html") or any(t in text for t in (b"<html", b"<head", b"<body"))
+    )
+
+
+def _refuse_html(url: str, resp, offset: int) -> bytes:
+    """The first chunk of the body; :class:`DownloadError` naming ``url`` when the server
+    answered with an HTML page (``Content-Type``, unless the body from byte 0 starts like a zip
+    or gzip; or the first bytes of a body from byte 0) instead of the archive. Called before
+    anything is written."""
+    ctype = resp.headers.get("Content-Type") or ""
+    try:
+        first = resp.read(CHUNK)
+    except (OSError, http.client.HTTPException) as e:
+        raise _Interrupted(str(e) or type(e).__name__) from None
+    is_html = ctype.split(";")[0].strip().lower() in HTML_TYPES
+    if is_html and offset == 0 and first.startswith(ARCHIVE_MAGIC):
+        is_html = False  # a mislabelled archive: its content decides
+    if is_html or (offset == 0 and looks_like_html(first)):
+        what = f"Content-Type {ctype.split(';')[0].strip()}" if is_html else "an HTML body"
+        raise DownloadError(
+            f"{url}: got an HTML page ({what}), not the archive (a login wall or an error page?);"
+            " nothing saved"
+        )
+    return first
+
+
 def fetch_into(url: str, part: Path) -> None:
     """Bring ``part`` to the complete content of ``url``: resume it with a Range request, or
     restart it when the server answers 200 (ignoring Range) or a different range. Raises
@@ -286,14 +355,18 @@ def fetch_into(url: str, part: Path) -> None:
             offset = 0
             length = resp.headers.get("Content-Length")
             total = int(length) if length and length.isdigit() else None
-        _copy_response(resp, part, mode, offset, total)
+        first = _refuse_html(url, resp, offset)
+        _copy_response(resp, part, mode, offset, total, first)
     size = part.stat().st_size
     if total is not None and size != total:
         raise _Interrupted(f"connection closed at {size} of {total} bytes")
 
 
-def _copy_response(resp, part: Path, mode: str, offset: int, total: int | None) -> None:
-    """Stream the response body into ``part`` with a progress bar (shown only on a terminal)."""
+def _copy_response(
+    resp, part: Path, mode: str, offset: int, total: int | None, first: bytes = b""
+) -> None:
+    """Stream ``first`` (the body's first chunk, already read) and the rest of the response body
+    into ``part`` with a progress bar (shown only on a terminal)."""
     part.parent.mkdir(parents=True, exist_ok=True)
     with (
         open(part, mode) as f,
@@ -308,6 +381,8 @@ def _copy_response(resp, part: Path, mode: str, offset: int, total: int | None) 
             leave=False,
         ) as bar,
     ):
+        f.write(first)
+        bar.update(len(first))
         while True:
             try:
                 chunk = resp.read(CHUNK)
@@ -364,24 +439,112 @@ def safe_member(label: str, name: str) -> PurePosixPath:
     return PurePosixPath(*[p for p in parts if p not in ("", ".")])
 
 
+def _fmt_bytes(n: float) -> str:
+    """``1234567`` -> ``'1.2 MB'`` (decimal units, as ``--max-unpacked-gb``)."""
+    for unit, size in (("GB", 10**9), ("MB", 10**6), ("kB", 10**3)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} B"
+
+
+@dataclass
+class UnpackBudget:
+    """How many bytes one downloaded archive may unpack to: at most ``max_bytes`` in all, and
+    at most :data:`MAX_RATIO` times ``packed`` (the downloaded file's size) once past
+    :data:`RATIO_FLOOR`. Nested archives share their outer archive's budget. ``written`` counts
+    the bytes written so far."""
+
+    label: str
+    packed: int
+    max_bytes: int
+    written: int = 0
+
+    @classmethod
+    def of(cls, archive: Path, max_bytes: int) -> UnpackBudget:
+        """A fresh budget for the downloaded file ``archive``."""
+        return cls(archive.name, archive.stat().st_size, max_bytes)
+
+    def check(self, label: str, total: int, verb: str) -> None:
+        """:class:`UnpackLimitError` naming ``label`` when ``total`` bytes (``verb``: what the
+        archive does with them) break the limit or the ratio."""
+        if total > self.max_bytes:
+            raise UnpackLimitError(
+                f"{label}: {verb} more than {_fmt_bytes(self.max_bytes)} unpacked (the"
+                f" --max-unpacked-gb limit, {self.max_bytes / GB:g}); refusing, nothing unpacked"
+            )
+        if total > RATIO_FLOOR and total > MAX_RATIO * max(self.packed, 1):
+            source = "" if label == self.label else f" (the downloaded {self.label})"
+            raise UnpackLimitError(
+                f"{label}: {verb} {_fmt_bytes(total)} unpacked from {_fmt_bytes(self.packed)}"
+                f"{source}, over {MAX_RATIO} times its size: a zip bomb?; refusing, nothing"
+                " unpacked"
+            )
+
+    def add(self, label: str, n: int) -> None:
+        """Count ``n`` more bytes written (raises as :meth:`check`)."""
+        self.written += n
+        self.check(label, self.written, "writes")
+
+
 def _members(archive: Path, label: str):
-    """Yield ``(relative path, is_dir, open())`` for the members of a zip or tar archive in
-    archive order, each name and type checked before it is used (the caller unpacks into a
-    staging folder that is thrown away on any error)."""
+    """Yield ``(relative path, is_dir, declared size, open())`` for the members of a zip or tar
+    archive in archive order, each name and type checked before it is used (the caller unpacks
+    into a staging folder that is thrown away on any error)."""
     if zipfile.is_zipfile(archive):
         with zipfile.ZipFile(archive) as zf:
             for info in zf.infolist():
                 rel = safe_member(label, info.filename)
                 if (info.external_attr >> 16) & 0o170000 == 0o120000:
                     raise UnsafeArchiveError(f"{label}: unsafe member {info.filename!r} (a link)")
-                yield rel, info.is_dir(), (lambda info=info: zf.open(info))
+                yield rel, info.is_dir(), info.file_size, (lambda info=info: zf.open(info))
         return
     with tarfile.open(archive) as tf:
         for m in tf:  # streaming: one pass over a .tgz
             rel = safe_member(label, m.name)
             if not (m.isfile() or m.isdir()):
                 raise UnsafeArchiveError(f"{label}: unsafe member {m.name!r} (link or device)")
-            yield rel, m.isdir(), (lambda m=m: tf.extractfile(m))
+            yield rel, m.isdir(), m.size, (lambda m=m: tf.extractfile(m))
+
+
+def _declared_size(archive: Path, label: str, select) -> int:
+    """The uncompressed bytes a zip's central directory declares for the members ``select``
+    keeps (0 for a tar: a stream declares its sizes one member at a time)."""
+    if not zipfile.is_zipfile(archive):
+        return 0
+    total = 0
+    for rel, is_dir, size, _ in _members(archive, label):
+        target = select(rel) if select is not None else rel
+        if not is_dir and target is not None and target != PurePosixPath():
+            total += size
+    return total
+
+
+def _copy_counted(src, dst, budget: UnpackBudget, label: str) -> None:
+    """Copy a member's stream to ``dst`` in chunks, counting each against ``budget``."""
+    while chunk := src.read(CHUNK):
+        budget.add(label, len(chunk))
+        dst.write(chunk)
+
+
+def _write_member(
+    out: Path, is_dir: bool, opener, budget: UnpackBudget, label: str, member: str
+) -> bool:
+    """Create folder ``out`` or write file ``out`` from ``opener()`` (never replacing a file);
+    returns whether a file was written. :class:`DuplicateMemberError` naming ``label`` and
+    ``member`` when the path is already taken."""
+    try:
+        if is_dir:
+            out.mkdir(parents=True, exist_ok=True)
+            return False
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with opener() as src, open(out, "xb") as dst:
+            _copy_counted(src, dst, budget, label)
+        return True
+    except (FileExistsError, NotADirectoryError):
+        raise DuplicateMemberError(
+            f"{label}: duplicate member {member!r} (another member already wrote that path, or"
+            " a file where another has a folder); refusing to unpack"
+        ) from None
 
 
 def extract(
@@ -390,29 +553,37 @@ def extract(
     select: Callable[[PurePosixPath], PurePosixPath | None] | None = None,
     label: str | None = None,
     blame: Path | None = None,
+    budget: UnpackBudget | None = None,
 ) -> int:
     """Unpack a zip / tar(.gz) into ``dest`` safely; ``select`` maps a member's relative path to
     where it goes under ``dest`` (``None`` skips it). Returns the number of files written.
 
     ``label`` names the archive in errors; ``blame`` is the downloaded file a read error is
-    blamed on (:class:`CorruptArchiveError`; defaults to ``archive``)."""
+    blamed on (:class:`CorruptArchiveError`; defaults to ``archive``); ``budget`` limits the
+    bytes written (:class:`UnpackBudget`; default: this archive's, with
+    :data:`DEFAULT_MAX_UNPACKED_GB`). A zip's declared sizes are checked before anything is
+    written. Raises :class:`UnsafeArchiveError`, :class:`DuplicateMemberError`,
+    :class:`UnpackLimitError` or :class:`CorruptArchiveError`, each naming ``label``."""
     label = label or archive.name
+    budget = budget or UnpackBudget.of(archive, int(DEFAULT_MAX_UNPACKED_GB * GB))
     written = 0
     try:
-        for rel, is_dir, opener in _members(archive, label):
+        declared = _declared_size(archive, label, select)
+        budget.check(label, budget.written + declared, "declares")
+        for rel, is_dir, size, opener in _members(archive, label):
             target = select(rel) if select is not None else rel
             if target is None or target == PurePosixPath():
                 continue
+            if not is_dir:
+                budget.check(label, budget.written + size, "declares")
             out = Path(dest, target)
-            if is_dir:
-                out.mkdir(parents=True, exist_ok=True)
-                continue
-            out.parent.mkdir(parents=True, exist_ok=True)
-            with opener() as src, open(out, "wb") as dst:
-                shutil.copyfileobj(src, dst, CHUNK)
-            written += 1
+            written += _write_member(out, is_dir, opener, budget, label, rel.as_posix())
     except (zipfile.BadZipFile, tarfile.TarError, EOFError, zlib.error) as e:
-        raise CorruptArchiveError(blame or archive, f"{label}: corrupt archive ({e})") from None
+        with open(archive, "rb") as f:
+            html = looks_like_html(f.read(2048))
+        detail = " ".join(str(e).split())  # tarfile's ReadError spans lines
+        why = "an HTML page, not an archive" if html else f"corrupt archive ({detail})"
+        raise CorruptArchiveError(blame or archive, f"{label}: {why}") from None
     return written
 
 
@@ -421,16 +592,20 @@ def _require(path: Path, archive: str, what: str) -> None:
         raise DownloadError(f"{archive}: not the expected layout, {what} is missing")
 
 
-def _unpack_seven_scenes(scene: str, archives: dict[str, Path], staging: Path) -> list[str]:
+def _unpack_seven_scenes(
+    scene: str, archives: dict[str, Path], staging: Path, max_bytes: int
+) -> list[str]:
     """``<scene>.zip`` -> ``staging/<scene>/{seq-XX/, TrainSplit.txt, TestSplit.txt}``, the
-    nested ``seq-XX.zip`` files unpacked in place and removed."""
+    nested ``seq-XX.zip`` files unpacked in place and removed (all within one budget of
+    ``max_bytes``)."""
     (archive,) = archives.values()
-    extract(archive, staging)
+    budget = UnpackBudget.of(archive, max_bytes)
+    extract(archive, staging, budget=budget)
     scene_dir = staging / scene
     _require(scene_dir, archive.name, f"top folder {scene}/")
     for inner in sorted(scene_dir.glob("seq-*.zip")):
         label = f"{archive.name}:{scene}/{inner.name}"
-        extract(inner, scene_dir, label=label, blame=archive)
+        extract(inner, scene_dir, label=label, blame=archive, budget=budget)
         inner.unlink()
     for split in ("TrainSplit.txt", "TestSplit.txt"):
         _require(scene_dir / split, archive.name, f"{scene}/{split}")
@@ -439,10 +614,13 @@ def _unpack_seven_scenes(scene: str, archives: dict[str, Path], staging: Path) -
     return [scene]
 
 
-def _unpack_tum(sequence: str, archives: dict[str, Path], staging: Path) -> list[str]:
-    """``<sequence>.tgz`` -> ``staging/<sequence>/{rgb.txt, depth.txt, groundtruth.txt, ...}``."""
+def _unpack_tum(
+    sequence: str, archives: dict[str, Path], staging: Path, max_bytes: int
+) -> list[str]:
+    """``<sequence>.tgz`` -> ``staging/<sequence>/{rgb.txt, depth.txt, groundtruth.txt, ...}``
+    (at most ``max_bytes``)."""
     (archive,) = archives.values()
-    extract(archive, staging)
+    extract(archive, staging, budget=UnpackBudget.of(archive, max_bytes))
     for name in ("rgb.txt", "depth.txt", "groundtruth.txt"):
         _require(staging / sequence / name, archive.name, f"{sequence}/{name}")
     return [sequence]
@@ -456,9 +634,12 @@ def _strip_top(rel: PurePosixPath, known: str) -> tuple[str, ...]:
     return parts
 
 
-def _unpack_rgbd_v2(scene: str, archives: dict[str, Path], staging: Path) -> list[str]:
+def _unpack_rgbd_v2(
+    scene: str, archives: dict[str, Path], staging: Path, max_bytes: int
+) -> list[str]:
     """The members of one scene_XX from the two whole-dataset zips -> ``staging/pc/XX.*`` and
-    ``staging/imgs/scene_XX/`` (the extra top folder stripped)."""
+    ``staging/imgs/scene_XX/`` (the extra top folder stripped; at most ``max_bytes`` from each
+    zip)."""
     imgs_zip, pc_zip = (archives[name] for name in RGBD_V2_ARCHIVES)
     num = scene.split("_")[1]
 
@@ -471,15 +652,17 @@ def _unpack_rgbd_v2(scene: str, archives: dict[str, Path], staging: Path) -> lis
         ok = len(parts) == 2 and parts[0] == "pc" and parts[1].startswith(f"{num}.")
         return PurePosixPath(*parts) if ok else None
 
-    extract(imgs_zip, staging, select_imgs)
-    extract(pc_zip, staging, select_pc)
+    extract(imgs_zip, staging, select_imgs, budget=UnpackBudget.of(imgs_zip, max_bytes))
+    extract(pc_zip, staging, select_pc, budget=UnpackBudget.of(pc_zip, max_bytes))
     _require(staging / "imgs" / scene, imgs_zip.name, f"imgs/{scene}/")
     _require(staging / "pc" / f"{num}.pose", pc_zip.name, f"pc/{num}.pose")
     pc_files = sorted(f"pc/{p.name}" for p in (staging / "pc").iterdir())
     return [*pc_files, f"imgs/{scene}"]  # the scene folder last: it makes the scene visible
 
 
-def _unpack_nothing(scene: str, archives: dict[str, Path], staging: Path) -> list[str]:
+def _unpack_nothing(
+    scene: str, archives: dict[str, Path], staging: Path, max_bytes: int
+) -> list[str]:
     raise ManualDownloadError("ScanNet is not downloadable here; see scannet_instructions()")
 
 
@@ -593,40 +776,121 @@ def _already_unpacked(marker: Path, root: Path) -> list[str] | None:
     return None
 
 
-def commit(staging: Path, root: Path, rels: Iterable[str]) -> None:
-    """Move ``staging/<rel>`` to ``root/<rel>`` in order (renames on one file system); an
-    existing target (a half-done earlier unpack) is moved into the staging folder first."""
-    replaced = staging / ".replaced"
-    for rel in rels:
-        src, dst = staging / rel, root / rel
+def _move_new(src: Path, dst: Path) -> bool:
+    """Move ``src`` to ``dst`` only if ``dst`` does not exist (a file by ``link`` + ``unlink``,
+    which cannot replace anything; a folder by ``rename``, which fails on a non-empty one);
+    returns whether it moved."""
+    try:
+        if src.is_dir():
+            os.rename(src, dst)
+        else:
+            try:
+                os.link(src, dst)
+            except FileExistsError:
+                return False
+            except OSError:  # no hard links on this file system
+                if dst.exists() or dst.is_symlink():
+                    return False
+                os.rename(src, dst)
+                return True
+            src.unlink()
+        return True
+    except OSError as e:
+        if e.errno in (errno.EEXIST, errno.ENOTEMPTY, errno.ENOTDIR, errno.EISDIR):
+            return False
+        raise
+
+
+def _copy_new(src: Path, dst: Path) -> bool:
+    """Copy file ``src`` to ``dst`` on another file system: into a temporary sibling first, then
+    moved in only if ``dst`` is still absent; returns whether it was."""
+    fd, tmp = tempfile.mkstemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".download")
+    os.close(fd)
+    try:
+        shutil.copyfile(src, tmp)
+        return _move_new(Path(tmp), dst)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
+def _merge(src: Path, dst: Path, rel: str, kept: list[str]) -> None:
+    """Bring ``src`` (staged) to ``dst`` without deleting or replacing anything: move it in when
+    ``dst`` is absent (copy it across file systems, e.g. into a symlinked scene folder), merge
+    folder into folder, leave a file of the same content, and add ``rel`` to ``kept`` where
+    ``dst`` holds something else."""
+    if not (dst.exists() or dst.is_symlink()):
         dst.parent.mkdir(parents=True, exist_ok=True)
-        if dst.exists() or dst.is_symlink():
-            aside = replaced / rel
-            aside.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(dst, aside)
-        os.replace(src, dst)
+        try:
+            if _move_new(src, dst):
+                return
+        except OSError as e:
+            if e.errno != errno.EXDEV:
+                raise
+            if src.is_file() and _copy_new(src, dst):
+                return
+            if src.is_dir():
+                dst.mkdir(exist_ok=True)
+    if src.is_dir() and dst.is_dir():
+        for child in sorted(src.iterdir()):
+            _merge(child, dst / child.name, f"{rel}/{child.name}", kept)
+    elif not (src.is_file() and dst.is_file() and filecmp.cmp(src, dst, shallow=False)):
+        kept.append(rel)
 
 
-def unpack_scene(name: str, scene: str, archives: dict[str, Path], root: Path) -> list[str]:
-    """Unpack one scene into a staging folder under ``<root>/.downloads`` and commit it into
-    ``root``; returns the committed paths (relative to root), the scene's folder last. A corrupt
-    archive is moved aside so that the next run fetches it again."""
+def commit(staging: Path, root: Path, rels: Iterable[str]) -> list[str]:
+    """Move ``staging/<rel>`` into ``root/<rel>`` in order (renames on one file system) without
+    deleting or overwriting anything already under ``root`` (:func:`_merge`). Returns the paths
+    (relative to ``root``) left as they were because they differ from the archive's."""
+    kept: list[str] = []
+    for rel in rels:
+        try:
+            _merge(staging / rel, root / rel, rel, kept)
+        except OSError as e:
+            raise DownloadError(
+                f"{root / rel}: cannot move the unpacked files in ({e.strerror or e})"
+            ) from None
+    return kept
+
+
+def unpack_scene(
+    name: str,
+    scene: str,
+    archives: dict[str, Path],
+    root: Path,
+    max_bytes: int = int(DEFAULT_MAX_UNPACKED_GB * GB),
+) -> tuple[list[str], list[str]]:
+    """Unpack one scene into a staging folder under ``<root>/.downloads`` (at most ``max_bytes``
+    per archive) and commit it into ``root``; returns the committed paths (relative to root, the
+    scene's folder last) and the paths kept as they were (:func:`commit`). A corrupt archive is
+    moved aside so that the next run fetches it again; on any error nothing is moved in."""
     downloads = root / DOWNLOADS
     for stale in downloads.glob(f"unpack-{name}-{scene}-*"):
         shutil.rmtree(stale, ignore_errors=True)  # left by a killed run
     staging = Path(tempfile.mkdtemp(prefix=f"unpack-{name}-{scene}-", dir=downloads))
     try:
         try:
-            rels = dataset_info(name).unpack(scene, archives, staging)
+            rels = dataset_info(name).unpack(scene, archives, staging, max_bytes)
         except CorruptArchiveError as e:
             bad = move_aside(e.path) if e.path.is_file() else e.path
             raise DownloadError(
                 f"{e} (moved aside to {bad}; run again to download it again)"
             ) from None
-        commit(staging, root, rels)
-        return rels
+        return rels, commit(staging, root, rels)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+def _warn_kept(name: str, scene: str, kept: list[str]) -> None:
+    """One warning line counting and naming the files kept as the user's."""
+    shown = ", ".join(kept[:3]) + (f" and {len(kept) - 3} more" if len(kept) > 3 else "")
+    log.warning(
+        "%s %s: kept %d of your path(s) that differ from the archive's (%s) as they are;"
+        " move them away and run again to get the archive's versions",
+        name,
+        scene,
+        len(kept),
+        shown,
+    )
 
 
 def download_dataset(
@@ -637,13 +901,15 @@ def download_dataset(
     checksums: dict[str, str | None] | None = None,
     keep_archives: bool = False,
     retries: int = 2,
+    max_unpacked_gb: float = DEFAULT_MAX_UNPACKED_GB,
 ) -> list[Path]:
     """Download and unpack ``scenes`` of dataset ``name`` under ``root`` (see module doc).
 
     ``scenes``: names as in :data:`DATASETS` (default: the dataset's list); ``base_url``
     replaces the official host prefix; ``checksums``: archive file name -> ``"sha256:<hex>"`` /
     ``"md5:<hex>"``, on top of :data:`CHECKSUMS`; ``keep_archives`` keeps the downloaded
-    archives; ``retries``: resumes of a dropped connection per archive. Returns each scene's
+    archives; ``retries``: resumes of a dropped connection per archive; ``max_unpacked_gb``:
+    the most one archive may unpack to (:class:`UnpackBudget`). Returns each scene's
     folder (``<root>/<scene>``, ``<root>/<sequence>``, ``<root>/imgs/scene_XX``). Raises
     :class:`UsageError` for unknown names, :class:`ManualDownloadError` for ScanNet and
     :class:`DownloadError` for anything that fails on the way.
@@ -652,6 +918,8 @@ def download_dataset(
     if name == "scannet":
         raise ManualDownloadError(scannet_instructions(root))
     scenes = check_scenes(name, scenes)
+    if not 0 < max_unpacked_gb < float("inf"):
+        raise UsageError(f"max_unpacked_gb={max_unpacked_gb}: expected a number of GB > 0")
     root = Path(root)
     downloads = root / DOWNLOADS
     downloads.mkdir(parents=True, exist_ok=True)
@@ -674,8 +942,11 @@ def download_dataset(
                     )
             archives = {PurePosixPath(rel).name: fetched[rel] for rel in info.archives(scene)}
             log.info("unpack %s %s", name, scene)
-            rels = unpack_scene(name, scene, archives, root)
-            marker.write_text("".join(f"{rel}\n" for rel in rels))
+            rels, kept = unpack_scene(name, scene, archives, root, int(max_unpacked_gb * GB))
+            if kept:
+                _warn_kept(name, scene, kept)
+            # the kept paths are listed too: one moved away makes the next run install it
+            atomic_write_text(marker, "".join(f"{rel}\n" for rel in [*kept, *rels]))
         out.append(root / rels[-1])
         for rel in info.archives(scene):
             still_needed[rel] -= 1
@@ -694,6 +965,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+def _positive_gb(text: str) -> float:
+    """``--max-unpacked-gb`` value: a number > 0 (a one-line usage error otherwise)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number of GB > 0")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog=PROG,
@@ -709,11 +991,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--root", required=True, type=Path, help="dataset root to fill")
     p.add_argument("--base-url", help="mirror replacing the official host prefix")
     p.add_argument("--keep-archives", action="store_true", help="keep the downloaded archives")
+    p.add_argument(
+        "--max-unpacked-gb",
+        type=_positive_gb,
+        default=DEFAULT_MAX_UNPACKED_GB,
+        metavar="GB",
+        help="refuse an archive that unpacks to more than this (default %(default)g)",
+    )
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """CLI edge: 0 done, 1 download / unpack failed (one line on stderr), 2 usage error."""
+    """CLI edge: 0 done, 1 download / unpack failed (one line on stderr), 2 usage error, 130
+    interrupted (Ctrl-C; a ``.part`` is resumed by the next run)."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -739,10 +1029,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             scenes,
             base_url=args.base_url,
             keep_archives=args.keep_archives,
+            max_unpacked_gb=args.max_unpacked_gb,
         )
     except DownloadError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
+    except OSError as e:  # the root not writable, the disk full, ...
+        print(f"{PROG}: error: {e.filename or args.root}: {e.strerror or e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; run again to resume", file=sys.stderr)
+        return 130
     finally:
         log.removeHandler(handler)
         log.setLevel(previous_level)

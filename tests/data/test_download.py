@@ -6,8 +6,11 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
 import re
+import shutil
 import tarfile
+import tempfile
 import threading
 import zipfile
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -39,7 +42,8 @@ K_V2 = (570.3, 570.3, 320.0, 240.0)
 class RangeServer(ThreadingHTTPServer):
     """Serves files under ``root``; logs ``(path, Range header, status)`` per request.
     ``ignore_range`` answers every GET with 200 and the whole file; ``cut_once[path] = n`` sends
-    only the first n body bytes of the next response for ``path`` and drops the connection."""
+    only the first n body bytes of the next response for ``path`` and drops the connection;
+    ``html[path] = (content type, body)`` answers ``path`` with that page (a login wall)."""
 
     daemon_threads = True
 
@@ -49,6 +53,7 @@ class RangeServer(ThreadingHTTPServer):
         self.requests: list[tuple[str, str | None, int]] = []
         self.ignore_range = False
         self.cut_once: dict[str, int] = {}
+        self.html: dict[str, tuple[str, bytes]] = {}
 
     def url(self, prefix: str) -> str:
         return f"http://127.0.0.1:{self.server_address[1]}/{prefix}"
@@ -61,6 +66,15 @@ class RangeHandler(BaseHTTPRequestHandler):
         path = unquote(urlsplit(self.path).path)
         rng = self.headers.get("Range")
         file = self.server.root / path.lstrip("/")
+        if path in self.server.html:
+            ctype, page = self.server.html[path]
+            self.server.requests.append((path, rng, 200))
+            self.send_response(200)
+            self.send_header("Content-Type", ctype)
+            self.send_header("Content-Length", str(len(page)))
+            self.end_headers()
+            self.wfile.write(page)
+            return
         if not file.is_file():
             self.server.requests.append((path, rng, 404))
             self.send_error(404, "Not Found")
@@ -95,12 +109,15 @@ class RangeHandler(BaseHTTPRequestHandler):
 # ----------------------------------------------------------------------------- archives
 
 
-def _zip(path: Path, members: dict[str, bytes | Path]) -> None:
+def _zip(path: Path, members: dict[str, bytes | Path], deflate: bool = False) -> None:
+    """A zip of ``members`` (stored, or deflated with ``deflate``)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+    with zipfile.ZipFile(path, "w") as zf:
         for name, data in members.items():
             zf.writestr(
-                zipfile.ZipInfo(name), data.read_bytes() if isinstance(data, Path) else data
+                zipfile.ZipInfo(name),
+                data.read_bytes() if isinstance(data, Path) else data,
+                zipfile.ZIP_DEFLATED if deflate else zipfile.ZIP_STORED,
             )
 
 
@@ -409,14 +426,21 @@ def test_corrupt_nested_archive_leaves_no_half_scene(server, tmp_path):
     assert not (root / ".downloads" / "seven_scenes-heads.done").exists()
 
 
-def test_half_unpacked_scene_without_marker_is_replaced(site, server, tmp_path):
-    root = tmp_path / "7s"  # as if a run died between moving the scene in and its marker
-    (root / "chess" / "seq-01").mkdir(parents=True)
-    (root / "chess" / "seq-01" / "frame-000009.pose.txt").write_text("half")
+def test_half_unpacked_scene_without_marker_is_completed(site, server, tmp_path, caplog):
+    """As if a run died while moving the scene in: what is there is the archive's (left as it
+    is), the rest is moved in, a file the archive does not hold is untouched, nothing is
+    counted as kept."""
+    root, src = tmp_path / "7s", site["src"] / "7s"
+    (root / "chess").mkdir(parents=True)
+    shutil.copytree(src / "chess" / "seq-01", root / "chess" / "seq-01")
+    (root / "chess" / "seq-01" / "notes.txt").write_text("mine")
     download_dataset("seven_scenes", root, ["chess"], base_url=server.url("7scenes"))
-    assert not (root / "chess" / "seq-01" / "frame-000009.pose.txt").exists()
-    assert_same_dataset("seven_scenes", root, site["src"] / "7s")
-    assert leftovers(root) == []
+    assert (root / "chess" / "seq-01" / "notes.txt").read_text() == "mine"
+    (root / "chess" / "seq-01" / "notes.txt").unlink()
+    assert_same_dataset("seven_scenes", root, src)
+    assert leftovers(root) == [] and "kept" not in caplog.text
+    marker = root / ".downloads" / "seven_scenes-chess.done"
+    assert marker.read_text() == "chess\n"
 
 
 # ----------------------------------------------------------------------------- CLI edge
@@ -481,3 +505,283 @@ def test_official_urls():
         "http://mirror/x/rgbd-scenes-v2_imgs.zip",
         "http://mirror/x/rgbd-scenes-v2_pc.zip",
     ]
+
+
+# ----------------------------------------------------------------------------- user files
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` as ``{relative path: content}``."""
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes() for p in folder.rglob("*") if p.is_file()
+    }
+
+
+def test_existing_scene_folder_keeps_the_users_files(site, server, tmp_path, capsys):
+    """Issue 23 case 6: your own files in an existing scene folder are never deleted; a file
+    the archive also holds, with other content, is kept as yours, counted in one line, and
+    installed from the archive once you move it away."""
+    root, src = tmp_path / "7s", site["src"] / "7s" / "chess"
+    mine = {
+        "chess/camera-intrinsics.txt": b"585 585 320 240\n",
+        "chess/seq-01/my_annotations.json": b'{"chair": 3}\n',
+        "chess/seq-01/frame-000000.pose.txt": b"my corrected pose\n",  # the archive has one too
+    }
+    for rel, data in mine.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_bytes(data)
+    argv = ["seven_scenes", "--scenes", "chess", "--root", str(root)]
+    assert main([*argv, "--base-url", server.url("7scenes")]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if "kept" in line]
+    assert len(err) == 1
+    assert "kept 1 " in err[0] and "chess/seq-01/frame-000000.pose.txt" in err[0]
+    got = _tree(root / "chess")
+    for rel, data in mine.items():
+        assert got[rel.removeprefix("chess/")] == data
+    want = _tree(src)
+    assert set(got) == set(want) | {"camera-intrinsics.txt", "seq-01/my_annotations.json"}
+    installed = set(want) - {"seq-01/frame-000000.pose.txt"}
+    assert {k: got[k] for k in installed} == {k: want[k] for k in installed}
+    assert leftovers(root) == []
+    # a later run leaves it all alone; moving the kept file away installs the archive's one
+    n = len(server.requests)
+    assert main([*argv, "--base-url", server.url("7scenes")]) == 0
+    assert len(server.requests) == n and "kept" not in capsys.readouterr().err
+    (root / "chess/seq-01/frame-000000.pose.txt").rename(tmp_path / "my_pose.txt")
+    assert main([*argv, "--base-url", server.url("7scenes")]) == 0
+    assert "kept" not in capsys.readouterr().err
+    got = _tree(root / "chess")
+    assert {k: got[k] for k in want} == want
+    assert got["camera-intrinsics.txt"] == mine["chess/camera-intrinsics.txt"]
+    assert got["seq-01/my_annotations.json"] == mine["chess/seq-01/my_annotations.json"]
+
+
+def test_a_file_where_the_archive_has_a_folder_is_kept(server, tmp_path, caplog):
+    root = tmp_path / "7s"
+    (root / "chess").mkdir(parents=True)
+    (root / "chess" / "seq-02").write_bytes(b"my file")
+    download_dataset("seven_scenes", root, ["chess"], base_url=server.url("7scenes"))
+    assert (root / "chess" / "seq-02").read_bytes() == b"my file"
+    assert (root / "chess" / "seq-01" / "frame-000001.color.png").is_file()
+    (line,) = [r.getMessage() for r in caplog.records if "kept" in r.getMessage()]
+    assert "kept 1 " in line and "chess/seq-02" in line
+
+
+def test_a_symlinked_scene_folder_on_another_disk_is_filled_not_replaced(site, server, tmp_path):
+    """``<root>/chess`` a link to a folder on another file system: the link stays, the files are
+    copied into its target (a rename cannot cross file systems), your file there untouched."""
+    other = Path("/dev/shm")
+    if not other.is_dir() or not os.access(other, os.W_OK):
+        pytest.skip("no /dev/shm to stand for another disk")
+    if other.stat().st_dev == tmp_path.stat().st_dev:
+        pytest.skip("/dev/shm is on the same file system as tmp_path")
+    target = Path(tempfile.mkdtemp(dir=other, prefix="oca-download-test-"))
+    try:
+        (target / "mine.txt").write_text("mine")
+        root = tmp_path / "7s"
+        root.mkdir()
+        (root / "chess").symlink_to(target)
+        download_dataset("seven_scenes", root, ["chess"], base_url=server.url("7scenes"))
+        assert (root / "chess").is_symlink() and (target / "mine.txt").read_text() == "mine"
+        (target / "mine.txt").unlink()
+        assert_same_dataset("seven_scenes", root, site["src"] / "7s")
+        assert not list(target.rglob("*.download")) and leftovers(root) == []
+    finally:
+        shutil.rmtree(target, ignore_errors=True)
+
+
+# ----------------------------------------------------------------------------- size limits
+
+
+def _seven_scenes_members(scene: str, extra: dict[str, bytes], seq: dict[str, bytes]) -> dict:
+    """A valid 7-Scenes scene zip's members (splits, one seq-01.zip holding a frame and
+    ``seq``) plus ``extra`` in the outer zip."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("seq-01/frame-000000.pose.txt", b"1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+        for name, data in seq.items():
+            zf.writestr(name, data)
+    return {
+        f"{scene}/TrainSplit.txt": b"sequence1\n",
+        f"{scene}/TestSplit.txt": b"sequence1\n",
+        f"{scene}/seq-01.zip": buf.getvalue(),
+        **extra,
+    }
+
+
+@pytest.mark.parametrize(
+    "scene, nested, archive",
+    [("fire", False, "fire.zip"), ("office", True, "office.zip:office/seq-01.zip")],
+)
+def test_zip_bomb_is_refused_before_unpacking(server, tmp_path, capsys, scene, nested, archive):
+    """80 MiB of zeros deflate to ~80 kB: a small zip bomb, in the scene zip or in its nested
+    seq-01.zip (which counts against the downloaded file's size)."""
+    zeros = bytes(80 << 20)
+    extra = {} if nested else {f"{scene}/big.bin": zeros}
+    seq = {"seq-01/big.bin": zeros} if nested else {}
+    www = tmp_path / "www"
+    _zip(www / "7scenes" / f"{scene}.zip", _seven_scenes_members(scene, extra, seq), deflate=True)
+    server.root = www
+    root = tmp_path / "root"
+    argv = ["seven_scenes", "--scenes", scene, "--root", str(root)]
+    assert main([*argv, "--base-url", server.url("7scenes")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"{download.PROG}: error: {archive}: declares ")
+    assert "zip bomb" in err and "nothing unpacked" in err
+    assert not (root / scene).exists() and leftovers(root) == [f"{scene}.zip"]  # kept
+    assert sum(p.stat().st_size for p in root.rglob("*") if p.is_file()) < 1 << 20
+
+
+def test_unpacked_size_cap_is_enforced_while_unpacking(server, tmp_path, capsys):
+    """A tgz has no table of sizes up front: the cap holds while it streams (each member under
+    it, their sum over it); what was written is thrown away, nothing of the sequence moved in."""
+    seq = "rgbd_dataset_freiburg1_big"
+    rng = np.random.default_rng(0)
+    members = {f"{seq}/{n}.txt": b"" for n in ("rgb", "depth", "groundtruth")}
+    members |= {f"{seq}/rgb/{i:03d}.png": rng.bytes(100_000) for i in range(30)}  # 3 MB
+    www = tmp_path / "www"
+    _tgz(www / "tum" / "freiburg1" / f"{seq}.tgz", members)
+    server.root = www
+    root = tmp_path / "root"
+    argv = ["tum", "--scenes", seq, "--root", str(root), "--base-url", server.url("tum")]
+    assert main([*argv, "--max-unpacked-gb", "0.001"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"error: {seq}.tgz: declares more than 1 MB unpacked (the --max-unpacked-gb" in err
+    assert not (root / seq).exists() and leftovers(root) == [f"{seq}.tgz"]
+    # with room for it the kept archive unpacks, without a second download
+    assert main([*argv, "--max-unpacked-gb", "0.01"]) == 0
+    assert len(list((root / seq / "rgb").iterdir())) == 30 and len(server.requests) == 1
+
+
+def test_unpacked_size_cap_refuses_a_zip_from_its_declared_sizes(server, tmp_path):
+    root = tmp_path / "7s"
+    with pytest.raises(download.UnpackLimitError, match=r"^chess\.zip: declares more than 10 kB"):
+        download_dataset(
+            "seven_scenes", root, ["chess"], base_url=server.url("7scenes"), max_unpacked_gb=1e-5
+        )
+    assert not (root / "chess").exists() and leftovers(root) == ["chess.zip"]
+
+
+def test_budget_counts_the_bytes_written():
+    """The backstop behind the declared sizes: bytes actually written count too."""
+    budget = download.UnpackBudget("a.zip", packed=1000, max_bytes=5000)
+    budget.add("a.zip:b.zip", 4000)
+    with pytest.raises(download.UnpackLimitError, match=r"^a\.zip:b\.zip: writes more than 5 kB"):
+        budget.add("a.zip:b.zip", 1001)
+    big = download.UnpackBudget("c.tgz", packed=10**6, max_bytes=10**12)
+    big.add("c.tgz", download.RATIO_FLOOR)  # ratio 67 < 100: fine
+    with pytest.raises(download.UnpackLimitError, match=r"^c\.tgz: writes 1.\d+ GB unpacked from"):
+        big.add("c.tgz", 10**9)
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "abc", "nan"])
+def test_max_unpacked_gb_must_be_positive(tmp_path, capsys, value):
+    argv = ["tum", "--root", str(tmp_path / "r"), "--max-unpacked-gb", value]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "--max-unpacked-gb" in err and "> 0" in err
+    assert not (tmp_path / "r").exists()
+
+
+# ----------------------------------------------------------------------------- duplicates
+
+
+@pytest.mark.parametrize(
+    "members, member",
+    [
+        ([("fire/seq-02", b"a file"), ("fire/seq-02/", b"")], "fire/seq-02"),
+        ([("fire/seq-02", b"a file"), ("fire/seq-02/x.txt", b"x")], "fire/seq-02/x.txt"),
+        ([("fire/notes.txt", b"one"), ("fire/notes.txt", b"two")], "fire/notes.txt"),
+    ],
+)
+def test_duplicate_member_is_a_one_line_error(server, tmp_path, capsys, members, member):
+    www = tmp_path / "www"
+    path = www / "7scenes" / "fire.zip"
+    valid = _seven_scenes_members("fire", {}, {})
+    path.parent.mkdir(parents=True)
+    with pytest.warns(UserWarning) if members[0][0] == members[1][0] else _no_warning():
+        with zipfile.ZipFile(path, "w") as zf:
+            for name, data in [*valid.items(), *members]:
+                zf.writestr(name, data)
+    server.root = www
+    root = tmp_path / "root"
+    argv = ["seven_scenes", "--scenes", "fire", "--root", str(root)]
+    assert main([*argv, "--base-url", server.url("7scenes")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"{download.PROG}: error: fire.zip: duplicate member {member!r}")
+    assert not any("Traceback" in line for line in err)
+    assert not (root / "fire").exists() and not list((root / ".downloads").glob("unpack-*"))
+
+
+def _no_warning():
+    import contextlib
+
+    return contextlib.nullcontext()
+
+
+# ----------------------------------------------------------------------------- HTML answers
+
+
+LOGIN = b"<!DOCTYPE html>\n<html><head><title>Sign in</title></head><body>login</body></html>\n"
+
+
+@pytest.mark.parametrize("ctype", ["text/html; charset=utf-8", "application/octet-stream"])
+def test_html_answer_is_named_and_never_saved(server, tmp_path, capsys, ctype):
+    root, url = tmp_path / "7s", server.url("7scenes")
+    server.html["/7scenes/chess.zip"] = (ctype, LOGIN)
+    argv = ["seven_scenes", "--scenes", "chess", "--root", str(root), "--base-url", url]
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"{download.PROG}: error: {url}/chess.zip: got an HTML page (")
+    assert "not the archive" in err
+    assert leftovers(root) == [] and not (root / "chess").exists()
+
+
+def test_an_archive_mislabelled_as_html_is_taken_by_its_content(site, server, tmp_path):
+    root = tmp_path / "7s"
+    data = (site["www"] / "7scenes" / "chess.zip").read_bytes()
+    server.html["/7scenes/chess.zip"] = ("text/html", data)
+    download_dataset("seven_scenes", root, ["chess"], base_url=server.url("7scenes"))
+    assert_same_dataset("seven_scenes", root, site["src"] / "7s")
+
+
+def test_a_root_that_cannot_be_made_is_one_line(tmp_path, capsys):
+    (tmp_path / "file").write_text("not a folder")
+    argv = ["tum", "--scenes", TUM_SEQ, "--root", str(tmp_path / "file" / "root")]
+    assert main([*argv, "--base-url", "http://127.0.0.1:9/"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith(f"{download.PROG}: error: {tmp_path / 'file'}")
+
+
+def test_html_answer_to_a_resume_leaves_the_part_file(site, server, tmp_path):
+    root, url = tmp_path / "7s", server.url("7scenes")
+    part = root / ".downloads" / "chess.zip.part"
+    part.parent.mkdir(parents=True)
+    head = (site["www"] / "7scenes" / "chess.zip").read_bytes()[:1000]
+    part.write_bytes(head)
+    server.html["/7scenes/chess.zip"] = ("text/html", LOGIN)
+    with pytest.raises(DownloadError, match=r"chess\.zip: got an HTML page \(Content-Type"):
+        download_dataset("seven_scenes", root, ["chess"], base_url=url)
+    assert part.read_bytes() == head  # not truncated: the next run can still resume it
+    del server.html["/7scenes/chess.zip"]
+    download_dataset("seven_scenes", root, ["chess"], base_url=url)
+    assert server.requests[-1] == ("/7scenes/chess.zip", "bytes=1000-", 206)
+    assert frames.list_sequences("seven_scenes", root) == ["chess/seq-01", "chess/seq-02"]
+
+
+@pytest.mark.parametrize(
+    "saved, why",
+    [(LOGIN, "an HTML page, not an archive"), (b"garbage" * 100, "corrupt archive")],
+    ids=["html", "garbage"],
+)
+def test_a_bad_file_saved_as_the_archive_is_one_line(server, tmp_path, capsys, saved, why):
+    """An HTML page saved as the archive (by an older version) is named as such; any other
+    garbage is one line too (tarfile's ReadError spans several)."""
+    root = tmp_path / "7s"
+    (root / ".downloads").mkdir(parents=True)
+    (root / ".downloads" / "chess.zip").write_bytes(saved)
+    argv = ["seven_scenes", "--scenes", "chess", "--root", str(root)]
+    assert main([*argv, "--base-url", server.url("7scenes")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]  # after the log lines
+    assert err.startswith(f"{download.PROG}: error: chess.zip: {why}") and "moved aside" in err
+    assert leftovers(root) == ["chess.zip.bad"] and server.requests == []

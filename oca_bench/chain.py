@@ -70,8 +70,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from oca_bench.code_identity import code_identity
 from oca_bench.determinism import derive_seed
-from oca_bench.stages import StageSpec, content_key
+from oca_bench.stages import StageSpec, content_key, without_code
 
 OCA_KEYS = ("T", "tau", "gamma", "omega", "form")  # the OCA settings a stage or eval records
 # the design switches (conf/oca): recorded only where they differ from these defaults (``k``
@@ -213,7 +214,8 @@ def stage_seed(stage_cfg: dict) -> int:
     """The seed of one stage's random draws (initial weights, each step's draws, the shuffle):
     from the run's seed and the stage's own config, so that a continue stage never replays the
     draws of the pretraining it starts from."""
-    return derive_seed(int(stage_cfg["seed"]), content_key(stage_cfg))
+    # without the code digest: a cosmetic code change retrains to the same weights
+    return derive_seed(int(stage_cfg["seed"]), content_key(without_code(stage_cfg)))
 
 
 def stage_config(
@@ -229,6 +231,7 @@ def stage_config(
     cap: str = "train",
     epochs_done: int = 0,
     trainer: dict | None = None,
+    code: str | None = None,
 ) -> dict:
     """A stage's config (its content key decides its checkpoint).
 
@@ -239,10 +242,12 @@ def stage_config(
     ``second_stage`` = ``max_second_stage_pairs`` (each defaults to the train cap). A stage
     after ``epochs_done`` epochs of its chain resumes the step decay there: it starts at
     lr * lr_decay ** epochs_done. ``trainer``: the Lightning arguments that change the training
-    (:func:`trainer_key_args`), kept under ``trainer`` when there are any.
+    (:func:`trainer_key_args`), kept under ``trainer`` when there are any. ``code``: the digest
+    of the code that trains (:func:`oca_bench.code_identity.code_identity`'s ``train``), kept
+    under ``code`` when given.
 
     Returns ``{baseline, adapter, adapter_active, model, optim: {lr, weight_decay, lr_decay},
-    train: {epochs, max_pairs, role}, data, oca, seed[, trainer]}``.
+    train: {epochs, max_pairs, role}, data, oca, seed[, trainer][, code]}``.
     """
     t = scale["train"]
     max_pairs = t["max_train_pairs"]
@@ -266,6 +271,8 @@ def stage_config(
     }
     if trainer:  # only then: the default configs' stage keys stay as they were
         cfg["trainer"] = dict(trainer)
+    if code is not None:
+        cfg["code"] = code
     return cfg
 
 
@@ -293,6 +300,8 @@ class Plan:
     # those of EVAL_TRAINER_ARGS the evaluation keys (as scale.eval.<name>), and max_epochs
     # replaces the epoch count of every stage (pretrain, continue, fine-tune, second stage)
     trainer: dict = field(default_factory=dict)
+    # the code that trains / evaluates (code_identity()): enters every stage and eval key
+    code: dict = field(default_factory=code_identity)
     max_epochs: int | None = field(init=False, default=None)
     stage_trainer: dict = field(init=False, default_factory=dict)
 
@@ -407,6 +416,7 @@ class Plan:
             oca=oca,
             seed=seed,
             trainer=self.stage_trainer,
+            code=self.code["train"],
             **kw,
         )
 
@@ -458,14 +468,20 @@ class Plan:
         return spec
 
     def eval_identity(self, cell: Cell, last: StageSpec) -> dict:
-        """What decides the cell's evaluation: ``{stage: key of its last stage, oca: OCA
-        settings at test (None: off), test: the target's data identity, eval: scale.eval}``."""
+        """What decides the cell's evaluation, known before training: ``{stage: key of its
+        last stage, oca: OCA settings at test (None: off), test: the target's data identity,
+        eval: scale.eval, code: the digest of the code that evaluates}``. The evaluation key
+        adds the checkpoint's weights (``weights``: their SHA-256, once the stage exists;
+        :class:`oca_bench.evaluation.Evaluator`), so other weights under the same stage key
+        (retrained on another machine or thread count) are evaluated again, never paired
+        with the old weights' numbers."""
         v = self.variants[cell.variant]
         return {
             "stage": last.key,
             "oca": self.oca_settings(variant=cell.variant) if v["eval_oca"] else None,
             "test": self.data_identity(cell.target),
             "eval": self.scale["eval"],
+            "code": self.code["eval"],
         }
 
 

@@ -6,7 +6,10 @@ identity the key hashes), ``run_id`` and ``experiment`` of the MLflow run that l
 ``<root>/<eval_key>.lock`` guards computing it, so two identical experiments started together
 evaluate each cell once: the second waits, then reads the result back (metrics and records are
 never recomputed). Results are written atomically; an unreadable one is moved to
-``<root>/quarantine/`` (:func:`oca_bench.atomic.move_aside`) and recomputed.
+``<root>/quarantine/`` (:func:`oca_bench.atomic.move_aside`) and recomputed. Beside each result,
+``identity.json`` holds its identity alone, so :meth:`EvalCache.find` can look results up by
+part of their identity (``cache.code_identity=false``: the same evaluation under other code)
+without reading every result's records.
 
 Library code: keys and results arrive as plain values.
 """
@@ -53,4 +56,28 @@ class EvalCache:
             return None
 
     def put(self, key: str, result: dict) -> Path:
-        return atomic_write_text(self.path(key), json.dumps({**result, "key": key}))
+        path = atomic_write_text(self.path(key), json.dumps({**result, "key": key}))
+        if "identity" in result:
+            atomic_write_text(path.parent / "identity.json", json.dumps(result["identity"]))
+        return path
+
+    def find(self, ident: dict, ignore: tuple[str, ...]) -> str | None:
+        """The key of a stored result whose identity equals ``ident`` but for the fields
+        ``ignore`` (the newest such), or None."""
+
+        def strip(d: dict) -> dict:
+            return {k: v for k, v in d.items() if k not in ignore}
+
+        want, found = strip(json.loads(json.dumps(ident))), []
+        for side in self.root.glob("*/identity.json"):
+            try:
+                got = json.loads(side.read_text())
+            except (OSError, ValueError):
+                continue
+            if (
+                isinstance(got, dict)
+                and strip(got) == want
+                and self.path(side.parent.name).is_file()
+            ):
+                found.append((side.stat().st_mtime, side.parent.name))
+        return max(found)[1] if found else None

@@ -11,9 +11,13 @@ Out (:class:`Evaluator`):
 
 - ``run_cells(cells, parent, runner, evals) -> cell name -> run_cell(...)`` (with a progress bar);
 - ``run_cell(cell, parent, runner, evals) -> {run_id, status: reused | finished | failed[,
-  reason]}``: under the lock of the cell's evaluation key (:class:`oca_bench.eval_cache.EvalCache`)
-  reuse a cached result (logging it again, as a restored run, where its MLflow run is gone),
-  else train what the chain lacks (``runner.ensure``) and evaluate;
+  reason], weights, chain}``: train what the chain lacks (``runner.ensure``), then, under the
+  lock of the cell's evaluation key (:class:`oca_bench.eval_cache.EvalCache`; the key holds the
+  checkpoint's weights' SHA-256 and the evaluating code's digest), reuse a cached result
+  (logging it again, as a restored run, where its MLflow run is gone), else evaluate.
+  ``weights``: the SHA-256 of the weights evaluated; ``chain``: ``[[stage key, weights
+  SHA-256], ...]`` from the first stage. :func:`check_shared_weights` then proves that cells
+  sharing a stage (X+Zero-OCA and X+Ref; X+OCA's and X+Ref's pretraining) saw its same weights;
 - ``evaluate(cell, last, ident, parent, runner) -> (run_id, result)``: test the chain's last
   stage with the evaluation's OCA settings (``trace=True``: the attention evolution is plotted);
 - ``result = {metrics: {"test/<M>": float}, params: {...}, records: [per-pair dicts]}`` (the
@@ -60,6 +64,7 @@ class Evaluator:
         self.plan, self.data, self.tracker = plan, data, tracker
         self.make_module, self.trainer_kwargs = make_module, trainer_kwargs
         self.config, self.recipe = config, config.get("recipe")  # None: no recipe tag
+        self.across_code: list[dict] = []  # evaluations reused from other code (run_cell)
 
     def eval_tags(self, cell: Cell, last: StageSpec, ident: dict) -> dict:
         from oca_bench.models.baselines import adapter_class
@@ -68,7 +73,12 @@ class Evaluator:
         tags = {TAG + k: v for k, v in self.plan.cell_tags(cell, label).items()}
         if self.recipe is not None:
             tags[TAG + "recipe"] = self.recipe
-        return {**tags, TAG + "eval_key": content_key(ident), TAG + "stage_key": last.key}
+        return {
+            **tags,
+            TAG + "eval_key": content_key(ident),
+            TAG + "stage_key": last.key,
+            TAG + "weights_sha256": ident.get("weights", ""),
+        }
 
     def evaluate(
         self, cell: Cell, last: StageSpec, ident: dict, parent: str, runner: StageRunner
@@ -87,7 +97,7 @@ class Evaluator:
                 last.config,
                 plan.oca_settings(trace=True, variant=cell.variant) if eval_oca else None,
             )
-            module.load_state_dict(runner.cache.load(last.key)["state_dict"])
+            module.load_state_dict(runner.cache.load(runner.resolve(last.key))["state_dict"])
             role = cell.target
             split = self.data.split_protocol(role)
             limit = ident["eval"]["max_test_pairs"]
@@ -259,47 +269,78 @@ class Evaluator:
         for cell in bar:
             bar.set_postfix_str(self.plan.cell_name(cell))
             results[self.plan.cell_name(cell)] = self.run_cell(cell, parent, runner, evals)
+        check_shared_weights(results)
         return results
 
     def run_cell(self, cell: Cell, parent: str, runner: StageRunner, evals: EvalCache) -> dict:
-        """One cell under its evaluation's lock: reuse the cached result (and its MLflow run),
-        else train what its chain lacks and evaluate."""
+        """One cell: train what its chain lacks, then, under its evaluation's lock, reuse the
+        cached result (and its MLflow run) or evaluate."""
         name = self.plan.cell_name(cell)
         last = self.plan.chain(cell)
-        ident = self.plan.eval_identity(cell, last)
+        if runner.tracking is None:  # the train runs' MLflow extras (conf/tracking)
+            runner.tracking = self.config.get("tracking")
+        try:
+            runner.ensure(last)
+        except StageFailed as e:
+            log.error("cell %s: %s", name, e)
+            ident = self.plan.eval_identity(cell, last)
+            run_id = self.tracker.create_run(
+                self.plan.eval_run_name(cell), self.eval_tags(cell, last, ident), parent
+            )
+            self.tracker.end_run(run_id, "FAILED", str(e))
+            return {"run_id": run_id, "status": "failed", "reason": str(e)}
+        chain = [[s.key, runner.weights_sha256(s.key)] for s in last.chain()]
+        ident = {**self.plan.eval_identity(cell, last), "weights": chain[-1][1]}
+        out = {"weights": chain[-1][1], "chain": chain}
         key = content_key(ident)
         with evals.lock(key):
-            cached = evals.get(key)
-            done = self.tracker.find_finished(TAG + "eval_key", key)
+            cached, lookup = evals.get(key), key
+            if cached is None and runner.reuse_across_code:
+                other = evals.find(ident, ignore=("stage", "code"))
+                cached = evals.get(other) if other is not None else None
+                if cached is not None:
+                    log.warning(
+                        "cell %s: reusing evaluation %s of the same weights by other code "
+                        "(cache.code_identity=false)",
+                        name,
+                        other,
+                    )
+                    self.across_code.append({"cell": name, "key": key, "used": other})
+                    lookup = other
+            done = self.tracker.find_finished(TAG + "eval_key", lookup)
             if cached is not None:
                 if done is None:
-                    return {
-                        "run_id": self.restore_eval(cell, last, ident, parent, cached),
-                        "status": "reused",
-                    }
-                return {"run_id": done.info.run_id, "status": "reused"}
+                    run_id = self.restore_eval(cell, last, ident, parent, cached)
+                    return {**out, "run_id": run_id, "status": "reused"}
+                return {**out, "run_id": done.info.run_id, "status": "reused"}
             if done is not None:  # a store from before the evaluation cache
-                return {"run_id": done.info.run_id, "status": "reused"}
+                return {**out, "run_id": done.info.run_id, "status": "reused"}
             killed = self.tracker.kill_stale({TAG + "kind": "eval", TAG + "eval_key": key})
             if killed:
                 log.warning("cell %s: %d interrupted evaluation(s) marked KILLED", name, killed)
-            if runner.tracking is None:  # the train runs' MLflow extras (conf/tracking)
-                runner.tracking = self.config.get("tracking")
-            try:
-                runner.ensure(last)
-                run_id, result = self.evaluate(cell, last, ident, parent, runner)
-            except StageFailed as e:
-                log.error("cell %s: %s", name, e)
-                run_id = self.tracker.create_run(
-                    self.plan.eval_run_name(cell), self.eval_tags(cell, last, ident), parent
-                )
-                self.tracker.end_run(run_id, "FAILED", str(e))
-                return {"run_id": run_id, "status": "failed", "reason": str(e)}
+            run_id, result = self.evaluate(cell, last, ident, parent, runner)
             experiment = self.plan.name
             evals.put(
                 key, {**result, "identity": ident, "run_id": run_id, "experiment": experiment}
             )
-            return {"run_id": run_id, "status": "finished"}
+            return {**out, "run_id": run_id, "status": "finished"}
+
+
+def check_shared_weights(results: dict[str, dict]) -> None:
+    """Raise :class:`RuntimeError` where two cells' chains share a stage key but were
+    evaluated with other weights of it (``results``: cell name -> :meth:`Evaluator.run_cell`'s
+    dict; failed cells have no chain). Paired gains (X+OCA and X+Zero-OCA over X+Ref) rest on
+    it: X+Zero-OCA tests X+Ref's very checkpoint, X+OCA continues from X+Ref's pretraining."""
+    seen: dict[str, tuple[str, str]] = {}
+    for name, r in results.items():
+        for key, weights in r.get("chain") or []:
+            first = seen.setdefault(key, (weights, name))
+            if first[0] != weights:
+                raise RuntimeError(
+                    f"cells {first[1]} and {name} share stage {key} but were evaluated with "
+                    f"other weights of it ({first[0][:12]} vs {weights[:12]}): their gains "
+                    "would compare different training"
+                )
 
 
 def _is_number(v) -> bool:
@@ -321,4 +362,4 @@ def _jsonable(r: dict) -> dict:
     return out
 
 
-__all__ = ["Evaluator"]
+__all__ = ["Evaluator", "check_shared_weights"]

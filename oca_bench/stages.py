@@ -42,7 +42,7 @@ from filelock import FileLock
 
 from oca_bench.atomic import atomic_open, atomic_write_text, move_aside
 from oca_bench.data.names import dataset_name
-from oca_bench.determinism import seed_all, state_dict_sha256
+from oca_bench.determinism import environment, seed_all, state_dict_sha256
 from oca_bench.mlflow_fields import TRAINING, dataset_input, log_datasets, system_metrics
 from oca_bench.options import UsageError
 from oca_bench.tracking import TAG, Tracker
@@ -53,6 +53,8 @@ STAGE_KINDS = ("pretrain", "continue", "finetune")
 ADAPTER_PREFIX = "model.adapter."  # the baseline's own parameters in the Lightning state dict
 CHECKPOINT_TAG = TAG + "checkpoint"  # a train run's checkpoint: absolute path of model.pt
 CHECKPOINT_SHA_TAG = TAG + "checkpoint_sha256"  # ... and its file's SHA-256
+WEIGHTS_SHA_TAG = TAG + "weights_sha256"  # ... and its weights' (determinism.state_dict_sha256)
+THREADS_TAG = TAG + "torch_threads"  # the intra-op thread count it trained with
 TRACKING_KEYS = ("system_metrics", "system_metrics_interval_s", "log_checkpoints")
 TRACKING_URI_ENV = "MLFLOW_TRACKING_URI"  # conf/tracking/mlflow.yaml's uri reads it
 
@@ -105,6 +107,14 @@ def content_key(obj: Any, length: int = 16) -> str:
     return hashlib.sha256(canonical_json(obj).encode()).hexdigest()[:length]
 
 
+CODE_FIELD = "code"  # a stage config's / eval identity's code digest (oca_bench.code_identity)
+
+
+def without_code(cfg: dict) -> dict:
+    """``cfg`` without its code digest: what the key would be if the code did not count."""
+    return {k: v for k, v in cfg.items() if k != CODE_FIELD}
+
+
 @dataclass(frozen=True)
 class StageSpec:
     """One training stage.
@@ -132,6 +142,14 @@ class StageSpec:
     def key(self) -> str:
         parent = self.parent.key if self.parent is not None else None
         return content_key({"kind": self.kind, "config": self.config, "parent": parent})
+
+    @property
+    def base_key(self) -> str:
+        """The key without the code digests of the chain (``cache.code_identity=false`` finds
+        a checkpoint by it: the same stage trained by other code)."""
+        parent = self.parent.base_key if self.parent is not None else None
+        cfg = without_code(self.config)
+        return content_key({"kind": self.kind, "config": cfg, "parent": parent})
 
     def chain(self) -> list[StageSpec]:
         out, s = [], self
@@ -195,11 +213,40 @@ class StageCache:
             raise CheckpointError(f"stage meta {path} is unreadable: {e}") from e
 
     def verify(self, key: str) -> None:
-        """Raise :class:`CheckpointError` unless the checkpoint matches its meta's checksum
-        (a cache written before checksums existed is checked by loading it instead)."""
-        want = self.meta(key).get("sha256")
+        """Raise :class:`CheckpointError` unless the checkpoint matches its meta's checksum,
+        loads as plain tensors and holds the weights its meta's ``weights_sha256`` names (a
+        file planted together with a matching ``sha256`` in ``meta.json`` fails here too)."""
+        meta = self.meta(key)
+        self._check_file(key, meta.get("sha256"))
+        obj = self.load(key)
+        want = meta.get("weights_sha256")
+        if want is not None and state_dict_sha256(obj["state_dict"]) != want:
+            raise CheckpointError(
+                f"stage checkpoint {self.ckpt(key)}: its weights are not the saved "
+                f"{want[:12]} named in {self.dir(key) / 'meta.json'}"
+            )
+
+    def weights_sha256(self, key: str) -> str:
+        """The SHA-256 of the checkpoint's weights (from its meta; computed for an older cache
+        that did not record it)."""
+        want = self.meta(key).get("weights_sha256")
+        return want or state_dict_sha256(self.load(key)["state_dict"])
+
+    def find_base(self, base_key: str) -> list[str]:
+        """Keys of finished stages whose ``meta.json`` records ``base_key`` (the same stage
+        under other code), newest first."""
+        found = []
+        for side in self.root.glob("*/meta.json"):
+            try:
+                meta = json.loads(side.read_text())
+            except (OSError, ValueError):
+                continue
+            if meta.get("base_key") == base_key and self.done(side.parent.name):
+                found.append((str(meta.get("finished", "")), side.parent.name))
+        return [k for _, k in sorted(found, reverse=True)]
+
+    def _check_file(self, key: str, want: str | None) -> None:
         if want is None:
-            self.load(key)
             return
         try:
             got = file_sha256(self.ckpt(key))
@@ -320,6 +367,15 @@ class StageRunner:
             checkpoint copy (the evaluator sets the experiment's before training anything).
         data: the :class:`oca_bench.data_roles.DataRoles` the stages read (their roots for the
             dataset inputs); None: the object ``make_loaders`` is a method of, where it is one.
+        reuse_across_code: ``cache.code_identity=false``: a stage whose key (it holds the
+            code's digest) has no checkpoint reuses the newest checkpoint of the same stage
+            trained by other code (:attr:`StageSpec.base_key`), listed in
+            :attr:`across_code`, instead of retraining.
+
+    After :meth:`ensure`: :attr:`trained`, :attr:`reused` (keys), :attr:`quarantined`,
+    :attr:`across_code` (``{stage, key, used}``), :attr:`missing` (stages whose checkpoint
+    was gone although a run had trained them); :meth:`resolve` maps a stage key to the key
+    whose checkpoint stands for it, :meth:`weights_sha256` gives that checkpoint's weights.
     """
 
     cache: StageCache
@@ -335,7 +391,20 @@ class StageRunner:
     trained: list[str] = field(default_factory=list)
     reused: list[str] = field(default_factory=list)
     quarantined: list[str] = field(default_factory=list)
+    reuse_across_code: bool = False
+    across_code: list[dict] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
     _verified: set[str] = field(default_factory=set, repr=False)
+    _resolved: dict[str, str] = field(default_factory=dict, repr=False)
+
+    def resolve(self, key: str) -> str:
+        """The key whose checkpoint stands for stage ``key`` (itself, unless reused across
+        code)."""
+        return self._resolved.get(key, key)
+
+    def weights_sha256(self, key: str) -> str:
+        """SHA-256 of the weights that stand for stage ``key`` (after :meth:`ensure`)."""
+        return self.cache.weights_sha256(self.resolve(key))
 
     def ensure(self, spec: StageSpec) -> Path:
         """Checkpoint path of ``spec``, training it (and its parents) first when needed."""
@@ -345,10 +414,15 @@ class StageRunner:
         if self._usable(key, repair=False):
             self._reuse(spec)
             return self.cache.ckpt(key)
+        if self.reuse_across_code:
+            other = self._across_code(spec)
+            if other is not None:
+                return self.cache.ckpt(other)
         with self.cache.lock(key):
             if self._usable(key, repair=True):  # trained meanwhile by a parallel job
                 self._reuse(spec)
                 return self.cache.ckpt(key)
+            self._warn_missing(spec)
             # no checkpoint, so any earlier run of this stage still RUNNING died before saving it
             killed = self.tracker.kill_stale({TAG + "kind": "train", TAG + "stage_key": key})
             if killed:
@@ -400,6 +474,8 @@ class StageRunner:
         c = self.tracker.client
         c.set_tag(run_id, CHECKPOINT_TAG, str(path))
         c.set_tag(run_id, CHECKPOINT_SHA_TAG, meta["sha256"])
+        c.set_tag(run_id, WEIGHTS_SHA_TAG, meta.get("weights_sha256", ""))
+        c.set_tag(run_id, THREADS_TAG, str((meta.get("env") or {}).get("torch_threads", "")))
         hparams = dict(getattr(module, "hparams", {}))
         self.tracker.log_dict(run_id, checkpoint_card(path, meta, hparams), "checkpoint/meta.json")
         if self.setting("log_checkpoints"):
@@ -407,6 +483,42 @@ class StageRunner:
                 self.tracker.log_file(run_id, path, "checkpoint")
             except Exception as e:  # noqa: BLE001 - the cached checkpoint is still there
                 log.warning("stage %s: copying its checkpoint to MLflow failed: %s", spec.name, e)
+
+    def _across_code(self, spec: StageSpec) -> str | None:
+        """The newest usable checkpoint of the same stage under other code, or None."""
+        for other in self.cache.find_base(spec.base_key):
+            with self.cache.lock(other):
+                if self._usable(other, repair=True):
+                    self._resolved[spec.key] = other
+                    self.across_code.append({"stage": spec.name, "key": spec.key, "used": other})
+                    log.warning(
+                        "stage %s (%s): reusing %s, trained by other code "
+                        "(cache.code_identity=false)",
+                        spec.name,
+                        spec.key,
+                        other,
+                    )
+                    return other
+        return None
+
+    def _warn_missing(self, spec: StageSpec) -> None:
+        """A warning where the stage was trained before (a leftover folder, a FINISHED train
+        run) but its checkpoint is gone: the retrained weights may differ (another machine,
+        thread count or library), and every evaluation of them is redone (their keys hold the
+        weights' checksum)."""
+        run = self.tracker.find_finished(TAG + "stage_key", spec.key)
+        if run is None and not self.cache.dir(spec.key).exists():
+            return
+        by = f" (trained by run {run.info.run_id})" if run is not None else ""
+        log.warning(
+            "stage %s (%s): its checkpoint %s is gone%s; retraining it: the new weights may "
+            "differ, so its evaluations are redone",
+            spec.name,
+            spec.key,
+            self.cache.ckpt(spec.key),
+            by,
+        )
+        self.missing.append(spec.key)
 
     def _reuse(self, spec: StageSpec) -> None:
         if spec.key not in self.reused:  # one line per stage and run
@@ -454,7 +566,7 @@ class StageRunner:
             n_params = sum(p.numel() for p in module.parameters())
             self.tracker.log_params(run_id, {"n_params": n_params})
             if spec.parent is not None:
-                state = self.cache.load(spec.parent.key)["state_dict"]
+                state = self.cache.load(self.resolve(spec.parent.key))["state_dict"]
                 fresh = load_parent_weights(module, state, spec.name)
                 if fresh:
                     log.info("stage %s: %d new baseline tensors", spec.name, len(fresh))
@@ -509,10 +621,15 @@ class StageRunner:
             raise
         meta = {
             "key": spec.key,
+            "base_key": spec.base_key,
             "name": spec.name,
             "kind": spec.kind,
             "parent": spec.parent.key if spec.parent else None,
+            "parent_used": self.resolve(spec.parent.key) if spec.parent else None,
             "config": cfg,
+            # what else decides the weights (thread counts, library versions, device): not in
+            # the key, so a retrain elsewhere may give other weights under it (README)
+            "env": json.loads(json.dumps(environment(), default=str)),  # plain values only
             "run_id": run_id,
             "train_time_s": time.time() - t0,
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
@@ -648,12 +765,21 @@ def load_stage_module(
     from oca_bench.runtime import make_module
 
     path, want, meta, card = _resolve_checkpoint(ref, cache_root, tracking_uri)
-    if want is not None and file_sha256(path) != want:
-        raise CheckpointError(f"checkpoint {path}: SHA-256 is not the recorded {want[:12]}")
+    file_ok = want is None or file_sha256(path) == want
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - name the file
         raise CheckpointError(f"stage checkpoint {path} is unreadable: {e}") from e
+    if not file_ok:
+        # the same stage retrained since (same key, a new file): the same weights are fine
+        weights = (card or meta or {}).get("weights_sha256")
+        state = obj.get("state_dict") if isinstance(obj, dict) else None
+        if weights is None or not isinstance(state, dict) or state_dict_sha256(state) != weights:
+            raise CheckpointError(
+                f"checkpoint {path}: SHA-256 is not the recorded {want[:12]} and its weights "
+                "are not the run's (the stage was retrained since, with other weights)"
+            )
+        log.info("checkpoint %s: rewritten since, with the same weights", path)
     stage_cfg = (obj.get("meta") or meta or card or {}).get("config")
     if not isinstance(stage_cfg, dict):
         raise CheckpointError(f"stage checkpoint {path} names no stage config")

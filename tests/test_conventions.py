@@ -21,7 +21,7 @@ from oca_bench.chain import EVAL_TRAINER_ARGS, STAGE_TRAINER_ARGS
 from oca_bench.options import UsageError, available, plain
 from oca_bench.preflight import check_command_line, experiment_spelling
 from oca_bench.runtime import OWN_KEYS, SET_BY_OCA_BENCH, lightning_trainer_args, trainer_kwargs
-from oca_bench.stages import content_key
+from oca_bench.stages import content_key, without_code
 from oca_bench.validate import validate
 
 CLI = [sys.executable, "-m", "oca_bench"]
@@ -55,11 +55,13 @@ def experiment(outputs):
 
 
 def _keys(exp) -> dict[str, tuple[list[str], str]]:
-    """cell -> (its chain's stage keys, its evaluation key)."""
+    """cell -> (its chain's stage keys, its evaluation identity's key), both without the code
+    digest (oca_bench.code_identity), which changes with every commit."""
     out = {}
     for cell in exp.cells:
         last = exp.chain(cell)
-        out[str(cell)] = ([s.key for s in last.chain()], content_key(exp.eval_identity(cell, last)))
+        ident = without_code(exp.eval_identity(cell, last))
+        out[str(cell)] = ([s.base_key for s in last.chain()], content_key(ident))
     return out
 
 
@@ -255,7 +257,7 @@ def test_debug_fdr_runs_one_baseline_in_seconds(tmp_path):
         json.loads(p.read_text()) for p in (tmp_path / "cache" / "stages").glob("*/meta.json")
     ]
     assert meta["config"]["trainer"] == {"fast_dev_run": True}
-    assert meta["key"] != MATR_PRETRAIN_KEY
+    assert meta["base_key"] != MATR_PRETRAIN_KEY
     assert "| Matr | ok | 1 x 1 |" in r.stdout  # one batch = one test pair
     assert "debug=fdr: a debug run" in r.stdout  # the table says so
 

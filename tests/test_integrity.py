@@ -124,10 +124,12 @@ def test_eval_only_change_trains_nothing_and_reevaluates(store):
     assert again["stages_trained"] == []
     assert again["cells"]["matr@seven_scenes"]["status"] == "finished"
     same = rerun(out)  # the first evaluation is read back, not recomputed
-    assert same["cells"]["matr@seven_scenes"] == {
+    cell = same["cells"]["matr@seven_scenes"]
+    assert {k: cell[k] for k in ("run_id", "status")} == {
         "run_id": first["cells"]["matr@seven_scenes"]["run_id"],
         "status": "reused",
     }
+    assert cell["weights"] == first["cells"]["matr@seven_scenes"]["weights"]
 
 
 def test_planted_pickle_is_never_run_and_its_stage_retrained(store, tmp_path):

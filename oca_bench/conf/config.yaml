@@ -29,3 +29,10 @@ targets: {}
 # its command-line overrides (baseline.adapter.tau=0.3) apply to that baseline. null: none.
 baseline: null
 variant: null
+# The stage and evaluation caches (cache/stages, cache/evals under paths.outputs). Every key
+# holds the digest of the code that computes it (oca_bench/code_identity.py), so a code change
+# retrains and re-evaluates. code_identity: false reuses, where a key has nothing cached, the
+# newest checkpoint / evaluation of the same stage or cell made by other code: only for a change
+# known to change no number; the tables then say how much was reused that way.
+cache:
+  code_identity: true

@@ -8,7 +8,8 @@ paper's side), **contradicted** (on the other side), **inconclusive** (it contai
 cell is missing / failed).
 
 - :func:`table_claims` (table name, built table) -> one dict per printed gain;
-- :func:`claims_markdown` renders them (each table run logs ``claims.md`` and ``claims.json``);
+- :func:`claims_markdown` renders them (each table run logs ``claims.md`` and ``claims.json``;
+  a sweep's table gives each claim once per job, naming it: ``job``);
 - :func:`summarise` reads the newest finished table run of every experiment in a store
   (``python -m oca_bench.tables --claims``).
 """
@@ -126,8 +127,9 @@ def claims_markdown(items: list[dict], title: str = "Claims") -> str:
         paper = stats.format_number(i["paper_gain"], plus=True)
         if i.get("paper_sign"):
             paper = f"{i['paper_sign']} (argued)"
+        table = i["paper_label"] + (f" ({i['job']})" if i.get("job") else "")  # a sweep's job
         lines.append(
-            f"| {i['paper_label']} | {i['method']} | {i['metric']} | {paper} | {ours} | {p} | "
+            f"| {table} | {i['method']} | {i['metric']} | {paper} | {ours} | {p} | "
             f"{i['pairs']} x {i['seeds']} | **{i['verdict']}** |"
         )
     return "\n".join(lines) + "\n"

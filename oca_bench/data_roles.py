@@ -147,7 +147,9 @@ class DataRoles:
             if not root or str(root) == "???":
                 raise UsageError(f"{key}.root: no data root given (e.g. {key}.root=/data/7scenes)")
             try:
-                self._fingerprints[role] = {"root": str(root), **fingerprint(root)}
+                # large files' content hashes are cached beside the pair indexes
+                fp = fingerprint(root, self.cache_dir / "pairs")
+                self._fingerprints[role] = {"root": str(root), **fp}
             except FileNotFoundError as e:
                 raise UsageError(f"{key}.root: {e}") from None
         return self._fingerprints[role]

@@ -414,6 +414,8 @@ class StageRunner:
         if self._usable(key, repair=False):
             self._reuse(spec)
             return self.cache.ckpt(key)
+        if key in self._resolved:  # reused across code already, by an earlier cell
+            return self.cache.ckpt(self._resolved[key])
         if self.reuse_across_code:
             other = self._across_code(spec)
             if other is not None:
@@ -506,7 +508,10 @@ class StageRunner:
         run) but its checkpoint is gone: the retrained weights may differ (another machine,
         thread count or library), and every evaluation of them is redone (their keys hold the
         weights' checksum)."""
-        run = self.tracker.find_finished(TAG + "stage_key", spec.key)
+        runs = self.tracker.search(
+            {TAG + "kind": "train", TAG + "stage_key": spec.key}, statuses=("FINISHED",)
+        )
+        run = runs[0] if runs else None
         if run is None and not self.cache.dir(spec.key).exists():
             return
         by = f" (trained by run {run.info.run_id})" if run is not None else ""
@@ -521,6 +526,8 @@ class StageRunner:
         self.missing.append(spec.key)
 
     def _reuse(self, spec: StageSpec) -> None:
+        if spec.key in self.trained:  # trained by this runner: not a reuse of earlier work
+            return
         if spec.key not in self.reused:  # one line per stage and run
             log.info("stage %s (%s) reused", spec.name, spec.key)
         self.reused.append(spec.key)

@@ -5,7 +5,8 @@
   sweep's parent run (tags ``oca_bench.kind = table``, ``.experiment``, ``.sweep_dir``,
   ``.overrides``, ``.command``, ``.git``, ``.recipe`` where the config sets ``recipe``); a failed
   job fails it; at the end it regenerates the sweep's tables (:func:`oca_bench.tables.regenerate`)
-  on it and ends it.
+  on it and ends it: each job's runs, as its ``cells/<hash>.json`` record lists them, are a
+  row group of their own (the ``job`` column, named by the job's swept values).
 - The parent's id travels to the jobs in :data:`PARENT_ENV` (never ``MLFLOW_RUN_ID``, which would
   hijack fluent calls) and in ``<sweep dir>/`` :data:`PARENT_FILE` (``{"run_id", "uri"}``) for
   remote launchers, where the environment does not travel: :func:`sweep_parent_run` reads it

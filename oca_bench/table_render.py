@@ -7,8 +7,12 @@ machine-readable CSV.
   verdict on the paper's printed gain. The footer says what the numbers rest on: test pairs per
   cell, seeds, how intervals and p-values are made, the exact command, and the ``note`` of each
   baseline's adapter (LDF-I2P's: a documented proxy).
-- CSV (:func:`csv_frame`): rows keyed by ``baseline``, ``variant``, ``target`` (and the swept
-  parameter of an ablation); per metric M in IR, RR, FMR the columns ``M``, ``M_lo``, ``M_hi``,
+- With several jobs (a sweep's, :func:`oca_bench.tables.build_job_table`) a first column
+  ``job`` names the job of each row (its swept values, ``max_epochs=1``) and the footer says
+  so; with one job the column is left out of the markdown and LaTeX.
+- CSV (:func:`csv_frame`): rows keyed by ``job`` (where the table has it; "" = nothing swept),
+  ``baseline``, ``variant``, ``target`` (and the swept parameter of an ablation); per metric
+  M in IR, RR, FMR the columns ``M``, ``M_lo``, ``M_hi``,
   ``M_paper``, ``M_gain``, ``M_gain_lo``, ``M_gain_hi``, ``M_gain_p``, ``M_gain_paper``;
   ``verdict`` where the paper printed a gain; ``seeds``, ``pairs``, ``status``, ``run_id``.
 """
@@ -46,6 +50,8 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
         paper_mod.reference_label(v) for v in dict.fromkeys(paper_mod.gains_over(spec).values())
     )
     out = pd.DataFrame({head: df[head].map(_num), "status": df["status"]})
+    if several_jobs(df):  # the job each row comes from, first
+        out.insert(0, "job", [str(j) if j else stats.DASH for j in df["job"]])
     out["pairs x seeds"] = [
         f"{int(p)} x {int(s)}" if s else "—" for p, s in zip(df["pairs"], df["seeds"])
     ]
@@ -78,6 +84,11 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
+def several_jobs(df: pd.DataFrame) -> bool:
+    """Whether a built table holds the rows of more than one job (a sweep's)."""
+    return "job" in df and df["job"].nunique() > 1
+
+
 def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> list[str]:
     """What the numbers rest on, as markdown lines."""
     ok = df[df["status"] == "ok"]
@@ -94,8 +105,20 @@ def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> 
         "* = p < 0.05. Verdict on the paper's printed (or argued) gain: reproduced (our "
         "interval excludes 0 on the paper's side), contradicted (on the other side), "
         "inconclusive (contains 0).",
+        _jobs_line(df),
         f"Regenerate: `{command}`." if command else "",
     ]
+
+
+def _jobs_line(df: pd.DataFrame) -> str:
+    """With several jobs, what the ``job`` column means; "" otherwise."""
+    if not several_jobs(df):
+        return ""
+    return (
+        f"{df['job'].nunique()} jobs (a sweep's, named by their swept values): each row rests on "
+        "the evaluation runs its job's record lists (a run one job reused counts for it), gains "
+        "pair cells of the same job only; rows no job measured are left out."
+    )
 
 
 def to_markdown(name: str, df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> str:
@@ -176,7 +199,8 @@ def csv_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
     """The machine-readable table (DESIGN.md "Table CSV")."""
     spec = paper_mod.load_paper_table(name)
     param = spec.get("param")
-    keys = ["baseline", "variant", "target"] + ([param["name"]] if param else [])
+    keys = (["job"] if "job" in df else []) + ["baseline", "variant", "target"]
+    keys += [param["name"]] if param else []
     cols = keys + (["method"] if "method" in df else []) + ["status", "seeds", "pairs"]
     metrics = list(dict.fromkeys(_metrics(spec) + list(CSV_METRICS)))
     for m in metrics:

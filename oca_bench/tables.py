@@ -2,13 +2,17 @@
 intervals, paired gains, verdicts, beside the published numbers.
 
 ``regenerate(tracker, parent_run_id, table_names)`` collects the evaluation runs of a parent run
-(its ``kind=eval`` children plus the reused runs listed in its ``cells/*.json`` artifacts) and
+by job (:func:`cell_runs`: each job of a sweep logs ``cells/<hash>.json`` = ``{"job": {"label",
+"swept", "overrides"}, "cells": {name: {run_id, status}}}`` on the parent, listing its runs,
+reused ones too; older records and unlisted ``kind=eval`` children form a legacy group) and
 their ``records/pairs.json``, the one source of every number: cells are scene-macro means of
 the records with bootstrap intervals, gains of X+OCA / X+Zero-OCA over X+Ref are paired
-(:mod:`oca_bench.stats`); rows = baseline x variant (the paper's cells, then measured cells it
-did not print) or the swept parameter of an ablation. It logs ``tables/<name>.md|.csv|.tex``
-(:mod:`oca_bench.table_render`), the table as ``log_table`` JSON (``tables/<name>.json``, one
-row per cell: a rebuild replaces it), the records as ``tables/<name>_pairs.csv``, plots
+(:mod:`oca_bench.stats`) within one job, never across jobs; rows = baseline x variant (the
+paper's cells, then measured cells it did not print) or the swept parameter of an ablation,
+per job (:func:`build_job_table`: a sweep's table has a ``job`` column). It logs
+``tables/<name>.md|.csv|.tex`` (:mod:`oca_bench.table_render`), the table as ``log_table``
+JSON (``tables/<name>.json``, one row per cell: a rebuild replaces it), the records as
+``tables/<name>_pairs.csv`` (with each record's ``job``), plots
 (``plots/``: a summary of every cell beside the paper's number and a forest plot of the gains,
 or an ablation's curves with interval bands) and ``claims.md`` / ``claims.json``
 (:mod:`oca_bench.claims`) on the parent run. :func:`build_tables` builds the same files into a
@@ -23,6 +27,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -41,44 +46,161 @@ LOGGED_ARTIFACTS_TAG = "mlflow.loggedArtifacts"  # MLflow's list of table artifa
 PROGRESS_ENV = "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"
 
 
-def cell_runs(tracker: Tracker, parent_run_id: str) -> pd.DataFrame:
-    """One row per evaluation run of the parent: tags, params (strings cast), test metrics."""
-    ids: set[str] = set()
+LEGACY_LABEL = "(no job record)"  # runs of a parent no job's cells/*.json records (older stores)
+
+
+def read_cells(data) -> tuple[dict | None, dict]:
+    """A parent's ``cells/<hash>.json`` as ``(job, cells)``: the format of one job, ``{"job":
+    {"label", "swept": {key: value}, "overrides": [...]}, "cells": {name: {run_id, status}}}``,
+    or the older one, a dict of cells alone (job None)."""
+    data = data if isinstance(data, dict) else {}
+    if isinstance(data.get("job"), dict) and isinstance(data.get("cells"), dict):
+        return data["job"], data["cells"]
+    return None, data
+
+
+def job_key(job: dict) -> str:
+    """What makes one job of a parent: its swept values and its overrides (in any order), as
+    canonical JSON; the files of one job (a resumed invocation's) share it."""
+    swept = {str(k): str(v) for k, v in (job.get("swept") or {}).items()}
+    overrides = sorted(str(o) for o in job.get("overrides") or [])
+    return json.dumps({"swept": swept, "overrides": overrides}, sort_keys=True)
+
+
+def parent_jobs(tracker: Tracker, parent_run_id: str) -> tuple[list[dict], set[str]]:
+    """The jobs of a parent run from its ``cells/*.json`` (:func:`read_cells`): ``[{"key",
+    "label", "run_ids"}]`` (one per :func:`job_key`, files of one job merged, ordered by label,
+    numbers by value), and the run ids listed in files of the older format (no job)."""
+    jobs: dict[str, dict] = {}
+    legacy: set[str] = set()
     for art in tracker.list_artifacts(parent_run_id, "cells"):
-        d = tracker.load_dict(parent_run_id, art) or {}
-        ids |= {v["run_id"] for v in d.values() if v.get("run_id")}
+        job, cells = read_cells(tracker.load_dict(parent_run_id, art))
+        ids = [v["run_id"] for v in cells.values() if isinstance(v, dict) and v.get("run_id")]
+        if job is None:
+            legacy.update(ids)
+            continue
+        key = job_key(job)
+        label = str(job.get("label") or "")
+        entry = jobs.setdefault(key, {"key": key, "label": label, "run_ids": []})
+        entry["run_ids"] += [i for i in ids if i not in entry["run_ids"]]
+    ordered = sorted(jobs.values(), key=lambda j: (_natural(j["label"]), j["key"]))
+    return ordered, legacy
+
+
+def _natural(label: str) -> tuple:
+    """A sort key that orders ``max_epochs=3`` before ``max_epochs=10``."""
+    parts = re.split(r"(-?\d+(?:\.\d+)?(?:e-?\d+)?)", label)
+    return tuple((0, float(p), "") if i % 2 else (1, 0.0, p) for i, p in enumerate(parts) if p)
+
+
+def cell_runs(tracker: Tracker, parent_run_id: str) -> pd.DataFrame:
+    """One row per evaluation run of each job of the parent: tags, params (strings cast), test
+    metrics, and the job (``job``: its label, ``max_epochs=1``, "" when nothing is swept;
+    ``job_key``: :func:`job_key`, "" for the legacy group).
+
+    A job's runs are those its ``cells/*.json`` lists (:func:`parent_jobs`), whoever computed
+    them: a run reused by several jobs is a row of each, never placed by its tags. The parent's
+    ``kind=eval`` children that no job lists, and the runs of cells files of the older format,
+    form one legacy group (label "" when it is the only group, else :data:`LEGACY_LABEL`),
+    leaving out a child whose evaluation key a job's listed run has (a superseded attempt,
+    e.g. one killed and redone on resume). Within a job, a cell retried after a failure keeps
+    its newest FINISHED run."""
+    jobs, legacy = parent_jobs(tracker, parent_run_id)
+    fetched: dict[str, object] = {}
+
+    def get(rid: str):
+        if rid not in fetched:
+            fetched[rid] = tracker.client.get_run(rid)
+        return fetched[rid]
+
+    listed = {rid for j in jobs for rid in j["run_ids"]}
+    done_keys = {get(rid).data.tags.get(TAG + "eval_key") for rid in listed} - {None}
     for r in tracker.search({PARENT_TAG: parent_run_id, TAG + "kind": "eval"}):
-        ids.add(r.info.run_id)
-    rows = []
-    for rid in ids:
-        r = tracker.client.get_run(rid)
-        t, p = r.data.tags, r.data.params
-        row = {
-            "run_id": rid,
-            "status": r.info.status,
-            "start_time": r.info.start_time,
-            "baseline": t.get(TAG + "baseline"),
-            "label": t.get(TAG + "baseline_label", t.get(TAG + "baseline")),
-            "variant": t.get(TAG + "variant"),
-            "target": t.get(TAG + "target"),
-            "reason": t.get(TAG + "failure_reason", ""),
-        }
-        for k, v in p.items():
-            row[f"param:{k}"] = _num(v)
-        for k, v in r.data.metrics.items():
-            if k.startswith("test/"):
-                row[k[len("test/") :]] = v
-        rows.append(row)
+        fetched.setdefault(r.info.run_id, r)
+        key = r.data.tags.get(TAG + "eval_key")
+        if r.info.run_id not in listed and (key is None or key not in done_keys):
+            legacy.add(r.info.run_id)
+    groups = [(j["label"], j["key"], j["run_ids"]) for j in jobs]
+    if legacy:
+        groups.append(("" if not jobs else LEGACY_LABEL, "", sorted(legacy)))
+    rows = [
+        {"job": label, "job_key": key, **_run_row(get(rid))}
+        for label, key, ids in groups
+        for rid in ids
+    ]
     df = pd.DataFrame(rows)
     if df.empty:
         return df
-    # A cell retried after a failure keeps its newest FINISHED run.
-    df["_ok"] = df["status"] == "FINISHED"
-    keys = ["baseline", "variant", "target"] + sorted(c for c in df if c.startswith("param:oca."))
+    # A cell retried after a failure keeps its newest FINISHED run, within its job.
+    order = {key: i for i, (_, key, _) in enumerate(groups)}
+    df["_job"], df["_ok"] = df["job_key"].map(order), df["status"] == "FINISHED"
+    keys = ["job_key", "baseline", "variant", "target"]
+    keys += sorted(c for c in df if c.startswith("param:oca."))
     keys += [c for c in ("param:seed",) if c in df]  # one run per training seed
-    df = df.sort_values(["_ok", "start_time"], ascending=False)
-    df = df.drop_duplicates(subset=keys, keep="first").drop(columns="_ok")
+    df = df.sort_values(["_job", "_ok", "start_time"], ascending=[True, False, False])
+    df = df.drop_duplicates(subset=keys, keep="first").drop(columns=["_ok", "_job"])
     return df.reset_index(drop=True)
+
+
+def _run_row(r) -> dict:
+    """An evaluation run as a row: its id, status, start time, the cell's tags, its params
+    (``param:<name>``, numbers cast) and test metrics (``test/`` dropped)."""
+    t, p = r.data.tags, r.data.params
+    row = {
+        "run_id": r.info.run_id,
+        "status": r.info.status,
+        "start_time": r.info.start_time,
+        "baseline": t.get(TAG + "baseline"),
+        "label": t.get(TAG + "baseline_label", t.get(TAG + "baseline")),
+        "variant": t.get(TAG + "variant"),
+        "target": t.get(TAG + "target"),
+        "reason": t.get(TAG + "failure_reason", ""),
+    }
+    for k, v in p.items():
+        row[f"param:{k}"] = _num(v)
+    for k, v in r.data.metrics.items():
+        if k.startswith("test/"):
+            row[k[len("test/") :]] = v
+    return row
+
+
+def job_groups(runs: pd.DataFrame, pooled: str | None = None) -> list[tuple[str, pd.DataFrame]]:
+    """The runs of :func:`cell_runs` by job, ``[(label, runs)]`` in job order (one group
+    ``("", runs)`` for runs without job columns). ``pooled``: a config key (an ablation
+    table's parameter, ``oca.T``) whose values are the table's rows, not jobs: jobs that
+    differ only in it form one group, labelled by their other swept values, a run listed by
+    several of them counted once."""
+    if runs.empty or "job_key" not in runs:
+        return [("", runs)]
+    keys, labels = runs["job_key"], runs["job"]
+    if pooled:
+        keys, labels = zip(*(_without(k, lab, pooled) for k, lab in zip(runs["job_key"], labels)))
+        runs = runs.assign(job=list(labels), job_key=list(keys))
+    out, seen = [], set()
+    for key in dict.fromkeys(runs["job_key"]):
+        sub = runs[runs["job_key"] == key].drop_duplicates("run_id").reset_index(drop=True)
+        label = base = str(sub["job"].iloc[0])
+        n = 2
+        while label in seen:  # two jobs of one label (other overrides): told apart
+            label, n = f"{base} #{n}", n + 1
+        seen.add(label)
+        out.append((label, sub.assign(job=label)))
+    return out
+
+
+def _without(key: str, label: str, pooled: str) -> tuple[str, str]:
+    """A job's key and label with the config key ``pooled`` left out of its swept values and
+    overrides; the legacy group's ("" key) unchanged."""
+    if not key:
+        return key, label
+    from oca_bench.chain import swept_label
+    from oca_bench.sweep import parse_overrides
+
+    job = json.loads(key)
+    swept = {k: v for k, v in job["swept"].items() if k != pooled}
+    lines = job["overrides"]
+    overrides = [o for o, (k, _, _) in zip(lines, parse_overrides(lines)) if k != pooled]
+    return job_key({"swept": swept, "overrides": overrides}), swept_label(swept.items())
 
 
 def _num(v: str):
@@ -330,12 +452,46 @@ def _gain_cols(m: str) -> list[str]:
     return [f"{m}_gain", f"{m}_gain_lo", f"{m}_gain_hi", f"{m}_gain_p", f"{m}_gain_paper"]
 
 
-def pair_frame(runs: pd.DataFrame, records: dict[str, pd.DataFrame]) -> pd.DataFrame:
-    """Every per-pair record behind a table, long format (one row per run and test pair, with
-    the run's baseline, variant, target, seed and swept parameters): ``tables/<name>_pairs.csv``,
-    readable with ``pandas.read_csv``."""
+def table_jobs(name: str, runs: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+    """The job groups of table ``name`` (:func:`job_groups`): an ablation table's swept
+    parameter (``param.config_key``) is its rows, so the jobs that differ only in it are one
+    group."""
+    param = paper_mod.load_paper_table(name).get("param") or {}
+    return job_groups(runs, param.get("config_key"))
+
+
+def build_job_table(
+    name: str,
+    groups: list[tuple[str, pd.DataFrame]],
+    records: dict[str, pd.DataFrame] | None = None,
+    n_boot: int = 2000,
+) -> pd.DataFrame:
+    """:func:`build_table` of each job group (:func:`table_jobs`), one after the other, with
+    the job's label in a first column ``job``: every cell and every paired gain rests on the
+    runs of one job only. With several jobs, the (baseline, variant) rows no job measured are
+    left out (an ablation keeps its parameter's rows)."""
     frames = []
-    keys = ["run_id", "baseline", "variant", "target"] + [c for c in runs if c.startswith("param:")]
+    for label, sub in groups or [("", pd.DataFrame())]:
+        df = build_table(name, sub, records, n_boot=n_boot)
+        df.insert(0, "job", label)
+        frames.append(df)
+    df = pd.concat(frames, ignore_index=True)
+    if len(frames) > 1 and not paper_mod.load_paper_table(name).get("param"):
+        cell = list(zip(df["baseline"], df["variant"]))
+        measured = {c for c, st in zip(cell, df["status"]) if st != "missing"}
+        df = df[[c in measured for c in cell]].reset_index(drop=True)
+    return df
+
+
+def pair_frame(runs: pd.DataFrame, records: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """Every per-pair record behind a table, long format (one row per job, run and test pair,
+    with the job's label (``job``, where ``runs`` has it) and the run's baseline, variant,
+    target, seed and swept parameters): ``tables/<name>_pairs.csv``, readable with
+    ``pandas.read_csv``."""
+    frames = []
+    keys = ["job"] if "job" in runs else []
+    keys += ["run_id", "baseline", "variant", "target"]
+    keys += [c for c in runs if c.startswith("param:")]
     for _, r in runs.iterrows():
         rec = records.get(r["run_id"])
         if rec is None or rec.empty:
@@ -371,14 +527,15 @@ def build_tables(
     (dest / "tables").mkdir(parents=True, exist_ok=True)
     if runs is None:
         runs = cell_runs(tracker, parent_run_id)
-    records = load_records(tracker, runs["run_id"]) if not runs.empty else {}
-    pairs = pair_frame(runs, records)
+    records = load_records(tracker, runs["run_id"].unique()) if not runs.empty else {}
     parent_tags = tracker.client.get_run(parent_run_id).data.tags
     command = parent_tags.get(TAG + "command")
     texts, all_claims = [], []
     for name in table_names:
         spec = paper_mod.load_paper_table(name)
-        df = build_table(name, runs, records, n_boot=n_boot)
+        groups = table_jobs(name, runs)
+        df = build_job_table(name, groups, records, n_boot=n_boot)
+        pairs = pair_frame(pd.concat([g for _, g in groups], ignore_index=True), records)
         md = render.to_markdown(name, df, command=command, n_boot=n_boot)
         if parent_tags.get(TAG + "scale") == "smoke":
             md += SMOKE_NOTE + "\n"
@@ -393,7 +550,7 @@ def build_tables(
         if not pairs.empty:
             sel = pairs[pairs["target"] == spec["target"]] if spec.get("target") else pairs
             (dest / "tables" / f"{name}_pairs.csv").write_text(sel.to_csv(index=False))
-        items = claims_mod.table_claims(name, df)
+        items = job_claims(name, df)
         all_claims += items
         if plots:
             (dest / "plots").mkdir(exist_ok=True)
@@ -403,6 +560,24 @@ def build_tables(
         title = f"Claims of {tracker.experiment_name}"
         (dest / "claims.md").write_text(claims_mod.claims_markdown(all_claims, title))
     return texts
+
+
+def job_claims(name: str, df: pd.DataFrame) -> list[dict]:
+    """The claims of a built table (:func:`oca_bench.claims.table_claims`), once per job where
+    it has several (each claim then names its ``job``); a claim on a cell no job measured (no
+    row in the table) once, naming none."""
+    if "job" not in df or df["job"].nunique() < 2:
+        return claims_mod.table_claims(name, df)
+    out, unmeasured = [], {}
+    for label in dict.fromkeys(df["job"]):
+        sub = df[df["job"] == label]
+        rows = set(zip(sub["baseline"], sub["variant"]))
+        for c in claims_mod.table_claims(name, sub):
+            if (c["baseline"], c["variant"]) in rows:
+                out.append({**c, "job": label})
+            else:
+                unmeasured.setdefault((c["baseline"], c["variant"], c["metric"]), c)
+    return out + list(unmeasured.values())
 
 
 def _json_default(v):
@@ -455,30 +630,23 @@ def regenerate(
 
 
 def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Path, viz) -> list:
-    """An ablation's curves with interval bands; a table's summary of every cell beside the
-    paper's number (``<name>_summary.png``) and forest plot of its gains (``<name>_gains.png``)."""
+    """An ablation's curves with interval bands (``<name>.png``; with several jobs one plot per
+    job, ``<name>_<job>.png``); a table's summary of every cell beside the paper's number
+    (``<name>_summary.png``) and forest plot of its gains (``<name>_gains.png``), rows named
+    ``Matr+OCA [<job>]`` with several jobs."""
     metrics = [m["name"] for m in spec["metrics"]]
-    out = []
+    jobs = list(dict.fromkeys(df["job"])) if "job" in df else [""]
+    several = len(jobs) > 1
     if spec.get("param"):
-        pname = spec["param"]["name"]
-        ours = pd.DataFrame({pname: df[pname], "status": df["status"]})
-        ours["status"] = ours["status"].where(
-            ours["status"] == "ok", ours["status"].str.split(":").str[0]
-        )
-        for m in metrics:
-            ours[m], ours[f"{m} lo"], ours[f"{m} hi"] = df[m], df[f"{m}_lo"], df[f"{m}_hi"]
-        pap = pd.DataFrame({pname: df[pname], **{m: df[f"{m}_paper"] for m in metrics}})
-        out.append(
-            viz.plot_ablation(
-                ours,
-                pname,
-                metrics,
-                paper=pap,
-                path=tmp / f"{name}.png",
-                title=f"{spec['paper_label']}: {pname}",
-            )
-        )
+        out = []
+        for job in jobs:
+            sub = df[df["job"] == job] if several else df
+            path = tmp / (f"{name}_{_slug(job)}.png" if several else f"{name}.png")
+            out.append(_ablation_plot(spec, sub, metrics, path, job if several else "", viz))
         return out
+    out = []
+    if several:
+        df = df.assign(method=[f"{m} [{j}]" for m, j in zip(df["method"], df["job"])])
     cells = [
         {
             "label": r["method"],
@@ -509,7 +677,12 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
         for m in metrics:
             if f"{m}_gain" not in df:
                 continue
-            printed = [c for c in claims if (c["baseline"], c["variant"], c["metric"]) == (b, v, m)]
+            job = r["job"] if several else None
+            printed = [
+                c
+                for c in claims
+                if (c["baseline"], c["variant"], c["metric"]) == (b, v, m) and c.get("job") == job
+            ]
             rows.append(
                 {
                     "label": r["method"],
@@ -532,6 +705,27 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
             )
         )
     return out
+
+
+def _ablation_plot(spec: dict, df: pd.DataFrame, metrics, path: Path, job: str, viz) -> Path:
+    """An ablation's curves (ours with interval bands, the paper's) against its parameter;
+    ``job``: the job the rows come from, in the title ("" with one job)."""
+    pname = spec["param"]["name"]
+    ours = pd.DataFrame({pname: df[pname], "status": df["status"]})
+    ours["status"] = ours["status"].where(
+        ours["status"] == "ok", ours["status"].str.split(":").str[0]
+    )
+    for m in metrics:
+        ours[m], ours[f"{m} lo"], ours[f"{m} hi"] = df[m], df[f"{m}_lo"], df[f"{m}_hi"]
+    pap = pd.DataFrame({pname: df[pname], **{m: df[f"{m}_paper"] for m in metrics}})
+    title = f"{spec['paper_label']}: {pname}" + (f" ({job})" if job else "")
+    return viz.plot_ablation(ours, pname, metrics, paper=pap, path=path, title=title)
+
+
+def _slug(label: str) -> str:
+    """A job label as a file name part: ``max_epochs=1 T=2`` -> ``max_epochs-1_T-2``."""
+    out = re.sub(r"[^A-Za-z0-9.+-]+", "_", label.replace("=", "-")).strip("_")
+    return out or "default"
 
 
 if __name__ == "__main__":  # `python -m oca_bench.tables`: the CLI lives in tables_cli

@@ -53,6 +53,7 @@ from oca_bench.geometry import invert_T, make_T, transform
 from .errors import (
     EmptyFragmentError,
     MissingFileError,
+    NonFiniteError,
     ParseError,
     SkipCounter,
     check_on_bad_frame,
@@ -130,7 +131,7 @@ def load_cloud(path: str | Path) -> np.ndarray:
         raise EmptyFragmentError(path, f"point cloud has shape {pts.shape}, expected (N>0, 3)")
     pts = pts[:, :3].astype(np.float64)
     if not np.all(np.isfinite(pts)):
-        raise ParseError(path, "point cloud holds nan/inf coordinates")
+        raise NonFiniteError(path, "point cloud holds nan/inf coordinates")
     return pts
 
 

@@ -10,7 +10,10 @@ depth and colour sizes differ, or whose size differs from its sequence's), ``inv
 (including an RGB-D v2 quaternion whose norm is off by more than 1e-3), ``parse_error`` (a whole
 text file, or one line of a TUM list / ground truth or an RGB-D v2 pose file, that does not
 parse), ``empty_fragment``, ``missing_sequence``, ``empty_sequence``; the TUM reader also counts
-``unassociated`` and ``no_pose`` and the ScanNet reader non-finite poses as ``invalid_pose``.
+``unassociated`` and ``no_pose`` and the ScanNet reader non-finite poses as ``invalid_pose``;
+``non_finite`` is a point cloud holding nan / inf coordinates (2D3D-MATR's ``.npy`` clouds);
+``unsafe_pickle`` a pickle that names a global outside the allowed numpy / builtin types (never
+skipped: the whole file is refused).
 """
 
 from __future__ import annotations
@@ -71,6 +74,19 @@ class EmptySequenceError(DatasetError):
     """A sequence's folder (or frame list) exists but holds no frames at all."""
 
     reason = "empty_sequence"
+
+
+class NonFiniteError(ParseError):
+    """A point cloud (or other array) holds nan / inf values."""
+
+    reason = "non_finite"
+
+
+class UnsafePickleError(ParseError):
+    """A pickle names a global (a function or class) that a restricted unpickler refuses:
+    loading it could run arbitrary code."""
+
+    reason = "unsafe_pickle"
 
 
 def check_on_bad_frame(on_bad_frame: str) -> str:

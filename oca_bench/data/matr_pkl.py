@@ -12,17 +12,37 @@ differently (reference/matr.md 0 and 1.2): 7-Scenes keeps the pairs with ``overl
 RGB-D V2 keeps all. ``overlap_threshold(value, dataset)`` is that rule for the config value
 ``auto`` (conf/data/matr_pkl.yaml's default); any other value is used as it is.
 
-The metadata files are pickles: only read downloads you trust.
+The metadata files are pickles, read with a restricted unpickler (:func:`load_metadata`): it
+rebuilds numpy arrays, dtypes and scalars and builtin containers / scalars only, and refuses
+any other global (a function such as ``os.system`` that a planted ``__reduce__`` names) with an
+:class:`~.errors.UnsafePickleError` naming the file and the global, before anything runs.
+
+Each pair's cloud is checked when the metadata is read (:func:`check_cloud`, once per file):
+one that cannot be read, is empty or holds nan / inf (reason ``non_finite``) is a counted,
+logged skip of its pairs under ``on_bad_frame: skip`` and a :class:`~.errors.DatasetError`
+naming the file under ``raise``.
 """
 
 from __future__ import annotations
 
+import codecs
+import collections
 import pickle
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
-from .errors import DatasetError, MissingFileError, ParseError, SkipCounter, handle
+from .errors import (
+    DatasetError,
+    EmptyFragmentError,
+    MissingFileError,
+    NonFiniteError,
+    ParseError,
+    SkipCounter,
+    UnsafePickleError,
+    handle,
+)
 from .frames import FrameRef, check_pose, read_K_file
 
 FIELDS = ("scene_name", "image_file", "depth_file", "cloud_file", "overlap", "cloud_to_image")
@@ -44,6 +64,94 @@ def overlap_threshold(value: float | str | None, dataset: str) -> float | None:
             f"(it ships {', '.join(MATR_DATASETS)})"
         )
     return OVERLAP_THRESHOLDS[dataset]
+
+
+def _allowed_globals() -> dict[tuple[str, str], object]:
+    """(module, name) -> object of every global the metadata's pickles may name: numpy's array,
+    dtype and scalar rebuilders (under numpy 1's ``numpy.core`` and numpy 2's ``numpy._core``
+    names), plain builtin types, ``collections.OrderedDict`` and ``_codecs.encode`` (bytes in
+    protocols 0-2)."""
+    try:  # numpy >= 2
+        from numpy._core import multiarray, numeric
+    except ImportError:  # pragma: no cover - numpy 1
+        from numpy.core import multiarray, numeric
+    out: dict[tuple[str, str], object] = {("numpy", "ndarray"): np.ndarray}
+    out[("numpy", "dtype")] = np.dtype
+    for core in ("numpy.core", "numpy._core"):
+        out[(f"{core}.multiarray", "_reconstruct")] = multiarray._reconstruct
+        out[(f"{core}.multiarray", "scalar")] = multiarray.scalar
+        out[(f"{core}.numeric", "_frombuffer")] = numeric._frombuffer
+    plain = (list, dict, tuple, set, frozenset, bytearray, bytes, str, int, float, complex, bool)
+    for t in (*plain, slice, range):
+        out[("builtins", t.__name__)] = t
+    out[("collections", "OrderedDict")] = collections.OrderedDict
+    out[("_codecs", "encode")] = codecs.encode
+    return out
+
+
+ALLOWED_GLOBALS = _allowed_globals()
+
+
+class RestrictedUnpickler(pickle.Unpickler):
+    """An unpickler that resolves only :data:`ALLOWED_GLOBALS`; any other global is an
+    :class:`UnsafePickleError` naming ``path`` and the global (nothing of it is imported)."""
+
+    def __init__(self, file: BinaryIO, path: str | Path):
+        super().__init__(file)
+        self.path = path
+
+    def find_class(self, module: str, name: str):
+        module = "builtins" if module == "__builtin__" else module  # protocols 0-2
+        obj = ALLOWED_GLOBALS.get((module, name))
+        if obj is None:
+            raise UnsafePickleError(
+                self.path,
+                f"refused to unpickle global {module}.{name} (2D3D-MATR metadata may hold only "
+                "numpy arrays and builtin types)",
+            )
+        return obj
+
+
+def load_metadata(path: str | Path):
+    """The object pickled in ``path``, read with :class:`RestrictedUnpickler`. An
+    :class:`UnsafePickleError` for a refused global, a :class:`ParseError` if it does not
+    unpickle."""
+    try:
+        with open(path, "rb") as f:
+            return RestrictedUnpickler(f, path).load()
+    except UnsafePickleError:
+        raise
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a corrupt file
+        raise ParseError(path, f"cannot be unpickled ({type(e).__name__}: {e})") from e
+
+
+def check_cloud(path: str | Path) -> None:
+    """Raises unless the ``.npy`` at ``path`` is an (N > 0, >= 3) array of finite numbers: a
+    :class:`ParseError` (unreadable), :class:`EmptyFragmentError` (bad shape) or
+    :class:`NonFiniteError` (nan / inf in its first three columns), each naming the file."""
+    try:
+        pts = np.load(path, allow_pickle=False)
+    except Exception as e:  # noqa: BLE001 - any failure to load is a corrupt file
+        raise ParseError(path, f"point cloud cannot be read ({type(e).__name__}: {e})") from e
+    if not isinstance(pts, np.ndarray) or pts.dtype.kind not in "fiu":
+        raise ParseError(path, "point cloud is not a numeric array")
+    if pts.ndim != 2 or pts.shape[1] < 3 or len(pts) == 0:
+        raise EmptyFragmentError(path, f"point cloud has shape {pts.shape}, expected (N>0, 3)")
+    bad = int(np.count_nonzero(~np.isfinite(pts[:, :3])))
+    if bad:
+        raise NonFiniteError(path, f"point cloud holds {bad} nan/inf coordinates")
+
+
+def _check_cloud_once(path: Path, checked: dict[Path, DatasetError | None]) -> None:
+    """:func:`check_cloud` of ``path``, remembered in ``checked`` (pairs share clouds)."""
+    if path not in checked:
+        try:
+            check_cloud(path)
+            checked[path] = None
+        except DatasetError as err:
+            checked[path] = err
+    if checked[path] is not None:
+        raise checked[path]
 
 
 def metadata_file(root: Path, subset: str) -> Path:
@@ -71,14 +179,11 @@ def read_records(
         )
     root = Path(root)
     path = metadata_file(root, subset)
-    try:
-        with open(path, "rb") as f:
-            entries = pickle.load(f)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure is a corrupt file
-        raise ParseError(path, f"cannot be unpickled ({type(e).__name__}: {e})") from e
+    entries = load_metadata(path)
     if not isinstance(entries, list):
         raise ParseError(path, f"holds a {type(entries).__name__}, expected a list of dicts")
     K_cache: dict[str, np.ndarray] = {}
+    checked: dict[Path, DatasetError | None] = {}
     records = []
     for n, e in enumerate(entries):
         try:
@@ -95,6 +200,7 @@ def read_records(
             for key in ("image_file", "depth_file", "cloud_file"):
                 if not (root / "data" / e[key]).is_file():
                     raise MissingFileError(root / "data" / e[key], f"{key} of entry {n} is missing")
+            _check_cloud_once(root / "data" / e["cloud_file"], checked)
         except DatasetError as err:
             handle(err, on_bad_frame, skips)
             continue

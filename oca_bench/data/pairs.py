@@ -42,9 +42,19 @@ their images never cross a segment:
 
 The pair index (records + build-time skip counts) lives in
 ``<cache_dir>/pairs-<fmt>-<key>/`` (``index.json`` + ``fragments/*.npy``), ``key`` a SHA-256 of
-the format, root, the root's content fingerprint (:mod:`.fingerprint`), the split
-protocol and all parameters. It is built in a temporary folder, renamed into place (atomic) under
-a file lock, and rebuilt when stale or incomplete; older indexes of the same inputs are removed.
+the format, root, the root's content fingerprint (:mod:`.fingerprint`, its sidecar of large
+files' hashes in ``cache_dir``), the split protocol and all parameters. It is built in a
+temporary folder, renamed into place (atomic) under a file lock, and rebuilt when stale or
+incomplete (an incomplete one is swapped for the new build: its readers see the same files).
+
+Readers and stale indexes: a process that uses an index holds a shared lock on its
+``pairs-<fmt>-<key>.readers.lock`` until it exits (or :func:`release_pair_indexes`), taken
+before the index is read. An older index of the same inputs (the data changed) is removed
+only under an exclusive lock taken without waiting: one another run is still reading is kept
+(logged) and removed by a later build once no process holds it. So a run never loses the
+fragments it reads to another run that saw the data change. (Without ``fcntl``, i.e. on
+Windows, stale indexes are kept.)
+
 Building it shows a progress bar over the frames read (:func:`progress_bar`; on a terminal only).
 """
 
@@ -55,6 +65,7 @@ import json
 import logging
 import os
 import shutil
+import threading
 from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -79,6 +90,11 @@ from .names import SPLIT_PROTOCOLS
 from .point_pyramid import grid_subsample
 
 log = logging.getLogger("oca_bench.data")
+
+try:  # shared / exclusive locks on the readers of an index (POSIX)
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: stale indexes are kept
+    fcntl = None
 
 PAIR_WORKERS = 2  # threads that read and thin frames while the fragments are fused
 INDEX_VERSION = 5  # bump when the pairs change for the same inputs
@@ -420,10 +436,11 @@ def build_pair_index(
         temporal_fractions,
     )
     inputs_id = _hash(inputs)
-    key = _hash({**inputs, "fingerprint": fingerprint(root)["sha256"]})
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
+    key = _hash({**inputs, "fingerprint": fingerprint(root, cache_dir)["sha256"]})
     final = cache_dir / f"pairs-{fmt}-{key[:16]}"
+    hold_pair_index(final)  # before reading it: no other run removes it while this one reads
     index = _load_index(final, key)
     if index is not None:
         return index
@@ -431,8 +448,6 @@ def build_pair_index(
         index = _load_index(final, key)
         if index is not None:
             return index
-        if final.exists():  # incomplete or corrupt
-            shutil.rmtree(final, ignore_errors=True)
         tmp = cache_dir / f".tmp-pairs-{fmt}-{key[:16]}-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
         (tmp / "fragments").mkdir(parents=True)
@@ -462,7 +477,7 @@ def build_pair_index(
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        os.rename(tmp, final)
+        _install(tmp, final)
         log.info("pair index %s: %d pairs, skips %s", final, len(records), skips.as_dict())
         _remove_stale(cache_dir, fmt, inputs_id, keep=final)
     index = _load_index(final, key)
@@ -484,7 +499,78 @@ def _load_index(d: Path, key: str) -> dict | None:
     return meta
 
 
+def _install(tmp: Path, final: Path) -> None:
+    """Renames the built folder ``tmp`` to ``final``; an incomplete or corrupt ``final`` (same
+    key, so the same contents once complete) is swapped out first and then removed: a run that
+    reads it sees the new files under the same paths."""
+    if not final.exists():
+        os.rename(tmp, final)
+        return
+    aside = final.with_name(f".tmp-old-{final.name}-{os.getpid()}")  # a temp name (atomic.py)
+    os.rename(final, aside)
+    os.rename(tmp, final)
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+_HELD: dict[str, int] = {}  # index folder -> descriptor holding its readers' shared lock
+_HELD_LOCK = threading.Lock()
+
+
+def readers_lock(index_dir: str | Path) -> Path:
+    """The lock file that the readers of pair index ``index_dir`` hold shared."""
+    index_dir = Path(index_dir)
+    return index_dir.with_name(index_dir.name + ".readers.lock")
+
+
+def hold_pair_index(index_dir: str | Path) -> None:
+    """Takes a shared lock on ``index_dir``'s readers lock (once per process) and keeps it until
+    the process exits or :func:`release_pair_indexes`; it waits only while another process
+    removes that index (an exclusive lock held for the removal alone)."""
+    if fcntl is None:
+        return
+    name = str(index_dir)
+    with _HELD_LOCK:
+        if name in _HELD:
+            return
+        fd = os.open(readers_lock(index_dir), os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH)
+        except BaseException:
+            os.close(fd)
+            raise
+        _HELD[name] = fd
+
+
+def release_pair_indexes() -> None:
+    """Drops this process's shared locks on the pair indexes it read (they may then be removed
+    as stale by the next build that finds them out of date)."""
+    with _HELD_LOCK:
+        for fd in _HELD.values():
+            os.close(fd)
+        _HELD.clear()
+
+
+def _remove_if_unread(index_dir: Path) -> bool:
+    """Removes pair index ``index_dir`` under an exclusive lock on its readers lock, taken
+    without waiting; False (and the index kept) if any process, this one included, holds it."""
+    if fcntl is None:
+        return False
+    fd = os.open(readers_lock(index_dir), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log.info("stale pair index %s kept: a run is reading it", index_dir)
+            return False
+        log.info("removing stale pair index %s", index_dir)
+        shutil.rmtree(index_dir, ignore_errors=True)
+        return True
+    finally:
+        os.close(fd)  # also releases the lock
+
+
 def _remove_stale(cache_dir: Path, fmt: str, inputs_id: str, keep: Path) -> None:
+    """Removes the other indexes of the same inputs (older data) that no process reads."""
     for d in cache_dir.glob(f"pairs-{fmt}-*"):
         if d == keep or not d.is_dir():
             continue
@@ -493,8 +579,7 @@ def _remove_stale(cache_dir: Path, fmt: str, inputs_id: str, keep: Path) -> None
         except (OSError, ValueError):
             continue
         if meta.get("inputs_id") == inputs_id:
-            log.info("removing stale pair index %s", d)
-            shutil.rmtree(d, ignore_errors=True)
+            _remove_if_unread(d)
 
 
 def finetune_split(records: list[dict], ratio: int = 10) -> list[dict]:

@@ -187,10 +187,13 @@ def test_cache_reused_rebuilt_when_stale_and_atomic(tiny_datasets, tmp_path, mon
     c = build_pair_index("seven_scenes", root, params=pp(overlap_threshold=0.6), cache_dir=cache)
     assert calls == [1] and c["key"] != a["key"]
     assert all(r["overlap"] >= 0.6 for r in c["records"])
-    # a changed input file makes the index stale: rebuilt, the stale one removed
+    # a changed input file makes the index stale: rebuilt, the stale one removed (once no
+    # process reads it: this one lets go of its indexes first; tests/data/test_stale_data.py
+    # has a second process hold it)
     pose = root / "scene00" / "seq-01" / "frame-000003.pose.txt"
     st = pose.stat()
     os.utime(pose, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    pairs_mod.release_pair_indexes()
     d = build_pair_index("seven_scenes", root, params=pp(), cache_dir=cache)
     assert calls == [1, 1] and d["key"] != a["key"]
     assert not os.path.exists(a["dir"]) and os.path.exists(c["dir"])
@@ -203,7 +206,8 @@ def test_cache_reused_rebuilt_when_stale_and_atomic(tiny_datasets, tmp_path, mon
     monkeypatch.setattr(pairs_mod, "build_segment", boom)
     with pytest.raises(RuntimeError, match="crash"):
         build_pair_index("seven_scenes", root, params=pp(), cache_dir=cache)
-    assert sorted(p.name for p in cache.iterdir() if not p.name.endswith(".lock")) == sorted(
+    kept = [p.name for p in cache.iterdir() if not p.name.endswith((".lock", ".json"))]
+    assert sorted(kept) == sorted(  # (less the lock files and the fingerprint's sidecar)
         [os.path.basename(c["dir"]), os.path.basename(d["dir"])]
     )
     # an incomplete index folder (fragment missing) is rebuilt

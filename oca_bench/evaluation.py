@@ -112,6 +112,7 @@ class Evaluator:
             )
             trainer.test(module, loader, verbose=False)
             result = self.eval_result(cell, ident, module)
+            result["params"]["train.torch_threads"] = train_threads(runner, last)
             self.log_eval(run_id, cell, ident, result)
             self.log_examples(run_id, cell, module)
         except Exception as e:
@@ -324,6 +325,17 @@ class Evaluator:
                 key, {**result, "identity": ident, "run_id": run_id, "experiment": experiment}
             )
             return {**out, "run_id": run_id, "status": "finished"}
+
+
+def train_threads(runner: StageRunner, last: StageSpec) -> str:
+    """The intra-op thread counts the chain's stages trained with (``"1"``, ``"1,2"``; ``"?"``
+    for a stage whose meta predates the record): not in any key, and training on another
+    count gives other weights in the last bits, which training amplifies."""
+    counts = set()
+    for s in last.chain():
+        env = runner.cache.meta(runner.resolve(s.key)).get("env") or {}
+        counts.add(str(env.get("torch_threads", "?")))
+    return ",".join(sorted(counts))
 
 
 def check_shared_weights(results: dict[str, dict]) -> None:

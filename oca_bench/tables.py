@@ -506,6 +506,35 @@ def pair_frame(runs: pd.DataFrame, records: dict[str, pd.DataFrame]) -> pd.DataF
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
+def provenance_notes(parent_tags: dict, runs: pd.DataFrame) -> list[str]:
+    """Footer lines on what else made the numbers: evaluations or stages reused from other code
+    (``cache.code_identity=false``, the parent's ``oca_bench.reused_across_code`` tag) and the
+    thread counts the cells' checkpoints trained with (``train.torch_threads`` of each
+    evaluation; several counts: weights that differ in the last bits, amplified by training)."""
+    out = []
+    across = parent_tags.get(TAG + "reused_across_code")
+    if across:
+        out.append(
+            f"cache.code_identity=false: {across} were reused from other code versions; "
+            "their numbers were made by that code, not this commit's."
+        )
+    col = "param:train.torch_threads"
+    if col in runs:
+        counts = sorted({str(c) for v in runs[col].dropna() for c in str(v).split(",")})
+        if counts:
+            many = len(counts) > 1
+            out.append(
+                f"Checkpoints trained with {', '.join(counts)} torch thread(s)"
+                + (
+                    ": thread counts differ, so cells may differ in the last bits of their "
+                    "weights, which training amplifies."
+                    if many
+                    else "."
+                )
+            )
+    return out
+
+
 def build_tables(
     tracker: Tracker,
     parent_run_id: str,
@@ -541,6 +570,7 @@ def build_tables(
             md += SMOKE_NOTE + "\n"
         if parent_tags.get(TAG + "debug_note"):  # debug=fdr|limit|overfit
             md += parent_tags[TAG + "debug_note"] + "\n"
+        md += "".join(line + "\n" for line in provenance_notes(parent_tags, runs))
         texts.append(md)
         (dest / "tables" / f"{name}.md").write_text(md)
         csv = render.csv_frame(name, df)

@@ -126,6 +126,9 @@ def test_code_identity_false_reuses_across_code_and_says_so(store, tmp_path, oth
     newest = max(parents, key=lambda r: r.info.start_time)
     assert newest.data.tags["oca_bench.reused_across_code"] == "2 stage(s), 2 evaluation(s)"
     assert newest.data.metrics["run/reused_across_code"] == 4
+    table = summary["table"]
+    assert "cache.code_identity=false: 2 stage(s), 2 evaluation(s) were reused" in table
+    assert f"Checkpoints trained with {torch.get_num_threads()} torch thread(s)." in table
 
 
 # ---------------------------------------------------------------------------- case 5
@@ -211,3 +214,14 @@ def test_a_gone_checkpoint_is_named_and_its_retrain_still_loads_by_run(store, tm
     uri = f"sqlite:///{out / 'mlflow.db'}"
     module = load_stage_module(old_run, tracking_uri=uri)
     assert state_dict_sha256(module.state_dict()) == summary["cells"][REF]["weights"]
+
+
+def test_footer_names_mixed_thread_counts():
+    import pandas as pd
+
+    from oca_bench.tables import provenance_notes
+
+    runs = pd.DataFrame({"param:train.torch_threads": ["1", "1,2", None]})
+    (line,) = provenance_notes({}, runs)
+    assert line.startswith("Checkpoints trained with 1, 2 torch thread(s): thread counts differ")
+    assert provenance_notes({}, pd.DataFrame({"x": [1]})) == []

@@ -8,8 +8,15 @@ DataRoles` (data), :class:`~oca_bench.stages.StageRunner` (training, once per st
 on the parent run (a sweep's: :class:`oca_bench.sweep.MultirunCallback`, when the sweep ends).
 
 Out: ``Experiment(cfg).run() -> {parent_run_id, cells: name -> {run_id, status}, stages_trained,
-stages_reused, checkpoints_quarantined, skips, data_sources, wall_time_s[, table]}``; a rerun of
-an interrupted experiment finishes it in place without duplicating anything.
+stages_reused, checkpoints_quarantined, skips, data_sources, wall_time_s[, table]}``.
+
+History stays true: every invocation gets a new parent run
+(:meth:`oca_bench.tracking.Tracker.parent_for_invocation`); a rerun of a failed or interrupted
+one is tagged ``oca_bench.resumes`` = the old parent, which keeps its status, reason and tags,
+and reuses every stage and evaluation that finished (the caches), duplicating nothing. Each
+command first closes the runs a killed earlier command left RUNNING, in every experiment of the
+store (KILLED, "process died before the run ended"); the tracker re-points a moved or copied
+store's artifact locations at its own ``mlartifacts`` when it opens it.
 
 The dashboard (:mod:`oca_bench.run_info`): the MLflow experiment's description says which paper
 tables it regenerates and what it runs; the parent run is named by what sets it apart
@@ -52,7 +59,15 @@ from oca_bench.tracking import TAG, Tracker, git_revision
 from oca_bench.validate import PROTOCOLS, no_experiment_message
 
 log = logging.getLogger(__name__)
-RUN_COUNTS = ("stages_trained", "stages_reused", "checkpoints_quarantined")  # run/<k> metrics
+RUN_COUNTS = (  # run/<k> metrics
+    "stages_trained",
+    "stages_reused",
+    "checkpoints_quarantined",
+    "checkpoints_missing",
+    "evaluations_computed",
+    "evaluations_reused",
+    "reused_across_code",
+)
 
 
 class Experiment:
@@ -143,6 +158,7 @@ class Experiment:
         }
         c = {k: v for k, v in self.config.items() if k != "hydra"}
         key = content_key({"cfg": c, "cells": [str(x) for x in self.cells]})  # this invocation's
+        self.tracker.close_stale_runs()  # what a killed earlier command left RUNNING
         sweep_parent = sweep_parent_run()
         overrides = [(k, v) for k, v, _ in parse_overrides(job_overrides())]
         if sweep_parent:
@@ -166,16 +182,25 @@ class Experiment:
             make_loaders=self.data.stage_loaders,
             trainer_kwargs=self.trainer_kwargs,
             nan_stages=tuple(str(s) for s in ([nan] if isinstance(nan, str) else nan or [])),
+            reuse_across_code=not code_identity_on(self.cfg),
         )
         evals = EvalCache(self.cache_dir / "evals")
         sources = self.data.sources()
         t = self.tracker
         t.log_dict(parent, sources, f"data/sources_{content_key(sources)}.json")
         fps = {f"data.{r}.fingerprint": d.get("sha256", "synthetic") for r, d in sources.items()}
-        t.log_params(parent, fps)
+        t.log_new_params(parent, fps)  # a sweep's parent: the first job's (each eval has its own)
         results = self.evaluator.run_cells(self.cells, parent, runner, evals)
+        across = runner.across_code + self.evaluator.across_code
+        if across:  # cache.code_identity=false reused something: the tables say so
+            n_stages, n_evals = len(runner.across_code), len(self.evaluator.across_code)
+            what = f"{n_stages} stage(s), {n_evals} evaluation(s)"
+            t.client.set_tag(parent, TAG + "reused_across_code", what)
         skips = self.data.skips
-        t.log_dict(parent, results, f"cells/{content_key(results)}.json")  # one per sweep job
+        # this job's record (oca_bench.tables.cell_runs): label, swept values, overrides, cells
+        job = {"label": self.plan.run_label(True), "swept": dict(self.plan.swept)}
+        record = {"job": {**job, "overrides": job_overrides()}, "cells": results}
+        t.log_dict(parent, record, f"cells/{content_key(record)}.json")  # one per sweep job
         t.log_dict(parent, skips, "data/skips.json")
         skipped = {f"data/skipped/{k.replace(':', '_')}": sum(v.values()) for k, v in skips.items()}
         summary = {
@@ -184,6 +209,10 @@ class Experiment:
             "stages_trained": list(runner.trained),
             "stages_reused": sorted(set(runner.reused)),
             "checkpoints_quarantined": list(runner.quarantined),
+            "checkpoints_missing": list(runner.missing),
+            "evaluations_computed": [n for n, r in results.items() if r["status"] == "finished"],
+            "evaluations_reused": [n for n, r in results.items() if r["status"] == "reused"],
+            "reused_across_code": runner.across_code + self.evaluator.across_code,
             "skips": skips,
             "data_sources": sources,
             "wall_time_s": time.time() - t0,
@@ -224,6 +253,15 @@ def _baseline_options(cfg: DictConfig, scale: dict) -> tuple[dict, frozenset]:
     if two_stage and "matr" not in options:
         options["matr"] = load_option("baseline", "matr")
     return options, frozenset(two_stage)
+
+
+def code_identity_on(cfg: DictConfig) -> bool:
+    """``cache.code_identity`` (conf/config.yaml): true unless set to false."""
+    cache = cfg.get("cache") or {}
+    value = cache.get("code_identity", True)
+    if not isinstance(value, bool):
+        raise UsageError(f"cache.code_identity={value!r}: expected true or false")
+    return value
 
 
 def run_experiment(cfg: DictConfig) -> dict:

@@ -6,10 +6,13 @@
 - ``swept_values(cfg, overrides, swept_keys) -> ((key, value), ...)``: the swept values of one
   job of a sweep (they go into run names, never into keys).
 - ``finish_parent(tracker, parent, text, end=True) -> str``: the regenerated table as the parent's
-  description; ends the run; returns the closing lines the console prints.
+  description; ends the run; returns the closing lines the console prints, after a warning
+  naming the evaluation runs without ``records/pairs.json`` (:func:`missing_records`).
 """
 
 from __future__ import annotations
+
+import logging
 
 from omegaconf import DictConfig
 
@@ -24,21 +27,52 @@ from oca_bench.console import (
 from oca_bench.options import load_option
 from oca_bench.tracking import TAG, Tracker
 
+log = logging.getLogger(__name__)
+
+
+RECORDS = "records/pairs.json"  # an evaluation run's per-pair records, every table number's source
+
+
+def missing_records(tracker: Tracker, parent: str) -> str:
+    """A warning naming the parent's FINISHED evaluation runs that have no
+    ``records/pairs.json`` (lost, or at a place the store no longer reaches): their cells have
+    no pairs, intervals or verdicts. "" when every one has its records."""
+    from oca_bench.tables import cell_runs
+
+    runs = cell_runs(tracker, parent)
+    if runs.empty:
+        return ""
+    done = list(runs.loc[runs["status"] == "FINISHED", "run_id"])
+    lost = sorted(tracker.runs_without(done, RECORDS))
+    if not lost:
+        return ""
+    return (
+        f"warning: {len(lost)} evaluation run(s) have no {RECORDS}, so their cells have no "
+        f"pairs, intervals or verdicts: {', '.join(lost)}"
+    )
+
 
 def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True) -> str:
     """Close a parent run once its tables are built: its description is their markdown
     (``text``, what the run prints), the experiment's view of the evaluation runs is saved and
     its URL tagged ``oca_bench.runs_url``; ``end``: the run ends FINISHED. Returns what the run
-    prints last (:func:`oca_bench.console.where_to_look`)."""
+    prints last (:func:`oca_bench.console.where_to_look`), after a warning naming the
+    evaluation runs whose records are missing (:func:`missing_records`; also logged and in the
+    description): a table whose cells lost their records never prints silently."""
     if not text:
         text = "No paper table regenerated (`experiment.tables` is empty): see the evaluation runs."
+    lost = missing_records(tracker, parent)
+    if lost:
+        log.warning("parent run %s: %s", parent, lost)
+        text = f"{text}\n\n**{lost}**"
     tracker.set_description(parent, text)
     tracker.save_view(EVAL_VIEW_ID, EVAL_VIEW_NAME, eval_view_state())
     url = runs_view_url(tracker.experiment_id)
     tracker.client.set_tag(parent, TAG + "runs_url", url)
     if end:
         tracker.end_run(parent, "FINISHED")
-    return where_to_look(tracker.uri, tracker.experiment_name, tracker.experiment_id, parent, url)
+    where = where_to_look(tracker.uri, tracker.experiment_name, tracker.experiment_id, parent, url)
+    return f"{lost}\n{where}" if lost else where
 
 
 def swept_values(cfg: DictConfig, overrides, swept_keys) -> tuple[tuple[str, str], ...]:

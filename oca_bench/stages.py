@@ -702,6 +702,9 @@ def _resolve_checkpoint(
         raise ValueError(f"run {ref_s} has no {CHECKPOINT_TAG} tag (not a trained stage's run)")
     card = _card(tracking_uri, ref_s)
     path = Path(tags[CHECKPOINT_TAG])
+    moved = _beside_store(tracking_uri, tags.get(TAG + "stage_key"))
+    if not path.is_file() and moved is not None:  # the outputs folder moved with its store
+        path = moved
     if not path.is_file():  # the cache moved or is gone: the run's copy, where it has one
         import tempfile
 
@@ -716,6 +719,17 @@ def _resolve_checkpoint(
             ) from e
         path = Path(got)
     return path, tags.get(CHECKPOINT_SHA_TAG), None, card
+
+
+def _beside_store(tracking_uri: str, stage_key: str | None) -> Path | None:
+    """``<outputs>/cache/stages/<stage_key>/model.pt`` of a SQLite store at
+    ``<outputs>/mlflow.db`` (where a moved outputs folder keeps it), or None."""
+    from oca_bench.tracking import sqlite_path
+
+    db = sqlite_path(tracking_uri)
+    if db is None or not stage_key:
+        return None
+    return db.resolve().parent / "cache" / "stages" / stage_key / "model.pt"
 
 
 def _card(tracking_uri: str, run_id: str | None) -> dict | None:

@@ -164,6 +164,7 @@ class MultirunCallback(Callback):
         from_file = parse_overrides(f"{k}={v}" for k, v in grid.items())
         swept = {k: v for k, v, sweeps in [*from_file, *given] if sweeps}  # command line wins
         tracker = _tracker(config, experiment_description(config, swept))
+        tracker.close_stale_runs()  # what a killed earlier command left RUNNING
         seeds = config.experiment.get("seeds") or [config.seed]
         named = {k: v for k, v, _ in from_file} | {k: v for k, v, _ in given}
         run_name = parent_run_name(name, str(config.scale.name), seeds, named.items(), sweep=True)

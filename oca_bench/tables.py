@@ -557,6 +557,15 @@ def build_tables(
     if runs is None:
         runs = cell_runs(tracker, parent_run_id)
     records = load_records(tracker, runs["run_id"].unique()) if not runs.empty else {}
+    if not runs.empty:
+        lost = sorted(set(runs.loc[runs["status"] == "FINISHED", "run_id"]) - set(records))
+        if lost:  # a store moved without its artifacts, or records deleted: never silent
+            log.warning(
+                "%d finished evaluation run(s) have no records/pairs.json (lost, or where the "
+                "store no longer reaches): %s; their cells have no intervals",
+                len(lost),
+                ", ".join(lost),
+            )
     parent_tags = tracker.client.get_run(parent_run_id).data.tags
     command = parent_tags.get(TAG + "command")
     texts, all_claims = [], []

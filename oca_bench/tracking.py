@@ -2,9 +2,18 @@
 
 Layout (DESIGN.md "MLflow layout"): the store is ``sqlite:///<outputs>/mlflow.db`` with
 artifacts under ``<outputs>/mlartifacts/<experiment>`` (absolute paths, never the file store).
+MLflow stores those paths in the database, so a :class:`Tracker` opening a store that was moved
+or copied from another outputs folder re-points them at its own ``mlartifacts`` first
+(:func:`repoint_moved_store`, a warning says so): old runs' artifacts are read from, and new
+ones written into, the folder the store is in, never the one it came from.
 One MLflow experiment per paper experiment; one parent run per invocation (or per Hydra sweep,
 created by :class:`oca_bench.sweep.MultirunCallback` in the launching process before any job
 starts); child runs carry ``mlflow.parentRunId`` and the ``oca_bench.*`` tags.
+
+History stays true: an ended run is never reopened, relabelled or given another reason
+(:meth:`Tracker.end_run`); a rerun of a failed or killed invocation gets a new parent tagged
+``oca_bench.resumes`` (:meth:`Tracker.parent_for_invocation`); a command closes the runs that
+killed processes left RUNNING in every experiment of its store (:meth:`Tracker.close_stale_runs`).
 
 What the MLflow UI reads (checked against the bundled 3.18 UI):
 
@@ -31,6 +40,7 @@ import json
 import logging
 import os
 import socket
+import sqlite3
 import subprocess
 import tempfile
 import time
@@ -38,6 +48,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlparse
+from urllib.request import url2pathname
 
 import mlflow
 from filelock import FileLock
@@ -62,6 +74,10 @@ MAX_NOTE = 8000  # MLflow's run tag value limit (longer values are cut by the st
 # Short column aliases: ``oca_bench.<k>`` is also tagged ``<k>`` (the UI heads a tag column
 # with its full key); the ``oca_bench.*`` tags stay (filters and outside checks use them).
 SHORT_TAGS = ("kind", "method", "target", "seed", "swept", "stage", "scale")
+ARTIFACTS_DIR = "mlartifacts"  # the default artifact root's folder, beside mlflow.db
+RESUMES_TAG = TAG + "resumes"  # on a parent: the earlier parent (FAILED / KILLED) it carries on
+STALE_REASON = "process died before the run ended"
+ENDED = ("FINISHED", "FAILED", "KILLED")
 
 
 def process_gone(run) -> bool:
@@ -138,6 +154,97 @@ def sqlite_path(uri: str) -> Path | None:
     return Path(uri[len("sqlite:///") :]) if uri.startswith("sqlite:///") else None
 
 
+# ---------------------------------------------------------------------------- moved stores
+
+# the store's artifact locations: (table, key column, location column); each row has experiment_id
+LOCATION_COLUMNS = (
+    ("experiments", "experiment_id", "artifact_location"),
+    ("runs", "run_uuid", "artifact_uri"),
+    ("logged_models", "model_id", "artifact_location"),
+)
+
+
+def _local_path(location: str) -> Path | None:
+    """The absolute local path of an artifact location (``file:///a/b`` or ``/a/b``); None for
+    any other scheme (``s3://``, ``mlflow-artifacts:``, ...)."""
+    if location.startswith("file:"):
+        return Path(url2pathname(urlparse(location).path))
+    return Path(location) if location.startswith("/") else None
+
+
+def moved_location(location: str, experiment: str, root: Path) -> tuple[Path, str] | None:
+    """``(old, new)`` for an artifact location (an experiment's, run's or logged model's) made
+    under ``<old>/mlartifacts/<experiment>/...`` where ``<old>/mlartifacts`` is not ``root``
+    (this store's ``mlartifacts``; the store was moved or copied from there): ``new`` is the
+    same place under ``root``, as a ``file://`` URI. None when the location already lies under
+    ``root``, is not of that form, or its artifacts exist only at the old place (an artifact
+    root that was set elsewhere on purpose)."""
+    path = _local_path(location)
+    if path is None:
+        return None
+    name = Path(experiment).parts
+    parts = path.parts
+    for i in range(len(parts) - len(name) - 1, -1, -1):  # the last "mlartifacts/<name>"
+        if parts[i] == ARTIFACTS_DIR and parts[i + 1 : i + 1 + len(name)] == name:
+            old, rest = Path(*parts[: i + 1]), parts[i + 1 :]
+            break
+    else:
+        return None
+    if old == root:
+        return None
+    new = root.joinpath(*rest)
+    if new.exists() or not path.exists():
+        return old, new.as_uri()
+    return None
+
+
+def repoint_moved_store(db: Path, root: Path) -> dict[str, int]:
+    """Re-point the artifact locations of the SQLite store ``db`` that lie under another
+    outputs folder's ``mlartifacts`` (the folder was moved or copied; MLflow keeps absolute
+    locations and has no API to change them) to ``root``, this store's ``mlartifacts``: the
+    rows of ``experiments``, ``runs`` and ``logged_models`` (:func:`moved_location`), in one
+    transaction. Returns how many rows of each table changed ({} when none or no ``db``)."""
+    if not db.is_file():
+        return {}
+    changed: dict[str, int] = {}
+    olds: set[str] = set()
+    con = sqlite3.connect(str(db), timeout=60)
+    try:
+        with con:  # one transaction: all rows or none
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master")}
+            if "experiments" not in tables:
+                return {}
+            names = dict(con.execute("SELECT experiment_id, name FROM experiments"))
+            for table, key, column in LOCATION_COLUMNS:
+                if table not in tables:
+                    continue
+                sql = f"SELECT {key}, experiment_id, {column} FROM {table}"
+                for row_id, exp_id, location in con.execute(sql).fetchall():
+                    name = names.get(exp_id)
+                    moved = moved_location(location or "", name, root) if name else None
+                    if moved is None or moved[1] == location:
+                        continue
+                    update = f"UPDATE {table} SET {column} = ? WHERE {key} = ?"
+                    con.execute(update, (moved[1], row_id))
+                    changed[table] = changed.get(table, 0) + 1
+                    olds.add(str(moved[0]))
+    except sqlite3.DatabaseError as e:
+        log.warning("store %s: artifact locations not checked (%s)", db, e)
+        return {}
+    finally:
+        con.close()
+    if changed:
+        counts = ", ".join(f"{n} {t}" for t, n in changed.items())
+        log.warning(
+            "store %s was moved or copied from %s: artifact locations of %s re-pointed to %s",
+            db,
+            ", ".join(sorted(olds)),
+            counts,
+            root,
+        )
+    return changed
+
+
 class Tracker:
     """A thin, explicit wrapper over ``MlflowClient`` for one MLflow experiment.
 
@@ -170,6 +277,8 @@ class Tracker:
             db.parent.mkdir(parents=True, exist_ok=True)
             # Schema creation/migration must never run in two processes at once.
             with FileLock(str(db) + ".init.lock"):
+                if self.artifact_root == db.resolve().parent / ARTIFACTS_DIR:  # the default
+                    repoint_moved_store(db, self.artifact_root)
                 self.client = MlflowClient(tracking_uri=uri)
                 self.experiment_id = self._ensure_experiment(description)
         else:
@@ -209,10 +318,20 @@ class Tracker:
         run = self.client.create_run(self.experiment_id, tags=tags, run_name=name)
         return run.info.run_id
 
-    def end_run(self, run_id: str, status: str = "FINISHED", reason: str | None = None) -> None:
+    def end_run(self, run_id: str, status: str = "FINISHED", reason: str | None = None) -> bool:
+        """End ``run_id`` with ``status``, ``reason`` (where given) as its
+        ``oca_bench.failure_reason`` tag. A run that already ended keeps its status and its
+        reason (history stays true: a FAILED run never becomes FINISHED or gets another
+        reason): returns False then, True when this call ended it."""
+        now = self.client.get_run(run_id).info.status
+        if now in ENDED:
+            if now != status:
+                log.warning("run %s already ended %s: kept (not marked %s)", run_id, now, status)
+            return False
         if reason:
             self.client.set_tag(run_id, TAG + "failure_reason", reason[:5000])
         self.client.set_terminated(run_id, status=status)
+        return True
 
     @contextmanager
     def ends_on_error(self, run_id: str) -> Iterator[str]:
@@ -253,9 +372,35 @@ class Tracker:
         n = 0
         for r in self.search(filters, statuses=("RUNNING",)):
             if process_gone(r) or r.data.tags.get(HOST_TAG) != HOST:
-                self.end_run(r.info.run_id, "KILLED", "process died before the run ended")
-                n += 1
+                n += self.end_run(r.info.run_id, "KILLED", STALE_REASON)
         return n
+
+    def close_stale_runs(self) -> list[str]:
+        """Mark KILLED (reason :data:`STALE_REASON`) every RUNNING run of the store, in every
+        experiment, whose process is known to be dead (:func:`process_gone`: this host, its pid
+        gone): what a killed command left behind, whatever command comes next. Runs of other
+        hosts and of live processes are left alone. Returns the ids of the runs it closed."""
+        from mlflow.entities import ViewType
+
+        ids = [e.experiment_id for e in self.client.search_experiments(ViewType.ACTIVE_ONLY)]
+        closed, token = [], None
+        while ids:
+            page = self.client.search_runs(
+                ids, "attributes.status = 'RUNNING'", max_results=1000, page_token=token
+            )
+            for r in page:
+                if process_gone(r) and self.end_run(r.info.run_id, "KILLED", STALE_REASON):
+                    closed.append(r.info.run_id)
+            token = page.token
+            if not token:
+                break
+        if closed:
+            log.warning(
+                "%d run(s) left RUNNING by a process that is gone marked KILLED: %s",
+                len(closed),
+                ", ".join(closed),
+            )
+        return closed
 
     def log_params(self, run_id: str, params: dict[str, Any]) -> None:
         from mlflow.entities import Param
@@ -335,21 +480,34 @@ class Tracker:
         except Exception:  # noqa: BLE001
             return []
 
+    def runs_without(self, run_ids, artifact_file: str) -> list[str]:
+        """The runs of ``run_ids`` that have no artifact ``artifact_file`` (``records/pairs.json``):
+        lost, or at a place the store no longer reaches."""
+        folder = str(Path(artifact_file).parent)
+        return [r for r in run_ids if artifact_file not in self.list_artifacts(r, folder)]
+
     # ------------------------------------------------------------------ parents
 
     def parent_for_invocation(self, name: str, invocation_key: str, tags: dict) -> str:
-        """The parent run of this invocation: the one an interrupted invocation with the same
-        key left (its process gone: a rerun finishes it in place), else a new one. A parent
-        whose invocation is still running (an identical command started beside this one) is
-        never taken over."""
-        for r in self.search({TAG + "invocation_key": invocation_key, TAG + "kind": "table"}):
-            if r.info.status != "FINISHED" and (r.info.status != "RUNNING" or process_gone(r)):
-                self.client.update_run(r.info.run_id, status="RUNNING")
-                self.client.set_tag(r.info.run_id, HOST_TAG, HOST)
-                self.client.set_tag(r.info.run_id, PID_TAG, str(os.getpid()))
-                log.info("resuming parent run %s (%s)", r.info.run_id, name)
-                return r.info.run_id
+        """A new parent run for this invocation (tags ``oca_bench.kind = table`` and
+        ``oca_bench.invocation_key``). Where the newest earlier parent of the same key did not
+        finish (FAILED, KILLED, or RUNNING with its process gone: closed KILLED here), the new
+        one is tagged ``oca_bench.resumes`` = its id; the earlier one keeps its status, reason
+        and tags (its finished history stays true), and the caches give the new one every
+        stage and evaluation that finished. A parent still running beside this one (an
+        identical command) is neither taken over nor resumed."""
         tags = {**tags, TAG + "kind": "table", TAG + "invocation_key": invocation_key}
+        for r in self.search({TAG + "invocation_key": invocation_key, TAG + "kind": "table"}):
+            status = r.info.status
+            if status == "RUNNING" and process_gone(r):
+                self.end_run(r.info.run_id, "KILLED", STALE_REASON)
+                status = "KILLED"
+            if status == "RUNNING":
+                continue  # a live identical command: not ours to resume
+            if status in ("FAILED", "KILLED"):
+                tags[RESUMES_TAG] = r.info.run_id
+                log.info("parent %s ended %s: a new parent resumes it", r.info.run_id, status)
+            break
         return self.create_run(name, tags)
 
     def status(self, run_id: str) -> str:

@@ -225,3 +225,13 @@ def test_footer_names_mixed_thread_counts():
     (line,) = provenance_notes({}, runs)
     assert line.startswith("Checkpoints trained with 1, 2 torch thread(s): thread counts differ")
     assert provenance_notes({}, pd.DataFrame({"x": [1]})) == []
+
+
+def test_a_moved_store_still_loads_its_stages_by_run(store, tmp_path):
+    out = copy_store(store, tmp_path)
+    key = store[1]["cells"][REF]["chain"][-1][0]
+    run_id = StageCache(out / "cache" / "stages").meta(key)["run_id"]
+    moved = tmp_path / "moved"
+    shutil.move(out, moved)  # the tag oca_bench.checkpoint still names out/cache/...
+    module = load_stage_module(run_id, tracking_uri=f"sqlite:///{moved / 'mlflow.db'}")
+    assert state_dict_sha256(module.state_dict()) == store[1]["cells"][REF]["weights"]

@@ -213,7 +213,11 @@ def test_resume_after_kill_finishes_without_duplicates(tmp_path):
     done = [x.data.tags["oca_bench.eval_key"] for x in evals if x.info.status == "FINISHED"]
     assert len(done) == len(set(done)) == 3
     _, parents = runs_of(tmp_path, "zero_shot", "table")
-    assert len(parents) == 1 and parents[0].info.status == "FINISHED"  # the same parent, resumed
+    # history stays true: the killed parent stays KILLED; the rerun is a new parent resuming it
+    killed, resumed = sorted(parents, key=lambda x: x.info.start_time)
+    assert killed.info.status == "KILLED" and resumed.info.status == "FINISHED"
+    assert killed.data.tags["oca_bench.failure_reason"] == "process died before the run ended"
+    assert resumed.data.tags["oca_bench.resumes"] == killed.info.run_id
 
 
 def test_roots_point_the_same_command_at_raw_datasets(tmp_path):

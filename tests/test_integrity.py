@@ -267,7 +267,7 @@ def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
         (cells,) = [a.path for a in client.list_artifacts(p.info.run_id, "cells")]
         got = json.loads(
             Path(client.download_artifacts(p.info.run_id, cells, str(tmp_path))).read_text()
-        )
+        )["cells"]  # the job's record: {"job": ..., "cells": ...}
         assert set(got) == {"matr@seven_scenes"}
         assert got["matr@seven_scenes"]["run_id"] == evals[0].info.run_id
 

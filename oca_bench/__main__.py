@@ -10,7 +10,15 @@ an override that does not parse) are one line on stderr, ``error: <message>``, a
 2, before anything is generated, trained or logged: :func:`oca_bench.preflight.preflight`
 composes the config of every job the command would run (each job of a sweep, too) and
 validates it (:mod:`oca_bench.validate`) before Hydra starts; each job validates its own config
-again.
+again. The same check finds a data root that is not a folder and an MLflow store (``mlflow.db``)
+SQLite cannot read (``validate(cfg, on_disk=True)``); a store found corrupt later in the run is
+the same one-line error, naming the file.
+
+Ctrl-C and SIGTERM are one line on stderr, ``interrupted (SIGTERM): the runs in progress are
+marked KILLED; rerun the same command to resume``, and exit status 1
+(:mod:`oca_bench.interrupts`). Each job first removes what killed runs left half-written in the
+caches (``.tmp`` files and folders of processes that are gone, :func:`oca_bench.atomic.
+sweep_stale_temps`), with a log line counting them.
 
 A user's own configs (a sixth baseline's ``baseline/<name>.yaml``, an experiment) are found with
 ``hydra.searchpath=[file:///their/conf]``; the adapter itself through the entry point group
@@ -19,15 +27,19 @@ A user's own configs (a sixth baseline's ``baseline/<name>.yaml``, an experiment
 
 from __future__ import annotations
 
+import logging
 import sys
 from typing import NoReturn
 
 import hydra
 from omegaconf import DictConfig
 
+from oca_bench.interrupts import interrupted_message, received, sigterm_interrupts
 from oca_bench.options import command_line_search_path, searching
 from oca_bench.preflight import experiment_spelling, preflight
-from oca_bench.validate import UsageError, available, validate
+from oca_bench.validate import UsageError, available, store_problem, validate
+
+log = logging.getLogger("oca_bench")
 
 
 def _check_experiment_arg(argv: list[str]) -> None:
@@ -68,6 +80,46 @@ def _fail(message: object) -> NoReturn:
     sys.exit(2)
 
 
+def _interrupted(exc: BaseException) -> NoReturn:
+    """Ctrl-C / SIGTERM: one line and exit status 1 (the runs were ended KILLED on the way)."""
+    print(interrupted_message(exc), file=sys.stderr)
+    sys.exit(1)
+
+
+def _corrupt_store(exc: BaseException, uri: str) -> str | None:
+    """The one-line message for an exception (or its cause) that is SQLite finding the store
+    ``uri`` corrupt (``file is not a database``, ``database disk image is malformed``); None
+    for anything else (a locked store, any other error)."""
+    import sqlite3
+
+    seen: set[int] = set()
+    todo: list[BaseException | None] = [exc]
+    while todo:
+        e = todo.pop()
+        if e is None or id(e) in seen:
+            continue
+        seen.add(id(e))
+        if type(e) is sqlite3.DatabaseError:
+            db = uri[len("sqlite:///") :] if uri.startswith("sqlite:///") else uri
+            return store_problem(db) or f"{db}: the MLflow store is corrupt (SQLite: {e})"
+        todo += [e.__cause__, e.__context__, getattr(e, "orig", None)]
+    return None
+
+
+def _sweep_temps(cfg: DictConfig) -> None:
+    """Remove the stale temporary files and folders of killed runs in the caches."""
+    from oca_bench.atomic import sweep_stale_temps
+
+    folders = [cfg.paths.cache, cfg.paths.data]
+    n = sweep_stale_temps(folders)
+    if n:
+        log.info(
+            "removed %d stale temporary file(s) / folder(s) of killed runs under %s",
+            n,
+            ", ".join(str(f) for f in folders),
+        )
+
+
 # ---------------------------------------------------------------------------- the app
 
 
@@ -76,7 +128,9 @@ def main(cfg: DictConfig):
     from tqdm.contrib.logging import logging_redirect_tqdm
 
     try:
-        validate(cfg)  # again in the job: it may run elsewhere (launchers), or skip preflight
+        # again in the job: it may run elsewhere (launchers), or skip preflight
+        validate(cfg, on_disk=True)
+        _sweep_temps(cfg)
         from oca_bench.experiment import run_experiment
 
         # log lines print above the progress bars (pairs, stages, cells), never into them
@@ -84,15 +138,36 @@ def main(cfg: DictConfig):
             summary = run_experiment(cfg)
     except UsageError as e:
         _fail(e)
+    except Exception as e:
+        corrupt = _corrupt_store(e, str(cfg.tracking.uri))
+        if corrupt is None:
+            raise
+        _fail(corrupt)
     failed = [n for n, r in summary["cells"].items() if r["status"] == "failed"]
     return {"failed": failed, "parent_run_id": summary["parent_run_id"]}
 
 
-if __name__ == "__main__":
-    _check_experiment_arg(sys.argv[1:])
-    sys.argv[1:] = experiment_spelling(_flags_first(sys.argv[1:]))
+def _command() -> None:
+    """The command line: preflight (one line, exit 2, for a usage error), then the Hydra app;
+    Ctrl-C or SIGTERM anywhere in it is one line and exit 1 (:func:`_interrupted`)."""
     try:
-        preflight(sys.argv[1:])
-    except UsageError as e:
-        _fail(e)
-    main()
+        with sigterm_interrupts():
+            _check_experiment_arg(sys.argv[1:])
+            sys.argv[1:] = experiment_spelling(_flags_first(sys.argv[1:]))
+            try:
+                preflight(sys.argv[1:])
+            except UsageError as e:
+                _fail(e)
+            main()
+    except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (oca_bench.interrupts)
+        _interrupted(e)
+    except SystemExit as e:
+        # Lightning ends fit / test after an interrupt with SystemExit (1, or None for its
+        # SIGTERMException): the interrupt still; a usage error (2) stays what it is
+        if received() is not None and e.code != 2:
+            _interrupted(e)
+        raise
+
+
+if __name__ == "__main__":
+    _command()

@@ -3,7 +3,13 @@ pre-emption, ``kill``, a stopped container) into :class:`Terminated`, a ``Keyboa
 so the same clean-up runs as for Ctrl-C: the stage or evaluation in progress and the parent run
 end KILLED instead of staying RUNNING, and nothing half-written is kept (atomic writes).
 Lightning's own SIGTERM handler, installed during ``fit``, calls this one after its own.
-Outside the main thread the block runs unchanged (signals reach only the main thread)."""
+Outside the main thread the block runs unchanged (signals reach only the main thread).
+
+Inside the block Ctrl-C (SIGINT) is Python's ``KeyboardInterrupt`` as ever, and both signals
+are recorded (:func:`received`): Lightning turns an interrupt during ``fit`` into
+``SystemExit(1)``, and the command line (``python -m oca_bench``) still tells it from another
+exit and prints :func:`interrupted_message`, one line, instead of a traceback (exit code 1).
+"""
 
 from __future__ import annotations
 
@@ -12,13 +18,39 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+_received: list[str] = []  # the signals that interrupted a sigterm_interrupts block, in order
+
 
 class Terminated(KeyboardInterrupt):
     """The process received SIGTERM."""
 
 
 def _raise(signum, frame):
-    raise Terminated(f"received signal {signal.Signals(signum).name}")
+    name = signal.Signals(signum).name
+    _received.append(name)
+    raise Terminated(f"received signal {name}")
+
+
+def _interrupt(signum, frame):
+    _received.append(signal.Signals(signum).name)
+    raise KeyboardInterrupt
+
+
+def received() -> str | None:
+    """The name of the last signal (``SIGTERM``, ``SIGINT``) that interrupted a
+    :func:`sigterm_interrupts` block of this process, or None."""
+    return _received[-1] if _received else None
+
+
+def interrupted_message(exc: BaseException | None = None) -> str:
+    """The one line the command line prints when interrupted: which signal (the recorded one;
+    else SIGTERM for a :class:`Terminated`, SIGINT for another ``KeyboardInterrupt``), what
+    became of the runs, how to go on."""
+    name = received() or ("SIGTERM" if isinstance(exc, Terminated) else "SIGINT")
+    return (
+        f"interrupted ({name}): the runs in progress are marked KILLED; rerun the same command "
+        "to resume"
+    )
 
 
 @contextmanager
@@ -27,7 +59,12 @@ def sigterm_interrupts() -> Iterator[None]:
         yield
         return
     previous = signal.signal(signal.SIGTERM, _raise)
+    previous_int = signal.getsignal(signal.SIGINT)
+    if previous_int is signal.default_int_handler:  # Python's own: record it, same behaviour
+        signal.signal(signal.SIGINT, _interrupt)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if previous_int is signal.default_int_handler:
+            signal.signal(signal.SIGINT, previous_int)

@@ -1,6 +1,7 @@
 """Usage errors before Hydra starts: compose the config of every job a command line would run
 (each job of a sweep too) with Hydra's compose API and validate it (:mod:`oca_bench.validate`),
-so that a bad value, unknown key or group option, or an override that does not parse is one
+so that a bad value, unknown key or group option, an override that does not parse, or a data
+root or MLflow store that is not usable (``validate(cfg, on_disk=True)``) is one
 :class:`UsageError` line before anything is generated, trained or logged. Hydra's own
 composition errors are shortened to one line naming the override. Validation's option lists
 (``experiment.baselines`` ...) follow the search path of the composed command line, so a
@@ -90,7 +91,7 @@ def _check_jobs(parser, cfg, parsed, sweeps, overrides, multirun, composed) -> i
                 f"{o.input_line}: a sweep needs -m (--multirun); a list is written "
                 f"{o.get_key_element()}=[...]"
             )
-        validate(cfg)
+        validate(cfg, on_disk=True)
         return 1
     jobs = _sweep_jobs(parser, cfg, overrides)
     if jobs is None:  # another sweeper: only what does not depend on the sweep
@@ -98,7 +99,7 @@ def _check_jobs(parser, cfg, parsed, sweeps, overrides, multirun, composed) -> i
     fixed = set(jobs[0]).intersection(*jobs)
     for n, job in enumerate(jobs):
         try:
-            validate(composed(job))
+            validate(composed(job), on_disk=True)
         except UsageError as e:
             swept = " ".join(o for o in job if o not in fixed)
             where = f" (sweep job #{n} of {len(jobs)}: {swept})" if swept else ""

@@ -624,7 +624,8 @@ class StageRunner:
                 raise StageFailed(spec.name, reason) from e
             raise
         except BaseException:
-            self.tracker.end_run(run_id, "KILLED", "interrupted")
+            # an interrupted fit: Lightning's logger has marked the run FAILED; it was killed
+            self.tracker.end_run(run_id, "KILLED", "interrupted", unexplained_failure=True)
             raise
         meta = {
             "key": spec.key,

@@ -64,12 +64,22 @@ def store_experiments(client) -> list[str]:
 
 def open_store(uri: str):
     """An ``MlflowClient`` on an existing store; :class:`StoreError` when a SQLite store's file
-    is absent (reading never creates one)."""
+    is absent (reading never creates one) or SQLite cannot read it (a corrupt ``mlflow.db``,
+    :func:`oca_bench.validate.store_problem`)."""
     from mlflow.tracking import MlflowClient
+
+    from oca_bench.validate import store_problem
 
     db = sqlite_path(uri)
     if db is not None and not db.is_file():
         raise StoreError(f"no MLflow store at {uri}")
+    problem = store_problem(db) if db is not None else None
+    if problem:
+        raise StoreError(problem)
+    if db is not None:  # a moved or copied outputs folder: its runs' artifacts are here
+        from oca_bench.tracking import ARTIFACTS_DIR, repoint_moved_store
+
+        repoint_moved_store(db, db.resolve().parent / ARTIFACTS_DIR)
     return MlflowClient(tracking_uri=uri)
 
 

@@ -16,7 +16,13 @@ Conventions of the schemas:
   nan / inf are not), ``str``, ``bool``, ``X | None`` (null allowed), ``list[X]``,
   ``dict[str, Schema]`` (``dict[str, Any]``: any values) or a nested schema;
 - ``closed = True`` makes unknown keys of the section errors; ``patterns`` types keys of an
-  open section by name (``epochs_*``); ``checks`` are cross-field rules of the section.
+  open section by name (``epochs_*``); ``checks`` are cross-field rules of the section;
+- ``spec(problem=f)``: ``f(value)`` says what is wrong with a value that has the right type and
+  range (``paths.outputs=''``: the filesystem root), or None; ``spec(on_disk=f)`` the same for
+  what the value names on disk (``source.root``: a folder that is not there, ``tracking.uri``:
+  a store that is not a database), run only by ``validate(cfg, on_disk=True)`` (the command
+  line's preflight and each job: the machine that runs it), so that a config can be checked
+  on a machine without the data.
 
 Command-line values arrive as whatever Hydra's grammar makes of them (``oca.tau=abc`` is the
 string ``'abc'``, ``oca.gamma=2`` the int 2): nothing is coerced, a string is never a number.
@@ -28,10 +34,13 @@ import dataclasses
 import fnmatch
 import functools
 import math
+import os
 import types
 import typing
 from collections.abc import Callable, Sequence
+from contextvars import ContextVar
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar, Union
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
@@ -78,6 +87,9 @@ class Spec:
     special: tuple = ()  # values accepted besides type and range (trainer.devices=-1)
     item: Spec | None = None  # spec of list items when it differs from the scalar's
     min_items: int = 0  # lists: at least this many items
+    max_items: int | None = None  # lists: at most this many items
+    problem: Callable[[Any], str | None] | None = None  # what else is wrong with a value
+    on_disk: Callable[[Any], str | None] | None = None  # ... with what it names on disk
     example: str | None = None  # shown when a mandatory ``???`` is unset; {key}, {<sibling>}
     hint: str | None = None  # appended to the message of a bad value
 
@@ -86,6 +98,67 @@ def spec(*, optional: bool = False, **kw) -> Any:
     """A schema field: ``spec(ge=0)`` required, ``spec(optional=True, gt=0)`` may be absent."""
     meta = {"spec": Spec(**kw)}
     return field(default=None, metadata=meta) if optional else field(metadata=meta)
+
+
+# ---------------------------------------------------------------------------- value problems
+
+# whether the ``on_disk`` problems are checked (set by :func:`validate`)
+_on_disk: ContextVar[bool] = ContextVar("oca_bench_validate_on_disk", default=False)
+
+
+def _own_folder(value: str) -> str | None:
+    """A folder a run writes under (``paths.outputs``, ``paths.cache``, ``paths.data``): not
+    empty, not blank, not the filesystem root (``paths.outputs=`` would put mlflow.db, cache/,
+    data/ and runs/ in ``/``)."""
+    if not value.strip():
+        return "an empty path: what goes there would be written into /; expected a folder"
+    real = Path(os.path.realpath(value))
+    if real == real.parent:
+        return "the filesystem root; expected a folder of its own"
+    return None
+
+
+def _existing_folder(value: str) -> str | None:
+    """A data root is a folder that exists."""
+    if not value.strip():
+        return "an empty path; expected the dataset's folder"
+    path = Path(value)
+    if not path.exists():
+        return "no such folder (the dataset's root)"
+    if not path.is_dir():
+        return "not a folder (the dataset's root)"
+    return None
+
+
+def store_problem(db: str | os.PathLike, timeout: float = 30) -> str | None:
+    """What is wrong with the SQLite file of an MLflow store, or None: an absent file is fine
+    (a run creates it), one SQLite cannot read as a database is not (``file is not a
+    database``, ``database disk image is malformed``); a store another process holds locked
+    past ``timeout`` seconds is not called corrupt. Opened read-only: nothing is written."""
+    import sqlite3
+
+    path = Path(db)
+    if not path.is_file():
+        return None
+    try:
+        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=timeout)
+        try:
+            con.execute("SELECT count(*) FROM sqlite_master").fetchone()
+        finally:
+            con.close()
+    except sqlite3.DatabaseError as e:
+        if type(e) is not sqlite3.DatabaseError:  # locked, busy, no permission: not corrupt
+            return None
+        return (
+            f"{path} is not a readable MLflow store (SQLite: {e}); move it aside to start a "
+            "new store"
+        )
+    return None
+
+
+def _readable_store(uri: str) -> str | None:
+    """``tracking.uri``: a SQLite store's file, when there, is a database."""
+    return store_problem(uri[len("sqlite:///") :]) if uri.startswith("sqlite:///") else None
 
 
 # ---------------------------------------------------------------------------- cross-field checks
@@ -311,11 +384,64 @@ def _pnp_methods() -> list[str]:
 
 
 @dataclass(kw_only=True)
+class PairSettingsSchema:
+    """The settings of :func:`oca_bench.data.dataset.build_pair_datasets` a data config's
+    ``pairs`` may override (each optional here; their names are
+    :data:`oca_bench.data.dataset.PAIR_SETTINGS`, an unknown one is reported by
+    :func:`~oca_bench.data.dataset.check_data_settings`): sizes, radii, depths, fractions and
+    thresholds, each in the range the data layer works with."""
+
+    image_hw: list[int] | None = spec(
+        optional=True, ge=1, min_items=2, max_items=2, hint="[height, width] in pixels"
+    )
+    max_points: int | None = spec(optional=True, ge=1, hint="null: every point")
+    fragment_frames: int = spec(optional=True, ge=1)
+    fragment_stride: int | None = spec(optional=True, ge=1, hint="null: fragment_frames")
+    fragment_voxel_m: float = spec(optional=True, gt=0)
+    image_stride: int = spec(optional=True, ge=1)
+    max_image_offset: int = spec(optional=True, ge=0)
+    # null: no filter (2D3D-MATR's pairs only, see _matr_dataset); auto: its own filter
+    overlap_threshold: float | None = spec(
+        optional=True, ge=0, le=1, special=("auto",), hint="'auto' and null: matr_pkl only"
+    )
+    overlap_radius_m: float = spec(optional=True, gt=0)
+    max_pairs_per_fragment: int = spec(optional=True, ge=1)
+    min_fragment_points: int = spec(optional=True, ge=1)
+    max_depth_m: float = spec(optional=True, gt=0, hint="depth beyond it is invalid")
+    corr_radius_3d_m: float = spec(optional=True, gt=0)
+    corr_radius_2d_px: float = spec(optional=True, gt=0)
+    augment_train: bool = spec(optional=True)
+    val_fraction: float = spec(optional=True, ge=0, lt=1)
+    finetune_ratio: int = spec(optional=True, ge=1)
+    # their range and sum: _pair_settings (check_temporal_fractions)
+    temporal_train_fraction: float = spec(optional=True)
+    temporal_test_fraction: float = spec(optional=True)
+
+
+@dataclass(kw_only=True)
+class DataLayerSchema(PairSettingsSchema):
+    """``scale.data`` (conf/scale/*.yaml): the pair settings of every data source (a source's
+    ``pairs`` overrides them), the synthetic generator's sizes and the collate's point
+    pyramid (:data:`oca_bench.data.dataset.DATA_LAYER_KEYS`); unknown keys:
+    :func:`~oca_bench.data.dataset.check_data_settings`."""
+
+    image_hw: list[int] = spec(ge=1, min_items=2, max_items=2, hint="[height, width] in pixels")
+    overlap_threshold: float = spec(optional=True, ge=0, le=1)
+    synthetic_scenes: int = spec(optional=True, ge=1)
+    synthetic_sequences: int = spec(optional=True, ge=1)
+    synthetic_frames: int = spec(optional=True, ge=1)
+    num_stages: int = spec(ge=1)
+    base_voxel_m: float = spec(gt=0)
+    radius_factor: float = spec(gt=0)
+
+
+@dataclass(kw_only=True)
 class ScaleSchema:
     """``scale`` (conf/scale/*.yaml: the sizes, and conf/recipe/*.yaml: how it learns and
-    matches, in the same keys); ``data`` and ``model`` belong to their own layers."""
+    matches, in the same keys); ``model`` belongs to its own layer."""
 
     name: str = spec()
+    data: DataLayerSchema = spec()
     train: TrainSchema = spec()
     eval: EvalSchema = spec()
 
@@ -328,7 +454,8 @@ def _synthetic_source(node: DictConfig, path: str, root: DictConfig) -> None:
 
 def _matr_dataset(node: DictConfig, path: str, root: DictConfig) -> None:
     """2D3D-MATR's preprocessed pairs (``format: matr_pkl``) are one of the datasets it ships,
-    and only they take ``pairs.overlap_threshold: auto`` (its own filter for that dataset)."""
+    and only they take ``pairs.overlap_threshold: auto`` (its own filter for that dataset) or
+    null (no filter: the raw formats build pairs by overlap)."""
     from oca_bench.data.matr_pkl import AUTO, MATR_DATASETS
 
     fmt, dataset = node.get("format"), node.get("dataset")
@@ -343,6 +470,12 @@ def _matr_dataset(node: DictConfig, path: str, root: DictConfig) -> None:
         raise UsageError(
             f"{_join(path, 'pairs.overlap_threshold')}='auto': only {path}.format=matr_pkl "
             "has a filter of its own; expected a number or null"
+        )
+    given = isinstance(pairs, DictConfig) and "overlap_threshold" in pairs
+    if given and pairs.get("overlap_threshold") is None and fmt != "matr_pkl":
+        raise UsageError(
+            f"{_join(path, 'pairs.overlap_threshold')}=null: only {path}.format=matr_pkl "
+            "reads pairs without an overlap filter; expected a number in [0, 1]"
         )
 
 
@@ -374,10 +507,10 @@ class DataSchema:
     format: str = spec(choices=DATA_FORMATS)
     dataset: str = spec(choices=DATASETS, hint="which dataset it is; format: how it is read")
     on_bad_frame: str = spec(choices=ON_BAD_FRAME)
-    root: str | None = spec(example="{key}=/data/{format}")
+    root: str | None = spec(example="{key}=/data/{format}", on_disk=_existing_folder)
     synthetic: bool = spec()
     split_protocol: str = spec(choices=SPLIT_PROTOCOLS)
-    pairs: dict[str, Any] = spec(hint="pair settings, {} for none")
+    pairs: PairSettingsSchema = spec(hint="pair settings, {} for none")
 
 
 @dataclass(kw_only=True)
@@ -401,7 +534,7 @@ def _synthetic_domains() -> list[str]:
 class TrackingSchema:
     """``tracking`` (conf/tracking/mlflow.yaml)."""
 
-    uri: str = spec()
+    uri: str = spec(on_disk=_readable_store)
     artifact_root: str = spec()
     overlay_pairs: int = spec(ge=0)
 
@@ -460,11 +593,31 @@ def _target_datasets(node: DictConfig, path: str, root: DictConfig) -> None:
 
 
 @dataclass(kw_only=True)
+class PathsSchema:
+    """``paths`` (conf/paths/default.yaml): where a run writes."""
+
+    root: str | None = spec(optional=True)  # what outputs defaults under
+    outputs: str = spec(problem=_own_folder, hint="mlflow.db, cache/, data/, runs/ go there")
+    cache: str = spec(problem=_own_folder)
+    data: str = spec(problem=_own_folder)
+
+
+@dataclass(kw_only=True)
+class CacheSchema:
+    """``cache`` (conf/config.yaml): how the stage and evaluation caches key their entries."""
+
+    code_identity: bool = spec(hint="false: reuse across code changes known to be cosmetic")
+
+
+@dataclass(kw_only=True)
 class ConfigSchema:
     """The composed config (conf/config.yaml); sections not listed are not checked here."""
 
     checks: ClassVar[tuple] = (_selected_options, _target_datasets, _variant_oca)
-    seed: int = spec()
+    seed: int = spec(ge=0, hint="the run's seed")
+    paths: PathsSchema = spec()
+    cache: CacheSchema = spec()
+    tracking: TrackingSchema = spec()
     recipe: str = spec(
         choices=lambda root: available("recipe"), hint="chosen with recipe=NAME (conf/recipe/)"
     )
@@ -474,17 +627,22 @@ class ConfigSchema:
     scale: ScaleSchema = spec()
     source: DataSchema = spec(hint="the source dataset is chosen with data@source=OPTION")
     targets: dict[str, DataSchema] = spec()
-    tracking: TrackingSchema = spec()
 
 
 # ---------------------------------------------------------------------------- the walk
 
 
-def validate(cfg: DictConfig) -> None:
-    """Raise :class:`UsageError` unless ``cfg`` fits :class:`ConfigSchema`."""
+def validate(cfg: DictConfig, *, on_disk: bool = False) -> None:
+    """Raise :class:`UsageError` unless ``cfg`` fits :class:`ConfigSchema`; with ``on_disk``
+    also unless what it names on disk is usable (``spec(on_disk=...)``: the data roots are
+    folders, a SQLite store is a database)."""
     if cfg.get("experiment") is None:
         raise UsageError(no_experiment_message())
-    _check_node(cfg, ConfigSchema, "", cfg)
+    token = _on_disk.set(on_disk)
+    try:
+        _check_node(cfg, ConfigSchema, "", cfg)
+    finally:
+        _on_disk.reset(token)
 
 
 def _join(path: str, key: Any) -> str:
@@ -591,7 +749,7 @@ def _check_value(value: Any, ann: Any, sp: Spec, key: str, root: DictConfig) -> 
         for k in value:
             _check_value(_get(value, k, _join(key, k)), vt, sp, _join(key, k), root)
     elif typing.get_origin(t) is list:
-        if len(value) < sp.min_items:
+        if len(value) < sp.min_items or len(value) > (sp.max_items or len(value)):
             raise UsageError(f"{key}={_show(value)}: expected {_describe(ann, sp, root)}")
         (it,) = typing.get_args(t)
         item_spec = sp.item or sp
@@ -603,6 +761,17 @@ def _check_value(value: Any, ann: Any, sp: Spec, key: str, root: DictConfig) -> 
             _check_value(v, it, item_spec, f"{key}[{i}]", root)
     elif not _in_range(value, sp) or not _in_choices(value, sp, root):
         raise UsageError(f"{key}={_show(value)}: expected {_describe(ann, sp, root)}")
+    else:
+        _check_problems(value, sp, key)
+
+
+def _check_problems(value: Any, sp: Spec, key: str) -> None:
+    """``spec(problem=...)`` and, under ``validate(on_disk=True)``, ``spec(on_disk=...)``."""
+    for check in (sp.problem, sp.on_disk if _on_disk.get() else None):
+        text = check(value) if check is not None else None
+        if text:
+            hint = f" ({sp.hint})" if sp.hint else ""
+            raise UsageError(f"{key}={_show(value)}: {text}{hint}")
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -676,6 +845,8 @@ def _describe_one(t: Any, sp: Spec, root: DictConfig) -> str:
     if typing.get_origin(t) is list:
         (it,) = typing.get_args(t)
         n = f" of at least {sp.min_items} item{'s' * (sp.min_items > 1)}" if sp.min_items else ""
+        if sp.max_items is not None and sp.max_items == sp.min_items:
+            n = f" of {sp.min_items} items"
         return f"a list{n}, each {_describe_one(it, sp.item or sp, root)}"
     if dataclasses.is_dataclass(t) or typing.get_origin(t) is dict:
         return "a mapping"

@@ -296,3 +296,28 @@ def test_moved_and_copied_outputs_reuse_everything_and_keep_their_records(histor
     for p in parents(b):
         assert p.data.tags.get(PARENT_TAG) is None
     assert os.path.isfile(b / "mlflow.db")
+
+
+def test_an_interrupted_fit_ends_its_train_run_killed(tmp_path, monkeypatch):
+    """Ctrl-C / SIGTERM inside ``trainer.fit``: Lightning's MLflow logger marks the train run
+    FAILED first; the stage runner's KILLED ("interrupted") replaces that end, never a reason
+    of ours."""
+    import lightning as L
+
+    from oca_bench import stages
+
+    class Interrupt(L.Callback):
+        def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+            raise KeyboardInterrupt
+
+    real = stages._callbacks
+    monkeypatch.setattr(stages, "_callbacks", lambda *a: [*real(*a), Interrupt()])
+    out = tmp_path / "out"
+    with pytest.raises((KeyboardInterrupt, SystemExit)):
+        run_experiment(compose_cfg([*TINY, f"paths.outputs={out}"]))
+    _, trains = runs_of(out, "standard", "train")
+    (run,) = trains
+    assert run.info.status == "KILLED", run.info.status
+    assert run.data.tags["oca_bench.failure_reason"] == "interrupted"
+    _, parents_ = runs_of(out, "standard", "table")
+    assert [p.info.status for p in parents_] == ["KILLED"]

@@ -612,14 +612,14 @@ class StageRunner:
             ]
             if bad:
                 raise StageFailed(spec.name, f"non-finite weights after training: {bad[:3]}")
-        except StageFailed as e:
-            self.tracker.end_run(run_id, "FAILED", e.reason)
+        except StageFailed as e:  # (Lightning's logger may have ended the run FAILED already)
+            self.tracker.end_run(run_id, "FAILED", e.reason, unexplained_failure=True)
             raise StageFailed(spec.name, e.reason) from None
         except Exception as e:
             from oca_bench.lit import NonFiniteLossError
 
             reason = f"{type(e).__name__}: {e}"
-            self.tracker.end_run(run_id, "FAILED", reason)
+            self.tracker.end_run(run_id, "FAILED", reason, unexplained_failure=True)
             if isinstance(e, NonFiniteLossError):
                 raise StageFailed(spec.name, reason) from e
             raise

@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from test_pairs import PARAMS  # the same small pair settings
 
 from oca_bench.data import fingerprint as fp_mod
 from oca_bench.data import pairs as pairs_mod
@@ -28,16 +29,6 @@ from oca_bench.data.errors import DatasetError, NonFiniteError, SkipCounter, Uns
 from oca_bench.data.fingerprint import fingerprint
 from oca_bench.data.matr_pkl import read_records
 from oca_bench.data.pairs import PairParams, build_pair_index
-
-PARAMS = dict(
-    fragment_frames=4,
-    fragment_voxel_m=0.04,
-    image_stride=1,
-    max_image_offset=4,
-    overlap_threshold=0.3,
-    max_pairs_per_fragment=3,
-    min_fragment_points=50,
-)
 
 
 def edit_pose_in_place(pose: Path, dx: float = 2.0) -> None:

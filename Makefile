@@ -5,6 +5,8 @@ STAMP   := .venv/.installed
 TORCH   ?= torch==2.13.0
 OUT     ?= $(CURDIR)/outputs
 PYTEST_ARGS ?=
+# pytest-xdist workers (auto: one per core); WORKERS=0 runs the tests in one process
+WORKERS ?= auto
 
 .PHONY: install test test-full lint format run ui bench clean
 
@@ -26,10 +28,10 @@ $(STAMP): pyproject.toml oca_bench/data/_radius.cpp
 	touch $(STAMP)
 
 test: install
-	OMP_NUM_THREADS=1 $(PY) -m pytest -q $(PYTEST_ARGS)
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -n $(WORKERS) $(PYTEST_ARGS)
 
 test-full: install
-	OMP_NUM_THREADS=1 $(PY) -m pytest -q -m "slow or not slow" $(PYTEST_ARGS)
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -n $(WORKERS) -m "slow or not slow" $(PYTEST_ARGS)
 
 lint: install
 	.venv/bin/ruff check oca_bench tests

@@ -3,15 +3,22 @@
 A claim is a gain the paper printed (``printed_gains`` of ``experiments/<table>.yaml``: X+OCA or
 X+Zero-OCA over X+Ref, in points of a metric) or argued for in words with a sign only
 (``argued_gains``: Sec. 4.2's design choices). Its verdict comes from our paired interval of
-the same gain (:func:`oca_bench.tables.build_table`): **reproduced** (it excludes 0 on the
-paper's side), **contradicted** (on the other side), **inconclusive** (it contains 0, or the
-cell is missing / failed).
+the same gain and its one-sided p in the paper's direction, Holm-adjusted within the table's
+family of claims (:func:`oca_bench.tables.build_table`, :mod:`oca_bench.verdicts`):
+**contradicted** (the interval excludes 0 on the other side; checked first), **reproduced** (it
+excludes 0 on the paper's side, the Holm-adjusted p < 0.05, and it does not lie wholly below
+the printed magnitude), **smaller than printed** (it lies wholly between the other side and the
+printed value), **inconclusive** (anything else: it contains both 0 and the printed value, the
+exclusion of 0 does not survive Holm, or the cell is missing / failed). Each claim carries the
+minimum detectable effect of its test (80% power, two-sided 5%): "cannot resolve the printed
+gain" where it exceeds the printed magnitude; a claim resting on one trained model says
+"one trained model: training variance not included".
 
 - :func:`table_claims` (table name, built table) -> one dict per printed gain;
 - :func:`claims_markdown` renders them (each table run logs ``claims.md`` and ``claims.json``;
   a sweep's table gives each claim once per job, naming it: ``job``);
-- :func:`summarise` reads the newest finished table run of every experiment in a store
-  (``python -m oca_bench.tables --claims``).
+- :func:`summarise` reads the newest finished table run of every experiment in a store and adds
+  Benjamini-Hochberg q-values over all their claims (``python -m oca_bench.tables --claims``).
 """
 
 from __future__ import annotations
@@ -23,8 +30,9 @@ import pandas as pd
 
 from oca_bench import paper as paper_mod
 from oca_bench import stats
+from oca_bench import verdicts as verdicts_mod
 
-VERDICTS = ("reproduced", "contradicted", "inconclusive")
+VERDICTS = verdicts_mod.VERDICTS  # reproduced, smaller than printed, contradicted, inconclusive
 
 
 def printed_gains(spec: dict) -> dict[tuple[str, str, str], float]:
@@ -71,21 +79,47 @@ def table_claims(name: str, df: pd.DataFrame) -> list[dict]:
             "lo": math.nan,
             "hi": math.nan,
             "p": math.nan,
-            "test": "mcnemar_exact" if m in stats.BINARY_METRICS else "paired_bootstrap",
+            "p_one_sided": math.nan,
+            "p_holm": math.nan,
+            "mde": math.nan,
+            "resolves": None,
+            "test": None,  # no cell: no test ran
             "pairs": 0,
             "seeds": 0,
             "status": "missing",
             "verdict": "inconclusive",
+            "note": None,
         }
         if len(row):
-            r = row.iloc[0]
-            item.update(status=r["status"], pairs=int(r["pairs"]), seeds=int(r["seeds"]))
-            for k, col in (("gain", "_gain"), ("lo", "_gain_lo"), ("hi", "_gain_hi")):
-                item[k] = _float(r.get(f"{m}{col}"))
-            item["p"] = _float(r.get(f"{m}_gain_p"))
-            item["verdict"] = r.get(f"{m}_verdict") or "inconclusive"
+            _measured(item, row.iloc[0], m)
         out.append(item)
     return out
+
+
+_COLUMNS = (
+    ("gain", "_gain"),
+    ("lo", "_gain_lo"),
+    ("hi", "_gain_hi"),
+    ("p", "_gain_p"),
+    ("p_one_sided", "_gain_p_one_sided"),
+    ("p_holm", "_gain_p_holm"),
+    ("mde", "_gain_mde"),
+)
+
+
+def _measured(item: dict, r: pd.Series, m: str) -> None:
+    """In place: a claim's numbers from its row ``r`` of the built table, metric ``m``."""
+    item.update(status=r["status"], pairs=int(r["pairs"]), seeds=int(r["seeds"]))
+    for k, col in _COLUMNS:
+        item[k] = _float(r.get(f"{m}{col}"))
+    test = r.get(f"{m}_gain_test")
+    if isinstance(test, str) and test:
+        item["test"] = test
+    verdict = r.get(f"{m}_verdict")  # None or NaN (pandas' missing string) without one
+    item["verdict"] = verdict if isinstance(verdict, str) and verdict else "inconclusive"
+    note = r.get("verdict_note")
+    item["note"] = note if isinstance(note, str) and note else None
+    item["resolves"] = verdicts_mod.resolves(item["mde"], item["paper_gain"])
 
 
 def _float(v) -> float:
@@ -106,38 +140,108 @@ def _claim_count(items: list[dict]) -> str:
     return f"{len(items)} claims ({len(items) - argued} printed gains, {argued} argued)"
 
 
+def _p(x) -> str:
+    return "—" if stats.is_missing(x) else f"{float(x):.3g}"
+
+
+def _num(i: dict, key: str) -> float:
+    """``i[key]`` as a float, NaN where absent (a claims.json of an older store)."""
+    return _float(i.get(key))
+
+
 def claims_markdown(items: list[dict], title: str = "Claims") -> str:
+    """Claims (:func:`table_claims` dicts; with ``q`` where :func:`summarise` added it) as a
+    markdown section: the verdict counts, one row per claim (our gain and interval, the test's
+    two-sided p, the one-sided p in the paper's direction after Holm within its table, the
+    q-value where given, the MDE, what it rests on, the verdict with its one-seed label), then
+    the verdict rules (:data:`oca_bench.verdicts.RULES`)."""
     counts = Counter(i["verdict"] for i in items)
+    with_q = any("q" in i for i in items)
+    unresolved = sum(1 for i in items if i.get("resolves") is False)
+    head = ["table", "method", "metric", "paper gain", "our gain [95% interval]", "p (test)"]
+    head += ["p one-sided, Holm"] + (["q (BH)"] if with_q else [])
+    head += ["MDE (80% power)", "pairs x seeds", "verdict"]
     lines = [
         f"### {title}",
         "",
-        ", ".join(f"{counts.get(v, 0)} {v}" for v in VERDICTS) + f" of {_claim_count(items)}.",
+        ", ".join(f"{counts.get(v, 0)} {v}" for v in VERDICTS)
+        + f" of {_claim_count(items)}"
+        + (f"; {unresolved} where the test {verdicts_mod.CANNOT_RESOLVE}." if unresolved else "."),
         "",
-        "| table | method | metric | paper gain | our gain [95% interval] | p (test) "
-        "| pairs x seeds | verdict |",
-        "|---|---|---|---|---|---|---|---|",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
     ]
     for i in items:
-        ours = (
-            stats.format_gain(i["gain"], i["lo"], i["hi"], i["p"])
-            if not math.isnan(i["lo"])
-            else i["status"]
-        )
-        p = "—" if math.isnan(i["p"]) else f"{i['p']:.3g} ({i['test']})"
-        paper = stats.format_number(i["paper_gain"], plus=True)
-        if i.get("paper_sign"):
-            paper = f"{i['paper_sign']} (argued)"
-        table = i["paper_label"] + (f" ({i['job']})" if i.get("job") else "")  # a sweep's job
-        lines.append(
-            f"| {table} | {i['method']} | {i['metric']} | {paper} | {ours} | {p} | "
-            f"{i['pairs']} x {i['seeds']} | **{i['verdict']}** |"
-        )
+        lines.append("| " + " | ".join(_claim_cells(i, with_q)) + " |")
+    lines += ["", verdicts_mod.RULES]
     return "\n".join(lines) + "\n"
+
+
+def _claim_cells(i: dict, with_q: bool) -> list[str]:
+    """One claim's row of :func:`claims_markdown`."""
+    lo, hi, p = _num(i, "lo"), _num(i, "hi"), _num(i, "p")
+    ours = stats.format_gain(_num(i, "gain"), lo, hi, p) if not math.isnan(lo) else i["status"]
+    paper = stats.format_number(_num(i, "paper_gain"), plus=True)
+    if i.get("paper_sign"):
+        paper = f"{i['paper_sign']} (argued)"
+    table = i["paper_label"] + (f" ({i['job']})" if i.get("job") else "")  # a sweep's job
+    verdict = f"**{i['verdict']}**" + (f" ({i['note']})" if i.get("note") else "")
+    cells = [table, i["method"], i["metric"], paper, ours]
+    cells += ["—" if math.isnan(p) else f"{p:.3g} ({i['test']})", _p(i.get("p_holm"))]
+    cells += [_p(i.get("q"))] if with_q else []
+    mde = verdicts_mod.mde_label(_num(i, "mde"), None if i.get("paper_sign") else i["paper_gain"])
+    return cells + [mde, f"{i['pairs']} x {i['seeds']}", verdict]
+
+
+def add_q_values(items: list[dict]) -> int:
+    """In place: each claim's Benjamini-Hochberg ``q`` over the one-sided p-values of all
+    ``items`` (a claim without one, NaN; a claims.json without ``p_one_sided`` has it made from
+    its two-sided p, :func:`oca_bench.verdicts.one_sided`). Returns how many had a p."""
+    one = []
+    for i in items:
+        p1 = _num(i, "p_one_sided")
+        if math.isnan(p1):
+            direction = {"+": 1.0, "-": -1.0}.get(i.get("paper_sign") or "", _num(i, "paper_gain"))
+            p1 = verdicts_mod.one_sided(_num(i, "p"), _num(i, "gain"), direction)
+        one.append(p1)
+    for i, q in zip(items, verdicts_mod.benjamini_hochberg(one)):
+        i["q"] = float(q)
+    return sum(1 for x in one if not math.isnan(x))
+
+
+def multiplicity_line(items: list[dict], tested: int) -> str:
+    """One line: how many claims were judged and what multiplicity control is used."""
+    tables = len({(i["table"], i.get("job")) for i in items})
+    return (
+        f"{len(items)} claims judged ({tested} with a p-value) in {tables} table(s): verdicts use "
+        "the one-sided p in the paper's direction, Holm-adjusted within each table's family of "
+        "claims (family-wise error 5% per table); q = Benjamini-Hochberg over the "
+        f"{tested} one-sided p-values of the whole store (false discovery rate)."
+    )
 
 
 def summarise(uri: str, artifact_root=None) -> str:
     """The claims of the newest finished table run of every experiment in the store (read-only:
-    ``artifact_root`` is not used; each experiment keeps its own artifact location)."""
+    ``artifact_root`` is not used; each experiment keeps its own artifact location), with
+    Benjamini-Hochberg q-values across all of them (:func:`add_q_values`) and one line on the
+    multiplicity control (:func:`multiplicity_line`)."""
+    items, sources = store_claims(uri)
+    return summary_text(items, sources)
+
+
+def summary_text(items: list[dict], sources: list[str]) -> str:
+    """:func:`summarise`'s text from :func:`store_claims`' answer; adds ``q`` to ``items``."""
+    if not sources:
+        return "no finished table run with claims in this store\n"
+    tested = add_q_values(items)
+    text = multiplicity_line(items, tested) + "\n\n"
+    text += claims_markdown(items, "The paper's claims, measured")
+    return text + "\nFrom " + "; ".join(sources) + ".\n"
+
+
+def store_claims(uri: str) -> tuple[list[dict], list[str]]:
+    """The claims (``claims.json``) of the newest finished table run of every experiment in
+    the store, and where each experiment's came from ("name: run ID")."""
     from oca_bench.tables_cli import ExperimentReader, open_store, store_experiments
     from oca_bench.tracking import TAG
 
@@ -152,7 +256,4 @@ def summarise(uri: str, artifact_root=None) -> str:
                 items += got
                 sources.append(f"{name}: run {r.info.run_id}")
                 break
-    if not sources:
-        return "no finished table run with claims in this store\n"
-    text = claims_markdown(items, "The paper's claims, measured")
-    return text + "\nFrom " + "; ".join(sources) + ".\n"
+    return items, sources

@@ -1,43 +1,70 @@
-"""Statistics behind the tables that decide: scene-macro means, bootstrap intervals, paired tests.
+"""Statistics behind the tables that decide: scene-macro means, their intervals, paired tests.
 
 A table cell is one (baseline, variant, target) evaluated on N test pairs grouped in scenes,
 possibly for S training seeds that all evaluate the same N pairs. Per-pair values come in as
 ``values`` (N,) or (S, N) float arrays (IR in [0, 1]; FMR, RR in {0, 1}) with ``scenes`` (N,)
-labels (compared as ``str``, as ``metrics.aggregate`` does).
+labels (compared as ``str``, as ``metrics.aggregate`` does) and optional ``clusters`` (N,)
+fragment labels (:func:`fragment_of` of the pair ids; None = each pair its own cluster).
+Clusters are nested in scenes: a label is compared as ``str`` within its scene.
 
-The cell's metric is the **scene-macro mean** (``scene_macro``), NaN-ignoring exactly as
-``metrics.aggregate`` does for IR / FMR / RR: a pair whose value is NaN is left out of its scene's
-mean, a scene without any finite value is left out of the macro mean (NaN when no scene is left).
-With seeds: the mean over seeds of each seed's scene-macro mean (a seed without any finite value
-is left out; NaN when none is left). +-inf is an error (never a valid per-pair value).
+**Estimate.** The cell's metric is the **scene-macro mean** (``scene_macro``), NaN-ignoring
+exactly as ``metrics.aggregate`` does for IR / FMR / RR: a pair whose value is NaN is left out of
+its scene's mean, a scene without any finite value is left out of the macro mean (NaN when no
+scene is left). With seeds: the mean over seeds of each seed's scene-macro mean (a seed without
+any finite value is left out; NaN when none is left). +-inf is an error. A gain is
+``scene_macro(b) - scene_macro(a)`` on the same pairs and seeds.
 
-Intervals are percentile bootstraps, stratified by scene: each replicate resamples, within every
-scene, as many pairs as the scene has, with replacement; with S > 1 seeds it also resamples S
-seeds with replacement, and the one pair resample applies to every resampled seed (a two-level
-bootstrap over seeds and pairs). Replicates whose statistic is NaN (every resampled value of every
-scene NaN) are left out of the percentiles. ``paired_bootstrap`` resamples the same (seed, pair)
-indices for both variants. Everything is vectorised over replicates (in chunks of a few million
-gathered values) and deterministic for a given ``seed`` (``np.random.default_rng(seed)``; all
-indices are drawn up front, so the result does not depend on the chunking).
+**Model.** The uncertainty comes from crossed random effects of training seed s and fragment
+cluster k (pairs of one fragment share a cloud and overlapping frame windows), scenes fixed:
+for a gain, d(s, i) = b(s, i) - a(s, i) = mu + A_s + U_k(i) + V_{s, k(i)} + (pair terms folded
+into U and V), with A the seed effect (variance sA2, a seed x scene effect included), U the
+cluster effect (pairs of a cluster correlated in any way, clusters independent) and V the
+seed x cluster interaction (variance sV2 summed over clusters). The estimate's variance is
+    Var = sA2 / S + sU2 + sV2 / S    (sU2 = sum over clusters of Var(U_k) under the weights).
+It is estimated by the method of moments from each seed's linearised cluster contributions.
+For seed s with n_sc finite values in scene c (mean m_sc) and C_s scenes with any:
+    T_sk = sum_{i in k, finite} x_si / (n_sc C_s)            (sum_k T_sk = seed s's macro mean)
+    E_sk = sum_{i in k, finite} (x_si - m_sc) / (n_sc C_s)   (its within-scene residual)
+(for a gain T = T(b) - T(a), E = E(b) - E(a); seeds where a or b has no finite value are left
+out of the variance). With m_c clusters in scene c, f_c = m_c / (m_c - 1) (scenes with one
+cluster add nothing), G_s = sum_k T_sk, E_k = mean_s E_sk:
+    V_S  = var_s(G_s, ddof=1) / S                          nu_S  = S - 1
+    V_K  = sum_c f_c sum_{k in c} E_k^2                     nu_K  = sum_c (m_c - 1)
+    V_SK = sum_c f_c sum_{k in c} sum_s (E_sk - E_k)^2 / (S (S - 1))   nu_SK = (S - 1) nu_K
+with E[V_S] = (sA2 + sV2) / S, E[V_K] = sU2 + sV2 / S, E[V_SK] = sV2 / S, so
+    Var^ = V_SK + max(0, V_S - V_SK) + max(0, V_K - V_SK)
+(the seed and cluster components truncated at 0; each kept term enters with its sign) and the
+interval is est +- t_{df, (1 + level) / 2} * se, se = sqrt(Var^), with Satterthwaite's
+df = Var^2 / sum_j (V_j^2 / nu_j) over the kept terms (V_S, V_K, V_SK if both components are
+kept; V_S alone, V_K alone or V_SK alone otherwise). ``method`` "crossed_t". With one seed
+(S = 1) only V_K is estimable: Var^ = V_K, df = nu_K (``method`` "cluster_t"), an interval for
+**the one trained model** (training variance not included). No scene with two clusters
+(nu_K = 0): no interval (NaN).
 
-Bootstrap p-value (``paired_bootstrap``): the percentile-inversion p with the +1 correction,
-    p = min(1, 2 * min((#{g* <= 0} + 1) / (B + 1), (#{g* >= 0} + 1) / (B + 1)))
-over the B finite replicate gains g*. It is the two-sided p of the percentile interval: p < 1 -
-level about when the interval excludes 0 (ties at 0 count on both sides, which is conservative
-for the discrete gains of binary metrics). Its smallest value is 2 / (B + 1) (~0.001 at B = 2000).
+**p-values** come from the same t: ``p`` = 2 P(T_df > |t|), ``p_greater`` = P(T_df > t) (H1:
+gain > 0), ``p_less`` = P(T_df < t), t = est / se; :func:`p_one_sided` picks the paper's side.
+se = 0: p = 1 for a zero estimate, else 0 (lo = hi = est). The pooled McNemar p of earlier
+versions (which treated every (seed, pair) as independent) is no longer used by ``compare``:
+by simulation (fragments of 4, S = 1) the cluster t holds its level for RR as well, while
+McNemar ignores the fragments and weighs pairs instead of scenes. ``mcnemar_exact`` stays
+available. ``n_boot`` and ``seed`` are accepted and ignored (the model is analytic).
 
-Binary metrics (RR, FMR) take their p from the exact McNemar test (``mcnemar_exact``) on the
-paired per-pair outcomes; with seeds the (seed, pair) outcomes are pooled, which treats them as
-independent: an approximation (the same pair under two seeds is correlated, so the pooled p is
-somewhat optimistic), and McNemar weighs pairs equally while the gain weighs scenes equally.
+Calibration (tests/test_stats_calibration.py: simulated seed, fragment, pair and interaction
+effects, fragments of 1-4 pairs, 1-3 scenes, S = 1, 3, 5, RR and IR, seed gain SD 3 points):
+coverage of the 95% interval 0.933-0.966 and p < 0.05 under the null 0.045-0.069 in every
+(S, metric) cell at 2000 draws; the test asserts 93-97% and 3-7% per S. The weakest cell is
+S = 3 with a dominant seed term (nu_S = 2): Satterthwaite's df is then slightly optimistic
+(null rejection about 6.5-7%), as in Welch's test.
 """
 
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 from scipy.stats import binomtest
+from scipy.stats import t as student_t
 
 BINARY_METRICS = ("RR", "FMR")
 CONTINUOUS_METRICS = ("IR", "PIR")
@@ -70,7 +97,8 @@ def _scene_codes(scenes, n: int) -> tuple[np.ndarray, int]:
     return codes.astype(np.int64), len(uniq)
 
 
-def _check_boot(n_boot: int, level: float) -> None:
+def _check_level(n_boot: int, level: float) -> None:
+    """n_boot (accepted for callers, unused) must be a positive integer; level in (0, 1)."""
     if int(n_boot) != n_boot or n_boot < 1:
         raise ValueError(f"stats: n_boot must be a positive integer, got {n_boot}")
     if not 0.0 < level < 1.0:
@@ -124,57 +152,221 @@ def _replicates(
     return out
 
 
-def _resample_indices(
-    codes: np.ndarray, n_scenes: int, n_seeds: int, n_boot: int, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """Stratified two-level resample indices.
-
-    Args:
-        codes: (N,) int scene code of each pair, in [0, n_scenes).
-        n_seeds: S. rng: the generator (seed indices are drawn first, then the pairs scene by
-            scene in code order).
-    Returns:
-        seed_idx: (B, S) int, seeds drawn with replacement (all 0 when S = 1, nothing drawn).
-        pair_idx: (B, N) int, the columns grouped by scene in code order; the columns of scene c
-            are n_c pairs of scene c drawn with replacement (so every replicate keeps each
-            scene's pair count).
-    """
-    if n_seeds > 1:
-        seed_idx = rng.integers(0, n_seeds, size=(n_boot, n_seeds))
-    else:
-        seed_idx = np.zeros((n_boot, 1), dtype=np.int64)
-    pair_idx = np.empty((n_boot, len(codes)), dtype=np.int64)
-    col = 0
-    for c in range(n_scenes):
-        members = np.flatnonzero(codes == c)
-        k = len(members)
-        pair_idx[:, col : col + k] = members[rng.integers(0, k, size=(n_boot, k))]
-        col += k
-    return seed_idx, pair_idx
-
-
 def _identity(S: int, N: int) -> tuple[np.ndarray, np.ndarray]:
     return np.arange(S)[None, :], np.arange(N)[None, :]
 
 
-def _interval(reps: np.ndarray, level: float) -> tuple[float, float]:
-    reps = reps[np.isfinite(reps)]
-    if len(reps) == 0:
+# --------------------------------------------------------------------------- fragments
+
+# our pair index (data/pairs.py): "<sequence>_<image frame>_<fragment's first frame>", sequence
+# with "/" -> "-" (it may hold "_"), frame ids digits with an optional ".digits" (TUM stamps)
+_OWN_ID = re.compile(r"^(?P<seq>.+)_(?P<image>\d+(?:\.\d+)?)_(?P<first>\d+(?:\.\d+)?)$")
+# 2D3D-MATR metadata (data/matr_pkl.py): "<scene>_<image stem>_<cloud stem>", "/" -> "-"
+_MATR_CLOUD = re.compile(r"_(?P<cloud>cloud.*)$", re.IGNORECASE)
+
+
+def fragment_of(pair_id) -> str:
+    """The fragment (the point cloud) a pair's id names: a cluster label, unique within a scene.
+
+    Args:
+        pair_id: a pair id as the readers form it (converted with ``str``).
+    Returns:
+        - our pair index (``data/pairs.py``, every reader: 7-Scenes, TUM, ScanNet, RGB-D v2,
+          synthetic), ``"<sequence>_<image frame>_<first frame>"`` with numeric frame ids:
+          ``"<sequence>_<first frame>"``, the fragment's cloud file stem;
+        - 2D3D-MATR's metadata (``data/matr_pkl.py``), ``"<scene>_<image stem>_<cloud stem>"``
+          with a cloud stem that starts with "cloud": that cloud stem (from its first "_cloud";
+          unique within the scene, which is all a cluster label needs);
+        - anything else: the pair id itself (the pair is its own cluster).
+    """
+    pid = str(pair_id)
+    m = _OWN_ID.match(pid)
+    if m:
+        return f"{m['seq']}_{m['first']}"
+    m = _MATR_CLOUD.search(pid)
+    if m and m.start() > 0:
+        return m["cloud"]
+    return pid
+
+
+def fragments_of(pair_ids) -> np.ndarray:
+    """(N,) str: :func:`fragment_of` of each pair id."""
+    return np.asarray([fragment_of(p) for p in pair_ids], dtype=object).astype(str)
+
+
+# --------------------------------------------------------------------------- model
+
+
+def _cluster_codes(clusters, codes: np.ndarray, n_scenes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cluster codes nested in scenes.
+
+    Args:
+        clusters: (N,) labels (compared as str within a scene) or None (each pair its own).
+        codes: (N,) int scene code of each pair, in [0, n_scenes).
+    Returns:
+        k: (N,) int cluster code of each pair, in [0, K); kscene: (K,) int scene of each cluster.
+    """
+    n = len(codes)
+    if clusters is None:
+        k = np.arange(n, dtype=np.int64)
+    else:
+        labels = [str(x) for x in np.asarray(clusters, dtype=object).reshape(-1)]
+        if len(labels) != n:
+            raise ValueError(f"stats: {n} pairs but {len(labels)} cluster labels")
+        keys = [f"{c}\x1f{lab}" for c, lab in zip(codes.tolist(), labels)]
+        _, k = np.unique(np.asarray(keys), return_inverse=True)
+        k = k.astype(np.int64).reshape(-1)
+    kscene = np.zeros(int(k.max()) + 1, dtype=np.int64)
+    kscene[k] = codes
+    return k, kscene
+
+
+def _contributions(values: np.ndarray, codes: np.ndarray, n_scenes: int, k: np.ndarray, K: int):
+    """Each seed's linearised cluster contributions to its scene-macro mean (module docstring).
+
+    Args:
+        values: (S, N) float, NaN = missing. codes: (N,) scene codes in [0, n_scenes).
+        k: (N,) cluster codes in [0, K).
+    Returns:
+        T: (S, K) float, sum over k of T[s] = seed s's scene-macro mean (0 where it has none);
+        E: (S, K) float, the within-scene residuals; ok: (S,) bool, seeds with a finite value.
+    """
+    S = values.shape[0]
+    fin = np.isfinite(values)
+    x = np.where(fin, values, 0.0)
+    rows = np.repeat(np.arange(S), values.shape[1])
+    sc = np.tile(codes, S)
+    n_sc = np.bincount(rows * n_scenes + sc, fin.ravel(), S * n_scenes).reshape(S, n_scenes)
+    s_sc = np.bincount(rows * n_scenes + sc, x.ravel(), S * n_scenes).reshape(S, n_scenes)
+    has = n_sc > 0
+    m_sc = np.where(has, s_sc / np.where(has, n_sc, 1.0), 0.0)
+    C_s = has.sum(1)
+    ok = C_s > 0
+    denom = np.where(has, n_sc, 1.0) * np.where(ok, C_s, 1)[:, None]  # (S, C)
+    w = fin / denom[:, codes]  # (S, N): weight of each finite value in its seed's mean
+    kk = np.tile(k, S) + rows * K
+    T = np.bincount(kk, (w * x).ravel(), S * K).reshape(S, K)
+    E = np.bincount(kk, (w * (x - m_sc[:, codes])).ravel(), S * K).reshape(S, K)
+    return T, E, ok
+
+
+def _components(T: np.ndarray, E: np.ndarray, kscene: np.ndarray, n_scenes: int) -> dict:
+    """The method-of-moments terms of the module docstring.
+
+    Args:
+        T, E: (S, K) contributions and residuals of the S seeds used. kscene: (K,) scenes.
+    Returns:
+        {"V_S", "V_K", "V_SK" (NaN where not estimable: V_S, V_SK with S = 1; all with
+        nu_K = 0), "nu_S", "nu_K", "nu_SK"}.
+    """
+    S = T.shape[0]
+    m_c = np.bincount(kscene, minlength=n_scenes).astype(np.float64)
+    f_c = np.where(m_c > 1, m_c / np.where(m_c > 1, m_c - 1, 1.0), 0.0)[kscene]  # (K,)
+    nu_K = float(np.maximum(m_c - 1, 0).sum())
+    E_k = E.mean(0)
+    out = {"V_S": math.nan, "V_K": math.nan, "V_SK": math.nan}
+    out.update(nu_S=float(S - 1), nu_K=nu_K, nu_SK=float((S - 1) * nu_K))
+    if nu_K > 0:
+        out["V_K"] = float(np.sum(f_c * E_k**2))
+    if S > 1:
+        out["V_S"] = float(np.var(T.sum(1), ddof=1) / S)
+        if nu_K > 0:
+            out["V_SK"] = float(np.sum(f_c[None, :] * (E - E_k) ** 2) / (S * (S - 1)))
+    return out
+
+
+def _combine(comp: dict, S: int) -> tuple[float, float]:
+    """(Var^, Satterthwaite df) from ``_components`` (module docstring); NaN when not estimable."""
+    V_S, V_K, V_SK = comp["V_S"], comp["V_K"], comp["V_SK"]
+    if S == 1 or math.isnan(V_K):
+        terms = [] if math.isnan(V_K) or S > 1 else [(V_K, comp["nu_K"])]
+    else:
+        seed, cluster = V_S > V_SK, V_K > V_SK
+        if seed and cluster:
+            terms = [(V_S, comp["nu_S"]), (V_K, comp["nu_K"]), (-V_SK, comp["nu_SK"])]
+        elif seed:
+            terms = [(V_S, comp["nu_S"])]
+        elif cluster:
+            terms = [(V_K, comp["nu_K"])]
+        else:
+            terms = [(V_SK, comp["nu_SK"])]
+    if not terms:
         return math.nan, math.nan
-    a = (1.0 - level) / 2.0
-    lo, hi = np.quantile(reps, [a, 1.0 - a])
-    return float(lo), float(hi)
+    var = max(0.0, sum(v for v, _ in terms))
+    den = sum(v * v / nu for v, nu in terms)
+    return var, (var * var / den if den > 0 else math.nan)
 
 
-def _p_percentile(gains: np.ndarray) -> float:
-    """Two-sided percentile-inversion p with the +1 correction (module docstring)."""
-    gains = gains[np.isfinite(gains)]
-    B = len(gains)
-    if B == 0:
-        return math.nan
-    le = (np.count_nonzero(gains <= 0) + 1) / (B + 1)
-    ge = (np.count_nonzero(gains >= 0) + 1) / (B + 1)
-    return float(min(1.0, 2.0 * min(le, ge)))
+def _t_summary(est: float, var: float, df: float, level: float) -> dict:
+    """{"lo", "hi", "se", "df", "p", "p_greater", "p_less"} of est with variance var on df."""
+    nan = {k: math.nan for k in ("lo", "hi", "se", "df", "p", "p_greater", "p_less")}
+    if math.isnan(est) or math.isnan(var):
+        return nan
+    se = math.sqrt(var)
+    if se == 0.0:
+        return {
+            **nan,
+            "lo": est,
+            "hi": est,
+            "se": 0.0,
+            "p": 1.0 if est == 0.0 else 0.0,
+            "p_greater": 0.0 if est > 0.0 else 1.0,
+            "p_less": 0.0 if est < 0.0 else 1.0,
+        }
+    if math.isnan(df):
+        return {**nan, "se": se}
+    q = float(student_t.ppf(0.5 + level / 2.0, df))
+    t = est / se
+    return {
+        "lo": est - q * se,
+        "hi": est + q * se,
+        "se": se,
+        "df": float(df),
+        "p": float(min(1.0, 2.0 * student_t.sf(abs(t), df))),
+        "p_greater": float(student_t.sf(t, df)),
+        "p_less": float(student_t.cdf(t, df)),
+    }
+
+
+def _model(b: np.ndarray, a: np.ndarray | None, scenes, clusters, level: float) -> dict:
+    """The crossed seed x cluster model of scene_macro(b) (a None) or of the gain b - a.
+
+    Args:
+        b, a: (S, N) float (same shape), NaN = missing. scenes, clusters: (N,) labels.
+    Returns:
+        {"est": the scene-macro mean / gain, the ``_t_summary`` keys, "method", "seeds" (seeds
+        used), "clusters" (K), and the ``_components`` terms}.
+    """
+    codes, C = _scene_codes(scenes, b.shape[1])
+    k, kscene = _cluster_codes(clusters, codes, C)
+    K = len(kscene)
+    T, E, ok = _contributions(b, codes, C, k, K)
+    est = float(_replicates(b, codes, C, *_identity(*b.shape))[0])
+    if a is not None:
+        Ta, Ea, ok_a = _contributions(a, codes, C, k, K)
+        T, E, ok = T - Ta, E - Ea, ok & ok_a
+        est -= float(_replicates(a, codes, C, *_identity(*a.shape))[0])
+    S = int(ok.sum())
+    comp = _components(T[ok], E[ok], kscene, C) if S else {}
+    var, df = _combine(comp, S) if S else (math.nan, math.nan)
+    out = {"est": est, **_t_summary(est, var, df, level)}
+    out.update(method="cluster_t" if S <= 1 else "crossed_t", seeds=S, clusters=K, **comp)
+    return out
+
+
+def p_one_sided(result: dict, direction: float) -> float:
+    """The one-sided p of a ``compare`` / ``paired_bootstrap`` result in a direction.
+
+    Args:
+        result: a dict with "p_greater" and "p_less" (and "p"). direction: the sign of the
+            alternative (the paper's gain): > 0 -> H1 gain > 0, < 0 -> H1 gain < 0; 0 or NaN ->
+            the two-sided "p".
+    Returns:
+        float in [0, 1] (NaN where the result has none).
+    """
+    if direction is None or math.isnan(float(direction)) or float(direction) == 0.0:
+        return float(result.get("p", math.nan))
+    return float(result["p_greater" if float(direction) > 0 else "p_less"])
 
 
 # --------------------------------------------------------------------------- API
@@ -205,60 +397,53 @@ def seed_macros(values, scenes) -> np.ndarray:
     return _replicates(v, codes, C, seed_idx, pair_idx)
 
 
-def bootstrap_ci(values, scenes, n_boot: int = 2000, level: float = 0.95, seed: int = 0) -> dict:
-    """Percentile bootstrap interval of the scene-macro mean, stratified by scene.
+def bootstrap_ci(
+    values, scenes, n_boot: int = 2000, level: float = 0.95, seed: int = 0, clusters=None
+) -> dict:
+    """Interval of a cell's scene-macro mean from the crossed seed x cluster model.
+
+    (The name is kept for callers; the interval is no longer a bootstrap: module docstring.)
 
     Args:
         values: (N,) or (S, N) per-pair values (S seeds evaluating the same N pairs), NaN =
-            missing. scenes: (N,) scene labels.
-        n_boot: replicates B. level: the interval's coverage. seed: ``np.random.default_rng``.
+            missing. scenes: (N,) scene labels. clusters: (N,) fragment labels (None = each
+            pair its own cluster). level: the interval's coverage. n_boot, seed: ignored.
     Returns:
-        {"mean": scene_macro(values) (the point estimate, not the replicates' mean),
-         "lo", "hi": the (1 - level) / 2 and (1 + level) / 2 percentiles of the replicates}.
-        Each replicate resamples pairs within each scene (same count per scene) and, with S > 1,
-        S seeds with replacement (one pair resample for all its seeds). NaN when nothing is
-        finite.
+        {"mean": scene_macro(values), "lo", "hi": mean -+ t_{df} * se, "se", "df",
+         "method": "cluster_t" (one seed) | "crossed_t", "seeds": seeds with a finite value,
+         "clusters": K}. NaN lo / hi / se / df where not estimable (nothing finite, no scene
+        with two clusters).
     """
-    _check_boot(n_boot, level)
-    v = _as_2d(values)
-    codes, C = _scene_codes(scenes, v.shape[1])
-    mean = float(_replicates(v, codes, C, *_identity(*v.shape))[0])
-    seed_idx, pair_idx = _resample_indices(
-        codes, C, v.shape[0], int(n_boot), np.random.default_rng(seed)
-    )
-    lo, hi = _interval(_replicates(v, codes, C, seed_idx, pair_idx), level)
-    return {"mean": mean, "lo": lo, "hi": hi}
+    _check_level(n_boot, level)
+    r = _model(_as_2d(values), None, scenes, clusters, level)
+    keys = ("lo", "hi", "se", "df", "method", "seeds", "clusters")
+    return {"mean": r["est"], **{k: r[k] for k in keys}}
 
 
-def paired_bootstrap(a, b, scenes, n_boot: int = 2000, level: float = 0.95, seed: int = 0) -> dict:
-    """Paired bootstrap of the gain of variant b over variant a on the same pairs (and seeds).
+def paired_bootstrap(
+    a, b, scenes, n_boot: int = 2000, level: float = 0.95, seed: int = 0, clusters=None
+) -> dict:
+    """Gain of variant b over variant a on the same pairs (and seeds), crossed model.
+
+    (The name is kept for callers; nothing is resampled any more: module docstring.)
 
     Args:
         a, b: (N,) or (S, N) per-pair values of the two variants, same shape; a[s] and b[s]
             come from the same seed s, column i from the same pair. NaN = missing.
-        scenes: (N,) scene labels. n_boot, level, seed: as ``bootstrap_ci``.
+        scenes: (N,) scene labels. clusters: (N,) fragment labels (None = each pair its own
+            cluster). level: the interval's coverage. n_boot, seed: ignored.
     Returns:
-        {"gain": scene_macro(b) - scene_macro(a),
-         "lo", "hi": percentile interval of the replicate gains g* = macro(b*) - macro(a*),
-            where a* and b* take the same stratified pair indices and the same seed indices,
-         "p": two-sided percentile-inversion bootstrap p for gain = 0,
-            min(1, 2 * min((#{g* <= 0} + 1) / (B + 1), (#{g* >= 0} + 1) / (B + 1)))}.
-        Replicates with a NaN gain are left out (B counts the finite ones); all NaN -> NaN.
+        {"gain": scene_macro(b) - scene_macro(a), "lo", "hi": gain -+ t_{df} * se, "se", "df",
+         "p": two-sided t p for gain = 0, "p_greater" / "p_less": one-sided (H1 gain > 0 /
+         < 0), "method", "seeds", "clusters"} (module docstring); NaN where not estimable.
     """
-    _check_boot(n_boot, level)
+    _check_level(n_boot, level)
     va, vb = _as_2d(a, "a"), _as_2d(b, "b")
     if va.shape != vb.shape:
         raise ValueError(f"stats: paired variants differ in shape, {va.shape} vs {vb.shape}")
-    codes, C = _scene_codes(scenes, va.shape[1])
-    ident = _identity(*va.shape)
-    gain = float(_replicates(vb, codes, C, *ident)[0] - _replicates(va, codes, C, *ident)[0])
-    seed_idx, pair_idx = _resample_indices(
-        codes, C, va.shape[0], int(n_boot), np.random.default_rng(seed)
-    )
-    g = _replicates(vb, codes, C, seed_idx, pair_idx)
-    g = g - _replicates(va, codes, C, seed_idx, pair_idx)
-    lo, hi = _interval(g, level)
-    return {"gain": gain, "lo": lo, "hi": hi, "p": _p_percentile(g)}
+    r = _model(vb, va, scenes, clusters, level)
+    keys = ("lo", "hi", "p", "p_greater", "p_less", "se", "df", "method", "seeds", "clusters")
+    return {"gain": r["est"], **{k: r[k] for k in keys}}
 
 
 def _binary(x, name: str) -> np.ndarray:
@@ -278,8 +463,8 @@ def mcnemar_exact(a, b) -> dict:
 
     Args:
         a, b: bool (or 0/1) arrays of the same shape, (N,) or (S, N); with seeds the (seed, pair)
-            outcomes are pooled (treated as independent: approximate, see the module docstring).
-            NaN is an error.
+            outcomes are pooled (treated as independent, which they are not: not used by
+            ``compare``, see the module docstring). NaN is an error.
     Returns:
         {"b01": #(a = 0, b = 1), "b10": #(a = 1, b = 0),
          "p": scipy.stats.binomtest(b10, b01 + b10, 0.5) two-sided p; 1.0 without discordant
@@ -296,35 +481,35 @@ def mcnemar_exact(a, b) -> dict:
 
 
 def compare(
-    a, b, scenes, metric: str, n_boot: int = 2000, level: float = 0.95, seed: int = 0
+    a,
+    b,
+    scenes,
+    metric: str,
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+    clusters=None,
 ) -> dict:
     """Gain of variant b over variant a on one metric, with its interval and test.
 
     Args:
         a, b: (N,) or (S, N) per-pair values of the two variants on the same pairs (and seeds).
-        scenes: (N,) scene labels. metric: "RR" | "FMR" (binary, 0/1) or "IR" | "PIR"
-            (continuous). n_boot, level, seed: as ``paired_bootstrap``.
+        scenes: (N,) scene labels. metric: "RR" | "FMR" (binary) or "IR" | "PIR" (continuous).
+        clusters: (N,) fragment labels (None = each pair its own cluster). level: coverage.
+            n_boot, seed: ignored (kept for callers).
     Returns:
-        {"gain", "lo", "hi": from ``paired_bootstrap`` (scene-macro gain, NaN-ignoring),
-         "p": ``mcnemar_exact`` for binary metrics, the paired bootstrap's p otherwise,
-         "test": "mcnemar_exact" | "paired_bootstrap"}.
-        NaN with a binary metric: a (seed, pair) where a or b is NaN has no paired outcome and is
-        left out of McNemar, as the scene-macro gain leaves it out (it is not counted as "not
-        registered"); RR is never NaN in our records. Binary values other than 0/1 are an error.
+        ``paired_bootstrap``'s dict (gain, lo, hi, p, p_greater, p_less, se, df, method, seeds,
+        clusters) and "test": the name of the p's test, = "method" ("cluster_t" | "crossed_t")
+        for every metric (the pooled McNemar p is gone: module docstring). NaN values are left
+        out as the scene-macro mean leaves them out.
     """
     if metric not in BINARY_METRICS + CONTINUOUS_METRICS:
         raise ValueError(
             f"stats: compare: unknown metric {metric!r} "
             f"(one of {', '.join(BINARY_METRICS + CONTINUOUS_METRICS)})"
         )
-    out = paired_bootstrap(a, b, scenes, n_boot=n_boot, level=level, seed=seed)
-    if metric in BINARY_METRICS:
-        va, vb = _as_2d(a, "a"), _as_2d(b, "b")
-        both = np.isfinite(va) & np.isfinite(vb)
-        out["p"] = mcnemar_exact(va[both], vb[both])["p"]
-        out["test"] = "mcnemar_exact"
-    else:
-        out["test"] = "paired_bootstrap"
+    out = paired_bootstrap(a, b, scenes, n_boot=n_boot, level=level, seed=seed, clusters=clusters)
+    out["test"] = out["method"]
     return out
 
 

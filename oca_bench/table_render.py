@@ -3,18 +3,25 @@ machine-readable CSV.
 
 - markdown / LaTeX: one row per cell; per printed metric ours as ``0.553 ± 0.041`` (the 95%
   interval's larger half-width), the paper's number, and for X+OCA / X+Zero-OCA the gain over
-  X+Ref as ``+0.034 [−0.012, +0.080]`` (`` *`` when p < 0.05) beside the paper's gain, then the
-  verdict on the paper's printed gain. The footer says what the numbers rest on: test pairs per
-  cell, seeds, how intervals and p-values are made, the exact command, and the ``note`` of each
-  baseline's adapter (LDF-I2P's: a documented proxy).
+  X+Ref as ``+0.034 [−0.012, +0.080]`` (`` *`` when p < 0.05) beside the paper's gain and the
+  gain's minimum detectable effect (``M MDE``, "(cannot resolve)" where it exceeds a claimed
+  printed gain), then the verdict on the paper's printed gain (:mod:`oca_bench.verdicts`). The
+  footer says what the numbers rest on: test pairs per cell, seeds, how intervals and p-values
+  are made, the verdict rules and their multiplicity control, the one-seed label
+  ("one trained model: training variance not included") where a verdict rests on one seed,
+  the exact command, and the ``note`` of each baseline's adapter (LDF-I2P's: a documented
+  proxy).
 - With several jobs (a sweep's, :func:`oca_bench.tables.build_job_table`) a first column
   ``job`` names the job of each row (its swept values, ``max_epochs=1``) and the footer says
   so; with one job the column is left out of the markdown and LaTeX.
 - CSV (:func:`csv_frame`): rows keyed by ``job`` (where the table has it; "" = nothing swept),
   ``baseline``, ``variant``, ``target`` (and the swept parameter of an ablation); per metric
   M in IR, RR, FMR the columns ``M``, ``M_lo``, ``M_hi``,
-  ``M_paper``, ``M_gain``, ``M_gain_lo``, ``M_gain_hi``, ``M_gain_p``, ``M_gain_paper``;
-  ``verdict`` where the paper printed a gain; ``seeds``, ``pairs``, ``status``, ``run_id``.
+  ``M_paper``, ``M_gain``, ``M_gain_lo``, ``M_gain_hi``, ``M_gain_p``, ``M_gain_paper``,
+  ``M_gain_mde`` (80% power), ``M_gain_test``, and for claims ``M_gain_p_one_sided`` (in the
+  paper's direction), ``M_gain_p_holm`` (Holm within the table), ``M_verdict``; ``verdict`` and
+  ``verdict_note`` (the one-seed label) where the paper printed a gain; ``seeds``, ``pairs``,
+  ``status``, ``run_id``.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ import pandas as pd
 
 from oca_bench import paper as paper_mod
 from oca_bench import stats
+from oca_bench import verdicts as verdicts_mod
 
 CSV_METRICS = ("IR", "RR", "FMR")
 
@@ -79,8 +87,25 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
                 stats.format_number(g, plus=True) if not stats.is_missing(g) else ""
                 for g in df[f"{m}_gain_paper"]
             ]
+            if f"{m}_gain_mde" in df and df[f"{m}_gain_mde"].notna().any():
+                out[f"{m} MDE"] = _mde_cells(df, m)
     if "verdict" in df and df["verdict"].notna().any():
         out["verdict"] = df["verdict"].fillna("")
+    return out
+
+
+def _mde_cells(df: pd.DataFrame, m: str) -> list[str]:
+    """The minimum detectable effect of each gain of metric ``m`` ("" without one), with
+    "(cannot resolve)" where it exceeds a claimed printed gain (rows with ``M_verdict``)."""
+    judged = df[f"{m}_verdict"] if f"{m}_verdict" in df else [None] * len(df)
+    out = []
+    for v, g, j in zip(df[f"{m}_gain_mde"], df[f"{m}_gain_paper"], judged):
+        if stats.is_missing(v):
+            out.append("")
+            continue
+        claimed = isinstance(j, str) and not stats.is_missing(g)
+        unresolved = claimed and verdicts_mod.resolves(v, g) is False
+        out.append(f"{v:.3f}" + (" (cannot resolve)" if unresolved else ""))
     return out
 
 
@@ -97,17 +122,63 @@ def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> 
     span = lambda xs: "—" if not xs else (str(xs[0]) if len(xs) == 1 else f"{xs[0]}–{xs[-1]}")  # noqa: E731
     return [
         f"Cells rest on {span(pairs)} test pairs and {span(seeds)} training seed(s) each. "
-        f"± = 95% interval (stratified bootstrap over test pairs within scenes"
-        f"{' and over seeds' if seeds and seeds[-1] > 1 else ''}, {n_boot} replicates, "
+        "± = 95% interval (t interval of the seed x fragment-cluster model, oca_bench/stats.py"
+        f"{'; seeds are a random effect' if seeds and seeds[-1] > 1 else ''}; "
         "larger half-width shown). Gains vs X+Ref (or what a gain column names): the "
-        "same pairs for both, paired bootstrap "
-        "interval; p from an exact McNemar test (RR, FMR) or the paired bootstrap (IR); "
-        "* = p < 0.05. Verdict on the paper's printed (or argued) gain: reproduced (our "
-        "interval excludes 0 on the paper's side), contradicted (on the other side), "
-        "inconclusive (contains 0).",
+        f"same pairs for both, {_tests_phrase(df)}; * = p < 0.05 (two-sided, unadjusted).",
+        _verdict_line(df),
+        _one_seed_line(df),
         _jobs_line(df),
         f"Regenerate: `{command}`." if command else "",
     ]
+
+
+OLD_TESTS = {"mcnemar_exact", "paired_bootstrap"}
+
+
+def _tests_phrase(df: pd.DataFrame) -> str:
+    """How the gains' intervals and p-values were made, from the tests the table names
+    (``M_gain_test``): the paired bootstrap with McNemar's p, or the model's names by metric."""
+    used: dict[str, list[str]] = {}
+    for c in df.columns:
+        if c.endswith("_gain_test"):
+            names = [t for t in dict.fromkeys(df[c]) if isinstance(t, str) and t]
+            if names:
+                used[c[: -len("_gain_test")]] = names
+    if not used or set().union(*used.values()) <= OLD_TESTS:
+        return (
+            "paired bootstrap interval; p from an exact McNemar test (RR, FMR) or the paired "
+            "bootstrap (IR)"
+        )
+    tests = "; ".join(f"{m}: {', '.join(t)}" for m, t in used.items())
+    return f"interval and p from one model (oca_bench/stats.py; {tests})"
+
+
+def _verdict_line(df: pd.DataFrame) -> str:
+    """The verdict rules and the multiplicity control, where the table judges claims."""
+    if "verdict" not in df or not df["verdict"].notna().any():
+        return ""
+    return (
+        verdicts_mod.RULES
+        + " Holm's family: every printed (or argued) gain of this table"
+        + (" within one job" if several_jobs(df) else "")
+        + " (CSV: M_gain_p_one_sided, M_gain_p_holm, M_gain_mde). MDE (cannot resolve): the "
+        "minimum detectable effect exceeds the printed gain."
+    )
+
+
+def _one_seed_line(df: pd.DataFrame) -> str:
+    """The one-seed label, where a verdict of the table rests on one trained model."""
+    notes = list(df["verdict_note"]) if "verdict_note" in df else []
+    one = sum(1 for n in notes if n == verdicts_mod.ONE_SEED)
+    if not one:
+        return ""
+    judged = int(df["verdict"].notna().sum()) if "verdict" in df else one
+    who = "Every verdict here" if one >= judged else f"The verdicts of {one} of {judged} rows"
+    return (
+        f"{who}: {verdicts_mod.ONE_SEED} (the gain rests on one trained model, so its interval "
+        "holds test-pair variance only; `experiment.seeds=[0,1,2]` adds training variance)."
+    )
 
 
 def _jobs_line(df: pd.DataFrame) -> str:
@@ -208,7 +279,7 @@ def csv_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
         cols += [c for c in df if c.startswith(f"{m}_seed_")]
         cols += [c for c in df if c.startswith(f"{m}_gain")]
         cols += [c for c in (f"{m}_verdict",) if c in df]
-    cols += [c for c in ("verdict", "run_id") if c in df]
+    cols += [c for c in ("verdict", "verdict_note", "run_id") if c in df]
     out = df.reindex(columns=cols).copy()
     out["target"] = out["target"].fillna(spec.get("target") or "")
     return out

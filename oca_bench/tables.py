@@ -38,6 +38,7 @@ import pandas as pd
 from oca_bench import claims as claims_mod
 from oca_bench import paper as paper_mod
 from oca_bench import stats
+from oca_bench import verdicts as verdicts_mod
 from oca_bench.tracking import PARENT_TAG, TAG, Tracker
 
 log = logging.getLogger(__name__)
@@ -339,7 +340,9 @@ def _cell(head, mine, paper, metrics, records, n_boot) -> tuple[dict, dict | Non
         ours = lo = hi = math.nan
         if row["status"] == "ok":
             if stack is not None:
-                ci = stats.bootstrap_ci(stack[m], stack["scenes"], n_boot=n_boot)
+                ci = stats.bootstrap_ci(
+                    stack[m], stack["scenes"], n_boot=n_boot, clusters=stack["clusters"]
+                )
                 ours, lo, hi = ci["mean"], ci["lo"], ci["hi"]
                 if row["seeds"] > 1:
                     spread = stats.seed_spread(stack[m], stack["scenes"])
@@ -356,7 +359,8 @@ def _cell(head, mine, paper, metrics, records, n_boot) -> tuple[dict, dict | Non
 
 def _stack(ok: pd.DataFrame, records: dict, metrics) -> dict | None:
     """The per-pair values of a cell's seeds aligned on pair ids: {"pair_ids", "seeds",
-    "scenes" (N,), M: (S, N)}; None when a seed has no records."""
+    "scenes" (N,), "clusters" (N,) (``stats.fragment_of`` of the ids), M: (S, N)}; None when a
+    seed has no records."""
     ok = ok.sort_values("param:seed") if "param:seed" in ok else ok
     recs = [records.get(rid) for rid in ok["run_id"]]
     if any(r is None or r.empty or "pair_id" not in r for r in recs):
@@ -374,6 +378,7 @@ def _stack(ok: pd.DataFrame, records: dict, metrics) -> dict | None:
     recs = [r.drop_duplicates("pair_id").set_index("pair_id").loc[ids] for r in recs]
     seeds = list(ok["param:seed"]) if "param:seed" in ok else [None] * len(recs)
     out = {"pair_ids": ids, "seeds": seeds, "scenes": recs[0]["scene"].astype(str).to_numpy()}
+    out["clusters"] = stats.fragments_of(ids)  # (N,) fragment of each pair: stats' clusters
     for m in metrics:
         if all(m in r for r in recs):
             out[m] = np.stack([r[m].astype(float).to_numpy() for r in recs])
@@ -382,7 +387,8 @@ def _stack(ok: pd.DataFrame, records: dict, metrics) -> dict | None:
 
 def _paired(a: dict | None, b: dict | None, m: str):
     """Two cells' values of metric ``m`` on their common seeds and pairs, in one order:
-    (a (S, N), b (S, N), scenes (N,)); None when there is nothing in common."""
+    (a (S, N), b (S, N), scenes (N,), clusters (N,) fragment labels); None when there is
+    nothing in common."""
     if a is None or b is None or m not in a or m not in b:
         return None
     seeds = [s for s in a["seeds"] if s in b["seeds"]]
@@ -394,7 +400,7 @@ def _paired(a: dict | None, b: dict | None, m: str):
     ib = {p: k for k, p in enumerate(b["pair_ids"])}
     sa, sb = [a["seeds"].index(s) for s in seeds], [b["seeds"].index(s) for s in seeds]
     pa, pb = [ia[i] for i in ids], [ib[i] for i in ids]
-    return a[m][np.ix_(sa, pa)], b[m][np.ix_(sb, pb)], a["scenes"][pa]
+    return a[m][np.ix_(sa, pa)], b[m][np.ix_(sb, pb)], a["scenes"][pa], a["clusters"][pa]
 
 
 def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> None:
@@ -403,7 +409,7 @@ def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> 
     gains, verdicts."""
     printed = {**claims_mod.argued_gains(spec), **claims_mod.printed_gains(spec)}
     cols = {c: [math.nan] * len(df) for m in metrics for c in _gain_cols(m)}
-    verdicts: dict[str, list] = {m: [None] * len(df) for m in metrics}
+    found: dict[tuple[int, str], tuple[dict, int]] = {}  # (row, metric) -> (compare, seeds)
     for i, r in df.iterrows():
         over = paper_mod.gain_reference(spec, r["baseline"], r["variant"])
         if over is None:
@@ -418,17 +424,18 @@ def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> 
                 continue
             pair = _paired(stacks[j], stacks[i], m)
             if pair is not None:
-                c = stats.compare(pair[0], pair[1], pair[2], m, n_boot=n_boot)
+                c = stats.compare(pair[0], pair[1], pair[2], m, n_boot=n_boot, clusters=pair[3])
                 g, lo, hi, p = c["gain"], c["lo"], c["hi"], c["p"]
             else:
                 g, lo, hi, p = r[m] - df.at[j, m], math.nan, math.nan, math.nan
             cols[f"{m}_gain"][i], cols[f"{m}_gain_lo"][i] = g, lo
             cols[f"{m}_gain_hi"][i], cols[f"{m}_gain_p"][i] = hi, p
-            key = (r["baseline"], r["variant"], m)
-            if key in printed:
-                verdicts[m][i] = stats.verdict(lo, hi, printed[key]) or "inconclusive"
+            cmp = c if pair is not None else {"gain": g, "lo": lo, "hi": hi, "p": p}
+            found[i, m] = cmp, (pair[0].shape[0] if pair is not None else int(r["seeds"]))
     for c, v in cols.items():
         df[c] = v
+    signs = set(claims_mod.argued_gains(spec)) - set(claims_mod.printed_gains(spec))
+    verdicts = _judge(df, found, printed, signs, metrics)
     for m in metrics:
         if any(v is not None for v in verdicts[m]):
             df[f"{m}_verdict"] = verdicts[m]
@@ -436,6 +443,42 @@ def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> 
         "; ".join(f"{m}: {verdicts[m][i]}" for m in metrics if verdicts[m][i]) or None
         for i in range(len(df))
     ]
+
+
+def _judge(df: pd.DataFrame, found: dict, claims: dict, signs: set, metrics) -> dict:
+    """In place: per gain its minimum detectable effect (``M_gain_mde``, 80% power, two-sided
+    5%) and the name of its test (``M_gain_test``); per claim (``claims``: (baseline, variant,
+    metric) -> printed gain, or the argued sign where the key is in ``signs``) the one-sided p
+    in the paper's direction (``M_gain_p_one_sided``), Holm-adjusted over the table's family
+    of claims with a p (``M_gain_p_holm``), and the verdict (:func:`oca_bench.verdicts.verdict`
+    with that adjusted p); ``verdict_note`` where a claim rests on one trained model.
+    ``found``: (row, metric) -> (the ``stats.compare`` dict, seeds it rests on). Returns
+    {metric: [verdict or None per row]}."""
+    n = len(df)
+    new = {f"{m}_gain_{k}": [math.nan] * n for m in metrics for k in ("mde", "p_one_sided")}
+    new.update({f"{m}_gain_p_holm": [math.nan] * n for m in metrics})
+    tests = {f"{m}_gain_test": [None] * n for m in metrics}  # the model's name for its p
+    for (i, m), (c, _) in found.items():
+        new[f"{m}_gain_mde"][i] = verdicts_mod.mde(verdicts_mod.se_of(c), df=c.get("df"))
+        tests[f"{m}_gain_test"][i] = c.get("method") or c.get("test")
+    key = lambda i, m: (df.at[i, "baseline"], df.at[i, "variant"], m)  # noqa: E731
+    family = [(i, m, key(i, m)) for (i, m) in found if key(i, m) in claims]
+    one = [verdicts_mod.one_sided_of(found[i, m][0], claims[k]) for i, m, k in family]
+    for (i, m, _), p1, ph in zip(family, one, verdicts_mod.holm(one)):
+        new[f"{m}_gain_p_one_sided"][i], new[f"{m}_gain_p_holm"][i] = p1, ph
+    for c, v in {**new, **tests}.items():
+        df[c] = v
+    verdicts: dict[str, list] = {m: [None] * n for m in metrics}
+    notes: list = [None] * n
+    for i, m, k in family:
+        c, seeds = found[i, m]
+        verdicts[m][i] = verdicts_mod.verdict(
+            c.get("lo"), c.get("hi"), claims[k], new[f"{m}_gain_p_holm"][i], sign_only=k in signs
+        )
+        if seeds <= 1:
+            notes[i] = verdicts_mod.ONE_SEED
+    df["verdict_note"] = notes
+    return verdicts
 
 
 def _over_label(spec: dict) -> str:
@@ -731,7 +774,7 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
                     "hi": r[f"{m}_gain_hi"],
                     "p": r[f"{m}_gain_p"],
                     "paper": printed[0]["paper_gain"] if printed else r[f"{m}_gain_paper"],
-                    "verdict": printed[0]["verdict"] if printed else None,
+                    "verdict": _shown_verdict(printed[0]["verdict"] if printed else None, viz),
                 }
             )
     if rows:
@@ -744,6 +787,13 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
             )
         )
     return out
+
+
+def _shown_verdict(v: str | None, viz) -> str | None:
+    """A claim's verdict as the forest plot colours it: None (no colour) for a verdict the
+    plotting module has no colour for (``viz.VERDICTS``; "smaller than printed" until it has)."""
+    known = getattr(viz, "VERDICTS", None)
+    return v if known is None or v in known else None
 
 
 def _ablation_plot(spec: dict, df: pd.DataFrame, metrics, path: Path, job: str, viz) -> Path:

@@ -7,7 +7,8 @@ store is the main command's (``paths.outputs``, ``$OCA_BENCH_ROOT``, ``$MLFLOW_T
 Out: the tables of the experiment's newest FINISHED parent run with evaluations printed
 (``--run-id`` picks any), written into ``--out DIR`` and logged on that parent only with
 ``--log`` (:func:`oca_bench.tables.build_tables` / :func:`~oca_bench.tables.log_tables`).
-``--claims`` summarises the verdicts on the paper's claims over every experiment in the store.
+``--claims`` summarises the verdicts on the paper's claims over every experiment in the store,
+with Benjamini-Hochberg q-values across all of them (``--out DIR``: also ``claims.md|json|csv``).
 Nothing is created when reading: an unknown experiment, run, table or store is a one-line
 error (exit code 2).
 """
@@ -256,9 +257,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--claims",
         action="store_true",
-        help="summarise the paper's claims over every experiment in the store",
+        help="summarise the paper's claims over every experiment in the store (verdicts, MDE, "
+        "Benjamini-Hochberg q across them; with --out also claims.md|json|csv)",
     )
-    ap.add_argument("--n-boot", type=int, default=2000, help="bootstrap replicates (2000)")
+    ap.add_argument(
+        "--n-boot", type=int, default=2000, help="kept for old scripts; the model resamples nothing"
+    )
     args = ap.parse_args(argv)
     if not (args.claims or args.experiment or args.run_id):
         ap.error("--experiment or --run-id is required (or --claims)")
@@ -282,8 +286,7 @@ def _main(args) -> int:
     uri = where["uri"]
     client = open_store(uri)
     if args.claims:
-        print(claims_mod.summarise(uri))
-        return 0
+        return _claims(uri, args.out)
     if args.run_id:
         try:
             run = client.get_run(args.run_id)
@@ -315,6 +318,26 @@ def _main(args) -> int:
             reader.set_description(parent, "\n".join(texts))  # as the main command leaves it
             print(f"logged the tables on parent run {parent}", file=sys.stderr)
     print("\n".join(texts))
+    return 0
+
+
+def _claims(uri: str, out: str | None) -> int:
+    """``--claims``: every claim of the store with verdict, MDE and Benjamini-Hochberg q
+    (:func:`oca_bench.claims.summary_text`), printed; with ``--out DIR`` also written as
+    ``DIR/claims.md``, ``DIR/claims.json`` and ``DIR/claims.csv`` (one row per claim, ``q``
+    among its columns)."""
+    items, sources = claims_mod.store_claims(uri)
+    text = claims_mod.summary_text(items, sources)
+    print(text)
+    if out and items:
+        import json
+
+        folder = Path(out)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "claims.md").write_text(text)
+        (folder / "claims.json").write_text(json.dumps(items, indent=2))
+        pd.DataFrame(items).to_csv(folder / "claims.csv", index=False)
+        print(f"wrote the claims into {folder.resolve()}", file=sys.stderr)
     return 0
 
 

@@ -719,6 +719,7 @@ METRIC_ORDER = ("IR", "RR", "FMR")
 VERDICTS = {
     "reproduced": ("#2ca02c", "✓"),
     "contradicted": ("#9467bd", "✗"),
+    "smaller than printed": ("#1f77b4", "↓"),
     "inconclusive": ("#ff7f0e", "?"),
     None: (OURS_RGB, ""),
 }

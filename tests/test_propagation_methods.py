@@ -218,7 +218,12 @@ def test_propagation_methods_end_to_end(tmp_path):
     assert df["IR_gain_paper"].tolist()[1:] == pytest.approx([0.465 - 0.703, 0.448 - 0.703, -0.08])
     assert df["IR_gain"].notna().tolist() == [False, True, True, True]
     assert df["verdict"].notna().tolist() == [False, True, True, True]
-    assert set(df["RR_verdict"].dropna()) <= {"reproduced", "contradicted", "inconclusive"}
+    assert set(df["RR_verdict"].dropna()) <= {
+        "reproduced",
+        "contradicted",
+        "smaller than printed",
+        "inconclusive",
+    }
     assert "Table 6" in summary["table"] and "gain vs Matr+OCA" in summary["table"]
     client, evals = runs_of(tmp_path, "propagation_methods", "eval")
     forms = {r.data.tags["oca_bench.variant"]: r.data.params.get("oca.form") for r in evals}

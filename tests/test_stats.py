@@ -108,69 +108,223 @@ def test_scene_macro_random_against_literal():
         )
 
 
-# --------------------------------------------------------------------------- bootstrap
+# --------------------------------------------------------------------------- the crossed model
 
 
-def test_stratified_resample_keeps_each_scenes_count():
-    rng = np.random.default_rng(0)
-    _, scenes = _data(rng, n_per_scene=(4, 11, 6))
-    codes, C = _codes(scenes)
-    seed_idx, pair_idx = stats._resample_indices(codes, C, 3, 200, np.random.default_rng(1))
-    assert seed_idx.shape == (200, 3) and pair_idx.shape == (200, len(scenes))
-    assert seed_idx.min() >= 0 and seed_idx.max() <= 2
-    want = np.bincount(codes, minlength=C)
-    for row in pair_idx:
-        assert np.array_equal(np.bincount(codes[row], minlength=C), want)
-    # it does resample: duplicates occur, and not every replicate is the identity
-    assert any(len(set(row.tolist())) < len(row) for row in pair_idx)
-    one_seed, _ = stats._resample_indices(codes, C, 1, 5, np.random.default_rng(1))
-    assert np.array_equal(one_seed, np.zeros((5, 1)))
+def literal_contributions(values, scenes, clusters):
+    """Per seed, per (scene, cluster): T = sum of finite x / (n_sc C_s) and E = sum of finite
+    (x - m_sc) / (n_sc C_s), written out with dicts; seeds without a finite value -> None."""
+    rows = np.atleast_2d(np.asarray(values, dtype=float))
+    out = []
+    for row in rows:
+        by_scene = defaultdict(list)
+        for v, s in zip(row.tolist(), list(scenes)):
+            if not math.isnan(v):
+                by_scene[str(s)].append(v)
+        if not by_scene:
+            out.append(None)
+            continue
+        n_scenes = len(by_scene)
+        T, E = defaultdict(float), defaultdict(float)
+        for v, s, k in zip(row.tolist(), list(scenes), list(clusters)):
+            key = (str(s), str(k))
+            T[key] += 0.0
+            E[key] += 0.0
+            if not math.isnan(v):
+                n, m = len(by_scene[str(s)]), sum(by_scene[str(s)]) / len(by_scene[str(s)])
+                T[key] += v / (n * n_scenes)
+                E[key] += (v - m) / (n * n_scenes)
+        out.append((T, E))
+    return out
 
 
-def test_bootstrap_ci_matches_literal_loop():
-    rng = np.random.default_rng(7)
-    v, scenes = _data(rng)
-    codes, C = _codes(scenes)
-    B = 64
-    seed_idx, pair_idx = stats._resample_indices(codes, C, v.shape[0], B, np.random.default_rng(11))
-    lit = literal_replicates(v, scenes, seed_idx, pair_idx)
-    vec = stats._replicates(v, codes, C, seed_idx, pair_idx)
-    np.testing.assert_allclose(vec, lit, atol=1e-12)
-    ci = stats.bootstrap_ci(v, scenes, n_boot=B, level=0.9, seed=11)
+def literal_model(b, a, scenes, clusters=None, level=0.95):
+    """The module docstring's model with plain Python and scipy: gain (or mean when a is None),
+    lo, hi, se, df, p, p_greater, p_less."""
+    from scipy import stats as sps
+
+    n = len(scenes)
+    clusters = list(range(n)) if clusters is None else list(clusters)
+    cb = literal_contributions(b, scenes, clusters)
+    ca = literal_contributions(a, scenes, clusters) if a is not None else [None] * len(cb)
+    est = literal_macro(b, scenes) - (literal_macro(a, scenes) if a is not None else 0.0)
+    keys = sorted({(str(s), str(k)) for s, k in zip(scenes, clusters)})
+    T, E = [], []
+    for tb, ta in zip(cb, ca):
+        if tb is None or (a is not None and ta is None):
+            continue
+        T.append([tb[0][q] - (ta[0][q] if ta else 0.0) for q in keys])
+        E.append([tb[1][q] - (ta[1][q] if ta else 0.0) for q in keys])
+    T, E = np.array(T), np.array(E)
+    S = len(T)
+    m_c = defaultdict(int)
+    for s, _ in keys:
+        m_c[s] += 1
+    f = np.array([m_c[s] / (m_c[s] - 1) if m_c[s] > 1 else 0.0 for s, _ in keys])
+    nu_K = sum(m - 1 for m in m_c.values())
+    E_k = E.mean(axis=0)
+    V_K = float(sum(f * E_k**2))
+    if S == 1:
+        var, terms = V_K, [(V_K, nu_K)]
+    else:
+        G = T.sum(axis=1)
+        V_S = sum((g - G.mean()) ** 2 for g in G) / (S - 1) / S
+        V_SK = float(sum(f * ((E - E_k) ** 2).sum(axis=0))) / (S * (S - 1))
+        if V_S > V_SK and V_K > V_SK:
+            terms = [(V_S, S - 1), (V_K, nu_K), (-V_SK, (S - 1) * nu_K)]
+        elif V_S > V_SK:
+            terms = [(V_S, S - 1)]
+        elif V_K > V_SK:
+            terms = [(V_K, nu_K)]
+        else:
+            terms = [(V_SK, (S - 1) * nu_K)]
+        var = sum(v for v, _ in terms)
+    df = var**2 / sum(v**2 / nu for v, nu in terms)
+    se = math.sqrt(var)
+    q = sps.t.ppf((1 + level) / 2, df)
+    t = est / se
+    return {
+        "est": est,
+        "lo": est - q * se,
+        "hi": est + q * se,
+        "se": se,
+        "df": df,
+        "p": 2 * sps.t.sf(abs(t), df),
+        "p_greater": sps.t.sf(t, df),
+        "p_less": sps.t.cdf(t, df),
+        "seeds": S,
+        "clusters": len(keys),
+    }
+
+
+def _clustered(scenes):
+    """Fragment labels of up to 4 pairs per fragment within each scene, in the pairs' order
+    (labels reused across scenes on purpose: clusters are nested in scenes)."""
+    seen = defaultdict(int)
+    out = []
+    for s in scenes:
+        out.append(f"frag{seen[s] // 4}")
+        seen[s] += 1
+    return np.array(out)
+
+
+@pytest.mark.parametrize("n_seeds", [1, 2, 3, 5])
+def test_gain_matches_literal_model(n_seeds):
+    rng = np.random.default_rng(10 + n_seeds)
+    a, scenes = _data(rng, n_seeds=n_seeds)
+    clusters = _clustered(scenes)
+    b = a + rng.normal(0.03, 0.1, a.shape) + rng.normal(0, 0.05, (n_seeds, 1))
+    b[rng.uniform(size=b.shape) < 0.1] = np.nan  # NaN patterns of a and b differ
+    for cl in (clusters, None):
+        out = stats.paired_bootstrap(a, b, scenes, clusters=cl)
+        lit = literal_model(b, a, scenes, cl)
+        assert out["gain"] == pytest.approx(lit["est"], abs=1e-12)
+        for k in ("lo", "hi", "se", "df", "p", "p_greater", "p_less"):
+            assert out[k] == pytest.approx(lit[k], rel=1e-9, abs=1e-12), k
+        assert (out["seeds"], out["clusters"]) == (lit["seeds"], lit["clusters"])
+        assert out["method"] == ("cluster_t" if n_seeds == 1 else "crossed_t")
+        # compare: the same numbers for every metric, the test named after the model
+        c = stats.compare(a, b, scenes, "IR", clusters=cl)
+        assert c == {**out, "test": out["method"]}
+
+
+@pytest.mark.parametrize("n_seeds", [1, 3])
+def test_cell_interval_matches_literal_model(n_seeds):
+    rng = np.random.default_rng(20 + n_seeds)
+    v, scenes = _data(rng, n_seeds=n_seeds)
+    clusters = _clustered(scenes)
+    ci = stats.bootstrap_ci(v, scenes, clusters=clusters, level=0.9)
+    lit = literal_model(v, None, scenes, clusters, level=0.9)
     assert ci["mean"] == pytest.approx(literal_macro(v, scenes), abs=1e-12)
-    lo, hi = np.quantile(lit, [0.05, 0.95])
-    assert ci["lo"] == pytest.approx(lo, abs=1e-12) and ci["hi"] == pytest.approx(hi, abs=1e-12)
-    # one seed: no seed level
-    ci1 = stats.bootstrap_ci(v[1], scenes, n_boot=B, seed=11)
-    s1, p1 = stats._resample_indices(codes, C, 1, B, np.random.default_rng(11))
-    lit1 = literal_replicates(v[1:2], scenes, s1, p1)
-    assert ci1["lo"] == pytest.approx(np.quantile(lit1, 0.025), abs=1e-12)
-    assert ci1["hi"] == pytest.approx(np.quantile(lit1, 0.975), abs=1e-12)
+    for k in ("lo", "hi", "se", "df"):
+        assert ci[k] == pytest.approx(lit[k], rel=1e-9), k
+    assert set(ci) == {"mean", "lo", "hi", "se", "df", "method", "seeds", "clusters"}
 
 
-def test_bootstrap_is_deterministic_and_chunking_free(monkeypatch):
-    rng = np.random.default_rng(5)
-    v, scenes = _data(rng)
-    a = stats.bootstrap_ci(v, scenes, n_boot=300, seed=4)
-    assert stats.bootstrap_ci(v, scenes, n_boot=300, seed=4) == a
-    assert stats.bootstrap_ci(v, scenes, n_boot=300, seed=5) != a
-    monkeypatch.setattr(stats, "_CHUNK_VALUES", 100)  # many small chunks
-    assert stats.bootstrap_ci(v, scenes, n_boot=300, seed=4) == pytest.approx(a, abs=1e-14)
+def test_hand_example_one_seed():
+    # one seed, one scene, 3 clusters {0, 1}, {2, 3}, {4}: d = 0.1, 0.3, 0.0, 0.2, 0.4
+    a = np.zeros(5)
+    b = np.array([0.1, 0.3, 0.0, 0.2, 0.4])
+    out = stats.compare(a, b, ["s"] * 5, "RR", clusters=["x", "x", "y", "y", "z"])
+    # mean 0.2; E_k = sum over k of (d - 0.2) / 5: 0.0, -0.04, 0.04; V = 3/2 * 0.0032
+    se = math.sqrt(1.5 * 0.0032)
+    assert out["gain"] == pytest.approx(0.2) and out["se"] == pytest.approx(se)
+    assert out["df"] == 2.0 and out["clusters"] == 3 and out["seeds"] == 1
+    assert out["hi"] == pytest.approx(0.2 + 4.302652729911275 * se)
+    assert out["p"] == pytest.approx(2 * (1 - __import__("scipy").stats.t.cdf(0.2 / se, 2)))
+    assert out["p"] == pytest.approx(2 * min(out["p_greater"], out["p_less"]))
+    assert stats.p_one_sided(out, +0.5) == out["p_greater"]
+    assert stats.p_one_sided(out, -0.5) == out["p_less"]
+    assert stats.p_one_sided(out, 0.0) == out["p"] == stats.p_one_sided(out, math.nan)
 
 
-def test_constant_data_gives_zero_width_interval():
-    scenes = ["a"] * 10 + ["b"] * 5
-    ci = stats.bootstrap_ci(np.full(15, 0.4), scenes, n_boot=200)
-    assert ci["mean"] == pytest.approx(0.4) and ci["lo"] == pytest.approx(0.4)
-    assert ci["hi"] == pytest.approx(0.4)
-    # constant within scenes (different per scene): the stratified resample cannot move it
-    ci = stats.bootstrap_ci([0.2] * 10 + [0.8] * 5, scenes, n_boot=200)
+def test_two_seeds_hand_example_of_the_seed_term():
+    # 2 seeds, 4 pairs each its own cluster, seed gains 0.1 and 0.3 from constant shifts:
+    # no within-scene residual (V_K = V_SK = 0), V_S = var([0.1, 0.3]) / 2 = 0.01, df = 1
+    a = np.zeros((2, 4))
+    b = np.array([[0.1] * 4, [0.3] * 4])
+    out = stats.paired_bootstrap(a, b, ["s"] * 4)
+    assert out["gain"] == pytest.approx(0.2) and out["se"] == pytest.approx(0.1)
+    assert out["df"] == pytest.approx(1.0)
+    assert out["lo"] == pytest.approx(0.2 - 12.706204736174698 * 0.1)
+
+
+def test_identical_shifted_constant_and_missing():
+    rng = np.random.default_rng(1)
+    a, scenes = _data(rng, nan_frac=0.1)
+    out = stats.paired_bootstrap(a, a.copy(), scenes)
+    assert (out["gain"], out["lo"], out["hi"], out["se"], out["p"]) == (0.0, 0.0, 0.0, 0.0, 1.0)
+    assert out["p_greater"] == out["p_less"] == 1.0
+    out = stats.paired_bootstrap(a[0], a[0] + 0.1, scenes)
+    assert out["gain"] == pytest.approx(0.1, abs=1e-12)
+    assert out["lo"] == pytest.approx(0.1, abs=1e-12) and out["hi"] == pytest.approx(0.1, abs=1e-12)
+    assert out["p"] < 1e-9 and out["p_greater"] < 1e-9
+    # constant within scenes: nothing varies within a scene, zero width
+    sc = ["a"] * 10 + ["b"] * 5
+    ci = stats.bootstrap_ci([0.2] * 10 + [0.8] * 5, sc)
+    assert ci["mean"] == pytest.approx(0.5) and ci["se"] == pytest.approx(0.0, abs=1e-15)
     assert ci["lo"] == pytest.approx(0.5) and ci["hi"] == pytest.approx(0.5)
-    assert math.isnan(stats.bootstrap_ci(np.full(15, np.nan), scenes, n_boot=20)["lo"])
+    # nothing finite; no scene with two clusters: no interval
+    assert math.isnan(stats.bootstrap_ci(np.full(15, np.nan), sc)["lo"])
+    one = stats.bootstrap_ci(rng.uniform(size=15), sc, clusters=sc)
+    assert math.isnan(one["lo"]) and math.isnan(one["se"]) and not math.isnan(one["mean"])
+    with pytest.raises(ValueError, match="shape"):
+        stats.paired_bootstrap(a, a[0], scenes)
+    with pytest.raises(ValueError, match="cluster labels"):
+        stats.bootstrap_ci(np.ones(15), sc, clusters=["x"] * 3)
     with pytest.raises(ValueError):
-        stats.bootstrap_ci(np.ones(15), scenes, n_boot=0)
+        stats.bootstrap_ci(np.ones(15), sc, n_boot=0)
     with pytest.raises(ValueError):
-        stats.bootstrap_ci(np.ones(15), scenes, level=1.0)
+        stats.bootstrap_ci(np.ones(15), sc, level=1.0)
+
+
+def test_clusters_widen_and_are_nested_in_scenes():
+    """Pairs that move together in fragments widen the interval against the each-pair-its-own
+    default; the same label in two scenes names two clusters."""
+    rng = np.random.default_rng(4)
+    scenes = np.repeat(["a", "b"], 40)
+    clusters = np.array([f"f{i // 4}" for i in range(40)] * 2)
+    frag_effect = np.repeat(rng.normal(0, 0.2, 20), 4)
+    d = frag_effect + rng.normal(0, 0.02, 80)
+    own = stats.paired_bootstrap(np.zeros(80), d, scenes)
+    frag = stats.paired_bootstrap(np.zeros(80), d, scenes, clusters=clusters)
+    assert frag["clusters"] == 20 and own["clusters"] == 80 and frag["df"] == 18
+    assert frag["se"] > 1.5 * own["se"]
+
+
+def test_seed_variance_widens_the_interval():
+    rng = np.random.default_rng(4)
+    scenes = np.repeat(["a", "b", "c", "d"], 15)
+    base = rng.uniform(0.3, 0.7, len(scenes))
+    offsets = np.array([-0.08, -0.03, 0.02, 0.09])
+    multi = base[None, :] + offsets[:, None]
+    one = stats.bootstrap_ci(base, scenes)
+    many = stats.bootstrap_ci(multi, scenes)
+    same = stats.bootstrap_ci(np.vstack([base] * 4), scenes)
+    assert many["mean"] == pytest.approx(one["mean"] + offsets.mean())
+    assert many["se"] > 1.3 * one["se"] and many["df"] < 10
+    # identical seeds add nothing
+    assert same["se"] == pytest.approx(one["se"], rel=1e-9)
 
 
 def test_interval_shrinks_like_one_over_sqrt_n():
@@ -178,71 +332,94 @@ def test_interval_shrinks_like_one_over_sqrt_n():
 
     def width(n_per_scene):
         scenes = np.repeat(["a", "b", "c"], n_per_scene)
-        v = rng.uniform(0, 1, len(scenes))
-        ci = stats.bootstrap_ci(v, scenes, n_boot=1000, seed=1)
+        ci = stats.bootstrap_ci(rng.uniform(0, 1, len(scenes)), scenes)
         return ci["hi"] - ci["lo"]
 
-    ratio = np.mean([width(20) for _ in range(4)]) / np.mean([width(80) for _ in range(4)])
-    assert 1.7 < ratio < 2.3  # 4x the pairs -> about half the width
+    ratio = np.mean([width(20) for _ in range(8)]) / np.mean([width(80) for _ in range(8)])
+    assert 1.8 < ratio < 2.2  # 4x the pairs -> about half the width
 
 
-def test_coverage_of_a_known_mean_bernoulli():
-    rng = np.random.default_rng(0)
-    p_true, sims, hits = 0.4, 150, 0
-    scenes = np.repeat(["a", "b", "c"], [15, 20, 25])
-    for k in range(sims):
-        v = (rng.uniform(size=len(scenes)) < p_true).astype(float)
-        ci = stats.bootstrap_ci(v, scenes, n_boot=400, seed=k)
-        hits += ci["lo"] <= p_true <= ci["hi"]
-    assert 0.88 <= hits / sims <= 0.99
+# --------------------------------------------------------------------------- fragments
 
 
-def test_multi_seed_offsets_widen_the_interval():
-    rng = np.random.default_rng(4)
-    scenes = np.repeat(["a", "b", "c", "d"], 15)
-    base = rng.uniform(0.3, 0.7, len(scenes))
-    offsets = np.array([-0.08, -0.03, 0.02, 0.09])
-    multi = base[None, :] + offsets[:, None]
-    one = stats.bootstrap_ci(base, scenes, n_boot=1000, seed=0)
-    many = stats.bootstrap_ci(multi, scenes, n_boot=1000, seed=0)
-    same = stats.bootstrap_ci(np.vstack([base] * 4), scenes, n_boot=1000, seed=0)
-    assert many["mean"] == pytest.approx(one["mean"] + offsets.mean())
-    assert many["hi"] - many["lo"] > 1.3 * (one["hi"] - one["lo"])
-    # identical seeds add nothing: the seed level only moves seeds that differ
-    assert same["hi"] - same["lo"] == pytest.approx(one["hi"] - one["lo"], rel=0.15)
+def _matr_root(tmp_path):
+    """A minimal 2D3D-MATR root: two scenes (7-Scenes- and RGB-D-V2-like names), two images
+    sharing one cloud, a third image with its own."""
+    import pickle
+
+    entries = []
+    for scene, seq in (("chess", "seq-01"), ("rgbd-scenes-v2-scene_01", "seq-01")):
+        d = tmp_path / "data" / scene / seq
+        d.mkdir(parents=True)
+        np.savetxt(tmp_path / "data" / scene / "camera-intrinsics.txt", np.eye(3))
+        for c in (0, 1):
+            np.save(d / f"cloud_{c:03d}.npy", np.ones((5, 3)))
+        for i, c in ((0, 0), (1, 0), (2, 1)):
+            for kind in ("color", "depth"):
+                (d / f"{kind}_{i:03d}.png").write_bytes(b"")
+            entries.append(
+                {
+                    "scene_name": scene,
+                    "image_file": f"{scene}/{seq}/color_{i:03d}.png",
+                    "depth_file": f"{scene}/{seq}/depth_{i:03d}.png",
+                    "cloud_file": f"{scene}/{seq}/cloud_{c:03d}.npy",
+                    "overlap": 0.9,
+                    "cloud_to_image": np.eye(4),
+                }
+            )
+    (tmp_path / "metadata").mkdir()
+    with open(tmp_path / "metadata" / "test-full.pkl", "wb") as f:
+        pickle.dump(entries, f)
+    return tmp_path
 
 
-# --------------------------------------------------------------------------- paired bootstrap
+def test_fragment_of_real_pair_ids_of_every_reader(tmp_path):
+    """Pair ids as the readers form them: our index for each format (fragment = the cloud
+    file's stem), 2D3D-MATR's metadata (fragment = the cloud's stem), unknown ids."""
+    from pathlib import Path
 
+    from oca_bench.data import matr_pkl, synthetic
+    from oca_bench.data.pairs import PairParams, build_pair_index
 
-def test_paired_bootstrap_matches_literal_loop():
-    rng = np.random.default_rng(9)
-    a, scenes = _data(rng)
-    b = np.clip(a + rng.normal(0.03, 0.1, a.shape), 0, 1)
-    codes, C = _codes(scenes)
-    B = 64
-    si, pi = stats._resample_indices(codes, C, a.shape[0], B, np.random.default_rng(2))
-    g = literal_replicates(b, scenes, si, pi) - literal_replicates(a, scenes, si, pi)
-    out = stats.paired_bootstrap(a, b, scenes, n_boot=B, seed=2)
-    assert out["gain"] == pytest.approx(literal_macro(b, scenes) - literal_macro(a, scenes))
-    assert out["lo"] == pytest.approx(np.quantile(g, 0.025), abs=1e-12)
-    assert out["hi"] == pytest.approx(np.quantile(g, 0.975), abs=1e-12)
-    k_le, k_ge = int((g <= 0).sum()), int((g >= 0).sum())
-    p = min(1.0, 2 * min((k_le + 1) / (B + 1), (k_ge + 1) / (B + 1)))
-    assert out["p"] == pytest.approx(p)
-
-
-def test_paired_bootstrap_identical_and_shifted():
-    rng = np.random.default_rng(1)
-    a, scenes = _data(rng, nan_frac=0.1)
-    out = stats.paired_bootstrap(a, a.copy(), scenes, n_boot=500)
-    assert out == {"gain": 0.0, "lo": 0.0, "hi": 0.0, "p": 1.0}
-    out = stats.paired_bootstrap(a[0], a[0] + 0.1, scenes, n_boot=500)
-    assert out["gain"] == pytest.approx(0.1, abs=1e-12)
-    assert out["lo"] == pytest.approx(0.1, abs=1e-12) and out["hi"] == pytest.approx(0.1, abs=1e-12)
-    assert out["p"] == pytest.approx(2 / 501)  # the +1 correction's floor
-    with pytest.raises(ValueError, match="shape"):
-        stats.paired_bootstrap(a, a[0], scenes)
+    params = PairParams(
+        fragment_frames=4,
+        fragment_voxel_m=0.04,
+        image_stride=1,
+        max_image_offset=3,
+        overlap_threshold=0.3,
+        max_pairs_per_fragment=3,
+        min_fragment_points=50,
+    )
+    for fmt in ("seven_scenes", "tum", "scannet", "rgbd_v2"):
+        root = tmp_path / fmt
+        synthetic.generate(
+            root,
+            fmt,
+            domain="seven_scenes_like",
+            scenes=1,
+            frames=12,
+            seed=3,
+            image_hw=(24, 32),
+            sequences_per_scene=1,
+        )
+        recs = build_pair_index(fmt, root, params=params, cache_dir=tmp_path / "cache")["records"]
+        assert len(recs) >= 4 and len({r["cloud_file"] for r in recs}) < len(recs), fmt
+        for r in recs:
+            assert stats.fragment_of(r["pair_id"]) == Path(r["cloud_file"]).stem, r["pair_id"]
+    recs = matr_pkl.read_records(_matr_root(tmp_path / "matr"), "test")
+    got = [stats.fragment_of(r["pair_id"]) for r in recs]
+    assert got == ["cloud_000", "cloud_000", "cloud_001"] * 2
+    assert recs[3]["pair_id"] == "rgbd-scenes-v2-scene_01_color_000_cloud_000"
+    # literal ids of each format (as printed by the readers on synthetic data)
+    assert stats.fragment_of("scene00-seq-01_000004_000000") == "scene00-seq-01_000000"
+    tum = "rgbd_dataset_freiburg1_desk_1305031453.359684_1305031452.791720"
+    assert stats.fragment_of(tum) == "rgbd_dataset_freiburg1_desk_1305031452.791720"
+    assert stats.fragment_of("scene0000_00_11_4") == "scene0000_00_4"
+    assert stats.fragment_of("scene_01_00008_00004") == "scene_01_00004"
+    # unknown formats: each pair its own cluster
+    for pid in ("p7", "toy-3", "seqA3-1", "a_b", "_cloud_1", 12):
+        assert stats.fragment_of(pid) == str(pid)
+    assert list(stats.fragments_of(["x_1_2", "x_3_2", "q"])) == ["x_2", "x_2", "q"]
 
 
 # --------------------------------------------------------------------------- McNemar, compare
@@ -269,28 +446,23 @@ def test_mcnemar_exact_by_hand():
         stats.mcnemar_exact([0.5, 1.0], [0.0, 1.0])
 
 
-def test_compare_picks_the_test():
+def test_compare_uses_the_model_for_binary_metrics():
     rng = np.random.default_rng(6)
     scenes = np.repeat(["a", "b", "c"], 20)
     ra = (rng.uniform(size=60) < 0.5).astype(float)
     rb = np.where(rng.uniform(size=60) < 0.3, 1.0, ra)
-    out = stats.compare(ra, rb, scenes, "RR", n_boot=300)
-    pb = stats.paired_bootstrap(ra, rb, scenes, n_boot=300)
-    assert out["test"] == "mcnemar_exact"
-    assert out["p"] == stats.mcnemar_exact(ra, rb)["p"]
-    assert (out["gain"], out["lo"], out["hi"]) == (pb["gain"], pb["lo"], pb["hi"])
-    ia, ib = rng.uniform(size=60), rng.uniform(size=60)
-    out = stats.compare(ia, ib, scenes, "IR", n_boot=300)
-    assert out == {**stats.paired_bootstrap(ia, ib, scenes, n_boot=300), "test": "paired_bootstrap"}
-    # NaN in a binary metric: that pair has no paired outcome and leaves McNemar
+    out = stats.compare(ra, rb, scenes, "RR")
+    assert out["test"] == "cluster_t" and out["p"] == stats.paired_bootstrap(ra, rb, scenes)["p"]
+    lit = literal_model(rb, ra, scenes)
+    assert out["p"] == pytest.approx(lit["p"], rel=1e-9)
+    # NaN in a binary metric is left out as the scene-macro mean leaves it out
     fa, fb = ra.copy(), rb.copy()
     fa[0], fb[1] = np.nan, np.nan
-    keep = np.ones(60, dtype=bool)
-    keep[:2] = False
-    out = stats.compare(fa, fb, scenes, "FMR", n_boot=100)
-    assert out["p"] == stats.mcnemar_exact(ra[keep], rb[keep])["p"]
+    out = stats.compare(fa, fb, scenes, "FMR")
+    assert out["gain"] == pytest.approx(literal_macro(fb, scenes) - literal_macro(fa, scenes))
+    assert out["se"] == pytest.approx(literal_model(fb, fa, scenes)["se"], rel=1e-9)
     with pytest.raises(ValueError, match="unknown metric"):
-        stats.compare(ia, ib, scenes, "RRE")
+        stats.compare(ra, rb, scenes, "RRE")
 
 
 # --------------------------------------------------------------------------- verdict, formats

@@ -94,28 +94,45 @@ def test_cells_intervals_gains_and_verdicts_from_records():
     assert ref["RR"] == pytest.approx(0.25) and oca["RR"] == pytest.approx(0.55)
     assert ref["pairs"] == 40 and ref["seeds"] == 1
     assert ref["RR_lo"] < 0.25 < ref["RR_hi"]
-    # scene a: 12 pairs registered by OCA only, none by Ref only: exact McNemar p = 2 / 2^12
+    # scene a: 12 pairs registered by OCA only, none by Ref only: the seed x fragment model's p
+    # (oca_bench/stats.py) on exactly these per-pair values
     assert oca["RR_gain"] == pytest.approx(0.30)
-    assert oca["RR_gain_p"] == pytest.approx(2 / 2**12)
+    assert oca["RR_gain_p"] < 1e-3
     assert oca["RR_gain_lo"] > 0 and oca["RR_verdict"] == "reproduced"  # the paper printed +3
     assert oca["IR_gain"] == pytest.approx(0.05) and oca["IR_gain_lo"] == pytest.approx(0.05)
     assert zero["RR_gain"] == 0 and zero["RR_gain_p"] == 1.0
-    assert zero["RR_verdict"] == "inconclusive"
+    # identical to Ref: [0, 0] excludes the printed +0.09 (the old sign-only rule: inconclusive)
+    assert zero["RR_verdict"] == "smaller than printed"
+    # Holm over the table's two measured claims (one-sided p in the paper's direction)
+    assert oca["RR_gain_p_one_sided"] == pytest.approx(oca["RR_gain_p"] / 2)
+    p1 = sorted([oca["RR_gain_p_one_sided"], zero["RR_gain_p_one_sided"]])
+    assert oca["RR_gain_p_holm"] == pytest.approx(min(1, 2 * p1[0]))
+    assert zero["RR_gain_p_holm"] == pytest.approx(max(min(1, 2 * p1[0]), p1[1]))
+    assert oca["RR_gain_mde"] > 0
+    assert oca["verdict_note"] == "one trained model: training variance not included"
     assert "CA-I2P+Ref" in df.index and math.isnan(df.loc["CA-I2P+Ref", "RR_paper"])
     md = to_markdown("zero_shot", df.reset_index())
     assert "0.550 ±" in md and "+0.300 [" in md and " *" in md and "reproduced" in md
     assert "40 test pairs and 1 training seed" in md
+    assert "Every verdict here: one trained model: training variance not included" in md
+    assert "smaller than printed" in md and "RR MDE" in md
     csv = csv_frame("zero_shot", df.reset_index())
     for m in ("IR", "RR", "FMR"):
         assert {m, f"{m}_lo", f"{m}_hi", f"{m}_gain", f"{m}_gain_lo", f"{m}_gain_hi"} <= set(csv)
         assert f"{m}_gain_p" in csv
     assert {"baseline", "variant", "target", "verdict"} <= set(csv)
+    assert {"RR_gain_p_holm", "RR_gain_mde", "verdict_note"} <= set(csv)
     claims = table_claims("zero_shot", df.reset_index())
     assert len(claims) == 8  # Table 5's printed RR gains
     by = {(c["baseline"], c["variant"]): c for c in claims}
     assert by["matr", "oca"]["verdict"] == "reproduced"
     assert by["bridge", "oca"]["status"] == "missing"
-    assert "1 reproduced" in claims_markdown(claims)
+    assert by["matr", "zero_oca"]["verdict"] == "smaller than printed"
+    assert by["matr", "oca"]["note"] == "one trained model: training variance not included"
+    assert by["matr", "oca"]["p_holm"] == pytest.approx(oca["RR_gain_p_holm"])
+    text = claims_markdown(claims)
+    assert "1 reproduced, 1 smaller than printed, 0 contradicted, 6 inconclusive" in text
+    assert "**reproduced** (one trained model: training variance not included)" in text
 
 
 def test_seeds_stack_and_widen_the_interval():

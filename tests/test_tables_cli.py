@@ -318,3 +318,27 @@ def test_swept_tables():
     assert tables_cli.swept_tables(runs) == ["ablation_T"]
     assert tables_cli.swept_tables(runs.iloc[:1]) == ["ablation_T", "ablation_tau"]  # one cell
     assert tables_cli.swept_tables(runs.assign(variant="ref")) == []
+
+
+def test_claims_carry_verdicts_mde_and_bh_q_values_over_the_store(tmp_path, capsys):
+    """``--claims``: every claim with its verdict and MDE, Benjamini-Hochberg q over the store's
+    one-sided p-values, one line on how many claims and which multiplicity control; with
+    ``--out`` also claims.md|json|csv."""
+    out = tmp_path / "out"
+    t, parent = store(out)
+    tables.regenerate(t, parent, ["zero_shot"], n_boot=100)
+    code, stdout, stderr = cli(capsys, "--claims", "--outputs", str(out), "--out", str(tmp_path))
+    assert code == 0, stderr
+    first = stdout.splitlines()[0]
+    assert first.startswith("8 claims judged (2 with a p-value) in 1 table(s)")
+    assert "Holm" in first and "Benjamini-Hochberg" in first
+    assert "| q (BH) |" in stdout and "MDE (80% power)" in stdout
+    assert "smaller than printed" in stdout  # Matr+Zero-OCA: no gain, the paper's +0.09
+    assert "(one trained model: training variance not included)" in stdout
+    got = pd.read_csv(tmp_path / "claims.csv")
+    assert len(got) == 8 and {"q", "p_holm", "mde", "verdict"} <= set(got)
+    p1 = got["p_one_sided"].dropna().sort_values()
+    q = got.loc[p1.index, "q"]  # BH of two p-values, by hand
+    assert q.iloc[0] == pytest.approx(min(2 * p1.iloc[0], p1.iloc[1]))
+    assert q.iloc[1] == pytest.approx(p1.iloc[1])
+    assert (tmp_path / "claims.md").read_text() == stdout.rstrip("\n") + "\n"

@@ -41,9 +41,13 @@ A table file (keys; `?` = optional):
                     experiment null (Top-I2P, Diff-Reg, GeoTransformer, 3DMatch, ...)
     values          list of records {baseline, variant, [<param name>], [scene], [method],
                     <metric>: number, ...}; scene absent = the paper's mean over scenes
-    printed_gains?  list of {baseline, variant, metric, relative_to, gain_pct}: the paper's
-                    blue superscripts (percentage points over `relative_to`: a variant, or
-                    a cell "baseline/variant"; the row's gains_over reference)
+    printed_gains?  list of {baseline, variant, metric, relative_to, gain_pct, [quote]}: the
+                    paper's blue superscripts (percentage points over `relative_to`: a
+                    variant, or a cell "baseline/variant"; the row's gains_over reference),
+                    and the gains it claims without a superscript as the difference of its
+                    printed values, rounded to 0.1 point, with `quote`, the words that claim
+                    them (Tables 1-4's IR gains, Table 5's IR decreases, Table 6); one entry
+                    per (baseline, variant, metric)
     argued_gains?   list of {baseline, variant, metric, relative_to, sign, quote}: a gain the
                     paper argues for in words without printing it (sign "+" or "-"; quote: its
                     words), judged like a printed one (Sec. 4.2's design choices)
@@ -121,6 +125,7 @@ GAINS_OVER = {"oca": "ref", "zero_oca": "ref"}  # the gains a table reports by d
 PARAM_KEYS = ("name", "config_key", "default", "values")
 EXTRA_NAME_KEYS = ("baselines", "variants", "datasets")
 GAIN_KEYS = ("baseline", "variant", "metric", "relative_to", "gain_pct")
+GAIN_OPTIONAL_KEYS = ("quote",)  # a printed gain read off the values: the words claiming it
 ARGUED_KEYS = ("baseline", "variant", "metric", "relative_to", "sign", "quote")
 SIGNS = {"+": 1.0, "-": -1.0}
 LONG_COLUMNS = [
@@ -528,11 +533,15 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
     gains = [("printed_gains", GAIN_KEYS, g) for g in table.get("printed_gains") or []]
     gains += [("argued_gains", ARGUED_KEYS, g) for g in table.get("argued_gains") or []]
     counts: dict[str, int] = {}
+    claimed: set[tuple] = set()
     for kind, keys, gain in gains:
         at = f"{kind}[{counts.setdefault(kind, 0)}]"
         counts[kind] += 1
-        if not isinstance(gain, dict) or set(gain) != set(keys):
-            _fail(where, f"{at} must be a mapping with exactly {', '.join(keys)}")
+        _check_gain_keys(where, at, kind, keys, gain)
+        claim = (kind, *(str(gain[k]) for k in ("baseline", "variant", "metric")))
+        if claim in claimed:
+            _fail(where, f"{at} repeats the claim {'/'.join(claim[1:])} of {kind}")
+        claimed.add(claim)
         _check_name(where, f"{at} baseline", gain["baseline"], rows["baselines"])
         _check_name(where, f"{at} variant", gain["variant"], rows["variants"])
         ref = gain_reference_name(table, gain["baseline"], gain["variant"])
@@ -551,3 +560,15 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
     if "notes" in table and not isinstance(table["notes"], str):
         _fail(where, "notes must be a string")
     return table
+
+
+def _check_gain_keys(where: str, at: str, kind: str, keys: tuple, gain: Any) -> None:
+    """A ``printed_gains`` / ``argued_gains`` entry ``gain`` (named ``at``) has exactly its
+    ``keys`` (a printed one may add a non-empty ``quote``); else PaperTableError."""
+    optional = GAIN_OPTIONAL_KEYS if kind == "printed_gains" else ()
+    if not isinstance(gain, dict) or not set(keys) <= set(gain) <= set(keys + optional):
+        extra = f" (optional: {', '.join(optional)})" if optional else ""
+        _fail(where, f"{at} must be a mapping with exactly {', '.join(keys)}{extra}")
+    if "quote" in optional and "quote" in gain:
+        if not isinstance(gain["quote"], str) or not gain["quote"].strip():
+            _fail(where, f"{at} quote must be a non-empty string")

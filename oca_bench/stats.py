@@ -446,6 +446,57 @@ def paired_bootstrap(
     return {"gain": r["est"], **{k: r[k] for k in keys}}
 
 
+def variance_components(a, b, scenes, clusters=None) -> dict:
+    """The variance components of a paired gain, from the moment terms ``paired_bootstrap``
+    (and so ``compare`` and the tables) uses.
+
+    Args:
+        a, b: (N,) or (S, N) per-pair values of the two variants, same shape (as
+            ``paired_bootstrap``). scenes: (N,) scene labels. clusters: (N,) fragment labels
+            (None = each pair its own cluster).
+    Returns:
+        {"gain", "se", "df", "method": as ``paired_bootstrap`` gives them;
+         "seeds": S (seeds used), "clusters": K, "pairs": N, "nu_K": the cluster term's df;
+         "seed": sA2 = S max(0, V_S - V_SK), the variance of one seed's gain (training);
+         "cluster": sU2 = max(0, V_K - V_SK), the fragment clusters' variance of the estimate
+            at these K clusters;
+         "seed_x_cluster": sV2 = S V_SK, the seed x cluster (and residual) variance of one
+            seed's gain at these K clusters;
+         "V_S", "V_K", "V_SK": the raw moment terms (module docstring)}.
+        So se**2 = seed / S + cluster + seed_x_cluster / S exactly (the truncations of
+        ``_combine``). One seed: "seed" and "seed_x_cluster" are NaN (not estimable) and
+        "cluster" = V_K holds the interaction too (the one trained model's variance). No
+        scene with two clusters, or no seed with data: the three components are NaN.
+    """
+    va, vb = _as_2d(a, "a"), _as_2d(b, "b")
+    if va.shape != vb.shape:
+        raise ValueError(f"stats: paired variants differ in shape, {va.shape} vs {vb.shape}")
+    r = _model(vb, va, scenes, clusters, 0.95)
+    S, nan = int(r["seeds"]), math.nan
+    V_S, V_K, V_SK = (r.get(k, nan) for k in ("V_S", "V_K", "V_SK"))
+    seed = cluster = inter = nan
+    if S == 1 and not math.isnan(V_K):
+        cluster = V_K
+    elif S > 1 and not math.isnan(V_K):
+        seed, cluster, inter = S * max(0.0, V_S - V_SK), max(0.0, V_K - V_SK), S * V_SK
+    return {
+        "gain": r["est"],
+        "se": r["se"],
+        "df": r["df"],
+        "method": r["method"],
+        "seeds": S,
+        "clusters": int(r["clusters"]),
+        "pairs": int(vb.shape[1]),
+        "nu_K": float(r.get("nu_K", nan)),
+        "seed": seed,
+        "cluster": cluster,
+        "seed_x_cluster": inter,
+        "V_S": V_S,
+        "V_K": V_K,
+        "V_SK": V_SK,
+    }
+
+
 def _binary(x, name: str) -> np.ndarray:
     v = np.asarray(x)
     if v.dtype == bool:

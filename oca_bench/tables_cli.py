@@ -9,6 +9,9 @@ Out: the tables of the experiment's newest FINISHED parent run with evaluations 
 ``--log`` (:func:`oca_bench.tables.build_tables` / :func:`~oca_bench.tables.log_tables`).
 ``--claims`` summarises the verdicts on the paper's claims over every experiment in the store,
 with Benjamini-Hochberg q-values across all of them (``--out DIR``: also ``claims.md|json|csv``).
+``--power`` (with ``--experiment`` or ``--run-id``) reads the same parent run and prints, for
+every printed gain of its tables, the power its measured variance components give the test now
+and the seeds x pairs it needs for 80% power (:func:`power_text`, :mod:`oca_bench.power`).
 Nothing is created when reading: an unknown experiment, run, table or store is a one-line
 error (exit code 2).
 """
@@ -28,6 +31,9 @@ import pandas as pd
 
 from oca_bench import claims as claims_mod
 from oca_bench import paper as paper_mod
+from oca_bench import power as power_mod
+from oca_bench import stats
+from oca_bench import tables as tables_mod
 from oca_bench.tables import (
     PROGRESS_ENV,
     build_tables,
@@ -212,6 +218,7 @@ examples:
   python -m oca_bench.tables --experiment standard --log     # log the rebuild on its parent run
   python -m oca_bench.tables --run-id RUN_ID                 # any parent run, any status
   python -m oca_bench.tables --claims                        # the paper's claims, every table
+  python -m oca_bench.tables --power --experiment zero_shot  # seeds x pairs for 80% power
 """
 
 
@@ -261,11 +268,21 @@ def main(argv: list[str] | None = None) -> int:
         "Benjamini-Hochberg q across them; with --out also claims.md|json|csv)",
     )
     ap.add_argument(
+        "--power",
+        action="store_true",
+        help="for every printed gain of the parent's tables: the power of its test now and the "
+        "seeds x pairs it needs for 80%% power, from the measured variance components",
+    )
+    ap.add_argument(
         "--n-boot", type=int, default=2000, help="kept for old scripts; the model resamples nothing"
     )
     args = ap.parse_args(argv)
     if not (args.claims or args.experiment or args.run_id):
         ap.error("--experiment or --run-id is required (or --claims)")
+    if args.power and args.claims:
+        ap.error("--power reads one parent run: give it --experiment or --run-id, not --claims")
+    if args.power and (args.out or args.log):
+        ap.error("--power only prints (no --out, no --log)")
     # stderr carries our own lines only: no progress bar per downloaded artifact
     quiet = os.environ.get(PROGRESS_ENV)
     os.environ[PROGRESS_ENV] = "false"
@@ -307,6 +324,9 @@ def _main(args) -> int:
     runs = cell_runs(reader, parent)
     names = _table_names(args.tables, run, where, runs)
     print(_describe(run, reader, names), file=sys.stderr)
+    if args.power:
+        print(power_text(reader, parent, names, runs), end="")
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         plots = bool(args.out or args.log)
         texts = build_tables(reader, parent, names, tmp, n_boot=args.n_boot, plots=plots, runs=runs)
@@ -367,3 +387,121 @@ def _table_names(given: str | None, run, where: dict, runs: pd.DataFrame) -> lis
     if bad:
         raise StoreError(f"{what}: unknown table(s) {', '.join(bad)} (known: {', '.join(known)})")
     return names
+
+
+# ---------------------------------------------------------------------------- --power
+
+POWER_HEAD = (
+    "claim",
+    "printed gain",
+    "our gain",
+    "se",
+    "S",
+    "clusters",
+    "pairs",
+    "power now",
+    "seeds x pairs for 80%",
+)
+
+
+def _cell_stack(sel: pd.DataFrame, cell: tuple[str, str], records: dict, metrics) -> dict | str:
+    """The per-pair values of one (baseline, variant) cell of a job's runs
+    (``tables._stack``'s dict), or why there are none ("missing", "failed", "no records")."""
+    b, v = cell
+    mine = sel[(sel["baseline"] == b) & (sel["variant"] == v)] if not sel.empty else sel
+    if mine.empty:
+        return "missing"
+    ok = mine[mine["status"] == "FINISHED"]
+    if len(ok) < len(mine) or ok.empty:
+        return "failed"
+    stack = tables_mod._stack(ok, records, metrics)
+    return "no records" if stack is None else stack
+
+
+def power_rows(name: str, runs: pd.DataFrame, records: dict) -> list[dict]:
+    """One dict per printed gain of table ``name`` and job (:func:`oca_bench.tables.table_jobs`):
+    {"claim", "paper_gain", "status" ("ok" or why not), and with "ok" the
+    :func:`oca_bench.stats.variance_components` of the gain on the cells' common seeds and
+    pairs (``comp``), "power" (the measured design's, at the printed gain) and the
+    :func:`oca_bench.power.plan` rows (``plan``)}. Cells are picked as the tables pick them:
+    the table's target, FINISHED runs of the job, the gain over the row's reference."""
+    spec = paper_mod.load_paper_table(name)
+    printed = claims_mod.printed_gains(spec)
+    if not printed or spec.get("param"):
+        return []
+    metrics = list(
+        dict.fromkeys([m["name"] for m in spec["metrics"]] + list(tables_mod.STAT_METRICS))
+    )
+    groups = tables_mod.table_jobs(name, runs) if not runs.empty else []
+    out = []
+    for label, sub in groups or [("", pd.DataFrame())]:
+        sel = sub
+        if not sel.empty and spec.get("target") and "target" in sel:
+            sel = sel[sel["target"] == spec["target"]]
+        for (b, v, m), paper_gain in printed.items():
+            claim = f"{spec['paper_label']}: {paper_mod.method_label(b, v)} {m}"
+            row = {"claim": claim + (f" ({label})" if len(groups) > 1 else ""), "metric": m}
+            row["paper_gain"] = paper_gain
+            ref = paper_mod.gain_reference(spec, b, v)
+            cells = [_cell_stack(sel, c, records, metrics) for c in (ref, (b, v))] if ref else []
+            why = next((c for c in cells if isinstance(c, str)), None if cells else "no reference")
+            pair = None if why else tables_mod._paired(cells[0], cells[1], m)
+            if pair is None:
+                out.append({**row, "status": why or "nothing in common"})
+                continue
+            comp = stats.variance_components(*pair)
+            now = power_mod.power(comp, paper_gain, comp["seeds"], comp["clusters"])
+            plan = power_mod.plan(comp, paper_gain)
+            out.append({**row, "status": "ok", "comp": comp, "power": now, "plan": plan})
+    return out
+
+
+def _power_line(r: dict) -> str:
+    """One row of :func:`power_text`'s table."""
+    dash = stats.DASH
+    cells = [r["claim"], stats.format_number(r["paper_gain"], plus=True)]
+    if r["status"] != "ok":
+        return "| " + " | ".join(cells + [r["status"]] + [dash] * 6) + " |"
+    c = r["comp"]
+    se = dash if stats.is_missing(c["se"]) else f"{c['se']:.3f}"
+    pw = dash if stats.is_missing(r["power"]) else f"{100 * r['power']:.0f}%"
+    cells += [stats.format_number(c["gain"], plus=True), se, str(c["seeds"]), str(c["clusters"])]
+    cells += [str(c["pairs"]), pw, power_mod.needed_label(r["plan"])]
+    return "| " + " | ".join(cells) + " |"
+
+
+def power_text(reader, parent: str, names: list[str], runs: pd.DataFrame) -> str:
+    """``--power``: a markdown table per table with printed gains (:func:`power_rows`), one
+    row per printed gain, and what the numbers mean; a line saying so where no table has a
+    printed gain."""
+    records = tables_mod.load_records(reader, runs["run_id"].unique()) if not runs.empty else {}
+    parts, one_seed = [], False
+    for name in names:
+        rows = power_rows(name, runs, records)
+        if not rows:
+            continue
+        one_seed |= any(r["status"] == "ok" and r["comp"]["seeds"] == 1 for r in rows)
+        label = paper_mod.load_paper_table(name)["paper_label"]
+        lines = [f"### Power to detect the printed gains: {label} ({name}), run {parent}", ""]
+        lines += ["| " + " | ".join(POWER_HEAD) + " |", "|" + "---|" * len(POWER_HEAD)]
+        lines += [_power_line(r) for r in rows]
+        parts.append("\n".join(lines) + "\n")
+    if not parts:
+        return f"no printed gains in table(s) {', '.join(names)}: nothing to plan\n"
+    seeds = ", ".join(str(s) for s in power_mod.SEEDS if s >= 2)
+    lo, hi = min(power_mod.SCALES), max(power_mod.SCALES)
+    notes = [
+        "Power: of the tables' two-sided 5% test (crossed seed x fragment model, Satterthwaite "
+        "t) to detect the printed gain, simulated from the gain's measured variance components "
+        "(seed, fragment cluster, seed x cluster). Seeds x pairs for 80%: per seed count of the "
+        f"grid ({seeds} seeds; {lo:g} to {hi:g} times the pairs, in fragments of the same size "
+        "and scenes), the fewest pairs reaching 80% power, more seeds only where they need "
+        'fewer pairs; ">" the grid\'s largest design where none does.'
+    ]
+    if one_seed:
+        notes.append(
+            "S = 1: one trained model, training variance not included: its seed variance "
+            "cannot be measured, so it plans one-seed designs for that model only; plan seeds "
+            "from a run with several."
+        )
+    return "\n".join(parts) + "\n" + "\n\n".join(notes) + "\n"

@@ -130,7 +130,7 @@ def test_rerun_reuses_everything_and_tables_cli_rebuilds(zero_shot):
         env=ENV,
     )
     assert c.returncode == 0, c.stderr
-    assert "of 8 printed gains" in c.stdout and "Matr+Zero-OCA" in c.stdout  # Table 5's
+    assert "of 16 printed gains" in c.stdout and "Matr+Zero-OCA" in c.stdout  # Table 5's
 
 
 def test_nan_in_one_stage_fails_that_cell_only(tmp_path):

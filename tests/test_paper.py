@@ -264,6 +264,156 @@ def test_printed_gains_are_ocas_margin_over_ref():
     assert "8" in load_paper_table("fine_tuning_tum")["notes"]
 
 
+SUPERSCRIPT_RE = re.compile(r"\$\^\\mathbf\{([+-][0-9]+)\\%\}\$")
+GRID_ROW_RE = re.compile(
+    r"^(Matr|Flow-I2P|Bridge|CA-I2P|LDF-I2P)\\cite\{[^}]*\}(\+\\texttt\{Ref\}|\+OCA)?\s*&(.*)$",
+    re.M,
+)
+
+
+def plain_text(tex: str) -> str:
+    """The tex's words: citations dropped, \\texttt{X} -> X, braces and line breaks gone."""
+    text = re.sub(r"\s*~?\\cite\s*\{[^}]*\}", "", tex)
+    text = re.sub(r"\\texttt\{([^}]*)\}", r"\1", text)
+    return re.sub(r"\s+", " ", text.replace("{", "").replace("}", ""))
+
+
+def tex_grid(tex: str, label: str) -> dict:
+    """Tables 1-4 as printed: (baseline, variant) -> (IR, RR, RR superscript in points or None)."""
+    variants = {"": "base", "+\\texttt{Ref}": "ref", "+OCA": "oca"}
+    out = {}
+    for label_, suffix, rest in GRID_ROW_RE.findall(tabular_before(tex, label)):
+        sup = SUPERSCRIPT_RE.findall(rest)
+        ir, rr = (float(x) for x in re.findall(r"0\.[0-9]+", SUPERSCRIPT_RE.sub("", rest))[:2])
+        out[LABEL_TO_KEY[label_], variants[suffix]] = (ir, rr, int(sup[0]) if sup else None)
+    return out
+
+
+def tex_zero_shot(tex: str) -> dict:
+    """Table 5 as printed: (baseline, variant) -> (IR, RR, RR superscript or None); the LDF-I2P
+    block's RR row is labelled IR in the tex, so rows go by position (IR, RR per block)."""
+    body = tabular_before(tex, "table:exp_5")
+    lines = [ln for ln in body.splitlines() if re.match(r"^(IR|RR) &", ln.strip())]
+    out: dict = {}
+    for (ir_line, rr_line), pair in zip(
+        [lines[0:2], lines[2:4]], [("matr", "flow_i2p"), ("bridge", "ldf_i2p")]
+    ):
+        irs = [float(x) for x in re.findall(r"0\.[0-9]+", ir_line)]
+        cells = [c for c in rr_line.split("&") if re.search(r"0\.[0-9]+", c)]
+        for k, (baseline, variant) in enumerate(
+            itertools.product(pair, ["ref", "oca", "zero_oca"])
+        ):
+            sup = SUPERSCRIPT_RE.findall(cells[k])
+            rr = float(re.findall(r"0\.[0-9]+", SUPERSCRIPT_RE.sub("", cells[k]))[0])
+            out[baseline, variant] = (irs[k], rr, int(sup[0]) if sup else None)
+    return out
+
+
+GRID_TABLES = [
+    ("standard", "table:exp_1"),
+    ("fine_tuning_rgbd_v2", "table:exp_2"),
+    ("fine_tuning_tum", "table:exp_3"),
+    ("fine_tuning_scannet", "table:exp_4"),
+    ("zero_shot", "table:exp_5"),
+]
+
+
+@pytest.mark.parametrize("name, label", GRID_TABLES)
+def test_every_gain_of_tables_1_to_5_is_the_tex_s(tex, name, label):
+    """Read off the tex, independently of the YAML: each RR superscript is a printed RR gain
+    (no quote), and each X+OCA / X+Zero-OCA IR over X+Ref of the same baseline is a printed IR
+    gain = the difference of the tex's cells in points, rounded to 0.1 (Tables 1-4: gains;
+    Table 5: decreases), with a quote that is the tex's words. Nothing else is claimed."""
+    grid = tex_zero_shot(tex) if name == "zero_shot" else tex_grid(tex, label)
+    want = {}
+    for (b, v), (ir, _rr, sup) in grid.items():
+        if v in ("oca", "zero_oca"):
+            want[b, v, "IR"] = round(100 * (ir - grid[b, "ref"][0]), 1)
+            assert sup is not None, (b, v)  # every X+OCA / X+Zero-OCA RR cell has one
+            want[b, v, "RR"] = sup
+    table = load_paper_table(name)
+    got = {(g["baseline"], g["variant"], g["metric"]): g for g in table["printed_gains"]}
+    assert len(got) == len(table["printed_gains"])
+    assert {k: got[k]["gain_pct"] for k in got} == want
+    words = plain_text(tex)
+    for (b, v, m), g in got.items():
+        assert g["relative_to"] == "ref"
+        assert ("quote" in g) == (m == "IR"), (b, v, m)  # a superscript needs no quote
+        if m == "IR":
+            assert g["quote"] in words, g["quote"]
+            assert (g["gain_pct"] < 0) == (name == "zero_shot"), (b, v)
+    # hand-read spot checks: Table 1 Flow-I2P 0.530 - 0.459, Table 5 Flow-I2P Zero-OCA
+    # 0.210 - 0.310, Table 3 Matr 0.703 - 0.629
+    spot = {"standard": ("flow_i2p", "oca", 7.1), "zero_shot": ("flow_i2p", "zero_oca", -10.0)}
+    spot["fine_tuning_tum"] = ("matr", "oca", 7.4)
+    if name in spot:
+        b, v, gain = spot[name]
+        assert got[b, v, "IR"]["gain_pct"] == gain
+
+
+def test_table_6s_gains_are_differences_with_the_text_s_words(tex):
+    table = load_paper_table("propagation_methods")
+    words = plain_text(tex)
+    for g in table["printed_gains"]:
+        assert g["quote"] in words
+    body = tabular_before(tex, "table:exp_6")
+    for metric in ("IR", "RR"):
+        line = next(ln for ln in body.splitlines() if ln.strip().startswith(metric))
+        oca, *others = [float(x) for x in re.findall(r"0\.[0-9]+", line)]
+        got = [g["gain_pct"] for g in table["printed_gains"] if g["metric"] == metric]
+        assert got == [round(100 * (x - oca), 1) for x in others]
+
+
+CLAIMS_PER_TABLE = {  # printed + argued claims: the README's count table
+    "standard": (10, 0),
+    "fine_tuning_rgbd_v2": (10, 0),
+    "fine_tuning_tum": (10, 0),
+    "fine_tuning_scannet": (10, 0),
+    "zero_shot": (16, 0),
+    "propagation_methods": (6, 0),
+    "ablation_design": (0, 4),
+}
+
+
+def test_claims_per_table():
+    """66 claims: 38 before the IR gains of Tables 1-4 (20) and the IR decreases of Table 5
+    (8); no other table carries one (the ablations' trends and Table 11's cost are not
+    expressible as gains of a row over its reference)."""
+    from oca_bench.claims import argued_gains, printed_gains
+
+    got = {}
+    for name in list_paper_tables():
+        table = load_paper_table(name)
+        n = (len(printed_gains(table)), len(argued_gains(table)))
+        if n != (0, 0):
+            got[name] = n
+    assert got == CLAIMS_PER_TABLE
+    assert sum(a + b for a, b in got.values()) == 66
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        (
+            "gain_pct: 3}",
+            "gain_pct: 3, quotes: x}",
+            r"printed_gains\[0\] must be a mapping with exactly .* \(optional: quote\)",
+        ),
+        ("gain_pct: 3}", 'gain_pct: 3, quote: " "}', r"printed_gains\[0\] quote must be"),
+        (
+            "gain_pct: 9}",
+            "gain_pct: 3}\n  - {baseline: matr, variant: zero_oca, metric: RR, "
+            "relative_to: ref, gain_pct: 9}",
+            r"printed_gains\[2\] repeats the claim matr/zero_oca/RR",
+        ),
+    ],
+)
+def test_bad_printed_gains_raise(fake_root, old, new, message):
+    _edit(fake_root, old, new)
+    with pytest.raises(PaperTableError, match=message):
+        load_paper_table("zero_shot", root=fake_root)
+
+
 def test_as_fraction_converts_percent_only():
     geo = paper_values("geotransformer_3dmatch", as_fraction=True)
     assert set(geo["unit"]) == {"fraction"} and geo["value"].max() < 1

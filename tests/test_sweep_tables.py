@@ -154,7 +154,7 @@ def test_a_sweep_over_max_epochs_pairs_gains_within_each_job(db, tmp_path, capsy
     # claims once per job, naming it
     claims = json.loads((tmp_path / "out" / "claims.json").read_text())
     assert {c.get("job") for c in claims} == {"max_epochs=1", "max_epochs=3", None}
-    assert len(claims) == 2 + 4  # matr's per job; the four unmeasured baselines' once
+    assert len(claims) == 2 * 2 + 8  # matr's IR and RR per job; the four unmeasured baselines' once
     assert "Table 1 (max_epochs=1)" in (tmp_path / "out" / "claims.md").read_text()
     # the tables CLI rebuilding from the store alone gives the same
     code = tables_cli.main(

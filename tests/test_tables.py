@@ -58,7 +58,8 @@ def test_zero_shot_table_from_metrics_deltas_failed_and_missing():
     assert r["RR_gain"] == pytest.approx(0.25 - 0.10) and math.isnan(r["RR_gain_lo"])
     paper_gain = paper["matr", "zero_oca", "RR"] - paper["matr", "ref", "RR"]
     assert r["RR_gain_paper"] == pytest.approx(paper_gain)
-    assert r["verdict"] == "RR: inconclusive"  # no interval, no verdict either way
+    # no interval, no verdict either way (Table 5's IR decrease and RR gain)
+    assert r["verdict"] == "IR: inconclusive; RR: inconclusive"
     assert df.loc["Matr+OCA", "status"].startswith("failed") and math.isnan(
         df.loc["Matr+OCA", "IR"]
     )
@@ -103,11 +104,20 @@ def test_cells_intervals_gains_and_verdicts_from_records():
     assert zero["RR_gain"] == 0 and zero["RR_gain_p"] == 1.0
     # identical to Ref: [0, 0] excludes the printed +0.09 (the old sign-only rule: inconclusive)
     assert zero["RR_verdict"] == "smaller than printed"
-    # Holm over the table's two measured claims (one-sided p in the paper's direction)
+    # Holm over the table's four measured claims, the RR gains and IR decreases of Matr+OCA and
+    # Matr+Zero-OCA (one-sided p in the paper's direction), by hand
     assert oca["RR_gain_p_one_sided"] == pytest.approx(oca["RR_gain_p"] / 2)
-    p1 = sorted([oca["RR_gain_p_one_sided"], zero["RR_gain_p_one_sided"]])
-    assert oca["RR_gain_p_holm"] == pytest.approx(min(1, 2 * p1[0]))
-    assert zero["RR_gain_p_holm"] == pytest.approx(max(min(1, 2 * p1[0]), p1[1]))
+    family = [(r, m) for r in (oca, zero) for m in ("IR", "RR")]
+    p1 = [r[f"{m}_gain_p_one_sided"] for r, m in family]
+    order = sorted(range(4), key=lambda k: p1[k])
+    holm, running = [0.0] * 4, 0.0
+    for rank, k in enumerate(order):
+        running = max(running, min(1.0, (4 - rank) * p1[k]))
+        holm[k] = running
+    for (r, m), want in zip(family, holm):
+        assert r[f"{m}_gain_p_holm"] == pytest.approx(want)
+    # OCA's IR rises by 0.05 where the paper's fell 0.6 points: the other side
+    assert oca["IR_gain_lo"] > 0 and oca["IR_verdict"] == "contradicted"
     assert oca["RR_gain_mde"] > 0
     assert oca["verdict_note"] == "one trained model: training variance not included"
     assert "CA-I2P+Ref" in df.index and math.isnan(df.loc["CA-I2P+Ref", "RR_paper"])
@@ -123,15 +133,18 @@ def test_cells_intervals_gains_and_verdicts_from_records():
     assert {"baseline", "variant", "target", "verdict"} <= set(csv)
     assert {"RR_gain_p_holm", "RR_gain_mde", "verdict_note"} <= set(csv)
     claims = table_claims("zero_shot", df.reset_index())
-    assert len(claims) == 8  # Table 5's printed RR gains
-    by = {(c["baseline"], c["variant"]): c for c in claims}
-    assert by["matr", "oca"]["verdict"] == "reproduced"
-    assert by["bridge", "oca"]["status"] == "missing"
-    assert by["matr", "zero_oca"]["verdict"] == "smaller than printed"
-    assert by["matr", "oca"]["note"] == "one trained model: training variance not included"
-    assert by["matr", "oca"]["p_holm"] == pytest.approx(oca["RR_gain_p_holm"])
+    assert len(claims) == 16  # Table 5's printed RR gains and IR decreases
+    by = {(c["baseline"], c["variant"], c["metric"]): c for c in claims}
+    assert by["matr", "oca", "RR"]["verdict"] == "reproduced"
+    assert by["bridge", "oca", "RR"]["status"] == "missing"
+    assert by["matr", "zero_oca", "RR"]["verdict"] == "smaller than printed"
+    assert by["matr", "oca", "IR"]["verdict"] == "contradicted"
+    assert by["matr", "oca", "RR"]["note"] == "one trained model: training variance not included"
+    assert by["matr", "oca", "RR"]["p_holm"] == pytest.approx(oca["RR_gain_p_holm"])
+    assert by["matr", "oca", "IR"]["paper_gain"] == pytest.approx(-0.006)
     text = claims_markdown(claims)
-    assert "1 reproduced, 1 smaller than printed, 0 contradicted, 6 inconclusive" in text
+    counts = "1 reproduced, 2 smaller than printed, 1 contradicted, 12 inconclusive"
+    assert counts in text
     assert "**reproduced** (one trained model: training variance not included)" in text
 
 

@@ -6,6 +6,7 @@ outputs folder, and the summary plot on the table run."""
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from mlflow.entities import ViewType
@@ -330,15 +331,123 @@ def test_claims_carry_verdicts_mde_and_bh_q_values_over_the_store(tmp_path, caps
     code, stdout, stderr = cli(capsys, "--claims", "--outputs", str(out), "--out", str(tmp_path))
     assert code == 0, stderr
     first = stdout.splitlines()[0]
-    assert first.startswith("8 claims judged (2 with a p-value) in 1 table(s)")
+    assert first.startswith("16 claims judged (4 with a p-value) in 1 table(s)")
     assert "Holm" in first and "Benjamini-Hochberg" in first
     assert "| q (BH) |" in stdout and "MDE (80% power)" in stdout
     assert "smaller than printed" in stdout  # Matr+Zero-OCA: no gain, the paper's +0.09
     assert "(one trained model: training variance not included)" in stdout
     got = pd.read_csv(tmp_path / "claims.csv")
-    assert len(got) == 8 and {"q", "p_holm", "mde", "verdict"} <= set(got)
-    p1 = got["p_one_sided"].dropna().sort_values()
-    q = got.loc[p1.index, "q"]  # BH of two p-values, by hand
-    assert q.iloc[0] == pytest.approx(min(2 * p1.iloc[0], p1.iloc[1]))
-    assert q.iloc[1] == pytest.approx(p1.iloc[1])
+    assert len(got) == 16 and {"q", "p_holm", "mde", "verdict"} <= set(got)
+    p1 = got["p_one_sided"].dropna().sort_values().to_numpy()
+    q = got.loc[got["p_one_sided"].dropna().sort_values().index, "q"].to_numpy()
+    m = len(p1)  # BH of four p-values (Matr's IR and RR, OCA and Zero-OCA), by hand
+    assert m == 4
+    for k in range(m):
+        want = min(min(1.0, m * p1[j] / (j + 1)) for j in range(k, m))
+        assert q[k] == pytest.approx(want)
     assert (tmp_path / "claims.md").read_text() == stdout.rstrip("\n") + "\n"
+
+
+# ---------------------------------------------------------------------------- --power
+
+
+def seeded_records(rng, shift: float) -> list[dict]:
+    """Records of one seed on 2 scenes x 12 fragments x 3 pairs, pair ids in our pair index's
+    format (fragments in the id); RR and IR drawn with a per-variant shift."""
+    out = []
+    frag = np.random.default_rng(99).normal(0, 0.1, 24)  # fragment effects, shared by all
+    for c in range(2):
+        for f in range(12):
+            for j in range(3):
+                ir = float(np.clip(0.3 + shift + frag[12 * c + f] + rng.normal(0, 0.1), 0, 1))
+                out.append(
+                    {
+                        "pair_id": f"scene{c}-seq-01_{30 * f + 5 + j:06d}_{30 * f:06d}",
+                        "scene": f"scene{c}",
+                        "RR": float(rng.uniform() < 0.3 + 2 * shift),
+                        "registered": True,
+                        "IR": ir,
+                        "FMR": 1.0,
+                    }
+                )
+    return out
+
+
+def test_power_prints_the_seeds_and_pairs_each_printed_gain_needs(tmp_path, capsys):
+    """``--power``: per printed gain of the parent's tables, our gain and se (the tables' own,
+    from the cells' per-pair records on their common seeds and pairs), S, clusters, pairs, the
+    power now and the plan (:func:`oca_bench.power.plan`); read-only."""
+    from oca_bench import claims, paper, power, stats
+
+    out = tmp_path / "out"
+    t = Tracker(uri_of(out), out / "mlartifacts", "zero_shot")
+    parent = add_parent(t, 0)
+    values = {}
+    for v, shift in {"ref": 0.0, "oca": 0.05}.items():  # no Zero-OCA cell: "missing"
+        for s in range(3):
+            tags = {TAG + "kind": "eval", TAG + "baseline": "matr", TAG + "variant": v}
+            tags |= {TAG + "target": "scannet", PARENT_TAG: parent}
+            rid = t.create_run(f"matr+{v}@scannet/{s}", tags, parent_id=parent)
+            t.log_params(rid, {"seed": s})
+            recs = seeded_records(np.random.default_rng(100 * s + (v == "oca")), shift)
+            t.log_metrics(rid, {"test/RR": 0.3, "test/IR": 0.3, "test/FMR": 1.0})
+            t.log_dict(rid, recs, "records/pairs.json")
+            t.end_run(rid)
+            values[v, s] = pd.DataFrame(recs)
+    before = snapshot(out)
+    code, stdout, stderr = cli(
+        capsys, "--power", "--experiment", "zero_shot", "--outputs", str(out)
+    )
+    assert code == 0, stderr
+    assert snapshot(out) == before  # read-only
+    assert "### Power to detect the printed gains: Table 5 (zero_shot)" in stdout
+    assert "| claim | printed gain | our gain | se | S | clusters | pairs | power now |" in stdout
+    printed = claims.printed_gains(paper.load_paper_table("zero_shot"))
+    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in stdout.splitlines()}
+    for (b, v, m), gain in printed.items():
+        got = rows[f"Table 5: {paper.method_label(b, v)} {m}"]
+        if b != "matr" or v != "oca":
+            assert got[2] == "missing", got
+            continue
+        a_ = np.stack([values["ref", s][m].to_numpy() for s in range(3)])
+        b_ = np.stack([values[v, s][m].to_numpy() for s in range(3)])
+        ids = values["ref", 0]["pair_id"]
+        scenes = values["ref", 0]["scene"].to_numpy()
+        ref = stats.compare(a_, b_, scenes, m, clusters=stats.fragments_of(ids))
+        assert got[1] == stats.format_number(gain, plus=True)
+        assert got[2] == stats.format_number(ref["gain"], plus=True)
+        assert got[3] == f"{ref['se']:.3f}"
+        assert got[4:7] == ["3", "24", "72"]  # seeds, fragments, pairs
+        comp = stats.variance_components(a_, b_, scenes, stats.fragments_of(ids))
+        now = power.power(comp, gain, 3, 24)
+        assert got[7] == f"{100 * now:.0f}%"
+        assert got[8].rstrip(" |") == power.needed_label(power.plan(comp, gain))
+    assert "S = 1" not in stdout  # three seeds: no one-model note
+
+
+def test_power_one_seed_note_and_errors(shared, capsys):
+    out, parent = shared
+    before = snapshot(out)
+    code, stdout, stderr = cli(
+        capsys, "--power", "--experiment", "zero_shot", "--outputs", str(out)
+    )
+    assert code == 0, stderr
+    assert "| Table 5: Matr+OCA RR | " in stdout and "one trained model" in stdout
+    code, stdout, stderr = cli(capsys, "--power", "--experiment", "nosuch", "--outputs", str(out))
+    assert code == 2 and stdout == "" and stderr.count("\n") == 1
+    code, stdout, _ = cli(
+        capsys,
+        "--power",
+        "--experiment",
+        "zero_shot",
+        "--tables",
+        "ablation_T",
+        "--outputs",
+        str(out),
+    )
+    assert code == 0 and stdout.startswith("no printed gains in table(s) ablation_T")
+    for extra in (["--claims"], ["--log"]):
+        with pytest.raises(SystemExit) as e:
+            tables_cli.main(["--power", "--experiment", "zero_shot", *extra])
+        assert e.value.code == 2
+    assert snapshot(out) == before

@@ -37,6 +37,14 @@ printed_gains:
   - {baseline: bridge, variant: oca, metric: RR, relative_to: ref, gain_pct: 2}
   - {baseline: ca_i2p, variant: oca, metric: RR, relative_to: ref, gain_pct: 4}
   - {baseline: ldf_i2p, variant: oca, metric: RR, relative_to: ref, gain_pct: 1}
+# The IR gains, which carry no superscript: IR(X+OCA) - IR(X+Ref) of the printed cells, in
+# points. The text (Sec. 5.2, Fine-tuning comparisons) claims them (quote: its words); the bold
+# X+OCA IR cells mark them as each block's best.
+  - {baseline: matr, variant: oca, metric: IR, relative_to: ref, gain_pct: +0.3, quote: &t2 "As scenes on RGBD-v2 have less texture and sparser point clouds, the gains of OCA on five baselines are smaller compared with 7-Scenes."}
+  - {baseline: flow_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +0.8, quote: *t2}
+  - {baseline: bridge, variant: oca, metric: IR, relative_to: ref, gain_pct: +0.4, quote: *t2}
+  - {baseline: ca_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +2.7, quote: *t2}
+  - {baseline: ldf_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +3.0, quote: *t2}
 notes: >-
   IR and RR printed as fractions in [0, 1]. Train:test split of the target is 1:10. One
   `+experiment=fine_tuning` invocation regenerates Tables 2, 3 and 4 (targets rgbd_v2, tum,

@@ -37,6 +37,14 @@ printed_gains:
   - {baseline: bridge, variant: oca, metric: RR, relative_to: ref, gain_pct: 1}
   - {baseline: ca_i2p, variant: oca, metric: RR, relative_to: ref, gain_pct: 1}
   - {baseline: ldf_i2p, variant: oca, metric: RR, relative_to: ref, gain_pct: 4}
+# The IR gains, which carry no superscript: IR(X+OCA) - IR(X+Ref) of the printed cells, in
+# points. The text (Sec. 5.2, Fine-tuning comparisons) claims them (quote: its words); the bold
+# X+OCA IR cells mark them as each block's best.
+  - {baseline: matr, variant: oca, metric: IR, relative_to: ref, gain_pct: +1.1, quote: &t4 "In particular, X+OCA outperforms all other approaches and obtains state-of-the-art performance."}
+  - {baseline: flow_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +5.1, quote: *t4}
+  - {baseline: bridge, variant: oca, metric: IR, relative_to: ref, gain_pct: +1.0, quote: *t4}
+  - {baseline: ca_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +3.1, quote: *t4}
+  - {baseline: ldf_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +3.9, quote: *t4}
 notes: >-
   IR and RR printed as fractions in [0, 1]. Train:test split of the target is 1:10. The CA-I2P
   gain is printed +1 % although 0.743 - 0.739 = 0.4 points. Only dataset means are published

@@ -37,6 +37,14 @@ printed_gains:
   - {baseline: bridge, variant: oca, metric: RR, relative_to: ref, gain_pct: 4}
   - {baseline: ca_i2p, variant: oca, metric: RR, relative_to: ref, gain_pct: 3}
   - {baseline: ldf_i2p, variant: oca, metric: RR, relative_to: ref, gain_pct: 9}
+# The IR gains, which carry no superscript: IR(X+OCA) - IR(X+Ref) of the printed cells, in
+# points. The text (Sec. 5.2, Fine-tuning comparisons) claims them (quote: its words); the bold
+# X+OCA IR cells mark them as each block's best.
+  - {baseline: matr, variant: oca, metric: IR, relative_to: ref, gain_pct: +7.4, quote: &t3 "On the TUM dataset, the improvements from the OCA module are significant."}
+  - {baseline: flow_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +3.4, quote: *t3}
+  - {baseline: bridge, variant: oca, metric: IR, relative_to: ref, gain_pct: +2.8, quote: *t3}
+  - {baseline: ca_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +3.9, quote: *t3}
+  - {baseline: ldf_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +6.7, quote: *t3}
 notes: >-
   IR and RR printed as fractions in [0, 1]. Train:test split of the target is 1:10. AMBIGUITY:
   the printed gain for Matr+OCA is +8 % (and the text says "exceeds 8%"), but the printed cells

@@ -24,14 +24,15 @@ values:
   - {method: "Matr+Simple FM", baseline: matr, variant: simple_fm, IR: 0.448, RR: 0.459}
   - {method: "Diff-Reg", baseline: diff_reg, variant: base, IR: 0.623, RR: 0.602}
 # The paper's claim, read off its values (Table 6 prints no gains): each alternative lies below
-# Matr+OCA, by these differences of the printed numbers (points).
+# Matr+OCA, by these differences of the printed numbers (points); quote: the words of Sec. 5.2
+# ("Comparisons with other propagating methods") that claim it.
 printed_gains:
-  - {baseline: matr, variant: simple_ddpm, metric: IR, relative_to: matr/oca, gain_pct: -23.8}
-  - {baseline: matr, variant: simple_ddpm, metric: RR, relative_to: matr/oca, gain_pct: -24.5}
-  - {baseline: matr, variant: simple_fm, metric: IR, relative_to: matr/oca, gain_pct: -25.5}
-  - {baseline: matr, variant: simple_fm, metric: RR, relative_to: matr/oca, gain_pct: -24.6}
-  - {baseline: diff_reg, variant: base, metric: IR, relative_to: matr/oca, gain_pct: -8.0}
-  - {baseline: diff_reg, variant: base, metric: RR, relative_to: matr/oca, gain_pct: -10.3}
+  - {baseline: matr, variant: simple_ddpm, metric: IR, relative_to: matr/oca, gain_pct: -23.8, quote: &t6 "the proposed OCA module is more effective than the lightweight DDPM and FM models as well as Diff-Reg."}
+  - {baseline: matr, variant: simple_ddpm, metric: RR, relative_to: matr/oca, gain_pct: -24.5, quote: *t6}
+  - {baseline: matr, variant: simple_fm, metric: IR, relative_to: matr/oca, gain_pct: -25.5, quote: *t6}
+  - {baseline: matr, variant: simple_fm, metric: RR, relative_to: matr/oca, gain_pct: -24.6, quote: *t6}
+  - {baseline: diff_reg, variant: base, metric: IR, relative_to: matr/oca, gain_pct: -8.0, quote: *t6}
+  - {baseline: diff_reg, variant: base, metric: RR, relative_to: matr/oca, gain_pct: -10.3, quote: *t6}
 notes: >-
   The protocol is not stated; Matr+OCA's numbers are identical to Table 3 (fine-tuned on TUM), so
   the fine-tuning protocol is assumed. The paper gives no equations for its "simple" DDPM and

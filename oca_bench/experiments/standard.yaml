@@ -38,6 +38,14 @@ printed_gains:
   - {baseline: bridge, variant: oca, metric: RR, relative_to: ref, gain_pct: 3}
   - {baseline: ca_i2p, variant: oca, metric: RR, relative_to: ref, gain_pct: 3}
   - {baseline: ldf_i2p, variant: oca, metric: RR, relative_to: ref, gain_pct: 4}
+# The IR gains, which carry no superscript: IR(X+OCA) - IR(X+Ref) of the printed cells, in
+# points. The text (Sec. 5.2, Standard comparisons) claims them (quote: its words); the bold
+# X+OCA IR cells mark them as each block's best.
+  - {baseline: matr, variant: oca, metric: IR, relative_to: ref, gain_pct: +2.6, quote: &t1 "With the help of the OCA module, the IR and RR metrics of baselines are significantly improved."}
+  - {baseline: flow_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +7.1, quote: *t1}
+  - {baseline: bridge, variant: oca, metric: IR, relative_to: ref, gain_pct: +2.8, quote: *t1}
+  - {baseline: ca_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +2.1, quote: *t1}
+  - {baseline: ldf_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: +3.8, quote: *t1}
 notes: >-
   The paper prints IR and RR as fractions in [0, 1] (0.552 means 55.2 %); its text and the blue
   gain superscripts speak in percent (percentage points). Only the mean over the seven scenes is

@@ -37,6 +37,18 @@ printed_gains:
   - {baseline: bridge, variant: zero_oca, metric: RR, relative_to: ref, gain_pct: 9}
   - {baseline: ldf_i2p, variant: oca, metric: RR, relative_to: ref, gain_pct: 4}
   - {baseline: ldf_i2p, variant: zero_oca, metric: RR, relative_to: ref, gain_pct: 12}
+# The IR decreases, which carry no superscript: IR(X+OCA or X+Zero-OCA) - IR(X+Ref) of the
+# printed cells, in points (negative). The text (Sec. 5.2, Zero-shot comparisons) states them
+# (quote: its words; "and thus IR is dropping"); the bold +Ref IR cells mark X+Ref as each
+# block's best IR.
+  - {baseline: matr, variant: oca, metric: IR, relative_to: ref, gain_pct: -0.6, quote: &t5 "It is also found that inlier ratios of OCA and Zero-OCA are smaller than the baseline."}
+  - {baseline: matr, variant: zero_oca, metric: IR, relative_to: ref, gain_pct: -4.4, quote: *t5}
+  - {baseline: flow_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: -2.3, quote: *t5}
+  - {baseline: flow_i2p, variant: zero_oca, metric: IR, relative_to: ref, gain_pct: -10.0, quote: *t5}
+  - {baseline: bridge, variant: oca, metric: IR, relative_to: ref, gain_pct: -2.3, quote: *t5}
+  - {baseline: bridge, variant: zero_oca, metric: IR, relative_to: ref, gain_pct: -3.5, quote: *t5}
+  - {baseline: ldf_i2p, variant: oca, metric: IR, relative_to: ref, gain_pct: -1.1, quote: *t5}
+  - {baseline: ldf_i2p, variant: zero_oca, metric: IR, relative_to: ref, gain_pct: -9.4, quote: *t5}
 notes: >-
   IR and RR printed as fractions in [0, 1]. The table is laid out as four 2x3 blocks (baseline
   name in the corner, rows IR and RR, columns +Ref, +OCA, +Zero-OCA); the plain baseline X is not

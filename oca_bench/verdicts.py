@@ -203,12 +203,9 @@ def holm(pvalues) -> np.ndarray:
         adj_(i) = max_{j <= i} min(1, (k - j + 1) * p_(j)), in the input order. Rejecting
         where adj < alpha holds the family-wise error at alpha; monotone in p.
     """
-    p, ok = _finite(pvalues)
-    out = np.full(p.shape, np.nan)
-    k = int(ok.sum())
+    p, out, order = _ascending(pvalues)
+    k = len(order)
     if k:
-        idx = np.flatnonzero(ok)
-        order = idx[np.argsort(p[idx], kind="stable")]
         adj = np.minimum(1.0, (k - np.arange(k)) * p[order])
         out[order] = np.maximum.accumulate(adj)
     return out
@@ -224,15 +221,20 @@ def benjamini_hochberg(pvalues) -> np.ndarray:
         k * p_(j) / j), in the input order. Rejecting where q < alpha holds the false
         discovery rate at alpha (independent or positively dependent tests).
     """
-    p, ok = _finite(pvalues)
-    out = np.full(p.shape, np.nan)
-    k = int(ok.sum())
+    p, out, order = _ascending(pvalues)
+    k = len(order)
     if k:
-        idx = np.flatnonzero(ok)
-        order = idx[np.argsort(p[idx], kind="stable")]
         q = np.minimum(1.0, k * p[order] / np.arange(1, k + 1))
         out[order] = np.minimum.accumulate(q[::-1])[::-1]
     return out
+
+
+def _ascending(pvalues) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(p, out, order)``: the p-values as floats, an all-NaN output of their shape, and the
+    indices of the finite ones in ascending order of p (stable)."""
+    p, ok = _finite(pvalues)
+    idx = np.flatnonzero(ok)
+    return p, np.full(p.shape, np.nan), idx[np.argsort(p[idx], kind="stable")]
 
 
 def mde_label(mde_value: float, paper_gain: float | None, digits: int = 3) -> str:

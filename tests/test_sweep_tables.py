@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from test_tables_cli import records  # the same synthetic per-pair records
 
 from oca_bench import tables, tables_cli
 from oca_bench.chain import swept_label
@@ -25,22 +26,6 @@ def _no_progress_bars(monkeypatch):
 
 
 T0 = 1_700_000_000_000  # start times (ms) set explicitly: ordering never rests on the clock
-
-
-def records(rr: float, n: int = 20, ir: float = 0.1) -> list[dict]:
-    """``n`` test pairs over two scenes, a fraction ``rr`` of them registered."""
-    k = round(rr * n)
-    return [
-        {
-            "pair_id": f"p{i}",
-            "scene": "a" if i % 2 else "b",
-            "RR": float(i < k),
-            "registered": i < k,
-            "IR": ir + 0.01 * i,
-            "FMR": 1.0,
-        }
-        for i in range(n)
-    ]
 
 
 @pytest.fixture(scope="module")

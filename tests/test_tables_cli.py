@@ -24,7 +24,8 @@ def uri_of(out: Path) -> str:
     return f"sqlite:///{out}/mlflow.db"
 
 
-def records(rr: float, n: int = 20) -> list[dict]:
+def records(rr: float, n: int = 20, ir: float = 0.1) -> list[dict]:
+    """``n`` test pairs over two scenes, a fraction ``rr`` of them registered."""
     k = round(rr * n)
     return [
         {
@@ -32,7 +33,7 @@ def records(rr: float, n: int = 20) -> list[dict]:
             "scene": "a" if i % 2 else "b",
             "RR": float(i < k),
             "registered": i < k,
-            "IR": 0.1 + 0.01 * i,
+            "IR": ir + 0.01 * i,
             "FMR": 1.0,
         }
         for i in range(n)

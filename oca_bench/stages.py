@@ -341,20 +341,6 @@ class PoisonWeights(_Callback):
                     p.fill_(float("nan"))
 
 
-def run_keeping_logger(**kwargs):
-    """Lightning's ``MLFlowLogger`` on an existing train run, except that it never ends the run:
-    its ``finalize`` marks the run FINISHED or FAILED when the fit returns or raises, before
-    the checkpoint is saved and without a reason; the stage runner ends it (FINISHED after the
-    checkpoint, FAILED with the reason, KILLED when interrupted)."""
-    from lightning.pytorch.loggers import MLFlowLogger
-
-    class _Logger(MLFlowLogger):
-        def finalize(self, status: str = "success") -> None:
-            pass
-
-    return _Logger(**kwargs)
-
-
 def _callbacks(nan_at_step: int | None, max_loss: float) -> list:
     from lightning.pytorch.callbacks import LearningRateMonitor
 
@@ -565,6 +551,7 @@ class StageRunner:
 
     def _train(self, spec: StageSpec) -> None:
         import lightning as L
+        from lightning.pytorch.loggers import MLFlowLogger
 
         cfg = spec.config
         tags = {
@@ -593,7 +580,7 @@ class StageRunner:
             train_loader, val_loader = self.make_loaders(cfg)
             n_pairs = len(train_loader.dataset) if hasattr(train_loader, "dataset") else None
             log_datasets(self.tracker.client, run_id, [self.training_input(cfg, n_pairs)])
-            logger = run_keeping_logger(
+            logger = MLFlowLogger(
                 experiment_name=self.tracker.experiment_name,
                 tracking_uri=self.tracker.uri,
                 run_id=run_id,
@@ -625,19 +612,20 @@ class StageRunner:
             ]
             if bad:
                 raise StageFailed(spec.name, f"non-finite weights after training: {bad[:3]}")
-        except StageFailed as e:
-            self.tracker.end_run(run_id, "FAILED", e.reason)
+        except StageFailed as e:  # (Lightning's logger may have ended the run FAILED already)
+            self.tracker.end_run(run_id, "FAILED", e.reason, unexplained_failure=True)
             raise StageFailed(spec.name, e.reason) from None
         except Exception as e:
             from oca_bench.lit import NonFiniteLossError
 
             reason = f"{type(e).__name__}: {e}"
-            self.tracker.end_run(run_id, "FAILED", reason)
+            self.tracker.end_run(run_id, "FAILED", reason, unexplained_failure=True)
             if isinstance(e, NonFiniteLossError):
                 raise StageFailed(spec.name, reason) from e
             raise
         except BaseException:
-            self.tracker.end_run(run_id, "KILLED", "interrupted")
+            # an interrupted fit: Lightning's logger has marked the run FAILED; it was killed
+            self.tracker.end_run(run_id, "KILLED", "interrupted", unexplained_failure=True)
             raise
         meta = {
             "key": spec.key,

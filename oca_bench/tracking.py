@@ -318,12 +318,24 @@ class Tracker:
         run = self.client.create_run(self.experiment_id, tags=tags, run_name=name)
         return run.info.run_id
 
-    def end_run(self, run_id: str, status: str = "FINISHED", reason: str | None = None) -> bool:
+    def end_run(
+        self,
+        run_id: str,
+        status: str = "FINISHED",
+        reason: str | None = None,
+        unexplained_failure: bool = False,
+    ) -> bool:
         """End ``run_id`` with ``status``, ``reason`` (where given) as its
         ``oca_bench.failure_reason`` tag. A run that already ended keeps its status and its
         reason (history stays true: a FAILED run never becomes FINISHED or gets another
-        reason): returns False then, True when this call ended it."""
-        now = self.client.get_run(run_id).info.status
+        reason): returns False then, True when this call ended it. With
+        ``unexplained_failure``, a run FAILED without a reason of ours (Lightning's MLflow
+        logger marks its run FAILED when a fit is interrupted) takes ``status`` and ``reason``."""
+        run = self.client.get_run(run_id)
+        now = run.info.status
+        ours = TAG + "failure_reason" in run.data.tags
+        if now == "FAILED" and unexplained_failure and not ours and status != "FINISHED":
+            now = "RUNNING"  # Lightning's end, not a decision of ours: ours replaces it
         if now in ENDED:
             if now != status:
                 log.warning("run %s already ended %s: kept (not marked %s)", run_id, now, status)

@@ -280,8 +280,12 @@ def _wait_for(p: subprocess.Popen, ready, timeout: float = 120) -> None:
 
 
 def _stop(p: subprocess.Popen, sig: int) -> str:
+    """Sends ``sig`` to ``p`` while it is frozen (SIGSTOP ... SIGCONT), so that the signal
+    lands where ``_wait_for`` saw it, however busy the machine."""
     try:
+        p.send_signal(signal.SIGSTOP)
         p.send_signal(sig)
+        p.send_signal(signal.SIGCONT)
         _, err = p.communicate(timeout=60)
     finally:
         if p.poll() is None:

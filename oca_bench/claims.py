@@ -66,34 +66,88 @@ def table_claims(name: str, df: pd.DataFrame) -> list[dict]:
     claims += [(k, math.nan, "+" if g > 0 else "-") for k, g in argued_gains(spec).items()]
     for (b, v, m), paper_gain, sign in claims:
         row = df[(df.get("baseline") == b) & (df.get("variant") == v)]
-        item = {
-            "table": name,
-            "paper_label": spec["paper_label"],
-            "method": paper_mod.method_label(b, v),
-            "baseline": b,
-            "variant": v,
-            "metric": m,
-            "paper_gain": paper_gain,
-            "paper_sign": sign,
-            "gain": math.nan,
-            "lo": math.nan,
-            "hi": math.nan,
-            "p": math.nan,
-            "p_one_sided": math.nan,
-            "p_holm": math.nan,
-            "mde": math.nan,
-            "resolves": None,
-            "test": None,  # no cell: no test ran
-            "pairs": 0,
-            "seeds": 0,
-            "status": "missing",
-            "verdict": "inconclusive",
-            "note": None,
-        }
+        item = _item(name, spec, b, v, m, paper_gain)
+        item["paper_sign"] = sign
         if len(row):
             _measured(item, row.iloc[0], m)
         out.append(item)
+    return out + _trend_claims(name, spec, df) + _ratio_claims(name, spec, df)
+
+
+def _trend_claims(name: str, spec: dict, df: pd.DataFrame) -> list[dict]:
+    """The ``trend_claims`` of an ablation table: one dict per claim, measured on the row of
+    its ``to`` value (the paired gain over the row at ``from``, :func:`oca_bench.tables.
+    build_table`), with ``kind`` "trend", the parameter, ``from``, ``to`` and the quote."""
+    out = []
+    p = (spec.get("param") or {}).get("name")
+    b, v = spec["rows"]["baselines"][0], spec["rows"]["variants"][0]
+    for t in spec.get("trend_claims") or []:
+        m = t["metric"]
+        item = _item(name, spec, b, v, m, float(t["gain_pct"]) / 100.0)
+        item.update(kind="trend", param=p, quote=t["quote"], **{"from": t["from"], "to": t["to"]})
+        item["method"] += f", {p} {t['from']} \u2192 {t['to']}"
+        if p in df and len(df):
+            row = df[df[p].astype(float) == float(t["to"])]
+            if len(row):
+                _measured(item, row.iloc[0], m)
+        out.append(item)
     return out
+
+
+def _ratio_claims(name: str, spec: dict, df: pd.DataFrame) -> list[dict]:
+    """The ``ratio_claims`` of a table (Table 11): our ratio and interval as ``gain`` / ``lo``
+    / ``hi``, the printed ratio as ``paper_gain``, ``kind`` "ratio" and ``bound``; no MDE."""
+    out = []
+    for r in spec.get("ratio_claims") or []:
+        b, v, m = r["baseline"], r["variant"], r["metric"]
+        item = _item(name, spec, b, v, m, float(r["ratio"]))
+        item.update(kind="ratio", bound=r["bound"], relative_to=r["relative_to"], quote=r["quote"])
+        item["method"] += f" / {paper_mod.method_label(b, r['relative_to'])}"
+        row = df[(df.get("baseline") == b) & (df.get("variant") == v)] if len(df) else df
+        if len(row):
+            r0 = row.iloc[0]
+            item.update(status=r0["status"], pairs=int(r0["pairs"]), seeds=int(r0["seeds"]))
+            for k, col in (("gain", ""), ("lo", "_lo"), ("hi", "_hi")):
+                item[k] = _float(r0.get(f"{m}_ratio{col}"))
+            item["p_one_sided"] = _float(r0.get(f"{m}_ratio_p_one_sided"))
+            item["p_holm"] = _float(r0.get(f"{m}_ratio_p_holm"))
+            if not math.isnan(item["lo"]):
+                item["test"] = "crossed_t on log time"
+            verdict = r0.get(f"{m}_verdict")
+            item["verdict"] = verdict if isinstance(verdict, str) and verdict else "inconclusive"
+            note = r0.get("verdict_note")
+            item["note"] = note if isinstance(note, str) and note else None
+        out.append(item)
+    return out
+
+
+def _item(name: str, spec: dict, b: str, v: str, m: str, paper_gain: float) -> dict:
+    """A claim before it is measured: missing, inconclusive."""
+    return {
+        "table": name,
+        "paper_label": spec["paper_label"],
+        "method": paper_mod.method_label(b, v),
+        "baseline": b,
+        "variant": v,
+        "metric": m,
+        "kind": "gain",
+        "paper_gain": paper_gain,
+        "paper_sign": None,
+        "gain": math.nan,
+        "lo": math.nan,
+        "hi": math.nan,
+        "p": math.nan,
+        "p_one_sided": math.nan,
+        "p_holm": math.nan,
+        "mde": math.nan,
+        "resolves": None,
+        "test": None,  # no cell: no test ran
+        "pairs": 0,
+        "seeds": 0,
+        "status": "missing",
+        "verdict": "inconclusive",
+        "note": None,
+    }
 
 
 _COLUMNS = (
@@ -130,14 +184,16 @@ def _float(v) -> float:
 
 
 def _claim_count(items: list[dict]) -> str:
-    """How many claims: "8 printed gains"; with gains argued in words "6 claims (4 printed
-    gains, 2 argued)" or "4 claims argued in words"."""
-    argued = sum(1 for i in items if i.get("paper_sign"))
-    if not argued:
+    """How many claims: "8 printed gains"; of several kinds "6 claims (4 printed gains, 2
+    argued)", "14 claims (4 printed gains, 10 trends)", or "4 claims argued in words"."""
+    kinds = Counter("argued" if i.get("paper_sign") else i.get("kind") or "gain" for i in items)
+    if set(kinds) == {"gain"}:
         return f"{len(items)} printed gains"
-    if argued == len(items):
-        return f"{argued} claims argued in words"
-    return f"{len(items)} claims ({len(items) - argued} printed gains, {argued} argued)"
+    if set(kinds) == {"argued"}:
+        return f"{len(items)} claims argued in words"
+    names = {"gain": "printed gains", "argued": "argued", "trend": "trends", "ratio": "cost ratio"}
+    parts = [f"{kinds[k]} {names[k]}" for k in names if kinds.get(k)]
+    return f"{len(items)} claims ({', '.join(parts)})"
 
 
 def _p(x) -> str:
@@ -184,6 +240,10 @@ def _claim_cells(i: dict, with_q: bool) -> list[str]:
     paper = stats.format_number(_num(i, "paper_gain"), plus=True)
     if i.get("paper_sign"):
         paper = f"{i['paper_sign']} (argued)"
+    if i.get("kind") == "ratio":  # a cost ratio: "x1.021 [x0.990, x1.050]", "at most x1.045"
+        x = lambda k: f"\u00d7{_num(i, k):.3f}"  # noqa: E731
+        ours = f"{x('gain')} [{x('lo')}, {x('hi')}]" if not math.isnan(lo) else i["status"]
+        paper = f"at most {x('paper_gain')}"
     table = i["paper_label"] + (f" ({i['job']})" if i.get("job") else "")  # a sweep's job
     verdict = f"**{i['verdict']}**" + (f" ({i['note']})" if i.get("note") else "")
     cells = [table, i["method"], i["metric"], paper, ours]

@@ -51,6 +51,17 @@ A table file (keys; `?` = optional):
     argued_gains?   list of {baseline, variant, metric, relative_to, sign, quote}: a gain the
                     paper argues for in words without printing it (sign "+" or "-"; quote: its
                     words), judged like a printed one (Sec. 4.2's design choices)
+    trend_claims?   an ablation's claims in words about its swept parameter (Tables 7-10:
+                    "when T is increasing from 1 to 4 ... the inlier ratio drops"): a list of
+                    {metric, from, to, gain_pct, quote}, the change of the table's row from
+                    param value `from` to `to` (values of param.values), in points, the
+                    difference of the printed values rounded to 0.1; at most one per
+                    (to, metric); judged as a paired gain between the two rows
+    ratio_claims?   claims that a cost is at most the printed one (Table 11: "only costs
+                    6ms"): a list of {baseline, variant, metric, relative_to, ratio, bound,
+                    quote}, the printed ratio metric(variant) / metric(relative_to) of the
+                    same baseline, rounded to 0.001, bound "at_most"; for a metric with
+                    better: lower
     notes?          str: ambiguities and typos of the paper
 
 Any problem (unparsable YAML, a missing or unknown key, an unknown baseline / variant / dataset /
@@ -120,6 +131,8 @@ OPTIONAL_KEYS = (
     "cells",
     "gains_over",
     "published",
+    "trend_claims",
+    "ratio_claims",
 )
 GAINS_OVER = {"oca": "ref", "zero_oca": "ref"}  # the gains a table reports by default
 PARAM_KEYS = ("name", "config_key", "default", "values")
@@ -128,6 +141,9 @@ GAIN_KEYS = ("baseline", "variant", "metric", "relative_to", "gain_pct")
 GAIN_OPTIONAL_KEYS = ("quote",)  # a printed gain read off the values: the words claiming it
 ARGUED_KEYS = ("baseline", "variant", "metric", "relative_to", "sign", "quote")
 SIGNS = {"+": 1.0, "-": -1.0}
+TREND_KEYS = ("metric", "from", "to", "gain_pct", "quote")
+RATIO_KEYS = ("baseline", "variant", "metric", "relative_to", "ratio", "bound", "quote")
+BOUNDS = ("at_most",)
 LONG_COLUMNS = [
     "baseline",
     "variant",
@@ -557,9 +573,87 @@ def validate_paper_table(table: Any, where: str = "<table>", stem: str | None = 
                 _fail(where, f"{at} sign must be '+' or '-' and quote a string")
         elif not _is_number(gain["gain_pct"]):
             _fail(where, f"{at} gain_pct must be a number")
+    _check_trends(where, table, param, metric_names)
+    _check_ratios(where, table, metric_names)
     if "notes" in table and not isinstance(table["notes"], str):
         _fail(where, "notes must be a string")
     return table
+
+
+def _printed(table: dict, baseline: str, variant: str, metric: str, param=None) -> float | None:
+    """The printed mean (no scene) of a cell (at param value ``param``), or None."""
+    name = (table.get("param") or {}).get("name")
+    for r in table["values"]:
+        if (r["baseline"], r["variant"]) != (baseline, variant) or r.get("scene") is not None:
+            continue
+        if name is not None and float(r[name]) != float(param):
+            continue
+        if metric in r:
+            return float(r[metric])
+    return None
+
+
+def _entry(where: str, at: str, keys: tuple, entry: Any) -> None:
+    if not isinstance(entry, dict) or set(entry) != set(keys):
+        _fail(where, f"{at} must be a mapping with exactly {', '.join(keys)}")
+    if not isinstance(entry["quote"], str) or not entry["quote"].strip():
+        _fail(where, f"{at} quote must be a non-empty string")
+
+
+def _check_trends(where: str, table: dict, param: dict | None, metric_names: list) -> None:
+    """``trend_claims`` (module docstring): an ablation's, values of its parameter, at most one
+    per (to, metric), each the difference of the printed values."""
+    trends = table.get("trend_claims") or []
+    if trends and not param:
+        _fail(where, "trend_claims needs a swept param")
+    seen = set()
+    for k, t in enumerate(trends):
+        at = f"trend_claims[{k}]"
+        _entry(where, at, TREND_KEYS, t)
+        _check_name(where, f"{at} metric", t["metric"], metric_names)
+        for end in ("from", "to"):
+            if not _is_number(t[end]) or t[end] not in param["values"]:
+                _fail(where, f"{at} {end}: {t[end]!r} is not one of param values")
+        if float(t["from"]) == float(t["to"]):
+            _fail(where, f"{at}: from and to are the same value {t['to']!r}")
+        if (float(t["to"]), t["metric"]) in seen:
+            _fail(where, f"{at} repeats the claim on {t['metric']} at {param['name']}={t['to']}")
+        seen.add((float(t["to"]), t["metric"]))
+        if not _is_number(t["gain_pct"]):
+            _fail(where, f"{at} gain_pct must be a number")
+        b, v = table["rows"]["baselines"][0], table["rows"]["variants"][0]
+        a, z = (_printed(table, b, v, t["metric"], t[e]) for e in ("from", "to"))
+        if a is not None and z is not None:
+            scale = 100.0 if table["units"][t["metric"]] == "fraction" else 1.0
+            if abs(round(scale * (z - a), 1) - float(t["gain_pct"])) > 1e-6:
+                _fail(
+                    where,
+                    f"{at} gain_pct {t['gain_pct']} is not the printed change "
+                    f"{round(scale * (z - a), 1)} ({t['metric']} {a} -> {z})",
+                )
+
+
+def _check_ratios(where: str, table: dict, metric_names: list) -> None:
+    """``ratio_claims`` (module docstring): a lower-is-better metric, cells of the table, each
+    ratio the quotient of the printed values."""
+    better = {m["name"]: m["better"] for m in table["metrics"]}
+    rows = table["rows"]
+    for k, r in enumerate(table.get("ratio_claims") or []):
+        at = f"ratio_claims[{k}]"
+        _entry(where, at, RATIO_KEYS, r)
+        _check_name(where, f"{at} metric", r["metric"], metric_names)
+        if better[r["metric"]] != "lower":
+            _fail(where, f"{at} metric {r['metric']} is not a cost (better: lower)")
+        _check_name(where, f"{at} baseline", r["baseline"], rows["baselines"])
+        for key in ("variant", "relative_to"):
+            _check_name(where, f"{at} {key}", r[key], rows["variants"])
+        _check_name(where, f"{at} bound", r["bound"], BOUNDS)
+        if not _is_number(r["ratio"]) or float(r["ratio"]) <= 0:
+            _fail(where, f"{at} ratio must be a positive number")
+        z = _printed(table, r["baseline"], r["variant"], r["metric"])
+        a = _printed(table, r["baseline"], r["relative_to"], r["metric"])
+        if a and z is not None and abs(round(z / a, 3) - float(r["ratio"])) > 1e-9:
+            _fail(where, f"{at} ratio {r['ratio']} is not the printed {z} / {a}")
 
 
 def _check_gain_keys(where: str, at: str, kind: str, keys: tuple, gain: Any) -> None:

@@ -446,6 +446,51 @@ def paired_bootstrap(
     return {"gain": r["est"], **{k: r[k] for k in keys}}
 
 
+def compare_ratio(
+    a, b, scenes, level: float = 0.95, clusters=None, bound: float | None = None
+) -> dict:
+    """Ratio of a cost (a time) of variant b to variant a on the same pairs (and seeds).
+
+    The gain model of :func:`paired_bootstrap` on log values: the ratio is exp of the
+    scene-macro mean of log(b) - log(a) (a geometric-mean ratio: one slow pair cannot dominate
+    it), its interval exp of that gain's t interval.
+
+    Args:
+        a, b: (N,) or (S, N) positive per-pair costs (NaN = missing), as for paired_bootstrap.
+        scenes, clusters: (N,) labels. level: the interval's coverage.
+        bound: a claimed upper bound on the ratio (> 0), or None.
+    Returns:
+        {"ratio", "lo", "hi", "se" (of the log ratio), "df", "p" (two-sided, ratio = 1),
+         "method", "seeds", "clusters"} and, with ``bound``, "p_below": the one-sided t p of
+         H1 ratio < bound against H0 ratio >= bound.
+    Raises:
+        ValueError: a cost <= 0, or a bound <= 0.
+    """
+    va, vb = _as_2d(a, "a"), _as_2d(b, "b")
+    if (va[np.isfinite(va)] <= 0).any() or (vb[np.isfinite(vb)] <= 0).any():
+        raise ValueError("stats: compare_ratio needs positive costs")
+    g = paired_bootstrap(np.log(va), np.log(vb), scenes, level=level, clusters=clusters)
+    out = {
+        "ratio": math.exp(g["gain"]) if not math.isnan(g["gain"]) else math.nan,
+        "lo": math.exp(g["lo"]) if not math.isnan(g["lo"]) else math.nan,
+        "hi": math.exp(g["hi"]) if not math.isnan(g["hi"]) else math.nan,
+        **{k: g[k] for k in ("se", "df", "p", "method", "seeds", "clusters")},
+    }
+    if bound is not None:
+        if not bound > 0:
+            raise ValueError(f"stats: compare_ratio: bound must be > 0, got {bound}")
+        se, df, est = g["se"], g["df"], g["gain"]
+        if math.isnan(est) or math.isnan(se):
+            out["p_below"] = math.nan
+        elif se == 0.0:
+            out["p_below"] = 0.0 if est < math.log(bound) else 1.0
+        elif math.isnan(df):
+            out["p_below"] = math.nan
+        else:
+            out["p_below"] = float(student_t.cdf((est - math.log(bound)) / se, df))
+    return out
+
+
 def variance_components(a, b, scenes, clusters=None) -> dict:
     """The variance components of a paired gain, from the moment terms ``paired_bootstrap``
     (and so ``compare`` and the tables) uses.

@@ -89,9 +89,40 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
             ]
             if f"{m}_gain_mde" in df and df[f"{m}_gain_mde"].notna().any():
                 out[f"{m} MDE"] = _mde_cells(df, m)
+        if param and f"{m}_gain_over" in df:  # an ablation's trends (trend_claims)
+            out[f"{m} change"] = [
+                f"{stats.format_gain(g, lo, hi, p)} vs {o}" if isinstance(o, str) else ""
+                for g, lo, hi, p, o in zip(
+                    df[f"{m}_gain"],
+                    df[f"{m}_gain_lo"],
+                    df[f"{m}_gain_hi"],
+                    df[f"{m}_gain_p"],
+                    df[f"{m}_gain_over"],
+                )
+            ]
+            out[f"{m} change (paper)"] = [
+                stats.format_number(g, plus=True) if isinstance(o, str) else ""
+                for g, o in zip(df[f"{m}_gain_paper"], df[f"{m}_gain_over"])
+            ]
+            out[f"{m} MDE"] = _mde_cells(df, m)
+        if f"{m}_ratio_paper" in df:  # a cost ratio (ratio_claims)
+            x = lambda v: "" if stats.is_missing(v) else f"\u00d7{v:.3f}"  # noqa: E731
+            out[f"{m} ratio vs {ref_cost(spec)}"] = [
+                f"{x(r)} [{x(lo)}, {x(hi)}]" if not stats.is_missing(lo) else x(r)
+                for r, lo, hi in zip(df[f"{m}_ratio"], df[f"{m}_ratio_lo"], df[f"{m}_ratio_hi"])
+            ]
+            out[f"{m} ratio (paper)"] = [
+                f"at most {x(r)}" if not stats.is_missing(r) else "" for r in df[f"{m}_ratio_paper"]
+            ]
     if "verdict" in df and df["verdict"].notna().any():
         out["verdict"] = df["verdict"].fillna("")
     return out
+
+
+def ref_cost(spec: dict) -> str:
+    """The row label a table's cost ratios are over ("Matr")."""
+    r = (spec.get("ratio_claims") or [{}])[0]
+    return paper_mod.method_label(r.get("baseline", ""), r.get("relative_to", "base"))
 
 
 def _mde_cells(df: pd.DataFrame, m: str) -> list[str]:
@@ -158,8 +189,14 @@ def _verdict_line(df: pd.DataFrame) -> str:
     """The verdict rules and the multiplicity control, where the table judges claims."""
     if "verdict" not in df or not df["verdict"].notna().any():
         return ""
+    extra = ""
+    if any(c.endswith("_gain_over") for c in df):
+        extra += " " + verdicts_mod.TREND_RULES
+    if any(c.endswith("_ratio_paper") for c in df):
+        extra += " " + verdicts_mod.RATIO_RULES
     return (
         verdicts_mod.RULES
+        + extra
         + " Holm's family: every printed (or argued) gain of this table"
         + (" within one job" if several_jobs(df) else "")
         + " (CSV: M_gain_p_one_sided, M_gain_p_holm, M_gain_mde). MDE (cannot resolve): the "
@@ -277,7 +314,7 @@ def csv_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
     for m in metrics:
         cols += [c for c in (m, f"{m}_lo", f"{m}_hi", f"{m}_paper", f"{m}_delta") if c in df]
         cols += [c for c in df if c.startswith(f"{m}_seed_")]
-        cols += [c for c in df if c.startswith(f"{m}_gain")]
+        cols += [c for c in df if c.startswith(f"{m}_gain") or c.startswith(f"{m}_ratio")]
         cols += [c for c in (f"{m}_verdict",) if c in df]
     cols += [c for c in ("verdict", "verdict_note", "run_id") if c in df]
     out = df.reindex(columns=cols).copy()

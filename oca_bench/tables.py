@@ -217,6 +217,7 @@ SMOKE_NOTE = (
     "pipeline only, they measure nothing."
 )
 STAT_METRICS = ("IR", "RR", "FMR")  # every cell gets intervals for these, printed or not
+RECORD_COLUMNS = {"time_s": "time_model_s"}  # a table metric -> its per-pair record column
 
 
 def load_records(tracker: Tracker, run_ids) -> dict[str, pd.DataFrame]:
@@ -282,8 +283,11 @@ def build_table(
         rows.append(row)
         stacks.append(stack)
     df = pd.DataFrame(rows)
-    if not param:
+    if param:
+        _trends(df, stacks, metrics, spec, n_boot)
+    else:
         _gains(df, stacks, metrics, spec, n_boot)
+        _ratios(df, stacks, spec)
     return df
 
 
@@ -339,7 +343,7 @@ def _cell(head, mine, paper, metrics, records, n_boot) -> tuple[dict, dict | Non
         ref = float(pv.iloc[0]) if len(pv) else math.nan
         ours = lo = hi = math.nan
         if row["status"] == "ok":
-            if stack is not None:
+            if stack is not None and m in stack:
                 ci = stats.bootstrap_ci(
                     stack[m], stack["scenes"], n_boot=n_boot, clusters=stack["clusters"]
                 )
@@ -380,8 +384,9 @@ def _stack(ok: pd.DataFrame, records: dict, metrics) -> dict | None:
     out = {"pair_ids": ids, "seeds": seeds, "scenes": recs[0]["scene"].astype(str).to_numpy()}
     out["clusters"] = stats.fragments_of(ids)  # (N,) fragment of each pair: stats' clusters
     for m in metrics:
-        if all(m in r for r in recs):
-            out[m] = np.stack([r[m].astype(float).to_numpy() for r in recs])
+        col = RECORD_COLUMNS.get(m, m)
+        if all(col in r for r in recs):
+            out[m] = np.stack([r[col].astype(float).to_numpy() for r in recs])
     return out if all(m in out for m in STAT_METRICS) else None
 
 
@@ -434,8 +439,15 @@ def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> 
             found[i, m] = cmp, (pair[0].shape[0] if pair is not None else int(r["seeds"]))
     for c, v in cols.items():
         df[c] = v
-    signs = set(claims_mod.argued_gains(spec)) - set(claims_mod.printed_gains(spec))
-    verdicts = _judge(df, found, printed, signs, metrics)
+    argued = set(claims_mod.argued_gains(spec)) - set(claims_mod.printed_gains(spec))
+    key = lambda i, m: (df.at[i, "baseline"], df.at[i, "variant"], m)  # noqa: E731
+    claims = {(i, m): printed[key(i, m)] for i, m in found if key(i, m) in printed}
+    signs = {(i, m) for i, m in claims if key(i, m) in argued}
+    _set_verdicts(df, _judge(df, found, claims, signs, metrics), metrics)
+
+
+def _set_verdicts(df: pd.DataFrame, verdicts: dict, metrics) -> None:
+    """In place: ``M_verdict`` for each metric with a verdict, and ``verdict`` per row."""
     for m in metrics:
         if any(v is not None for v in verdicts[m]):
             df[f"{m}_verdict"] = verdicts[m]
@@ -445,12 +457,107 @@ def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> 
     ]
 
 
+def _trends(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> None:
+    """In place, for an ablation with ``trend_claims``: on the row of each claim's ``to``
+    value, the paired gain of that row over the row at ``from`` (the same pairs and seeds:
+    ``M_gain``, ``_lo``, ``_hi``, ``_p``; ``M_gain_paper`` the printed change,
+    ``M_gain_over`` which row it is over, "T=1"), then :func:`_judge`'s columns and the
+    verdicts, Holm's family being the table's trends."""
+    trends = spec.get("trend_claims") or []
+    if not trends or df.empty:
+        return
+    name, n = spec["param"]["name"], len(df)
+    cols = {c: [math.nan] * n for m in metrics for c in _gain_cols(m)}
+    over: dict[str, list] = {f"{m}_gain_over": [None] * n for m in metrics}
+    rows = {float(v): i for i, v in enumerate(df[name])}
+    found, claims = {}, {}
+    for t in trends:
+        m, i, j = t["metric"], rows.get(float(t["to"])), rows.get(float(t["from"]))
+        if i is None or j is None:
+            continue
+        cols[f"{m}_gain_paper"][i] = claims[i, m] = float(t["gain_pct"]) / 100.0
+        over[f"{m}_gain_over"][i] = f"{name}={t['from']}"
+        if df.at[i, "status"] != "ok" or df.at[j, "status"] != "ok":
+            continue
+        pair = _paired(stacks[j], stacks[i], m)
+        if pair is None:
+            continue
+        c = stats.compare(pair[0], pair[1], pair[2], m, n_boot=n_boot, clusters=pair[3])
+        for k in ("", "_lo", "_hi", "_p"):
+            cols[f"{m}_gain{k}"][i] = c[{"": "gain", "_lo": "lo", "_hi": "hi", "_p": "p"}[k]]
+        found[i, m] = c, pair[0].shape[0]
+    for c, v in {**cols, **over}.items():
+        if c.endswith("_gain_over") and not any(v):
+            continue
+        df[c] = v
+    _set_verdicts(df, _judge(df, found, claims, set(), metrics), metrics)
+
+
+def _ratios(df: pd.DataFrame, stacks: list, spec: dict) -> None:
+    """In place, for a table with ``ratio_claims`` (Table 11): on the claim's row the ratio of
+    its cost to the ``relative_to`` row's on the same pairs and seeds (``M_ratio``,
+    ``M_ratio_lo``, ``M_ratio_hi``: :func:`oca_bench.stats.compare_ratio`), the printed ratio
+    ``M_ratio_paper``, the one-sided p of ratio < printed (``M_ratio_p_one_sided``),
+    Holm-adjusted over the table's ratio claims (``M_ratio_p_holm``), and the "at most"
+    verdict (:func:`oca_bench.verdicts.at_most_verdict`) in ``M_verdict`` / ``verdict``."""
+    claims = spec.get("ratio_claims") or []
+    if not claims or df.empty:
+        return
+    n = len(df)
+    new: dict[str, list] = {}
+    judged = []  # (row, metric, compare_ratio dict or None, seeds)
+    for r in claims:
+        m = r["metric"]
+        mine = df["baseline"] == r["baseline"]
+        i, j = (df.index[mine & (df["variant"] == r[k])] for k in ("variant", "relative_to"))
+        if not len(i) or not len(j):
+            continue
+        i, j = i[0], j[0]
+        for k in ("", "_lo", "_hi", "_paper", "_p_one_sided", "_p_holm"):
+            new.setdefault(f"{m}_ratio{k}", [math.nan] * n)
+        new[f"{m}_ratio_paper"][i] = float(r["ratio"])
+        c = None
+        if df.at[i, "status"] == "ok" and df.at[j, "status"] == "ok":
+            pair = _paired(stacks[j], stacks[i], m)
+            if pair is not None:
+                c = stats.compare_ratio(*pair[:3], clusters=pair[3], bound=float(r["ratio"]))
+                new[f"{m}_ratio"][i], new[f"{m}_ratio_lo"][i] = c["ratio"], c["lo"]
+                new[f"{m}_ratio_hi"][i] = c["hi"]
+                new[f"{m}_ratio_p_one_sided"][i] = c["p_below"]
+        judged.append((i, m, c, pair[0].shape[0] if c is not None else 0))
+    holm = verdicts_mod.holm([new[f"{m}_ratio_p_one_sided"][i] for i, m, _, _ in judged])
+    verdicts: dict[str, list] = {}
+    notes = list(df["verdict_note"]) if "verdict_note" in df else [None] * n
+    for (i, m, c, seeds), ph in zip(judged, holm):
+        new[f"{m}_ratio_p_holm"][i] = ph
+        lo, hi = (c["lo"], c["hi"]) if c is not None else (math.nan, math.nan)
+        verdicts.setdefault(m, [None] * n)[i] = verdicts_mod.at_most_verdict(
+            lo, hi, new[f"{m}_ratio_paper"][i], ph
+        )
+        if c is not None and seeds <= 1:
+            notes[i] = verdicts_mod.ONE_SEED
+    for col, v in new.items():
+        df[col] = v
+    df["verdict_note"] = notes
+    for m, v in verdicts.items():
+        df[f"{m}_verdict"] = v
+    old = list(df["verdict"]) if "verdict" in df else [None] * n
+    df["verdict"] = [
+        "; ".join(
+            [x for x in [old[k]] if isinstance(x, str) and x]
+            + [f"{m}: {v[k]}" for m, v in verdicts.items() if v[k]]
+        )
+        or None
+        for k in range(n)
+    ]
+
+
 def _judge(df: pd.DataFrame, found: dict, claims: dict, signs: set, metrics) -> dict:
     """In place: per gain its minimum detectable effect (``M_gain_mde``, 80% power, two-sided
-    5%) and the name of its test (``M_gain_test``); per claim (``claims``: (baseline, variant,
-    metric) -> printed gain, or the argued sign where the key is in ``signs``) the one-sided p
-    in the paper's direction (``M_gain_p_one_sided``), Holm-adjusted over the table's family
-    of claims with a p (``M_gain_p_holm``), and the verdict (:func:`oca_bench.verdicts.verdict`
+    5%) and the name of its test (``M_gain_test``); per claim (``claims``: (row, metric) ->
+    printed gain, or the argued sign where the key is in ``signs``) the one-sided p in the
+    paper's direction (``M_gain_p_one_sided``), Holm-adjusted over the table's family of
+    claims with a p (``M_gain_p_holm``), and the verdict (:func:`oca_bench.verdicts.verdict`
     with that adjusted p); ``verdict_note`` where a claim rests on one trained model.
     ``found``: (row, metric) -> (the ``stats.compare`` dict, seeds it rests on). Returns
     {metric: [verdict or None per row]}."""
@@ -461,19 +568,22 @@ def _judge(df: pd.DataFrame, found: dict, claims: dict, signs: set, metrics) -> 
     for (i, m), (c, _) in found.items():
         new[f"{m}_gain_mde"][i] = verdicts_mod.mde(verdicts_mod.se_of(c), df=c.get("df"))
         tests[f"{m}_gain_test"][i] = c.get("method") or c.get("test")
-    key = lambda i, m: (df.at[i, "baseline"], df.at[i, "variant"], m)  # noqa: E731
-    family = [(i, m, key(i, m)) for (i, m) in found if key(i, m) in claims]
-    one = [verdicts_mod.one_sided_of(found[i, m][0], claims[k]) for i, m, k in family]
-    for (i, m, _), p1, ph in zip(family, one, verdicts_mod.holm(one)):
+    family = [k for k in found if k in claims]  # (row, metric) of each claim with a test
+    one = [verdicts_mod.one_sided_of(found[k][0], claims[k]) for k in family]
+    for (i, m), p1, ph in zip(family, one, verdicts_mod.holm(one)):
         new[f"{m}_gain_p_one_sided"][i], new[f"{m}_gain_p_holm"][i] = p1, ph
     for c, v in {**new, **tests}.items():
         df[c] = v
     verdicts: dict[str, list] = {m: [None] * n for m in metrics}
     notes: list = [None] * n
-    for i, m, k in family:
+    for i, m in family:
         c, seeds = found[i, m]
         verdicts[m][i] = verdicts_mod.verdict(
-            c.get("lo"), c.get("hi"), claims[k], new[f"{m}_gain_p_holm"][i], sign_only=k in signs
+            c.get("lo"),
+            c.get("hi"),
+            claims[i, m],
+            new[f"{m}_gain_p_holm"][i],
+            sign_only=(i, m) in signs,
         )
         if seeds <= 1:
             notes[i] = verdicts_mod.ONE_SEED

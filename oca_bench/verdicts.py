@@ -64,6 +64,20 @@ RULES = (
     "of the test at 80% power, two-sided 5%, from the measured standard error; where it exceeds "
     "the printed magnitude the test cannot resolve the printed gain."
 )
+TREND_RULES = (
+    "A trend (an ablation's claim in words, e.g. Table 7's \"the inlier ratio drops\" from "
+    "T = 1 to 4) is the paired gain of the row at `to` over the row at `from` (the same test "
+    "pairs and seeds), the printed change its P, judged by the rules above; Holm's family is "
+    "the table's trends."
+)
+RATIO_RULES = (
+    'A cost claimed to be at most a printed ratio (Table 11\'s "only costs 6ms": 0.138 / 0.132 s) '
+    "is judged on our ratio's 95% interval [L, H] (geometric mean over the same test pairs, "
+    "seed x fragment model on log times): **contradicted** when L > the printed ratio (it costs "
+    "more), **reproduced** when H < it and the one-sided p of ratio < printed, Holm-adjusted, "
+    "is below 0.05, **inconclusive** otherwise. Times are of the machine that ran them; the "
+    "ratio, not the seconds, is compared."
+)
 
 
 def _missing(x) -> bool:
@@ -115,6 +129,29 @@ def verdict(
         return "reproduced"
     if not sign_only and H < P:
         return "smaller than printed"
+    return "inconclusive"
+
+
+def at_most_verdict(
+    lo: float, hi: float, bound: float, p_adjusted: float | None = None, alpha: float = 0.05
+) -> str:
+    """The verdict on a claim that a ratio (a cost) is at most ``bound`` (Table 11's "only
+    costs 6ms", as the printed ratio), from our interval [lo, hi] of the ratio:
+    **contradicted** when it lies wholly above the bound (lo > bound: it costs more than
+    printed), **reproduced** when wholly below it (hi < bound) and the adjusted one-sided p of
+    H1 ratio < bound is below ``alpha`` (None: the interval alone), **inconclusive** otherwise
+    (it contains the bound, or no interval). An endpoint at the bound counts as containing it;
+    "smaller than printed" does not apply (a smaller cost is what the claim says)."""
+    if _missing(lo) or _missing(hi) or _missing(bound):
+        return "inconclusive"
+    lo, hi, bound = float(lo), float(hi), float(bound)
+    if lo > hi:
+        raise ValueError(f"verdicts: interval [{lo}, {hi}] has lo > hi")
+    if lo > bound:
+        return "contradicted"
+    survives = p_adjusted is None or (not _missing(p_adjusted) and float(p_adjusted) < alpha)
+    if hi < bound and survives:
+        return "reproduced"
     return "inconclusive"
 
 

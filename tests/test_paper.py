@@ -8,6 +8,7 @@ import re
 import shutil
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from oca_bench import PAPER_DIR, REPO_ROOT, paper
@@ -376,19 +377,29 @@ CLAIMS_PER_TABLE = {  # printed + argued claims: the README's count table
 
 
 def test_claims_per_table():
-    """66 claims: 38 before the IR gains of Tables 1-4 (20) and the IR decreases of Table 5
-    (8); no other table carries one (the ablations' trends and Table 11's cost are not
-    expressible as gains of a row over its reference)."""
-    from oca_bench.claims import argued_gains, printed_gains
+    """77 claims: 66 gains of a row over its reference (38 before the IR gains of Tables 1-4
+    (20) and the IR decreases of Table 5 (8)), 10 trends of the ablations (Tables 7-10) and
+    Table 11's cost; the claims the tables give are exactly these."""
+    from oca_bench.claims import argued_gains, printed_gains, table_claims
+    from oca_bench.tables import build_table
 
-    got = {}
+    got, trends, ratios, total = {}, {}, {}, 0
     for name in list_paper_tables():
         table = load_paper_table(name)
         n = (len(printed_gains(table)), len(argued_gains(table)))
         if n != (0, 0):
             got[name] = n
+        if table.get("trend_claims"):
+            trends[name] = len(table["trend_claims"])
+        if table.get("ratio_claims"):
+            ratios[name] = len(table["ratio_claims"])
+        if table["experiment"] is not None:
+            total += len(table_claims(name, build_table(name, pd.DataFrame())))
     assert got == CLAIMS_PER_TABLE
     assert sum(a + b for a, b in got.values()) == 66
+    want = {"ablation_T": 4, "ablation_tau": 1, "ablation_gamma": 4, "ablation_omega": 1}
+    assert trends == want and ratios == {"runtime": 1}
+    assert total == 77
 
 
 @pytest.mark.parametrize(
@@ -561,3 +572,42 @@ def test_argued_gains_are_claims_with_a_sign():
     bad["argued_gains"][1]["relative_to"] = "ref"
     with pytest.raises(PaperTableError, match=r"argued_gains\[1\] relative_to"):
         validate_paper_table(bad)
+
+
+# hand-read from the tex's tables and words: (table, metric, from, to) -> printed change, points
+TRENDS = {
+    ("ablation_T", "IR", 1, 4): -13.8,  # "the inlier ratio drops from 57.1% to 43.3%"
+    ("ablation_T", "RR", 1, 4): 8.6,  # "the registration recall is improved from 48.9% to 57.5%"
+    ("ablation_T", "IR", 4, 5): -1.8,  # "When T >= 5 ... It causes both drops": 0.433 -> 0.415
+    ("ablation_T", "RR", 4, 5): -3.6,  # 0.575 -> 0.539
+    (
+        "ablation_tau",
+        "RR",
+        0.10,
+        0.25,
+    ): -5.8,  # "A large tau causes the instability": 0.552 -> 0.494
+    ("ablation_gamma", "IR", 1, 4): -5.9,  # "a decrease in Inlier Ratio": 0.531 -> 0.472
+    ("ablation_gamma", "RR", 1, 4): 3.4,  # "an improvement in Registration Recall": 0.527 -> 0.561
+    ("ablation_gamma", "IR", 4, 8): -3.7,  # "both IR and RR decline for gamma > 4": 0.472 -> 0.435
+    ("ablation_gamma", "RR", 4, 8): -2.9,  # 0.561 -> 0.532
+    ("ablation_omega", "RR", 0.10, 0.20): -2.7,  # "performance degrades for omega >= 0.20"
+}
+
+
+def test_the_ablation_trends_and_the_runtime_claim_are_the_tex_s(tex):
+    words = plain_text(tex)
+    got = {}
+    for name in ("ablation_T", "ablation_tau", "ablation_gamma", "ablation_omega"):
+        for t in load_paper_table(name)["trend_claims"]:
+            assert t["quote"] in words, t["quote"]
+            got[name, t["metric"], t["from"], t["to"]] = t["gain_pct"]
+    assert got == TRENDS
+    (r,) = load_paper_table("runtime")["ratio_claims"]
+    assert r["quote"] in words and "only costs 6ms" in r["quote"]
+    assert (r["baseline"], r["variant"], r["relative_to"], r["bound"]) == (
+        "matr",
+        "oca",
+        "base",
+        "at_most",
+    )
+    assert r["ratio"] == 1.045  # 0.138 / 0.132 s (Table 11), to 3 decimals

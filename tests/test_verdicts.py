@@ -284,8 +284,7 @@ def _table(seeds: int):
         (2, "RR"): ({"gain": 0.01, "lo": -0.01, "hi": 0.03, "p": 0.32, "df": 4}, seeds),
         (3, "RR"): ({"gain": 0.5, "lo": 0.4, "hi": 0.6, "p": 0.0}, seeds),  # not a claim
     }
-    claims = {("matr", "oca", "RR"): 0.03, ("matr", "zero_oca", "RR"): 0.03}
-    claims[("bridge", "oca", "RR")] = 0.02
+    claims = {(0, "RR"): 0.03, (1, "RR"): 0.03, (2, "RR"): 0.02}  # (row, metric) -> printed
     return df, found, claims
 
 
@@ -318,7 +317,7 @@ def test_holm_withholds_a_reproduction_the_family_does_not_carry():
 
 def test_argued_claims_in_a_table_are_judged_by_sign():
     df, found, claims = _table(seeds=1)
-    claims[("bridge", "oca", "RR")] = 1.0
+    claims[2, "RR"] = 1.0
     found[2, "RR"] = ({"gain": 0.01, "lo": 0.004, "hi": 0.016, "p": 0.001}, 1)
-    verdicts = tables._judge(df, found, claims, {("bridge", "oca", "RR")}, ["RR"])
+    verdicts = tables._judge(df, found, claims, {(2, "RR")}, ["RR"])
     assert verdicts["RR"][2] == "reproduced"  # a printed +1.0 would be "smaller than printed"

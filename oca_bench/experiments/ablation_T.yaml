@@ -24,6 +24,14 @@ values:
   - {baseline: matr, variant: oca, T: 3, IR: 0.501, RR: 0.552}
   - {baseline: matr, variant: oca, T: 4, IR: 0.433, RR: 0.575}
   - {baseline: matr, variant: oca, T: 5, IR: 0.415, RR: 0.539}
+# The trends the text states (Sec. 5.4, "Attention propagating analysis"): the change of Matr+OCA
+# from one T to another, the difference of the printed values in points, judged as a paired gain
+# between the two rows.
+trend_claims:
+  - {metric: IR, from: 1, to: 4, gain_pct: -13.8, quote: &t7a 'When $T$ is increasing from $1$ to $4$, it is observed that the inlier ratio drops from 57.1\% to 43.3\% while the registration recall is improved from 48.9\% to 57.5\%.'}
+  - {metric: RR, from: 1, to: 4, gain_pct: 8.6, quote: *t7a}
+  - {metric: IR, from: 4, to: 5, gain_pct: -1.8, quote: &t7b 'When $T \geq 5$, $\mathbfA[T]$ has a risk of overfitting to some 2D-3D correspondences. It causes both drops.'}
+  - {metric: RR, from: 4, to: 5, gain_pct: -3.6, quote: *t7b}
 notes: >-
   IR and RR printed as fractions in [0, 1]. The shaded column T = 3 is the default and equals
   Matr+OCA of Table 1. The paper does not say whether each T was trained separately (two-stage

@@ -23,6 +23,12 @@ values:
   - {baseline: matr, variant: oca, gamma: 2, IR: 0.501, RR: 0.552}
   - {baseline: matr, variant: oca, gamma: 4, IR: 0.472, RR: 0.561}
   - {baseline: matr, variant: oca, gamma: 8, IR: 0.435, RR: 0.532}
+# The trends Appendix G states: from gamma 1 to 4 IR falls and RR rises; beyond 4 both fall.
+trend_claims:
+  - {metric: IR, from: 1, to: 4, gain_pct: -5.9, quote: &t9a 'This results in a decrease in Inlier Ratio (IR) but an improvement in Registration Recall (RR).'}
+  - {metric: RR, from: 1, to: 4, gain_pct: 3.4, quote: *t9a}
+  - {metric: IR, from: 4, to: 8, gain_pct: -3.7, quote: &t9b 'Consequently, both IR and RR decline for $\gamma > 4$.'}
+  - {metric: RR, from: 4, to: 8, gain_pct: -2.9, quote: *t9b}
 notes: >-
   IR and RR printed as fractions in [0, 1]. The caption does not name the dataset; the ablation
   section says all ablations are on 7-Scenes with Matr as the baseline. The shaded column

@@ -23,6 +23,10 @@ values:
   - {baseline: matr, variant: oca, omega: 0.10, IR: 0.501, RR: 0.552}
   - {baseline: matr, variant: oca, omega: 0.15, IR: 0.527, RR: 0.542}
   - {baseline: matr, variant: oca, omega: 0.20, IR: 0.511, RR: 0.525}
+# The trend Appendix G states, read against the default omega = 0.10 ("performance": RR; IR
+# rises from 0.10 to 0.20 in the printed cells).
+trend_claims:
+  - {metric: RR, from: 0.10, to: 0.20, gain_pct: -2.7, quote: 'As shown in Table 10, performance degrades for $\omega \geq 0.20$'}
 notes: >-
   IR and RR printed as fractions in [0, 1]. The caption does not name the dataset; the ablation
   section says all ablations are on 7-Scenes with Matr as the baseline. The shaded column

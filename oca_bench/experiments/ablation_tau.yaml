@@ -24,6 +24,10 @@ values:
   - {baseline: matr, variant: oca, tau: 0.15, IR: 0.443, RR: 0.541}
   - {baseline: matr, variant: oca, tau: 0.20, IR: 0.400, RR: 0.497}
   - {baseline: matr, variant: oca, tau: 0.25, IR: 0.379, RR: 0.494}
+# The trend the text states (Sec. 5.4): the largest tau registers fewer pairs than the default
+# ("better performance": RR; IR is higher at tau = 0.05 than at 0.10).
+trend_claims:
+  - {metric: RR, from: 0.10, to: 0.25, gain_pct: -5.8, quote: 'A large $\tau$ causes the instability of the assignment ODE, so we set $\tau$ to $0.10$ for better performance.'}
 notes: >-
   IR and RR printed as fractions in [0, 1]. The shaded column tau = 0.10 is the default and
   equals Matr+OCA of Table 1.

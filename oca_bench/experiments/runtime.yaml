@@ -17,6 +17,10 @@ rows:
 values:
   - {baseline: matr, variant: base, time_s: 0.132}
   - {baseline: matr, variant: oca, time_s: 0.138}
+# Sec. 5.4: "only costs 6ms" = 0.138 / 0.132 of Matr's time: OCA's cost is at most this ratio
+# (forward time per pair, paired on the same test pairs).
+ratio_claims:
+  - {baseline: matr, variant: oca, metric: time_s, relative_to: base, ratio: 1.045, bound: at_most, quote: 'the propagation of assignment ODEs only costs 6ms, which verifies the efficiency of the OCA module.'}
 notes: >-
   Measured by the authors on one NVIDIA GeForce RTX 3080 GPU (Sec. 5.1); the text reads the
   difference as "the propagation of assignment ODEs only costs 6ms". The paper does not state

@@ -2,7 +2,10 @@
 
 A claim is a gain the paper printed (``printed_gains`` of ``experiments/<table>.yaml``: X+OCA or
 X+Zero-OCA over X+Ref, in points of a metric) or argued for in words with a sign only
-(``argued_gains``: Sec. 4.2's design choices). Its verdict comes from our paired interval of
+(``argued_gains``: Sec. 4.2's design choices), an ablation's trend in words (``trend_claims``:
+the change from one swept value to another, ``kind`` "trend"), or a cost claimed to be at most
+a printed ratio (``ratio_claims``: Table 11, ``kind`` "ratio", judged by
+:func:`oca_bench.verdicts.at_most_verdict`). A gain's verdict comes from our paired interval of
 the same gain and its one-sided p in the paper's direction, Holm-adjusted within the table's
 family of claims (:func:`oca_bench.tables.build_table`, :mod:`oca_bench.verdicts`):
 **contradicted** (the interval excludes 0 on the other side; checked first), **reproduced** (it

@@ -19,9 +19,13 @@ machine-readable CSV.
   M in IR, RR, FMR the columns ``M``, ``M_lo``, ``M_hi``,
   ``M_paper``, ``M_gain``, ``M_gain_lo``, ``M_gain_hi``, ``M_gain_p``, ``M_gain_paper``,
   ``M_gain_mde`` (80% power), ``M_gain_test``, and for claims ``M_gain_p_one_sided`` (in the
-  paper's direction), ``M_gain_p_holm`` (Holm within the table), ``M_verdict``; ``verdict`` and
+  paper's direction), ``M_gain_p_holm`` (Holm within the table), ``M_gain_q`` (Benjamini-
+  Hochberg over every claim of the tables the run builds), ``M_verdict``; ``verdict`` and
   ``verdict_note`` (the one-seed label) where the paper printed a gain; ``seeds``, ``pairs``,
-  ``status``, ``run_id``.
+  ``status``, ``run_id``. An ablation's trends (``trend_claims``) put their gain on the row at
+  ``to`` with ``M_gain_over`` naming the row it is over ("T=1"; markdown: ``M change``); a
+  cost ratio (``ratio_claims``, Table 11) has ``M_ratio``, ``M_ratio_lo``, ``M_ratio_hi``,
+  ``M_ratio_paper``, ``M_ratio_p_one_sided``, ``M_ratio_p_holm``, ``M_ratio_q``.
 """
 
 from __future__ import annotations

@@ -721,11 +721,17 @@ def build_tables(
             )
     parent_tags = tracker.client.get_run(parent_run_id).data.tags
     command = parent_tags.get(TAG + "command")
-    texts, all_claims = [], []
+    texts, all_claims, built = [], [], []
     for name in table_names:
-        spec = paper_mod.load_paper_table(name)
         groups = table_jobs(name, runs)
         df = build_job_table(name, groups, records, n_boot=n_boot)
+        items = job_claims(name, df)
+        all_claims += items
+        built.append((name, groups, df, items))
+    claims_mod.add_q_values(all_claims)  # BH over every claim of these tables
+    for name, groups, df, items in built:
+        spec = paper_mod.load_paper_table(name)
+        add_q_columns(df, items, spec)
         pairs = pair_frame(pd.concat([g for _, g in groups], ignore_index=True), records)
         md = render.to_markdown(name, df, command=command, n_boot=n_boot)
         if parent_tags.get(TAG + "scale") == "smoke":
@@ -742,8 +748,6 @@ def build_tables(
         if not pairs.empty:
             sel = pairs[pairs["target"] == spec["target"]] if spec.get("target") else pairs
             (dest / "tables" / f"{name}_pairs.csv").write_text(sel.to_csv(index=False))
-        items = job_claims(name, df)
-        all_claims += items
         if plots:
             (dest / "plots").mkdir(exist_ok=True)
             _plots(name, spec, df, items, dest / "plots", viz)
@@ -752,6 +756,26 @@ def build_tables(
         title = f"Claims of {tracker.experiment_name}"
         (dest / "claims.md").write_text(claims_mod.claims_markdown(all_claims, title))
     return texts
+
+
+def add_q_columns(df: pd.DataFrame, items: list[dict], spec: dict) -> None:
+    """In place: ``M_gain_q`` (``M_ratio_q`` for a cost ratio), the Benjamini-Hochberg q-value
+    of each claim's row (``items``: its claims with ``q``, :func:`oca_bench.claims.
+    add_q_values`), NaN on rows without a claim."""
+    p = (spec.get("param") or {}).get("name")
+    n = len(df)
+    for i in items:
+        if stats.is_missing(i.get("q")):
+            continue
+        at = (df["baseline"] == i["baseline"]) & (df["variant"] == i["variant"])
+        if i.get("job") is not None and "job" in df:
+            at &= df["job"] == i["job"]
+        if i.get("kind") == "trend":
+            at &= df[p].astype(float) == float(i["to"])
+        col = f"{i['metric']}_{'ratio' if i.get('kind') == 'ratio' else 'gain'}_q"
+        if col not in df:
+            df[col] = [math.nan] * n
+        df.loc[at, col] = float(i["q"])
 
 
 def job_claims(name: str, df: pd.DataFrame) -> list[dict]:

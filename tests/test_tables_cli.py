@@ -347,6 +347,13 @@ def test_claims_carry_verdicts_mde_and_bh_q_values_over_the_store(tmp_path, caps
         want = min(min(1.0, m * p1[j] / (j + 1)) for j in range(k, m))
         assert q[k] == pytest.approx(want)
     assert (tmp_path / "claims.md").read_text() == stdout.rstrip("\n") + "\n"
+    # the table's CSV carries the same q per claim (one table in this store: the same family)
+    csv = t.client.download_artifacts(parent, "tables/zero_shot.csv", str(tmp_path / "dl"))
+    table = pd.read_csv(csv)
+    for _, c in got.dropna(subset=["q"]).iterrows():
+        row = table[(table["baseline"] == c["baseline"]) & (table["variant"] == c["variant"])]
+        assert row[f"{c['metric']}_gain_q"].iloc[0] == pytest.approx(c["q"])
+    assert table.loc[table["variant"] == "ref", "RR_gain_q"].isna().all()  # no claim there
 
 
 # ---------------------------------------------------------------------------- --power

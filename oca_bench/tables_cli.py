@@ -418,16 +418,27 @@ def _cell_stack(sel: pd.DataFrame, cell: tuple[str, str], records: dict, metrics
     return "no records" if stack is None else stack
 
 
+def _at_value(sel: pd.DataFrame, config_key: str, value) -> pd.DataFrame:
+    """The runs of ``sel`` at swept value ``value`` of ``config_key`` (an ablation's row)."""
+    key = f"param:{config_key}"
+    if sel.empty or key not in sel:
+        return sel.iloc[0:0]
+    return sel[pd.to_numeric(sel[key], errors="coerce") == float(value)]
+
+
 def power_rows(name: str, runs: pd.DataFrame, records: dict) -> list[dict]:
-    """One dict per printed gain of table ``name`` and job (:func:`oca_bench.tables.table_jobs`):
+    """One dict per printed gain (an ablation's: per trend, between its two swept rows) of table
+    ``name`` and job (:func:`oca_bench.tables.table_jobs`):
     {"claim", "paper_gain", "status" ("ok" or why not), and with "ok" the
     :func:`oca_bench.stats.variance_components` of the gain on the cells' common seeds and
     pairs (``comp``), "power" (the measured design's, at the printed gain) and the
     :func:`oca_bench.power.plan` rows (``plan``)}. Cells are picked as the tables pick them:
     the table's target, FINISHED runs of the job, the gain over the row's reference."""
     spec = paper_mod.load_paper_table(name)
-    printed = claims_mod.printed_gains(spec)
-    if not printed or spec.get("param"):
+    param = spec.get("param")
+    printed = {} if param else claims_mod.printed_gains(spec)
+    trends = spec.get("trend_claims") or [] if param else []
+    if not printed and not trends:
         return []
     metrics = list(
         dict.fromkeys([m["name"] for m in spec["metrics"]] + list(tables_mod.STAT_METRICS))
@@ -438,12 +449,27 @@ def power_rows(name: str, runs: pd.DataFrame, records: dict) -> list[dict]:
         sel = sub
         if not sel.empty and spec.get("target") and "target" in sel:
             sel = sel[sel["target"] == spec["target"]]
+        # (claim label, metric, printed gain, the runs of the reference and of the claimed cell,
+        # the cells): a gain over the row's reference, or a trend between two swept rows
+        todo = []
         for (b, v, m), paper_gain in printed.items():
-            claim = f"{spec['paper_label']}: {paper_mod.method_label(b, v)} {m}"
+            ref = paper_mod.gain_reference(spec, b, v)
+            todo.append((paper_mod.method_label(b, v), m, paper_gain, sel, sel, ref, (b, v)))
+        for t in trends:
+            b, v = spec["rows"]["baselines"][0], spec["rows"]["variants"][0]
+            at = [_at_value(sel, param["config_key"], t[k]) for k in ("from", "to")]
+            what = f"{paper_mod.method_label(b, v)}, {param['name']} {t['from']} \u2192 {t['to']}"
+            todo.append((what, t["metric"], float(t["gain_pct"]) / 100.0, *at, (b, v), (b, v)))
+        for what, m, paper_gain, sel_ref, sel_cell, ref, cell in todo:
+            claim = f"{spec['paper_label']}: {what} {m}"
             row = {"claim": claim + (f" ({label})" if len(groups) > 1 else ""), "metric": m}
             row["paper_gain"] = paper_gain
-            ref = paper_mod.gain_reference(spec, b, v)
-            cells = [_cell_stack(sel, c, records, metrics) for c in (ref, (b, v))] if ref else []
+            cells = []
+            if ref:
+                cells = [
+                    _cell_stack(x, c, records, metrics)
+                    for x, c in ((sel_ref, ref), (sel_cell, cell))
+                ]
             why = next((c for c in cells if isinstance(c, str)), None if cells else "no reference")
             pair = None if why else tables_mod._paired(cells[0], cells[1], m)
             if pair is None:

@@ -433,6 +433,41 @@ def test_power_prints_the_seeds_and_pairs_each_printed_gain_needs(tmp_path, caps
     assert "S = 1" not in stdout  # three seeds: no one-model note
 
 
+def test_power_plans_the_trends_of_an_ablation(tmp_path, capsys):
+    """An ablation's trends (Table 7: T 1 -> 4, 4 -> 5) are planned like printed gains, the
+    gain of the row at ``to`` over the row at ``from`` on their common seeds and pairs."""
+    from oca_bench import stats
+
+    out = tmp_path / "out"
+    t = Tracker(uri_of(out), out / "mlartifacts", "ablation_T")
+    parent = add_parent(t, 0)
+    values = {}
+    for T, shift in {1: 0.0, 4: 0.1}.items():  # no T = 5 cell: its trends are "missing"
+        for s in range(3):
+            tags = {TAG + "kind": "eval", TAG + "baseline": "matr", TAG + "variant": "oca"}
+            tags |= {TAG + "target": "seven_scenes", PARENT_TAG: parent}
+            rid = t.create_run(f"matr+oca@seven_scenes/T{T}/{s}", tags, parent_id=parent)
+            t.log_params(rid, {"seed": s, "oca.T": T})
+            recs = seeded_records(np.random.default_rng(10 * s + T), shift)
+            t.log_metrics(rid, {"test/RR": 0.3, "test/IR": 0.3, "test/FMR": 1.0})
+            t.log_dict(rid, recs, "records/pairs.json")
+            t.end_run(rid)
+            values[T, s] = pd.DataFrame(recs)
+    code, stdout, stderr = cli(
+        capsys, "--power", "--experiment", "ablation_T", "--outputs", str(out)
+    )
+    assert code == 0, stderr
+    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in stdout.splitlines()}
+    got = rows["Table 7: Matr+OCA, T 1 \u2192 4 RR"]
+    a_ = np.stack([values[1, s]["RR"].to_numpy() for s in range(3)])
+    b_ = np.stack([values[4, s]["RR"].to_numpy() for s in range(3)])
+    ids, scenes = values[1, 0]["pair_id"], values[1, 0]["scene"].to_numpy()
+    ref = stats.compare(a_, b_, scenes, "RR", clusters=stats.fragments_of(ids))
+    assert got[1] == "+0.086" and got[2] == stats.format_number(ref["gain"], plus=True)
+    assert got[4:7] == ["3", "24", "72"]
+    assert rows["Table 7: Matr+OCA, T 4 \u2192 5 IR"][2] == "missing"
+
+
 def test_power_one_seed_note_and_errors(shared, capsys):
     out, parent = shared
     before = snapshot(out)
@@ -449,11 +484,11 @@ def test_power_one_seed_note_and_errors(shared, capsys):
         "--experiment",
         "zero_shot",
         "--tables",
-        "ablation_T",
+        "failure_textureless",
         "--outputs",
         str(out),
     )
-    assert code == 0 and stdout.startswith("no printed gains in table(s) ablation_T")
+    assert code == 0 and stdout.startswith("no printed gains in table(s) failure_textureless")
     for extra in (["--claims"], ["--log"]):
         with pytest.raises(SystemExit) as e:
             tables_cli.main(["--power", "--experiment", "zero_shot", *extra])

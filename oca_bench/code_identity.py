@@ -41,6 +41,7 @@ REPORTING = (
     "mlflow_fields.py",
     "options.py",
     "paper.py",
+    "power.py",
     "preflight.py",
     "run_info.py",
     "stats.py",
@@ -50,6 +51,7 @@ REPORTING = (
     "tables_cli.py",
     "tracking.py",
     "validate.py",
+    "verdicts.py",
     "viz.py",
     "viz_oca.py",
 )

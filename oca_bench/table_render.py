@@ -57,6 +57,16 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
     param = spec.get("param")
     head = param["name"] if param else "method"
     gains = not param and any(f"{m}_gain" in df for m in _metrics(spec))
+    # a metric's gain columns where it has a gain or a printed one (Table 11's time: neither)
+    shown = {
+        m
+        for m in _metrics(spec)
+        if gains
+        and any(
+            df.get(c, pd.Series(dtype=float)).notna().any()
+            for c in (f"{m}_gain", f"{m}_gain_paper")
+        )
+    }
     # the variant(s) the gains are over: "Ref", or a table's gains_over (Table 6: "OCA")
     ref = " / ".join(
         paper_mod.reference_label(v) for v in dict.fromkeys(paper_mod.gains_over(spec).values())
@@ -78,7 +88,7 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
                 for a, b in zip(df[f"{m}_seed_min"], df[f"{m}_seed_max"])
             ]
         out[f"{m} paper"] = df[f"{m}_paper"].map(_num)
-        if gains:
+        if m in shown:
             out[f"{m} gain vs {ref}"] = [
                 stats.format_gain(g, lo, hi, p)
                 if not stats.is_missing(lo)
@@ -180,7 +190,9 @@ def _tests_phrase(df: pd.DataFrame) -> str:
             names = [t for t in dict.fromkeys(df[c]) if isinstance(t, str) and t]
             if names:
                 used[c[: -len("_gain_test")]] = names
-    if not used or set().union(*used.values()) <= OLD_TESTS:
+    if not used:  # no gain was tested
+        return "interval and p from one model (oca_bench/stats.py)"
+    if set().union(*used.values()) <= OLD_TESTS:
         return (
             "paired bootstrap interval; p from an exact McNemar test (RR, FMR) or the paired "
             "bootstrap (IR)"
@@ -201,7 +213,8 @@ def _verdict_line(df: pd.DataFrame) -> str:
     return (
         verdicts_mod.RULES
         + extra
-        + " Holm's family: every printed (or argued) gain of this table"
+        + " Holm's family: every claim of this table (printed or argued gains; trends; cost "
+        "ratios: each kind its own family)"
         + (" within one job" if several_jobs(df) else "")
         + " (CSV: M_gain_p_one_sided, M_gain_p_holm, M_gain_mde). MDE (cannot resolve): the "
         "minimum detectable effect exceeds the printed gain."

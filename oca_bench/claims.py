@@ -233,6 +233,9 @@ def claims_markdown(items: list[dict], title: str = "Claims") -> str:
     for i in items:
         lines.append("| " + " | ".join(_claim_cells(i, with_q)) + " |")
     lines += ["", verdicts_mod.RULES]
+    kinds = {i.get("kind") for i in items}
+    lines += [verdicts_mod.TREND_RULES] if "trend" in kinds else []
+    lines += [verdicts_mod.RATIO_RULES] if "ratio" in kinds else []
     return "\n".join(lines) + "\n"
 
 

@@ -120,7 +120,7 @@ def test_trend_claims_carry_the_quote_the_rows_and_a_markdown_column():
     md = to_markdown("ablation_T", df)
     assert "| RR change |" in md and "vs T=1" in md and V.TREND_RULES in md
     assert "RR_gain_over" in csv_frame("ablation_T", df)
-    assert "4 trends" in claims_markdown(items)
+    assert "4 trends" in claims_markdown(items) and V.TREND_RULES in claims_markdown(items)
     # without the T=1 row the 1 -> 4 trends are missing, inconclusive, never dropped
     df2 = build_table("ablation_T", runs[runs["param:oca.T"] != 1], records)
     left = [i for i in table_claims("ablation_T", df2) if i["kind"] == "trend"]
@@ -172,6 +172,7 @@ def test_the_runtime_ratio_is_a_geometric_mean_with_an_at_most_verdict():
     md = to_markdown("runtime", df)
     assert "time_s ratio vs Matr" in md and "at most \u00d71.045" in md and V.RATIO_RULES in md
     assert "at most \u00d71.045" in claims_markdown(items)
+    assert V.RATIO_RULES in claims_markdown(items)
     assert "time_s_ratio_p_holm" in csv_frame("runtime", df)
 
 

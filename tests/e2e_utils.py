@@ -1,6 +1,7 @@
 """Helpers for the end-to-end tests: compose a config, run the CLI, read the MLflow store."""
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -36,3 +37,12 @@ def cli(args, out, timeout=900, **kw):
     return subprocess.run(
         cmd, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=REPO_ROOT, **kw
     )
+
+
+def default_signals() -> None:
+    """A ``preexec_fn`` for a command a test interrupts: in the child, before exec, SIGINT and
+    SIGTERM at their defaults and unblocked, whatever the test process inherited or set (an
+    ignored SIGINT survives exec, and Python then installs no KeyboardInterrupt handler)."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT, signal.SIGTERM])

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from e2e_utils import ENV, FAST, compose_cfg, runs_of
+from e2e_utils import ENV, FAST, compose_cfg, default_signals, runs_of
 
 from oca_bench import REPO_ROOT, tables_cli
 from oca_bench.atomic import atomic_open, sweep_stale_temps, temp_owner
@@ -269,6 +269,7 @@ def _start(out: Path, cwd: Path) -> subprocess.Popen:
         text=True,
         env={**ENV, "PYTHONPATH": str(REPO_ROOT)},
         cwd=cwd,
+        preexec_fn=default_signals,
     )
 
 

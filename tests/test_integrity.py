@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from e2e_utils import ENV, FAST, compose_cfg, runs_of
+from e2e_utils import ENV, FAST, compose_cfg, default_signals, runs_of
 
 from oca_bench import REPO_ROOT
 from oca_bench.evaluation import Evaluator
@@ -274,7 +274,12 @@ def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
 
 def test_sigterm_ends_every_run(tmp_path):
     p = subprocess.Popen(
-        _cmd(tmp_path), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV, cwd=REPO_ROOT
+        _cmd(tmp_path),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=ENV,
+        cwd=REPO_ROOT,
+        preexec_fn=default_signals,
     )
     stages = tmp_path / "cache" / "stages"
     deadline = time.time() + 300

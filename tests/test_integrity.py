@@ -240,18 +240,20 @@ def _cmd(out, *extra):
     ]
 
 
+def _start(tmp_path, **popen) -> subprocess.Popen:
+    """The standard smoke command of these tests, started (stderr piped)."""
+    return subprocess.Popen(
+        _cmd(tmp_path),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=ENV,
+        cwd=REPO_ROOT,
+        **popen,
+    )
+
+
 def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
-    procs = [
-        subprocess.Popen(
-            _cmd(tmp_path),
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            env=ENV,
-            cwd=REPO_ROOT,
-            text=True,
-        )
-        for _ in range(2)
-    ]
+    procs = [_start(tmp_path, text=True) for _ in range(2)]
     for p in procs:
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err[-3000:]
@@ -273,14 +275,7 @@ def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
 
 
 def test_sigterm_ends_every_run(tmp_path):
-    p = subprocess.Popen(
-        _cmd(tmp_path),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        env=ENV,
-        cwd=REPO_ROOT,
-        preexec_fn=default_signals,
-    )
+    p = _start(tmp_path, preexec_fn=default_signals)
     stages = tmp_path / "cache" / "stages"
     deadline = time.time() + 300
     try:

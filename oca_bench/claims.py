@@ -108,18 +108,9 @@ def _ratio_claims(name: str, spec: dict, df: pd.DataFrame) -> list[dict]:
         item["method"] += f" / {paper_mod.method_label(b, r['relative_to'])}"
         row = df[(df.get("baseline") == b) & (df.get("variant") == v)] if len(df) else df
         if len(row):
-            r0 = row.iloc[0]
-            item.update(status=r0["status"], pairs=int(r0["pairs"]), seeds=int(r0["seeds"]))
-            for k, col in (("gain", ""), ("lo", "_lo"), ("hi", "_hi")):
-                item[k] = _float(r0.get(f"{m}_ratio{col}"))
-            item["p_one_sided"] = _float(r0.get(f"{m}_ratio_p_one_sided"))
-            item["p_holm"] = _float(r0.get(f"{m}_ratio_p_holm"))
+            _measured(item, row.iloc[0], m, kind="_ratio")
             if not math.isnan(item["lo"]):
                 item["test"] = "crossed_t on log time"
-            verdict = r0.get(f"{m}_verdict")
-            item["verdict"] = verdict if isinstance(verdict, str) and verdict else "inconclusive"
-            note = r0.get("verdict_note")
-            item["note"] = note if isinstance(note, str) and note else None
         out.append(item)
     return out
 
@@ -153,23 +144,25 @@ def _item(name: str, spec: dict, b: str, v: str, m: str, paper_gain: float) -> d
     }
 
 
-_COLUMNS = (
-    ("gain", "_gain"),
-    ("lo", "_gain_lo"),
-    ("hi", "_gain_hi"),
-    ("p", "_gain_p"),
-    ("p_one_sided", "_gain_p_one_sided"),
-    ("p_holm", "_gain_p_holm"),
-    ("mde", "_gain_mde"),
+_COLUMNS = (  # claim key -> the table column's suffix after "<metric>_gain" (or "_ratio")
+    ("gain", ""),
+    ("lo", "_lo"),
+    ("hi", "_hi"),
+    ("p", "_p"),
+    ("p_one_sided", "_p_one_sided"),
+    ("p_holm", "_p_holm"),
+    ("mde", "_mde"),
 )
 
 
-def _measured(item: dict, r: pd.Series, m: str) -> None:
-    """In place: a claim's numbers from its row ``r`` of the built table, metric ``m``."""
+def _measured(item: dict, r: pd.Series, m: str, kind: str = "_gain") -> None:
+    """In place: a claim's numbers from its row ``r`` of the built table, metric ``m``, from
+    the columns ``<m><kind>...`` (``_gain``; a cost ratio's ``_ratio``: a column the table
+    lacks is NaN)."""
     item.update(status=r["status"], pairs=int(r["pairs"]), seeds=int(r["seeds"]))
     for k, col in _COLUMNS:
-        item[k] = _float(r.get(f"{m}{col}"))
-    test = r.get(f"{m}_gain_test")
+        item[k] = _float(r.get(f"{m}{kind}{col}"))
+    test = r.get(f"{m}{kind}_test")
     if isinstance(test, str) and test:
         item["test"] = test
     verdict = r.get(f"{m}_verdict")  # None or NaN (pandas' missing string) without one

@@ -287,7 +287,7 @@ def build_table(
         _trends(df, stacks, metrics, spec, n_boot)
     else:
         _gains(df, stacks, metrics, spec, n_boot)
-        _ratios(df, stacks, spec)
+        _ratios(df, stacks, metrics, spec)
     return df
 
 
@@ -483,8 +483,8 @@ def _trends(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) ->
         if pair is None:
             continue
         c = stats.compare(pair[0], pair[1], pair[2], m, n_boot=n_boot, clusters=pair[3])
-        for k in ("", "_lo", "_hi", "_p"):
-            cols[f"{m}_gain{k}"][i] = c[{"": "gain", "_lo": "lo", "_hi": "hi", "_p": "p"}[k]]
+        for suffix, k in (("", "gain"), ("_lo", "lo"), ("_hi", "hi"), ("_p", "p")):
+            cols[f"{m}_gain{suffix}"][i] = c[k]
         found[i, m] = c, pair[0].shape[0]
     for c, v in {**cols, **over}.items():
         if c.endswith("_gain_over") and not any(v):
@@ -493,7 +493,7 @@ def _trends(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) ->
     _set_verdicts(df, _judge(df, found, claims, set(), metrics), metrics)
 
 
-def _ratios(df: pd.DataFrame, stacks: list, spec: dict) -> None:
+def _ratios(df: pd.DataFrame, stacks: list, metrics, spec: dict) -> None:
     """In place, for a table with ``ratio_claims`` (Table 11): on the claim's row the ratio of
     its cost to the ``relative_to`` row's on the same pairs and seeds (``M_ratio``,
     ``M_ratio_lo``, ``M_ratio_hi``: :func:`oca_bench.stats.compare_ratio`), the printed ratio
@@ -539,17 +539,12 @@ def _ratios(df: pd.DataFrame, stacks: list, spec: dict) -> None:
     for col, v in new.items():
         df[col] = v
     df["verdict_note"] = notes
+    # the gains' verdicts (_gains ran first) and these, in one verdict string per row
     for m, v in verdicts.items():
-        df[f"{m}_verdict"] = v
-    old = list(df["verdict"]) if "verdict" in df else [None] * n
-    df["verdict"] = [
-        "; ".join(
-            [x for x in [old[k]] if isinstance(x, str) and x]
-            + [f"{m}: {v[k]}" for m, v in verdicts.items() if v[k]]
-        )
-        or None
-        for k in range(n)
-    ]
+        if f"{m}_verdict" in df:
+            v[:] = [a if a is not None else b for a, b in zip(v, df[f"{m}_verdict"])]
+    shown = [m for m in metrics if f"{m}_verdict" in df or m in verdicts]
+    _set_verdicts(df, {m: verdicts.get(m) or list(df[f"{m}_verdict"]) for m in shown}, shown)
 
 
 def _judge(df: pd.DataFrame, found: dict, claims: dict, signs: set, metrics) -> dict:
@@ -908,7 +903,7 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
                     "hi": r[f"{m}_gain_hi"],
                     "p": r[f"{m}_gain_p"],
                     "paper": printed[0]["paper_gain"] if printed else r[f"{m}_gain_paper"],
-                    "verdict": _shown_verdict(printed[0]["verdict"] if printed else None, viz),
+                    "verdict": printed[0]["verdict"] if printed else None,
                 }
             )
     if rows:
@@ -921,13 +916,6 @@ def _plots(name: str, spec: dict, df: pd.DataFrame, claims: list[dict], tmp: Pat
             )
         )
     return out
-
-
-def _shown_verdict(v: str | None, viz) -> str | None:
-    """A claim's verdict as the forest plot colours it: None (no colour) for a verdict the
-    plotting module has no colour for (``viz.VERDICTS``; "smaller than printed" until it has)."""
-    known = getattr(viz, "VERDICTS", None)
-    return v if known is None or v in known else None
 
 
 def _ablation_plot(spec: dict, df: pd.DataFrame, metrics, path: Path, job: str, viz) -> Path:

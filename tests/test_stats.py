@@ -11,16 +11,22 @@ from oca_bench import metrics, stats
 MINUS = "\u2212"
 
 
+def _finite_by_scene(row, scenes) -> dict:
+    """scene -> the finite values of one seed's ``row`` in that scene, in order."""
+    by_scene = defaultdict(list)
+    for v, s in zip(row.tolist(), list(scenes)):
+        if not math.isnan(v):
+            by_scene[str(s)].append(v)
+    return by_scene
+
+
 def literal_macro(values, scenes) -> float:
     """Scene-macro mean written out: per seed, per scene the mean of the finite values, then the
     mean over scenes that have one, then the mean over seeds that have one."""
     rows = np.atleast_2d(np.asarray(values, dtype=float))
     seed_means = []
     for row in rows:
-        by_scene = defaultdict(list)
-        for v, s in zip(row.tolist(), list(scenes)):
-            if not math.isnan(v):
-                by_scene[str(s)].append(v)
+        by_scene = _finite_by_scene(row, scenes)
         scene_means = [sum(vs) / len(vs) for vs in by_scene.values()]
         if scene_means:
             seed_means.append(sum(scene_means) / len(scene_means))
@@ -117,10 +123,7 @@ def literal_contributions(values, scenes, clusters):
     rows = np.atleast_2d(np.asarray(values, dtype=float))
     out = []
     for row in rows:
-        by_scene = defaultdict(list)
-        for v, s in zip(row.tolist(), list(scenes)):
-            if not math.isnan(v):
-                by_scene[str(s)].append(v)
+        by_scene = _finite_by_scene(row, scenes)
         if not by_scene:
             out.append(None)
             continue

@@ -1,23 +1,23 @@
 """``python -m oca_bench experiment=NAME [scale=NAME] [overrides]``: the Hydra app.
 
-``experiment=NAME`` and ``+experiment=NAME`` are the same (:func:`oca_bench.preflight.
+``experiment=NAME`` and ``+experiment=NAME`` are the same (:func:`oca_bench.config.preflight.
 experiment_spelling`). ``--help`` lists the experiments, scales, recipes and debug options, with
 examples and where the outputs go (``hydra.help`` in conf/hydra/default.yaml; ``--hydra-help``
 is Hydra's own); ``--cfg job`` prints the composed config; see README.md for the experiments.
 
 Usage errors (an unknown group option, key or choice, a value of the wrong type or out of range,
 an override that does not parse) are one line on stderr, ``error: <message>``, and exit status
-2, before anything is generated, trained or logged: :func:`oca_bench.preflight.preflight`
+2, before anything is generated, trained or logged: :func:`oca_bench.config.preflight.preflight`
 composes the config of every job the command would run (each job of a sweep, too) and
-validates it (:mod:`oca_bench.validate`) before Hydra starts; each job validates its own config
+validates it (:mod:`oca_bench.config.schema`) before Hydra starts; each job validates its own config
 again. The same check finds a data root that is not a folder and an MLflow store (``mlflow.db``)
 SQLite cannot read (``validate(cfg, on_disk=True)``); a store found corrupt later in the run is
 the same one-line error, naming the file.
 
 Ctrl-C and SIGTERM are one line on stderr, ``interrupted (SIGTERM): the runs in progress are
 marked KILLED; rerun the same command to resume``, and exit status 1
-(:mod:`oca_bench.interrupts`). Each job first removes what killed runs left half-written in the
-caches (``.tmp`` files and folders of processes that are gone, :func:`oca_bench.atomic.
+(:mod:`oca_bench.util.interrupts`). Each job first removes what killed runs left half-written in the
+caches (``.tmp`` files and folders of processes that are gone, :func:`oca_bench.util.atomic.
 sweep_stale_temps`), with a log line counting them.
 
 A user's own configs (a sixth baseline's ``baseline/<name>.yaml``, an experiment) are found with
@@ -34,10 +34,11 @@ from typing import NoReturn
 import hydra
 from omegaconf import DictConfig
 
-from oca_bench.interrupts import interrupted_message, received, sigterm_interrupts
-from oca_bench.options import command_line_search_path, searching
-from oca_bench.preflight import experiment_spelling, preflight
-from oca_bench.validate import UsageError, available, store_problem, validate
+from oca_bench.config.options import command_line_search_path, searching
+from oca_bench.config.preflight import experiment_spelling, preflight
+from oca_bench.config.schema import UsageError, available, validate
+from oca_bench.tracking.store import store_problem
+from oca_bench.util.interrupts import interrupted_message, received, sigterm_interrupts
 
 log = logging.getLogger("oca_bench")
 
@@ -108,7 +109,7 @@ def _corrupt_store(exc: BaseException, uri: str) -> str | None:
 
 def _sweep_temps(cfg: DictConfig) -> None:
     """Remove the stale temporary files and folders of killed runs in the caches."""
-    from oca_bench.atomic import sweep_stale_temps
+    from oca_bench.util.atomic import sweep_stale_temps
 
     folders = [cfg.paths.cache, cfg.paths.data]
     n = sweep_stale_temps(folders)
@@ -131,7 +132,7 @@ def main(cfg: DictConfig):
         # again in the job: it may run elsewhere (launchers), or skip preflight
         validate(cfg, on_disk=True)
         _sweep_temps(cfg)
-        from oca_bench.experiment import run_experiment
+        from oca_bench.run.experiment import run_experiment
 
         # log lines print above the progress bars (pairs, stages, cells), never into them
         with logging_redirect_tqdm():
@@ -159,7 +160,7 @@ def _command() -> None:
             except UsageError as e:
                 _fail(e)
             main()
-    except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (oca_bench.interrupts)
+    except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM (oca_bench.util.interrupts)
         _interrupted(e)
     except SystemExit as e:
         # Lightning ends fit / test after an interrupt with SystemExit (1, or None for its

@@ -1,7 +1,7 @@
 """Pinhole geometry, rigid transforms, rotations and PnP-RANSAC.
 
-Conventions (DESIGN.md): ``T_a_b`` maps coordinates in frame b to frame a; pixels are
-``(u, v) = (column, row)`` as in OpenCV; depth in metres with 0 = invalid.
+Conventions (docs/design.md "Conventions"): ``T_a_b`` maps coordinates in frame b to frame a;
+pixels are ``(u, v) = (column, row)`` as in OpenCV; depth in metres with 0 = invalid.
 All functions take and return numpy arrays (float64 unless stated).
 """
 
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
 
 # ----------------------------------------------------------------------------- transforms
 
@@ -49,50 +50,21 @@ def is_rigid(T: np.ndarray, atol: float = 1e-3) -> bool:
 
 
 def quat_to_R(q_xyzw: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(qx, qy, qz, qw)`` (normalised here) -> (3, 3) rotation."""
-    x, y, z, w = np.asarray(q_xyzw, dtype=np.float64) / np.linalg.norm(q_xyzw)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """Quaternion ``(qx, qy, qz, qw)`` (normalised here; ValueError if zero) -> (3, 3) rotation."""
+    return Rotation.from_quat(np.asarray(q_xyzw, dtype=np.float64)).as_matrix()
 
 
 def R_to_quat(R: np.ndarray) -> np.ndarray:
     """(3, 3) rotation -> unit quaternion ``(qx, qy, qz, qw)`` with qw >= 0."""
-    m = np.asarray(R, dtype=np.float64)
-    tr = np.trace(m)
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s]
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    return q if q[3] >= 0 else -q
+    return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat(canonical=True)
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, alpha: float) -> np.ndarray:
-    """Spherical interpolation of ``(x, y, z, w)`` quaternions, alpha in [0, 1]."""
-    q0 = np.asarray(q0, dtype=np.float64) / np.linalg.norm(q0)
-    q1 = np.asarray(q1, dtype=np.float64) / np.linalg.norm(q1)
-    dot = float(q0 @ q1)
-    if dot < 0:
-        q1, dot = -q1, -dot
-    if dot > 0.9995:
-        q = q0 + alpha * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    return (np.sin((1 - alpha) * theta) * q0 + np.sin(alpha * theta) * q1) / np.sin(theta)
+    """Spherical interpolation of ``(x, y, z, w)`` quaternions along the shorter arc, alpha in
+    [0, 1]; the result has the sign of ``q0``'s hemisphere."""
+    q0 = np.asarray(q0, dtype=np.float64)
+    q = Slerp([0.0, 1.0], Rotation.from_quat([q0, q1]))(float(alpha)).as_quat()
+    return q if q @ q0 >= 0 else -q
 
 
 def axis_angle_to_R(axis: np.ndarray, angle_rad: float) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Registration metrics of 2D3D-MATR's eval.py (reference/matr.md §4), per pair and aggregated.
+"""Registration metrics of 2D3D-MATR's eval.py (docs/reference.md M4), per pair and aggregated.
 
 Per pair (``pair_metrics``):
 - IR  inlier ratio: fraction of the predicted pixel-point correspondences with
@@ -25,7 +25,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from .geometry import rre_deg, rte_m, transform
+from oca_bench.geometry import rre_deg, rte_m, transform
 
 IR_THRESHOLD_M = 0.05
 FMR_THRESHOLD = 0.1

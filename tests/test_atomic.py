@@ -2,7 +2,7 @@
 
 import pytest
 
-from oca_bench.atomic import atomic_open, atomic_write_text
+from oca_bench.util.atomic import atomic_open, atomic_write_text
 
 
 def test_failed_write_keeps_the_old_file(tmp_path):
@@ -17,7 +17,7 @@ def test_failed_write_keeps_the_old_file(tmp_path):
 
 
 def test_move_aside_keeps_the_folder_and_why(tmp_path):
-    from oca_bench.atomic import move_aside
+    from oca_bench.util.atomic import move_aside
 
     bad = tmp_path / "abc"
     bad.mkdir()
@@ -29,7 +29,7 @@ def test_move_aside_keeps_the_folder_and_why(tmp_path):
 
 
 def test_unreadable_evaluation_result_is_moved_aside(tmp_path):
-    from oca_bench.eval_cache import EvalCache
+    from oca_bench.run.eval_cache import EvalCache
 
     cache = EvalCache(tmp_path)
     cache.put("k1", {"metrics": {"test/IR": 0.5}})

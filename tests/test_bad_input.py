@@ -16,10 +16,12 @@ from pathlib import Path
 import pytest
 from e2e_utils import ENV, FAST, compose_cfg, default_signals, runs_of
 
-from oca_bench import REPO_ROOT, tables_cli
-from oca_bench.atomic import atomic_open, sweep_stale_temps, temp_owner
-from oca_bench.preflight import check_command_line
-from oca_bench.validate import UsageError, store_problem, validate
+from oca_bench import REPO_ROOT
+from oca_bench.config.preflight import check_command_line
+from oca_bench.config.schema import UsageError, validate
+from oca_bench.report import cli as tables_cli
+from oca_bench.tracking.store import store_problem
+from oca_bench.util.atomic import atomic_open, sweep_stale_temps, temp_owner
 
 STD = ["+experiment=standard", "scale=smoke", "experiment.baselines=[matr]"]
 
@@ -128,22 +130,21 @@ def test_the_edges_of_the_data_ranges_are_valid():
 def test_the_data_schemas_cover_every_data_setting():
     """Every argument of build_pair_datasets a config may set has a typed, ranged field, null
     allowed exactly where the data layer takes None; scale.data's other keys are there too."""
-    import dataclasses
     import inspect
     import typing
 
-    from oca_bench.data.dataset import DATA_LAYER_KEYS, PAIR_SETTINGS, build_pair_datasets
-    from oca_bench.validate import DataLayerSchema, PairSettingsSchema
+    from oca_bench.config.schema import DataLayerModel, PairSettingsModel
+    from oca_bench.data.build import DATA_LAYER_KEYS, PAIR_SETTINGS, build_pair_datasets
 
-    pairs = {f.name for f in dataclasses.fields(PairSettingsSchema)}
+    pairs = set(PairSettingsModel.model_fields)
     assert pairs == set(PAIR_SETTINGS)
-    layer = {f.name for f in dataclasses.fields(DataLayerSchema)}
+    layer = set(DataLayerModel.model_fields)
     assert layer == set(PAIR_SETTINGS) | set(DATA_LAYER_KEYS)
     signature = inspect.signature(build_pair_datasets).parameters
-    hints = typing.get_type_hints(PairSettingsSchema)
     for name in PAIR_SETTINGS:
         code = str(signature[name].annotation)
-        nullable = type(None) in typing.get_args(hints[name])
+        ann = PairSettingsModel.model_fields[name].annotation
+        nullable = type(None) in typing.get_args(ann)
         # overlap_threshold: null is 2D3D-MATR's pairs unfiltered (matr_pkl only, checked)
         assert nullable == ("None" in code or name == "overlap_threshold"), (name, code)
 

@@ -12,11 +12,13 @@ import pytest
 import torch
 from e2e_utils import FAST, compose_cfg, runs_of
 
-from oca_bench import code_identity as ci
-from oca_bench.determinism import state_dict_sha256
-from oca_bench.evaluation import check_shared_weights
-from oca_bench.experiment import run_experiment
-from oca_bench.stages import StageCache, file_sha256, load_stage_module
+from oca_bench.run import code_identity as ci
+from oca_bench.run.checkpoints import load_stage_module
+from oca_bench.run.evaluation import check_shared_weights
+from oca_bench.run.experiment import run_experiment
+from oca_bench.run.stage_cache import StageCache
+from oca_bench.util.determinism import state_dict_sha256
+from oca_bench.util.keys import file_sha256
 
 TINY = ["+experiment=standard", *FAST, "experiment.baselines=[matr]"]
 VARIANTS = "experiment.variants=[ref,zero_oca]"
@@ -77,13 +79,15 @@ def _digest_literal(root, names, libs):
 def test_digest_follows_training_and_evaluation_code_not_reporting(tmp_path):
     root, libs = _tree(tmp_path), {"torch": "x"}
     base = ci.digests(root, libs)
-    (root / "losses.py").write_text((root / "losses.py").read_text().replace("fine", "f1ne", 1))
+    (root / "models" / "losses.py").write_text(
+        (root / "models" / "losses.py").read_text().replace("fine", "f1ne", 1)
+    )
     changed = ci.digests(root, libs)
     assert changed["train"] != base["train"] and changed["eval"] != base["eval"]
     (root / "metrics.py").write_text((root / "metrics.py").read_text() + "\n# x\n")
     evaluated = ci.digests(root, libs)
     assert evaluated["train"] == changed["train"] and evaluated["eval"] != changed["eval"]
-    (root / "tables.py").write_text("# a reporting module\n")
+    (root / "report" / "tables.py").write_text("# a reporting module\n")
     assert ci.digests(root, libs) == evaluated
     (root / "models" / "new_layer.py").write_text("X = 1\n")  # a new module counts by default
     assert ci.digests(root, libs)["train"] != evaluated["train"]
@@ -93,8 +97,38 @@ def test_digest_follows_training_and_evaluation_code_not_reporting(tmp_path):
         for r, _ in ci.source_files(root)
         if not ci._matches(r, ci.REPORTING) and not ci._matches(r, ci.EVAL_ONLY)
     ]
-    assert "losses.py" in names and "models/new_layer.py" in names and "tables.py" not in names
+    assert "models/losses.py" in names and "models/new_layer.py" in names
+    assert "report/tables.py" not in names
     assert ci.digests(root, libs)["train"] == _digest_literal(root, names, libs)
+
+
+def test_the_packages_own_split_modules_are_hashed_where_they_compute():
+    """The synthetic generator's modules make the data, so the numbers: every one is hashed
+    (REPORTING lists none of them); the tables' plots and the shared drawing style are not."""
+    names = {r for r, _ in ci.source_files() if not ci._matches(r, ci.REPORTING)}
+    synthetic = [r for r, _ in ci.source_files() if r.startswith("data/synthetic/")]
+    assert len(synthetic) >= 9 and set(synthetic) <= names
+    assert {"data/synthetic/writers.py", "data/synthetic/cache.py"} <= names
+    assert not {"report/plots.py", "viz/style.py", "viz/dashboard.py"} & names
+    # what the layout moved out of hashed modules into new ones still changes numbers: the
+    # Trainer's arguments, the loss guard, the checkpoint cache, the OCA choices, the batches
+    computing = {
+        "config/trainer.py",
+        "run/callbacks.py",
+        "run/stage_cache.py",
+        "run/checkpoints.py",
+        "run/stages.py",
+        "run/chain.py",
+        "run/runtime.py",
+        "oca/settings.py",
+        "oca/attention.py",
+        "data/collate.py",
+        "data/build.py",
+        "data/pair_dataset.py",
+        "util/keys.py",
+        "util/determinism.py",
+    }
+    assert computing <= names, sorted(computing - names)
 
 
 # ---------------------------------------------------------------------------- case 1
@@ -201,11 +235,11 @@ def test_a_gone_checkpoint_is_named_and_its_retrain_still_loads_by_run(store, tm
     seen: list[str] = []
     handler = logging.Handler(logging.WARNING)
     handler.emit = lambda record: seen.append(record.getMessage())
-    logging.getLogger("oca_bench.stages").addHandler(handler)
+    logging.getLogger("oca_bench.run.stages").addHandler(handler)
     try:
         summary = run(out)
     finally:
-        logging.getLogger("oca_bench.stages").removeHandler(handler)
+        logging.getLogger("oca_bench.run.stages").removeHandler(handler)
     assert summary["checkpoints_missing"] == [key] and summary["stages_trained"] == [key]
     assert any("is gone" in m and old_run in m for m in seen), (old_run, seen)
     # the same key retrained to the same weights (same seed, same threads): a new file, so the
@@ -219,7 +253,7 @@ def test_a_gone_checkpoint_is_named_and_its_retrain_still_loads_by_run(store, tm
 def test_footer_names_mixed_thread_counts():
     import pandas as pd
 
-    from oca_bench.tables import provenance_notes
+    from oca_bench.report.tables import provenance_notes
 
     runs = pd.DataFrame({"param:train.torch_threads": ["1", "1,2", None]})
     (line,) = provenance_notes({}, runs)

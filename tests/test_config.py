@@ -9,8 +9,8 @@ from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
 from oca_bench import CONF_DIR, PAPER_DIR, REPO_ROOT
-from oca_bench.experiment import Experiment
-from oca_bench.options import available
+from oca_bench.config.options import available
+from oca_bench.run.experiment import Experiment
 
 CONF = str(CONF_DIR)
 EXPERIMENTS = [
@@ -55,7 +55,7 @@ def test_experiment_composes_and_resolves(name, scale, tmp_path):
 
 
 def test_ablation_grids_are_multirun_with_the_papers_values():
-    from oca_bench.paper import load_paper_table
+    from oca_bench.report.paper import load_paper_table
 
     for p in ("T", "tau", "gamma", "omega"):
         cfg = _compose([f"+experiment=ablation_{p}"], hydra_cfg=True)
@@ -68,7 +68,7 @@ def test_cells_and_stage_chains_share_the_pretraining(tmp_path):
     cfg = _compose(["+experiment=zero_shot", "scale=smoke", f"paths.outputs={tmp_path}"])
     exp = Experiment(cfg)
     assert len(exp.cells) == 4 * 3
-    chains = {exp.cell_name(c): exp.chain(c) for c in exp.cells}
+    chains = {exp.plan.cell_name(c): exp.plan.chain(c) for c in exp.cells}
     ref, oca, zero = (chains[f"matr{s}@scannet"] for s in ("+ref", "+oca", "+zero-oca"))
     assert ref.key == zero.key  # Zero-OCA = the X+Ref chain, OCA only at test
     assert ref.key != oca.key
@@ -103,10 +103,10 @@ def test_start_from_matr_turns_one_stage_baselines_into_second_stages(tmp_path):
     cpu = Experiment(_compose(over))
     t = cpu.scale["train"]
     assert set(t["start_from_matr"]) == {"bridge", "ca_i2p"}
-    matr_key = cpu.chain(next(c for c in cpu.cells if c.baseline == "matr")).key
+    matr_key = cpu.plan.chain(next(c for c in cpu.cells if c.baseline == "matr")).key
     for b in ("bridge", "ca_i2p"):
         cell = next(c for c in cpu.cells if c.baseline == b and c.variant == "base")
-        first, second = cpu.chain(cell).chain()
+        first, second = cpu.plan.chain(cell).chain()
         assert first.key == matr_key and first.config["baseline"] == "matr"
         assert second.config["baseline"] == b and second.kind == "pretrain"
         assert second.config["train"]["epochs"] == max(1, -(-t["epochs_pretrain"] // 2))
@@ -116,7 +116,7 @@ def test_start_from_matr_turns_one_stage_baselines_into_second_stages(tmp_path):
     for scratch in (["scale=paper"], ["scale=cpu", "recipe=matr"]):
         exp = Experiment(_compose([*over, *scratch]))
         cell = next(c for c in exp.cells if c.baseline == "bridge" and c.variant == "base")
-        assert [s.config["baseline"] for s in exp.chain(cell).chain()] == ["bridge"]
+        assert [s.config["baseline"] for s in exp.plan.chain(cell).chain()] == ["bridge"]
     with pytest.raises(ValueError, match="start_from_matr: 'nope'"):
         Experiment(_compose([*over, "scale.train.start_from_matr=[bridge,nope]"]))
 
@@ -126,23 +126,24 @@ def test_stage_and_eval_keys_follow_the_synthetic_generator(tmp_path, monkeypatc
     stages and finished evaluations of the old data are not reused."""
     from dataclasses import replace
 
-    from oca_bench.data import synthetic
-    from oca_bench.stages import content_key
+    from oca_bench.data.synthetic import generator
+    from oca_bench.data.synthetic.domains import DOMAINS
+    from oca_bench.util.keys import content_key
 
     exp = Experiment(_compose(["+experiment=standard", "scale=smoke", f"paths.outputs={tmp_path}"]))
     cell = exp.cells[0]
 
     def keys():
-        last = exp.chain(cell)
-        return last.key, content_key(exp.eval_identity(cell, last))
+        last = exp.plan.chain(cell)
+        return last.key, content_key(exp.plan.eval_identity(cell, last))
 
     before = keys()
     assert keys() == before
-    dom = synthetic.DOMAINS["seven_scenes_like"]
-    monkeypatch.setitem(synthetic.DOMAINS, "seven_scenes_like", replace(dom, motion_scale=0.5))
+    dom = DOMAINS["seven_scenes_like"]
+    monkeypatch.setitem(DOMAINS, "seven_scenes_like", replace(dom, motion_scale=0.5))
     moved = keys()
     assert moved[0] != before[0] and moved[1] != before[1]
-    monkeypatch.setattr(synthetic, "GENERATOR_VERSION", synthetic.GENERATOR_VERSION + 1)
+    monkeypatch.setattr(generator, "GENERATOR_VERSION", generator.GENERATOR_VERSION + 1)
     bumped = keys()
     assert bumped[0] not in (before[0], moved[0]) and bumped[1] not in (before[1], moved[1])
 
@@ -151,17 +152,20 @@ def test_continue_and_second_stages_have_their_own_pair_caps(tmp_path):
     over = ["+experiment=zero_shot", "scale=smoke", f"paths.outputs={tmp_path}"]
     exp = Experiment(_compose([*over, "scale.train.max_continue_pairs=7"]))
     cell = next(c for c in exp.cells if c.baseline == "bridge" and c.variant == "oca")
-    cont = exp.chain(cell)
+    cont = exp.plan.chain(cell)
     assert cont.kind == "continue" and cont.config["train"]["max_pairs"] == 7
     assert cont.parent.config["train"]["max_pairs"] == exp.scale["train"]["max_train_pairs"]
     exp = Experiment(_compose([*over, "scale.train.max_second_stage_pairs=5"]))
     cell = next(c for c in exp.cells if c.baseline == "flow_i2p" and c.variant == "ref")
-    second, first = exp.chain(cell).parent, exp.chain(cell).parent.parent
+    second, first = exp.plan.chain(cell).parent, exp.plan.chain(cell).parent.parent
     assert second.config["train"]["max_pairs"] == 5 and first.config["baseline"] == "matr"
     assert first.config["train"]["max_pairs"] == exp.scale["train"]["max_train_pairs"]
     cell = next(c for c in exp.cells if c.baseline == "bridge" and c.variant == "oca")
     plain = Experiment(_compose(over))  # smoke's caps are ${.max_train_pairs}: the training cap
-    assert plain.chain(cell).config["train"]["max_pairs"] == plain.scale["train"]["max_train_pairs"]
+    assert (
+        plain.plan.chain(cell).config["train"]["max_pairs"]
+        == plain.scale["train"]["max_train_pairs"]
+    )
 
 
 def test_fine_tuning_chain_appends_a_target_stage(tmp_path):
@@ -170,7 +174,7 @@ def test_fine_tuning_chain_appends_a_target_stage(tmp_path):
     cell = next(
         c for c in exp.cells if c.baseline == "matr" and c.variant == "oca" and c.target == "tum"
     )
-    chain = exp.chain(cell).chain()
+    chain = exp.plan.chain(cell).chain()
     assert [s.kind for s in chain] == ["pretrain", "continue", "finetune"]
     assert chain[-1].config["data"]["split"] == "finetune"
     assert chain[-1].config["data"]["data"]["format"] == "tum"
@@ -347,9 +351,9 @@ def test_every_model_and_loss_argument_is_in_the_config(scale, recipe):
     losses it builds is a key of the composed scale (wiring and test-time keys aside)."""
     import inspect
 
-    from oca_bench import losses
+    from oca_bench.models import losses
     from oca_bench.models.skeleton import I2PSkeleton
-    from oca_bench.runtime import EVAL_MODEL_KEYS
+    from oca_bench.run.runtime import EVAL_MODEL_KEYS
 
     def args(fn, drop=()):
         return set(inspect.signature(fn).parameters) - {"self", "kwargs", *drop}

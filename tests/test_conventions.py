@@ -17,12 +17,17 @@ from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
 from oca_bench import CONF_DIR, REPO_ROOT
-from oca_bench.chain import EVAL_TRAINER_ARGS, STAGE_TRAINER_ARGS
-from oca_bench.options import UsageError, available, plain
-from oca_bench.preflight import check_command_line, experiment_spelling
-from oca_bench.runtime import OWN_KEYS, SET_BY_OCA_BENCH, lightning_trainer_args, trainer_kwargs
-from oca_bench.stages import content_key, without_code
-from oca_bench.validate import validate
+from oca_bench.config.options import UsageError, available, plain
+from oca_bench.config.preflight import check_command_line, experiment_spelling
+from oca_bench.config.schema import validate
+from oca_bench.config.trainer import (
+    OWN_KEYS,
+    SET_BY_OCA_BENCH,
+    lightning_trainer_args,
+    trainer_kwargs,
+)
+from oca_bench.run.chain import EVAL_TRAINER_ARGS, STAGE_TRAINER_ARGS, without_code
+from oca_bench.util.keys import content_key
 
 CLI = [sys.executable, "-m", "oca_bench"]
 SMOKE = ["+experiment=standard", "scale=smoke"]
@@ -46,7 +51,7 @@ def outputs(tmp_path_factory):
 @pytest.fixture(scope="module")
 def experiment(outputs):
     """overrides -> Experiment (composed with paths.outputs in a shared temporary folder)."""
-    from oca_bench.experiment import Experiment
+    from oca_bench.run.experiment import Experiment
 
     def make(*overrides):
         return Experiment(_compose([*SMOKE, f"paths.outputs={outputs}", *overrides]))
@@ -56,11 +61,11 @@ def experiment(outputs):
 
 def _keys(exp) -> dict[str, tuple[list[str], str]]:
     """cell -> (its chain's stage keys, its evaluation identity's key), both without the code
-    digest (oca_bench.code_identity), which changes with every commit."""
+    digest (oca_bench.run.code_identity), which changes with every commit."""
     out = {}
     for cell in exp.cells:
-        last = exp.chain(cell)
-        ident = without_code(exp.eval_identity(cell, last))
+        last = exp.plan.chain(cell)
+        ident = without_code(exp.plan.eval_identity(cell, last))
         out[str(cell)] = ([s.base_key for s in last.chain()], content_key(ident))
     return out
 
@@ -128,7 +133,7 @@ def test_default_stage_keys_are_unchanged(experiment):
     keys = _keys(exp)
     assert _stage_digest(keys) == DEFAULT_STAGE_DIGEST
     assert keys[str(exp.cells[0])][0][0] == MATR_PRETRAIN_KEY
-    assert not any("trainer" in exp.chain(c).config for c in exp.cells)
+    assert not any("trainer" in exp.plan.chain(c).config for c in exp.cells)
     # an explicit Lightning default changes no key either (1.0 = every batch)
     same = ["trainer.limit_train_batches=1.0", "trainer.precision=32-true", "trainer.max_steps=-1"]
     assert _keys(experiment(*same)) == keys
@@ -161,7 +166,7 @@ def test_trainer_arguments_enter_the_stage_key_where_they_change_training(
         assert keys == base
         return
     for cell in exp.cells:
-        for stage in exp.chain(cell).chain():
+        for stage in exp.plan.chain(cell).chain():
             assert stage.config["trainer"] == enters
     changed = {k for c in keys for k in keys[c][0]}
     assert not changed & {k for c in base for k in base[c][0]}  # not one stage shared
@@ -173,7 +178,7 @@ def test_limit_test_batches_enters_the_evaluation_keys_only(experiment):
     keys = _keys(exp)
     assert all(keys[c][0] == base[c][0] and keys[c][1] != base[c][1] for c in keys)
     cell = exp.cells[0]
-    assert exp.eval_identity(cell, exp.chain(cell))["eval"]["limit_test_batches"] == 2
+    assert exp.plan.eval_identity(cell, exp.plan.chain(cell))["eval"]["limit_test_batches"] == 2
     assert exp.trainer_kwargs["limit_test_batches"] == 2
 
 
@@ -181,9 +186,9 @@ def test_max_epochs_replaces_every_stages_epoch_count(experiment):
     base = experiment()
     exp = experiment("trainer.max_epochs=3", "experiment.baselines=[matr,flow_i2p]")
     lr, decay = base.scale["train"]["lr"], base.scale["train"]["lr_decay"]
-    assert any(len(exp.chain(c).chain()) == 3 and c.baseline == "flow_i2p" for c in exp.cells)
+    assert any(len(exp.plan.chain(c).chain()) == 3 and c.baseline == "flow_i2p" for c in exp.cells)
     for cell in exp.cells:
-        for i, stage in enumerate(exp.chain(cell).chain()):  # a second stage's too
+        for i, stage in enumerate(exp.plan.chain(cell).chain()):  # a second stage's too
             assert stage.config["train"]["epochs"] == 3 and "trainer" not in stage.config
             # the step decay resumes after the epochs its chain trained
             assert stage.config["optim"]["lr"] == pytest.approx(lr * decay ** (3 * i))

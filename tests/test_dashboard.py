@@ -14,10 +14,10 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 
 from oca_bench import CONF_DIR, REPO_ROOT
-from oca_bench.chain import parent_run_name, short_key, swept_label
-from oca_bench.console import EVAL_FILTER, EVAL_VIEW_ID, runs_view_url, where_to_look
-from oca_bench.experiment import run_experiment
-from oca_bench.tracking import NOTE_TAG, VIEW_TAG, Tracker, note
+from oca_bench.run.experiment import run_experiment
+from oca_bench.tracking.console import EVAL_FILTER, EVAL_VIEW_ID, runs_view_url, where_to_look
+from oca_bench.tracking.names import parent_run_name, short_key, swept_label
+from oca_bench.tracking.tracker import NOTE_TAG, VIEW_TAG, Tracker, note
 
 KIND = "mlflow.experimentKind"
 HEAD = subprocess.run(
@@ -174,7 +174,7 @@ def test_plan_names_swept_values_only_where_they_act(tmp_path):
     cfg = compose_cfg(
         ["+experiment=zero_shot", "scale=smoke", "oca.T=5", f"paths.outputs={tmp_path}"]
     )
-    from oca_bench.experiment import Experiment
+    from oca_bench.run.experiment import Experiment
 
     plan = Experiment(cfg).plan
     names = {c.variant: plan.eval_run_name(c) for c in plan.cells if c.baseline == "matr"}
@@ -183,7 +183,7 @@ def test_plan_names_swept_values_only_where_they_act(tmp_path):
         "oca": "eval matr+oca T=5 @scannet",
         "zero_oca": "eval matr+zero-oca T=5 @scannet",
     }
-    from oca_bench.chain import train_run_name
+    from oca_bench.tracking.names import train_run_name
 
     oca = next(c for c in plan.cells if c.baseline == "matr" and c.variant == "oca")
     chain = [train_run_name(s) for s in plan.chain(oca).chain()]

@@ -15,7 +15,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 from oca_bench import CONF_DIR, REPO_ROOT
-from oca_bench.experiment import run_experiment
+from oca_bench.run.experiment import run_experiment
 
 
 @pytest.fixture(scope="module")
@@ -223,7 +223,7 @@ def test_resume_after_kill_finishes_without_duplicates(tmp_path):
 def test_roots_point_the_same_command_at_raw_datasets(tmp_path):
     """`source.root=` / `targets.<name>.root=` read raw datasets in place (here: small datasets
     written in the 7-Scenes and ScanNet formats beforehand), never generating into them."""
-    from oca_bench.data.synthetic import generate
+    from oca_bench.data.synthetic.generator import generate
 
     src, tgt = tmp_path / "7scenes", tmp_path / "scannet"
     generate(
@@ -265,7 +265,7 @@ def test_sweep_jobs_find_the_parent_in_the_sweep_dir(tmp_path, monkeypatch):
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
-    from oca_bench.sweep import PARENT_ENV, sweep_parent_run
+    from oca_bench.run.sweep import PARENT_ENV, sweep_parent_run
 
     monkeypatch.delenv(PARENT_ENV, raising=False)
     GlobalHydra.instance().clear()

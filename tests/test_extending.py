@@ -17,11 +17,11 @@ import pytest
 import torch
 from e2e_utils import ENV, runs_of
 
-from oca_bench import options
+from oca_bench.config import options
+from oca_bench.config.preflight import check_command_line
+from oca_bench.config.schema import UsageError
 from oca_bench.models.baselines import adapter_class, available_adapters, build_adapter
 from oca_bench.models.baselines import base as registry
-from oca_bench.preflight import check_command_line
-from oca_bench.validate import UsageError
 
 TOY_MODULE = '''
 """Toy-6: Matr with a learned per-channel scale on the image's coarse features."""

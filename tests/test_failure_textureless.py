@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 from e2e_utils import FAST, compose_cfg, runs_of
 
-from oca_bench.experiment import Experiment, run_experiment
-from oca_bench.paper import load_paper_table
+from oca_bench.report.paper import load_paper_table
+from oca_bench.run.experiment import Experiment, run_experiment
 
 NAME = "failure_textureless"
 CELLS = {"matr@seven_scenes", "matr+ref@seven_scenes", "matr+oca@seven_scenes"}
@@ -17,17 +17,17 @@ CELLS = {"matr@seven_scenes", "matr+ref@seven_scenes", "matr+oca@seven_scenes"}
 def test_the_plan_tests_the_sources_chains_on_the_textureless_twin(tmp_path):
     cfg = compose_cfg([f"+experiment={NAME}", "scale=smoke", f"paths.outputs={tmp_path}"])
     exp = Experiment(cfg)
-    assert {exp.cell_name(c) for c in exp.cells} == CELLS
+    assert {exp.plan.cell_name(c) for c in exp.cells} == CELLS
     assert cfg.targets.textureless.domain == "textureless" and cfg.tracking.overlay_pairs >= 2
     assert cfg.baseline.name == "matr"  # one baseline: its overrides apply to it
     # trained on the source: the standard experiment's very stages (trained once for both)
     std = Experiment(
         compose_cfg(["+experiment=standard", "scale=smoke", f"paths.outputs={tmp_path}"])
     )
-    std_keys = {std.cell_name(c): std.chain(c).key for c in std.cells}
+    std_keys = {std.plan.cell_name(c): std.plan.chain(c).key for c in std.cells}
     for c in exp.cells:
-        assert exp.chain(c).key == std_keys[exp.cell_name(c)]
-        test = exp.eval_identity(c, exp.chain(c))["test"]
+        assert exp.plan.chain(c).key == std_keys[exp.plan.cell_name(c)]
+        test = exp.plan.eval_identity(c, exp.plan.chain(c))["test"]
         assert test["generator"]["domain_params"]["extra"]["twin_of"] == "seven_scenes_like"
     table = load_paper_table(NAME)
     assert table["experiment"] == NAME and table["paper_label"] == "Fig. 8"
@@ -39,7 +39,7 @@ def test_paper_value_matches_the_caption():
 
     tex = next((p.read_text() for p in TEX_CANDIDATES if p.is_file()), None)
     if tex is None:
-        pytest.skip("reference/oca_paper.tex not found next to the repository")
+        pytest.skip("the paper's LaTeX source (../shared/reference/oca_paper.tex) not found")
     caption = tex[: tex.index("\\label{fig:vis_app_failure}")].rsplit("\\caption{", 1)[1]
     assert "texture-less" in caption and "IR of Matr+OCA decreases to $7.6\\%$" in caption
 

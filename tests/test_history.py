@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 from e2e_utils import FAST, compose_cfg, runs_of
 
-from oca_bench.evaluation import Evaluator
-from oca_bench.experiment import run_experiment
-from oca_bench.run_info import finish_parent
-from oca_bench.tracking import (
+from oca_bench.run.evaluation import Evaluator
+from oca_bench.run.experiment import run_experiment
+from oca_bench.run.run_info import finish_parent
+from oca_bench.tracking.tracker import (
     HOST_TAG,
     PARENT_TAG,
     PID_TAG,
@@ -96,7 +96,7 @@ def test_moved_store_reads_and_writes_its_own_artifacts(small_store, tmp_path, c
     a, rid = small_store
     b = tmp_path / "B"
     shutil.move(a, b)
-    with caplog.at_level(logging.WARNING, logger="oca_bench.tracking"):
+    with caplog.at_level(logging.WARNING, logger="oca_bench.tracking.tracker"):
         t = tracker(b)
     assert "re-pointed" in caplog.text and str(a / "mlartifacts") in caplog.text
     assert t.load_dict(rid, RECORDS) == [{"pair_id": "p0", "RR": 1.0}]  # main: None
@@ -107,7 +107,7 @@ def test_moved_store_reads_and_writes_its_own_artifacts(small_store, tmp_path, c
     assert local(t.client.get_run(new).info.artifact_uri).is_relative_to(b)
     assert not a.exists()  # main: a recreated A/mlartifacts
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="oca_bench.tracking"):
+    with caplog.at_level(logging.WARNING, logger="oca_bench.tracking.tracker"):
         tracker(b)  # opened again: nothing left to re-point
     assert "re-pointed" not in caplog.text
 
@@ -150,7 +150,7 @@ def test_a_table_whose_records_are_lost_warns_naming_the_runs(tmp_path, caplog):
     t.end_run(kept)
     t.end_run(lost)
     shutil.rmtree(local(t.client.get_run(lost).info.artifact_uri) / "records")
-    with caplog.at_level(logging.WARNING, logger="oca_bench.run_info"):
+    with caplog.at_level(logging.WARNING, logger="oca_bench.run.run_info"):
         closing = finish_parent(t, parent, "| table |")
     assert lost in closing and kept not in closing.split("results:")[0]
     assert f"no {RECORDS}" in closing and lost in caplog.text
@@ -230,7 +230,7 @@ def _boom(*a, **k):
 def history(tmp_path_factory):
     """A real (generated) 7-Scenes root; on ``A``: a run that fails before its cells (FAILED
     parent, fingerprint logged), the data fixed in place, the same command again (trains)."""
-    from oca_bench.data.synthetic import generate
+    from oca_bench.data.synthetic.generator import generate
 
     base = tmp_path_factory.mktemp("history")
     root = base / "7scenes"
@@ -304,7 +304,7 @@ def test_an_interrupted_fit_ends_its_train_run_killed(tmp_path, monkeypatch):
     of ours."""
     import lightning as L
 
-    from oca_bench import stages
+    from oca_bench.run import stages
 
     class Interrupt(L.Callback):
         def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):

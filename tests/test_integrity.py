@@ -15,10 +15,10 @@ import pytest
 from e2e_utils import ENV, FAST, compose_cfg, default_signals, runs_of
 
 from oca_bench import REPO_ROOT
-from oca_bench.evaluation import Evaluator
-from oca_bench.experiment import Experiment, run_experiment
-from oca_bench.stages import content_key
-from oca_bench.tracking import HOST, PID_TAG, Tracker
+from oca_bench.run.evaluation import Evaluator
+from oca_bench.run.experiment import Experiment, run_experiment
+from oca_bench.tracking.tracker import HOST, PID_TAG, Tracker
+from oca_bench.util.keys import content_key
 
 TINY = ["+experiment=standard", *FAST, "experiment.baselines=[matr]"]
 
@@ -28,14 +28,14 @@ def keys(overrides) -> dict:
     exp = Experiment(compose_cfg([*TINY, "experiment.variants=[base,oca]", *overrides]))
     out = {}
     for c in exp.cells:
-        last = exp.chain(c)
-        out[c.variant] = (last.key, content_key(exp.eval_identity(c, last)))
+        last = exp.plan.chain(c)
+        out[c.variant] = (last.key, content_key(exp.plan.eval_identity(c, last)))
     return out
 
 
 @pytest.fixture(scope="module")
 def raw_root(tmp_path_factory):
-    from oca_bench.data.synthetic import generate
+    from oca_bench.data.synthetic.generator import generate
 
     root = tmp_path_factory.mktemp("raw") / "7scenes"
     generate(
@@ -191,12 +191,12 @@ def test_stale_evaluation_runs_are_killed_on_resume(store):
     )
     exp = Experiment(cfg)
     (cell,) = exp.cells
-    last = exp.chain(cell)
-    ident = exp.eval_identity(cell, last)
+    last = exp.plan.chain(cell)
+    ident = exp.plan.eval_identity(cell, last)
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     tracker = Tracker(cfg.tracking.uri, cfg.tracking.artifact_root, "standard")
-    stale = tracker.create_run("matr@seven_scenes", exp.eval_tags(cell, last, ident))
+    stale = tracker.create_run("matr@seven_scenes", exp.evaluator.eval_tags(cell, last, ident))
     tracker.client.set_tag(stale, PID_TAG, str(dead.pid))  # its process is gone
     alive = tracker.create_run("other", {"oca_bench.kind": "eval", "oca_bench.eval_key": "x"})
     summary = rerun(out, "scale.eval.fine_topk=2")
@@ -209,7 +209,7 @@ def test_stale_evaluation_runs_are_killed_on_resume(store):
 def test_failed_sweep_job_fails_the_sweep_parent(tmp_path, monkeypatch):
     from hydra.core.utils import JobReturn, JobStatus
 
-    from oca_bench.sweep import PARENT_ENV, MultirunCallback
+    from oca_bench.run.sweep import PARENT_ENV, MultirunCallback
 
     cfg = compose_cfg([*TINY, f"paths.outputs={tmp_path}"])
     tracker = Tracker(cfg.tracking.uri, cfg.tracking.artifact_root, "standard")

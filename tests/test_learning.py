@@ -20,9 +20,10 @@ import torch
 from torch.utils.data import DataLoader
 from toy_batch import scale_config
 
-from oca_bench.data.dataset import PyramidCollate, build_source_datasets, calibrate_neighbors
-from oca_bench.experiment import EVAL_MODEL_KEYS
-from oca_bench.lit import I2PLitModule
+from oca_bench.data.build import build_source_datasets
+from oca_bench.data.collate import PyramidCollate, calibrate_neighbors
+from oca_bench.models.lit import I2PLitModule
+from oca_bench.run.experiment import EVAL_MODEL_KEYS
 
 STEPS = 150
 MIN_IR, MIN_PIR = 0.2, 0.6

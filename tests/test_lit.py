@@ -8,7 +8,7 @@ import torch
 from torch.utils.data import DataLoader
 from toy_batch import scale_config, toy_batch_for_scale
 
-from oca_bench.lit import I2PLitModule, NonFiniteLossError
+from oca_bench.models.lit import I2PLitModule, NonFiniteLossError
 
 OCA_ON = {"T": 3, "tau": 0.1, "gamma": 2.0, "omega": 0.1, "form": "paper", "enabled": True}
 # the settings the experiment passes from the config (scale.train, scale.eval, tracking); here
@@ -55,8 +55,7 @@ def make_module(**kw):
 def test_fit_then_test_records_metrics_examples(batches):
     torch.manual_seed(0)
     module = make_module(oca={**OCA_ON, "trace": True}, num_examples=1)
-    trainer(max_epochs=1, limit_val_batches=1).fit(module, loader(batches), loader(batches))
-    assert set(module.val_metrics) >= {"IR", "RR", "PIR", "FMR"}
+    trainer(max_epochs=1).fit(module, loader(batches))  # as a stage: no validation loader
     t = trainer()
     t.test(module, loader(batches))
     assert len(module.test_records) == 2
@@ -167,7 +166,8 @@ def test_learning_raises_fine_ir_and_lowers_loss(batches):
 def test_two_stage_baseline_starts_from_the_matr_stage(baseline):
     """Stage 2 of a two-stage baseline (or of a one-stage one in scale.train.start_from_matr)
     loads Matr's weights; only its own tensors stay fresh."""
-    from oca_bench.stages import ADAPTER_PREFIX, StageFailed, load_parent_weights
+    from oca_bench.run.stage_cache import StageFailed
+    from oca_bench.run.stages import ADAPTER_PREFIX, load_parent_weights
 
     torch.manual_seed(0)
     matr = make_module(baseline="matr")

@@ -5,7 +5,13 @@ import math
 import pytest
 import torch
 
-from oca_bench.losses import CoarseCircleLoss, FineCircleLoss, MatrLoss, circle_loss, info_nce
+from oca_bench.models.losses import (
+    CoarseCircleLoss,
+    FineCircleLoss,
+    MatrLoss,
+    circle_loss,
+    info_nce,
+)
 
 
 def literal_circle(D, P, Q, gamma, dp=0.1, dn=1.4, op=0.1, on=1.4, scales=None):
@@ -169,7 +175,7 @@ def test_fine_loss_infonce_kind():
 
 def test_fine_patch_loss_matches_a_literal_per_patch_computation():
     """Two GT patch pairs on a 6x8 image; positives / negatives and the InfoNCE built by hand."""
-    from oca_bench.losses import FinePatchLoss
+    from oca_bench.models.losses import FinePatchLoss
 
     g = torch.Generator().manual_seed(0)
     H, W, C = 6, 8, 4

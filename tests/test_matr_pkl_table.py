@@ -20,11 +20,11 @@ import pytest
 from e2e_utils import ENV, FAST, compose_cfg, runs_of
 
 from oca_bench import REPO_ROOT
-from oca_bench.data.dataset import build_source_datasets
+from oca_bench.config.options import UsageError, plain
+from oca_bench.config.schema import validate
+from oca_bench.data.build import build_source_datasets
+from oca_bench.data.formats.matr_pkl import overlap_threshold
 from oca_bench.data.frames import FrameRef
-from oca_bench.data.matr_pkl import overlap_threshold
-from oca_bench.options import UsageError, plain
-from oca_bench.validate import validate
 
 LOW = 0.2  # an overlap under MATR's 7-Scenes threshold (0.5): such test pairs are filtered out
 HIGH = 0.9
@@ -115,7 +115,7 @@ def test_overlap_threshold_follows_the_dataset():
 def test_matr_pkl_runs_are_named_and_tagged_by_dataset(matr_root, tmp_path, dataset, kept):
     """The plan names and tags the cells with the dataset; the default filter is MATR's own
     for it; the dataset and the resolved filter enter the data identity."""
-    from oca_bench.experiment import Experiment
+    from oca_bench.run.experiment import Experiment
 
     cfg = compose_cfg(
         [
@@ -141,13 +141,13 @@ def test_matr_pkl_runs_are_named_and_tagged_by_dataset(matr_root, tmp_path, data
     tags = exp.plan.cell_tags(cell, "Matr")
     assert tags["target"] == tags["source"] == dataset
     assert exp.plan.eval_run_name(cell) == f"eval matr@{dataset}"
-    assert exp.chain(cell).tags["source"] == dataset
+    assert exp.plan.chain(cell).tags["source"] == dataset
 
 
 def test_raw_and_synthetic_identities_leave_the_implied_dataset_out(tmp_path):
     """``dataset`` equal to ``format`` goes without saying: those identities (and so the stage
     and evaluation keys of the raw and synthetic configs) are what they were."""
-    from oca_bench.experiment import Experiment
+    from oca_bench.run.experiment import Experiment
 
     raw = tmp_path / "raw"
     (raw / "chess").mkdir(parents=True)
@@ -165,7 +165,7 @@ def test_raw_and_synthetic_identities_leave_the_implied_dataset_out(tmp_path):
 def test_table_1_keeps_the_runs_of_the_dataset_whatever_its_format():
     """Table 1 filters on the runs' target tag: seven_scenes runs (read from MATR's pickles or
     the raw download) fill it; runs tagged with a format would leave it empty."""
-    from oca_bench.tables import build_table
+    from oca_bench.report.tables import build_table
 
     def runs(target):
         return pd.DataFrame(
@@ -252,7 +252,7 @@ def test_a_bad_dataset_exits_2_with_one_line(tmp_path):
 
 
 def test_matr_pkl_source_regenerates_a_full_table_1(matr_root, tmp_path):
-    from oca_bench.experiment import run_experiment
+    from oca_bench.run.experiment import run_experiment
 
     out = tmp_path / "out"
     cfg = compose_cfg([*MATR, *FAST, f"paths.outputs={out}", f"source.root={matr_root}"])

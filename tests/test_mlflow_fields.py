@@ -12,22 +12,12 @@ import pytest
 import torch
 from e2e_utils import FAST, compose_cfg, runs_of
 
-from oca_bench.experiment import Experiment, run_experiment
-from oca_bench.mlflow_fields import (
-    CONTEXT_TAG,
-    data_digest,
-    dataset_input,
-    paper_metrics,
-    system_metrics,
-)
-from oca_bench.paper import paper_values
-from oca_bench.stages import (
-    CHECKPOINT_SHA_TAG,
-    CHECKPOINT_TAG,
-    StageCache,
-    file_sha256,
-    load_stage_module,
-)
+from oca_bench.report.paper import paper_metrics, paper_values
+from oca_bench.run.checkpoints import load_stage_module
+from oca_bench.run.experiment import Experiment, run_experiment
+from oca_bench.run.stage_cache import CHECKPOINT_SHA_TAG, CHECKPOINT_TAG, StageCache
+from oca_bench.tracking.fields import CONTEXT_TAG, data_digest, dataset_input, system_metrics
+from oca_bench.util.keys import file_sha256
 
 ARGS = ["+experiment=zero_shot", "experiment.baselines=[matr]", *FAST]
 EXTRAS = ["tracking.system_metrics_interval_s=1"]
@@ -149,7 +139,7 @@ def test_tracking_settings_enter_no_stage_or_eval_key(smoke, tmp_path):
 
 def test_log_checkpoints_copies_the_file(smoke):
     out, cfg, _ = smoke
-    from oca_bench.stages import StageRunner
+    from oca_bench.run.stages import StageRunner
 
     exp = Experiment(cfg)
     cache = StageCache(out / "cache" / "stages")
@@ -184,8 +174,8 @@ def test_system_metrics_off_and_never_failing():
 
 
 def test_mlflow_tracking_uri_env_replaces_the_store(monkeypatch, tmp_path):
-    from oca_bench.preflight import check_command_line
-    from oca_bench.validate import validate
+    from oca_bench.config.preflight import check_command_line
+    from oca_bench.config.schema import validate
 
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     cfg = compose_cfg([*ARGS, f"paths.outputs={tmp_path}"])

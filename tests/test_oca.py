@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from oca_bench.oca import OCA, build_oca
+from oca_bench.oca.layer import OCA, build_oca
 
 torch.set_default_dtype(torch.float32)
 
@@ -36,7 +36,7 @@ def literal_paper(x, y, T, tau, gamma, omega):
 
 
 def literal_reference(X, Y, T, tau, gamma, omega):
-    """reference/matr.md §6.3 as written (the authors' released layer)."""
+    """docs/reference.md M6.3 as written (the authors' released layer)."""
     X0, Y0 = X.clone(), Y.clone()
     Xn, Yn = _rownorm(X), _rownorm(Y)
     SX, SY, A = Xn @ Xn.T, Yn @ Yn.T, Xn @ Yn.T
@@ -200,7 +200,7 @@ def test_autograd_path_equals_in_place_path(form, big, monkeypatch):
     """With autograd (``_FastOCA``) the N x M matrices are kept; without it they are updated in
     place and the ρ buffer recycled (and, where the explicit column softmax serves, ρ(Aᵀ) x is
     chunked for big ones): same numbers, with and without masks, batched or not."""
-    import oca_bench.oca as oca_mod
+    import oca_bench.oca.layer as oca_mod
 
     if big:  # the explicit column softmax (the shared exponential's fallback), chunked
         _force_fallback(monkeypatch)
@@ -222,7 +222,7 @@ def test_autograd_path_equals_in_place_path(form, big, monkeypatch):
 
 
 def test_chunked_column_attention_equals_the_full_one():
-    from oca_bench.oca import column_attend
+    from oca_bench.oca.layer import column_attend
 
     g = torch.Generator().manual_seed(7)
     A = torch.randn(2, 11, 23, generator=g, dtype=torch.float64)
@@ -268,9 +268,17 @@ def _grads(fn, x, y, seed=11):
 
 def _force_fallback(monkeypatch):
     """Every level takes the explicit column softmax instead of the shared exponential."""
-    import oca_bench.oca as oca_mod
+    import oca_bench.oca.layer as oca_mod
 
     monkeypatch.setattr(oca_mod, "_shared_floor", lambda dtype, n: float("inf"))
+
+
+def _force_gram(monkeypatch, gram):
+    """The ρŶ form: with Ŷ formed (True), low rank (False) or as ``use_gram`` decides (None)."""
+    import oca_bench.oca.layer as oca_mod
+
+    if gram is not None:
+        monkeypatch.setattr(oca_mod, "use_gram", lambda n, m, c, backward: gram)
 
 
 @pytest.mark.parametrize("form", ["paper", "reference"])
@@ -279,9 +287,8 @@ def _force_fallback(monkeypatch):
 def test_fast_backward_equals_autograd_through_the_literal(
     form, gram, T, tau, gamma, omega, monkeypatch
 ):
-    import oca_bench.oca as oca_mod
 
-    monkeypatch.setattr(oca_mod, "GRAM", gram)
+    _force_gram(monkeypatch, gram)
     x, y = _inputs(11, 6, 8, seed=12)
     literal = literal_paper if form == "paper" else literal_reference
     layer = OCA(T, tau, gamma, omega, form=form)
@@ -299,10 +306,9 @@ def test_fast_backward_with_masks_batches_and_attention(form, gram, fallback, ba
     """Against autograd through the plain loop (``oca_forms.propagate``), with the outputs
     ρ(A[0]) and ρ(A[T]) in the loss too; one image row and one point column invalid
     everywhere, and (batched) an element with no valid point node."""
-    import oca_bench.oca as oca_mod
-    from oca_bench import oca_forms
+    from oca_bench.oca import forms as oca_forms
 
-    monkeypatch.setattr(oca_mod, "GRAM", gram)
+    _force_gram(monkeypatch, gram)
     if fallback:
         _force_fallback(monkeypatch)
     x, y = _inputs(9, 7, 5, seed=13, batch=batch)
@@ -338,9 +344,8 @@ def test_fast_backward_with_masks_batches_and_attention(form, gram, fallback, ba
 @pytest.mark.parametrize("form", ["paper", "reference"])
 @pytest.mark.parametrize("gram", [True, False])
 def test_gradcheck_masks_batched_attention(form, gram, monkeypatch):
-    import oca_bench.oca as oca_mod
 
-    monkeypatch.setattr(oca_mod, "GRAM", gram)
+    _force_gram(monkeypatch, gram)
     x, y = _inputs(5, 4, 3, seed=14, batch=2)
     x_mask = torch.tensor([[1, 1, 0, 1, 1], [1, 0, 1, 1, 1]], dtype=torch.bool)
     y_mask = torch.tensor([[1, 0, 1, 1], [1, 1, 1, 0]], dtype=torch.bool)
@@ -372,7 +377,7 @@ def test_identity_passes_gradients_through():
 def test_float32_gradients_as_accurate_as_autograd(form, gamma):
     """Near one-hot rows (large γ): the fast path's float32 gradient is within a small factor of
     the float32 error of autograd through the plain loop (both against float64)."""
-    from oca_bench import oca_forms
+    from oca_bench.oca import forms as oca_forms
 
     x, y = _inputs(40, 30, 16, seed=16, batch=2)
     x = 3 * x
@@ -396,8 +401,8 @@ def test_float32_gradients_as_accurate_as_autograd(form, gamma):
 def test_shared_exponential_falls_back_where_it_would_underflow(monkeypatch):
     """γ = 500 in float32: some column sums of the shared exponential fall below the floor, the
     level takes the explicit column softmax, and the result is finite and right."""
-    import oca_bench.oca as oca_mod
-    from oca_bench import oca_forms
+    import oca_bench.oca.layer as oca_mod
+    from oca_bench.oca import forms as oca_forms
 
     calls = []
     real = oca_mod._column_factors
@@ -422,7 +427,7 @@ def test_shared_exponential_falls_back_where_it_would_underflow(monkeypatch):
 
 
 def test_use_gram_picks_the_fewer_multiply_adds():
-    from oca_bench.oca import use_gram
+    from oca_bench.oca.layer import use_gram
 
     assert use_gram(252, 128, 256, backward=True) and use_gram(252, 128, 256, backward=False)
     for n, m, c in ((252, 148, 64), (1008, 512, 256), (3072, 3072, 256)):

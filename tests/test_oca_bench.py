@@ -48,7 +48,7 @@ def test_count_macs_counts_every_matrix_product(n, m, c):
     products per product) and the fast forward's (A[0], then per step ρᵀx̂, the ρŶ term by the
     cheaper route, x̂(ρᵀx̂)ᵀ, ρy, ρᵀ(x w) and the column sums ρᵀw)."""
     from oca_bench.bench.oca import _impl, _inputs, count_macs
-    from oca_bench.oca import use_gram
+    from oca_bench.oca.layer import use_gram
 
     T = 3
     x, y = _inputs(n, m, c, False)

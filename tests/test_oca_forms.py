@@ -1,6 +1,6 @@
 """The OCA slot's other forms (Table 6's simple DDPM / FM) and design switches (S1 top-K, S2 raw
 features), against literal loops written here in numpy (entry by entry where it matters),
-independently of ``oca_bench.oca_forms``; and the trace's Fig. 7 blocks."""
+independently of ``oca_bench.oca.forms``; and the trace's Fig. 7 blocks."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from oca_bench import oca_forms
-from oca_bench.oca import FORMS, OCA, PRUNES, build_oca
-from oca_bench.validate import OCA_FORMS, OCA_PRUNES
+from oca_bench.config.schema import OCA_FORMS, OCA_PRUNES
+from oca_bench.oca import forms as oca_forms
+from oca_bench.oca.layer import FORMS, OCA, PRUNES, build_oca
 
 TOL = 1e-10
 
@@ -336,7 +336,7 @@ def test_trace_carries_the_blocks_of_y_hat_and_rho(form):
 def test_attention_maps_figure_is_written(tmp_path):
     from matplotlib.image import imread
 
-    from oca_bench import viz_oca
+    from oca_bench.viz import oca_maps as viz_oca
 
     x, y = _inputs(n=20, m=24, c=4, seed=11)
     trace = OCA(T=3, trace=True).propagate(x.float(), y.float())["trace"]
@@ -345,6 +345,6 @@ def test_attention_maps_figure_is_written(tmp_path):
     path = viz_oca.plot_attention_maps(trace, tmp_path / "sub" / "maps.png", title="t")
     img = imread(path)
     assert path.is_file() and img.ndim == 3 and img.shape[1] > img.shape[0]  # T+1 columns
-    assert not list((tmp_path / "sub").glob("*.tmp"))  # written atomically
+    assert [p.name for p in (tmp_path / "sub").iterdir()] == ["maps.png"]  # no temp left
     with pytest.raises(ValueError, match="y_block"):
         viz_oca.plot_attention_maps([{"entropy": 1.0}], tmp_path / "x.png")

@@ -11,10 +11,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from oca_bench import PAPER_DIR, REPO_ROOT, paper
+from oca_bench import PAPER_DIR, REPO_ROOT
 from oca_bench.data.frames import FORMATS
 from oca_bench.models.baselines import adapter_class, available_adapters
-from oca_bench.paper import (
+from oca_bench.report import paper
+from oca_bench.report.paper import (
     BASELINES,
     EXPERIMENTS,
     LONG_COLUMNS,
@@ -44,7 +45,7 @@ def tex() -> str:
     for path in TEX_CANDIDATES:
         if path.is_file():
             return path.read_text()
-    pytest.skip("reference/oca_paper.tex not found next to the repository")
+    pytest.skip("the paper's LaTeX source (../shared/reference/oca_paper.tex) not found")
 
 
 def tabular_before(tex: str, label: str) -> str:
@@ -380,8 +381,8 @@ def test_claims_per_table():
     """77 claims: 66 gains of a row over its reference (38 before the IR gains of Tables 1-4
     (20) and the IR decreases of Table 5 (8)), 10 trends of the ablations (Tables 7-10) and
     Table 11's cost; the claims the tables give are exactly these."""
-    from oca_bench.claims import argued_gains, printed_gains, table_claims
-    from oca_bench.tables import build_table
+    from oca_bench.report.claims import argued_gains, printed_gains, table_claims
+    from oca_bench.report.tables import build_table
 
     got, trends, ratios, total = {}, {}, {}, 0
     for name in list_paper_tables():
@@ -408,9 +409,14 @@ def test_claims_per_table():
         (
             "gain_pct: 3}",
             "gain_pct: 3, quotes: x}",
-            r"printed_gains\[0\] must be a mapping with exactly .* \(optional: quote\)",
+            r"printed_gains\[0\]\.quotes: unknown key \(set to 'x'\); "
+            r"valid keys of printed_gains\[0\]: .*, quote$",
         ),
-        ("gain_pct: 3}", 'gain_pct: 3, quote: " "}', r"printed_gains\[0\] quote must be"),
+        (
+            "gain_pct: 3}",
+            'gain_pct: 3, quote: " "}',
+            r"printed_gains\[0\]\.quote=' ': a blank string; expected a non-empty",
+        ),
         (
             "gain_pct: 9}",
             "gain_pct: 3}\n  - {baseline: matr, variant: zero_oca, metric: RR, "
@@ -490,7 +496,7 @@ def _edit(root: Path, old: str, new: str) -> None:
 @pytest.mark.parametrize(
     "old, new, message",
     [
-        ("caption:", "captions:", "missing key(s): caption"),
+        ("caption:", "captions:", "caption is missing: expected a string"),
         (
             "{baseline: matr, variant: ref,",
             "{baseline: mat, variant: ref,",
@@ -510,7 +516,11 @@ def _edit(root: Path, old: str, new: str) -> None:
             "",
             "no record for matr+zero_oca",
         ),
-        ("experiment: zero_shot", "experiment: zeroshot", "unknown experiment 'zeroshot'"),
+        (
+            "experiment: zero_shot",
+            "experiment: zeroshot",
+            "experiment='zeroshot': expected one of standard, fine_tuning",
+        ),
         ("name: zero_shot", "name: zero", "differs from the file name"),
     ],
 )
@@ -534,7 +544,7 @@ def test_cell_gains_and_their_printed_gains_are_checked():
     printed gain must be relative to its row's reference."""
     import copy
 
-    from oca_bench.paper import gain_reference, reference_label, validate_paper_table
+    from oca_bench.report.paper import gain_reference, reference_label, validate_paper_table
 
     table = load_paper_table("propagation_methods")
     assert gain_reference(table, "diff_reg", "base") == ("matr", "oca")
@@ -556,8 +566,8 @@ def test_argued_gains_are_claims_with_a_sign():
     over Matr+OCA is a claim with a sign and no number, and a bad entry is an error."""
     import copy
 
-    from oca_bench.claims import argued_gains, printed_gains
-    from oca_bench.paper import validate_paper_table
+    from oca_bench.report.claims import argued_gains, printed_gains
+    from oca_bench.report.paper import validate_paper_table
 
     table = load_paper_table("ablation_design")
     assert argued_gains(table) == {
@@ -566,7 +576,9 @@ def test_argued_gains_are_claims_with_a_sign():
     assert printed_gains(table) == {} and table["published"] is False
     bad = copy.deepcopy(table)
     bad["argued_gains"][0]["sign"] = "down"
-    with pytest.raises(PaperTableError, match=r"argued_gains\[0\] sign must be"):
+    with pytest.raises(
+        PaperTableError, match=r"argued_gains\[0\]\.sign='down': expected one of \+, -"
+    ):
         validate_paper_table(bad)
     bad = copy.deepcopy(table)
     bad["argued_gains"][1]["relative_to"] = "ref"

@@ -1,4 +1,4 @@
-"""The power planner (oca_bench.power) and the variance components it reads
+"""The power planner (oca_bench.report.power) and the variance components it reads
 (stats.variance_components): the components against a literal loop over the module's moment
 formulas, the measured design against the tables' own se and df, the components' bias, the
 power of one-term designs against a literal integral, and planned designs against the
@@ -18,7 +18,7 @@ import pytest
 from scipy import integrate
 from scipy import stats as sps
 
-from oca_bench import power, stats
+from oca_bench.report import power, stats
 
 SD = dict(a=0.02, u=0.08, p=0.05, v=0.05, e=0.10)
 C = 2  # scenes

@@ -15,14 +15,14 @@ import torch
 from e2e_utils import FAST, compose_cfg, runs_of
 from toy_batch import skeleton_kwargs, toy_batch_for_scale
 
-from oca_bench import options
-from oca_bench.experiment import Experiment, run_experiment
+from oca_bench.config import options
+from oca_bench.config.schema import UsageError, validate
 from oca_bench.models.baselines import adapter_class, build_adapter
 from oca_bench.models.baselines.diff_reg import DiffRegAdapter, SmallUNet
 from oca_bench.models.skeleton import I2PSkeleton
-from oca_bench.oca_forms import ddpm_levels, start_noise
-from oca_bench.paper import load_paper_table, method_label
-from oca_bench.validate import UsageError, validate
+from oca_bench.oca.forms import ddpm_levels, start_noise
+from oca_bench.report.paper import load_paper_table, method_label
+from oca_bench.run.experiment import Experiment, run_experiment
 
 TABLE6 = ["Matr+OCA", "Matr+Simple DDPM", "Matr+Simple FM", "Diff-Reg"]
 
@@ -38,7 +38,7 @@ def _experiment(tmp_path, name, *overrides):
 def test_propagation_methods_runs_table_6s_four_cells(tmp_path):
     exp = _experiment(tmp_path, "propagation_methods")
     assert exp.protocol == "fine_tuning"
-    chains = {exp.cell_name(c): exp.chain(c) for c in exp.cells}
+    chains = {exp.plan.cell_name(c): exp.plan.chain(c) for c in exp.cells}
     assert list(chains) == [
         "matr+oca@tum",
         "matr+simple ddpm@tum",
@@ -58,7 +58,7 @@ def test_propagation_methods_runs_table_6s_four_cells(tmp_path):
         assert [s.config["oca"]["form"] for s in chain.chain()[1:]] == [form, form]
     assert [s.kind for s in diff.chain()] == ["pretrain", "finetune"]
     assert all(s.config["oca"] is None for s in diff.chain())
-    idents = [exp.eval_identity(c, chains[exp.cell_name(c)]) for c in exp.cells]
+    idents = [exp.plan.eval_identity(c, chains[exp.plan.cell_name(c)]) for c in exp.cells]
     assert [i["oca"] and i["oca"]["form"] for i in idents] == [
         "paper",
         "simple_ddpm",
@@ -74,9 +74,9 @@ def test_variants_without_oca_settings_keep_their_keys(tmp_path):
     a variant's own OCA settings (oca_topk, oca_raw) change only its own chain."""
     design = _experiment(tmp_path, "ablation_design")
     standard = _experiment(tmp_path, "standard")
-    by = {c.variant: design.chain(c) for c in design.cells}
+    by = {c.variant: design.plan.chain(c) for c in design.cells}
     std = next(
-        standard.chain(c) for c in standard.cells if (c.baseline, c.variant) == ("matr", "oca")
+        standard.plan.chain(c) for c in standard.cells if (c.baseline, c.variant) == ("matr", "oca")
     )
     assert by["oca"].key == std.key and by["oca"].config["oca"] == std.config["oca"]
     assert set(by["oca"].config["oca"]) == {"T", "tau", "gamma", "omega", "form"}
@@ -86,14 +86,17 @@ def test_variants_without_oca_settings_keep_their_keys(tmp_path):
     assert [s.name for s in by["oca_topk"].chain()] == ["matr/pretrain", "matr+oca_topk/continue"]
     # the switches set globally enter the keys too, and only off their defaults
     same = _experiment(tmp_path, "ablation_design", "oca.prune=softmax", "oca.normalise=true")
-    assert same.chain(same.cells[0]).key == by["oca"].key
+    assert same.plan.chain(same.cells[0]).key == by["oca"].key
 
 
 def test_the_variant_node_of_a_lone_variant_carries_its_oca_settings(tmp_path):
     cfg = compose_cfg(["+experiment=ablation", "variant=simple_fm", f"paths.outputs={tmp_path}"])
     validate(cfg)
     exp = Experiment(cfg)
-    assert exp.eval_identity(exp.cells[0], exp.chain(exp.cells[0]))["oca"]["form"] == "simple_fm"
+    assert (
+        exp.plan.eval_identity(exp.cells[0], exp.plan.chain(exp.cells[0]))["oca"]["form"]
+        == "simple_fm"
+    )
 
 
 def test_bad_settings_are_usage_errors_naming_the_key(monkeypatch):
@@ -262,7 +265,7 @@ def test_ablation_design_end_to_end(tmp_path):
 
 
 def test_experiment_description_names_the_variants_and_cells():
-    from oca_bench.run_info import experiment_description
+    from oca_bench.run.run_info import experiment_description
 
     text = experiment_description(compose_cfg(["+experiment=propagation_methods"]))
     assert "- variants: X+OCA, X+Simple DDPM, X+Simple FM, X" in text

@@ -9,9 +9,10 @@ import torch
 from e2e_utils import cli, runs_of
 from toy_batch import skeleton_kwargs
 
-from oca_bench import determinism
-from oca_bench.data.dataset import PairDataset, calibrate_neighbors
-from oca_bench.lit import I2PLitModule
+from oca_bench.data.collate import calibrate_neighbors
+from oca_bench.data.pair_dataset import PairDataset
+from oca_bench.models.lit import I2PLitModule
+from oca_bench.util import determinism
 
 # a two-stage chain (pretrain -> continue) of the baseline with random draws in training
 # (dropout, noise) and at test time (its seeded sampling)

@@ -3,7 +3,7 @@ pretraining shared by its variants, and tables over seeds and pairs."""
 
 from e2e_utils import FAST, compose_cfg, runs_of
 
-from oca_bench.experiment import Experiment, run_experiment
+from oca_bench.run.experiment import Experiment, run_experiment
 
 TINY = ["+experiment=standard", *FAST, "experiment.baselines=[matr]"]
 
@@ -25,12 +25,12 @@ def test_seeds_enter_stage_keys_and_share_pretraining(tmp_path):
         ("base", 1),
         ("ref", 1),
     ]
-    chains = {(c.variant, c.seed): exp.chain(c) for c in exp.cells}
+    chains = {(c.variant, c.seed): exp.plan.chain(c) for c in exp.cells}
     pre = {s: chains["base", s].key for s in (0, 1)}
     assert pre[0] != pre[1]  # the seed is part of the key
     for s in (0, 1):  # X+Ref of a seed continues that seed's pretraining
         assert chains["ref", s].parent.key == pre[s]
-    names = {exp.cell_name(c) for c in exp.cells}
+    names = {exp.plan.cell_name(c) for c in exp.cells}
     assert names == {
         "matr@seven_scenes#s0",
         "matr+ref@seven_scenes#s0",

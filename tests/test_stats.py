@@ -1,4 +1,5 @@
-"""oca_bench.stats against literal implementations, hand computations and statistical properties."""
+"""oca_bench.report.stats against literal implementations, hand computations and statistical
+properties."""
 
 import math
 from collections import defaultdict
@@ -6,7 +7,8 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
-from oca_bench import metrics, stats
+from oca_bench import metrics
+from oca_bench.report import stats
 
 MINUS = "\u2212"
 
@@ -381,8 +383,9 @@ def test_fragment_of_real_pair_ids_of_every_reader(tmp_path):
     file's stem), 2D3D-MATR's metadata (fragment = the cloud's stem), unknown ids."""
     from pathlib import Path
 
-    from oca_bench.data import matr_pkl, synthetic
+    from oca_bench.data.formats import matr_pkl
     from oca_bench.data.pairs import PairParams, build_pair_index
+    from oca_bench.data.synthetic import generator as synthetic
 
     params = PairParams(
         fragment_frames=4,

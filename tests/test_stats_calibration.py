@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from oca_bench import stats
+from oca_bench.report import stats
 
 # effect SDs: IR in value units, RR on the probit latent scale
 SD = {

@@ -11,11 +11,12 @@ import pandas as pd
 import pytest
 from test_tables_cli import records  # the same synthetic per-pair records
 
-from oca_bench import tables, tables_cli
-from oca_bench.chain import swept_label
-from oca_bench.paper import load_paper_table
-from oca_bench.table_render import csv_frame, to_markdown
-from oca_bench.tracking import PARENT_TAG, TAG, Tracker
+from oca_bench.report import cli as tables_cli
+from oca_bench.report import tables
+from oca_bench.report.paper import load_paper_table
+from oca_bench.report.render import csv_frame, to_markdown
+from oca_bench.tracking.names import swept_label
+from oca_bench.tracking.tracker import PARENT_TAG, TAG, Tracker
 
 N_BOOT = 100
 

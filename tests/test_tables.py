@@ -7,10 +7,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from oca_bench.claims import claims_markdown, table_claims
-from oca_bench.paper import paper_values
-from oca_bench.table_render import csv_frame, to_latex, to_markdown
-from oca_bench.tables import build_table
+from oca_bench.report.claims import claims_markdown, table_claims
+from oca_bench.report.paper import paper_values
+from oca_bench.report.render import csv_frame, to_latex, to_markdown
+from oca_bench.report.tables import build_table
 
 
 def _run(baseline, variant, target, status="FINISHED", run_id=None, **metrics):
@@ -191,8 +191,8 @@ def test_empty_runs_give_an_all_missing_table():
 def test_forest_rows_carry_the_claims_verdicts(tmp_path):
     """The forest plot marks every printed gain's verdict, the proxy's rows too; the summary
     plot has every cell of the table, missing ones with their status, beside the paper."""
-    from oca_bench import paper as paper_mod
-    from oca_bench import tables
+    from oca_bench.report import paper as paper_mod
+    from oca_bench.report import tables
 
     scenes = ["a"] * 20
     records = {
@@ -231,9 +231,9 @@ def test_forest_rows_carry_the_claims_verdicts(tmp_path):
     assert ldf["status"] == "ok" and ldf["group"] == "ldf_i2p"
     assert cells["Matr+OCA", "RR"]["status"] == "missing"
     # the real plot of the same rows
-    from oca_bench import viz
+    from oca_bench.report import plots
 
-    png = viz.plot_summary(seen["cells"], tmp_path / "s.png")
+    png = plots.plot_summary(seen["cells"], tmp_path / "s.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -12,8 +12,9 @@ import pytest
 from mlflow.entities import ViewType
 from mlflow.tracking import MlflowClient
 
-from oca_bench import tables, tables_cli
-from oca_bench.tracking import PARENT_TAG, TAG, Tracker
+from oca_bench.report import cli as tables_cli
+from oca_bench.report import tables
+from oca_bench.tracking.tracker import PARENT_TAG, TAG, Tracker
 
 N_BOOT = ["--n-boot", "100"]
 CELLS = {"ref": 0.25, "oca": 0.55, "zero_oca": 0.25}  # matr's RR per variant (scene-macro)
@@ -384,8 +385,8 @@ def seeded_records(rng, shift: float) -> list[dict]:
 def test_power_prints_the_seeds_and_pairs_each_printed_gain_needs(tmp_path, capsys):
     """``--power``: per printed gain of the parent's tables, our gain and se (the tables' own,
     from the cells' per-pair records on their common seeds and pairs), S, clusters, pairs, the
-    power now and the plan (:func:`oca_bench.power.plan`); read-only."""
-    from oca_bench import claims, paper, power, stats
+    power now and the plan (:func:`oca_bench.report.power.plan`); read-only."""
+    from oca_bench.report import claims, paper, power, stats
 
     out = tmp_path / "out"
     t = Tracker(uri_of(out), out / "mlartifacts", "zero_shot")
@@ -436,7 +437,7 @@ def test_power_prints_the_seeds_and_pairs_each_printed_gain_needs(tmp_path, caps
 def test_power_plans_the_trends_of_an_ablation(tmp_path, capsys):
     """An ablation's trends (Table 7: T 1 -> 4, 4 -> 5) are planned like printed gains, the
     gain of the row at ``to`` over the row at ``from`` on their common seeds and pairs."""
-    from oca_bench import stats
+    from oca_bench.report import stats
 
     out = tmp_path / "out"
     t = Tracker(uri_of(out), out / "mlartifacts", "ablation_T")

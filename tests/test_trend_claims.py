@@ -11,12 +11,12 @@ import pytest
 import yaml
 from scipy import stats as sps
 
-from oca_bench import verdicts as V
-from oca_bench.claims import _claim_count, claims_markdown, table_claims
-from oca_bench.paper import PaperTableError, load_paper_table, validate_paper_table
-from oca_bench.stats import compare_ratio
-from oca_bench.table_render import csv_frame, to_markdown
-from oca_bench.tables import build_table
+from oca_bench.report import verdicts as V
+from oca_bench.report.claims import _claim_count, claims_markdown, table_claims
+from oca_bench.report.paper import PaperTableError, load_paper_table, validate_paper_table
+from oca_bench.report.render import csv_frame, to_markdown
+from oca_bench.report.stats import compare_ratio
+from oca_bench.report.tables import build_table
 
 N = 60  # test pairs, one scene, each its own fragment
 
@@ -220,7 +220,12 @@ def _spec(name: str) -> dict:
         ("ablation_T", "trend_claims", {"gain_pct": -13.0}, "is not the printed change -13.8"),
         ("ablation_T", "trend_claims", {"to": 9}, "to: 9 is not one of param values"),
         ("ablation_T", "trend_claims", {"from": 4}, "from and to are the same value"),
-        ("ablation_T", "trend_claims", {"quote": " "}, "quote must be a non-empty string"),
+        (
+            "ablation_T",
+            "trend_claims",
+            {"quote": " "},
+            "quote=' ': a blank string; expected a non-empty",
+        ),
         ("runtime", "ratio_claims", {"ratio": 1.1}, "is not the printed 0.138 / 0.132"),
         ("runtime", "ratio_claims", {"bound": "at_least"}, "bound"),
     ],

@@ -1,4 +1,4 @@
-"""Usage errors before any work: the schemas of oca_bench.validate on composed configs, the
+"""Usage errors before any work: the schemas of oca_bench.config.schema on composed configs, the
 command-line preflight (Hydra's composition errors, sweeps) and the CLI's one-line exit 2."""
 
 import copy
@@ -6,9 +6,9 @@ import copy
 import pytest
 from e2e_utils import cli, compose_cfg
 
-from oca_bench import validate as V
-from oca_bench.preflight import check_command_line
-from oca_bench.validate import UsageError, available, validate
+from oca_bench.config import schema as V
+from oca_bench.config.preflight import check_command_line
+from oca_bench.config.schema import UsageError, available, validate
 
 EXPERIMENTS = available("experiment")
 

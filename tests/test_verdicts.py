@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
-from oca_bench import tables
-from oca_bench import verdicts as V
+from oca_bench.report import tables
+from oca_bench.report import verdicts as V
 
 NAN = math.nan
 

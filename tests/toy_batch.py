@@ -4,9 +4,9 @@ The scene is the inside of a textured box room with boxes in it, ray-cast exactl
 and its depth come from camera 1, the point cloud is the back-projected depth of a nearby
 camera 2 (in camera 2's frame), so ``T_cam_cloud = T_cam1_world @ T_world_cam2``. GT
 pixel-point pairs are mutual 3D nearest neighbours (< ``radius_3d`` and < ``radius_2d`` px),
-as matr.md §1.3.
+as docs/reference.md M1.3.
 
-The batch is collated by the data layer itself (:class:`oca_bench.data.dataset.PyramidCollate`,
+The batch is collated by the data layer itself (:class:`oca_bench.data.collate.PyramidCollate`,
 i.e. :func:`oca_bench.data.point_pyramid.build_pyramid`); only the neighbour limits are the
 toy's own: with one sample there is no dataset to calibrate on, so each level's limit is the
 0.8 quantile (ceil) of its radius-neighbour counts (:func:`toy_neighbor_limits`).
@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from oca_bench.bench import scale_config
-from oca_bench.data.dataset import PyramidCollate
+from oca_bench.data.collate import PyramidCollate
 from oca_bench.data.point_pyramid import grid_subsample, neighbor_counts
 from oca_bench.geometry import axis_angle_to_R, back_project, invert_T, make_T
 
@@ -144,7 +144,7 @@ def toy_neighbor_limits(
     points: np.ndarray, base_voxel_m: float, radius_factor: float = 2.5
 ) -> list[int]:
     """Per level of the pyramid: ceil of the 0.8 quantile of the radius-neighbour counts on
-    this one sample (80% of the neighbourhoods fit, matr.md §2.3)."""
+    this one sample (80% of the neighbourhoods fit, docs/reference.md M2.3)."""
     pts = [np.asarray(points, np.float32)]
     for i in range(1, NUM_STAGES):
         pts.append(grid_subsample(pts[-1], base_voxel_m * 2**i))

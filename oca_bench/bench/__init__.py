@@ -20,8 +20,8 @@ from pathlib import Path
 
 import torch
 
-from oca_bench import CONF_DIR, default_root
-from oca_bench.atomic import atomic_write_text
+from oca_bench import default_root
+from oca_bench.util.atomic import atomic_write_text
 
 
 def bench_dir() -> Path:
@@ -61,18 +61,7 @@ def scale_config(name: str, overrides: tuple[str, ...] = ()) -> dict:
 
 @functools.lru_cache(maxsize=16)
 def _scale_config(name: str, overrides: tuple[str, ...]) -> dict:
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
+    from oca_bench.config.compose import compose
+    from oca_bench.config.options import plain
 
-    from oca_bench.options import plain
-
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("config", overrides=[f"scale={name}", *overrides])
-    return plain(cfg.scale)
-
-
-def median(xs: list[float]) -> float:
-    s = sorted(xs)
-    n = len(s)
-    return s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
+    return plain(compose([f"scale={name}", *overrides]).scale)

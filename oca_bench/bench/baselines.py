@@ -6,8 +6,8 @@
 Sizes and the skeleton's kwargs come from the composed scale (``oca_bench.bench.scale_config``,
 its ``model`` section; ``--grid`` overrides the coarse grid), the baselines (default: every
 registered adapter, ``oca_bench.models.baselines.available_adapters()``) and their kwargs from
-their configs (``oca_bench.options.load_option("baseline", name)``, ``adapter`` section);
-``--oca`` builds each model with the OCA layer (``oca_bench.oca.OCA()``, the paper's
+their configs (``oca_bench.config.options.load_option("baseline", name)``, ``adapter`` section);
+``--oca`` builds each model with the OCA layer (``oca_bench.oca.layer.OCA()``, the paper's
 defaults). Two-stage baselines are timed in their second (active) stage. The input is one real
 test pair of the scale (:func:`oca_bench.data.sample.sample_batch`: a small generated synthetic
 dataset, paired, calibrated and collated by the data layer; kept under
@@ -20,16 +20,17 @@ from __future__ import annotations
 
 import argparse
 import time
+from statistics import median
 
 import torch
 
-from oca_bench.bench import machine_info, median, sample_cache_dir, scale_config, write_json
+from oca_bench.bench import machine_info, sample_cache_dir, scale_config, write_json
+from oca_bench.config.options import load_option
 from oca_bench.data.sample import sample_batch
 from oca_bench.models.baselines import available_adapters
 from oca_bench.models.baselines.common import count_parameters
 from oca_bench.models.skeleton import I2PSkeleton
-from oca_bench.oca import OCA
-from oca_bench.options import load_option
+from oca_bench.oca.layer import OCA
 
 
 def _to(batch: dict, device: str) -> dict:

@@ -26,10 +26,11 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
+from statistics import median
 
 import numpy as np
 
-from oca_bench.bench import machine_info, median, write_json
+from oca_bench.bench import machine_info, write_json
 
 GEN_BUDGET_S = 60.0
 COLLATE_BUDGET_MS = 150.0
@@ -158,8 +159,9 @@ def main(argv: list[str]) -> dict:
 
     torch.set_num_threads(1)
     from oca_bench.data import point_pyramid as pyramid
-    from oca_bench.data import synthetic
-    from oca_bench.data.dataset import PyramidCollate, build_pair_datasets, calibrate_neighbors
+    from oca_bench.data.build import build_pair_datasets
+    from oca_bench.data.collate import PyramidCollate, calibrate_neighbors
+    from oca_bench.data.synthetic import generator as synthetic
 
     h, w = (int(v) for v in args.hw.split("x"))
     scenes, seqs = 5, 2

@@ -18,8 +18,9 @@ import argparse
 import tempfile
 import time
 from pathlib import Path
+from statistics import median
 
-from oca_bench.bench import machine_info, median, write_json
+from oca_bench.bench import machine_info, write_json
 from oca_bench.data.fingerprint import RACY_S, fingerprint
 
 

@@ -40,14 +40,15 @@ import argparse
 import os
 import time
 from functools import partial
+from statistics import median
 
 import torch
 
 from oca_bench import geometry, metrics
-from oca_bench.bench import machine_info, median, sample_cache_dir, scale_config, write_json
+from oca_bench.bench import machine_info, sample_cache_dir, scale_config, write_json
 from oca_bench.bench.pnp import parse_method
 from oca_bench.data.sample import sample_batches
-from oca_bench.lit import I2PLitModule
+from oca_bench.models.lit import I2PLitModule
 
 PAPER_MATR_S, PAPER_MATR_OCA_S = 0.132, 0.138
 
@@ -251,7 +252,9 @@ def bench_oca_share(
     }
 
 
-OCA_ON = {"enabled": True}  # oca_bench.oca.OCA's defaults (the paper's, conf/oca/default.yaml)
+OCA_ON = {
+    "enabled": True
+}  # oca_bench.oca.layer.OCA's defaults (the paper's, conf/oca/default.yaml)
 
 
 def _module(cfg: dict, oca: dict | None = None) -> I2PLitModule:

@@ -44,12 +44,14 @@ import sys
 import threading
 import time
 from functools import partial
+from statistics import median
 
 import torch
+import torch.nn.functional as F
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from oca_bench.bench import machine_info, median, write_json
-from oca_bench.oca import OCA, SETTINGS_KEYS, oca_literal
+from oca_bench.bench import machine_info, write_json
+from oca_bench.oca.layer import OCA, SETTINGS_KEYS
 
 DEFAULT_SIZES = "252x148x64,252x128x256,1008x512x256,1008x512x64,3072x3072x256:fwd"
 
@@ -92,6 +94,26 @@ def count_macs(fn, x, y, backward: bool) -> int:
     with _GemmCounter() as counter:
         _run_once(fn, x, y, backward)
     return counter.macs
+
+
+def oca_literal(x, y, T=3, tau=0.1, gamma=2.0, omega=0.1):
+    """The paper's equations transcribed literally, materialising X̂ and Ŷ (the reference
+    the layer is timed against).
+
+    Unbatched, no masks. The tests carry their own independent transcription.
+    """
+    x0, y0 = x, y
+    A = F.normalize(x, dim=-1) @ F.normalize(y, dim=-1).T
+    for _ in range(T):
+        xh, yh = F.normalize(x, dim=-1), F.normalize(y, dim=-1)
+        X_hat, Y_hat = xh @ xh.T, yh @ yh.T
+        rho = torch.softmax(gamma * A, dim=1)
+        A = A + tau * (rho @ Y_hat + X_hat @ rho)
+        x, y = (
+            x + tau * torch.softmax(gamma * A, dim=1) @ y,
+            y + tau * torch.softmax(gamma * A.T, dim=1) @ x,
+        )
+    return (1 - omega) * x0 + omega * x, (1 - omega) * y0 + omega * y
 
 
 def _impl(name: str):

@@ -17,9 +17,10 @@ import tempfile
 import time
 from dataclasses import asdict
 from pathlib import Path
+from statistics import median
 
-from oca_bench.bench import machine_info, median, scale_config, write_json
-from oca_bench.data.dataset import PAIR_SETTINGS
+from oca_bench.bench import machine_info, scale_config, write_json
+from oca_bench.data.build import PAIR_SETTINGS
 from oca_bench.data.pairs import PairParams, build_pair_index
 
 
@@ -77,7 +78,7 @@ def main(argv: list[str]) -> dict:
 
 
 def _generate(root: Path, frames: int) -> Path:
-    from oca_bench.data.synthetic import generate
+    from oca_bench.data.synthetic.generator import generate
 
     generate(
         root, "seven_scenes", scenes=1, frames=frames, sequences_per_scene=1, image_hw=(480, 640)

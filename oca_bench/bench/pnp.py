@@ -37,11 +37,12 @@ import argparse
 import os
 import time
 from pathlib import Path
+from statistics import median
 
 import numpy as np
 
 from oca_bench import geometry, metrics
-from oca_bench.bench import machine_info, median, write_json
+from oca_bench.bench import machine_info, write_json
 
 H, W, F = 120, 160, 146.0
 K_CPU = np.array([[F, 0.0, (W - 1) / 2], [0.0, F, (H - 1) / 2], [0.0, 0.0, 1.0]])
@@ -201,32 +202,26 @@ def load_trained(
     """
     import tempfile
 
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    from oca_bench import CONF_DIR
-    from oca_bench.experiment import Experiment
-    from oca_bench.stages import StageCache
+    from oca_bench.config.compose import compose
+    from oca_bench.run.experiment import Experiment
+    from oca_bench.run.stage_cache import StageCache
 
     store = Path(store or tempfile.mkdtemp(prefix="oca_bench_pnp_")).resolve()
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose(
-            "config",
-            overrides=[
-                f"+experiment={experiment}",
-                f"paths.outputs={Path(outputs).resolve()}",
-                f"tracking.uri=sqlite:///{store}/mlflow.db",
-                f"tracking.artifact_root={store}/art",
-                *overrides,
-            ],
-        )
+    cfg = compose(
+        [
+            f"+experiment={experiment}",
+            f"paths.outputs={Path(outputs).resolve()}",
+            f"tracking.uri=sqlite:///{store}/mlflow.db",
+            f"tracking.artifact_root={store}/art",
+            *overrides,
+        ]
+    )
     exp = Experiment(cfg)
     cache = StageCache(exp.cache_dir / "stages")
     for cell in exp.cells:
         if cell.baseline != baseline or cell.variant != variant:
             continue
-        last = exp.chain(cell)
+        last = exp.plan.chain(cell)
         if cache.done(last.key):
             break
     else:
@@ -234,11 +229,11 @@ def load_trained(
     # built with the evaluation's OCA setting (on for the variants evaluated with it), as the
     # evaluation does; OCA has no weights, so the stage's state dict fits either way
     eval_oca = exp.variants[cell.variant]["eval_oca"]
-    module = exp.make_module(last.config, exp.oca_settings() if eval_oca else None)
+    module = exp.make_module(last.config, exp.plan.oca_settings() if eval_oca else None)
     module.load_state_dict(cache.load(last.key)["state_dict"])
     module.eval()
     r = cell.target if role == "target" else role
-    return module, exp.loader(r, exp._split_protocol(r), "test", False, limit), last
+    return module, exp.data.loader(r, exp.data.split_protocol(r), "test", False, limit), last
 
 
 def dump_from_outputs(

@@ -1,11 +1,14 @@
 """Data layer: raw-format readers, synthetic scenes, 2D3D-MATR-style pairs, datasets and collate.
 
-See ``frames`` (readers), ``synthetic`` (generator), ``pairs`` (fragments, overlap, splits,
-cache), ``matr_pkl`` (2D3D-MATR's preprocessed pairs) and ``dataset`` (PairDataset,
-PyramidCollate, calibrate_neighbors, I2PDataModule, build_pair_datasets).
+``frames`` (the ``Frame`` record and the dispatch to ``formats/``: one reader per raw dataset
+and 2D3D-MATR's preprocessed pairs), ``synthetic/`` (the generator), ``pairs`` (fragments,
+overlap, splits, the pair index cache), ``pair_dataset`` (PairDataset), ``collate``
+(PyramidCollate, calibrate_neighbors), ``build`` (build_pair_datasets, the data settings),
+``point_pyramid``, ``sample``, ``texture``, ``fingerprint``, ``names``, ``errors`` and
+``download`` (``python -m oca_bench.data.download``).
 """
 
-from .errors import (
+from oca_bench.data.errors import (
     CorruptImageError,
     DatasetError,
     EmptyFragmentError,
@@ -15,7 +18,7 @@ from .errors import (
     ParseError,
     SkipCounter,
 )
-from .frames import FORMATS, Frame, list_sequences, read_sequence
+from oca_bench.data.frames import FORMATS, Frame, list_sequences, read_sequence
 
 __all__ = [
     "FORMATS",

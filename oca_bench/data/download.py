@@ -13,7 +13,7 @@ What comes from where (addresses checked against public download scripts):
   ``TruongKhang/DeViLoc:scripts/download_7scenes.sh``). A scene zip holds ``<scene>/seq-XX.zip``
   (a second zip level, each holding ``seq-XX/frame-NNNNNN.{color.png,depth.png,pose.txt}``) and
   ``<scene>/TrainSplit.txt``, ``TestSplit.txt``. Produces ``<root>/<scene>/seq-XX/...`` and
-  ``<root>/<scene>/{TrainSplit,TestSplit}.txt`` (:mod:`oca_bench.data.seven_scenes`).
+  ``<root>/<scene>/{TrainSplit,TestSplit}.txt`` (:mod:`oca_bench.data.formats.seven_scenes`).
   Terms: Microsoft Research licence agreement, non-commercial research use only
   (https://www.microsoft.com/en-us/research/project/rgb-d-dataset-7-scenes/).
 - ``tum`` -- TUM RGB-D, one tgz per sequence at
@@ -22,8 +22,8 @@ What comes from where (addresses checked against public download scripts):
   ``KwanWaiPang/MASt3R-SLAM_comment:scripts/download_tum_dynamic.sh``; the older host
   ``vision.in.tum.de`` serves the same paths). The tgz holds ``<sequence>/{rgb.txt, depth.txt,
   groundtruth.txt, rgb/, depth/, ...}``; produces ``<root>/<sequence>/...``
-  (:mod:`oca_bench.data.tum`). Sequences are ``rgbd_dataset_freiburg[123]_<name>``; the paper
-  names none, so the default is a short set common in RGB-D mapping evaluations
+  (:mod:`oca_bench.data.formats.tum`). Sequences are ``rgbd_dataset_freiburg[123]_<name>``; the
+  paper names none, so the default is a short set common in RGB-D mapping evaluations
   (:data:`TUM_DEFAULT`: fr1 desk, desk2, room, fr2 xyz, fr3 long_office_household).
   Terms: CC BY 4.0 (https://cvg.cit.tum.de/data/datasets/rgbd-dataset).
 - ``rgbd_v2`` -- RGB-D Scenes Dataset v2 (University of Washington): two whole-dataset archives
@@ -33,17 +33,18 @@ What comes from where (addresses checked against public download scripts):
   sit under a top folder ``rgbd-scenes-v2/`` (``rgbd-scenes-v2/imgs/scene_XX/NNNNN-{color,
   depth}.png``, ``rgbd-scenes-v2/pc/XX.{ply,pose,label}``: the member patterns of a public
   extractor, and the ``rgbd-scenes-v2_imgs/rgbd-scenes-v2/imgs/scene_01/`` paths of many users;
-  reference/datasets.md 4.4), which is stripped when present: produces
-  ``<root>/imgs/scene_XX/`` and ``<root>/pc/XX.*`` (:mod:`oca_bench.data.rgbd_v2`). ``--scenes``
-  picks which of scene_01 ... scene_14 to unpack; the archives are fetched whole once. Terms: we
+  docs/reference.md D4.4), which is stripped when present: produces
+  ``<root>/imgs/scene_XX/`` and ``<root>/pc/XX.*`` (:mod:`oca_bench.data.formats.rgbd_v2`).
+  ``--scenes`` picks which of scene_01 ... scene_14 to unpack; the archives are fetched whole
+  once. Terms: we
   found no licence text for it (not verified on the page itself); the dataset's paper is Lai, Bo,
   Fox, "Unsupervised Feature Learning for 3D Scene Labeling", ICRA 2014 (cite it) -- check
   https://rgbd-dataset.cs.washington.edu/dataset/rgbd-scenes-v2/ before redistributing.
 - ``scannet`` -- not downloaded: ScanNet is released only to users who sign its Terms of Use and
   get the official download script from the maintainers (``ScanNet/ScanNet:README.md``). The
   command prints the steps (:func:`scannet_instructions`), including the SensReader export to
-  ``<root>/sceneXXXX_XX/{color,depth,pose,intrinsic}`` that :mod:`oca_bench.data.scannet` reads,
-  and exits 0.
+  ``<root>/sceneXXXX_XX/{color,depth,pose,intrinsic}`` that :mod:`oca_bench.data.formats.scannet`
+  reads, and exits 0.
 
 Checksums: no published checksums were found for any of these archives (searched public code;
 the download pages themselves were not reachable from here), so :data:`CHECKSUMS` holds ``None``
@@ -94,7 +95,6 @@ from __future__ import annotations
 import argparse
 import errno
 import filecmp
-import hashlib
 import http.client
 import logging
 import os
@@ -114,7 +114,9 @@ from urllib.request import Request, urlopen
 
 from tqdm.auto import tqdm
 
-from oca_bench.atomic import atomic_write_text
+from oca_bench.util.atomic import atomic_write_text
+from oca_bench.util.errors import UsageError
+from oca_bench.util.keys import file_digest
 
 log = logging.getLogger("oca_bench.data.download")
 
@@ -184,10 +186,6 @@ class ManualDownloadError(DownloadError):
     """The dataset cannot be fetched automatically (ScanNet); the message says how to get it."""
 
 
-class UsageError(ValueError):
-    """An unknown dataset or scene name (the CLI exits 2)."""
-
-
 class _Interrupted(Exception):
     """The transfer stopped early; the ``.part`` file can be resumed."""
 
@@ -238,17 +236,9 @@ def parse_digest(expected: str) -> tuple[str, str]:
     return algo, hexdigest
 
 
-def file_digest(path: Path, algo: str) -> str:
-    """Hex digest of a file, read in chunks."""
-    h = hashlib.new(algo)
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(CHUNK), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def move_aside(path: Path) -> Path:
-    """Rename a bad file to ``<name>.bad`` (replacing an older one) so it is never reused."""
+def rename_bad(path: Path) -> Path:
+    """Rename a bad file to ``<name>.bad`` (replacing an older one) so it is never reused (unlike
+    :func:`oca_bench.util.atomic.move_aside`, which quarantines a folder and keeps every one)."""
     bad = path.with_name(path.name + ".bad")
     os.replace(path, bad)
     return bad
@@ -262,7 +252,7 @@ def verify_file(path: Path, expected: str | None) -> None:
     algo, want = parse_digest(expected)
     got = file_digest(path, algo)
     if got != want:
-        bad = move_aside(path)
+        bad = rename_bad(path)
         raise ChecksumError(
             f"{path}: checksum mismatch, expected {algo} {want}, got {got} (moved aside to {bad})"
         )
@@ -429,7 +419,12 @@ def download_file(url: str, dest: Path, expected: str | None = None, retries: in
 
 def safe_member(label: str, name: str) -> PurePosixPath:
     """The relative path of archive member ``name``; :class:`UnsafeArchiveError` if it is
-    absolute or has a ``..`` part (backslashes count as separators)."""
+    absolute or has a ``..`` part (backslashes count as separators).
+
+    Not ``tarfile``'s ``filter="data"``: that one strips a leading ``/`` instead of refusing,
+    lets a ``..`` that stays inside the destination and in-tree links through, and has no
+    counterpart for zips; :func:`_members` streams both formats through this one check (and
+    refuses every link) so that :func:`extract` can map, budget and de-duplicate members."""
     norm = name.replace("\\", "/")
     parts = PurePosixPath(norm).parts
     if norm.startswith("/") or re.match(r"^[A-Za-z]:", norm) or ".." in parts:
@@ -718,7 +713,7 @@ ScanNet is not downloaded automatically: it is released only to users who accept
          --output_path {root}/scene0000_00 --export_color_images --export_depth_images \\
          --export_poses --export_intrinsics
   4. That gives {root}/sceneXXXX_XX/{{color/<i>.jpg, depth/<i>.png, pose/<i>.txt,
-     intrinsic/intrinsic_depth.txt}}, the layout oca_bench.data.scannet reads.
+     intrinsic/intrinsic_depth.txt}}, the layout oca_bench.data.formats.scannet reads.
 Nothing was downloaded."""
 
 
@@ -871,7 +866,7 @@ def unpack_scene(
         try:
             rels = dataset_info(name).unpack(scene, archives, staging, max_bytes)
         except CorruptArchiveError as e:
-            bad = move_aside(e.path) if e.path.is_file() else e.path
+            bad = rename_bad(e.path) if e.path.is_file() else e.path
             raise DownloadError(
                 f"{e} (moved aside to {bad}; run again to download it again)"
             ) from None

@@ -182,7 +182,7 @@ def _load_cache(path: Path) -> dict[str, list]:
 
 
 def _save_cache(path: Path, root: str, files: dict[str, list]) -> None:
-    from oca_bench.atomic import atomic_write_text
+    from oca_bench.util.atomic import atomic_write_text
 
     text = json.dumps({"version": CACHE_VERSION, "root": root, "files": files})
     try:

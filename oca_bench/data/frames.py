@@ -1,6 +1,6 @@
 """RGB-D frames with poses, read from the raw formats of 7-Scenes, TUM, ScanNet, RGB-D Scenes v2.
 
-Public contract (DESIGN.md):
+Public contract (docs/design.md "Public names"):
 
 - :class:`Frame`: ``rgb`` (H, W, 3) uint8, ``depth_m`` (H, W) float32 with 0 = invalid,
   ``K`` (3, 3) float64 for that image, ``T_world_cam`` (4, 4) float64 camera -> world,
@@ -41,9 +41,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from oca_bench.geometry import is_rigid
-
-from .errors import (
+from oca_bench.data.errors import (
     CorruptImageError,
     DatasetError,
     ImageSizeError,
@@ -54,9 +52,10 @@ from .errors import (
     check_on_bad_frame,
     handle,
 )
+from oca_bench.geometry import is_rigid
 
-# the raw formats, one reader module each: the one list of dataset keys (oca_bench.paper checks
-# the paper tables' source / target against it)
+# the raw formats, one reader module each: the one list of dataset keys (oca_bench.report.paper
+# checks the paper tables' source / target against it)
 FORMATS = ("seven_scenes", "tum", "scannet", "rgbd_v2")
 INTRINSICS_FILE = "camera-intrinsics.txt"
 RIGID_ATOL = 5e-3
@@ -122,7 +121,7 @@ class FrameRef:
 def format_module(fmt: str):
     if fmt not in FORMATS:
         raise ValueError(f"unknown raw format {fmt!r}; expected one of {FORMATS}")
-    return importlib.import_module(f"oca_bench.data.{fmt}")
+    return importlib.import_module(f"oca_bench.data.formats.{fmt}")
 
 
 def list_sequences(fmt: str, root: str | Path) -> list[str]:
@@ -289,19 +288,6 @@ def load_frame(ref: FrameRef, expected_hw: tuple[int, int] | None = None) -> Fra
     )
 
 
-def image_size(path: str | Path) -> tuple[int, int]:
-    """(H, W) of a PNG from its header (no decoding); falls back to decoding other files."""
-    data = b""
-    if Path(path).is_file():
-        with open(path, "rb") as f:
-            data = f.read(32)
-    if data.startswith(_PNG_SIG) and len(data) >= 24:
-        w = int.from_bytes(data[16:20], "big")
-        h = int.from_bytes(data[20:24], "big")
-        return h, w
-    return read_depth_raw(path).shape
-
-
 def png_size(path: str | Path) -> tuple[int, int] | None:
     """(H, W) from a PNG's IHDR header; None when the file is missing or has no PNG header."""
     try:
@@ -430,10 +416,6 @@ def read_K_file(path: str | Path) -> np.ndarray:
     if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ParseError(p, f"intrinsics are not a valid camera matrix: {K.tolist()}")
     return K
-
-
-def optional_K(path: Path, default: np.ndarray) -> np.ndarray:
-    return read_K_file(path) if path.is_file() else default
 
 
 def write_K_file(path: str | Path, K: np.ndarray, homogeneous: bool = False) -> None:

@@ -9,7 +9,7 @@ RGB-D V2). A synthetic config (``synthetic: true``) writes and reads one of the 
 is, by default, the dataset that format emulates (``dataset: ${.format}``).
 
 - ``dataset_name(data) -> str``: the dataset of a data config or of the ``data`` part of a data
-  identity (:meth:`oca_bench.data_roles.DataRoles.identity`), which leaves ``dataset`` out
+  identity (:meth:`oca_bench.run.data_roles.DataRoles.identity`), which leaves ``dataset`` out
   where it equals ``format`` (so the raw and synthetic configs keep the keys they had).
 """
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from .frames import FORMATS
+from oca_bench.data.frames import FORMATS
 
 DATASETS = tuple(FORMATS)  # seven_scenes, tum, scannet, rgbd_v2: the raw formats' datasets
 DATA_FORMATS = (*FORMATS, "matr_pkl")  # the raw readers and 2D3D-MATR's pickled pairs

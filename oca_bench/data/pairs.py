@@ -60,7 +60,6 @@ Building it shows a progress bar over the frames read (:func:`progress_bar`; on 
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -73,11 +72,15 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from oca_bench.geometry import back_project, invert_T, transform
-
-from .errors import DatasetError, EmptyFragmentError, SkipCounter, check_on_bad_frame, handle
-from .fingerprint import fingerprint
-from .frames import (
+from oca_bench.data.errors import (
+    DatasetError,
+    EmptyFragmentError,
+    SkipCounter,
+    check_on_bad_frame,
+    handle,
+)
+from oca_bench.data.fingerprint import fingerprint
+from oca_bench.data.frames import (
     Frame,
     FrameRef,
     format_module,
@@ -86,8 +89,10 @@ from .frames import (
     list_sequences,
     load_frame,
 )
-from .names import SPLIT_PROTOCOLS
-from .point_pyramid import grid_subsample
+from oca_bench.data.names import SPLIT_PROTOCOLS
+from oca_bench.data.point_pyramid import grid_subsample
+from oca_bench.geometry import back_project, invert_T, transform
+from oca_bench.util.keys import json_sha256
 
 log = logging.getLogger("oca_bench.data")
 
@@ -399,10 +404,6 @@ def _inputs(fmt, root, protocol, params, on_bad_frame, val_fraction, finetune_ra
     }
 
 
-def _hash(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()
-
-
 def build_pair_index(
     fmt: str,
     root: str | Path,
@@ -435,10 +436,10 @@ def build_pair_index(
         finetune_ratio,
         temporal_fractions,
     )
-    inputs_id = _hash(inputs)
+    inputs_id = json_sha256(inputs)
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    key = _hash({**inputs, "fingerprint": fingerprint(root, cache_dir)["sha256"]})
+    key = json_sha256({**inputs, "fingerprint": fingerprint(root, cache_dir)["sha256"]})
     final = cache_dir / f"pairs-{fmt}-{key[:16]}"
     hold_pair_index(final)  # before reading it: no other run removes it while this one reads
     index = _load_index(final, key)

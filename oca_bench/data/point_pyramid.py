@@ -6,7 +6,7 @@
   sorted by distance, padded with ``len(support)`` and truncated to ``limit`` (vision3d's
   radius_neighbors; a neighbour counts when its distance is strictly below the radius, as
   nanoflann and scipy's ``distance_upper_bound``).
-- :func:`build_pyramid`: the four lists of 2D3D-MATR's collate (reference/matr.md 2.3).
+- :func:`build_pyramid`: the four lists of 2D3D-MATR's collate (docs/reference.md M2.3).
 
 Two backends give the same lists (:func:`backend` says which one runs):
 
@@ -59,7 +59,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 try:  # the compiled radius-neighbour kernel (_radius.cpp), built by `pip install`
-    from . import _radius
+    from oca_bench.data import _radius
 except ImportError:  # not built (no C++ compiler at install time): the numpy / scipy / Open3D path
     _radius = None
 
@@ -362,7 +362,7 @@ def build_pyramid(
     neighbor_limits: list[int] | None,
     timings: dict[str, float] | None = None,
 ) -> dict[str, list[np.ndarray]]:
-    """2D3D-MATR's graph pyramid (reference/matr.md 2.3).
+    """2D3D-MATR's graph pyramid (docs/reference.md M2.3).
 
     Returns ``points_list`` [num_stages x (N_i, 3)] (level 0 = ``points``, level i >= 1 = grid
     subsampling of level i-1 at ``base_voxel_m * 2**i``), ``neighbors_list`` [num_stages x

@@ -1,12 +1,12 @@
 """A few real batches for a scale, through the data path (benchmarks, quick checks).
 
 ``sample_batches(scale_cfg, n, seed=0) -> list[dict]`` generates a tiny synthetic 7-Scenes-like
-dataset (:func:`oca_bench.data.synthetic.ensure_synthetic`: one room, two sequences, about
+dataset (:func:`oca_bench.data.synthetic.cache.ensure_synthetic`: one room, two sequences, about
 enough frames for ``n`` test pairs at the scale's fragment settings, :func:`frames_for`),
-builds its pairs (:func:`oca_bench.data.dataset.build_source_datasets`, the scale's ``data``
+builds its pairs (:func:`oca_bench.data.build.build_source_datasets`, the scale's ``data``
 section, no augmentation), calibrates the neighbour limits on its training split
-(:func:`~oca_bench.data.dataset.calibrate_neighbors`) and collates ``n`` evenly spaced test
-pairs with :class:`~oca_bench.data.dataset.PyramidCollate`: the batches an evaluation of that
+(:func:`~oca_bench.data.collate.calibrate_neighbors`) and collates ``n`` evenly spaced test
+pairs with :class:`~oca_bench.data.collate.PyramidCollate`: the batches an evaluation of that
 scale sees (with GT pixel-point pairs). ``sample_batch(scale_cfg, seed)`` is the first of them.
 
 ``scale_cfg`` is a composed ``scale`` node as a plain dict (its ``data`` section is read;
@@ -64,7 +64,8 @@ def sample_batch(scale_cfg: Mapping, seed: int = 0, **kw) -> dict:
 def _sample(
     scale_cfg: Mapping, n: int, seed: int, work: Path, domain: str, calibration_samples: int
 ) -> list[dict]:
-    from .dataset import PyramidCollate, build_source_datasets, calibrate_neighbors
+    from oca_bench.data.build import build_source_datasets
+    from oca_bench.data.collate import PyramidCollate, calibrate_neighbors
 
     data = dict(scale_cfg["data"])
     h, w = (int(v) for v in data["image_hw"])

@@ -55,7 +55,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .frames import Frame, index_sequence, iter_frames, list_sequences
+from oca_bench.data.frames import Frame, index_sequence, iter_frames, list_sequences
 
 REL_TOL = 0.005  # relative RMS residual of the local plane fit above which depth is not smooth
 WINDOW = 5  # the plane fit's window (pixels)

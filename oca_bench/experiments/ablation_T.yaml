@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 7 (reference/oca_paper.tex, label table:exp_ab_1).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 7, LaTeX label table:exp_ab_1.
 name: ablation_T
 paper_label: Table 7
 tex_label: "table:exp_ab_1"

@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 9 (reference/oca_paper.tex, label table:exp_ab_3).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 9, LaTeX label table:exp_ab_3.
 name: ablation_gamma
 paper_label: Table 9
 tex_label: "table:exp_ab_3"

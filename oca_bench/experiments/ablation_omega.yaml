@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 10 (reference/oca_paper.tex, label table:exp_ab_4).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 10, LaTeX label table:exp_ab_4.
 name: ablation_omega
 paper_label: Table 10
 tex_label: "table:exp_ab_4"

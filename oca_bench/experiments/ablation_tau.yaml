@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 8 (reference/oca_paper.tex, label table:exp_ab_2).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 8, LaTeX label table:exp_ab_2.
 name: ablation_tau
 paper_label: Table 8
 tex_label: "table:exp_ab_2"

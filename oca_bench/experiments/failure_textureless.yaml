@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Fig. 8 (reference/oca_paper.tex, label fig:vis_app_failure).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Fig. 8, LaTeX label fig:vis_app_failure.
 name: failure_textureless
 paper_label: Fig. 8
 tex_label: "fig:vis_app_failure"

@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 2 (reference/oca_paper.tex, label table:exp_2).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 2, LaTeX label table:exp_2.
 name: fine_tuning_rgbd_v2
 paper_label: Table 2
 tex_label: "table:exp_2"

@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 4 (reference/oca_paper.tex, label table:exp_4).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 4, LaTeX label table:exp_4.
 name: fine_tuning_scannet
 paper_label: Table 4
 tex_label: "table:exp_4"

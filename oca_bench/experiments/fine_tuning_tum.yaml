@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 3 (reference/oca_paper.tex, label table:exp_3).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 3, LaTeX label table:exp_3.
 name: fine_tuning_tum
 paper_label: Table 3
 tex_label: "table:exp_3"

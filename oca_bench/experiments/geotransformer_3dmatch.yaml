@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, appendix Table 13 (reference/oca_paper.tex, label tab:ape_1).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), appendix Table 13, LaTeX label tab:ape_1.
 name: geotransformer_3dmatch
 paper_label: Table 13
 tex_label: "tab:ape_1"

@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 12 (reference/oca_paper.tex, label table:exp_extend_1).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 12, LaTeX label table:exp_extend_1.
 name: prior_knowledge
 paper_label: Table 12
 tex_label: "table:exp_extend_1"

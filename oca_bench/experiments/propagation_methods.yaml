@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 6 (reference/oca_paper.tex, label table:exp_6).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 6, LaTeX label table:exp_6.
 name: propagation_methods
 paper_label: Table 6
 tex_label: "table:exp_6"

@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 11 (reference/oca_paper.tex, label table:exp_ab_5).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 11, LaTeX label table:exp_ab_5.
 name: runtime
 paper_label: Table 11
 tex_label: "table:exp_ab_5"

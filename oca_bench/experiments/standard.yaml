@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 1 (reference/oca_paper.tex, label table:exp_1).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 1, LaTeX label table:exp_1.
 name: standard
 paper_label: Table 1
 tex_label: "table:exp_1"

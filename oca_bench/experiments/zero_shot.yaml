@@ -1,4 +1,4 @@
-# Published numbers of the OCA paper, Table 5 (reference/oca_paper.tex, label table:exp_5).
+# Published numbers of the OCA paper (An et al., "OCA: ODE-Driven Cross-Attention for Image-to-Point-Cloud Registration"), Table 5, LaTeX label table:exp_5.
 name: zero_shot
 paper_label: Table 5
 tex_label: "table:exp_5"

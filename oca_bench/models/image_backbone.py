@@ -1,4 +1,4 @@
-"""Image backbone of 2D3D-MATR: ResNet-style encoder + FPN decoder (reference/matr.md §2.2).
+"""Image backbone of 2D3D-MATR: ResNet-style encoder + FPN decoder (docs/reference.md M2.2).
 
 GroupNorm + LeakyReLU(0.2) everywhere; convolutions keep their bias. With channels (c0, c1, c2)
 = (128, 256, 512) (paper scale):

@@ -1,4 +1,4 @@
-"""Multi-scale image patch pyramid after the fusion transformer (reference/matr.md §2.5).
+"""Multi-scale image patch pyramid after the fusion transformer (docs/reference.md M2.5).
 
 The Gh x Gw image tokens are reshaped to a map; level 0 = that map, level l >= 1 = a stride-2
 BasicBlock on level l-1; each level gets its own 1x1 conv. Nodes are the flattened levels
@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .image_backbone import BasicBlock
+from oca_bench.models.image_backbone import BasicBlock
 
 
 def level_grids(grid_hw: tuple[int, int], num_levels: int) -> list[tuple[int, int]]:

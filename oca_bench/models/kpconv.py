@@ -1,4 +1,4 @@
-"""Rigid KPConv in plain PyTorch (gather + einsum; reference/matr.md §2.3, §7).
+"""Rigid KPConv in plain PyTorch (gather + einsum; docs/reference.md M2.3, M7).
 
 For a query q with support neighbours s_h (index ``N_s`` = padding, placed at 1e6):
     w_hk = max(0, 1 - ||(s_h - q) - k_k|| / sigma)
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .image_backbone import LEAKY_SLOPE, num_groups
+from oca_bench.models.image_backbone import LEAKY_SLOPE, num_groups
 
 PAD_COORD = 1e6
 

@@ -1,4 +1,4 @@
-"""Coarse and fine matching of 2D3D-MATR (inference only; reference/matr.md §2.8-§2.9).
+"""Coarse and fine matching of 2D3D-MATR (inference only; docs/reference.md M2.8-M2.9).
 
 - ``coarse_mutual_topk``: on the valid nodes, mutual top-k by smallest feature distance, keep
   pairs with distance <= threshold; if that leaves fewer than n = min(num_correspondences,

@@ -1,4 +1,4 @@
-"""Image patches, point patches and the ground-truth patch correspondences (matr.md §2.6-§2.7).
+"""Image patches, point patches and GT patch correspondences (docs/reference.md M2.6-M2.7).
 
 - ``image_patches(image_hw, grid_hw, num_levels, stride)``: level l splits the image into a
   (Gh/2^l) x (Gw/2^l) grid of blocks and keeps every ``stride``-th pixel of a block in each
@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from .image_pyramid import level_grids
+from oca_bench.models.image_pyramid import level_grids
 
 
 @lru_cache(maxsize=16)

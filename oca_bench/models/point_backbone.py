@@ -1,4 +1,4 @@
-"""KPConv-FPN point backbone of 2D3D-MATR, 4 stages (reference/matr.md §2.3).
+"""KPConv-FPN point backbone of 2D3D-MATR, 4 stages (docs/reference.md M2.3).
 
 Channels with ``init_dim`` = d (paper 64): stage 0 KPConvBlock in->d, KPRes d->2d;
 stage 1 strided 2d->2d, 2d->4d, 4d->4d; stage 2 strided 4d->4d, 4d->8d, 8d->8d; stage 3 strided
@@ -11,7 +11,7 @@ are computed once per forward.
 
 forward(feats (N, C_in), points_list, neighbors_list, subsampling_list, upsampling_list) ->
 {"fine": (N_0, fine_dim), "coarse": (N_3, 16 d)}. The lists follow the batch contract
-(oca_bench.data.dataset.PyramidCollate): neighbour indices padded with the support size.
+(oca_bench.data.collate.PyramidCollate): neighbour indices padded with the support size.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import warnings
 import torch
 from torch import nn
 
-from .kpconv import (
+from oca_bench.models.kpconv import (
     PAD_COORD,
     KPConv,
     KPConvBlock,

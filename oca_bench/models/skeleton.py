@@ -1,6 +1,6 @@
 """The shared I2P skeleton: 2D3D-MATR in plain PyTorch with baseline hooks and the OCA slot.
 
-Pipeline (reference/matr.md §2; hook names from ``baselines/base.py``)::
+Pipeline (docs/reference.md M2; hook names from ``baselines/base.py``)::
 
     image (1, 3, H, W) -> [grey] - mean -> ImageBackbone
         -> fine (1, C_f, H, W), coarse (1, C, H/8, W/8)
@@ -14,7 +14,7 @@ Pipeline (reference/matr.md §2; hook names from ``baselines/base.py``)::
         -> pixel-point correspondences
 
 ``I2PSkeleton.forward(batch, compute_gt=None, match=None, generator=None) -> out`` with the
-batch of ``oca_bench.data.dataset.PyramidCollate`` (batch size 1). ``out`` holds every key
+batch of ``oca_bench.data.collate.PyramidCollate`` (batch size 1). ``out`` holds every key
 listed in ``baselines/base.py`` plus, with ``match``: "coarse_img_idx", "coarse_pcd_idx",
 "coarse_scores" (M,), "corr_uv" (C, 2) int64 pixels (u, v), "corr_pixel" (C,),
 "corr_point_idx" (C,), "corr_points" (C, 3) cloud frame, "corr_scores" (C,); with an OCA layer
@@ -23,7 +23,7 @@ that traces, "oca_trace" (list over its steps k = 0..T of dicts "entropy", "top1
 "generator" (the ``torch.Generator`` given, if any: the loss and the adapters draw from it).
 ``I2PSkeleton.loss(out, batch) -> {"loss", "coarse_loss", "fine_loss", <adapter extras>}``.
 
-The OCA layer (``oca=``, e.g. ``oca_bench.oca.build_oca(settings)``) is given at construction
+The OCA layer (``oca=``, e.g. ``oca_bench.oca.layer.build_oca(settings)``) is given at construction
 and fixed; it has no parameters or buffers, so a state dict of the model with OCA loads into
 the model without it and back (strict). Evaluating a checkpoint with other OCA settings = a
 new skeleton with that layer + ``load_state_dict``. Node masks, point patches, GT node pairs
@@ -36,15 +36,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..losses import MatrLoss
-from .baselines.base import BaselineAdapter, build_adapter
-from .image_backbone import ImageBackbone
-from .image_pyramid import ImagePyramid, level_grids
-from .matching import coarse_mutual_topk, fine_matching
-from .patches import image_patches
-from .point_backbone import PointBackbone
-from .skeleton_nodes import apply_oca, gt_nodes, node_partition
-from .transformer import FusionTransformer
+from oca_bench.models.baselines.base import BaselineAdapter, build_adapter
+from oca_bench.models.image_backbone import ImageBackbone
+from oca_bench.models.image_pyramid import ImagePyramid, level_grids
+from oca_bench.models.losses import MatrLoss
+from oca_bench.models.matching import coarse_mutual_topk, fine_matching
+from oca_bench.models.patches import image_patches
+from oca_bench.models.point_backbone import PointBackbone
+from oca_bench.models.skeleton_nodes import apply_oca, gt_nodes, node_partition
+from oca_bench.models.transformer import FusionTransformer
 
 LUMINANCE = (0.2125, 0.7154, 0.0721)  # skimage rgb2gray, as 2D3D-MATR's loader
 REQUIRED_KEYS = ("image", "points", "feats", "points_list", "neighbors_list")

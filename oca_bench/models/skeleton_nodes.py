@@ -9,7 +9,11 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .patches import gt_node_correspondences, image_node_mask, point_to_node_partition
+from oca_bench.models.patches import (
+    gt_node_correspondences,
+    image_node_mask,
+    point_to_node_partition,
+)
 
 
 def node_partition(
@@ -84,7 +88,7 @@ def apply_oca(oca: nn.Module, out: dict, use_masks: bool) -> dict:
 
     Reads ``out``: "img_feats_c" (N_img, d), "pcd_feats_c" (Nc, d) and, with ``use_masks``,
     "img_node_mask" (N_img,) / "pcd_node_mask" (Nc,) (invalid nodes are left out of OCA). A
-    layer with ``refine`` (``oca_bench.oca.OCA``) is called through it, any other module as
+    layer with ``refine`` (``oca_bench.oca.layer.OCA``) is called through it, any other module as
     ``oca(x, y, [x_mask, y_mask]) -> (x, y)``.
 
     Returns:

@@ -1,4 +1,4 @@
-"""Cross-modal fusion transformer of 2D3D-MATR (reference/matr.md §2.4).
+"""Cross-modal fusion transformer of 2D3D-MATR (docs/reference.md M2.4).
 
 - Fourier positional embedding: [x, sin(2^f x), cos(2^f x)] for f = 0..9 (no pi), per coordinate;
   2D: the normalised (row, col) grid in [0, 1] (42 dims); 3D: node xyz minus their mean (63 dims);

@@ -7,7 +7,7 @@ from toy_batch import skeleton_kwargs, toy_batch_for_scale
 
 from oca_bench.models.baselines.common import count_parameters
 from oca_bench.models.skeleton import I2PSkeleton
-from oca_bench.oca import OCA
+from oca_bench.oca.layer import OCA
 
 SMALL = skeleton_kwargs("smoke")
 ADAPTER_KW = {"ldf_i2p": {"min_detected": 10}, "bridge": {}, "ca_i2p": {}, "flow_i2p": {}}

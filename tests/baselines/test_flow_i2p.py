@@ -9,7 +9,7 @@ from oca_bench.models.baselines.flow_i2p import CFlowLayer, FlowI2PAdapter
 
 
 def literal_cflow(x_img, x_pcd, z_img, z_pcd, tau, eps, self_term=True):
-    """(C, n) matrices; explicit inverse in float64, torch.cov, as written in baselines.md §1."""
+    """(C, n) matrices; explicit inverse in float64, torch.cov, as in docs/reference.md B1."""
     c = z_img.shape[0]
     zi, zp = z_img.double(), z_pcd.double()
     s_i, s_p = torch.cov(zi), torch.cov(zp)

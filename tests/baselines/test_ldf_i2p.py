@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import torch
 
-from oca_bench.losses import circle_loss
 from oca_bench.models.baselines import build_adapter
 from oca_bench.models.baselines.ldf_i2p import (
     LDFI2PProxyAdapter,
@@ -12,6 +11,7 @@ from oca_bench.models.baselines.ldf_i2p import (
     keypoint_scores,
     shi_tomasi_corners,
 )
+from oca_bench.models.losses import circle_loss
 
 K = np.array([[100.0, 0, 20.0], [0, 100.0, 16.0], [0, 0, 1]])
 

@@ -8,10 +8,11 @@ import inspect
 import pytest
 import yaml
 
-from oca_bench import CONF_DIR, paper
+from oca_bench import CONF_DIR
+from oca_bench.config.options import available
 from oca_bench.models.baselines import BaselineAdapter, adapter_class, available_adapters
 from oca_bench.models.baselines.base import check_adapter_class, register_adapter
-from oca_bench.options import available
+from oca_bench.report import paper
 
 PAPER_ORDER = ("matr", "flow_i2p", "bridge", "ca_i2p", "ldf_i2p")
 COMPARED = ("diff_reg",)  # Table 6's Diff-Reg: a compared method, after the paper's five

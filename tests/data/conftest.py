@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from oca_bench.data import synthetic
 from oca_bench.data.frames import Frame, make_K, nominal_K
+from oca_bench.data.synthetic import generator as synthetic
 from oca_bench.geometry import axis_angle_to_R, make_T
 
 HW = (48, 64)

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from conftest import HW, random_frames
 
-from oca_bench.data import rgbd_v2, scannet, seven_scenes, tum
 from oca_bench.data.errors import (
     CorruptImageError,
     DatasetError,
@@ -18,6 +17,7 @@ from oca_bench.data.errors import (
     ParseError,
     SkipCounter,
 )
+from oca_bench.data.formats import rgbd_v2, scannet, seven_scenes, tum
 from oca_bench.data.frames import encode_depth, read_sequence, write_png
 
 SEQ = "chess/seq-01"

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from conftest import random_frames
 
-from oca_bench.data import download, frames, rgbd_v2, seven_scenes, tum
+from oca_bench.data import download, frames
 from oca_bench.data.download import (
     ChecksumError,
     DownloadError,
@@ -30,6 +30,7 @@ from oca_bench.data.download import (
     download_dataset,
     main,
 )
+from oca_bench.data.formats import rgbd_v2, seven_scenes, tum
 
 TUM_SEQ = "rgbd_dataset_freiburg1_desk"
 K_TUM = (525.0, 525.0, 319.5, 239.5)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import FORMATS, HW, random_frames
 
-from oca_bench.data import rgbd_v2, scannet, seven_scenes, tum
+from oca_bench.data.formats import rgbd_v2, scannet, seven_scenes, tum
 from oca_bench.data.frames import (
     list_sequences,
     make_K,

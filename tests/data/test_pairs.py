@@ -13,16 +13,11 @@ import torch
 from conftest import HW
 
 from oca_bench.data import pairs as pairs_mod
-from oca_bench.data.dataset import (
-    I2PDataModule,
-    PairDataset,
-    PyramidCollate,
-    build_pair_datasets,
-    build_source_datasets,
-    gt_correspondences,
-)
+from oca_bench.data.build import build_pair_datasets, build_source_datasets
+from oca_bench.data.collate import PyramidCollate
 from oca_bench.data.errors import EmptyFragmentError, MissingFileError, ParseError
 from oca_bench.data.frames import FrameRef, load_frame
+from oca_bench.data.pair_dataset import PairDataset, gt_correspondences
 from oca_bench.data.pairs import PairParams, build_pair_index, finetune_split, split_segments
 from oca_bench.geometry import invert_T, project, transform
 
@@ -252,7 +247,7 @@ def test_pair_building_shows_a_progress_bar(tiny_datasets, tmp_path, monkeypatch
 
 
 def literal_gt_corr(points, depth, K, T, r3, r2):
-    """matr.md 1.3 by brute force: mutual nearest neighbours, 3D and 2D gates."""
+    """docs/reference.md M1.3 by brute force: mutual nearest neighbours, 3D and 2D gates."""
     v, u = np.nonzero(depth > 0)
     z = depth[v, u].astype(np.float64)
     pix = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], 1)
@@ -332,7 +327,7 @@ def test_sample_contract(seven_datasets):
 
 def test_gt_correspondences_can_be_left_out(seven_datasets):
     """For losses that do not use them; the rest of the sample and the collate are unchanged."""
-    from oca_bench.data.dataset import PairDataset
+    from oca_bench.data.pair_dataset import PairDataset
 
     ds = seven_datasets["test"]
     lean = PairDataset(
@@ -368,11 +363,15 @@ def test_augmentation_keeps_the_geometry(seven_datasets):
     assert not np.allclose(moved[0][:10], moved[1][:10])  # a new draw each time
 
 
-def test_data_module_loaders(seven_datasets):
-    dm = I2PDataModule(seven_datasets, PyramidCollate(4, 0.08, 2.5, [8, 8, 8, 8]))
-    batch = next(iter(dm.test_dataloader()))
+def test_loaders_with_the_pyramid_collate(seven_datasets):
+    from torch.utils.data import DataLoader
+
+    collate = PyramidCollate(4, 0.08, 2.5, [8, 8, 8, 8])
+    test = DataLoader(seven_datasets["test"], batch_size=1, collate_fn=collate)
+    batch = next(iter(test))
     assert batch["image"].shape == (1, 3, *HW) and isinstance(batch["points_list"][3], torch.Tensor)
-    assert len(list(dm.train_dataloader())) == len(seven_datasets["train"])
+    train = DataLoader(seven_datasets["train"], batch_size=1, shuffle=True, collate_fn=collate)
+    assert len(list(train)) == len(seven_datasets["train"])
 
 
 def test_matr_pkl_reads_the_same_pairs(seven_datasets, tmp_path):

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from oca_bench.data import rgbd_v2, seven_scenes, tum
 from oca_bench.data.errors import ParseError
+from oca_bench.data.formats import rgbd_v2, seven_scenes, tum
 from oca_bench.data.frames import parse_matrix
 
 SETTINGS = settings(max_examples=60, deadline=None)

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from oca_bench.data import point_pyramid as pyramid
-from oca_bench.data.dataset import PyramidCollate, calibrate_neighbors
+from oca_bench.data.collate import PyramidCollate, calibrate_neighbors
 from oca_bench.data.point_pyramid import build_pyramid, grid_subsample, radius_neighbors
 
 _KERNEL = pyramid._radius

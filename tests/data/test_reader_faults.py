@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 from conftest import HW, random_frames
 
-from oca_bench.data import rgbd_v2, scannet, seven_scenes, synthetic, tum
 from oca_bench.data.errors import (
     DatasetError,
     EmptySequenceError,
@@ -26,6 +25,7 @@ from oca_bench.data.errors import (
     ParseError,
     SkipCounter,
 )
+from oca_bench.data.formats import rgbd_v2, scannet, seven_scenes, tum
 from oca_bench.data.frames import (
     list_sequences,
     make_K,
@@ -33,6 +33,7 @@ from oca_bench.data.frames import (
     read_sequence,
     write_png,
 )
+from oca_bench.data.synthetic import generator as synthetic
 
 HALF = (HW[0] // 2, HW[1] // 2)
 TUM_SEQ = "rgbd_dataset_freiburg1_desk"

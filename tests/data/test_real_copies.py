@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from oca_bench.data.dataset import build_pair_datasets
+from oca_bench.data.build import build_pair_datasets
 from oca_bench.data.frames import list_sequences, read_sequence
 from oca_bench.data.pairs import split_segments
-from oca_bench.data.synthetic import generate
+from oca_bench.data.synthetic.generator import generate
 
 K_COPY = np.array([[580.0, 0, 318.0], [0, 582.0, 241.0], [0, 0, 1]])  # not the 7-Scenes default
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from oca_bench.data.frames import read_sequence
-from oca_bench.data.synthetic import generate
+from oca_bench.data.synthetic.generator import generate
 
 
 def _to_jpeg(root):

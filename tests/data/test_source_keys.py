@@ -3,7 +3,7 @@
 import pytest
 from toy_batch import scale_config
 
-from oca_bench.data.dataset import (
+from oca_bench.data.build import (
     DATA_LAYER_KEYS,
     PAIR_SETTINGS,
     build_source_datasets,

@@ -24,10 +24,10 @@ from test_pairs import PARAMS  # the same small pair settings
 
 from oca_bench.data import fingerprint as fp_mod
 from oca_bench.data import pairs as pairs_mod
-from oca_bench.data.dataset import build_pair_datasets
+from oca_bench.data.build import build_pair_datasets
 from oca_bench.data.errors import DatasetError, NonFiniteError, SkipCounter, UnsafePickleError
 from oca_bench.data.fingerprint import fingerprint
-from oca_bench.data.matr_pkl import read_records
+from oca_bench.data.formats.matr_pkl import read_records
 from oca_bench.data.pairs import PairParams, build_pair_index
 
 
@@ -96,8 +96,8 @@ def test_same_length_pose_edit_changes_the_data_identity(root, tmp_path):
     sys.path.insert(0, str(Path(__file__).parents[1]))
     from e2e_utils import FAST, compose_cfg
 
-    from oca_bench.data_roles import DataRoles
-    from oca_bench.options import plain
+    from oca_bench.config.options import plain
+    from oca_bench.run.data_roles import DataRoles
 
     overrides = ["+experiment=standard", *FAST, "experiment.baselines=[matr]"]
     cfg = plain(compose_cfg([*overrides, "data@source=seven_scenes", f"source.root={root}"]))

@@ -10,8 +10,13 @@ import cv2
 import numpy as np
 import pytest
 
-from oca_bench.data import synthetic
-from oca_bench.data.frames import list_sequences, read_sequence
+from oca_bench.data.frames import FORMATS, list_sequences, read_sequence
+from oca_bench.data.synthetic import cache, generator
+from oca_bench.data.synthetic.domains import DOMAINS
+from oca_bench.data.synthetic.generator import generate, generator_identity
+from oca_bench.data.synthetic.paint import plain_paint
+from oca_bench.data.synthetic.scenes import GROUPS, Scene
+from oca_bench.data.synthetic.writers import WRITERS
 
 
 def tree_hash(root):
@@ -25,9 +30,9 @@ def tree_hash(root):
 
 def test_generate_is_deterministic_per_seed(tmp_path):
     kw = dict(scenes=1, frames=4, image_hw=(24, 32), sequences_per_scene=1)
-    synthetic.generate(tmp_path / "a", "rgbd_v2", seed=5, **kw)
-    synthetic.generate(tmp_path / "b", "rgbd_v2", seed=5, **kw)
-    synthetic.generate(tmp_path / "c", "rgbd_v2", seed=6, **kw)
+    generate(tmp_path / "a", "rgbd_v2", seed=5, **kw)
+    generate(tmp_path / "b", "rgbd_v2", seed=5, **kw)
+    generate(tmp_path / "c", "rgbd_v2", seed=6, **kw)
     assert tree_hash(tmp_path / "a") == tree_hash(tmp_path / "b")
     assert tree_hash(tmp_path / "a") != tree_hash(tmp_path / "c")
 
@@ -38,26 +43,30 @@ def test_ensure_synthetic_once_then_regenerates_on_new_parameters(tmp_path, monk
         domain="tum_like", scenes=1, frames=3, seed=0, image_hw=(24, 32), sequences_per_scene=1
     )
     calls = []
-    real = synthetic.generate
-    monkeypatch.setattr(synthetic, "generate", lambda *a, **k: calls.append(a) or real(*a, **k))
-    assert synthetic.ensure_synthetic(root, "tum", **kw) == root
-    marker = json.loads((root / synthetic.MARKER).read_text())
+    real = generator.generate
+    monkeypatch.setattr(generator, "generate", lambda *a, **k: calls.append(a) or real(*a, **k))
+    assert cache.ensure_synthetic(root, "tum", **kw) == root
+    marker = json.loads((root / cache.MARKER).read_text())
     assert marker["params"]["frames"] == 3 and marker["params"]["format"] == "tum"
     assert len(calls) == 1 and calls[0][0] != root  # generated elsewhere, renamed into place
-    synthetic.ensure_synthetic(root, "tum", **kw)
+    cache.ensure_synthetic(root, "tum", **kw)
     assert len(calls) == 1
-    synthetic.ensure_synthetic(root, "tum", **{**kw, "frames": 5})
+    cache.ensure_synthetic(root, "tum", **{**kw, "frames": 5})
     assert len(calls) == 2
     (seq,) = list_sequences("tum", root)
     assert len(read_sequence("tum", root, seq, on_bad_frame="raise")) == 5
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 
+def test_every_raw_format_has_one_writer():
+    assert tuple(WRITERS) == FORMATS
+
+
 def test_unknown_domain_and_format():
     with pytest.raises(ValueError, match="unknown synthetic domain"):
-        synthetic.generate("/nonexistent", "tum", domain="mars")
+        generate("/nonexistent", "tum", domain="mars")
     with pytest.raises(ValueError, match="unknown raw format"):
-        synthetic.generate("/nonexistent", "kitti")
+        generate("/nonexistent", "kitti")
 
 
 FAST = cv2.FastFeatureDetector_create(threshold=20)
@@ -65,7 +74,7 @@ FAST = cv2.FastFeatureDetector_create(threshold=20)
 
 def _stats(tmp_path, domain):
     root = tmp_path / domain
-    synthetic.generate(
+    generate(
         root,
         "seven_scenes",
         domain=domain,
@@ -97,7 +106,7 @@ def test_domains_differ(tmp_path):
 
 def test_source_walls_carry_relief_at_every_height():
     """The source's walls are not bare planes: boxes stand out of every wall, low and high."""
-    scene = synthetic.Scene(synthetic.DOMAINS["seven_scenes_like"], np.random.default_rng(0))
+    scene = Scene(DOMAINS["seven_scenes_like"], np.random.default_rng(0))
     walls = {w for w, *_ in scene.relief}
     z = np.array([zc for _, _, zc, _ in scene.relief])
     depth = np.array([d for *_, d in scene.relief])
@@ -106,8 +115,8 @@ def test_source_walls_carry_relief_at_every_height():
     assert z.min() < 0.6 and z.max() > 1.8  # below and above the camera's height (~1.45 m)
     assert (depth >= 0.02).all() and (depth <= 0.3).all()
     assert (depth < 0.1).mean() > 0.3  # many small boxes: structure at the cm scale
-    plain = replace(synthetic.DOMAINS["seven_scenes_like"], n_relief=(0, 0), panel_prob=0.0)
-    bare = synthetic.Scene(plain, np.random.default_rng(0))
+    plain = replace(DOMAINS["seven_scenes_like"], n_relief=(0, 0), panel_prob=0.0)
+    bare = Scene(plain, np.random.default_rng(0))
     assert bare.relief == []
     # panel-clad walls: many more objects than textures (panels share their wall's few)
     assert len(scene.objects) > len(bare.objects) + 200
@@ -121,16 +130,16 @@ def test_textureless_is_the_sources_twin_repainted(tmp_path):
     kw = dict(scenes=1, frames=3, seed=2, image_hw=(24, 32), sequences_per_scene=1)
     frames = {}
     for domain in ("seven_scenes_like", "textureless"):
-        synthetic.generate(tmp_path / domain, "seven_scenes", domain=domain, **kw)
+        generate(tmp_path / domain, "seven_scenes", domain=domain, **kw)
         (seq,) = list_sequences("seven_scenes", tmp_path / domain)
         frames[domain] = read_sequence("seven_scenes", tmp_path / domain, seq, on_bad_frame="raise")
     for a, b in zip(frames["seven_scenes_like"], frames["textureless"], strict=True):
         assert np.array_equal(a.depth_m, b.depth_m) and np.allclose(a.T_world_cam, b.T_world_cam)
         assert not np.array_equal(a.rgb, b.rgb)
-    dom = synthetic.DOMAINS["textureless"]
-    scene = synthetic.Scene(synthetic.DOMAINS["seven_scenes_like"], np.random.default_rng(0))
+    dom = DOMAINS["textureless"]
+    scene = Scene(DOMAINS["seven_scenes_like"], np.random.default_rng(0))
     n_textures = len(scene.atlas)
-    synthetic.plain_paint(scene, dom, np.random.default_rng(1))
+    plain_paint(scene, dom, np.random.default_rng(1))
     assert scene.dom is dom and len(scene.atlas) < n_textures
     walls = [i for g in ("panels", "relief", "posters") for i in scene.groups[g]]
     assert len(walls) > 100 and {scene.tex_of[i] for i in [*walls, 1, 2, 3, 4, 5]} == {
@@ -140,13 +149,13 @@ def test_textureless_is_the_sources_twin_repainted(tmp_path):
     spread = scene.atlas.reshape(len(scene.atlas), -1, 3).std(1).max()
     assert spread < 0.003  # no albedo texture, only a faint texel noise
     # the groups partition the objects, in the placers' order
-    ranges = [scene.groups[g] for g in synthetic.GROUPS]
+    ranges = [scene.groups[g] for g in GROUPS]
     assert [i for r in ranges for i in r] == list(range(len(scene.objects)))
 
 
 def test_generator_identity_of_the_twin_names_the_source():
-    src = synthetic.generator_identity("seven_scenes_like")
+    src = generator_identity("seven_scenes_like")
     assert set(src) == {"version", "domain_params"}  # unchanged for the untwinned domains
-    twin = synthetic.generator_identity("textureless")
+    twin = generator_identity("textureless")
     assert twin["twin_params"] == src["domain_params"]
     assert twin["domain_params"]["extra"]["twin_of"] == "seven_scenes_like"

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from oca_bench.data import synthetic, texture
+from oca_bench.data import texture
+from oca_bench.data.synthetic import generator as synthetic
 from oca_bench.data.texture import dataset_texture, surface_mask, texture_energy
 
 H, W = 40, 48

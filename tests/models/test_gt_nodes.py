@@ -69,7 +69,7 @@ def test_hand_made_overlaps():
 
 
 def literal_overlaps(patches, depth, K, pts, patch_idx, patch_mask, node_mask, T, r3, r2):
-    """MATR's per-pair test (matr.md §2.7) with dense distance matrices, written plainly."""
+    """MATR's per-pair test (docs/reference.md M2.7), dense distance matrices, written plainly."""
     H, W = depth.shape
     depth, K, T = depth.numpy().astype(np.float64), K.numpy().astype(np.float64), T.numpy()
     pts_cam = pts.numpy().astype(np.float64) @ T[:3, :3].T + T[:3, 3]

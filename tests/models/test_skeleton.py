@@ -7,7 +7,7 @@ from toy_batch import skeleton_kwargs
 
 from oca_bench.models.baselines import BaselineAdapter
 from oca_bench.models.skeleton import I2PSkeleton
-from oca_bench.oca import OCA
+from oca_bench.oca.layer import OCA
 
 
 class ScaleOCA(nn.Module):

@@ -1,6 +1,6 @@
 # Bridge / B2-3Dnet (Cheng et al., AAAI 2025): GRL domain classifier, uncertainty-aware sampled
 # tokens through a shared cross-only transformer, element-wise max distance, entropy hinge.
-# oca_bench/models/baselines/bridge.py; reference/baselines.md §2 (7-Scenes code values).
+# oca_bench/models/baselines/bridge.py; docs/reference.md B2 (7-Scenes code values).
 # name = this file's stem = the adapter's registry name; label, schedule and note are the
 # adapter class's (oca_bench.models.baselines); this file holds its keyword arguments only.
 name: bridge

@@ -1,6 +1,6 @@
 # CA-I2P (Cheng et al., ICCV 2025): IME (triplet + point self-attention), CMCF channel filtering
 # with its covariance loss, GOS Sinkhorn selection of coarse matches.
-# oca_bench/models/baselines/ca_i2p.py; reference/baselines.md §3. No public code: most values
+# oca_bench/models/baselines/ca_i2p.py; docs/reference.md B3. No public code: most values
 # below are guesses (see the module docstring).
 # name = this file's stem = the adapter's registry name; label, schedule and note are the
 # adapter class's (oca_bench.models.baselines); this file holds its keyword arguments only.

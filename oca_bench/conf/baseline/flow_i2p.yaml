@@ -1,5 +1,5 @@
 # Flow-I2P (An et al., IJCV 2025): 4 C-flow layers on the fine features, two-stage training.
-# oca_bench/models/baselines/flow_i2p.py; reference/baselines.md §1. OCA protocol: RGB + plain
+# oca_bench/models/baselines/flow_i2p.py; docs/reference.md B1. OCA protocol: RGB + plain
 # points (the original's normal / gradient inputs are dropped).
 # FlowI2PAdapter.schedule = two_stage: stage 1 = Matr's pretraining (shared), then ceil(E1/2)
 # epochs with C-flow on.

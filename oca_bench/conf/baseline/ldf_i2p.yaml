@@ -1,6 +1,6 @@
 # LDF-I2P (proxy) -- NOT the published method (Peng et al., IEEE TIM 2025), whose description is
 # not available. Proxy: Matr + a MinCD-PnP-style keypoint-learning head on the fine features.
-# oca_bench/models/baselines/ldf_i2p.py; reference/baselines.md §4.
+# oca_bench/models/baselines/ldf_i2p.py; docs/reference.md B4.
 # LDFI2PProxyAdapter.schedule = two_stage: stage 1 = Matr's pretraining (shared), then
 # ceil(E1/2) epochs with the keypoint losses.
 # name = this file's stem = the adapter's registry name; label, schedule and note are the

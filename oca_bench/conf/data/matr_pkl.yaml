@@ -1,4 +1,4 @@
-# 2D3D-MATR's preprocessed benchmark (oca_bench.data.matr_pkl): <root>/metadata/*.pkl,
+# 2D3D-MATR's preprocessed benchmark (oca_bench.data.formats.matr_pkl): <root>/metadata/*.pkl,
 # <root>/data/<scene>/{camera-intrinsics.txt, images, depth, .npy clouds}; the official pairs
 # are used as they are (no fragments are built).
 format: matr_pkl

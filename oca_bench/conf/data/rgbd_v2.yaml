@@ -1,4 +1,4 @@
-# RGB-D Scenes Dataset v2 (oca_bench.data.rgbd_v2): <root>/imgs/scene_XX/NNNNN-{color,depth}.png
+# RGB-D Scenes Dataset v2 (oca_bench.data.formats.rgbd_v2): <root>/imgs/scene_XX/NNNNN-{color,depth}.png
 # and <root>/pc/XX.pose (qw qx qy qz tx ty tz per frame). Kinect intrinsics 570.3/320/240.
 format: rgbd_v2
 dataset: rgbd_v2            # which dataset (the runs' oca_bench.target tag); format: its reader

@@ -1,4 +1,4 @@
-# ScanNet v2 as exported by SensReader (oca_bench.data.scannet): <root>/sceneXXXX_XX/
+# ScanNet v2 as exported by SensReader (oca_bench.data.formats.scannet): <root>/sceneXXXX_XX/
 # {color/,depth/,pose/,intrinsic/intrinsic_depth.txt}. Colour resized to the depth resolution;
 # frames with -inf / NaN poses are skipped and counted.
 format: scannet

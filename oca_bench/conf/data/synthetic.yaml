@@ -1,4 +1,4 @@
-# Synthetic indoor scenes (oca_bench.data.synthetic) written in a real dataset's raw format and
+# Synthetic indoor scenes (oca_bench.data.synthetic.generator) written in a real dataset's raw format and
 # read back by that format's reader. With `root` set to a real dataset folder, the same node
 # reads the real data in `format` instead (nothing is generated): e.g. source.root=/data/7scenes.
 format: seven_scenes        # seven_scenes | tum | scannet | rgbd_v2 (the files written)
@@ -14,7 +14,7 @@ seed: 0                     # generator seed (the scenes); the run's seed drives
 split_protocol: official    # official (7-Scenes split files / by sequence) | temporal (each sequence
                             # cut in time, 0.7 / 0.3) | finetune (1:10)
 on_bad_frame: skip          # skip (counted, logged, reported) | raise
-# Overrides of oca_bench.data.dataset.build_pair_datasets arguments; the defaults come from the
+# Overrides of oca_bench.data.pair_dataset.build_pair_datasets arguments; the defaults come from the
 # scale's data section (fragment_frames, fragment_voxel_m, image_stride, max_image_offset,
 # overlap_threshold, corr_radius_3d_m, corr_radius_2d_px, ...).
 pairs: {}

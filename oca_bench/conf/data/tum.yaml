@@ -1,4 +1,4 @@
-# TUM RGB-D (oca_bench.data.tum): <root>/<sequence>/{rgb.txt,depth.txt,groundtruth.txt,rgb/,depth/}.
+# TUM RGB-D (oca_bench.data.formats.tum): <root>/<sequence>/{rgb.txt,depth.txt,groundtruth.txt,rgb/,depth/}.
 # Colour / depth associated within 0.02 s, poses interpolated at the colour time; intrinsics by
 # freiburg camera (ROS default 525 for fr1/fr2, calibrated for fr3; see the module doc).
 format: tum

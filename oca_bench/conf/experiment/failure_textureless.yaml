@@ -4,7 +4,7 @@
 # like scenes by default: the standard experiment's own stages, reused where trained) and tested
 # without fine-tuning on texture-less scenes: by default the synthetic `textureless` domain, the
 # source's very rooms, camera paths and depth maps repainted with white walls and uniform
-# furniture (oca_bench.data.synthetic.plain_paint), so that the test pairs differ from the
+# furniture (oca_bench.data.synthetic.paint.plain_paint), so that the test pairs differ from the
 # source's test split in texture only (oca_bench.data.texture measures it). Every eval run logs
 # the correspondence overlays of the first tracking.overlay_pairs test pairs (plots/corr_*.png,
 # inliers green, outliers red; the same pairs for each variant) and, for Matr+OCA, the attention

@@ -16,7 +16,7 @@ sweep:
 callbacks:
   # creates the MLflow store + the sweep's parent run before jobs start; builds tables at the end
   mlflow_parent:
-    _target_: oca_bench.sweep.MultirunCallback
+    _target_: oca_bench.run.sweep.MultirunCallback
 # `python -m oca_bench --help` (--hydra-help stays Hydra's own). The option lists are those of the
 # config search path ($APP_CONFIG_GROUPS: conf/ plus any hydra.searchpath=[...] of the command
 # line); the paths are this command's (`paths.outputs=DIR --help` shows DIR).
@@ -39,9 +39,11 @@ help:
     == Options (group=option) ==
     $APP_CONFIG_GROUPS
     experiment  one paper table each: standard (Table 1), fine_tuning (2-4), zero_shot (5),
-                ablation (one Matr+OCA cell to sweep), ablation_T / _tau / _gamma / _omega (the
-                paper's grids, multirun by themselves), runtime (11)
-    scale       sizes: smoke (tests; a table in about a minute), cpu (the default), paper
+                propagation_methods (6), ablation_T / _tau / _gamma / _omega (7-10, the paper's
+                grids, multirun by themselves), runtime (11), ablation_design (Sec. 4.2's
+                design choices), failure_textureless (Fig. 8), ablation (one Matr+OCA cell to
+                sweep by hand)
+    scale       sizes: smoke (tests; tiny models, 3 test pairs per cell), cpu (the default), paper
                 (2D3D-MATR's 480x640, 30k points, 25 + 7 epochs)
     recipe      how a model learns and matches; each scale picks one (smoke: matr_usac,
                 cpu: cpu_fast, paper: matr)

@@ -1,5 +1,5 @@
 # @package _global_
-# recipe=matr: how 2D3D-MATR learns and matches (reference/matr.md), the default of scale=paper.
+# recipe=matr: how 2D3D-MATR learns and matches (docs/reference.md, part "2D3D-MATR"), the default of scale=paper.
 # A recipe sets how a model learns and matches (optimiser, losses, matching thresholds, PnP
 # method, which baselines start from Matr); the scale sets the sizes. Values land in the scale's
 # own keys (scale.train.*, scale.model.*, scale.eval.*); `recipe` names the recipe (MLflow tag
@@ -8,7 +8,7 @@
 recipe: matr
 scale:
   train:
-    lr: 1.0e-4                # Adam (matr.md 5)
+    lr: 1.0e-4                # Adam (docs/reference.md M5)
     lr_decay: 0.95            # step decay per epoch; later stages of a chain resume it
     weight_decay: 1.0e-6      # Adam's L2 weight decay
     start_from_matr: []       # one-stage baselines that start from Matr's pretraining stage and
@@ -18,7 +18,7 @@ scale:
     loss:                     # losses.MatrLoss: coarse_weight * coarse + fine_weight * fine
       coarse_weight: 1.0
       fine_weight: 1.0
-      coarse:                 # losses.CoarseCircleLoss over node pairs (matr.md 3.2)
+      coarse:                 # losses.CoarseCircleLoss over node pairs (docs/reference.md M3.2)
         kind: circle          # circle (MATR) | infonce
         positive_overlap: 0.3     # node pairs overlapping more are positives
         negative_overlap: 0.2     # ... less are negatives
@@ -27,14 +27,14 @@ scale:
         neg_margin: 1.4
         temperature: 0.1          # infonce only
         matr_overlap_bug: false   # true: MATR's code fills the max overlaps with the min ones
-      fine:                   # losses.FineCircleLoss over GT pixel-point pairs (matr.md 3.3)
+      fine:                   # losses.FineCircleLoss over GT pixel-point pairs (docs/reference.md M3.3)
         kind: circle
         max_correspondences: 256  # GT pixel-point pairs drawn per image
         log_scale: 24.0
         pos_margin: 0.1
         neg_margin: 1.4
         temperature: 0.1          # infonce only
-  eval:                       # matching (matr.md 2.8-2.10, the 7-Scenes config)
+  eval:                       # matching (docs/reference.md M2.8-M2.10, the 7-Scenes config)
     coarse_topk: 3            # mutual top-k node pairs (RGB-D V2 config: 5)
     coarse_threshold: 0.75    # kept: feature distance <= this (RGB-D V2 config: 0.85)
     num_correspondences: 96   # fewer kept: the 96 nearest mutual pairs instead

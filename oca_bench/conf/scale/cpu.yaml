@@ -24,7 +24,7 @@ data:                       # oca_bench.data (the data layer)
   max_image_offset: 8
   overlap_threshold: 0.5      # as 2D3D-MATR's 7-Scenes filter
   max_pairs_per_fragment: 4
-  corr_radius_3d_m: 0.0375    # GT pixel-point pairs (matr.md 1.3)
+  corr_radius_3d_m: 0.0375    # GT pixel-point pairs (docs/reference.md M1.3)
   corr_radius_2d_px: 4.0      # 8 px at 640 wide, scaled (x2 for the coarser pixel grid)
 train:
   epochs_pretrain: 2          # E1 (paper: 25)
@@ -38,7 +38,7 @@ eval:                       # test time only: these enter evaluation keys, never
   pnp_iterations: 5000
   pnp_reprojection_px: 4.0    # MATR's 8 px at 640 wide is 2 px at 160; x2 because the fine
                               # matches sit on a 2-px grid (patch_stride) that does not shrink
-model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
+model:                      # oca_bench.models.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
   image_channels: [16, 32, 64]
   fine_dim: 32
   point_init_dim: 16          # point channels 16..256

@@ -1,4 +1,4 @@
-# scale=paper: 2D3D-MATR's published sizes (reference/matr.md) and OCA's 25 + 7 epochs.
+# scale=paper: 2D3D-MATR's published sizes (docs/reference.md, part "2D3D-MATR") and OCA's 25 + 7 epochs.
 # A scale sets sizes only; how it learns and matches is the recipe (conf/recipe/), default
 # here: matr (MATR's published recipe).
 defaults:
@@ -11,7 +11,7 @@ name: paper
 data:                       # oca_bench.data (the data layer); 2D3D-MATR's settings
   image_hw: [480, 640]
   max_points: 30000
-  num_stages: 4               # point pyramid of the collate (matr.md 2.3)
+  num_stages: 4               # point pyramid of the collate (docs/reference.md M2.3)
   base_voxel_m: 0.025         # stage voxels .05/.10/.20 m
   radius_factor: 2.5          # radii .0625/.125/.25/.5 m
   synthetic_scenes: 7         # synthetic data: 7 rooms x 3 sequences x 500 frames
@@ -23,7 +23,7 @@ data:                       # oca_bench.data (the data layer); 2D3D-MATR's setti
   max_image_offset: 25
   overlap_threshold: 0.5      # 2D3D-MATR's 7-Scenes filter (our overlap definition)
   max_pairs_per_fragment: 4
-  corr_radius_3d_m: 0.0375    # GT pixel-point pairs (matr.md 1.3)
+  corr_radius_3d_m: 0.0375    # GT pixel-point pairs (docs/reference.md M1.3)
   corr_radius_2d_px: 8.0
 train:
   epochs_pretrain: 25         # E1
@@ -36,7 +36,7 @@ eval:                       # test time only: these enter evaluation keys, never
   max_test_pairs: null        # null: all test pairs
   pnp_iterations: 50000       # as MATR
   pnp_reprojection_px: 8.0    # as MATR, at 640 wide
-model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
+model:                      # oca_bench.models.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
   image_channels: [128, 256, 512]
   fine_dim: 128
   point_init_dim: 64          # point channels 64..1024

@@ -23,7 +23,7 @@ data:                       # oca_bench.data (the data layer)
   max_image_offset: 6
   overlap_threshold: 0.3
   max_pairs_per_fragment: 4
-  corr_radius_3d_m: 0.075     # GT pixel-point pairs (matr.md 1.3), coarser for 1024 points
+  corr_radius_3d_m: 0.075     # GT pixel-point pairs (docs/reference.md M1.3), coarser for 1024 points
   corr_radius_2d_px: 2.0
 train:
   epochs_pretrain: 1
@@ -36,7 +36,7 @@ eval:                       # test time only: these enter evaluation keys, never
   max_test_pairs: 3
   pnp_iterations: 1000
   pnp_reprojection_px: 1.0    # 8 px at 640 wide, scaled to 64 (0.8 px), rounded up
-model:                      # oca_bench.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
+model:                      # oca_bench.models.lit.I2PLitModule(**model, ...) / models.skeleton.I2PSkeleton
   image_channels: [8, 16, 32]
   fine_dim: 16
   point_init_dim: 8           # point channels 8..128

@@ -16,7 +16,7 @@ deterministic: true
 
 # Every other argument of lightning.Trainer, set on the command line without `+`
 # (`trainer.limit_train_batches=3`); null = Lightning's default (not passed). An argument that
-# changes what a stage trains enters the stage key when set (oca_bench.chain.STAGE_TRAINER_ARGS;
+# changes what a stage trains enters the stage key when set (oca_bench.run.chain.STAGE_TRAINER_ARGS;
 # precision and gradient_clip_val above too), so a shortened run never reuses or overwrites a
 # normal stage; the others change no key. conf/debug/ sets some of them (debug=fdr|limit|overfit).
 max_epochs: null           # replaces the epoch count of every stage (scale.train.epochs_*, and

@@ -5,7 +5,7 @@ module ``oca_bench/models/baselines/<name>.py`` (imported on demand) or, for a b
 outside the package, an entry point of the group ``oca_bench.baselines``.
 """
 
-from .base import (
+from oca_bench.models.baselines.base import (
     ENTRY_POINT_GROUP,
     BaselineAdapter,
     adapter_class,

@@ -54,7 +54,7 @@ arguments and forwards the rest::
             self.head = nn.Linear(self.coarse_dim, self.coarse_dim)
 
 Two-stage baselines (``schedule = "two_stage"``): the experiment starts their stage 2 from
-Matr's own pretraining stage (``oca_bench.stages.load_parent_weights``: only the adapter's
+Matr's own pretraining stage (``oca_bench.run.stages.load_parent_weights``: only the adapter's
 tensors, ``model.adapter.*``, start fresh). The skeleton calls the hooks only while the adapter
 is ``active`` (``set_active``); when inactive the base-class defaults (Matr) are used.
 

@@ -1,7 +1,7 @@
 """Bridge / B2-3Dnet (Cheng et al., AAAI 2025) on the 2D3D-MATR skeleton.
 
 Source: the official code `Czx-ustc/B23Dnet` (7-Scenes variant), the AAAI'25 poster and
-`reference/baselines.md` §2. Both modules act on the coarse features after the MATR transformer
+`docs/reference.md` B2. Both modules act on the coarse features after the MATR transformer
 and image pyramid (``coarse_features`` hook), before OCA and L2 normalisation.
 
 - AMAM: coarse point nodes (Nc, c) and all image nodes (Ni, c) -> gradient reversal (forward
@@ -40,11 +40,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from oca_bench import determinism
 from oca_bench.models.baselines.base import BaselineAdapter, register_adapter
 from oca_bench.models.baselines.common import split_levels
 from oca_bench.models.image_pyramid import level_grids
 from oca_bench.models.transformer import TransformerLayer
+from oca_bench.util import determinism
 
 
 class _GradReverse(torch.autograd.Function):
@@ -189,7 +189,7 @@ class BridgeAdapter(BaselineAdapter):
         img_c, pcd_c = out["img_feats_c"], out["pcd_feats_c"]
         maps = split_levels(img_c, out["img_levels"])
         sample = self.training or self.eval_sampling == "seeded"
-        gen = out.get("generator")  # the training step's (oca_bench.determinism)
+        gen = out.get("generator")  # the training step's (oca_bench.util.determinism)
         if not self.training:
             gen = torch.Generator(device=img_c.device).manual_seed(self.eval_seed)
         q, versions, entropies = pcd_c, [], []

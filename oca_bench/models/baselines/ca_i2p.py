@@ -1,7 +1,7 @@
 """CA-I2P (Cheng et al., ICCV 2025) on the 2D3D-MATR skeleton: CAA (IME + CMCF) and GOS.
 
 No code is public; this follows the arXiv abstract, two paper notes and the ICCV'25 poster as
-summarised in `reference/baselines.md` §3, with RobustNet's ISW filling CMCF's gaps.
+summarised in `docs/reference.md` B3, with RobustNet's ISW filling CMCF's gaps.
 
 - IME, image side (``ImageChannelEnhance``, triplet attention): three gates on F_I (1, C, H, W),
   each Z-pools (channel-max and channel-mean) over one axis (C, H or W), applies a k x k conv

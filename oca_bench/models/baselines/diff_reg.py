@@ -41,7 +41,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from oca_bench.models.baselines.base import BaselineAdapter, register_adapter
-from oca_bench.oca_forms import ddpm_levels, start_noise
+from oca_bench.oca.forms import ddpm_levels, start_noise
 
 
 def _block(c_in: int, c_out: int) -> nn.Sequential:

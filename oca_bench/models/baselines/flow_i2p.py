@@ -1,7 +1,7 @@
 """Flow-I2P (An et al., IJCV 2025) on the 2D3D-MATR skeleton: 4 C-flow layers on the fine features.
 
 Source: the authors' demo code (`anpei96/Flow-I2P-demo`, `cov_diff_net_full.py`), described in
-`reference/baselines.md` §1; the paper's B-flow equations were not available.
+`docs/reference.md` B1; the paper's B-flow equations were not available.
 
 One C-flow layer (``CFlowLayer``) with C channels, fine image features X_I (C x HW) and fine point
 features X_P (C x N):

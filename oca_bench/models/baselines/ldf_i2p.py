@@ -1,7 +1,7 @@
 """LDF-I2P (proxy): 2D3D-MATR + a keypoint-learning head on the fine features.
 
 **This is NOT the published LDF-I2P** (Peng, An, Yang, Liu, IEEE TIM 74, 2025). No code, paper
-text or abstract of it was available (`reference/baselines.md` §4); OCA only says it is a
+text or abstract of it was available (`docs/reference.md` B4); OCA only says it is a
 prior-free, keypoint-based correspondence-learning method with transformer cross-attention.
 Every table, config and log labels it "LDF-I2P (proxy)". The proxy follows the keypoint branch
 of the same group's public MinCD-PnP demo (`anpei96/mincd-pnp-demo`), which is a guess:
@@ -35,10 +35,10 @@ import torch
 import torch.nn.functional as F
 from scipy.spatial import cKDTree
 
-from oca_bench.determinism import randperm
 from oca_bench.geometry import back_project_pixels, project, transform
-from oca_bench.losses import circle_loss
 from oca_bench.models.baselines.base import BaselineAdapter, register_adapter
+from oca_bench.models.losses import circle_loss
+from oca_bench.util.determinism import randperm
 
 LUMA = (0.2125, 0.7154, 0.0721)
 

@@ -6,12 +6,12 @@ coarse distance sqrt(2 - 2 cos + 1e-8), the default mutual top-k coarse matcher,
 
 from __future__ import annotations
 
-from .base import BaselineAdapter, register_adapter
+from oca_bench.models.baselines.base import BaselineAdapter, register_adapter
 
 
 @register_adapter
 class MatrAdapter(BaselineAdapter):
-    """2D3D-MATR as published (reference/matr.md §2-§5)."""
+    """2D3D-MATR as published (docs/reference.md M2-M5)."""
 
     name = "matr"
     label = "Matr"

@@ -1,0 +1,339 @@
+"""A built table (:func:`oca_bench.report.tables.build_table`) as markdown, LaTeX and the
+machine-readable CSV.
+
+- markdown / LaTeX: one row per cell; per printed metric ours as ``0.553 ± 0.041`` (the 95%
+  interval's larger half-width), the paper's number, and for X+OCA / X+Zero-OCA the gain over
+  X+Ref as ``+0.034 [−0.012, +0.080]`` (`` *`` when p < 0.05) beside the paper's gain and the
+  gain's minimum detectable effect (``M MDE``, "(cannot resolve)" where it exceeds a claimed
+  printed gain), then the verdict on the paper's printed gain (:mod:`oca_bench.report.verdicts`).
+  The footer says what the numbers rest on: test pairs per cell, seeds, how intervals and p-values
+  are made, the verdict rules and their multiplicity control, the one-seed label
+  ("one trained model: training variance not included") where a verdict rests on one seed,
+  the exact command, and the ``note`` of each baseline's adapter (LDF-I2P's: a documented
+  proxy).
+- With several jobs (a sweep's, :func:`oca_bench.report.tables.build_job_table`) a first column
+  ``job`` names the job of each row (its swept values, ``max_epochs=1``) and the footer says
+  so; with one job the column is left out of the markdown and LaTeX.
+- CSV (:func:`csv_frame`): rows keyed by ``job`` (where the table has it; "" = nothing swept),
+  ``baseline``, ``variant``, ``target`` (and the swept parameter of an ablation); per metric
+  M in IR, RR, FMR the columns ``M``, ``M_lo``, ``M_hi``,
+  ``M_paper``, ``M_gain``, ``M_gain_lo``, ``M_gain_hi``, ``M_gain_p``, ``M_gain_paper``,
+  ``M_gain_mde`` (80% power), ``M_gain_test``, and for claims ``M_gain_p_one_sided`` (in the
+  paper's direction), ``M_gain_p_holm`` (Holm within the table), ``M_gain_q`` (Benjamini-
+  Hochberg over every claim of the tables the run builds), ``M_verdict``; ``verdict`` and
+  ``verdict_note`` (the one-seed label) where the paper printed a gain; ``seeds``, ``pairs``,
+  ``status``, ``run_id``. An ablation's trends (``trend_claims``) put their gain on the row at
+  ``to`` with ``M_gain_over`` naming the row it is over ("T=1"; markdown: ``M change``); a
+  cost ratio (``ratio_claims``, Table 11) has ``M_ratio``, ``M_ratio_lo``, ``M_ratio_hi``,
+  ``M_ratio_paper``, ``M_ratio_p_one_sided``, ``M_ratio_p_holm``, ``M_ratio_q``.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from oca_bench.report import paper as paper_mod
+from oca_bench.report import stats
+from oca_bench.report import verdicts as verdicts_mod
+
+CSV_METRICS = ("IR", "RR", "FMR")
+
+
+def _num(v, digits: int = 3) -> str:
+    if stats.is_missing(v):
+        return stats.DASH
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def _metrics(spec: dict) -> list[str]:
+    return [m["name"] for m in spec["metrics"]]
+
+
+def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
+    """The table as the strings a reader sees (the columns of the markdown and LaTeX)."""
+    spec = paper_mod.load_paper_table(name)
+    param = spec.get("param")
+    head = param["name"] if param else "method"
+    gains = not param and any(f"{m}_gain" in df for m in _metrics(spec))
+    # a metric's gain columns where it has a gain or a printed one (Table 11's time: neither)
+    shown = {
+        m
+        for m in _metrics(spec)
+        if gains
+        and any(
+            df.get(c, pd.Series(dtype=float)).notna().any()
+            for c in (f"{m}_gain", f"{m}_gain_paper")
+        )
+    }
+    # the variant(s) the gains are over: "Ref", or a table's gains_over (Table 6: "OCA")
+    ref = " / ".join(
+        paper_mod.reference_label(v) for v in dict.fromkeys(paper_mod.gains_over(spec).values())
+    )
+    out = pd.DataFrame({head: df[head].map(_num), "status": df["status"]})
+    if several_jobs(df):  # the job each row comes from, first
+        out.insert(0, "job", [str(j) if j else stats.DASH for j in df["job"]])
+    out["pairs x seeds"] = [
+        f"{int(p)} x {int(s)}" if s else "—" for p, s in zip(df["pairs"], df["seeds"])
+    ]
+    for m in _metrics(spec):
+        out[m] = [
+            stats.format_cell(v, lo, hi) if not stats.is_missing(lo) else _num(v)
+            for v, lo, hi in zip(df[m], df[f"{m}_lo"], df[f"{m}_hi"])
+        ]
+        if f"{m}_seed_min" in df:
+            out[f"{m} seeds"] = [
+                f"{_num(a)}–{_num(b)}" if not stats.is_missing(a) else "—"
+                for a, b in zip(df[f"{m}_seed_min"], df[f"{m}_seed_max"])
+            ]
+        out[f"{m} paper"] = df[f"{m}_paper"].map(_num)
+        if m in shown:
+            out[f"{m} gain vs {ref}"] = [
+                stats.format_gain(g, lo, hi, p)
+                if not stats.is_missing(lo)
+                else (stats.format_number(g, plus=True) if not stats.is_missing(g) else "")
+                for g, lo, hi, p in zip(
+                    df[f"{m}_gain"], df[f"{m}_gain_lo"], df[f"{m}_gain_hi"], df[f"{m}_gain_p"]
+                )
+            ]
+            out[f"{m} gain (paper)"] = [
+                stats.format_number(g, plus=True) if not stats.is_missing(g) else ""
+                for g in df[f"{m}_gain_paper"]
+            ]
+            if f"{m}_gain_mde" in df and df[f"{m}_gain_mde"].notna().any():
+                out[f"{m} MDE"] = _mde_cells(df, m)
+        if param and f"{m}_gain_over" in df:  # an ablation's trends (trend_claims)
+            out[f"{m} change"] = [
+                f"{stats.format_gain(g, lo, hi, p)} vs {o}" if isinstance(o, str) else ""
+                for g, lo, hi, p, o in zip(
+                    df[f"{m}_gain"],
+                    df[f"{m}_gain_lo"],
+                    df[f"{m}_gain_hi"],
+                    df[f"{m}_gain_p"],
+                    df[f"{m}_gain_over"],
+                )
+            ]
+            out[f"{m} change (paper)"] = [
+                stats.format_number(g, plus=True) if isinstance(o, str) else ""
+                for g, o in zip(df[f"{m}_gain_paper"], df[f"{m}_gain_over"])
+            ]
+            out[f"{m} MDE"] = _mde_cells(df, m)
+        if f"{m}_ratio_paper" in df:  # a cost ratio (ratio_claims)
+            x = lambda v: "" if stats.is_missing(v) else f"\u00d7{v:.3f}"  # noqa: E731
+            out[f"{m} ratio vs {ref_cost(spec)}"] = [
+                f"{x(r)} [{x(lo)}, {x(hi)}]" if not stats.is_missing(lo) else x(r)
+                for r, lo, hi in zip(df[f"{m}_ratio"], df[f"{m}_ratio_lo"], df[f"{m}_ratio_hi"])
+            ]
+            out[f"{m} ratio (paper)"] = [
+                f"at most {x(r)}" if not stats.is_missing(r) else "" for r in df[f"{m}_ratio_paper"]
+            ]
+    if "verdict" in df and df["verdict"].notna().any():
+        out["verdict"] = df["verdict"].fillna("")
+    return out
+
+
+def ref_cost(spec: dict) -> str:
+    """The row label a table's cost ratios are over ("Matr")."""
+    r = (spec.get("ratio_claims") or [{}])[0]
+    return paper_mod.method_label(r.get("baseline", ""), r.get("relative_to", "base"))
+
+
+def _mde_cells(df: pd.DataFrame, m: str) -> list[str]:
+    """The minimum detectable effect of each gain of metric ``m`` ("" without one), with
+    "(cannot resolve)" where it exceeds a claimed printed gain (rows with ``M_verdict``)."""
+    judged = df[f"{m}_verdict"] if f"{m}_verdict" in df else [None] * len(df)
+    out = []
+    for v, g, j in zip(df[f"{m}_gain_mde"], df[f"{m}_gain_paper"], judged):
+        if stats.is_missing(v):
+            out.append("")
+            continue
+        claimed = isinstance(j, str) and not stats.is_missing(g)
+        unresolved = claimed and verdicts_mod.resolves(v, g) is False
+        out.append(f"{v:.3f}" + (" (cannot resolve)" if unresolved else ""))
+    return out
+
+
+def several_jobs(df: pd.DataFrame) -> bool:
+    """Whether a built table holds the rows of more than one job (a sweep's)."""
+    return "job" in df and df["job"].nunique() > 1
+
+
+def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> list[str]:
+    """What the numbers rest on, as markdown lines."""
+    ok = df[df["status"] == "ok"]
+    pairs = sorted({int(p) for p in ok["pairs"] if p}) if len(ok) else []
+    seeds = sorted({int(s) for s in ok["seeds"] if s}) if len(ok) else []
+    span = lambda xs: "—" if not xs else (str(xs[0]) if len(xs) == 1 else f"{xs[0]}–{xs[-1]}")  # noqa: E731
+    return [
+        f"Cells rest on {span(pairs)} test pairs and {span(seeds)} training seed(s) each. "
+        "± = 95% interval (t interval of the seed x fragment-cluster model, oca_bench/stats.py"
+        f"{'; seeds are a random effect' if seeds and seeds[-1] > 1 else ''}; "
+        "larger half-width shown). Gains vs X+Ref (or what a gain column names): the "
+        f"same pairs for both, {_tests_phrase(df)}; * = p < 0.05 (two-sided, unadjusted).",
+        _verdict_line(df),
+        _one_seed_line(df),
+        _jobs_line(df),
+        f"Regenerate: `{command}`." if command else "",
+    ]
+
+
+OLD_TESTS = {"mcnemar_exact", "paired_bootstrap"}
+
+
+def _tests_phrase(df: pd.DataFrame) -> str:
+    """How the gains' intervals and p-values were made, from the tests the table names
+    (``M_gain_test``): the paired bootstrap with McNemar's p, or the model's names by metric."""
+    used: dict[str, list[str]] = {}
+    for c in df.columns:
+        if c.endswith("_gain_test"):
+            names = [t for t in dict.fromkeys(df[c]) if isinstance(t, str) and t]
+            if names:
+                used[c[: -len("_gain_test")]] = names
+    if not used:  # no gain was tested
+        return "interval and p from one model (oca_bench/stats.py)"
+    if set().union(*used.values()) <= OLD_TESTS:
+        return (
+            "paired bootstrap interval; p from an exact McNemar test (RR, FMR) or the paired "
+            "bootstrap (IR)"
+        )
+    tests = "; ".join(f"{m}: {', '.join(t)}" for m, t in used.items())
+    return f"interval and p from one model (oca_bench/stats.py; {tests})"
+
+
+def _verdict_line(df: pd.DataFrame) -> str:
+    """The verdict rules and the multiplicity control, where the table judges claims."""
+    if "verdict" not in df or not df["verdict"].notna().any():
+        return ""
+    extra = ""
+    if any(c.endswith("_gain_over") for c in df):
+        extra += " " + verdicts_mod.TREND_RULES
+    if any(c.endswith("_ratio_paper") for c in df):
+        extra += " " + verdicts_mod.RATIO_RULES
+    return (
+        verdicts_mod.RULES
+        + extra
+        + " Holm's family: every claim of this table (printed or argued gains; trends; cost "
+        "ratios: each kind its own family)"
+        + (" within one job" if several_jobs(df) else "")
+        + " (CSV: M_gain_p_one_sided, M_gain_p_holm, M_gain_mde). MDE (cannot resolve): the "
+        "minimum detectable effect exceeds the printed gain."
+    )
+
+
+def _one_seed_line(df: pd.DataFrame) -> str:
+    """The one-seed label, where a verdict of the table rests on one trained model."""
+    notes = list(df["verdict_note"]) if "verdict_note" in df else []
+    one = sum(1 for n in notes if n == verdicts_mod.ONE_SEED)
+    if not one:
+        return ""
+    judged = int(df["verdict"].notna().sum()) if "verdict" in df else one
+    who = "Every verdict here" if one >= judged else f"The verdicts of {one} of {judged} rows"
+    return (
+        f"{who}: {verdicts_mod.ONE_SEED} (the gain rests on one trained model, so its interval "
+        "holds test-pair variance only; `experiment.seeds=[0,1,2]` adds training variance)."
+    )
+
+
+def _jobs_line(df: pd.DataFrame) -> str:
+    """With several jobs, what the ``job`` column means; "" otherwise."""
+    if not several_jobs(df):
+        return ""
+    return (
+        f"{df['job'].nunique()} jobs (a sweep's, named by their swept values): each row rests on "
+        "the evaluation runs its job's record lists (a run one job reused counts for it), gains "
+        "pair cells of the same job only; rows no job measured are left out."
+    )
+
+
+def to_markdown(name: str, df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> str:
+    spec = paper_mod.load_paper_table(name)
+    shown = display_frame(name, df)
+    cols = list(shown.columns)
+    lines = [
+        f"### {spec['paper_label']} ({name}): {spec['caption']}",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "|".join("---" for _ in cols) + "|",
+    ]
+    for _, r in shown.iterrows():
+        lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    lines.append("")
+    lines += [x for x in footer(df, command or spec["command"], n_boot=n_boot) if x]
+    lines.append("'—' = no value; paper: the published number.")
+    lines += [f"Note: {label}: {note}" for label, note in baseline_notes(df)]
+    return "\n".join(lines) + "\n"
+
+
+def baseline_notes(df: pd.DataFrame) -> list[tuple[str, str]]:
+    """(label, note) of each baseline in the table whose adapter carries a ``note`` (the
+    registry's; LDF-I2P's says it is a proxy), in row order."""
+    from oca_bench.models.baselines import adapter_class
+
+    out = []
+    for name in dict.fromkeys(df["baseline"]) if "baseline" in df else []:
+        try:
+            cls = adapter_class(name)
+        except KeyError:  # a table rebuilt where that adapter is not installed
+            continue
+        if cls.note:
+            out.append((cls.label, cls.note))
+    return out
+
+
+def to_latex(name: str, df: pd.DataFrame) -> str:
+    spec = paper_mod.load_paper_table(name)
+    shown = display_frame(name, df)
+    cols = list(shown.columns)
+
+    def esc(s: str) -> str:
+        for a, b in (
+            ("\\", r"\textbackslash{}"),
+            ("&", r"\&"),
+            ("%", r"\%"),
+            ("_", r"\_"),
+            ("#", r"\#"),
+            ("±", r"$\pm$"),
+            ("\u2212", "$-$"),
+            ("—", "--"),
+            ("–", "--"),
+        ):
+            s = s.replace(a, b)
+        return s
+
+    body = [" & ".join(esc(c) for c in cols) + r" \\", r"\midrule"]
+    for _, r in shown.iterrows():
+        body.append(" & ".join(esc(str(r[c])) for c in cols) + r" \\")
+    return "\n".join(
+        [
+            r"\begin{table}[t]",
+            r"\centering",
+            rf"\caption{{{esc(spec['caption'])} (regenerated by oca\_bench)}}",
+            r"\begin{tabular}{" + "l" * len(cols) + "}",
+            r"\toprule",
+            *body,
+            r"\bottomrule",
+            r"\end{tabular}",
+            r"\end{table}",
+            "",
+        ]
+    )
+
+
+def csv_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
+    """The machine-readable table (docs/design.md "Public names", Table CSV)."""
+    spec = paper_mod.load_paper_table(name)
+    param = spec.get("param")
+    keys = (["job"] if "job" in df else []) + ["baseline", "variant", "target"]
+    keys += [param["name"]] if param else []
+    cols = keys + (["method"] if "method" in df else []) + ["status", "seeds", "pairs"]
+    metrics = list(dict.fromkeys(_metrics(spec) + list(CSV_METRICS)))
+    for m in metrics:
+        cols += [c for c in (m, f"{m}_lo", f"{m}_hi", f"{m}_paper", f"{m}_delta") if c in df]
+        cols += [c for c in df if c.startswith(f"{m}_seed_")]
+        cols += [c for c in df if c.startswith(f"{m}_gain") or c.startswith(f"{m}_ratio")]
+        cols += [c for c in (f"{m}_verdict",) if c in df]
+    cols += [c for c in ("verdict", "verdict_note", "run_id") if c in df]
+    out = df.reindex(columns=cols).copy()
+    out["target"] = out["target"].fillna(spec.get("target") or "")
+    return out

@@ -1,0 +1,252 @@
+"""The data roles of an experiment (``source`` and each target): configs, identities, loaders.
+
+In (plain dicts): ``source`` and ``targets`` (name -> node), each a ``conf/data/*.yaml`` node
+(``format``, ``dataset``, ``synthetic``, ``root``, ``split_protocol``, ``domain`` for synthetic
+data, ``pairs``, ...); the ``scale`` node (its ``name``, ``data`` and ``model.loss`` sections); the
+``protocol``; ``data_dir`` (where synthetic data is generated), ``cache_dir`` (pair index,
+neighbour limits), the run's ``seed`` and the loaders' ``num_workers``.
+
+Out (:class:`DataRoles`, every result computed once per run):
+
+- ``config(role) -> dict``: the role's data config with its root decided (synthetic data:
+  ``<data_dir>/<domain>-<format>-<scale>``; a root given by the user is real data) and
+  2D3D-MATR's ``pairs.overlap_threshold: auto`` replaced by its value for the role's dataset
+  (:func:`oca_bench.data.formats.matr_pkl.overlap_threshold`);
+- ``dataset(role) -> str``: WHICH dataset the role reads (its config's ``dataset``: the name
+  its runs are tagged and its tables filtered with), whatever its ``format``;
+- ``split_protocol(role)``: ``finetune`` for the targets of the fine-tuning protocol, else the
+  config's ``split_protocol``;
+- ``identity(role) -> {data, scale_data, split, generator | fingerprint}``: what decides the
+  role's data, by content (it enters stage and evaluation keys); ``data`` leaves ``dataset``
+  out where it equals ``format`` (raw readers, synthetic data: implied by the format);
+- ``fingerprint(role)``: ``{root, sha256, files, ...}`` of a real data root;
+  ``sources() -> role -> {root, synthetic, domain} | fingerprint``, for the logs;
+- ``datasets(role, split_protocol) -> split -> PairDataset``; ``skips``: ``"role:split" ->
+  reason -> count`` of the frames the readers skipped;
+- ``collate() -> PyramidCollate``: the point pyramid of ``scale.data`` with neighbour limits
+  calibrated once on the source's training split (cached by the source's identity);
+- ``loader(role, split_protocol, split, shuffle, limit, seed=None) -> DataLoader`` (batch
+  size 1; ``limit`` evenly spaced pairs; ``seed`` orders the shuffle, default the run's);
+  ``stage_loaders(stage_cfg) -> (train loader, None)``: a stage's training data (its role,
+  split and pair cap, shuffled by :func:`oca_bench.run.chain.stage_seed`).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+from pathlib import Path
+
+from oca_bench.data.names import DATASETS, implied_dataset
+from oca_bench.run.chain import stage_seed
+from oca_bench.util.atomic import atomic_write_text
+from oca_bench.util.determinism import seed_worker
+from oca_bench.util.errors import UsageError
+from oca_bench.util.keys import content_key
+
+log = logging.getLogger(__name__)
+
+
+def role_key(role: str) -> str:
+    """The config key of a data role: ``source`` or ``targets.<name>``."""
+    return "source" if role == "source" else f"targets.{role}"
+
+
+class DataRoles:
+    """Configs, identities, datasets and loaders of the source and the targets (see the
+    module docstring); a bad data setting is a :class:`UsageError` naming its key."""
+
+    def __init__(
+        self,
+        source: dict,
+        targets: dict[str, dict],
+        scale: dict,
+        *,
+        protocol: str,
+        data_dir: str | Path,
+        cache_dir: str | Path,
+        seed: int,
+        num_workers: int,
+    ):
+        from oca_bench.data.build import check_data_settings
+
+        self.source, self.targets, self.scale = source, targets, scale
+        self.protocol, self.seed, self.num_workers = protocol, int(seed), int(num_workers)
+        self.data_dir, self.cache_dir = Path(data_dir), Path(cache_dir)
+        self.roles = ["source", *sorted(targets)]  # the data roles it reads
+        for role in self.roles:
+            try:
+                check_data_settings(self._node(role), scale["data"], role_key(role))
+            except ValueError as e:
+                raise UsageError(str(e)) from None
+        self._datasets: dict[str, dict] = {}
+        self._fingerprints: dict[str, dict] = {}
+        self._neighbor_limits: list[int] | None = None
+        self.skips: dict[str, dict] = {}
+
+    def _node(self, role: str) -> dict:
+        return self.source if role == "source" else self.targets[role]
+
+    def config(self, role: str) -> dict:
+        cfg = copy.deepcopy(self._node(role))
+        if cfg["synthetic"]:
+            if cfg["root"]:
+                cfg["synthetic"] = False  # a root given by the user is real data: never generate
+            else:
+                name = f"{cfg['domain']}-{cfg['format']}-{self.scale['name']}"
+                cfg["root"] = str(self.data_dir / name)
+        pairs = cfg.get("pairs") or {}
+        if cfg["format"] == "matr_pkl" and "overlap_threshold" in pairs:
+            from oca_bench.data.formats.matr_pkl import overlap_threshold
+
+            value = overlap_threshold(pairs["overlap_threshold"], self.dataset(role))
+            cfg["pairs"] = {**pairs, "overlap_threshold": value}
+        return cfg
+
+    def dataset(self, role: str) -> str:
+        """Which dataset the role reads (``seven_scenes`` for 2D3D-MATR's 7-Scenes pickles)."""
+        node = self._node(role)
+        if node.get("dataset") is None:
+            raise UsageError(f"{role_key(role)}.dataset: missing (one of {', '.join(DATASETS)})")
+        return str(node["dataset"])
+
+    def split_protocol(self, role: str) -> str:
+        if self.protocol == "fine_tuning" and role != "source":
+            return "finetune"
+        return self.config(role)["split_protocol"]
+
+    def identity(self, role: str) -> dict:
+        """What decides a role's data, by content: the reader settings (the data config less
+        its root), the scale's data section, the split, and for real data the root's content
+        fingerprint (:mod:`oca_bench.data.fingerprint`), for synthetic data the generator's
+        identity. The root's path never enters: a moved dataset or outputs folder keeps its
+        keys, a dataset fixed in place gets new ones. The dataset's name enters only where its
+        format does not imply it (2D3D-MATR's pickles), so raw and synthetic keys stay as
+        they were before ``dataset`` was a key."""
+        data = self.config(role)
+        implied = ("root", "dataset") if implied_dataset(data) else ("root",)
+        reader = {k: v for k, v in data.items() if k not in implied}
+        split = self.split_protocol(role)
+        ident = {"data": reader, "scale_data": self.scale["data"], "split": split}
+        if data["synthetic"]:
+            from oca_bench.data.synthetic.generator import generator_identity
+
+            ident["generator"] = generator_identity(data["domain"])
+        else:
+            ident["fingerprint"] = self.fingerprint(role)["sha256"]
+        return ident
+
+    def fingerprint(self, role: str) -> dict:
+        """The content fingerprint of a real data root (computed once per run)."""
+        if role not in self._fingerprints:
+            from oca_bench.data.fingerprint import fingerprint
+
+            root = self.config(role)["root"]
+            key = role_key(role)
+            if not root or str(root) == "???":
+                raise UsageError(f"{key}.root: no data root given (e.g. {key}.root=/data/7scenes)")
+            try:
+                # large files' content hashes are cached beside the pair indexes
+                fp = fingerprint(root, self.cache_dir / "pairs")
+                self._fingerprints[role] = {"root": str(root), **fp}
+            except FileNotFoundError as e:
+                raise UsageError(f"{key}.root: {e}") from None
+        return self._fingerprints[role]
+
+    def sources(self) -> dict:
+        """Root and fingerprint (real data) or generator identity (synthetic) of every role
+        this experiment reads, for the logs."""
+        out = {}
+        for role in self.roles:
+            data = self.config(role)
+            if data["synthetic"]:
+                out[role] = {"root": data["root"], "synthetic": True, "domain": data["domain"]}
+            else:
+                out[role] = self.fingerprint(role)
+        return out
+
+    def datasets(self, role: str, split_protocol: str) -> dict:
+        key = f"{role}:{split_protocol}"
+        if key not in self._datasets:
+            from oca_bench.data.build import build_source_datasets
+            from oca_bench.models.losses import MatrLoss
+
+            fine_patches = self.scale["model"]["loss"].get("fine_patches")  # None: MATR's loss
+            ds = build_source_datasets(
+                self.config(role),
+                self.scale["data"],
+                cache_dir=self.cache_dir / "pairs",
+                split_protocol=split_protocol,
+                seed=self.seed,
+                gt_correspondences=MatrLoss.uses_gt_correspondences(fine_patches),
+                name=role_key(role),
+            )
+            self._datasets[key] = ds
+            skips = getattr(ds["train"], "skips", None)
+            if skips is not None:
+                self.skips[key] = dict(getattr(skips, "counts", {}))
+            sizes = {s: len(d) for s, d in ds.items()}
+            log.info("data %s (%s): %s", role, split_protocol, sizes)
+            if not sizes.get("test") and not sizes.get("train"):
+                raise ValueError(f"data {role}: no pairs at all in {self.config(role)['root']}")
+        return self._datasets[key]
+
+    def collate(self):
+        from oca_bench.data.collate import PyramidCollate, calibrate_neighbors
+
+        d = self.scale["data"]
+        kw = {  # the model's pyramid settings equal these (scale.model interpolates them)
+            "num_stages": int(d["num_stages"]),
+            "base_voxel_m": float(d["base_voxel_m"]),
+            "radius_factor": float(d["radius_factor"]),
+        }
+        if self._neighbor_limits is None:
+            path = self.cache_dir / "neighbors" / f"{content_key(self.identity('source'))}.json"
+            if path.is_file():
+                self._neighbor_limits = json.loads(path.read_text())
+            else:
+                train = self.datasets("source", self.split_protocol("source"))["train"]
+                self._neighbor_limits = calibrate_neighbors(train, kw, max_samples=200)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write_text(path, json.dumps(self._neighbor_limits))
+        return PyramidCollate(neighbor_limits=self._neighbor_limits, **kw)
+
+    def loader(
+        self,
+        role: str,
+        split_protocol: str,
+        split: str,
+        shuffle: bool,
+        limit: int | None,
+        seed: int | None = None,
+    ):
+        """A DataLoader of one split; ``seed`` (default: the run's) orders the shuffle."""
+        import torch
+        from torch.utils.data import DataLoader, Subset
+
+        ds = self.datasets(role, split_protocol)[split]
+        if limit is not None and len(ds) > limit:
+            step = len(ds) / limit
+            ds = Subset(ds, [int(i * step) for i in range(limit)])
+        if len(ds) == 0:
+            raise ValueError(f"data {role} ({split_protocol}): the {split} split is empty")
+        g = torch.Generator().manual_seed(self.seed if seed is None else seed)
+        return DataLoader(
+            ds,
+            batch_size=1,
+            shuffle=shuffle,
+            collate_fn=self.collate(),
+            num_workers=self.num_workers,
+            worker_init_fn=seed_worker,
+            generator=g,
+        )
+
+    def stage_loaders(self, stage_cfg: dict) -> tuple:
+        """(train loader, None) of a stage (:func:`oca_bench.run.chain.stage_config`)."""
+        tr, split = stage_cfg["train"], stage_cfg["data"]["split"]
+        seed = stage_seed(stage_cfg)
+        return self.loader(tr["role"], split, "train", True, tr["max_pairs"], seed), None
+
+
+__all__ = ["DataRoles", "role_key"]

@@ -1,0 +1,229 @@
+"""Hydra sweeps and MLflow: the sweep's parent run, made once, found by every job.
+
+- :class:`MultirunCallback` (``conf/hydra/default.yaml``, ``hydra.callbacks.mlflow_parent``): in
+  the launching process, before any job starts, creates the store, the MLflow experiment and the
+  sweep's parent run (tags ``oca_bench.kind = table``, ``.experiment``, ``.sweep_dir``,
+  ``.overrides``, ``.command``, ``.git``, ``.recipe`` where the config sets ``recipe``); a failed
+  job fails it; at the end it regenerates the sweep's tables
+  (:func:`oca_bench.report.tables.regenerate`)
+  on it and ends it: each job's runs, as its ``cells/<hash>.json`` record lists them, are a
+  row group of their own (the ``job`` column, named by the job's swept values).
+- The parent's id travels to the jobs in :data:`PARENT_ENV` (never ``MLFLOW_RUN_ID``, which would
+  hijack fluent calls) and in ``<sweep dir>/`` :data:`PARENT_FILE` (``{"run_id", "uri"}``) for
+  remote launchers, where the environment does not travel: :func:`sweep_parent_run` reads it
+  back in a job (None outside a sweep).
+- :func:`command_line`: the command that runs this job (``python -m oca_bench`` + overrides);
+  :func:`job_overrides`: its overrides; :func:`parse_overrides`: ``(key, value, is_sweep)``.
+- The keys a sweep varies (:func:`sweep_keys`: its command line's sweep overrides and
+  ``hydra.sweeper.params``) travel to the jobs in ``parent_run.json`` (``"swept"``) and in
+  :data:`SWEPT_ENV`; jobs name their runs by them (``eval matr+oca T=1 @seven_scenes``).
+- The sweep's parent run is named ``<experiment> sweep scale=.. seed=.. <swept>``, holds the
+  overrides (``override.<key>``), the sweeper's grid (``sweep.<key>``) and the main settings as
+  params, and, when the sweep ends, the regenerated tables as its description.
+
+In: the composed config (a DictConfig with its ``hydra`` node, as Hydra hands it to callbacks).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from pathlib import Path
+
+from oca_bench.tracking.names import parent_run_name, parse_overrides
+from oca_bench.tracking.tracker import TAG, Tracker, git_revision
+
+log = logging.getLogger(__name__)
+
+PARENT_ENV = "OCA_BENCH_PARENT_RUN_ID"
+SWEPT_ENV = "OCA_BENCH_SWEPT_KEYS"  # JSON list of the keys the sweep varies
+PARENT_FILE = "parent_run.json"
+
+try:
+    from hydra.experimental.callback import Callback
+except ImportError:  # pragma: no cover
+    Callback = object
+
+
+def sweep_parent_run() -> str | None:
+    """The sweep's parent run id: from the environment (local launchers) or, where the
+    environment does not travel (remote launchers), from ``<sweep dir>/parent_run.json``."""
+    if os.environ.get(PARENT_ENV):
+        return os.environ[PARENT_ENV]
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        hc = HydraConfig.get()
+    except (ImportError, ValueError):
+        return None
+    if str(hc.mode) != "RunMode.MULTIRUN":
+        return None
+    path = Path(hc.sweep.dir) / PARENT_FILE
+    if path.is_file():
+        return json.loads(path.read_text())["run_id"]
+    return None
+
+
+def _hydra_config():
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return HydraConfig.get()
+    except (ImportError, ValueError):
+        return None
+
+
+def sweep_keys() -> list[str]:
+    """The keys this job's sweep varies (``oca.T``, ...; as :func:`parse_overrides` names
+    them): from ``<sweep dir>/parent_run.json`` or, failing that, the environment; [] outside a
+    sweep."""
+    hc = _hydra_config()
+    if hc is not None and str(hc.mode) == "RunMode.MULTIRUN":
+        path = Path(hc.sweep.dir) / PARENT_FILE
+        if path.is_file():
+            return list(json.loads(path.read_text()).get("swept", []))
+    return list(json.loads(os.environ.get(SWEPT_ENV) or "[]"))
+
+
+def job_overrides() -> list[str]:
+    """This job's task overrides as Hydra hands them over (``["oca.T=1", ...]``; [] when the
+    config was composed in-process)."""
+    hc = _hydra_config()
+    return [] if hc is None else [str(o) for o in hc.overrides.task]
+
+
+def command_line() -> str | None:
+    """The command that runs this job: ``python -m oca_bench``, its overrides and the
+    ``hydra.searchpath`` it needs (from Hydra; None when composed in-process)."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        overrides = HydraConfig.get().overrides
+        task = list(overrides.task)
+        search = [o for o in overrides.hydra if str(o).startswith("hydra.searchpath=")]
+    except (ImportError, ValueError):
+        return None
+    return " ".join(["python -m oca_bench", *task, *search])
+
+
+def _tracker(config, description: str | None = None) -> Tracker:
+    return Tracker(
+        config.tracking.uri,
+        config.tracking.artifact_root,
+        str(config.experiment.name),
+        description=description,
+    )
+
+
+def param_key(key: str) -> str:
+    """A config key as an MLflow param name (``data@source`` -> ``data_source``)."""
+    return "".join(c if c.isalnum() or c in "_-. /:" else "_" for c in key)
+
+
+class MultirunCallback(Callback):
+    """Creates the store, the experiment and the sweep's parent run once, in the launching
+    process, before any job starts; regenerates the sweep's tables when it ends."""
+
+    def on_multirun_start(self, config, **kwargs) -> None:
+        from omegaconf import OmegaConf
+
+        from oca_bench.run.run_info import experiment_description, parent_settings
+
+        if config.get("experiment") is None:
+            return
+        name = str(config.experiment.name)
+        sweep_dir = Path(config.hydra.sweep.dir)
+        overrides = list(config.hydra.overrides.task)
+        grid = {str(k): str(v) for k, v in (config.hydra.sweeper.get("params") or {}).items()}
+        given = parse_overrides(overrides)
+        from_file = parse_overrides(f"{k}={v}" for k, v in grid.items())
+        swept = {k: v for k, v, sweeps in [*from_file, *given] if sweeps}  # command line wins
+        tracker = _tracker(config, experiment_description(config, swept))
+        tracker.close_stale_runs()  # what a killed earlier command left RUNNING
+        seeds = config.experiment.get("seeds") or [config.seed]
+        named = {k: v for k, v, _ in from_file} | {k: v for k, v, _ in given}
+        run_name = parent_run_name(name, str(config.scale.name), seeds, named.items(), sweep=True)
+        parent = tracker.create_run(
+            run_name,
+            {
+                TAG + "kind": "table",
+                TAG + "experiment": name,
+                TAG + "sweep_dir": str(sweep_dir),
+                TAG + "overrides": " ".join(overrides)[:5000],
+                TAG + "command": " ".join(["python -m oca_bench -m", *overrides])[:5000],
+                TAG + "git": git_revision(),
+                TAG + "recipe": config.get("recipe"),  # None: no tag
+                TAG + "debug": config.debug.get("name"),
+                TAG + "debug_note": config.debug.get("note"),
+            },
+        )
+        os.environ[PARENT_ENV] = parent
+        os.environ[SWEPT_ENV] = json.dumps(list(swept))
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        (sweep_dir / PARENT_FILE).write_text(
+            json.dumps({"run_id": parent, "uri": tracker.uri, "swept": list(swept)})
+        )
+        params = {f"override.{param_key(k)}": v for k, v, _ in given}
+        params.update({f"sweep.{param_key(k)}": v for k, v, _ in from_file})
+        settings = parent_settings(config)
+        settings.update({k: v for k, v in swept.items() if k in settings})  # the grid, not 3
+        tracker.log_new_params(parent, {**params, **settings})
+        tracker.log_dict(
+            parent,
+            OmegaConf.to_container(config.hydra.sweeper, resolve=False) or {},
+            "config/sweeper.json",
+        )
+        log.info("MLflow parent run %s for the sweep of %s", parent, name)
+
+    def on_job_end(self, config, job_return, **kwargs) -> None:
+        """A failed sweep job fails the sweep's parent run (with the job and its error as the
+        reason): Hydra stops the sweep there, so ``on_multirun_end`` never comes."""
+        from hydra.core.utils import JobStatus
+
+        parent = os.environ.get(PARENT_ENV)
+        if not parent or config.get("experiment") is None:
+            return
+        if getattr(job_return, "status", None) != JobStatus.FAILED:
+            return
+        err = getattr(job_return, "_return_value", None)
+        try:
+            from hydra.core.hydra_config import HydraConfig
+
+            num = HydraConfig.get().job.num
+        except (ImportError, ValueError):
+            num = "?"
+        tracker = _tracker(config)
+        reason = f"sweep job {num} failed: {type(err).__name__}: {err}"
+        kind = "KILLED" if isinstance(err, KeyboardInterrupt) else "FAILED"
+        if tracker.status(parent) == "RUNNING":
+            tracker.end_run(parent, kind, reason)
+
+    def on_multirun_end(self, config, **kwargs) -> None:
+        parent = os.environ.pop(PARENT_ENV, None)
+        os.environ.pop(SWEPT_ENV, None)
+        if not parent or config.get("experiment") is None:
+            return
+        from oca_bench.report.tables import regenerate
+        from oca_bench.run.run_info import finish_parent
+
+        tracker = _tracker(config)
+        with tracker.lifecycle(parent, failure="table regeneration failed: ", finish=False):
+            text = regenerate(tracker, parent, list(config.experiment.tables))
+            if text:
+                print(text)
+            running = tracker.status(parent) == "RUNNING"  # a failed job already ended it
+            print(finish_parent(tracker, parent, text, end=running))
+
+
+__all__ = [
+    "PARENT_ENV",
+    "PARENT_FILE",
+    "SWEPT_ENV",
+    "MultirunCallback",
+    "command_line",
+    "job_overrides",
+    "parse_overrides",
+    "sweep_keys",
+    "sweep_parent_run",
+]

@@ -203,7 +203,7 @@ class KPResidualBlock(nn.Module):
         super().__init__()
         mid = max(cout // 4, 1)
         self.strided = bool(strided)
-        self.unary1 = UnaryBlock(cin, mid) if cin != mid else nn.Identity()
+        self.unary1 = UnaryBlock(cin, mid)  # always, as vision3d (also when cin == mid)
         self.conv = KPConvBlock(mid, mid, radius, sigma, kernel_size)
         self.unary2 = UnaryBlock(mid, cout, act=False)
         self.shortcut = UnaryBlock(cin, cout, act=False) if cin != cout else nn.Identity()

@@ -5,9 +5,10 @@ stage 1 strided 2d->2d, 2d->4d, 4d->4d; stage 2 strided 4d->4d, 4d->8d, 8d->8d; 
 8d->8d, 8d->16d, 16d->16d (**coarse**, on points[3]). Decoder: knn-interpolate to the finer level,
 concatenate the skip, Unary (24d->8d, 12d->4d, 6d->2d), final Linear 2d -> fine_dim (**fine**,
 on points[0]). Layer radius r_i = r_0 2^i, sigma_i = sigma_0 2^i (paper r_0 = 0.0625,
-sigma_0 = 0.05). Deviation for speed: the KPConv layers of one radius share one randomly rotated
-kernel disposition (vision3d draws one per layer), so the kernel influences of a neighbour list
-are computed once per forward.
+sigma_0 = 0.05). Deviation for speed: the KPConv layers of one radius are built with one randomly
+rotated kernel disposition (vision3d draws one per layer), so the kernel influences of a
+neighbour list are computed once per forward; layers whose kernel points differ (a loaded
+2D3D-MATR checkpoint, ``oca_bench.models.importers``) each get their own, as in vision3d.
 
 forward(feats (N, C_in), points_list, neighbors_list, subsampling_list, upsampling_list) ->
 {"fine": (N_0, fine_dim), "coarse": (N_3, 16 d)}. The lists follow the batch contract
@@ -134,25 +135,32 @@ class PointBackbone(nn.Module):
             )
         p, nb, sub, up = points_list, neighbors_list, subsampling_list, upsampling_list
 
-        def infl(block, q, s, idx):  # influences shared by the blocks of one neighbour list
-            with torch.no_grad():
-                return self._conv_of(block).influence(q, s, idx)
+        cache: dict[int, list] = {}
 
-        w = infl(self.enc1_1, p[0], p[0], nb[0])
-        x = self.enc1_1(feats, p[0], p[0], nb[0], w)
-        f1 = self.enc1_2(x, p[0], p[0], nb[0], w)
+        def infl(block, q, s, idx):  # influences shared by the blocks of one neighbour list
+            conv = self._conv_of(block)  # ... whose kernel points are equal
+            for kp, w in cache.setdefault(id(idx), []):
+                if torch.equal(kp, conv.kernel_points):
+                    return w
+            with torch.no_grad():
+                w = conv.influence(q, s, idx)
+            cache[id(idx)].append((conv.kernel_points, w))
+            return w
+
+        def run(block, x, q, s, idx):  # a non-strided block with the shared influences
+            return block(x, q, s, idx, infl(block, q, s, idx))
+
+        x = run(self.enc1_1, feats, p[0], p[0], nb[0])
+        f1 = run(self.enc1_2, x, p[0], p[0], nb[0])
         x = self.enc2_1(f1, p[1], p[0], sub[0])
-        w = infl(self.enc2_2, p[1], p[1], nb[1])
-        x = self.enc2_2(x, p[1], p[1], nb[1], w)
-        f2 = self.enc2_3(x, p[1], p[1], nb[1], w)
+        x = run(self.enc2_2, x, p[1], p[1], nb[1])
+        f2 = run(self.enc2_3, x, p[1], p[1], nb[1])
         x = self.enc3_1(f2, p[2], p[1], sub[1])
-        w = infl(self.enc3_2, p[2], p[2], nb[2])
-        x = self.enc3_2(x, p[2], p[2], nb[2], w)
-        f3 = self.enc3_3(x, p[2], p[2], nb[2], w)
+        x = run(self.enc3_2, x, p[2], p[2], nb[2])
+        f3 = run(self.enc3_3, x, p[2], p[2], nb[2])
         x = self.enc4_1(f3, p[3], p[2], sub[2])
-        w = infl(self.enc4_2, p[3], p[3], nb[3])
-        x = self.enc4_2(x, p[3], p[3], nb[3], w)
-        f4 = self.enc4_3(x, p[3], p[3], nb[3], w)
+        x = run(self.enc4_2, x, p[3], p[3], nb[3])
+        f4 = run(self.enc4_3, x, p[3], p[3], nb[3])
         x = knn_interpolate(f4, p[2], p[3], up[2])
         x = self.dec3(torch.cat([x, f3], dim=1))
         x = knn_interpolate(x, p[1], p[2], up[1])

@@ -1,6 +1,6 @@
 """Cross-modal fusion transformer of 2D3D-MATR (docs/reference.md M2.4).
 
-- Fourier positional embedding: [x, sin(2^f x), cos(2^f x)] for f = 0..9 (no pi), per coordinate;
+- Fourier positional embedding: [x, then sin(2^f x), cos(2^f x) per f = 0..9] (no pi, by frequency);
   2D: the normalised (row, col) grid in [0, 1] (42 dims); 3D: node xyz minus their mean (63 dims);
   each followed by a Linear to the model width and added once to the in-projected tokens.
 - ``TransformerLayer`` (post-norm): multi-head attention (Q/K/V linears, softmax(QK^T/sqrt(d_h)))
@@ -21,7 +21,8 @@ from torch import nn
 
 
 class FourierEmbedding(nn.Module):
-    """(..., D) -> (..., D + 2 * D * num_freqs): input, then sin and cos of 2^f x per frequency."""
+    """(..., D) -> (..., D + 2 * D * num_freqs): the input, then per frequency f = 0, 1, ...
+    [sin(2^f x_1..D), cos(2^f x_1..D)] (vision3d's order, so imported projections fit)."""
 
     def __init__(self, num_freqs: int = 10, include_input: bool = True):
         super().__init__()
@@ -34,9 +35,9 @@ class FourierEmbedding(nn.Module):
         return in_dim * (2 * self.num_freqs + int(self.include_input))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        xf = (x[..., None] * self.freqs.to(x.dtype)).flatten(-2)  # (..., D * F)
-        parts = [x] if self.include_input else []
-        return torch.cat(parts + [torch.sin(xf), torch.cos(xf)], dim=-1)
+        xf = x[..., None, :] * self.freqs.to(x.dtype)[:, None]  # (..., F, D)
+        emb = torch.cat([torch.sin(xf), torch.cos(xf)], dim=-1).flatten(-2)  # (..., F * 2D)
+        return torch.cat([x, emb], dim=-1) if self.include_input else emb
 
 
 def grid_coordinates(grid_hw: tuple[int, int], device=None, dtype=torch.float32) -> torch.Tensor:

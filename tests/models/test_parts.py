@@ -31,9 +31,9 @@ def test_fourier_embedding_formula():
     y = emb(x)
     assert y.shape == (1, 42) and emb.out_dim(3) == 63
     f = 2.0 ** torch.arange(10, dtype=torch.float64)
-    sin = torch.sin(x[0][:, None] * f).reshape(-1)
-    cos = torch.cos(x[0][:, None] * f).reshape(-1)
-    torch.testing.assert_close(y[0], torch.cat([x[0], sin, cos]))
+    xf = f[:, None] * x[0]  # (F, D): frequency-major, sin then cos per frequency (vision3d)
+    per_freq = torch.cat([torch.sin(xf), torch.cos(xf)], dim=1).reshape(-1)
+    torch.testing.assert_close(y[0], torch.cat([x[0], per_freq]))
     g = grid_coordinates((3, 4))
     assert g.shape == (12, 2) and g[0].tolist() == [0, 0] and g[-1].tolist() == [1, 1]
 

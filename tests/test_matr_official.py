@@ -5,6 +5,12 @@
   CPU); a random state dict of that schema imports into ``scale=paper recipe=matr
   scale.model.grayscale=true``'s skeleton with no missing or extra key and equal shapes, and a
   broken one raises a one-line ``CheckpointFormatError`` naming the key.
+- match: ``fixtures/matr_official/`` also holds their reduced-width model's seeded random weights
+  (``weights.pt``, their names), two 7-Scenes pairs as their collate gave them (``inputs.pt``),
+  their forward's outputs (``outputs.pt``) and the config (``config.json``); provenance in
+  ``PROVENANCE.md`` there. Our skeleton with the same widths, loaded from ``weights.pt``, gives
+  the same fine and coarse features of both modalities (1e-4 relative; measured <= 3e-6), the
+  same GT node pairs, coarse node pairs, fine pixel-point pairs and (same PnP seed) poses.
 """
 
 from __future__ import annotations
@@ -12,11 +18,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from omegaconf import OmegaConf
 
 from oca_bench.config.compose import compose
+from oca_bench.geometry import pnp_ransac
 from oca_bench.models.importers import (
     IMPORTERS,
     CheckpointFormatError,
@@ -26,6 +35,9 @@ from oca_bench.models.importers import (
 from oca_bench.models.skeleton import I2PSkeleton
 
 FIXTURE = Path(__file__).parent / "fixtures" / "matr_official"
+MATCH_FILES = ("weights.pt", "inputs.pt", "outputs.pt", "config.json")
+REL_TOL = 1e-4  # features, max |ours - theirs| / max |theirs|
+POSE_TOL = 1e-3
 
 
 def paper_model_config(**changes) -> dict:
@@ -137,3 +149,150 @@ def test_unknown_format_and_keys_our_layers_lack():
         "image_backbone.lat4.weight",
         "image_backbone.lat4.bias",
     ]
+
+
+# ---------------------------------------------------------------- match with their forward
+
+
+def their_batch_to_ours(b: dict) -> dict:
+    """Their collated batch (batch size 1) -> our batch contract (``data.collate``): the grey
+    mean-subtracted image as (1, 1, H, W), depth in metres with their 6 m limit (beyond = no
+    depth), index lists as int64 (the fixture stores them as int32)."""
+    depth = b["depth"][0] / 1000.0
+    depth = torch.where(depth > 6.0, torch.zeros_like(depth), depth)
+    return {
+        "image": b["image"][None],
+        "depth_m": depth[None],
+        "K": b["intrinsics"],
+        "T_cam_cloud": b["transform"],
+        "points": b["points"][0],
+        "feats": b["feats"],
+        "points_list": list(b["points"]),
+        "neighbors_list": [x.long() for x in b["neighbors"]],
+        "subsampling_list": [x.long() for x in b["subsampling"]],
+        "upsampling_list": [x.long() for x in b["upsampling"]],
+    }
+
+
+def reduced_skeleton(model_cfg: dict) -> I2PSkeleton:
+    """Our skeleton with the widths of their (reduced) config."""
+    ib, pb, tf = model_cfg["image_backbone"], model_cfg["point_backbone"], model_cfg["transformer"]
+    assert ib["output_dim"] == pb["output_dim"] and tf["hidden_dim"] == tf["output_dim"]
+    assert tf["img_input_dim"] == 4 * ib["init_dim"] and tf["pcd_input_dim"] == 16 * pb["init_dim"]
+    c = ib["init_dim"]
+    return I2PSkeleton(
+        **paper_model_config(
+            image_channels=[c, 2 * c, 4 * c],
+            fine_dim=ib["output_dim"],
+            point_init_dim=pb["init_dim"],
+            transformer_dim=tf["hidden_dim"],
+            transformer_heads=tf["num_heads"],
+        )
+    )
+
+
+def _rel(ours: torch.Tensor, theirs: torch.Tensor) -> float:
+    return float((ours - theirs).abs().max() / theirs.abs().max())
+
+
+def _pairs(a: torch.Tensor, b: torch.Tensor) -> set:
+    return set(zip(a.tolist(), b.tolist()))
+
+
+@pytest.fixture(scope="module")
+def matched():
+    """[(their batch, their outputs, our outputs)] for the fixture's pairs."""
+    missing = [f for f in MATCH_FILES if not (FIXTURE / f).exists()]
+    if missing:
+        pytest.skip(f"fixtures/matr_official lacks {missing}")
+    cfg = json.loads((FIXTURE / "config.json").read_text())["full_config"]["model"]
+    assert cfg["coarse_matching"]["topk"] == 3 and cfg["pcd_num_points_in_patch"] == 128
+    model = load_foreign_checkpoint(FIXTURE / "weights.pt", "matr_official", reduced_skeleton(cfg))
+    model.eval()
+    inputs = torch.load(FIXTURE / "inputs.pt", weights_only=True)
+    outputs = torch.load(FIXTURE / "outputs.pt", weights_only=True)
+    res = []
+    with torch.no_grad():
+        for b, o in zip(inputs, outputs):
+            res.append((b, o, model(their_batch_to_ours(b), compute_gt=True, match=True)))
+    return res
+
+
+def test_features_match_their_forward(matched):
+    for b, theirs, ours in matched:
+        C = ours["img_feats_f"].shape[1]
+        img_f = F.normalize(ours["img_feats_f"][0].reshape(C, -1).t(), dim=1)  # (H W, C)
+        diffs = {
+            "img_fine": _rel(
+                img_f[theirs["img_feats_f_grid_indices"].long()], theirs["img_feats_f_grid"]
+            ),
+            "img_fine_at_corr": _rel(
+                img_f[theirs["img_corr_indices"].long()], theirs["img_feats_f_at_corr"]
+            ),
+            "pcd_fine": _rel(F.normalize(ours["pcd_feats_f"], dim=1), theirs["pcd_feats_f"]),
+            "img_coarse": _rel(ours["img_feats_c_norm"], theirs["img_feats_c"]),
+            "pcd_coarse": _rel(ours["pcd_feats_c_norm"], theirs["pcd_feats_c"]),
+        }
+        print(b["cloud_id"], {k: f"{v:.1e}" for k, v in diffs.items()})
+        assert max(diffs.values()) < REL_TOL, diffs
+        assert ours["img_feats_c_norm"].shape == theirs["img_feats_c"].shape  # 1008 nodes
+        torch.testing.assert_close(ours["pcd_nodes"], theirs["pcd_points_c"], rtol=0, atol=0)
+
+
+def test_node_pairs_match_their_forward(matched):
+    for _, theirs, ours in matched:
+        gt_ours = _pairs(ours["gt_node_img"], ours["gt_node_pcd"])
+        gt_theirs = _pairs(theirs["gt_img_node_corr_indices"], theirs["gt_pcd_node_corr_indices"])
+        assert gt_ours == gt_theirs and len(gt_ours) > 1000
+        o_img, o_pcd = theirs["gt_img_node_corr_overlaps"], theirs["gt_pcd_node_corr_overlaps"]
+        want = dict(
+            zip(
+                zip(
+                    theirs["gt_img_node_corr_indices"].tolist(),
+                    theirs["gt_pcd_node_corr_indices"].tolist(),
+                ),
+                zip(torch.minimum(o_img, o_pcd).tolist(), torch.maximum(o_img, o_pcd).tolist()),
+            )
+        )
+        got = list(
+            zip(
+                zip(ours["gt_node_img"].tolist(), ours["gt_node_pcd"].tolist()),
+                zip(ours["gt_node_overlap_min"].tolist(), ours["gt_node_overlap_max"].tolist()),
+            )
+        )
+        err = torch.tensor([max(abs(a - w) for a, w in zip(ov, want[k])) for k, ov in got])
+        # equal but for a few pairs (6 of 1727 in pair 0, none in pair 1): ours lower by <= 0.011
+        # (one pixel or point of a patch; not traced: a 3D / 2D radius boundary or a nearest-
+        # neighbour tie); no pair crosses the coarse loss's 0.3 / 0.2 overlap thresholds
+        assert float((err > 1e-6).float().mean()) < 0.005 and float(err.max()) < 0.02, err.max()
+        for k, (lo, _) in got:
+            assert (lo > 0.3) == (want[k][0] > 0.3) and (lo < 0.2) == (want[k][0] < 0.2)
+        coarse = _pairs(ours["coarse_img_idx"], ours["coarse_pcd_idx"])
+        coarse_theirs = _pairs(theirs["img_node_corr_indices"], theirs["pcd_node_corr_indices"])
+        assert coarse == coarse_theirs and len(coarse) >= 50
+
+
+def test_fine_pairs_and_pose_match_their_forward(matched):
+    for b, theirs, ours in matched:
+        fine = _pairs(ours["corr_pixel"], ours["corr_point_idx"])
+        assert fine == _pairs(theirs["img_corr_indices"], theirs["pcd_corr_indices"])
+        # both lists are sorted by pixel * N + point (their duplicate removal, ours alike)
+        assert ours["corr_pixel"].tolist() == theirs["img_corr_indices"].tolist()
+        torch.testing.assert_close(ours["corr_scores"], theirs["corr_scores"], rtol=0, atol=1e-5)
+        uv = theirs["img_corr_pixels"].flip(1).long()  # their (row, col) -> our (u, v)
+        assert ours["corr_uv"].tolist() == uv.tolist()
+        K = b["intrinsics"].numpy()
+        pose = pnp_ransac(
+            ours["corr_points"].numpy(), ours["corr_uv"].numpy(), K, 50000, 8.0, seed=0
+        )
+        if theirs["estimated_transform"] is None:  # fewer than 4 fine matches
+            assert pose is None and len(fine) < 4
+        else:
+            np.testing.assert_allclose(pose, theirs["estimated_transform"].numpy(), atol=POSE_TOL)
+        # the same PnP on the dataset's GT pairs: a pose that means something
+        gt_uv = b["img_corr_pixels"].flip(1).numpy()
+        gt_pts = b["points"][0][b["pcd_corr_indices"].long()].numpy()
+        gt_pose = pnp_ransac(gt_pts, gt_uv, K, 50000, 8.0, seed=0)
+        np.testing.assert_allclose(
+            gt_pose, theirs["estimated_transform_gt_corr"].numpy(), atol=POSE_TOL
+        )

@@ -43,6 +43,7 @@ ALLOWED = {
         *("config", "data", "geometry", "metrics", "models", "oca", "run", "util"),
     },
     "__main__": {"oca_bench", "config", "run", "tracking", "util"},
+    "evaluate": {"oca_bench", "__main__", "config", "run", "tracking", "util"},  # its CLI helpers
     "tables": {"report"},
     "stages": {"run"},
 }

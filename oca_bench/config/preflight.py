@@ -29,7 +29,7 @@ def experiment_spelling(overrides: list[str]) -> list[str]:
     return [f"+{o}" if o.split("=", 1)[0] == "experiment" and "=" in o else o for o in overrides]
 
 
-def preflight(argv: list[str]) -> None:
+def preflight(argv: list[str], config_name: str = "config") -> None:
     """Compose and validate the config of every job that ``argv`` would run; a usage error is a
     :class:`UsageError` (``python -m oca_bench`` prints it, exit 2). Commands that run nothing
     (``--help``, ``--info``), and other config trees (``--config-dir`` ...), are left to Hydra
@@ -41,11 +41,15 @@ def preflight(argv: list[str]) -> None:
         return
     if args.config_dir or args.config_path or args.config_name or args.experimental_rerun:
         return
-    check_command_line(args.overrides, multirun=args.multirun, show=args.cfg is not None)
+    show = args.cfg is not None
+    check_command_line(args.overrides, multirun=args.multirun, show=show, config_name=config_name)
 
 
-def check_command_line(overrides: list[str], multirun: bool = False, show: bool = False) -> int:
-    """Compose (Hydra's compose API, conf/ plus any ``hydra.searchpath=[...]`` entries) and
+def check_command_line(
+    overrides: list[str], multirun: bool = False, show: bool = False, config_name: str = "config"
+) -> int:
+    """Compose ``config_name`` (``evaluate``: ``python -m oca_bench.evaluate``'s) with Hydra's
+    compose API (conf/ plus any ``hydra.searchpath=[...]`` entries) and
     validate each job of the command line; returns the number of configs validated. Raises
     :class:`UsageError` for Hydra's composition errors too (unknown group option, unknown key,
     unparsable override)."""
@@ -61,7 +65,7 @@ def check_command_line(overrides: list[str], multirun: bool = False, show: bool 
 
         def composed(job: list[str], hydra_cfg: bool = False, explain: bool = True) -> DictConfig:
             try:
-                return compose("config", overrides=job, return_hydra_config=hydra_cfg)
+                return compose(config_name, overrides=job, return_hydra_config=hydra_cfg)
             except (HydraException, OmegaConfBaseException) as e:
                 if not explain:  # composing for a message's sake: no message about that
                     raise UsageError(_first_line(e)) from None

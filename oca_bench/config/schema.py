@@ -603,8 +603,9 @@ class CacheModel(Open):
     code_identity: bool = Field(description="false: reuse across code changes known to be cosmetic")
 
 
-class ConfigModel(Open):
-    """The composed config (conf/config.yaml); sections not listed are not checked here."""
+class RunModel(Open):
+    """What every command's config holds (conf/config.yaml, conf/evaluate.yaml); the data
+    sections it reads are :meth:`data_nodes`'s."""
 
     seed: Int(ge=0) = Field(description="the run's seed")
     paths: PathsModel
@@ -613,12 +614,82 @@ class ConfigModel(Open):
     recipe: Annotated[str, group("recipe")] = Field(
         description="chosen with recipe=NAME (conf/recipe/)"
     )
-    experiment: ExperimentModel
     oca: OcaModel
     trainer: TrainerModel
     scale: ScaleModel
+
+    @classmethod
+    def data_nodes(cls, root: dict) -> list[tuple[str, Any]]:
+        """``(key, node)`` of each data section of the plain config ``root``."""
+        return []
+
+    @model_validator(mode="after")
+    def _synthetic_sources(self, info: ValidationInfo) -> "RunModel":
+        """A synthetic source (``synthetic: true``) also names what to generate (checked once
+        the rest is valid: its domains come with the generator's import)."""
+        root = _context(info).get("root") or {}
+        for name, source in self.data_nodes(root):
+            if source.get("synthetic") is True:
+                try:
+                    SyntheticModel.model_validate(source, strict=True, context=info.context)
+                except ValidationError as e:
+                    raise Nested(e, SyntheticModel, source, name) from None
+        return self
+
+    @model_validator(mode="after")
+    def _pair_settings(self, info: ValidationInfo) -> "RunModel":
+        """Each data source's ``pairs`` and ``scale.data`` name known settings, and the
+        temporal split's fractions they set are valid
+        (:func:`oca_bench.data.build.check_data_settings`)."""
+        from oca_bench.data.build import check_data_settings
+
+        root = _context(info).get("root") or {}
+        data = (root.get("scale") or {}).get("data") or {}
+        for name, source in self.data_nodes(root):
+            try:
+                check_data_settings(source, data, name)
+            except ValueError as e:
+                raise UsageError(str(e)) from None
+        return self
+
+
+CKPT_FORMATS = ("matr_official",)  # ckpt_format: foreign checkpoints (oca_bench.models.importers)
+
+
+class EvalConfigModel(RunModel):
+    """``python -m oca_bench.evaluate``'s config (conf/evaluate.yaml)."""
+
+    ckpt_path: str = Field(
+        description="a stage key, a train run id or a model.pt path",
+        examples=["<stage key> | <run id> | outputs/cache/stages/<key>/model.pt"],
+    )
+    ckpt_format: choice(CKPT_FORMATS) | None = Field(
+        description="null: a checkpoint of oca_bench; matr_official: 2D3D-MATR's own"
+    )
+    variants: Items(Annotated[str, group("variant")], min_items=1) | None = Field(
+        description="null: the checkpoint's own (oca where it trained with OCA, else base)"
+    )
+    target: DataModel | None = Field(
+        None, description="the test data, chosen with data@target=OPTION; none: the checkpoint's"
+    )
+
+    @classmethod
+    def data_nodes(cls, root: dict) -> list[tuple[str, Any]]:
+        target = root.get("target")
+        return [("target", target)] if isinstance(target, dict) else []
+
+
+class ConfigModel(RunModel):
+    """The composed config (conf/config.yaml); sections not listed are not checked here."""
+
+    experiment: ExperimentModel
     source: DataModel = Field(description="the source dataset is chosen with data@source=OPTION")
     targets: dict[str, DataModel]
+
+    @classmethod
+    def data_nodes(cls, root: dict) -> list[tuple[str, Any]]:
+        sources = [("source", root.get("source"))]
+        return sources + [(f"targets.{k}", v) for k, v in (root.get("targets") or {}).items()]
 
     @model_validator(mode="after")
     def _selected_options(self, info: ValidationInfo) -> "ConfigModel":
@@ -658,39 +729,6 @@ class ConfigModel(Open):
                     "test on one of them"
                 )
             seen[data.dataset] = key
-        return self
-
-    @model_validator(mode="after")
-    def _synthetic_sources(self, info: ValidationInfo) -> "ConfigModel":
-        """A synthetic source (``synthetic: true``) also names what to generate (checked once
-        the rest is valid: its domains come with the generator's import)."""
-        root = _context(info).get("root") or {}
-        sources = [("source", root.get("source"))]
-        sources += [(f"targets.{k}", v) for k, v in (root.get("targets") or {}).items()]
-        for name, source in sources:
-            if source.get("synthetic") is True:
-                try:
-                    SyntheticModel.model_validate(source, strict=True, context=info.context)
-                except ValidationError as e:
-                    raise Nested(e, SyntheticModel, source, name) from None
-        return self
-
-    @model_validator(mode="after")
-    def _pair_settings(self, info: ValidationInfo) -> "ConfigModel":
-        """Each data source's ``pairs`` and ``scale.data`` name known settings, and the
-        temporal split's fractions they set are valid
-        (:func:`oca_bench.data.build.check_data_settings`)."""
-        from oca_bench.data.build import check_data_settings
-
-        root = _context(info).get("root") or {}
-        data = (root.get("scale") or {}).get("data") or {}
-        sources = [("source", root.get("source"))]
-        sources += [(f"targets.{k}", v) for k, v in (root.get("targets") or {}).items()]
-        for name, source in sources:
-            try:
-                check_data_settings(source, data, name)
-            except ValueError as e:
-                raise UsageError(str(e)) from None
         return self
 
     @model_validator(mode="after")
@@ -746,13 +784,17 @@ UNSET = _Unset()
 
 
 def validate(cfg: DictConfig, *, on_disk: bool = False) -> None:
-    """Raise :class:`UsageError` unless ``cfg`` fits :class:`ConfigModel`; with ``on_disk``
-    also unless what it names on disk is usable (:func:`on_disk`: the data roots are folders,
-    a SQLite store is a database)."""
-    if cfg.get("experiment") is None:
+    """Raise :class:`UsageError` unless ``cfg`` fits :class:`ConfigModel` (an evaluation's
+    config, one with ``ckpt_path``: :class:`EvalConfigModel`); with ``on_disk`` also unless
+    what it names on disk is usable (:func:`on_disk`: the data roots are folders, a SQLite
+    store is a database)."""
+    model: type[RunModel] = ConfigModel
+    if "ckpt_path" in cfg.keys():
+        model = EvalConfigModel
+    elif cfg.get("experiment") is None:
         raise UsageError(no_experiment_message())
-    root = {k: _plain(cfg, k, str(k)) for k in ConfigModel.model_fields if k in cfg.keys()}
-    check(ConfigModel, root, "", context={"root": root, "cfg": cfg, "on_disk": on_disk})
+    root = {k: _plain(cfg, k, str(k)) for k in model.model_fields if k in cfg.keys()}
+    check(model, root, "", context={"root": root, "cfg": cfg, "on_disk": on_disk})
 
 
 def check(model: type[BaseModel], data: Any, path: str = "", *, context: dict) -> BaseModel:
@@ -1030,7 +1072,9 @@ def describe(fi: FieldInfo, ctx: dict) -> str:
 
 
 __all__ = [
+    "CKPT_FORMATS",
     "ConfigModel",
+    "EvalConfigModel",
     "PROTOCOLS",
     "Problem",
     "UsageError",

@@ -78,8 +78,11 @@ against the paper's four (VARIANTS) and the options of `conf/variant/`, datasets
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import functools
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -199,8 +202,30 @@ def table_path(name: str, root: str | Path | None = None) -> Path:
     return path
 
 
+_EXTRA_TABLES: dict[str, dict] = {}  # name -> a validated table spec built at run time
+
+
+@contextlib.contextmanager
+def extra_tables(specs: dict[str, dict]) -> Iterator[None]:
+    """Within the block, :func:`load_paper_table` (and so the tables, claims and
+    ``paper/<metric>`` built from it) also knows the table specs ``specs`` (name -> spec, each
+    validated here like a file; no file is written): ``python -m oca_bench.evaluate``'s table
+    of the cells it evaluated."""
+    checked = {n: validate_paper_table(s, where=f"<table {n}>", stem=n) for n, s in specs.items()}
+    before = dict(_EXTRA_TABLES)
+    _EXTRA_TABLES.update(checked)
+    try:
+        yield
+    finally:
+        _EXTRA_TABLES.clear()
+        _EXTRA_TABLES.update(before)
+
+
 def load_paper_table(name: str, root: str | Path | None = None) -> dict:
-    """Read and validate `experiments/<name>.yaml`; returns its content as a dict."""
+    """Read and validate `experiments/<name>.yaml`; returns its content as a dict (a spec of
+    :func:`extra_tables`, where one of that name is active and ``root`` is not given)."""
+    if root is None and name in _EXTRA_TABLES:
+        return copy.deepcopy(_EXTRA_TABLES[name])
     path = table_path(name, root)
     try:
         table = yaml.safe_load(path.read_text())

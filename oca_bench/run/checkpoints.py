@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -101,6 +102,62 @@ def _card(tracking_uri: str, run_id: str | None) -> dict | None:
         return json.loads(Path(p).read_text())
 
 
+@dataclass(frozen=True)
+class LoadedCheckpoint:
+    """A stage checkpoint read back and checked (:func:`load_checkpoint`): ``path`` (the
+    ``model.pt`` read), ``sha256`` (its file's SHA-256), ``state_dict``, ``config`` (the stage
+    config it was trained with), ``meta`` (the cache's ``meta.json``: key, name, weights'
+    SHA-256, ...; None where there is none) and ``card`` (the train run's
+    ``checkpoint/meta.json``; None without a run)."""
+
+    path: Path
+    sha256: str
+    state_dict: dict
+    config: dict
+    meta: dict | None
+    card: dict | None
+
+    @property
+    def info(self) -> dict:
+        """The stage's record: the cache meta, else the run's card, else the file's own."""
+        return self.meta or self.card or {}
+
+
+def load_checkpoint(
+    ref: str | os.PathLike,
+    *,
+    cache_root: str | os.PathLike | None = None,
+    tracking_uri: str | None = None,
+) -> LoadedCheckpoint:
+    """The checkpoint of a train run id (``tracking_uri``), a stage key (``cache_root``) or a
+    ``model.pt`` path, checked against its recorded SHA-256 (a file rewritten since with the
+    same weights passes) and read with ``weights_only=True``; :class:`CheckpointError` for a
+    file that fails, ``ValueError`` for a reference that names nothing."""
+    path, want, meta, card = _resolve_checkpoint(ref, cache_root, tracking_uri)
+    got = file_sha256(path)
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - name the file
+        raise CheckpointError(f"stage checkpoint {path} is unreadable: {e}") from e
+    state = obj.get("state_dict") if isinstance(obj, dict) else None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"stage checkpoint {path} holds no state_dict")
+    if want is not None and got != want:
+        # the same stage retrained since (same key, a new file): the same weights are fine
+        weights = (card or meta or {}).get("weights_sha256")
+        if weights is None or state_dict_sha256(state) != weights:
+            raise CheckpointError(
+                f"checkpoint {path}: SHA-256 is not the recorded {want[:12]} and its weights "
+                "are not the run's (the stage was retrained since, with other weights)"
+            )
+        log.info("checkpoint %s: rewritten since, with the same weights", path)
+    own = obj.get("meta") if isinstance(obj.get("meta"), dict) else None
+    stage_cfg = (own or meta or card or {}).get("config")
+    if not isinstance(stage_cfg, dict):
+        raise CheckpointError(f"stage checkpoint {path} names no stage config")
+    return LoadedCheckpoint(path, got, state, stage_cfg, meta or own, card)
+
+
 def _scale_eval(scale: str) -> dict:
     """``scale.eval`` of a scale option (``smoke`` | ``cpu`` | ``paper``) of the package's
     config."""
@@ -131,25 +188,8 @@ def load_stage_module(
     off; a ``{T, tau, gamma, omega, form}`` dict, e.g. for Zero-OCA)."""
     from oca_bench.models.lit import I2PLitModule
 
-    path, want, meta, card = _resolve_checkpoint(ref, cache_root, tracking_uri)
-    file_ok = want is None or file_sha256(path) == want
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - name the file
-        raise CheckpointError(f"stage checkpoint {path} is unreadable: {e}") from e
-    if not file_ok:
-        # the same stage retrained since (same key, a new file): the same weights are fine
-        weights = (card or meta or {}).get("weights_sha256")
-        state = obj.get("state_dict") if isinstance(obj, dict) else None
-        if weights is None or not isinstance(state, dict) or state_dict_sha256(state) != weights:
-            raise CheckpointError(
-                f"checkpoint {path}: SHA-256 is not the recorded {want[:12]} and its weights "
-                "are not the run's (the stage was retrained since, with other weights)"
-            )
-        log.info("checkpoint %s: rewritten since, with the same weights", path)
-    stage_cfg = (obj.get("meta") or meta or card or {}).get("config")
-    if not isinstance(stage_cfg, dict):
-        raise CheckpointError(f"stage checkpoint {path} names no stage config")
+    ck = load_checkpoint(ref, cache_root=cache_root, tracking_uri=tracking_uri)
+    obj, stage_cfg, card = {"state_dict": ck.state_dict}, ck.config, ck.card
     test_oca = stage_cfg.get("oca") if oca == STAGE_OCA else oca
     if scale_eval is not None:
         ev = _scale_eval(scale_eval) if isinstance(scale_eval, str) else scale_eval

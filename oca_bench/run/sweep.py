@@ -93,8 +93,8 @@ def job_overrides() -> list[str]:
     return [] if hc is None else [str(o) for o in hc.overrides.task]
 
 
-def command_line() -> str | None:
-    """The command that runs this job: ``python -m oca_bench``, its overrides and the
+def command_line(module: str = "oca_bench") -> str | None:
+    """The command that runs this job: ``python -m <module>``, its overrides and the
     ``hydra.searchpath`` it needs (from Hydra; None when composed in-process)."""
     try:
         from hydra.core.hydra_config import HydraConfig
@@ -104,7 +104,7 @@ def command_line() -> str | None:
         search = [o for o in overrides.hydra if str(o).startswith("hydra.searchpath=")]
     except (ImportError, ValueError):
         return None
-    return " ".join(["python -m oca_bench", *task, *search])
+    return " ".join([f"python -m {module}", *task, *search])
 
 
 def _tracker(config, description: str | None = None) -> Tracker:

@@ -261,10 +261,9 @@ def foreign_checkpoint(cfg: DictConfig, scale: dict, baseline: dict) -> tuple[di
     )
     module = make_module(stage_cfg, None, scale["eval"], 0)
     try:
-        got = load_foreign_checkpoint(ref, fmt, module)
+        load_foreign_checkpoint(ref, fmt, module.model)  # the skeleton: their names map onto it
     except (ValueError, KeyError, RuntimeError, OSError) as e:
         raise UsageError(f"ckpt_path={ref!r} (ckpt_format={fmt}): {e}") from None
-    module = got if hasattr(got, "state_dict") else module
     state = {k: v.detach().clone() for k, v in module.state_dict().items()}
     return stage_cfg, state, file_sha256(ref)
 

@@ -37,7 +37,7 @@ from omegaconf import DictConfig
 from oca_bench.config.options import command_line_search_path, searching
 from oca_bench.config.preflight import experiment_spelling, preflight
 from oca_bench.config.schema import UsageError, available, validate
-from oca_bench.tracking.store import store_problem
+from oca_bench.tracking.sqlite import store_problem
 from oca_bench.util.interrupts import interrupted_message, received, sigterm_interrupts
 
 log = logging.getLogger("oca_bench")

@@ -20,7 +20,7 @@ from oca_bench import REPO_ROOT
 from oca_bench.config.preflight import check_command_line
 from oca_bench.config.schema import UsageError, validate
 from oca_bench.report import cli as tables_cli
-from oca_bench.tracking.store import store_problem
+from oca_bench.tracking.sqlite import store_problem
 from oca_bench.util.atomic import atomic_open, sweep_stale_temps, temp_owner
 
 STD = ["+experiment=standard", "scale=smoke", "experiment.baselines=[matr]"]

@@ -63,7 +63,7 @@ from oca_bench.config.options import available
 from oca_bench.data.errors import ON_BAD_FRAME as READER_ON_BAD_FRAME
 from oca_bench.data.names import DATA_FORMATS, DATASETS, SPLIT_PROTOCOLS
 from oca_bench.oca.settings import FORMS, PRUNES
-from oca_bench.tracking.store import store_problem
+from oca_bench.tracking.sqlite import store_problem
 from oca_bench.util.errors import UsageError
 
 CONF = CONF_DIR

@@ -8,6 +8,8 @@ overlap, splits, the pair index cache), ``pair_dataset`` (PairDataset), ``collat
 ``download`` (``python -m oca_bench.data.download``).
 """
 
+from __future__ import annotations
+
 from oca_bench.data.errors import (
     CorruptImageError,
     DatasetError,
@@ -18,7 +20,8 @@ from oca_bench.data.errors import (
     ParseError,
     SkipCounter,
 )
-from oca_bench.data.frames import FORMATS, Frame, list_sequences, read_sequence
+
+_FRAMES = ("FORMATS", "Frame", "list_sequences", "read_sequence")
 
 __all__ = [
     "FORMATS",
@@ -34,3 +37,13 @@ __all__ = [
     "list_sequences",
     "read_sequence",
 ]
+
+
+def __getattr__(name: str):
+    """The readers' names from :mod:`oca_bench.data.frames`, imported on first use: the light
+    modules of the package (``names``, ``errors``: read by the config schema) stay light."""
+    if name in _FRAMES:
+        from oca_bench.data import frames
+
+        return getattr(frames, name)
+    raise AttributeError(f"module 'oca_bench.data' has no attribute {name!r}")

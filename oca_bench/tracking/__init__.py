@@ -1,4 +1,4 @@
 """MLflow: the one SQLite store and its parent / child runs (``tracker``), read-only store
-readers (``store``), MLflow's own fields on our runs (``fields``), readable run names
-(``names``) and what a run prints (``console``). Everything here writes or reads the store;
-nothing computes a number."""
+readers (``store``), whether a store's file is readable without importing MLflow (``sqlite``),
+MLflow's own fields on our runs (``fields``), readable run names (``names``) and what a run
+prints (``console``). Everything here writes or reads the store; nothing computes a number."""

@@ -6,10 +6,9 @@ a store's SQLite file."""
 
 from __future__ import annotations
 
-import os
 from collections import Counter
-from pathlib import Path
 
+from oca_bench.tracking.sqlite import store_problem
 from oca_bench.tracking.tracker import (
     ARTIFACTS_DIR,
     PARENT_TAG,
@@ -18,32 +17,6 @@ from oca_bench.tracking.tracker import (
     repoint_moved_store,
     sqlite_path,
 )
-
-
-def store_problem(db: str | os.PathLike, timeout: float = 30) -> str | None:
-    """What is wrong with the SQLite file of an MLflow store, or None: an absent file is fine
-    (a run creates it), one SQLite cannot read as a database is not (``file is not a
-    database``, ``database disk image is malformed``); a store another process holds locked
-    past ``timeout`` seconds is not called corrupt. Opened read-only: nothing is written."""
-    import sqlite3
-
-    path = Path(db)
-    if not path.is_file():
-        return None
-    try:
-        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=timeout)
-        try:
-            con.execute("SELECT count(*) FROM sqlite_master").fetchone()
-        finally:
-            con.close()
-    except sqlite3.DatabaseError as e:
-        if type(e) is not sqlite3.DatabaseError:  # locked, busy, no permission: not corrupt
-            return None
-        return (
-            f"{path} is not a readable MLflow store (SQLite: {e}); move it aside to start a "
-            "new store"
-        )
-    return None
 
 
 class StoreError(Exception):
@@ -70,7 +43,7 @@ def store_experiments(client) -> list[str]:
 def open_store(uri: str):
     """An ``MlflowClient`` on an existing store; :class:`StoreError` when a SQLite store's file
     is absent (reading never creates one) or SQLite cannot read it (a corrupt ``mlflow.db``,
-    :func:`oca_bench.tracking.store.store_problem`)."""
+    :func:`oca_bench.tracking.sqlite.store_problem`)."""
     from mlflow.tracking import MlflowClient
 
     db = sqlite_path(uri)

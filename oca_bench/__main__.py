@@ -124,19 +124,18 @@ def _sweep_temps(cfg: DictConfig) -> None:
 # ---------------------------------------------------------------------------- the app
 
 
-@hydra.main(version_base="1.3", config_path="conf", config_name="config")
-def main(cfg: DictConfig):
+def run_job(cfg: DictConfig, run) -> dict:
+    """One job of an app (this one or ``python -m oca_bench.evaluate``): validate its config
+    (again in the job: it may run elsewhere, or skip preflight), clear what killed runs left
+    half-written, and return ``run(cfg)`` with log lines printed above the progress bars, never
+    into them. A usage error or a corrupt store is one line and exit 2."""
     from tqdm.contrib.logging import logging_redirect_tqdm
 
     try:
-        # again in the job: it may run elsewhere (launchers), or skip preflight
         validate(cfg, on_disk=True)
         _sweep_temps(cfg)
-        from oca_bench.run.experiment import run_experiment
-
-        # log lines print above the progress bars (pairs, stages, cells), never into them
         with logging_redirect_tqdm():
-            summary = run_experiment(cfg)
+            return run(cfg)
     except UsageError as e:
         _fail(e)
     except Exception as e:
@@ -144,19 +143,17 @@ def main(cfg: DictConfig):
         if corrupt is None:
             raise
         _fail(corrupt)
-    failed = [n for n, r in summary["cells"].items() if r["status"] == "failed"]
-    return {"failed": failed, "parent_run_id": summary["parent_run_id"]}
 
 
-def _command() -> None:
-    """The command line: preflight (one line, exit 2, for a usage error), then the Hydra app;
-    Ctrl-C or SIGTERM anywhere in it is one line and exit 1 (:func:`_interrupted`)."""
+def run_command(main, config_name: str = "config", spelling=lambda argv: argv) -> None:
+    """A command line: ``spelling`` of its arguments, preflight (one line, exit 2, for a usage
+    error), then the Hydra app ``main``; Ctrl-C or SIGTERM anywhere in it is one line and exit
+    1 (:func:`_interrupted`)."""
     try:
         with sigterm_interrupts():
-            _check_experiment_arg(sys.argv[1:])
-            sys.argv[1:] = experiment_spelling(_flags_first(sys.argv[1:]))
+            sys.argv[1:] = spelling(sys.argv[1:])
             try:
-                preflight(sys.argv[1:])
+                preflight(sys.argv[1:], config_name=config_name)
             except UsageError as e:
                 _fail(e)
             main()
@@ -168,6 +165,29 @@ def _command() -> None:
         if received() is not None and e.code != 2:
             _interrupted(e)
         raise
+
+
+def _experiment(cfg: DictConfig) -> dict:
+    from oca_bench.run.experiment import run_experiment
+
+    return run_experiment(cfg)
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="config")
+def main(cfg: DictConfig):
+    summary = run_job(cfg, _experiment)
+    failed = [n for n, r in summary["cells"].items() if r["status"] == "failed"]
+    return {"failed": failed, "parent_run_id": summary["parent_run_id"]}
+
+
+def _spelling(argv: list[str]) -> list[str]:
+    _check_experiment_arg(argv)
+    return experiment_spelling(_flags_first(argv))
+
+
+def _command() -> None:
+    """The command line (:func:`run_command` with this app and its spellings)."""
+    run_command(main, spelling=_spelling)
 
 
 if __name__ == "__main__":

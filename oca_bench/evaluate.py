@@ -22,32 +22,20 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from oca_bench.__main__ import _corrupt_store, _fail, _interrupted, _sweep_temps
-from oca_bench.config.preflight import preflight
-from oca_bench.config.schema import UsageError, validate
-from oca_bench.util.interrupts import received, sigterm_interrupts
+from oca_bench.__main__ import run_command, run_job
 
 CONFIG_NAME = "evaluate"
 
 
+def _evaluate(cfg: DictConfig) -> dict:
+    from oca_bench.run.evaluate import run_evaluate
+
+    return run_evaluate(cfg)
+
+
 @hydra.main(version_base="1.3", config_path="conf", config_name=CONFIG_NAME)
 def main(cfg: DictConfig):
-    from tqdm.contrib.logging import logging_redirect_tqdm
-
-    try:
-        validate(cfg, on_disk=True)
-        _sweep_temps(cfg)
-        from oca_bench.run.evaluate import run_evaluate
-
-        with logging_redirect_tqdm():
-            summary = run_evaluate(cfg)
-    except UsageError as e:
-        _fail(e)
-    except Exception as e:
-        corrupt = _corrupt_store(e, str(cfg.tracking.uri))
-        if corrupt is None:
-            raise
-        _fail(corrupt)
+    summary = run_job(cfg, _evaluate)
     failed = [n for n, r in summary["cells"].items() if r["status"] == "failed"]
     if failed:
         sys.exit(1)
@@ -56,20 +44,8 @@ def main(cfg: DictConfig):
 
 def _command() -> None:
     """Preflight (one line, exit 2, for a usage error), then the Hydra app; Ctrl-C or SIGTERM
-    is one line and exit 1."""
-    try:
-        with sigterm_interrupts():
-            try:
-                preflight(sys.argv[1:], config_name=CONFIG_NAME)
-            except UsageError as e:
-                _fail(e)
-            main()
-    except KeyboardInterrupt as e:
-        _interrupted(e)
-    except SystemExit as e:
-        if received() is not None and e.code != 2:
-            _interrupted(e)
-        raise
+    is one line and exit 1 (:func:`oca_bench.__main__.run_command`)."""
+    run_command(main, config_name=CONFIG_NAME)
 
 
 if __name__ == "__main__":

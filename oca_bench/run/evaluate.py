@@ -501,8 +501,7 @@ def run_evaluate(cfg: DictConfig) -> dict:
 
 def _run(cfg, plan, data, tracker, evaluator, stage, checkpoint, tags, t0) -> dict:
     """The parent run, the cells' evaluations and the table (:func:`run_evaluate`)."""
-    from oca_bench.report.tables import regenerate
-    from oca_bench.run.run_info import finish_parent
+    from oca_bench.run.run_info import publish_tables
     from oca_bench.tracking.names import swept_label
 
     state, weights, info = checkpoint
@@ -555,10 +554,7 @@ def _run(cfg, plan, data, tracker, evaluator, stage, checkpoint, tags, t0) -> di
                 "run/wall_time_s": wall,
             },
         )
-        text = regenerate(tracker, parent, [TABLE])
-        if text:
-            print(text)
-        print(finish_parent(tracker, parent, text))
+        text = publish_tables(tracker, parent, [TABLE])
     failed = [n for n, r in results.items() if r["status"] == "failed"]
     if failed:
         log.warning("%d evaluation(s) failed: %s", len(failed), ", ".join(failed))

@@ -45,8 +45,8 @@ from oca_bench.run.eval_cache import EvalCache
 from oca_bench.run.evaluation import Evaluator
 from oca_bench.run.run_info import (
     experiment_description,
-    finish_parent,
     parent_settings,
+    publish_tables,
     swept_values,
 )
 from oca_bench.run.runtime import EVAL_MODEL_KEYS, apply_trainer_settings, make_module
@@ -225,13 +225,7 @@ class Experiment:
         counts = {f"run/{k}": len(summary[k]) for k in RUN_COUNTS}
         t.log_metrics(parent, {**counts, "run/wall_time_s": summary["wall_time_s"], **skipped})
         if not in_sweep:
-            from oca_bench.report.tables import regenerate
-
-            text = regenerate(t, parent, list(self.cfg.experiment.tables))
-            summary["table"] = text
-            if text:
-                print(text)
-            print(finish_parent(t, parent, text))
+            summary["table"] = publish_tables(t, parent, self.cfg.experiment.tables)
             failed = [n for n, r in results.items() if r["status"] == "failed"]
             if failed:
                 log.warning("%d cell(s) failed: %s", len(failed), ", ".join(failed))

@@ -8,6 +8,8 @@
 - ``finish_parent(tracker, parent, text, end=True) -> str``: the regenerated table as the parent's
   description; ends the run; returns the closing lines the console prints, after a warning
   naming the evaluation runs without ``records/pairs.json`` (:func:`missing_records`).
+- ``publish_tables(tracker, parent, tables, end=True) -> str``: regenerate, print and
+  :func:`finish_parent`: how every parent run ends (experiment, sweep, evaluate).
 """
 
 from __future__ import annotations
@@ -73,6 +75,20 @@ def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True) ->
         tracker.end_run(parent, "FINISHED")
     where = where_to_look(tracker.uri, tracker.experiment_name, tracker.experiment_id, parent, url)
     return f"{lost}\n{where}" if lost else where
+
+
+def publish_tables(tracker: Tracker, parent: str, tables, end: bool = True) -> str:
+    """The end of a parent run, for the experiment, the sweep and the evaluate command alike:
+    regenerate ``tables`` from its runs' records, print them, then :func:`finish_parent`
+    (``end``: the run ends FINISHED) and print where to look. Returns the tables' markdown
+    ("" when none was regenerated)."""
+    from oca_bench.report.tables import regenerate  # the report layer: only when tables are built
+
+    text = regenerate(tracker, parent, list(tables))
+    if text:
+        print(text)
+    print(finish_parent(tracker, parent, text, end=end))
+    return text
 
 
 def swept_values(cfg: DictConfig, overrides, swept_keys) -> tuple[tuple[str, str], ...]:

@@ -204,16 +204,12 @@ class MultirunCallback(Callback):
         os.environ.pop(SWEPT_ENV, None)
         if not parent or config.get("experiment") is None:
             return
-        from oca_bench.report.tables import regenerate
-        from oca_bench.run.run_info import finish_parent
+        from oca_bench.run.run_info import publish_tables
 
         tracker = _tracker(config)
         with tracker.lifecycle(parent, failure="table regeneration failed: ", finish=False):
-            text = regenerate(tracker, parent, list(config.experiment.tables))
-            if text:
-                print(text)
             running = tracker.status(parent) == "RUNNING"  # a failed job already ended it
-            print(finish_parent(tracker, parent, text, end=running))
+            publish_tables(tracker, parent, config.experiment.tables, end=running)
 
 
 __all__ = [

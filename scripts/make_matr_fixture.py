@@ -238,7 +238,8 @@ def build_dataset_dir(data_dir, root):
                 cloud_to_image=cloud_to_image,
             )
         )
-    for subset in ["train", "test"]:
+    # val = the same pairs: oca_bench's matr_pkl reader reads all three of 7-Scenes' subsets
+    for subset in ["train", "val", "test"]:
         with open(osp.join(root, "metadata", f"{subset}-full.pkl"), "wb") as f:
             pickle.dump(metadata, f)
     return metadata
@@ -345,6 +346,12 @@ def run_pairs(args, e7_dir, make_cfg, create_model):
         inputs.append(batch)
         outputs.append((out, est, est_gt))
     save_fixture(args, cfg, neighbor_limits, inputs, outputs)
+    # the raw pairs in 2D3D-MATR's layout (links resolved), for oca_bench's matr_pkl reader: the
+    # end-to-end test runs `python -m oca_bench.evaluate` on them
+    import shutil
+
+    shutil.rmtree(osp.join(args.out, "dataset"), ignore_errors=True)
+    shutil.copytree(work, osp.join(args.out, "dataset"), symlinks=False)
 
 
 FINE_IMG_STRIDE = 8  # img_feats_f is (H*W, C); stored on the rows/cols 0, 8, 16, ... grid + at the fine matches

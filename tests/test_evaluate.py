@@ -96,6 +96,8 @@ def test_evaluate_usage_errors(stage, args, says):
         (["scale=cpu"], "does not fit the composed model: scale.model."),
         (["ckpt_format=other"], "ckpt_format='other'"),
         (["variants=[nope]"], "variants[0]='nope'"),
+        (["trained_on=seven_scenes"], "trained_on=seven_scenes: only for a foreign checkpoint"),
+        (["trained_on=mars"], "trained_on='mars': expected one of"),
     ],
 )
 def test_evaluate_usage_errors_in_process(stage, args, says):

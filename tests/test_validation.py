@@ -5,6 +5,7 @@ import copy
 
 import pytest
 from e2e_utils import cli, compose_cfg
+from omegaconf import OmegaConf
 
 from oca_bench.config import schema as V
 from oca_bench.config.preflight import check_command_line
@@ -94,6 +95,8 @@ def test_oca_accepts_the_edges_and_ints_for_floats():
         ("experiment.baselines=matr", "experiment.baselines='matr': expected a list"),
         ("seed=abc", "seed='abc': expected an int"),
         ("scale.train.start_from_matr=[bridge,matr]", "start_from_matr[1]='matr'"),
+        ("scale.data.neighbor_limits=[10,20]", "neighbor_limits has 2 entries, num_stages is 4"),
+        ("scale.data.neighbor_limits=[10,20,0,3]", "neighbor_limits[2]=0: expected an int >= 1"),
     ],
 )
 def test_experiment_rules(override, expected):
@@ -101,6 +104,29 @@ def test_experiment_rules(override, expected):
     assert expected in msg
     if "baselines[1]" in msg:
         assert "bridge, ca_i2p, diff_reg, flow_i2p, ldf_i2p, matr" in msg
+
+
+def test_neighbor_limits_set_the_collate_instead_of_calibrating(tmp_path):
+    from oca_bench.run.data_roles import DataRoles
+
+    cfg = compose_cfg(
+        ["+experiment=standard", "scale=smoke", "scale.data.neighbor_limits=[9,8,7,6]"]
+    )
+    _ok(["+experiment=standard", "scale=smoke", "scale.data.neighbor_limits=[9,8,7,6]"])
+    scale = OmegaConf.to_container(cfg.scale, resolve=True)
+    source = OmegaConf.to_container(cfg.source, resolve=True)
+    roles = DataRoles(
+        source,
+        {},
+        scale,
+        protocol="standard",
+        data_dir=str(tmp_path),
+        cache_dir=str(tmp_path),
+        seed=0,
+        num_workers=0,
+    )
+    assert roles.collate().neighbor_limits == [9, 8, 7, 6]  # no data read, nothing calibrated
+    assert not (tmp_path / "neighbors").exists()
 
 
 def test_targets_are_source_or_data_configs():

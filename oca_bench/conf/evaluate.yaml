@@ -25,6 +25,11 @@ ckpt_format: null
 # each; null: the checkpoint's own (oca where it trained with OCA, else base). Paired gains:
 # each variant over ref where it is evaluated, else over base (e.g. [base,zero_oca]).
 variants: null
+# A foreign checkpoint's training dataset (seven_scenes for 2d3dmatr-7scenes.pth, rgbd_v2
+# for 2d3dmatr-rgbdv2.pth): the protocol is standard on that dataset (the paper's Table 1 row
+# where it prints one), zero_shot elsewhere; null: unknown (zero_shot, no paper cell). Only
+# with ckpt_format: oca_bench's own checkpoints record what they trained on.
+trained_on: null
 # target: the data@target group's node (absent: the checkpoint's own test data)
 experiment:
   name: evaluate            # the MLflow experiment (tracking.experiment_name)

@@ -509,6 +509,19 @@ class DataLayerModel(PairSettingsModel):
     num_stages: Int(ge=1)
     base_voxel_m: Num(gt=0)
     radius_factor: Num(gt=0)
+    neighbor_limits: Items(Int(ge=1), min_items=1) | None = Field(
+        None, description="one per stage; null: calibrated on the training data"
+    )
+
+    @model_validator(mode="after")
+    def _limits_per_stage(self):
+        n = self.neighbor_limits
+        if n is not None and len(n) != self.num_stages:
+            raise ValueError(
+                f"neighbor_limits has {len(n)} entries, num_stages is {self.num_stages}: "
+                "give one per stage"
+            )
+        return self
 
 
 class ScaleModel(Open):
@@ -668,6 +681,11 @@ class EvalConfigModel(RunModel):
     )
     variants: Items(Annotated[str, group("variant")], min_items=1) | None = Field(
         description="null: the checkpoint's own (oca where it trained with OCA, else base)"
+    )
+    trained_on: choice(DATASETS) | None = Field(
+        None,
+        description="a foreign checkpoint's training dataset (null: unknown); "
+        "oca_bench's own record theirs",
     )
     target: DataModel | None = Field(
         None, description="the test data, chosen with data@target=OPTION; none: the checkpoint's"

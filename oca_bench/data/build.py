@@ -155,6 +155,7 @@ DATA_LAYER_KEYS = (
     "num_stages",
     "base_voxel_m",
     "radius_factor",
+    "neighbor_limits",
 )
 
 

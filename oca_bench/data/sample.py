@@ -96,7 +96,9 @@ def _sample(
         frames *= 2
     kw = {k: data[k] for k in ("num_stages", "base_voxel_m", "radius_factor")}
     calib = ds["train"] if len(ds["train"]) else test
-    limits = calibrate_neighbors(calib, kw, max_samples=calibration_samples)
+    limits = data.get("neighbor_limits") or calibrate_neighbors(
+        calib, kw, max_samples=calibration_samples
+    )
     collate = PyramidCollate(neighbor_limits=limits, **kw)
     picks = np.linspace(0, len(test) - 1, n).round().astype(int)
     return [collate([test[int(i)]]) for i in picks]

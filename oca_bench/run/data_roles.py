@@ -123,12 +123,16 @@ class DataRoles:
         identity. The root's path never enters: a moved dataset or outputs folder keeps its
         keys, a dataset fixed in place gets new ones. The dataset's name enters only where its
         format does not imply it (2D3D-MATR's pickles), so raw and synthetic keys stay as
-        they were before ``dataset`` was a key."""
+        they were before ``dataset`` was a key; likewise ``neighbor_limits`` enters only where
+        set (null: calibrated from that very data, as before the key existed)."""
         data = self.config(role)
         implied = ("root", "dataset") if implied_dataset(data) else ("root",)
         reader = {k: v for k, v in data.items() if k not in implied}
         split = self.split_protocol(role)
-        ident = {"data": reader, "scale_data": self.scale["data"], "split": split}
+        scale_data = dict(self.scale["data"])
+        if scale_data.get("neighbor_limits", 0) is None:
+            del scale_data["neighbor_limits"]
+        ident = {"data": reader, "scale_data": scale_data, "split": split}
         if data["synthetic"]:
             from oca_bench.data.synthetic.generator import generator_identity
 
@@ -201,6 +205,8 @@ class DataRoles:
             "base_voxel_m": float(d["base_voxel_m"]),
             "radius_factor": float(d["radius_factor"]),
         }
+        if self._neighbor_limits is None and d.get("neighbor_limits") is not None:
+            self._neighbor_limits = [int(v) for v in d["neighbor_limits"]]
         if self._neighbor_limits is None:
             path = self.cache_dir / "neighbors" / f"{content_key(self.identity('source'))}.json"
             if path.is_file():

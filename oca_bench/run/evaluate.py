@@ -312,7 +312,8 @@ def data_roles(cfg: DictConfig, stage_cfg: dict, scale: dict) -> tuple[DataRoles
         name = dataset_name(target)
         source = own if own is not None and own.get("synthetic") else target
         targets, role = {name: target}, name
-        protocol = "zero_shot" if own is None or dataset_name(own) != name else "standard"
+        trained = dataset_name(own) if own is not None else cfg.get("trained_on")
+        protocol = "standard" if trained == name else "zero_shot"
     roles = DataRoles(
         source,
         targets,
@@ -427,6 +428,11 @@ def run_evaluate(cfg: DictConfig) -> dict:
     quiet_libraries()
     scale, ref = plain(cfg.scale), str(cfg.ckpt_path)
     selected = plain(cfg.get("baseline")) if cfg.get("baseline") is not None else None
+    if cfg.get("trained_on") is not None and cfg.ckpt_format is None:
+        raise UsageError(
+            f"trained_on={cfg.trained_on}: only for a foreign checkpoint (ckpt_format=...); "
+            "oca_bench's own checkpoints record the data they trained on"
+        )
     if cfg.ckpt_format is not None:
         baseline = selected or load_option("baseline", "matr")
         stage_cfg, state, file_sha = foreign_checkpoint(cfg, scale, baseline)
@@ -448,6 +454,8 @@ def run_evaluate(cfg: DictConfig) -> dict:
     variants = {v: load_option("variant", v) for v in names}
     trainer = plain(cfg.trainer)
     datasets = {r: data.dataset(r) for r in data.roles}
+    if foreign is not None:  # the label of what it trained on (its data is the target's)
+        datasets["source"] = str(cfg.get("trained_on") or "unknown")
     plan = CheckpointPlan(
         name=EXPERIMENT,
         protocol=protocol,

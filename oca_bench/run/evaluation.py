@@ -115,7 +115,9 @@ class Evaluator:
             )
             trainer.test(module, loader, verbose=False)
             result = self.eval_result(cell, ident, module)
-            result["params"]["train.torch_threads"] = train_threads(runner, last)
+            threads = train_threads(runner, last)
+            if threads is not None:
+                result["params"]["train.torch_threads"] = threads
             self.log_eval(run_id, cell, ident, result)
             self.log_examples(run_id, cell, module)
         return run_id, result
@@ -317,14 +319,16 @@ class Evaluator:
             return {**out, "run_id": run_id, "status": "finished"}
 
 
-def train_threads(runner: StageRunner, last: StageSpec) -> str:
+def train_threads(runner: StageRunner, last: StageSpec) -> str | None:
     """The intra-op thread counts the chain's stages trained with (``"1"``, ``"1,2"``; ``"?"``
-    for a stage whose meta predates the record): not in any key, and training on another
-    count gives other weights in the last bits, which training amplifies."""
-    counts = set()
-    for s in last.chain():
-        env = runner.cache.meta(runner.resolve(s.key)).get("env") or {}
-        counts.add(str(env.get("torch_threads", "?")))
+    for a stage whose meta predates the record; None where no stage has a record at all: a
+    foreign checkpoint): not in any key, and training on another count gives other weights
+    in the last bits, which training amplifies."""
+    counts, metas = set(), [runner.cache.meta(runner.resolve(s.key)) for s in last.chain()]
+    if not any(metas):
+        return None
+    for meta in metas:
+        counts.add(str((meta.get("env") or {}).get("torch_threads", "?")))
     return ",".join(sorted(counts))
 
 

@@ -15,6 +15,7 @@ data:                       # oca_bench.data (the data layer)
   num_stages: 4               # point pyramid of the collate
   base_voxel_m: 0.025         # as 2D3D-MATR; stage voxels .05/.1/.2 m
   radius_factor: 2.5          # radii .0625/.125/.25/.5 m
+  neighbor_limits: null       # per stage; null: calibrated on the training data (MATR's rule)
   synthetic_scenes: 2         # synthetic data: 2 rooms x 3 sequences x 150 frames (2 train, 1 test
   synthetic_sequences: 3      # sequence per room, as 7-Scenes' rooms)
   synthetic_frames: 150

@@ -14,6 +14,7 @@ data:                       # oca_bench.data (the data layer); 2D3D-MATR's setti
   num_stages: 4               # point pyramid of the collate (docs/reference.md M2.3)
   base_voxel_m: 0.025         # stage voxels .05/.10/.20 m
   radius_factor: 2.5          # radii .0625/.125/.25/.5 m
+  neighbor_limits: null       # per stage; null: calibrated on the training data (MATR's rule)
   synthetic_scenes: 7         # synthetic data: 7 rooms x 3 sequences x 500 frames
   synthetic_sequences: 3
   synthetic_frames: 500

@@ -14,6 +14,7 @@ data:                       # oca_bench.data (the data layer)
   num_stages: 4               # point pyramid of the collate
   base_voxel_m: 0.06          # stage voxels .12/.24/.48 m
   radius_factor: 2.5
+  neighbor_limits: null       # per stage; null: calibrated on the training data (MATR's rule)
   synthetic_scenes: 2         # synthetic data: 2 rooms x 2 sequences x 40 frames
   synthetic_sequences: 2
   synthetic_frames: 40

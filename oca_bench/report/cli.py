@@ -30,9 +30,9 @@ from pathlib import Path
 import pandas as pd
 
 from oca_bench.report import claims as claims_mod
+from oca_bench.report import derived, stats
 from oca_bench.report import paper as paper_mod
 from oca_bench.report import power as power_mod
-from oca_bench.report import stats
 from oca_bench.report import tables as tables_mod
 from oca_bench.report.tables import (
     PROGRESS_ENV,
@@ -253,7 +253,13 @@ def _main(args) -> int:
         run = pick_parent(reader)
     parent = run.info.run_id
     runs = cell_runs(reader, parent)
-    names = _table_names(args.tables, run, where, runs)
+    names, specs, notes = derived.resolve_tables(_table_names(args.tables, run, where, runs), runs)
+    with paper_mod.extra_tables(specs):
+        return _print_tables(args, run, reader, names, runs, notes)
+
+
+def _print_tables(args, run, reader, names: list[str], runs: pd.DataFrame, notes) -> int:
+    parent = run.info.run_id
     print(_describe(run, reader, names), file=sys.stderr)
     if args.power:
         print(power_text(reader, parent, names, runs), end="")
@@ -268,7 +274,7 @@ def _main(args) -> int:
             log_tables(reader, parent, tmp, names)
             reader.set_description(parent, "\n".join(texts))  # as the main command leaves it
             print(f"logged the tables on parent run {parent}", file=sys.stderr)
-    print("\n".join(texts))
+    print("\n".join(texts + list(notes)))
     return 0
 
 
@@ -314,7 +320,7 @@ def _table_names(given: str | None, run, where: dict, runs: pd.DataFrame) -> lis
             f"parent run {run.info.run_id} of {name!r} lists no tables and its runs sweep no "
             f"ablation parameter; name them with --tables (known: {', '.join(known)})"
         )
-    bad = [n for n in names if n not in known]
+    bad = [n for n in names if n not in known and not derived.is_derived_name(n)]
     if bad:
         raise StoreError(f"{what}: unknown table(s) {', '.join(bad)} (known: {', '.join(known)})")
     return names

@@ -36,8 +36,8 @@ import numpy as np
 import pandas as pd
 
 from oca_bench.report import claims as claims_mod
+from oca_bench.report import derived, stats
 from oca_bench.report import paper as paper_mod
-from oca_bench.report import stats
 from oca_bench.report import verdicts as verdicts_mod
 from oca_bench.tracking.names import parse_overrides, swept_label
 from oca_bench.tracking.tracker import PARENT_TAG, TAG, Tracker
@@ -156,6 +156,8 @@ def _run_row(r) -> dict:
         "label": t.get(TAG + "baseline_label", t.get(TAG + "baseline")),
         "variant": t.get(TAG + "variant"),
         "target": t.get(TAG + "target"),
+        "protocol": t.get(TAG + "protocol"),
+        "source": t.get(TAG + "source"),
         "reason": t.get(TAG + "failure_reason", ""),
     }
     for k, v in p.items():
@@ -254,7 +256,7 @@ def build_table(
     param = spec.get("param")
     sel = runs
     if not sel.empty and spec.get("target") and "target" in sel:
-        sel = sel[sel["target"] == spec["target"]]
+        sel = sel[derived.holds(spec, sel)]  # its target, protocol and source
     cells: list[tuple[dict, pd.DataFrame, pd.DataFrame]] = []
     if param:
         key = f"param:{param['config_key']}"
@@ -638,6 +640,7 @@ def pair_frame(runs: pd.DataFrame, records: dict[str, pd.DataFrame]) -> pd.DataF
     frames = []
     keys = ["job"] if "job" in runs else []
     keys += ["run_id", "baseline", "variant", "target"]
+    keys += [c for c in ("protocol", "source") if c in runs]
     keys += [c for c in runs if c.startswith("param:")]
     for _, r in runs.iterrows():
         rec = records.get(r["run_id"])
@@ -740,7 +743,7 @@ def build_tables(
         (dest / "tables" / f"{name}.tex").write_text(render.to_latex(name, df))
         _table_json(csv, dest / "tables" / f"{name}.json")
         if not pairs.empty:
-            sel = pairs[pairs["target"] == spec["target"]] if spec.get("target") else pairs
+            sel = pairs[derived.holds(spec, pairs)] if spec.get("target") else pairs
             (dest / "tables" / f"{name}_pairs.csv").write_text(sel.to_csv(index=False))
         if plots:
             (dest / "plots").mkdir(exist_ok=True)
@@ -829,14 +832,17 @@ def regenerate(
     """Build every table from the per-pair records of the parent's evaluation runs, log it on
     the parent run (``tables/<name>.md|.csv|.tex|.json``, ``tables/<name>_pairs.csv``, plots,
     ``claims.md`` / ``claims.json``; a rebuild replaces them) and return the markdown of all
-    of them."""
+    of them. The tables are ``table_names`` and a table of its own for the cells of each
+    protocol, source and target none of them holds (:func:`oca_bench.report.derived.
+    resolve_tables`); a listed table holding none of the run's cells is left out with a note."""
     runs = cell_runs(tracker, parent_run_id)
-    with tempfile.TemporaryDirectory() as tmp:
-        texts = build_tables(tracker, parent_run_id, table_names, tmp, n_boot=n_boot, runs=runs)
-        log_tables(tracker, parent_run_id, tmp, table_names)
+    names, specs, notes = derived.resolve_tables(list(table_names), runs)
+    with paper_mod.extra_tables(specs), tempfile.TemporaryDirectory() as tmp:
+        texts = build_tables(tracker, parent_run_id, names, tmp, n_boot=n_boot, runs=runs)
+        log_tables(tracker, parent_run_id, tmp, names)
     if runs.empty:
         log.warning("parent run %s has no evaluation runs", parent_run_id)
-    return "\n".join(texts)
+    return "\n".join(texts + notes)
 
 
 def _plots(

@@ -59,7 +59,6 @@ log = logging.getLogger(__name__)
 
 EXPERIMENT = "evaluate"  # the MLflow experiment
 TABLE = "evaluate"  # the table built on the parent run (eval_table_spec)
-METRICS = ("IR", "FMR", "RR")
 
 
 @dataclass(frozen=True)
@@ -337,83 +336,25 @@ def data_roles(cfg: DictConfig, stage_cfg: dict, scale: dict) -> tuple[DataRoles
 
 def eval_table_spec(plan: Plan, cells: list[Cell]) -> dict:
     """The table of the evaluated cells (a table spec of :mod:`oca_bench.report.paper`,
-    active through :func:`oca_bench.report.paper.extra_tables`): rows = the cells; gains of
-    each variant over ``ref`` where it is evaluated, else over ``base``; the paper's printed
-    values and gains (and so verdicts) where a regenerated paper table of the same protocol,
-    source and target prints the cell and measures the gain over the same reference."""
-    from oca_bench.report import paper as paper_mod
+    active through :func:`oca_bench.report.paper.extra_tables`; built by
+    :func:`oca_bench.report.derived.own_table_spec`): rows = the cells; gains of each variant
+    over ``ref`` where it is evaluated, else over ``base``; the paper's printed values and
+    gains (and so verdicts) where a regenerated paper table of the same protocol, source and
+    target prints the cell and measures the gain over the same reference."""
+    from oca_bench.report import derived
 
     variants = list(dict.fromkeys(c.variant for c in cells))
     baseline = cells[0].baseline
-    target = plan.target_name(cells[0])
-    ref = "ref" if "ref" in variants else "base" if "base" in variants else None
-    gains = {v: ref for v in variants if ref is not None and v != ref}
-    values, printed, where = [], [], None
-    for name in paper_mod.list_paper_tables():
-        t = paper_mod.load_paper_table(name)
-        same = (t["protocol"], t["source"], t["target"]) == (
-            plan.protocol,
-            plan.source_dataset,
-            target,
-        )
-        if not same or t.get("param") or t.get("experiment") is None or not t["values"]:
-            continue
-        for r in t["values"]:
-            if r["baseline"] == baseline and r["variant"] in variants and r.get("scene") is None:
-                keep = {k: r[k] for k in ("baseline", "variant", *METRICS) if k in r}
-                if len(keep) > 2:  # a table of these metrics (not Table 11's times)
-                    values.append(_fraction(keep, t))
-        for g in t.get("printed_gains") or []:
-            ok = g["baseline"] == baseline and g["variant"] in gains
-            if ok and g["relative_to"] == gains[g["variant"]]:
-                printed.append(dict(g))
-        if values:
-            where = t
-            break
-    printed = [
-        g
-        for g in printed
-        if {g["variant"], g["relative_to"]} <= {v["variant"] for v in values}
-        and all(
-            g["metric"] in v for v in values if v["variant"] in (g["variant"], g["relative_to"])
-        )  # noqa: E501
-    ]
-    metrics = [
-        {"name": m, "unit": "fraction", "better": "higher", "description": m} for m in METRICS
-    ]
-    spec = {
-        "name": TABLE,
-        "paper_label": "evaluate",
-        "caption": (
-            f"{baseline} checkpoint evaluated as {', '.join(variants)} on {target} "
-            f"(trained on {plan.source_dataset})"
-            + (f"; paper numbers of {where['paper_label']}" if where else "")
-        ),
-        "experiment": None,
-        "command": None,
-        "protocol": plan.protocol,
-        "source": plan.source_dataset,
-        "target": target,
-        "metrics": metrics,
-        "units": dict.fromkeys(METRICS, "fraction"),
-        "rows": {"baselines": [baseline], "variants": variants},
-        "gains_over": gains or None,
-        "values": values,
-        "published": bool(values),
-    }
-    if values:
-        spec["cells"] = [f"{v['baseline']}/{v['variant']}" for v in values]
-    if printed:
-        spec["printed_gains"] = printed
-    return {k: v for k, v in spec.items() if v is not None or k in ("experiment", "command")}
-
-
-def _fraction(record: dict, table: dict) -> dict:
-    out = dict(record)
-    for m in METRICS:
-        if m in out and table["units"].get(m) == "percent":
-            out[m] = float(out[m]) / 100.0
-    return out
+    key = (plan.protocol, plan.source_dataset, plan.target_name(cells[0]))
+    gains = derived.default_gains(variants)
+    values, printed, where = derived.paper_cells(key, baseline, variants, gains)
+    caption = (
+        f"{baseline} checkpoint evaluated as {', '.join(variants)} on {key[2]} "
+        f"(trained on {key[1]})" + (f"; paper numbers of {where['paper_label']}" if where else "")
+    )
+    return derived.own_table_spec(
+        TABLE, key, [baseline], variants, caption, "evaluate", values, printed
+    )
 
 
 # ---------------------------------------------------------------------------- the run

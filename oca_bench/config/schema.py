@@ -257,6 +257,12 @@ def _synthetic_domains(ctx: dict) -> list[str]:
     return sorted(DOMAINS)
 
 
+def _tum_intrinsics(ctx: dict) -> list[str]:
+    from oca_bench.data.formats.tum import INTRINSICS
+
+    return list(INTRINSICS)
+
+
 def _pnp_methods(ctx: dict) -> list[str]:
     from oca_bench.geometry import PNP_METHODS
 
@@ -557,6 +563,23 @@ class DataModel(Open):
     synthetic: bool
     split_protocol: choice(SPLIT_PROTOCOLS)
     pairs: PairSettingsModel = Field(description="pair settings, {} for none")
+    # the TUM reader's K (oca_bench.data.formats.tum.tum_intrinsics); format tum only; absent:
+    # by_camera, the reader's default
+    intrinsics: Annotated[str, one_of(_tum_intrinsics)] = Field(
+        None, description="the K of TUM sequences; format tum only"
+    )
+
+    @model_validator(mode="after")
+    def _tum_only(self) -> "DataModel":
+        """``intrinsics`` is an option of the TUM reader: on another format it would be
+        silently ignored."""
+        if self.intrinsics is not None and self.format != "tum":
+            raise Problem(
+                "intrinsics",
+                self.intrinsics,
+                "only {path}.format=tum reads it (the K of TUM sequences); remove it",
+            )
+        return self
 
     @model_validator(mode="after")
     def _matr_dataset(self) -> "DataModel":

@@ -45,13 +45,16 @@ def build_pair_datasets(
     cache_dir: str | Path,
     on_bad_frame: str = "skip",
     seed: int = 0,
+    reader_options: Mapping | None = None,
 ) -> dict[str, PairDataset]:
     """``{"train", "val", "test"}`` -> :class:`PairDataset` for a raw dataset (``fmt`` in
     seven_scenes / tum / scannet / rgbd_v2, pairs built and cached by :mod:`.pairs`) or for
     2D3D-MATR's preprocessed pairs (``fmt="matr_pkl"``; the fragment parameters are then unused
     and ``overlap_threshold`` filters the metadata). ``temporal_*_fraction``: the parts of
-    ``split_protocol="temporal"`` (:mod:`.pairs`). All splits share one skip counter
-    (``dataset.skips``). Only ``train`` is augmented."""
+    ``split_protocol="temporal"`` (:mod:`.pairs`). ``reader_options``: the format reader's own
+    options (TUM: ``intrinsics``; :func:`~oca_bench.data.pairs.reader_options`), in the pair
+    index key. All splits share one skip counter (``dataset.skips``). Only ``train`` is
+    augmented."""
     check_on_bad_frame(on_bad_frame)
     skips = SkipCounter()
     common = dict(
@@ -98,6 +101,7 @@ def build_pair_datasets(
         val_fraction=val_fraction,
         finetune_ratio=finetune_ratio,
         temporal_fractions=(temporal_train_fraction, temporal_test_fraction),
+        reader=reader_options,
     )
     for reason, n in index["skips"].items():
         skips.counts[reason] += n
@@ -139,6 +143,7 @@ SET_BY_CALLER = (
     "on_bad_frame",
     "seed",
     "gt_correspondences",
+    "reader_options",
 )
 
 
@@ -165,6 +170,11 @@ SOURCE_KEYS = ("format", "root", "synthetic", "split_protocol", "on_bad_frame", 
 
 
 SYNTHETIC_KEYS = ("domain", "scenes", "frames", "sequences_per_scene", "seed")
+
+
+# format -> the data-config keys that are options of its reader (passed as reader_options; each
+# may be absent: the reader's default, oca_bench.data.pairs.reader_options)
+READER_KEYS = {"tum": ("intrinsics",)}
 
 
 def check_data_settings(source: Mapping, scale_data: Mapping, name: str = "source") -> None:
@@ -223,8 +233,9 @@ def build_source_datasets(
     ``root``, ``synthetic`` (bool), ``split_protocol``, ``on_bad_frame``, ``pairs: {...}``, and
     for a synthetic source ``domain``, ``scenes``, ``frames``, ``sequences_per_scene``,
     ``seed``; every one required (:data:`SOURCE_KEYS`, :data:`SYNTHETIC_KEYS`; a missing one
-    is a ``ValueError`` naming it), none has a default here) and ``scale_data`` = the
-    scale's ``data`` section. Keys of ``scale_data`` that are parameters of
+    is a ``ValueError`` naming it), none has a default here; a format's reader keys
+    (:data:`READER_KEYS`, TUM's ``intrinsics``) may be absent: the reader's default) and
+    ``scale_data`` = the scale's ``data`` section. Keys of ``scale_data`` that are parameters of
     :func:`build_pair_datasets` (``image_hw``, ``max_points``, ``fragment_frames``,
     ``fragment_voxel_m``, ``corr_radius_3d_m``, ...) are used, ``source["pairs"]`` overrides
     them and ``split_protocol`` (when given) overrides the source's. Synthetic sources are
@@ -248,6 +259,7 @@ def build_source_datasets(
     kwargs["on_bad_frame"] = source["on_bad_frame"]
     kwargs["seed"] = seed
     kwargs["gt_correspondences"] = gt_correspondences
+    kwargs["reader_options"] = {k: source[k] for k in READER_KEYS.get(fmt, ()) if k in source}
     if source["synthetic"]:
         from oca_bench.data.synthetic.cache import ensure_synthetic
 

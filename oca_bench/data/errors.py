@@ -10,7 +10,9 @@ depth and colour sizes differ, or whose size differs from its sequence's), ``inv
 (including an RGB-D v2 quaternion whose norm is off by more than 1e-3), ``parse_error`` (a whole
 text file, or one line of a TUM list / ground truth or an RGB-D v2 pose file, that does not
 parse), ``empty_fragment``, ``missing_sequence``, ``empty_sequence``; the TUM reader also counts
-``unassociated`` and ``no_pose`` and the ScanNet reader non-finite poses as ``invalid_pose``;
+``unassociated`` (no depth within 0.02 s), ``depth_taken`` (the depths in reach matched to other
+colour frames), ``no_pose`` (before / after the ground truth's time span) and ``pose_gap`` (in a
+gap between its samples), and the ScanNet reader non-finite poses as ``invalid_pose``;
 ``non_finite`` is a point cloud holding nan / inf coordinates (2D3D-MATR's ``.npy`` clouds);
 ``unsafe_pickle`` a pickle that names a global outside the allowed numpy / builtin types (never
 skipped: the whole file is refused).

@@ -43,7 +43,9 @@ their images never cross a segment:
 The pair index (records + build-time skip counts) lives in
 ``<cache_dir>/pairs-<fmt>-<key>/`` (``index.json`` + ``fragments/*.npy``), ``key`` a SHA-256 of
 the format, root, the root's content fingerprint (:mod:`.fingerprint`, its sidecar of large
-files' hashes in ``cache_dir``), the split protocol and all parameters. It is built in a
+files' hashes in ``cache_dir``), the split protocol, all parameters and, for a format whose
+reader takes options of its own (TUM's ``intrinsics``), those options with their defaults
+filled in and the reader's ``READER_VERSION`` (:func:`reader_options`). It is built in a
 temporary folder, renamed into place (atomic) under a file lock, and rebuilt when stale or
 incomplete (an incomplete one is swapped for the new build: its readers see the same files).
 
@@ -66,8 +68,10 @@ import os
 import shutil
 import threading
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -84,7 +88,6 @@ from oca_bench.data.frames import (
     Frame,
     FrameRef,
     format_module,
-    index_sequence,
     iter_frames,
     list_sequences,
     load_frame,
@@ -389,8 +392,37 @@ def build_segment(
 # ----------------------------------------------------------------------------- cache
 
 
-def _inputs(fmt, root, protocol, params, on_bad_frame, val_fraction, finetune_ratio, temporal):
+# the arguments every reader's index_sequence takes; the keyword arguments after them are the
+# format's own options (reader_options)
+READER_ARGS = ("root", "sequence", "on_bad_frame", "skips")
+
+
+def reader_options(fmt: str, options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The options of format ``fmt``'s reader as it will run: the keyword defaults of its
+    ``index_sequence`` beyond :data:`READER_ARGS` (``{}`` for most formats; TUM:
+    ``{"intrinsics": "by_camera"}``), updated by ``options``; an option the reader does not take
+    is a ``ValueError`` naming it."""
+    import inspect
+
+    params = inspect.signature(format_module(fmt).index_sequence).parameters
+    out = {k: p.default for k, p in params.items() if k not in READER_ARGS}
+    for k, v in dict(options or {}).items():
+        if k not in out:
+            valid = ", ".join(out) or "none"
+            raise ValueError(f"the {fmt} reader takes no option {k!r} (its options: {valid})")
+        out[k] = v
+    return out
+
+
+def _inputs(
+    fmt, root, protocol, params, on_bad_frame, val_fraction, finetune_ratio, temporal, reader
+):
     extra = {"temporal": list(temporal)} if protocol == "temporal" else {}
+    if reader:  # only formats with options: the other formats' keys stay as they were
+        extra["reader"] = dict(sorted(reader.items()))
+    version = getattr(format_module(fmt), "READER_VERSION", None)
+    if version is not None:
+        extra["reader_version"] = version
     return {
         **extra,
         "version": INDEX_VERSION,
@@ -415,17 +447,20 @@ def build_pair_index(
     val_fraction: float = 0.1,
     finetune_ratio: int = 10,
     temporal_fractions: tuple[float, float] = (0.7, 0.3),
+    reader: Mapping[str, Any] | None = None,
 ) -> dict:
     """The (cached) pair index: ``{"key", "records": [...], "skips": {reason: n},
     "skip_examples", "dir"}``; each record holds ``split``, ``scene``, ``sequence``, ``pair_id``,
     ``image`` (a FrameRef dict), ``cloud_file`` (relative to ``dir/fragments``), ``T_cam_cloud``
-    (4x4 list), ``overlap``."""
+    (4x4 list), ``overlap``. ``reader``: options of the format's reader (TUM: ``intrinsics``;
+    :func:`reader_options`), in the key."""
     from filelock import FileLock
 
     check_on_bad_frame(on_bad_frame)
     root = Path(root)
     if split_protocol == "temporal":
         check_temporal_fractions(*temporal_fractions)
+    reader = reader_options(fmt, reader)
     inputs = _inputs(
         fmt,
         root,
@@ -435,6 +470,7 @@ def build_pair_index(
         val_fraction,
         finetune_ratio,
         temporal_fractions,
+        reader,
     )
     inputs_id = json_sha256(inputs)
     cache_dir = Path(cache_dir)
@@ -465,6 +501,7 @@ def build_pair_index(
                 val_fraction,
                 finetune_ratio,
                 temporal_fractions,
+                reader,
             )
             meta = {
                 "key": key,
@@ -612,14 +649,24 @@ def progress_bar(total: int, desc: str, unit: str):
 
 
 def _build(
-    fmt, root, protocol, params, fragment_dir, on_bad_frame, skips, val_fraction, ratio, temporal
+    fmt,
+    root,
+    protocol,
+    params,
+    fragment_dir,
+    on_bad_frame,
+    skips,
+    val_fraction,
+    ratio,
+    temporal,
+    reader,
 ):
     mod = format_module(fmt)
     seqs = list_sequences(fmt, root)
     refs = {}
     for s in seqs:
-        try:
-            refs[s] = index_sequence(fmt, root, s, on_bad_frame, skips)
+        try:  # the reader's own options (reader_options) go to the format module's reader
+            refs[s] = mod.index_sequence(Path(root), s, on_bad_frame, skips, **reader)
         except DatasetError as err:
             handle(err, on_bad_frame, skips)
     segments = split_segments(

@@ -8,23 +8,30 @@ world, quaternion scalar-last). Sequences are the folders holding an ``rgb.txt``
 - depth: 16-bit PNG, 5000 units per metre, 0 = missing; already registered to the colour image.
 - association: colour and depth are paired greedily by the smallest time difference below
   0.02 s, each entry used once (the TUM ``associate.py`` rule); colour frames without a depth
-  match are dropped and counted (``unassociated``).
+  match are dropped and counted, apart: ``unassociated`` (no depth within 0.02 s at all) and
+  ``depth_taken`` (depths lie within 0.02 s, but the one-to-one rule gave each of them to
+  another colour frame at least as near to it in time).
 - pose: interpolated at the colour timestamp (linear position, slerp rotation) between the two
-  bracketing ground-truth samples; frames outside the ground truth or in a gap longer than
-  ``MAX_POSE_GAP_S`` are dropped and counted (``no_pose``). Such drops are normal for TUM and are
-  counted whatever ``on_bad_frame`` says; NaN / zero quaternions are bad input.
+  bracketing ground-truth samples; frames before or after the ground truth's time span are
+  dropped and counted as ``no_pose``, frames inside it that fall in a gap of more than
+  ``MAX_POSE_GAP_S`` (0.1 s) between two ground-truth samples as ``pose_gap``. Such drops are
+  normal for TUM and are counted whatever ``on_bad_frame`` says; NaN / zero quaternions are
+  bad input.
 - a line of ``rgb.txt``, ``depth.txt`` or ``groundtruth.txt`` that does not parse is one bad
   entry (``parse_error``, the file and line named): that line is left out, the rest of the
   sequence is kept. A sequence folder that is missing is ``missing_sequence``; an ``rgb.txt``
   listing no frames is ``empty_sequence``.
 - image sizes and K are settled per sequence by :func:`~oca_bench.data.frames.settle_sizes`.
-- intrinsics ("by_camera", see :func:`tum_intrinsics`): the depth maps are registered to the
+- intrinsics (``intrinsics=`` of :func:`index_sequence`, the data config's ``intrinsics``; see
+  :func:`tum_intrinsics`): ``by_camera`` (the default): the depth maps are registered to the
   colour camera by OpenNI's factory calibration, and fr1 / fr2 colour images are distorted; TUM
   recommends the ROS default fx = fy = 525, cx = 319.5, cy = 239.5 for turning their depth into
   3D, so fr1 / fr2 (and any unrecognised camera) use it. fr3 images are undistorted and come with
-  their calibrated pinhole 535.4 / 539.2 / 320.1 / 247.6, which fr3 uses. ``which="calibrated"``
-  gives the calibrated colour intrinsics of every camera (without undistorting the images).
-  A ``camera-intrinsics.txt`` (3x3) in the sequence folder overrides all of this.
+  their calibrated pinhole 535.4 / 539.2 / 320.1 / 247.6, which fr3 uses. ``calibrated`` gives
+  the calibrated colour intrinsics of every camera (without undistorting the images),
+  ``ros_default`` the ROS default for every camera (fr3 included). A sequence name without
+  ``freiburgN`` gets the ROS default under all three. A ``camera-intrinsics.txt`` (3x3) in the
+  sequence folder overrides all of this.
 """
 
 from __future__ import annotations
@@ -69,19 +76,31 @@ CALIBRATED = {
     "3": make_K(535.4, 539.2, 320.1, 247.6),
 }
 _FR_RE = re.compile(r"freiburg(\d)")
+INTRINSICS = ("by_camera", "calibrated", "ros_default")  # the choices of ``intrinsics``
+DEFAULT_INTRINSICS = "by_camera"
+# bump when the frames or the skip counts the reader gives change for the same files (it enters
+# the pair index key, oca_bench.data.pairs): 2 = drops split into no_pose / pose_gap and
+# unassociated / depth_taken
+READER_VERSION = 2
 
 
-def tum_intrinsics(sequence: str, which: str = "by_camera") -> np.ndarray:
+def check_intrinsics(which: str) -> str:
+    """``which`` if it is one of :data:`INTRINSICS`, else a one-line ``ValueError``."""
+    if which not in INTRINSICS:
+        raise ValueError(f"TUM intrinsics must be one of {', '.join(INTRINSICS)}, got {which!r}")
+    return which
+
+
+def tum_intrinsics(sequence: str, which: str = DEFAULT_INTRINSICS) -> np.ndarray:
     """640x480 intrinsics of a TUM sequence, from the ``freiburgN`` in its name (module doc)."""
+    check_intrinsics(which)
     m = _FR_RE.search(sequence)
     cam = m.group(1) if m else None
     if which == "ros_default":
         return ROS_DEFAULT.copy()
     if which == "calibrated":
         return CALIBRATED.get(cam, ROS_DEFAULT).copy()
-    if which == "by_camera":
-        return (CALIBRATED["3"] if cam == "3" else ROS_DEFAULT).copy()
-    raise ValueError(f"which must be by_camera, ros_default or calibrated, got {which!r}")
+    return (CALIBRATED["3"] if cam == "3" else ROS_DEFAULT).copy()  # by_camera
 
 
 def list_sequences(root: Path) -> list[str]:
@@ -252,8 +271,12 @@ def index_sequence(
     sequence: str,
     on_bad_frame: str = "skip",
     skips: SkipCounter | None = None,
-    intrinsics: str = "by_camera",
+    intrinsics: str = DEFAULT_INTRINSICS,
 ) -> list[FrameRef]:
+    """Frame references of one TUM sequence (module doc); ``intrinsics``: one of
+    :data:`INTRINSICS` (a ``ValueError`` otherwise), the K of a sequence without its own
+    ``camera-intrinsics.txt``."""
+    check_intrinsics(intrinsics)
     seq_dir = Path(root) / sequence
     rgb_file = seq_dir / "rgb.txt"
     depth_file = seq_dir / "depth.txt"
@@ -276,18 +299,12 @@ def index_sequence(
     except DatasetError as err:
         handle(err, on_bad_frame, skips)
         return []
-    pairs = associate([t for t, _ in rgb_list], [t for t, _ in depth_list])
-    matched = {i for i, _ in pairs}
-    unmatched = len(rgb_list) - len(matched)
-    if unmatched and skips is not None:
-        skips.add(
-            "unassociated",
-            rgb_file,
-            f"{unmatched} colour frames without depth",
-            n=unmatched,
-            level=logging.INFO,
-        )
-    refs, no_pose = [], 0
+    rgb_t = np.array([t for t, _ in rgb_list], np.float64)
+    depth_t = np.array([t for t, _ in depth_list], np.float64)
+    pairs = associate(rgb_t, depth_t)
+    if skips is not None:
+        _count_unassociated(rgb_t, depth_t, pairs, rgb_file, skips)
+    refs, outside, in_gap = [], [], []
     for i, j in pairs:
         t_rgb, rgb_name = rgb_list[i]
         depth_path = seq_dir / depth_list[j][1]
@@ -297,7 +314,8 @@ def index_sequence(
             except ValueError as e:
                 raise InvalidPoseError(gt_file, f"pose at colour time {t_rgb:.6f}: {e}") from e
             if T is None:
-                no_pose += 1
+                inside = len(gt_t) > 0 and gt_t[0] <= t_rgb <= gt_t[-1]
+                (in_gap if inside else outside).append(t_rgb)
                 continue
             if not depth_path.is_file():
                 raise MissingFileError(depth_path, "depth image file is missing")
@@ -315,14 +333,8 @@ def index_sequence(
                 depth_invalid=(0,),
             )
         )
-    if no_pose and skips is not None:
-        skips.add(
-            "no_pose",
-            gt_file,
-            f"{no_pose} frames outside the ground truth",
-            n=no_pose,
-            level=logging.INFO,
-        )
+    if skips is not None:
+        _count_without_pose(outside, in_gap, gt_t, gt_file, skips)
 
     def K_for_size(hw):
         if K_override is not None:
@@ -332,6 +344,66 @@ def index_sequence(
     return settle_sizes(refs, K_for_size, on_bad_frame, skips)
 
 
+def _count_unassociated(
+    rgb_t: np.ndarray, depth_t: np.ndarray, pairs: list, rgb_file: Path, skips: SkipCounter
+) -> None:
+    """Counts the colour frames :func:`associate` left without a depth, by why: no depth within
+    ``MAX_DIFFERENCE_S`` at all (``unassociated``), or every depth within it matched to another
+    colour frame nearer in time (``depth_taken``: an unused one in reach would have been
+    matched)."""
+    matched = np.zeros(len(rgb_t), bool)
+    matched[[i for i, _ in pairs]] = True
+    left = rgb_t[~matched]
+    if not len(left):
+        return
+    ds = np.sort(depth_t)
+    k = np.searchsorted(ds, left)
+    nearest = np.full(len(left), np.inf)
+    for kk in (k - 1, k):  # the neighbours on either side in time
+        ok = (kk >= 0) & (kk < len(ds))
+        nearest[ok] = np.minimum(nearest[ok], np.abs(left[ok] - ds[kk[ok]]))
+    taken = int(np.sum(nearest < MAX_DIFFERENCE_S))
+    none = len(left) - taken
+    within = f"within {MAX_DIFFERENCE_S:g} s"
+    if none:
+        problem = f"{none} colour frames with no depth {within}"
+        skips.add("unassociated", rgb_file, problem, n=none, level=logging.INFO)
+    if taken:
+        problem = (
+            f"{taken} colour frames whose nearest depth ({within}) was matched to another colour"
+            " frame (one-to-one association, TUM associate.py)"
+        )
+        skips.add("depth_taken", rgb_file, problem, n=taken, level=logging.INFO)
+
+
+def _count_without_pose(
+    outside: list[float], in_gap: list[float], gt_t: np.ndarray, gt_file: Path, skips: SkipCounter
+) -> None:
+    """Counts the associated colour frames without a pose, by why: before / after the ground
+    truth's time span (``no_pose``) or inside it, in a gap of more than ``MAX_POSE_GAP_S``
+    between two ground-truth samples (``pose_gap``)."""
+    if outside:
+        if len(gt_t) == 0:
+            problem = f"{len(outside)} colour frames without a pose: the ground truth is empty"
+        else:
+            before = sum(t < gt_t[0] for t in outside)
+            problem = (
+                f"{len(outside)} colour frames before or after the ground truth's time span "
+                f"{gt_t[0]:.6f}..{gt_t[-1]:.6f} ({before} before, {len(outside) - before} after)"
+            )
+        skips.add("no_pose", gt_file, problem, n=len(outside), level=logging.INFO)
+    if in_gap:
+        k = np.searchsorted(gt_t, np.asarray(in_gap), side="right") - 1
+        gaps = gt_t[k + 1] - gt_t[k]
+        g = int(np.argmax(gaps))
+        problem = (
+            f"{len(in_gap)} colour frames in a gap of more than {MAX_POSE_GAP_S:g} s between "
+            f"ground-truth samples ({len(set(k.tolist()))} such gaps inside its time span, the "
+            f"longest {gaps[g]:.3f} s from {gt_t[k[g]]:.6f})"
+        )
+        skips.add("pose_gap", gt_file, problem, n=len(in_gap), level=logging.INFO)
+
+
 def write_sequence(
     root: Path,
     sequence: str,
@@ -339,9 +411,12 @@ def write_sequence(
     times: np.ndarray,
     depth_offset_s: float = 0.007,
     gt: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    intrinsics: str = DEFAULT_INTRINSICS,
 ) -> None:
     """Write frames as a TUM sequence; colour at ``times``, depth stamped ``depth_offset_s``
-    later, ground truth ``gt`` = (t, positions, quaternions xyzw) or the frames' own poses."""
+    later, ground truth ``gt`` = (t, positions, quaternions xyzw) or the frames' own poses. A
+    ``camera-intrinsics.txt`` is written where the frames' K is not the one the reader gives the
+    sequence with ``intrinsics`` (the reader's default: the synthetic data's)."""
     from oca_bench.geometry import R_to_quat
 
     seq_dir = Path(root) / sequence
@@ -364,7 +439,7 @@ def write_sequence(
     (seq_dir / "groundtruth.txt").write_text(format_groundtruth(*gt))
     if first is not None:
         hw = first.depth_m.shape
-        if not np.allclose(first.K, nominal_K(tum_intrinsics(sequence), hw), atol=1e-9):
+        if not np.allclose(first.K, nominal_K(tum_intrinsics(sequence, intrinsics), hw), atol=1e-9):
             from oca_bench.data.frames import write_K_file
 
             write_K_file(seq_dir / INTRINSICS_FILE, first.K)

@@ -349,7 +349,7 @@ def _count_unassociated(
 ) -> None:
     """Counts the colour frames :func:`associate` left without a depth, by why: no depth within
     ``MAX_DIFFERENCE_S`` at all (``unassociated``), or every depth within it matched to another
-    colour frame nearer in time (``depth_taken``: an unused one in reach would have been
+    colour frame at least as near to it (``depth_taken``: an unused one in reach would have been
     matched)."""
     matched = np.zeros(len(rgb_t), bool)
     matched[[i for i, _ in pairs]] = True

@@ -16,8 +16,10 @@ machine-readable CSV.
   so; with one job the column is left out of the markdown and LaTeX.
 - CSV (:func:`csv_frame`): rows keyed by ``job`` (where the table has it; "" = nothing swept),
   ``baseline``, ``variant``, ``target`` (and the swept parameter of an ablation); per metric
-  M in IR, RR, FMR the columns ``M``, ``M_lo``, ``M_hi``,
-  ``M_paper``, ``M_gain``, ``M_gain_lo``, ``M_gain_hi``, ``M_gain_p``, ``M_gain_paper``,
+  M in IR, RR, FMR the columns ``M``, ``M_lo``, ``M_hi``, ``M_ci_method`` (what made the
+  interval: "cluster_t", "crossed_t", or the boundary rule's "clopper_pearson" /
+  "korn_graubard", :mod:`oca_bench.report.stats`), ``M_paper``, ``M_gain``, ``M_gain_lo``,
+  ``M_gain_hi``, ``M_gain_p``, ``M_gain_paper``,
   ``M_gain_mde`` (80% power), ``M_gain_test``, and for claims ``M_gain_p_one_sided`` (in the
   paper's direction), ``M_gain_p_holm`` (Holm within the table), ``M_gain_q`` (Benjamini-
   Hochberg over every claim of the tables the run builds), ``M_verdict``; ``verdict`` and
@@ -168,7 +170,8 @@ def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> 
     return [
         f"Cells rest on {span(pairs)} test pairs and {span(seeds)} training seed(s) each. "
         "± = 95% interval (t interval of the seed x fragment-cluster model, oca_bench/stats.py"
-        f"{'; seeds are a random effect' if seeds and seeds[-1] > 1 else ''}; "
+        f"{'; seeds are a random effect' if seeds and seeds[-1] > 1 else ''}"
+        f"{_bounds_phrase(df)}; "
         "larger half-width shown). Gains vs X+Ref (or what a gain column names): the "
         f"same pairs for both, {_tests_phrase(df)}; * = p < 0.05 (two-sided, unadjusted).",
         _verdict_line(df),
@@ -179,6 +182,21 @@ def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> 
 
 
 OLD_TESTS = {"mcnemar_exact", "paired_bootstrap"}
+
+
+def _bounds_phrase(df: pd.DataFrame) -> str:
+    """Where cells' intervals come from the boundary rule (``M_ci_method``), how: "" where none
+    does."""
+    used = {v for c in df if c.endswith("_ci_method") for v in df[c] if isinstance(v, str)}
+    out = ""
+    if "clopper_pearson" in used:
+        out += (
+            "; where its variance is 0 (a cell at 0 or 1, e.g. RR 0/N) exact Clopper-Pearson "
+            "bounds on the cell's fragment clusters"
+        )
+    if "korn_graubard" in used:
+        out += "; where its t interval leaves [0, 1] Korn-Graubard's (RR, FMR)"
+    return out
 
 
 def _tests_phrase(df: pd.DataFrame) -> str:
@@ -329,7 +347,8 @@ def csv_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
     cols = keys + (["method"] if "method" in df else []) + ["status", "seeds", "pairs"]
     metrics = list(dict.fromkeys(_metrics(spec) + list(CSV_METRICS)))
     for m in metrics:
-        cols += [c for c in (m, f"{m}_lo", f"{m}_hi", f"{m}_paper", f"{m}_delta") if c in df]
+        cols += [c for c in (m, f"{m}_lo", f"{m}_hi", f"{m}_ci_method") if c in df]
+        cols += [c for c in (f"{m}_paper", f"{m}_delta") if c in df]
         cols += [c for c in df if c.startswith(f"{m}_seed_")]
         cols += [c for c in df if c.startswith(f"{m}_gain") or c.startswith(f"{m}_ratio")]
         cols += [c for c in (f"{m}_verdict",) if c in df]

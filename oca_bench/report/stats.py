@@ -49,6 +49,38 @@ by simulation (fragments of 4, S = 1) the cluster t holds its level for RR as we
 McNemar ignores the fragments and weighs pairs instead of scenes. ``mcnemar_exact`` stays
 available. ``n_boot`` and ``seed`` are accepted and ignored (the model is analytic).
 
+**Boundaries** (``metric`` given: RR, FMR binary; IR, PIR in [0, 1]; any other name, or None,
+keeps the model's interval). Where the model's variance is 0 (se < 1e-9: every (seed, scene)
+of the cell constant and the seeds agree; e.g. RR 0/102), its zero-width interval would claim
+certainty. The cell's interval is then exact: with n the **Kish effective number of fragment
+clusters** under the scene-macro weights, n = 1 / sum_k W_k^2, W_k the weight of cluster k in
+a seed's scene-macro mean (the least over seeds; = N pairs for one scene and clusters None,
+the number of clusters for equal fragments), the rate of pairs unlike their scene's constant
+has the Clopper-Pearson upper bound u = 1 - ((1 - level) / 2)^(1 / n) (0 such pairs of n), and
+    [lo, hi] = [m - m u, m + (1 - m) u]        ``method`` "clopper_pearson"
+which at m = 0 is Clopper-Pearson's [0, u] of 0 / n (0/102: [0, 0.0355]) and at m = 1 its
+[1 - u, 1]. It holds for any metric in [0, 1] (P(X != c) bounds how far the mean can be from
+c); for IR and PIR it is applied at 0 and 1 only (every value 0, or every one 1), where IR's
+t interval says 0 +- 0 as RR's does (a constant IR inside (0, 1) keeps the model's). It counts
+clusters, not pairs or seeds: pairs of a fragment may fail together and seeds may
+agree, so neither is counted as independent (conservative). A binary cell whose t interval
+leaves [0, 1] (var > 0, a mean near 0 or 1, e.g. RR 1/102) gets the Korn-Graubard interval
+(Clopper-Pearson on the model's effective n): n* = m (1 - m) / Var^ times
+(t_{n_p - 1} / t_df)^2 (where that is < 1), at most n_p (the Kish effective number of pairs,
+1 / sum_i w_i^2), x = m n*, [beta.ppf(a/2, x, n* - x + 1), beta.ppf(1 - a/2, x + 1, n* - x)],
+``method`` "korn_graubard". A paired gain of 0 whose variance is 0 with no discordant pair
+(binary: b = a on every pair both have, as when both cells sit at the same boundary or their
+outcomes agree pair by pair, where a Newcombe-style interval of paired proportions is not
+[0, 0] either; in [0, 1]: both cells at the same boundary, every value 0, or every one 1)
+gets [-u, u] (``method`` "clopper_pearson", u on the smaller n of the two cells): |gain| is
+at most the rate of pairs where b != a, whose exact bound is u; its p stays 1 (McNemar's
+exact p without a discordant pair). Kept as the model gives them: an IR gain of 0 from
+bitwise-equal values inside (0, 1) on every pair (the same model on these pairs, e.g. a
+zero-initialised OCA, not a sampling accident), a constant non-zero difference on every pair,
+an IR cell inside (0, 1) whose t interval passes 0 or 1, and a cell or gain without an
+interval (NaN). These intervals have se = df = NaN (no t; ``n_eff`` is the n used), so an MDE
+is read from their width.
+
 Calibration (tests/test_stats_calibration.py: simulated seed, fragment, pair and interaction
 effects, fragments of 1-4 pairs, 1-3 scenes, S = 1, 3, 5, RR and IR, seed gain SD 3 points):
 coverage of the 95% interval 0.933-0.966 and p < 0.05 under the null 0.045-0.069 in every
@@ -63,7 +95,7 @@ import math
 import re
 
 import numpy as np
-from scipy.stats import binomtest
+from scipy.stats import beta, binomtest
 from scipy.stats import t as student_t
 
 BINARY_METRICS = ("RR", "FMR")
@@ -71,6 +103,8 @@ CONTINUOUS_METRICS = ("IR", "PIR")
 MINUS = "\u2212"  # the Unicode minus sign of formatted numbers
 DASH = "\u2014"  # a missing (NaN) cell
 _CHUNK_VALUES = 4_000_000  # gathered values per chunk of replicates
+ZERO_SE = 1e-9  # a model se below this (on a [0, 1] metric) is a zero variance: exact bounds
+BOUND_METHODS = ("clopper_pearson", "korn_graubard")  # intervals of the boundary rule
 
 
 # --------------------------------------------------------------------------- inputs
@@ -221,15 +255,14 @@ def _cluster_codes(clusters, codes: np.ndarray, n_scenes: int) -> tuple[np.ndarr
     return k, kscene
 
 
-def _contributions(values: np.ndarray, codes: np.ndarray, n_scenes: int, k: np.ndarray, K: int):
-    """Each seed's linearised cluster contributions to its scene-macro mean (module docstring).
+def _pair_weights(values: np.ndarray, codes: np.ndarray, n_scenes: int):
+    """Each finite value's weight in its seed's scene-macro mean.
 
     Args:
         values: (S, N) float, NaN = missing. codes: (N,) scene codes in [0, n_scenes).
-        k: (N,) cluster codes in [0, K).
     Returns:
-        T: (S, K) float, sum over k of T[s] = seed s's scene-macro mean (0 where it has none);
-        E: (S, K) float, the within-scene residuals; ok: (S,) bool, seeds with a finite value.
+        w: (S, N) weights (0 where NaN; a seed's sum to 1); x: (S, N) values with NaN -> 0;
+        m_sc: (S, C) scene means (0 where none); ok: (S,) bool, seeds with a finite value.
     """
     S = values.shape[0]
     fin = np.isfinite(values)
@@ -243,7 +276,22 @@ def _contributions(values: np.ndarray, codes: np.ndarray, n_scenes: int, k: np.n
     C_s = has.sum(1)
     ok = C_s > 0
     denom = np.where(has, n_sc, 1.0) * np.where(ok, C_s, 1)[:, None]  # (S, C)
-    w = fin / denom[:, codes]  # (S, N): weight of each finite value in its seed's mean
+    return fin / denom[:, codes], x, m_sc, ok
+
+
+def _contributions(values: np.ndarray, codes: np.ndarray, n_scenes: int, k: np.ndarray, K: int):
+    """Each seed's linearised cluster contributions to its scene-macro mean (module docstring).
+
+    Args:
+        values: (S, N) float, NaN = missing. codes: (N,) scene codes in [0, n_scenes).
+        k: (N,) cluster codes in [0, K).
+    Returns:
+        T: (S, K) float, sum over k of T[s] = seed s's scene-macro mean (0 where it has none);
+        E: (S, K) float, the within-scene residuals; ok: (S,) bool, seeds with a finite value.
+    """
+    S = values.shape[0]
+    w, x, m_sc, ok = _pair_weights(values, codes, n_scenes)
+    rows = np.repeat(np.arange(S), values.shape[1])
     kk = np.tile(k, S) + rows * K
     T = np.bincount(kk, (w * x).ravel(), S * K).reshape(S, K)
     E = np.bincount(kk, (w * (x - m_sc[:, codes])).ravel(), S * K).reshape(S, K)
@@ -354,6 +402,118 @@ def _model(b: np.ndarray, a: np.ndarray | None, scenes, clusters, level: float) 
     return out
 
 
+# --------------------------------------------------------------------------- boundaries
+
+
+def clopper_pearson(x: float, n: float, level: float = 0.95) -> tuple[float, float]:
+    """The exact (Clopper-Pearson) interval of a binomial proportion x / n.
+
+    Args:
+        x: successes, 0 <= x <= n; n: trials, > 0 (both may be real: Korn-Graubard's
+            effective counts). level: the interval's coverage, in (0, 1).
+    Returns:
+        (lo, hi): lo the (1 - level) / 2 quantile of Beta(x, n - x + 1) (0 at x = 0), hi the
+        (1 + level) / 2 quantile of Beta(x + 1, n - x) (1 at x = n). 0/102 at 95%:
+        (0, 0.0355); 102/102: (0.9645, 1).
+    Raises:
+        ValueError: n <= 0, x outside [0, n], or level outside (0, 1).
+    """
+    x, n = float(x), float(n)
+    if not n > 0 or not 0.0 <= x <= n:
+        raise ValueError(f"stats: clopper_pearson needs 0 <= x <= n and n > 0, got {x}/{n}")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"stats: level must be in (0, 1), got {level}")
+    a = 1.0 - level
+    lo = 0.0 if x == 0.0 else float(beta.ppf(a / 2.0, x, n - x + 1.0))
+    hi = 1.0 if x == n else float(beta.ppf(1.0 - a / 2.0, x + 1.0, n - x))
+    return lo, hi
+
+
+def metric_kind(metric: str | None) -> str | None:
+    """How the boundary rule (module docstring) treats a metric: "binary" (RR, FMR: 0/1 per
+    pair), "unit" (IR, PIR: in [0, 1]), None (None or any other name, a cost: no rule)."""
+    if metric in BINARY_METRICS:
+        return "binary"
+    if metric in CONTINUOUS_METRICS:
+        return "unit"
+    return None
+
+
+def _kish(values: np.ndarray, scenes, clusters) -> tuple[float, float]:
+    """(n_clusters, n_pairs): the Kish effective numbers of fragment clusters, 1 / sum_k W_k^2,
+    and of pairs, 1 / sum_i w_i^2, under a seed's scene-macro weights, the least over the seeds
+    with a finite value (NaN without any). values: (S, N)."""
+    codes, C = _scene_codes(scenes, values.shape[1])
+    k, kscene = _cluster_codes(clusters, codes, C)
+    K = len(kscene)
+    w, _, _, ok = _pair_weights(values, codes, C)
+    if not ok.any():
+        return math.nan, math.nan
+    S, N = values.shape
+    kk = np.tile(k, S) + np.repeat(np.arange(S), N) * K
+    W = np.bincount(kk, w.ravel(), S * K).reshape(S, K)
+    n_k = 1.0 / np.sum(W[ok] ** 2, axis=1)
+    n_p = 1.0 / np.sum(w[ok] ** 2, axis=1)
+    return float(n_k.min()), float(n_p.min())
+
+
+def _deviation_bound(n: float, level: float) -> float:
+    """u = 1 - ((1 - level) / 2)^(1 / n): Clopper-Pearson's upper bound on a rate seen 0 times
+    in n (NaN for n NaN)."""
+    return 1.0 - ((1.0 - level) / 2.0) ** (1.0 / n) if n > 0 else math.nan
+
+
+def _zero_se(r: dict) -> bool:
+    return not math.isnan(r["est"]) and not math.isnan(r["se"]) and r["se"] < ZERO_SE
+
+
+def _cell_bound(v: np.ndarray, r: dict, scenes, clusters, metric, level: float) -> dict:
+    """What the boundary rule (module docstring) puts in place of the model's interval of a
+    cell: {"lo", "hi", "se", "df", "method", "n_eff"}; {} where the model's stays."""
+    kind = metric_kind(metric)
+    if kind is None or math.isnan(r["est"]) or math.isnan(r["se"]):
+        return {}
+    m, nan = r["est"], math.nan
+    fin = v[np.isfinite(v)]
+    at_end = bool(np.all(fin == 0.0) or np.all(fin == 1.0))
+    if _zero_se(r) and (kind == "binary" or at_end):
+        n = _kish(v, scenes, clusters)[0]
+        u = _deviation_bound(n, level)
+        lo, hi = max(0.0, m - m * u), min(1.0, m + (1.0 - m) * u)
+        return {"lo": lo, "hi": hi, "se": nan, "df": nan, "method": BOUND_METHODS[0], "n_eff": n}
+    if kind != "binary" or not 0.0 < m < 1.0 or math.isnan(r["df"]):
+        return {}
+    if not (r["lo"] < 0.0 or r["hi"] > 1.0):
+        return {}
+    n_p = _kish(v, scenes, clusters)[1]
+    n = m * (1.0 - m) / r["se"] ** 2
+    if n_p > 1.0:  # Korn-Graubard's df correction, only where it shrinks n
+        q = 0.5 + level / 2.0
+        n *= min(1.0, (float(student_t.ppf(q, n_p - 1.0)) / float(student_t.ppf(q, r["df"]))) ** 2)
+    n = min(n, n_p)
+    lo, hi = clopper_pearson(m * n, n, level)
+    return {"lo": lo, "hi": hi, "se": nan, "df": nan, "method": BOUND_METHODS[1], "n_eff": n}
+
+
+def _gain_bound(a: np.ndarray, b: np.ndarray, r: dict, scenes, clusters, metric, level) -> dict:
+    """What the boundary rule puts in place of the model's interval of a gain b - a: [-u, u]
+    where the model's variance is 0, the gain 0 and, for a binary metric, b = a wherever both
+    are finite, for one in [0, 1] every finite value of both 0 (or every one 1); {} else."""
+    kind = metric_kind(metric)
+    if kind is None or not _zero_se(r) or r["est"] != 0.0:
+        return {}
+    both = np.isfinite(a) & np.isfinite(b)
+    if not both.any() or not np.array_equal(a[both], b[both]):
+        return {}
+    ends = np.concatenate([a[np.isfinite(a)], b[np.isfinite(b)]])
+    if kind == "unit" and not (np.all(ends == 0.0) or np.all(ends == 1.0)):
+        return {}
+    n = min(_kish(a, scenes, clusters)[0], _kish(b, scenes, clusters)[0])
+    u = min(1.0, _deviation_bound(n, level))
+    nan = math.nan
+    return {"lo": -u, "hi": u, "se": nan, "df": nan, "method": BOUND_METHODS[0], "n_eff": n}
+
+
 def p_one_sided(result: dict, direction: float) -> float:
     """The one-sided p of a ``compare`` / ``paired_bootstrap`` result in a direction.
 
@@ -398,7 +558,13 @@ def seed_macros(values, scenes) -> np.ndarray:
 
 
 def bootstrap_ci(
-    values, scenes, n_boot: int = 2000, level: float = 0.95, seed: int = 0, clusters=None
+    values,
+    scenes,
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+    clusters=None,
+    metric: str | None = None,
 ) -> dict:
     """Interval of a cell's scene-macro mean from the crossed seed x cluster model.
 
@@ -408,20 +574,32 @@ def bootstrap_ci(
         values: (N,) or (S, N) per-pair values (S seeds evaluating the same N pairs), NaN =
             missing. scenes: (N,) scene labels. clusters: (N,) fragment labels (None = each
             pair its own cluster). level: the interval's coverage. n_boot, seed: ignored.
+        metric: the metric's name, for the boundary rule (module docstring): "RR" / "FMR"
+            (binary) or "IR" / "PIR" (in [0, 1]); None or another name: the model's interval.
     Returns:
         {"mean": scene_macro(values), "lo", "hi": mean -+ t_{df} * se, "se", "df",
          "method": "cluster_t" (one seed) | "crossed_t", "seeds": seeds with a finite value,
-         "clusters": K}. NaN lo / hi / se / df where not estimable (nothing finite, no scene
-        with two clusters).
+         "clusters": K}; under the boundary rule lo / hi its exact bounds, "method"
+        "clopper_pearson" | "korn_graubard", se = df = NaN and "n_eff", the n they rest on.
+        NaN lo / hi / se / df where not estimable (nothing finite, no scene with two clusters).
     """
     _check_level(n_boot, level)
-    r = _model(_as_2d(values), None, scenes, clusters, level)
+    v = _as_2d(values)
+    r = _model(v, None, scenes, clusters, level)
+    bound = _cell_bound(v, r, scenes, clusters, metric, level)
     keys = ("lo", "hi", "se", "df", "method", "seeds", "clusters")
-    return {"mean": r["est"], **{k: r[k] for k in keys}}
+    return {"mean": r["est"], **{k: r[k] for k in keys}, **bound}
 
 
 def paired_bootstrap(
-    a, b, scenes, n_boot: int = 2000, level: float = 0.95, seed: int = 0, clusters=None
+    a,
+    b,
+    scenes,
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+    clusters=None,
+    metric: str | None = None,
 ) -> dict:
     """Gain of variant b over variant a on the same pairs (and seeds), crossed model.
 
@@ -432,18 +610,22 @@ def paired_bootstrap(
             come from the same seed s, column i from the same pair. NaN = missing.
         scenes: (N,) scene labels. clusters: (N,) fragment labels (None = each pair its own
             cluster). level: the interval's coverage. n_boot, seed: ignored.
+        metric: the metric's name, for the boundary rule (module docstring; None: none).
     Returns:
         {"gain": scene_macro(b) - scene_macro(a), "lo", "hi": gain -+ t_{df} * se, "se", "df",
          "p": two-sided t p for gain = 0, "p_greater" / "p_less": one-sided (H1 gain > 0 /
          < 0), "method", "seeds", "clusters"} (module docstring); NaN where not estimable.
+        Under the boundary rule (a gain of 0 with no discordant value) lo / hi = -+u,
+        "method" "clopper_pearson", se = df = NaN and "n_eff", u's n; the p's unchanged (1).
     """
     _check_level(n_boot, level)
     va, vb = _as_2d(a, "a"), _as_2d(b, "b")
     if va.shape != vb.shape:
         raise ValueError(f"stats: paired variants differ in shape, {va.shape} vs {vb.shape}")
     r = _model(vb, va, scenes, clusters, level)
+    bound = _gain_bound(va, vb, r, scenes, clusters, metric, level)
     keys = ("lo", "hi", "p", "p_greater", "p_less", "se", "df", "method", "seeds", "clusters")
-    return {"gain": r["est"], **{k: r[k] for k in keys}}
+    return {"gain": r["est"], **{k: r[k] for k in keys}, **bound}
 
 
 def compare_ratio(
@@ -595,16 +777,20 @@ def compare(
             n_boot, seed: ignored (kept for callers).
     Returns:
         ``paired_bootstrap``'s dict (gain, lo, hi, p, p_greater, p_less, se, df, method, seeds,
-        clusters) and "test": the name of the p's test, = "method" ("cluster_t" | "crossed_t")
-        for every metric (the pooled McNemar p is gone: module docstring). NaN values are left
-        out as the scene-macro mean leaves them out.
+        clusters; n_eff under the boundary rule) with the boundary rule for ``metric``, and
+        "test": the name of the interval's method, = "method" ("cluster_t" | "crossed_t";
+        "clopper_pearson" for a gain of 0 with no discordant value) for every metric (the
+        pooled McNemar p is gone: module docstring). NaN values are left out as the
+        scene-macro mean leaves them out.
     """
     if metric not in BINARY_METRICS + CONTINUOUS_METRICS:
         raise ValueError(
             f"stats: compare: unknown metric {metric!r} "
             f"(one of {', '.join(BINARY_METRICS + CONTINUOUS_METRICS)})"
         )
-    out = paired_bootstrap(a, b, scenes, n_boot=n_boot, level=level, seed=seed, clusters=clusters)
+    out = paired_bootstrap(
+        a, b, scenes, n_boot=n_boot, level=level, seed=seed, clusters=clusters, metric=metric
+    )
     out["test"] = out["method"]
     return out
 

@@ -240,9 +240,12 @@ def build_table(
 ) -> pd.DataFrame:
     """One paper table, one row per cell.
 
-    For each metric M: ours ``M`` with its 95% interval ``M_lo`` / ``M_hi`` (stratified
-    bootstrap over the cell's test pairs, and over seeds when it has several, from the per-pair
-    ``records`` of its runs; ``M_seed_min`` / ``_max`` / ``_sd`` with several seeds), the
+    For each metric M: ours ``M`` with its 95% interval ``M_lo`` / ``M_hi`` (the seed x
+    fragment-cluster model of :mod:`oca_bench.report.stats` over the cell's test pairs, and over
+    seeds when it has several, from the per-pair ``records`` of its runs, with its boundary
+    rule: exact bounds where the model's variance is 0, e.g. RR 0/N) and ``M_ci_method``, what
+    made it ("cluster_t", "crossed_t", "clopper_pearson", "korn_graubard"; None without an
+    interval), ``M_seed_min`` / ``_max`` / ``_sd`` with several seeds), the
     paper's ``M_paper`` and ``M_delta`` = ours - paper; for X+OCA / X+Zero-OCA the gain over
     X+Ref of the same baseline on the same pairs and seeds (``M_gain``, ``M_gain_lo``,
     ``M_gain_hi``, ``M_gain_p``, the paper's ``M_gain_paper``) and, where the paper printed that
@@ -343,12 +346,13 @@ def _cell(head, mine, paper, metrics, records, n_boot) -> tuple[dict, dict | Non
         pv = paper[paper["metric"] == m]["value"]
         ref = float(pv.iloc[0]) if len(pv) else math.nan
         ours = lo = hi = math.nan
+        method = None  # what made the interval: the model's t, or the boundary rule's bound
         if row["status"] == "ok":
             if stack is not None and m in stack:
                 ci = stats.bootstrap_ci(
-                    stack[m], stack["scenes"], n_boot=n_boot, clusters=stack["clusters"]
+                    stack[m], stack["scenes"], n_boot=n_boot, clusters=stack["clusters"], metric=m
                 )
-                ours, lo, hi = ci["mean"], ci["lo"], ci["hi"]
+                ours, lo, hi, method = ci["mean"], ci["lo"], ci["hi"], ci["method"]
                 if row["seeds"] > 1:
                     spread = stats.seed_spread(stack[m], stack["scenes"])
                     row[f"{m}_seed_min"], row[f"{m}_seed_max"] = spread["min"], spread["max"]
@@ -356,6 +360,7 @@ def _cell(head, mine, paper, metrics, records, n_boot) -> tuple[dict, dict | Non
             elif m in mine:
                 ours = float(mine[mine["status"] == "FINISHED"][m].astype(float).mean())
         row[m], row[f"{m}_lo"], row[f"{m}_hi"] = ours, lo, hi
+        row[f"{m}_ci_method"] = method if not stats.is_missing(lo) else None
         row[f"{m}_paper"], row[f"{m}_delta"] = ref, ours - ref
     if stack is not None:
         row["pairs"] = len(stack["pair_ids"])

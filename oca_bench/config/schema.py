@@ -619,6 +619,8 @@ class TrackingModel(Open):
     uri: Annotated[str, on_disk(_readable_store)]
     artifact_root: str
     overlay_pairs: Int(ge=0)
+    progress_every_n_steps: Int(ge=1) | None = None  # progress lines where the bars are off
+    progress_every_s: Num(gt=0) | None = None
 
 
 OwnFolder = Annotated[str, problem(_own_folder)]

@@ -1,9 +1,11 @@
 """The Lightning callbacks every training stage runs with: the epoch clock
-(``train/epoch_time_s``), the loss guard (a non-finite or exploding loss fails the stage) and
+(``train/epoch_time_s``), the loss guard (a non-finite or exploding loss fails the stage), the
+progress lines that stand in for the progress bar where it is off (:class:`ProgressLog`) and
 the weight poisoning that tests of failure handling ask for (``debug.nan_stage``)."""
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 
@@ -17,6 +19,8 @@ try:
     _Callback = L.Callback
 except ImportError:  # pragma: no cover
     _Callback = object
+
+log = logging.getLogger(__name__)
 
 
 class EpochClock(_Callback):
@@ -57,10 +61,115 @@ class PoisonWeights(_Callback):
                     p.fill_(float("nan"))
 
 
-def _callbacks(nan_at_step: int | None, max_loss: float) -> list:
+def duration(seconds: float) -> str:
+    """``42 s``, ``5 min 08 s``, ``2 h 03 min`` (an ETA); ``?`` where unknown."""
+    if not math.isfinite(seconds) or seconds < 0:
+        return "?"
+    s = round(seconds)
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {s % 3600 // 60:02d} min"
+
+
+class ProgressLog(_Callback):
+    """Where the Trainer shows no progress bar (stdout not a terminal, or
+    ``trainer.enable_progress_bar=false``), one ``INFO`` line of the ``oca_bench`` logger every
+    ``every_n_steps`` optimiser steps or ``every_s`` seconds, whichever comes first (None: not
+    by that one), and one at each epoch's end::
+
+        stage matr/pretrain: epoch 3/20, step 150/1000, loss 1.2345, 2.50 steps/s, ETA 5 min 40 s
+        stage matr/pretrain: epoch 3/20 done, step 150/1000, loss 1.3012 (epoch mean), ...
+
+    ``loss`` is the mean training loss since the previous line (at an epoch's end: over the
+    epoch), ``steps/s`` the rate since the previous line (over the epoch), the ETA the stage's
+    remaining steps at its mean rate so far. Only the first process (global rank 0) logs.
+    Nothing here changes what is trained."""
+
+    def __init__(
+        self,
+        stage: str,
+        every_n_steps: int | None = None,
+        every_s: float | None = None,
+        clock=time.perf_counter,
+    ):
+        self.stage = stage
+        self.every_n_steps = int(every_n_steps) if every_n_steps else None
+        self.every_s = float(every_s) if every_s else None
+        self.clock = clock
+        self.active = False
+
+    def on_train_start(self, trainer, pl_module):
+        self.active = trainer.progress_bar_callback is None and trainer.is_global_zero
+        if not self.active:
+            return
+        try:
+            self.total = float(trainer.estimated_stepping_batches)
+        except Exception:  # noqa: BLE001 - a loader of unknown length: no total, no ETA
+            self.total = math.inf
+        self.epochs = trainer.max_epochs if (trainer.max_epochs or -1) > 0 else None
+        self.t_start = self.t_last = self.t_epoch = self.clock()
+        self.step_start = self.step_last = self.step_epoch = trainer.global_step
+        self.loss_sum, self.loss_n, self.epoch_sum, self.epoch_n = 0.0, 0, 0.0, 0
+
+    def on_train_epoch_start(self, trainer, pl_module):
+        if self.active:
+            self.t_epoch, self.step_epoch = self.clock(), trainer.global_step
+            self.epoch_sum, self.epoch_n = 0.0, 0
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if not self.active:
+            return
+        loss = outputs["loss"] if isinstance(outputs, dict) else outputs
+        if loss is not None:
+            v = float(loss.detach())
+            self.loss_sum, self.loss_n = self.loss_sum + v, self.loss_n + 1
+            self.epoch_sum, self.epoch_n = self.epoch_sum + v, self.epoch_n + 1
+        now, step = self.clock(), trainer.global_step
+        by_steps = self.every_n_steps is not None and step - self.step_last >= self.every_n_steps
+        by_time = self.every_s is not None and now - self.t_last >= self.every_s
+        if step > self.step_last and (by_steps or by_time):
+            rate = (step - self.step_last) / max(now - self.t_last, 1e-9)
+            mean = self.loss_sum / self.loss_n if self.loss_n else math.nan
+            self._line(trainer, "", f"loss {mean:.4f}", rate, now)
+            self.t_last, self.step_last = now, step
+            self.loss_sum, self.loss_n = 0.0, 0
+
+    def on_train_epoch_end(self, trainer, pl_module):
+        if not self.active:
+            return
+        now, step = self.clock(), trainer.global_step
+        rate = (step - self.step_epoch) / max(now - self.t_epoch, 1e-9)
+        mean = self.epoch_sum / self.epoch_n if self.epoch_n else math.nan
+        self._line(trainer, " done", f"loss {mean:.4f} (epoch mean)", rate, now)
+
+    def _line(self, trainer, done: str, loss: str, rate: float, now: float) -> None:
+        step = trainer.global_step
+        epochs = f"/{self.epochs}" if self.epochs else ""
+        total = f"/{int(self.total)}" if math.isfinite(self.total) else ""
+        mean_rate = (step - self.step_start) / max(now - self.t_start, 1e-9)
+        eta = (self.total - step) / mean_rate if mean_rate > 0 else math.inf
+        log.info(
+            "stage %s: epoch %d%s%s, step %d%s, %s, %.2f steps/s, ETA %s",
+            self.stage,
+            trainer.current_epoch + 1,
+            epochs,
+            done,
+            step,
+            total,
+            loss,
+            rate,
+            duration(eta),
+        )
+
+
+def _callbacks(nan_at_step: int | None, max_loss: float, progress: ProgressLog | None = None):
     from lightning.pytorch.callbacks import LearningRateMonitor
 
     cbs = [EpochClock(), LossGuard(max_loss), LearningRateMonitor("epoch")]
+    if progress is not None:
+        cbs.append(progress)
     if nan_at_step is not None:
         cbs.append(PoisonWeights(nan_at_step))
     return cbs

@@ -39,7 +39,7 @@ import torch
 
 from oca_bench.data.names import dataset_name
 from oca_bench.models.lit import NonFiniteLossError
-from oca_bench.run.callbacks import _callbacks
+from oca_bench.run.callbacks import ProgressLog, _callbacks
 from oca_bench.run.chain import StageSpec
 from oca_bench.run.stage_cache import (
     CHECKPOINT_SHA_TAG,
@@ -60,7 +60,13 @@ from oca_bench.util.errors import UsageError
 log = logging.getLogger(__name__)
 
 ADAPTER_PREFIX = "model.adapter."  # the baseline's own parameters in the Lightning state dict
-TRACKING_KEYS = ("system_metrics", "system_metrics_interval_s", "log_checkpoints")
+TRACKING_KEYS = (
+    "system_metrics",
+    "system_metrics_interval_s",
+    "log_checkpoints",
+    "progress_every_n_steps",
+    "progress_every_s",
+)
 TRACKING_URI_ENV = "MLFLOW_TRACKING_URI"  # conf/tracking/mlflow.yaml's uri reads it
 
 
@@ -117,8 +123,9 @@ class StageRunner:
         nan_stages: stage names whose weights get poisoned (tests of failure handling).
         max_loss: a training loss above this fails the stage as exploding.
         tracking: the ``conf/tracking`` node (``system_metrics``, ``system_metrics_interval_s``,
-            ``log_checkpoints``; none of them enters a stage key); None: no system metrics, no
-            checkpoint copy.
+            ``log_checkpoints``, ``progress_every_n_steps``, ``progress_every_s``; none of them
+            enters a stage key); None: no system metrics, no checkpoint copy, progress lines at
+            epoch ends only.
         data: the :class:`oca_bench.run.data_roles.DataRoles` the stages read (their roots for the
             dataset inputs); None: the inputs name no root.
         reuse_across_code: ``cache.code_identity=false``: a stage whose key (it holds the
@@ -130,6 +137,9 @@ class StageRunner:
     :attr:`across_code` (``{stage, key, used}``), :attr:`missing` (stages whose checkpoint
     was gone although a run had trained them); :meth:`resolve` maps a stage key to the key
     whose checkpoint stands for it, :meth:`weights_sha256` gives that checkpoint's weights.
+    A trained stage's ``meta.json`` holds ``data_time_s`` (its data part: pairs built or read,
+    loaders, neighbour calibration) and ``train_time_s`` (Lightning's fit only); its train run
+    has them as ``train/data_time_s`` and ``train/stage_time_s``.
     """
 
     cache: StageCache
@@ -197,6 +207,16 @@ class StageRunner:
         if key not in self.tracking:
             raise UsageError(f"tracking.{key}: missing (conf/tracking/mlflow.yaml sets it)")
         return self.tracking[key]
+
+    def progress(self, spec: StageSpec) -> ProgressLog:
+        """The stage's progress lines where its progress bar is off (:class:`ProgressLog`):
+        every ``tracking.progress_every_n_steps`` steps / ``tracking.progress_every_s`` s;
+        without tracking settings at each epoch's end only."""
+        return ProgressLog(
+            train_run_name(spec).removeprefix("train "),
+            self.setting("progress_every_n_steps"),
+            self.setting("progress_every_s"),
+        )
 
     def training_input(self, cfg: dict, num_pairs: int | None):
         """The stage's training data as an MLflow dataset input (context ``training``): name
@@ -314,7 +334,6 @@ class StageRunner:
         }
         run_id = self.tracker.create_run(train_run_name(spec), tags, self.parent_run_id)
         self.tracker.log_params(run_id, flatten(cfg))
-        t0 = time.time()
         try:
             with self.tracker.lifecycle(run_id, logger_ends=True):
                 seed_all(int(cfg.get("seed", 0)))
@@ -326,8 +345,12 @@ class StageRunner:
                     fresh = load_parent_weights(module, state, spec.name)
                     if fresh:
                         log.info("stage %s: %d new baseline tensors", spec.name, len(fresh))
+                # the data part: building or reading the pairs, the loaders, the neighbour
+                # calibration (where this stage is the first to need them; ~0 s otherwise)
+                t_data = time.perf_counter()
                 train_loader, val_loader = self.make_loaders(cfg)
                 n_pairs = len(train_loader.dataset) if hasattr(train_loader, "dataset") else None
+                data_time = time.perf_counter() - t_data
                 log_datasets(self.tracker.client, run_id, [self.training_input(cfg, n_pairs)])
                 logger = MLFlowLogger(
                     experiment_name=self.tracker.experiment_name,
@@ -340,7 +363,7 @@ class StageRunner:
                 trainer = L.Trainer(
                     max_epochs=int(cfg["train"]["epochs"]),
                     logger=logger,
-                    callbacks=_callbacks(nan_at, self.max_loss),
+                    callbacks=_callbacks(nan_at, self.max_loss, self.progress(spec)),
                     enable_checkpointing=False,
                     default_root_dir=str(stage_dir),
                     num_sanity_val_steps=0,
@@ -351,7 +374,9 @@ class StageRunner:
                 if not self.setting("system_metrics"):
                     interval = None
                 with env_kept(TRACKING_URI_ENV), system_metrics(run_id, self.tracker.uri, interval):
+                    t_fit = time.perf_counter()
                     trainer.fit(module, train_loader, val_loader)
+                    fit_time = time.perf_counter() - t_fit
                 if trainer.interrupted:
                     raise KeyboardInterrupt(f"stage {spec.name} interrupted")
                 bad = [
@@ -373,18 +398,26 @@ class StageRunner:
                     # in the key, so a retrain elsewhere may give other weights under it (README)
                     "env": json.loads(json.dumps(environment(), default=str)),  # plain values only
                     "run_id": run_id,
-                    "train_time_s": time.time() - t0,
+                    "data_time_s": data_time,  # the stage's data part (see above)
+                    "train_time_s": fit_time,  # Lightning's fit only
                     "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
                     "weights_sha256": state_dict_sha256(module.state_dict()),
                 }
                 self.cache.save(spec.key, module.state_dict(), meta)
                 self.log_checkpoint(run_id, spec, module)
-                self.tracker.log_metrics(run_id, {"train/stage_time_s": meta["train_time_s"]})
+                times = {"train/stage_time_s": fit_time, "train/data_time_s": data_time}
+                self.tracker.log_metrics(run_id, times)
         except StageFailed as e:  # the run ended FAILED with its reason
             raise StageFailed(spec.name, e.reason) from None
         except NonFiniteLossError as e:
             raise StageFailed(spec.name, f"{type(e).__name__}: {e}") from e
-        log.info("stage %s (%s) trained in %.1f s", spec.name, spec.key, meta["train_time_s"])
+        log.info(
+            "stage %s (%s) trained in %.1f s (data %.1f s)",
+            spec.name,
+            spec.key,
+            meta["train_time_s"],
+            meta["data_time_s"],
+        )
 
 
 # ---------------------------------------------------------------------------- loading a stage

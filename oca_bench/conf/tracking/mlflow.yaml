@@ -15,3 +15,11 @@ system_metrics_interval_s: 10
 # (checkpoint/model.pt); off: the run has its path and SHA-256 (tags oca_bench.checkpoint,
 # oca_bench.checkpoint_sha256) and checkpoint/meta.json only
 log_checkpoints: false
+# where the progress bars are off (stdout not a terminal: a log file, a pipe; or
+# trainer.enable_progress_bar=false) each stage logs a line every progress_every_s seconds and
+# every progress_every_n_steps optimiser steps, whichever comes first (null: not by that one),
+# and one at each epoch's end: epoch, step/steps, mean loss since the last line, steps/s, ETA.
+# By time by default: a step lasts milliseconds (smoke) to seconds (paper scale on a CPU), so
+# a step count floods the log or says nothing for minutes. They change what is printed only.
+progress_every_n_steps: null
+progress_every_s: 60

@@ -19,7 +19,9 @@ callbacks:
     _target_: oca_bench.run.sweep.MultirunCallback
 # `python -m oca_bench --help` (--hydra-help stays Hydra's own). The option lists are those of the
 # config search path ($APP_CONFIG_GROUPS: conf/ plus any hydra.searchpath=[...] of the command
-# line); the paths are this command's (`paths.outputs=DIR --help` shows DIR).
+# line); the paths are this command's (`paths.outputs=DIR --help` shows DIR). Rule: the
+# paragraphs below name every option of conf/experiment, conf/scale, conf/recipe and
+# conf/debug (tests/test_help.py fails on a new option left out).
 help:
   app_name: oca_bench
   header: |-
@@ -43,10 +45,11 @@ help:
                 grids, multirun by themselves), runtime (11), ablation_design (Sec. 4.2's
                 design choices), failure_textureless (Fig. 8), ablation (one Matr+OCA cell to
                 sweep by hand)
-    scale       sizes: smoke (tests; tiny models, 3 test pairs per cell), cpu (the default), paper
-                (2D3D-MATR's 480x640, 30k points, 25 + 7 epochs)
+    scale       sizes: smoke (tests; tiny models, 3 test pairs per cell), cpu (the default),
+                cpu_real (cpu's sizes, every training pair for 4 epochs: real 7-Scenes-like
+                images), paper (2D3D-MATR's 480x640, 30k points, 25 + 7 epochs)
     recipe      how a model learns and matches; each scale picks one (smoke: matr_usac,
-                cpu: cpu_fast, paper: matr)
+                cpu: cpu_fast, cpu_real: cpu_real, paper: matr)
     debug       none (default); fdr: 1 batch of every stage and evaluation; limit: 3 batches per
                 epoch, 3 test pairs; overfit: 20 epochs on the same 3 batches. Debug runs get
                 their own stage keys: nothing they train is reused by a real run

@@ -105,7 +105,7 @@ except ImportError:  # pragma: no cover - Windows: stale indexes are kept
     fcntl = None
 
 PAIR_WORKERS = 2  # threads that read and thin frames while the fragments are fused
-INDEX_VERSION = 5  # bump when the pairs change for the same inputs
+INDEX_VERSION = 6  # bump when the pairs change for the same inputs
 PROTOCOLS = SPLIT_PROTOCOLS  # official | temporal | finetune
 SPLITS = ("train", "val", "test")
 

@@ -12,7 +12,13 @@ Also read in place:
   ``split_protocol``, see :mod:`.pairs`);
 - a flat folder of frames (``<root>/frame-NNNNNN.*`` + ``<root>/camera-intrinsics.txt``, as
   ``andyzeng/tsdf-fusion-python``'s ``data/`` holds 1000 redkitchen frames): one sequence, and
-  scene, named after the folder. A one-sequence dataset wants ``split_protocol: temporal``.
+  scene, named after the folder (:func:`flat_sequence`). A folder named like a 7-Scenes
+  sequence (``seq-01``) or generically (:data:`GENERIC_FOLDERS`: ``data``, ``frames``, ...)
+  says nothing of its scene: its sequence is then ``<parent>/<folder>`` and its scene the
+  nearest enclosing folder with a telling name (``redkitchen/seq-01`` -> scene
+  ``redkitchen``; ``tsdf-fusion-python/data`` -> scene ``tsdf-fusion-python``), so per-scene
+  metrics read ``test/redkitchen/IR``, never ``test/data/IR``. A one-sequence dataset wants
+  ``split_protocol: temporal``.
 
 - depth: 16-bit PNG in millimetres; 0 and 65535 mean "no depth".
 - pose: 4x4 camera-to-world (``T_world_cam``) as text.
@@ -31,6 +37,7 @@ Also read in place:
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Iterable
 from pathlib import Path
@@ -68,6 +75,13 @@ INVALID = (0, 65535)
 _FRAME_RE = re.compile(r"^frame-(\d+)\.(color\.png|color\.jpg|depth\.png|pose\.txt)$")
 COLOUR_KINDS = ("color.png", "color.jpg")  # the PNG wins where a frame has both
 _SPLIT_RE = re.compile(r"^sequence(\d+)$")
+_SEQ_DIR_RE = re.compile(r"^seq-\d+$")
+# folder names that say nothing of the scene whose frames a flat folder holds (compared
+# lower-case): such a folder, or a seq-XX one, is named after the nearest telling parent
+GENERIC_FOLDERS = frozenset(
+    {"data", "dataset", "datasets", "frames", "images", "imgs", "raw", "rgbd", "sequence"}
+    | {"sequences", "seq", "scene", "scenes", "color", "colour", "train", "test", "input"}
+)
 
 
 def _is_flat(root: Path) -> bool:
@@ -75,10 +89,28 @@ def _is_flat(root: Path) -> bool:
     return any(_FRAME_RE.match(p.name) for p in Path(root).glob("frame-*.pose.txt"))
 
 
+def _telling(name: str) -> bool:
+    """Does a folder name say which scene it holds (not generic, not ``seq-XX``, not empty)?"""
+    return bool(name) and name.lower() not in GENERIC_FOLDERS and not _SEQ_DIR_RE.match(name)
+
+
+def flat_sequence(root: Path) -> str:
+    """The sequence name of a flat folder (module doc): its own name where that tells the
+    scene (``redkitchen-copy``), else ``<parent>/<name>`` with ``<parent>`` the nearest
+    enclosing folder whose name does (``.../redkitchen/seq-01`` -> ``redkitchen/seq-01``,
+    ``.../tsdf-fusion-python/data`` -> ``tsdf-fusion-python/data``); the folder's own name
+    where no enclosing folder does (``/data``). Names as given (symbolic links not followed)."""
+    root = Path(os.path.abspath(root))
+    if _telling(root.name):
+        return root.name
+    parent = next((p.name for p in root.parents if _telling(p.name)), None)
+    return f"{parent}/{root.name}" if parent else root.name
+
+
 def sequence_dir(root: Path, sequence: str) -> Path:
     """The folder of ``sequence``: ``root`` itself for a flat folder's one sequence."""
     root = Path(root)
-    if sequence == root.name and _is_flat(root):
+    if sequence == flat_sequence(root) and _is_flat(root):
         return root
     return root / sequence
 
@@ -86,10 +118,10 @@ def sequence_dir(root: Path, sequence: str) -> Path:
 def list_sequences(root: Path) -> list[str]:
     """``<scene>/seq-XX`` of every sequence folder, and of every sequence a scene's split file
     names even when its folder is missing (the reader then reports it, see module doc); a flat
-    folder gives its one sequence, named after the folder."""
+    folder gives its one sequence, :func:`flat_sequence`."""
     root = Path(root)
     if _is_flat(root):
-        return [root.name]
+        return [flat_sequence(root)]
     out = set()
     for scene in sorted(p for p in Path(root).iterdir() if p.is_dir()):
         for seq in sorted(p for p in scene.iterdir() if p.is_dir() and p.name.startswith("seq-")):
@@ -115,6 +147,8 @@ def _split_listing(scene_dir: Path) -> dict[int, str]:
 
 
 def scene_of(sequence: str) -> str:
+    """``<scene>/seq-XX`` -> ``<scene>``; a flat folder's sequence (:func:`flat_sequence`)
+    -> its folder's name or the telling parent's."""
     return sequence.split("/")[0]
 
 

@@ -621,6 +621,9 @@ class TrackingModel(Open):
     overlay_pairs: Int(ge=0)
     progress_every_n_steps: Int(ge=1) | None = None  # progress lines where the bars are off
     progress_every_s: Num(gt=0) | None = None
+    # the printed tables' extras (oca_bench.report.render.TABLE_METRICS, kept equal by a test)
+    table_metrics: Items(choice(("IR", "RR", "FMR", "PIR", "RRE", "RTE", "time_s"))) = []
+    table_p_values: bool = False
 
 
 OwnFolder = Annotated[str, problem(_own_folder)]

@@ -2,12 +2,15 @@
 
 In: ``--experiment NAME`` (any experiment of the main command, ``+experiment=NAME``, mapped to
 its MLflow experiment and tables through the composed config, or an MLflow experiment name),
-optionally ``--run-id``, ``--tables``, ``--out DIR``, ``--log``, ``--outputs``, ``--uri``; the
+optionally ``--run-id``, ``--tables``, ``--metrics``, ``--p-values``, ``--out DIR``, ``--log``,
+``--outputs``, ``--uri``; the
 store is the main command's (``paths.outputs``, ``$OCA_BENCH_ROOT``, ``$MLFLOW_TRACKING_URI``).
 Out: the tables of the experiment's newest FINISHED parent run with evaluations printed
 (``--run-id`` picks any), written into ``--out DIR`` and logged on that parent only with
 ``--log`` (:func:`oca_bench.report.tables.build_tables` /
-:func:`~oca_bench.report.tables.log_tables`).
+:func:`~oca_bench.report.tables.log_tables`). ``--metrics IR,RR,FMR,RRE,RTE``: the listed
+metrics a table does not print go into a second table "Other metrics" under it; ``--p-values``:
+p columns beside the gains (:func:`oca_bench.report.render.to_markdown`; the CSV is the same).
 ``--claims`` summarises the verdicts on the paper's claims over every experiment in the store,
 with Benjamini-Hochberg q-values across all of them (``--out DIR``: also ``claims.md|json|csv``).
 ``--power`` (with ``--experiment`` or ``--run-id``) reads the same parent run and prints, for
@@ -34,6 +37,7 @@ from oca_bench.report import derived, stats
 from oca_bench.report import paper as paper_mod
 from oca_bench.report import power as power_mod
 from oca_bench.report import tables as tables_mod
+from oca_bench.report.render import TABLE_METRICS, check_metrics
 from oca_bench.report.tables import (
     PROGRESS_ENV,
     build_tables,
@@ -48,6 +52,7 @@ from oca_bench.tracking.store import (
     pick_parent,
 )
 from oca_bench.tracking.tracker import NAME_TAG, TAG
+from oca_bench.util.errors import UsageError
 
 log = logging.getLogger(__name__)
 
@@ -148,6 +153,8 @@ examples:
   python -m oca_bench.tables --experiment ablation_T --out t # also write t/tables/*.md|csv|tex
   python -m oca_bench.tables --experiment standard --log     # log the rebuild on its parent run
   python -m oca_bench.tables --run-id RUN_ID                 # any parent run, any status
+  python -m oca_bench.tables --experiment standard --metrics FMR,RRE,RTE --p-values
+                                      # + an "Other metrics" table, p columns beside the gains
   python -m oca_bench.tables --claims                        # the paper's claims, every table
   python -m oca_bench.tables --power --experiment zero_shot  # seeds x pairs for 80% power
 """
@@ -176,6 +183,20 @@ def main(argv: list[str] | None = None) -> int:
         "FINISHED parent run with evaluations)",
     )
     ap.add_argument("--tables", help="comma-separated table names (default: the parent's)")
+    ap.add_argument(
+        "--metrics",
+        default="",
+        help="comma-separated metrics to print, of "
+        + ", ".join(TABLE_METRICS)
+        + ": those a table does not print go into a second table 'Other metrics' under it "
+        "(RRE, RTE: over registered pairs only, lower is better; default: none)",
+    )
+    ap.add_argument(
+        "--p-values",
+        action="store_true",
+        help="print p columns beside the gains (two-sided, unadjusted; Holm-adjusted one-sided "
+        "where the table judges claims)",
+    )
     ap.add_argument(
         "--outputs",
         help="paths.outputs of the runs (default: the main command's, $OCA_BENCH_ROOT/outputs "
@@ -214,6 +235,13 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--power reads one parent run: give it --experiment or --run-id, not --claims")
     if args.power and (args.out or args.log):
         ap.error("--power only prints (no --out, no --log)")
+    if (args.claims or args.power) and (args.metrics or args.p_values):
+        ap.error("--metrics / --p-values choose what the tables print: not with --claims / --power")
+    try:
+        args.metrics = check_metrics(args.metrics, "--metrics")
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     # stderr carries our own lines only: no progress bar per downloaded artifact
     quiet = os.environ.get(PROGRESS_ENV)
     os.environ[PROGRESS_ENV] = "false"
@@ -266,7 +294,17 @@ def _print_tables(args, run, reader, names: list[str], runs: pd.DataFrame, notes
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         plots = bool(args.out or args.log)
-        texts = build_tables(reader, parent, names, tmp, n_boot=args.n_boot, plots=plots, runs=runs)
+        texts = build_tables(
+            reader,
+            parent,
+            names,
+            tmp,
+            n_boot=args.n_boot,
+            plots=plots,
+            runs=runs,
+            metrics=args.metrics,
+            p_values=args.p_values,
+        )
         if args.out:
             shutil.copytree(tmp, args.out, dirs_exist_ok=True)
             print(f"wrote the tables into {Path(args.out).resolve()}", file=sys.stderr)

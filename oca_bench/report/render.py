@@ -14,6 +14,14 @@ machine-readable CSV.
 - With several jobs (a sweep's, :func:`oca_bench.report.tables.build_job_table`) a first column
   ``job`` names the job of each row (its swept values, ``max_epochs=1``) and the footer says
   so; with one job the column is left out of the markdown and LaTeX.
+- Opt-in (``metrics``, ``p_values`` of :func:`to_markdown`; ``tracking.table_metrics`` /
+  ``tracking.table_p_values`` of the experiment, ``--metrics`` / ``--p-values`` of
+  ``python -m oca_bench.tables``): the metrics of ``metrics`` the table does not print (of
+  :data:`TABLE_METRICS`: FMR, RRE, RTE, ...) in a second compact table "Other metrics" under
+  the main one (:func:`other_frame`: each cell ``0.553 ± 0.041``, with its unit and ↑ / ↓ for
+  the better direction; RRE / RTE over registered pairs only; the gains the table has, FMR's);
+  ``p_values`` adds p columns beside the gains (``M p``: two-sided, unadjusted; ``M p (Holm)``
+  where the table judges claims). Off, the printed table is as before.
 - CSV (:func:`csv_frame`): rows keyed by ``job`` (where the table has it; "" = nothing swept),
   ``baseline``, ``variant``, ``target`` (and the swept parameter of an ablation); per metric
   M in IR, RR, FMR the columns ``M``, ``M_lo``, ``M_hi``, ``M_ci_method`` (what made the
@@ -37,8 +45,54 @@ import pandas as pd
 from oca_bench.report import paper as paper_mod
 from oca_bench.report import stats
 from oca_bench.report import verdicts as verdicts_mod
+from oca_bench.util.errors import UsageError
 
 CSV_METRICS = ("IR", "RR", "FMR")
+# every metric a table can print: metric -> (unit, better); the per-pair records hold them all
+# (time_s as time_model_s). RRE / RTE are means over the registered pairs only (NaN otherwise).
+TABLE_METRICS = {
+    "IR": ("fraction", "higher"),
+    "RR": ("fraction", "higher"),
+    "FMR": ("fraction", "higher"),
+    "PIR": ("fraction", "higher"),
+    "RRE": ("deg", "lower"),
+    "RTE": ("m", "lower"),
+    "time_s": ("s", "lower"),
+}
+REGISTERED_ONLY = ("RRE", "RTE")
+ARROWS = {"higher": "\u2191", "lower": "\u2193"}
+
+
+def check_metrics(names, where: str) -> list[str]:
+    """``names`` (a list, or one comma-separated string) as a list of :data:`TABLE_METRICS`
+    names, duplicates dropped; an unknown one is a :class:`UsageError` naming ``where`` (the
+    flag or key that gave them)."""
+    if isinstance(names, str):
+        names = [n.strip() for n in names.split(",") if n.strip()]
+    out = [str(n) for n in dict.fromkeys(names or [])]
+    bad = [n for n in out if n not in TABLE_METRICS]
+    if bad:
+        raise UsageError(
+            f"{where}: unknown metric(s) {', '.join(map(repr, bad))} "
+            f"(known: {', '.join(TABLE_METRICS)})"
+        )
+    return out
+
+
+def _p(v) -> str:
+    """A p-value cell: "" without one, "<0.001" below, else three decimals."""
+    if stats.is_missing(v):
+        return ""
+    return "<0.001" if v < 0.001 else f"{v:.3f}"
+
+
+def _p_columns(out: pd.DataFrame, df: pd.DataFrame, m: str) -> None:
+    """In place: ``M p`` (two-sided, unadjusted) and, where the table judges claims of ``m``,
+    ``M p (Holm)`` (one-sided in the paper's direction, Holm within the table)."""
+    out[f"{m} p"] = df[f"{m}_gain_p"].map(_p)
+    holm = f"{m}_gain_p_holm"
+    if holm in df and df[holm].notna().any():
+        out[f"{m} p (Holm)"] = df[holm].map(_p)
 
 
 def _num(v, digits: int = 3) -> str:
@@ -53,8 +107,9 @@ def _metrics(spec: dict) -> list[str]:
     return [m["name"] for m in spec["metrics"]]
 
 
-def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
-    """The table as the strings a reader sees (the columns of the markdown and LaTeX)."""
+def display_frame(name: str, df: pd.DataFrame, p_values: bool = False) -> pd.DataFrame:
+    """The table as the strings a reader sees (the columns of the markdown and LaTeX);
+    ``p_values``: with p columns beside each gain (:func:`_p_columns`)."""
     spec = paper_mod.load_paper_table(name)
     param = spec.get("param")
     head = param["name"] if param else "method"
@@ -103,6 +158,8 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
                 stats.format_number(g, plus=True) if not stats.is_missing(g) else ""
                 for g in df[f"{m}_gain_paper"]
             ]
+            if p_values:
+                _p_columns(out, df, m)
             if f"{m}_gain_mde" in df and df[f"{m}_gain_mde"].notna().any():
                 out[f"{m} MDE"] = _mde_cells(df, m)
         if param and f"{m}_gain_over" in df:  # an ablation's trends (trend_claims)
@@ -120,6 +177,8 @@ def display_frame(name: str, df: pd.DataFrame) -> pd.DataFrame:
                 stats.format_number(g, plus=True) if isinstance(o, str) else ""
                 for g, o in zip(df[f"{m}_gain_paper"], df[f"{m}_gain_over"])
             ]
+            if p_values:
+                _p_columns(out, df, m)
             out[f"{m} MDE"] = _mde_cells(df, m)
         if f"{m}_ratio_paper" in df:  # a cost ratio (ratio_claims)
             x = lambda v: "" if stats.is_missing(v) else f"\u00d7{v:.3f}"  # noqa: E731
@@ -264,23 +323,100 @@ def _jobs_line(df: pd.DataFrame) -> str:
     )
 
 
-def to_markdown(name: str, df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> str:
+def other_metrics(name: str, metrics) -> list[str]:
+    """The metrics of ``metrics`` that table ``name`` does not print (its "Other metrics")."""
+    printed = set(_metrics(paper_mod.load_paper_table(name)))
+    return [m for m in check_metrics(metrics, "metrics") if m not in printed]
+
+
+def other_frame(name: str, df: pd.DataFrame, metrics, p_values: bool = False) -> pd.DataFrame:
+    """The "Other metrics" table: the rows of the main one (its first column, and ``job``
+    with several jobs), per metric of :func:`other_metrics` its cell (``M (unit) ↑``:
+    ``0.553 ± 0.041``, "—" where the built table has no value: RRE / RTE of a cell that
+    registered no pair, or a metric :func:`oca_bench.report.tables.build_table` was not asked
+    for) and, where the table has gains of it (FMR's), the gain over the row's reference
+    (with ``p_values`` its p)."""
     spec = paper_mod.load_paper_table(name)
-    shown = display_frame(name, df)
+    param = spec.get("param")
+    head = param["name"] if param else "method"
+    ref = " / ".join(
+        paper_mod.reference_label(v) for v in dict.fromkeys(paper_mod.gains_over(spec).values())
+    )
+    out = pd.DataFrame({head: df[head].map(_num)})
+    if several_jobs(df):
+        out.insert(0, "job", [str(j) if j else stats.DASH for j in df["job"]])
+    nan = pd.Series([float("nan")] * len(df), index=df.index)
+    for m in other_metrics(name, metrics):
+        unit, better = TABLE_METRICS[m]
+        v, lo, hi = (df.get(c, nan) for c in (m, f"{m}_lo", f"{m}_hi"))
+        out[f"{m} ({unit}) {ARROWS[better]}"] = [
+            stats.format_cell(a, b, c) if not stats.is_missing(b) else _num(a)
+            for a, b, c in zip(v, lo, hi)
+        ]
+        gain = f"{m}_gain"
+        if not param and gain in df and df[gain].notna().any():
+            out[f"{m} gain vs {ref}"] = [
+                stats.format_gain(g, a, b, p) if not stats.is_missing(g) else ""
+                for g, a, b, p in zip(
+                    df[gain], df[f"{m}_gain_lo"], df[f"{m}_gain_hi"], df[f"{m}_gain_p"]
+                )
+            ]
+            if p_values:
+                _p_columns(out, df, m)
+    return out
+
+
+def _md_rows(shown: pd.DataFrame) -> list[str]:
     cols = list(shown.columns)
-    lines = [
-        f"### {spec['paper_label']} ({name}): {spec['caption']}",
-        "",
-        "| " + " | ".join(cols) + " |",
-        "|" + "|".join("---" for _ in cols) + "|",
-    ]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     for _, r in shown.iterrows():
         lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    return lines
+
+
+def to_markdown(
+    name: str,
+    df: pd.DataFrame,
+    command: str | None = None,
+    n_boot: int = 2000,
+    metrics=(),
+    p_values: bool = False,
+) -> str:
+    """The table as markdown: heading, rows, footer. ``metrics`` (:data:`TABLE_METRICS`
+    names): those the table does not print form a second table "Other metrics" under it
+    (:func:`other_frame`); ``p_values``: p columns beside the gains. Neither: as before."""
+    spec = paper_mod.load_paper_table(name)
+    shown = display_frame(name, df, p_values=p_values)
+    lines = [f"### {spec['paper_label']} ({name}): {spec['caption']}", ""]
+    lines += _md_rows(shown)
     lines.append("")
+    others = other_metrics(name, metrics)
+    if others:
+        lines.append(
+            f"Other metrics ({ARROWS['higher']} higher is better, {ARROWS['lower']} lower"
+            + (
+                "; RRE / RTE: means over the registered pairs only (— where a cell registered "
+                "none), so no paired gain"
+                if set(others) & set(REGISTERED_ONLY)
+                else ""
+            )
+            + "):"
+        )
+        lines.append("")
+        lines += _md_rows(other_frame(name, df, others, p_values=p_values))
+        lines.append("")
     lines += [x for x in footer(df, command or spec["command"], n_boot=n_boot) if x]
+    if p_values:
+        lines.append(_P_LINE)
     lines.append("'—' = no value; paper: the published number.")
     lines += [f"Note: {label}: {note}" for label, note in baseline_notes(df)]
     return "\n".join(lines) + "\n"
+
+
+_P_LINE = (
+    "M p: the gain's two-sided p, unadjusted; M p (Holm): a claim's one-sided p in the paper's "
+    "direction, Holm-adjusted within the table (CSV: M_gain_p, M_gain_p_holm)."
+)
 
 
 def baseline_notes(df: pd.DataFrame) -> list[tuple[str, str]]:

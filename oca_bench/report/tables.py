@@ -237,6 +237,7 @@ def build_table(
     runs: pd.DataFrame,
     records: dict[str, pd.DataFrame] | None = None,
     n_boot: int = 2000,
+    extra_metrics=(),
 ) -> pd.DataFrame:
     """One paper table, one row per cell.
 
@@ -251,10 +252,14 @@ def build_table(
     ``M_gain_hi``, ``M_gain_p``, the paper's ``M_gain_paper``) and, where the paper printed that
     gain, ``M_verdict`` and ``verdict``. ``seeds`` and ``pairs`` count what a cell rests on.
     Rows: the paper's cells, then measured cells the paper did not print. A cell without
-    records (an older store) takes its runs' logged metrics, without intervals."""
+    records (an older store) takes its runs' logged metrics, without intervals.
+    ``extra_metrics`` (names of a per-pair record column, :data:`RECORD_COLUMNS`: RRE, RTE,
+    PIR, ...): cells of them too, ``M``, ``M_lo``, ``M_hi`` (NaN-ignoring: RRE / RTE over the
+    registered pairs), for a printed "Other metrics" table; no gains."""
     spec = paper_mod.load_paper_table(name)
     paper = paper_mod.paper_values(name, as_fraction=True)
     metrics = list(dict.fromkeys([m["name"] for m in spec["metrics"]] + list(STAT_METRICS)))
+    cell_metrics = list(dict.fromkeys(metrics + list(extra_metrics)))
     records = records or {}
     param = spec.get("param")
     sel = runs
@@ -283,7 +288,7 @@ def build_table(
             cells.append(({"method": label, "baseline": b, "variant": v}, mine, pv))
     rows, stacks = [], []
     for head, mine, pv in cells:
-        row, stack = _cell(head, mine, pv, metrics, records, n_boot)
+        row, stack = _cell(head, mine, pv, cell_metrics, records, n_boot)
         rows.append(row)
         stacks.append(stack)
     df = pd.DataFrame(rows)
@@ -619,6 +624,7 @@ def build_job_table(
     groups: list[tuple[str, pd.DataFrame]],
     records: dict[str, pd.DataFrame] | None = None,
     n_boot: int = 2000,
+    extra_metrics=(),
 ) -> pd.DataFrame:
     """:func:`build_table` of each job group (:func:`table_jobs`), one after the other, with
     the job's label in a first column ``job``: every cell and every paired gain rests on the
@@ -626,7 +632,7 @@ def build_job_table(
     left out (an ablation keeps its parameter's rows)."""
     frames = []
     for label, sub in groups or [("", pd.DataFrame())]:
-        df = build_table(name, sub, records, n_boot=n_boot)
+        df = build_table(name, sub, records, n_boot=n_boot, extra_metrics=extra_metrics)
         df.insert(0, "job", label)
         frames.append(df)
     df = pd.concat(frames, ignore_index=True)
@@ -698,12 +704,17 @@ def build_tables(
     n_boot: int = 2000,
     plots: bool = True,
     runs: pd.DataFrame | None = None,
+    metrics=(),
+    p_values: bool = False,
 ) -> list[str]:
     """Build every table from the per-pair records of the parent's evaluation runs and write it
     into the folder ``dest``, in the layout it has on the parent run: ``tables/<name>.md|.csv|
     .tex``, ``tables/<name>.json`` (``log_table``'s split JSON, one row per cell),
     ``tables/<name>_pairs.csv``, ``plots/*.png`` (with ``plots``) and ``claims.md`` /
-    ``claims.json``. Only reads the store. Returns the markdown of each table."""
+    ``claims.json``. Only reads the store. Returns the markdown of each table. ``metrics`` /
+    ``p_values``: the printed extras of :func:`oca_bench.report.render.to_markdown` (the
+    "Other metrics" table, p columns), in the markdown only: the CSV, JSON and plots are the
+    same either way."""
     from oca_bench.report import plots as plots_mod
     from oca_bench.report import render
 
@@ -726,7 +737,8 @@ def build_tables(
     texts, all_claims, built = [], [], []
     for name in table_names:
         groups = table_jobs(name, runs)
-        df = build_job_table(name, groups, records, n_boot=n_boot)
+        extra = render.other_metrics(name, metrics)
+        df = build_job_table(name, groups, records, n_boot=n_boot, extra_metrics=extra)
         items = job_claims(name, df)
         all_claims += items
         built.append((name, groups, df, items))
@@ -735,7 +747,9 @@ def build_tables(
         spec = paper_mod.load_paper_table(name)
         add_q_columns(df, items, spec)
         pairs = pair_frame(pd.concat([g for _, g in groups], ignore_index=True), records)
-        md = render.to_markdown(name, df, command=command, n_boot=n_boot)
+        md = render.to_markdown(
+            name, df, command=command, n_boot=n_boot, metrics=metrics, p_values=p_values
+        )
         if parent_tags.get(TAG + "scale") == "smoke":
             md += SMOKE_NOTE + "\n"
         if parent_tags.get(TAG + "debug_note"):  # debug=fdr|limit|overfit
@@ -832,18 +846,33 @@ def log_tables(tracker: Tracker, parent_run_id: str, folder: str | Path, table_n
 
 
 def regenerate(
-    tracker: Tracker, parent_run_id: str, table_names: list[str], n_boot: int = 2000
+    tracker: Tracker,
+    parent_run_id: str,
+    table_names: list[str],
+    n_boot: int = 2000,
+    metrics=(),
+    p_values: bool = False,
 ) -> str:
     """Build every table from the per-pair records of the parent's evaluation runs, log it on
     the parent run (``tables/<name>.md|.csv|.tex|.json``, ``tables/<name>_pairs.csv``, plots,
     ``claims.md`` / ``claims.json``; a rebuild replaces them) and return the markdown of all
-    of them. The tables are ``table_names`` and a table of its own for the cells of each
-    protocol, source and target none of them holds (:func:`oca_bench.report.derived.
-    resolve_tables`); a listed table holding none of the run's cells is left out with a note."""
+    of them; ``metrics`` / ``p_values``: :func:`build_tables`'s. The tables are
+    ``table_names`` and a table of its own for the cells of each protocol, source and target
+    none of them holds (:func:`oca_bench.report.derived.resolve_tables`); a listed table
+    holding none of the run's cells is left out with a note."""
     runs = cell_runs(tracker, parent_run_id)
     names, specs, notes = derived.resolve_tables(list(table_names), runs)
     with paper_mod.extra_tables(specs), tempfile.TemporaryDirectory() as tmp:
-        texts = build_tables(tracker, parent_run_id, names, tmp, n_boot=n_boot, runs=runs)
+        texts = build_tables(
+            tracker,
+            parent_run_id,
+            names,
+            tmp,
+            n_boot=n_boot,
+            runs=runs,
+            metrics=metrics,
+            p_values=p_values,
+        )
         log_tables(tracker, parent_run_id, tmp, names)
     if runs.empty:
         log.warning("parent run %s has no evaluation runs", parent_run_id)

@@ -450,7 +450,7 @@ def run_evaluate(cfg: DictConfig) -> dict:
 
 def _run(cfg, plan, data, tracker, evaluator, stage, checkpoint, tags, t0) -> dict:
     """The parent run, the cells' evaluations and the table (:func:`run_evaluate`)."""
-    from oca_bench.run.run_info import publish_tables
+    from oca_bench.run.run_info import publish_tables, table_options
     from oca_bench.tracking.names import swept_label
 
     state, weights, info = checkpoint
@@ -503,7 +503,7 @@ def _run(cfg, plan, data, tracker, evaluator, stage, checkpoint, tags, t0) -> di
                 "run/wall_time_s": wall,
             },
         )
-        text = publish_tables(tracker, parent, [TABLE])
+        text = publish_tables(tracker, parent, [TABLE], **table_options(cfg))
     failed = [n for n, r in results.items() if r["status"] == "failed"]
     if failed:
         log.warning("%d evaluation(s) failed: %s", len(failed), ", ".join(failed))

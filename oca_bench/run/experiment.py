@@ -48,6 +48,7 @@ from oca_bench.run.run_info import (
     parent_settings,
     publish_tables,
     swept_values,
+    table_options,
 )
 from oca_bench.run.runtime import EVAL_MODEL_KEYS, apply_trainer_settings, make_module
 from oca_bench.run.stage_cache import StageCache
@@ -225,7 +226,9 @@ class Experiment:
         counts = {f"run/{k}": len(summary[k]) for k in RUN_COUNTS}
         t.log_metrics(parent, {**counts, "run/wall_time_s": summary["wall_time_s"], **skipped})
         if not in_sweep:
-            summary["table"] = publish_tables(t, parent, self.cfg.experiment.tables)
+            summary["table"] = publish_tables(
+                t, parent, self.cfg.experiment.tables, **table_options(self.cfg)
+            )
             failed = [n for n, r in results.items() if r["status"] == "failed"]
             if failed:
                 log.warning("%d cell(s) failed: %s", len(failed), ", ".join(failed))

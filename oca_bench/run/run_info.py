@@ -8,8 +8,10 @@
 - ``finish_parent(tracker, parent, text, end=True) -> str``: the regenerated table as the parent's
   description; ends the run; returns the closing lines the console prints, after a warning
   naming the evaluation runs without ``records/pairs.json`` (:func:`missing_records`).
-- ``publish_tables(tracker, parent, tables, end=True) -> str``: regenerate, print and
-  :func:`finish_parent`: how every parent run ends (experiment, sweep, evaluate).
+- ``publish_tables(tracker, parent, tables, end=True, metrics=(), p_values=False) -> str``:
+  regenerate, print and :func:`finish_parent`: how every parent run ends (experiment, sweep,
+  evaluate); ``table_options(cfg)``: its ``metrics`` / ``p_values`` from ``tracking.table_metrics``
+  / ``tracking.table_p_values``.
 """
 
 from __future__ import annotations
@@ -77,14 +79,28 @@ def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True) ->
     return f"{lost}\n{where}" if lost else where
 
 
-def publish_tables(tracker: Tracker, parent: str, tables, end: bool = True) -> str:
+def table_options(cfg: DictConfig) -> dict:
+    """``publish_tables``' printed extras from the config: ``metrics`` (``tracking.
+    table_metrics``, the "Other metrics" table) and ``p_values`` (``tracking.table_p_values``);
+    none where the config has no such keys."""
+    from omegaconf import OmegaConf
+
+    metrics = OmegaConf.select(cfg, "tracking.table_metrics", default=None) or []
+    p_values = OmegaConf.select(cfg, "tracking.table_p_values", default=False)
+    return {"metrics": [str(m) for m in metrics], "p_values": bool(p_values)}
+
+
+def publish_tables(
+    tracker: Tracker, parent: str, tables, end: bool = True, metrics=(), p_values: bool = False
+) -> str:
     """The end of a parent run, for the experiment, the sweep and the evaluate command alike:
     regenerate ``tables`` from its runs' records, print them, then :func:`finish_parent`
     (``end``: the run ends FINISHED) and print where to look. Returns the tables' markdown
-    ("" when none was regenerated)."""
+    ("" when none was regenerated). ``metrics`` / ``p_values``: the printed extras
+    (:func:`oca_bench.report.render.to_markdown`; :func:`table_options`)."""
     from oca_bench.report.tables import regenerate  # the report layer: only when tables are built
 
-    text = regenerate(tracker, parent, list(tables))
+    text = regenerate(tracker, parent, list(tables), metrics=metrics, p_values=p_values)
     if text:
         print(text)
     print(finish_parent(tracker, parent, text, end=end))

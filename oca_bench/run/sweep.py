@@ -204,12 +204,18 @@ class MultirunCallback(Callback):
         os.environ.pop(SWEPT_ENV, None)
         if not parent or config.get("experiment") is None:
             return
-        from oca_bench.run.run_info import publish_tables
+        from oca_bench.run.run_info import publish_tables, table_options
 
         tracker = _tracker(config)
         with tracker.lifecycle(parent, failure="table regeneration failed: ", finish=False):
             running = tracker.status(parent) == "RUNNING"  # a failed job already ended it
-            publish_tables(tracker, parent, config.experiment.tables, end=running)
+            publish_tables(
+                tracker,
+                parent,
+                config.experiment.tables,
+                end=running,
+                **table_options(config),
+            )
 
 
 __all__ = [

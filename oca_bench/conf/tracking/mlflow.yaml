@@ -23,3 +23,10 @@ log_checkpoints: false
 # a step count floods the log or says nothing for minutes. They change what is printed only.
 progress_every_n_steps: null
 progress_every_s: 60
+# What the printed tables show beyond the paper's columns (the console, tables/<name>.md, the
+# parent's description; never the CSV, JSON or plots). table_metrics: metrics of IR, RR, FMR,
+# PIR, RRE, RTE, time_s; those a table does not print go into a second table "Other metrics"
+# under it (RRE / RTE: over registered pairs only, lower is better); [] = the paper's table
+# alone, as before. table_p_values: p columns beside the gains. Neither changes a number or key.
+table_metrics: []
+table_p_values: false

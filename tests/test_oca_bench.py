@@ -59,3 +59,29 @@ def test_count_macs_counts_every_matrix_product(n, m, c):
     ry = m * m * c + n * m * m if use_gram(n, m, c, False) else 2 * n * m * c
     fast = n * m * c + T * (4 * n * m * c + ry + n * m)
     assert count_macs(_impl("oca"), x, y, False) == fast
+
+
+def test_bench_evaluate_smoke(tmp_path, monkeypatch):
+    """``bench evaluate`` at scale=smoke: JSON keys, every pair's total >= the sum of its
+    parts, the worst-case override in place (random weights) and PnP run on its pairs."""
+    monkeypatch.setenv("OCA_BENCH_OUTPUTS", str(tmp_path))
+    from oca_bench.bench import evaluate as bench
+
+    res = bench.main(["--scale", "smoke", "--pairs", "2", "--reps", "1"])
+    saved = json.loads((tmp_path / "bench" / "evaluate.json").read_text())
+    assert saved["overrides"] == [*bench.DEFAULT_OVERRIDES, *bench.WORST_CASE]
+    assert saved["worst_case"] and saved["settings"]["grayscale"] is True
+    assert saved["pairs"] == 2 and saved["reps"] == 1 and saved["threads"] == 1
+    assert len(saved["load_avg_start"]) == 3 and len(saved["load_avg_end"]) == 3
+    assert saved["paper_reference_s"] == {"matr": 0.132, "matr_oca": 0.138, "device": "RTX 3080"}
+    assert set(saved["variants"]) == {"base", "zero_oca"}
+    pnp = f"pnp[{saved['settings']['pnp_method']}]"
+    for v in saved["variants"].values():
+        assert set(v["per_pair_median_s"]) == set(bench.PARTS)
+        assert v["per_pair_median_s"]["total"] > 0 and v["n"] == len(v["records"]) == 2
+        assert v["n_corr_median"] > 0  # fine threshold 0: PnP runs
+        for r in v["records"]:
+            parts = r["forward_ms"] + r["match_ms"] + r[f"{pnp}_ms"] + r["metrics_ms"]
+            assert r["total_ms"] >= parts - 0.01  # records are rounded to 1 us
+            assert r[f"{pnp}_ms"] > 0
+    assert res["zero_oca_over_base_total"] == saved["zero_oca_over_base_total"] > 0

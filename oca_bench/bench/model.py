@@ -42,6 +42,7 @@ import time
 from functools import partial
 from statistics import median
 
+import numpy as np
 import torch
 
 from oca_bench import geometry, metrics
@@ -123,13 +124,23 @@ def bench_eval_breakdown(
     reprojection_px: float,
     pnp_methods: list[str],
     reps: int = 1,
+    *,
+    warmup: bool = True,
+    records: list[dict] | None = None,
 ) -> dict:
     """Per test pair, as ``lit._evaluate``: forward (with GT) / matching / PnP per method /
-    metrics; ``reps`` passes over the batches. Medians over all pairs and passes."""
+    metrics; ``reps`` passes over the batches. Medians over all pairs and passes.
+
+    ``warmup=False`` skips the warm-up pass (a caller that interleaves modules warms them up
+    once itself). ``records``, where given, receives one dict per pair and pass: each part's
+    wall and CPU ms (``<part>_ms``, ``<part>_cpu_ms``), ``total_ms`` / ``total_cpu_ms`` (the
+    whole pair, tensor copies and every PnP method included: >= the sum of its parts),
+    ``n_corr`` and the first method's ``pair_metrics`` IR and ``registered``."""
     module.eval()
     model = module.model
-    out = model(batches[0], compute_gt=True, match=False)  # warm-up
-    model.match(out)
+    if warmup:
+        out = model(batches[0], compute_gt=True, match=False)
+        model.match(out)
     kw = {m: parse_method(m, iterations) for m in pnp_methods}
     parts = ["forward", "match", *[f"pnp[{m}]" for m in pnp_methods], "metrics"]
     walls: dict[str, list[float]] = {k: [] for k in parts}
@@ -137,6 +148,7 @@ def bench_eval_breakdown(
     n_corr, registered = [], {m: [] for m in pnp_methods}
     for rep in range(reps):
         for i, b in enumerate(batches):
+            w0, c0 = time.perf_counter(), time.process_time()
             out, w, c = _timed(lambda b=b: model(b, compute_gt=True, match=False))
             walls["forward"].append(w)
             cpus["forward"].append(c)
@@ -169,7 +181,7 @@ def bench_eval_breakdown(
                 registered[m].append(bool(T is not None and rmse < metrics.RR_THRESHOLD_M))
                 if m == pnp_methods[0]:
                     T_first = T
-            _, w, c = _timed(
+            rec, w, c = _timed(
                 partial(
                     metrics.pair_metrics,
                     b["points"].cpu().numpy(),
@@ -187,6 +199,26 @@ def bench_eval_breakdown(
             )
             walls["metrics"].append(w)
             cpus["metrics"].append(c)
+            if records is not None:
+                total_ms = (time.perf_counter() - w0) * 1e3
+                total_cpu_ms = (time.process_time() - c0) * 1e3
+                err = geometry.reprojection_errors(pts, uv, K, T_gt) if len(uv) else np.zeros(0)
+                records.append(
+                    {
+                        **{f"{k}_ms": walls[k][-1] for k in parts},
+                        **{f"{k}_cpu_ms": cpus[k][-1] for k in parts},
+                        "total_ms": total_ms,
+                        "total_cpu_ms": total_cpu_ms,
+                        "n_corr": len(uv),
+                        # PnP's inliers under the GT pose at its threshold: near 0 = RANSAC
+                        # finds no early exit and runs every iteration
+                        "gt_inlier_ratio_px": float(np.mean(err < reprojection_px))
+                        if len(uv)
+                        else 0.0,
+                        "IR": float(rec["IR"]),
+                        "registered": registered[pnp_methods[0]][-1],
+                    }
+                )
     stats = {k: _stats(walls[k], cpus[k]) for k in parts}
     totals = {}
     for m in pnp_methods:

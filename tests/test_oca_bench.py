@@ -84,4 +84,6 @@ def test_bench_evaluate_smoke(tmp_path, monkeypatch):
             parts = r["forward_ms"] + r["match_ms"] + r[f"{pnp}_ms"] + r["metrics_ms"]
             assert r["total_ms"] >= parts - 0.01  # records are rounded to 1 us
             assert r[f"{pnp}_ms"] > 0
+        assert [(r["pair"], r["rep"]) for r in v["records"]] == [(0, 0), (1, 0)]
     assert res["zero_oca_over_base_total"] == saved["zero_oca_over_base_total"] > 0
+    assert saved["zero_oca_over_base_total_paired_median"] > 0

@@ -11,8 +11,9 @@ metrics (:func:`oca_bench.bench.model.bench_eval_breakdown`), and the whole pair
 weights fit, ``oca_bench.models.importers``; at scale=paper MATR's full widths, 480x640 grey
 images, up to 30 000 points, 1008 image nodes, PnP-RANSAC with 50 000 iterations and 8 px).
 Two modules: ``base`` and ``zero_oca`` (the same weights, OCA inserted at test time with the
-paper's defaults, as ``bench model``'s ``with_oca``); their passes over the pairs alternate
-(base first on even passes), after one warm-up pair each.
+paper's defaults, as ``bench model``'s ``with_oca``), run back to back on each pair (which
+goes first alternates pair by pair), after one warm-up forward each;
+``zero_oca_over_base_total_paired_median`` is the median of those back-to-back ratios.
 
 Weights are random (seed 0) unless ``--ckpt`` loads a state dict (``model.pt`` of a stage, or
 with ``--ckpt-format matr_official`` the authors' released checkpoint). With random weights no
@@ -146,16 +147,19 @@ def main(argv: list[str]) -> dict:
     records: dict[str, list[dict]] = {k: [] for k in modules}
     names = list(modules)
     for rep in range(args.reps):
-        for name in names if rep % 2 == 0 else names[::-1]:
-            bench_eval_breakdown(
-                modules[name],
-                batches,
-                ev["pnp_iterations"],
-                ev["pnp_reprojection_px"],
-                [method],
-                warmup=False,
-                records=records[name],
-            )
+        for i, b in enumerate(batches):
+            for name in names if (rep + i) % 2 == 0 else names[::-1]:
+                bench_eval_breakdown(
+                    modules[name],
+                    [b],
+                    ev["pnp_iterations"],
+                    ev["pnp_reprojection_px"],
+                    [method],
+                    warmup=False,
+                    records=records[name],
+                )
+                records[name][-1].update(pair=i, rep=rep)
+    paired = [z["total_ms"] / b["total_ms"] for b, z in zip(records["base"], records["zero_oca"])]
     variants = {k: _summary(v, f"pnp[{method}]") for k, v in records.items()}
     model = cfg["model"]
     results = {
@@ -190,6 +194,8 @@ def main(argv: list[str]) -> dict:
             / variants["base"]["per_pair_median_s"]["total"],
             4,
         ),
+        # the same pair and pass, run back to back: less exposed to a drifting machine
+        "zero_oca_over_base_total_paired_median": round(median(paired), 4),
         "paper_reference_s": {
             "matr": PAPER_MATR_S,
             "matr_oca": PAPER_MATR_OCA_S,

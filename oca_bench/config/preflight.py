@@ -1,8 +1,9 @@
 """Usage errors before Hydra starts: compose the config of every job a command line would run
 (each job of a sweep too) with Hydra's compose API and validate it (:mod:`oca_bench.config.schema`),
-so that a bad value, unknown key or group option, an override that does not parse, or a data
-root or MLflow store that is not usable (``validate(cfg, on_disk=True)``) is one
-:class:`UsageError` line before anything is generated, trained or logged. Hydra's own
+so that a bad value, unknown key or group option, an override that does not parse, a data
+root or MLflow store that is not usable (``validate(cfg, on_disk=True)``), or a raw-format data
+root that holds no sequence (:func:`check_data_roots`), is one :class:`UsageError` line before
+anything is generated, trained or logged. Hydra's own
 composition errors are shortened to one line naming the override. Validation's option lists
 (``experiment.baselines`` ...) follow the search path of the composed command line, so a
 ``hydra.searchpath=[file:///their/conf]`` override brings the user's options in
@@ -96,6 +97,7 @@ def _check_jobs(parser, cfg, parsed, sweeps, overrides, multirun, composed) -> i
                 f"{o.get_key_element()}=[...]"
             )
         validate(cfg, on_disk=True)
+        check_data_roots(cfg)
         return 1
     jobs = _sweep_jobs(parser, cfg, overrides)
     if jobs is None:  # another sweeper: only what does not depend on the sweep
@@ -103,12 +105,44 @@ def _check_jobs(parser, cfg, parsed, sweeps, overrides, multirun, composed) -> i
     fixed = set(jobs[0]).intersection(*jobs)
     for n, job in enumerate(jobs):
         try:
-            validate(composed(job), on_disk=True)
+            job_cfg = composed(job)
+            validate(job_cfg, on_disk=True)
+            check_data_roots(job_cfg)
         except UsageError as e:
             swept = " ".join(o for o in job if o not in fixed)
             where = f" (sweep job #{n} of {len(jobs)}: {swept})" if swept else ""
             raise UsageError(f"{e}{where}") from None
     return len(jobs)
+
+
+def data_roots(cfg: DictConfig) -> dict[str, tuple[str, str]]:
+    """``key -> (format, root)`` of the real data a job reads: ``source``, the experiment's
+    targets (``targets.<name>``) and ``python -m oca_bench.evaluate``'s ``target``, where a
+    root is given (null: synthetic data, generated)."""
+    nodes = {"source": cfg.get("source"), "target": cfg.get("target")}
+    exp = cfg.get("experiment")
+    for name, node in (cfg.get("targets") or {}).items():
+        if exp is None or name in (exp.get("targets") or []):
+            nodes[f"targets.{name}"] = node
+    out = {}
+    for key, node in nodes.items():
+        root = node.get("root") if node is not None else None
+        if root is not None and not OmegaConf.is_missing(node, "root"):
+            out[key] = (str(node.get("format")), str(root))
+    return out
+
+
+def check_data_roots(cfg: DictConfig) -> None:
+    """A :class:`UsageError` for a raw-format data root that holds no sequence (a folder
+    listing only: a TUM root given as one sequence folder names its parent), in a second
+    rather than after the source's training (:func:`oca_bench.data.build.sequences_problem`;
+    the experiment checks the pairs themselves before it trains)."""
+    for key, (fmt, root) in data_roots(cfg).items():
+        from oca_bench.data.build import sequences_problem  # only where a root is given
+
+        problem = sequences_problem(fmt, root, key)
+        if problem is not None:
+            raise UsageError(f"{key}.root={root}: {problem[0]}; {problem[1]}")
 
 
 def _parse(parser, overrides: list[str]) -> list:

@@ -313,6 +313,8 @@ class ExperimentModel(Open):
     seeds: Items(Int(ge=0), min_items=1) | None = None
     # the cells to run where not every baseline x variant ("matr/simple_ddpm", "diff_reg/base")
     cells: Items(str, min_items=1) | None = None
+    # the test pairs each target must give before anything trains (Experiment.check_pairs)
+    min_test_pairs: Int(ge=1) = 1
 
     @model_validator(mode="after")
     def _cells(self) -> "ExperimentModel":

@@ -9,12 +9,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from oca_bench.data.errors import (
     SkipCounter,
     check_on_bad_frame,
 )
-from oca_bench.data.pair_dataset import PairDataset
+
+if TYPE_CHECKING:  # torch's import waits for the first dataset (preflight reads this module)
+    from oca_bench.data.pair_dataset import PairDataset
 
 
 def build_pair_datasets(
@@ -55,6 +58,8 @@ def build_pair_datasets(
     options (TUM: ``intrinsics``; :func:`~oca_bench.data.pairs.reader_options`), in the pair
     index key. All splits share one skip counter (``dataset.skips``). Only ``train`` is
     augmented."""
+    from oca_bench.data.pair_dataset import PairDataset
+
     check_on_bad_frame(on_bad_frame)
     skips = SkipCounter()
     common = dict(
@@ -274,3 +279,78 @@ def build_source_datasets(
             sequences_per_scene=int(source["sequences_per_scene"]),
         )
     return build_pair_datasets(fmt, root, cache_dir=cache_dir, **kwargs)
+
+
+# what a raw format's sequences look like under its root (conf/data/<fmt>.yaml), for messages
+SEQUENCE_LAYOUT = {
+    "seven_scenes": "<scene>/seq-XX folders (or frame-*.pose.txt frames)",
+    "tum": "sequence folders with rgb.txt",
+    "scannet": "sceneXXXX_XX folders",
+    "rgbd_v2": "imgs/scene_XX folders",
+}
+
+
+def describe_pairs(
+    fmt: str,
+    root: str | Path,
+    sizes: Mapping[str, int],
+    skips: Mapping[str, int],
+    key: str,
+    split: str | None = None,
+) -> tuple[str, str]:
+    """``(what was found, the fix)`` for a root whose ``split`` (None: every split) came out
+    too small: ``sizes`` the pairs per split, ``skips`` the frames skipped per reason, ``key``
+    the data config's key (``targets.tum``). A root that holds no sequences says so, and where
+    the format recognises it as one sequence folder itself (TUM: it holds ``rgb.txt``), names
+    its parent as the root to use."""
+    from oca_bench.data.errors import DatasetError
+
+    counts = ", ".join(f"{s} {n}" for s, n in sizes.items()) or "none"
+    skipped = ", ".join(f"{n} {r}" for r, n in sorted(skips.items()) if n)
+    skipped = f" (skipped: {skipped})" if skipped else ""
+    if fmt == "matr_pkl":
+        found = f"the metadata in {Path(root) / 'metadata'} gives pairs {counts}{skipped}"
+        return found, f"check {key}.root and {key}.pairs.overlap_threshold"
+    from oca_bench.data.frames import list_sequences
+
+    no_sequences = sequences_problem(fmt, root, key)
+    if no_sequences is not None:
+        return no_sequences
+    try:
+        seqs = list_sequences(fmt, root)
+    except DatasetError as e:  # pragma: no cover - sequences_problem has said so
+        return str(e), f"point {key}.root at a {fmt} dataset"
+    found = f"{len(seqs)} sequence(s) under {root} gave pairs {counts}{skipped}"
+    if split is not None and any(sizes.values()):
+        return found, (
+            f"a split that gives {split} more pairs ({key}.split_protocol=temporal, or all for "
+            "a target never trained on) or more sequences"
+        )
+    return found, (
+        f"check the frames (docs/faults.md) or lower {key}.pairs.overlap_threshold / "
+        "scale.data.fragment_frames"
+    )
+
+
+def sequences_problem(fmt: str, root: str | Path, key: str) -> tuple[str, str] | None:
+    """``(what was found, the fix)`` where the raw-format root ``root`` holds no sequence (a
+    folder listing only, nothing is read: the command line's preflight asks it too), naming
+    the parent to use where the format recognises ``root`` as one sequence folder itself
+    (TUM: it holds ``rgb.txt``); None where it holds sequences, or for 2D3D-MATR's pickles."""
+    from oca_bench.data.errors import DatasetError
+    from oca_bench.data.frames import FORMATS, format_module, list_sequences
+
+    if fmt not in FORMATS:
+        return None
+    layout = f"point {key}.root at the folder that holds the {SEQUENCE_LAYOUT[fmt]}"
+    try:
+        if list_sequences(fmt, root):
+            return None
+    except DatasetError as e:
+        return str(e), layout
+    found = f"no {SEQUENCE_LAYOUT[fmt]} under {root}"
+    parent_of = getattr(format_module(fmt), "sequence_folder_parent", None)
+    parent = parent_of(Path(root)) if parent_of is not None else None
+    if parent is not None:
+        return f"{found}; it is a sequence folder itself", f"use its parent: {key}.root={parent}"
+    return found, layout

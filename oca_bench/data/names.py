@@ -21,8 +21,12 @@ from oca_bench.data.frames import FORMATS
 
 DATASETS = tuple(FORMATS)  # seven_scenes, tum, scannet, rgbd_v2: the raw formats' datasets
 DATA_FORMATS = (*FORMATS, "matr_pkl")  # the raw readers and 2D3D-MATR's pickled pairs
-# a data config's split_protocol (oca_bench.data.pairs; matr_pkl: official or finetune)
-SPLIT_PROTOCOLS = ("official", "temporal", "finetune")
+# a data config's split_protocol: a reader's split (oca_bench.data.pairs; matr_pkl: official,
+# finetune or all; all = every pair in the test split, for a target never trained on) or auto
+# (the experiment decides: oca_bench.run.data_roles.DataRoles.split_protocol)
+SPLIT_PROTOCOLS = ("official", "temporal", "finetune", "all", "auto")
+AUTO_SPLIT = "auto"
+PAIR_SPLITS = tuple(p for p in SPLIT_PROTOCOLS if p != AUTO_SPLIT)  # the splits readers make
 
 
 def dataset_name(data: Mapping) -> str:
@@ -37,4 +41,12 @@ def implied_dataset(data: Mapping) -> bool:
     return data.get("dataset") == data.get("format")
 
 
-__all__ = ["DATASETS", "DATA_FORMATS", "SPLIT_PROTOCOLS", "dataset_name", "implied_dataset"]
+__all__ = [
+    "AUTO_SPLIT",
+    "DATASETS",
+    "DATA_FORMATS",
+    "PAIR_SPLITS",
+    "SPLIT_PROTOCOLS",
+    "dataset_name",
+    "implied_dataset",
+]

@@ -36,6 +36,8 @@ their images never cross a segment:
   after every frame used by train; the pairs in between are dropped (no frame is shared, so
   test is a little under 10x train). val = the train pairs (no held-out data is spent).
   See :func:`finetune_split`.
+- ``all`` (a zero-shot target, never trained on): every sequence whole in test; train and val
+  are empty. Official split files are ignored.
   In the frame-range cuts of ``official``, ``fragment_frames`` frames are left out before a test
   segment that follows another segment of the same sequence (train / val cuts have no gap: val
   only monitors training).
@@ -92,7 +94,7 @@ from oca_bench.data.frames import (
     list_sequences,
     load_frame,
 )
-from oca_bench.data.names import SPLIT_PROTOCOLS
+from oca_bench.data.names import PAIR_SPLITS
 from oca_bench.data.point_pyramid import grid_subsample
 from oca_bench.geometry import back_project, invert_T, transform
 from oca_bench.util.keys import json_sha256
@@ -106,7 +108,7 @@ except ImportError:  # pragma: no cover - Windows: stale indexes are kept
 
 PAIR_WORKERS = 2  # threads that read and thin frames while the fragments are fused
 INDEX_VERSION = 6  # bump when the pairs change for the same inputs
-PROTOCOLS = SPLIT_PROTOCOLS  # official | temporal | finetune
+PROTOCOLS = PAIR_SPLITS  # official | temporal | finetune | all
 SPLITS = ("train", "val", "test")
 
 
@@ -145,7 +147,8 @@ def split_segments(
     test_fraction: float = 0.3,
 ) -> dict[str, list[tuple[str, int, int]]]:
     """split -> [(sequence, first frame, end frame)] (frame positions in the sequence's index);
-    ``finetune`` gives ``{"all": whole sequences}``, split later by :func:`finetune_split`.
+    ``finetune`` gives ``{"all": whole sequences}``, split later by :func:`finetune_split`;
+    ``all`` gives every sequence whole as test.
     ``train_fraction`` / ``test_fraction``: the ``temporal`` protocol's parts (module doc)."""
     if protocol not in PROTOCOLS:
         raise ValueError(f"split protocol must be one of {PROTOCOLS}, got {protocol!r}")
@@ -176,6 +179,9 @@ def split_segments(
                 out[split].append((seq, start, hi))
             lo = hi
 
+    if protocol == "all":  # a zero-shot target: every pair is a test pair
+        out["test"] = [(s, 0, seq_lengths[s]) for s in seqs]
+        return out
     if protocol == "finetune":  # whole sequences; the split is made on pairs (finetune_split)
         out = {"all": [(s, 0, seq_lengths[s]) for s in seqs]}
         return out

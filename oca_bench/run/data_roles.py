@@ -15,7 +15,15 @@ Out (:class:`DataRoles`, every result computed once per run):
 - ``dataset(role) -> str``: WHICH dataset the role reads (its config's ``dataset``: the name
   its runs are tagged and its tables filtered with), whatever its ``format``;
 - ``split_protocol(role)``: ``finetune`` for the targets of the fine-tuning protocol, else the
-  config's ``split_protocol``;
+  config's ``split_protocol``, where ``auto`` (the data configs' default) is ``all`` for a real
+  target of the zero-shot protocol (never trained on: every pair is tested) and ``official``
+  for anything else (a source; a synthetic target, whose test split is a fixed set of pairs
+  the default tables, keys and time budget rest on); :meth:`config` holds it resolved, so the
+  keys made before ``auto`` existed stay as they were;
+- ``check_pairs(need, min_key)``: builds (or loads) the pairs of each ``(role, split) ->
+  minimum`` of ``need`` and raises a one-line :class:`UsageError` naming the role's data key,
+  what it found and the fix where a split holds fewer pairs (:func:`oca_bench.data.build.
+  describe_pairs`); the experiment calls it before it trains anything;
 - ``identity(role) -> {data, scale_data, split, generator | fingerprint}``: what decides the
   role's data, by content (it enters stage and evaluation keys); ``data`` leaves ``dataset``
   out where it equals ``format`` (raw readers, synthetic data: implied by the format);
@@ -38,7 +46,7 @@ import json
 import logging
 from pathlib import Path
 
-from oca_bench.data.names import DATASETS, implied_dataset
+from oca_bench.data.names import AUTO_SPLIT, DATASETS, implied_dataset
 from oca_bench.run.chain import stage_seed
 from oca_bench.util.atomic import atomic_write_text
 from oca_bench.util.determinism import seed_worker
@@ -80,6 +88,11 @@ class DataRoles:
                 check_data_settings(self._node(role), scale["data"], role_key(role))
             except ValueError as e:
                 raise UsageError(str(e)) from None
+        if self._node("source").get("split_protocol") == "all":
+            raise UsageError(
+                "source.split_protocol=all: every pair in test leaves the source nothing to "
+                "train on; use official or temporal (all is for a target never trained on)"
+            )
         self._datasets: dict[str, dict] = {}
         self._fingerprints: dict[str, dict] = {}
         self._neighbor_limits: list[int] | None = None
@@ -96,6 +109,8 @@ class DataRoles:
             else:
                 name = f"{cfg['domain']}-{cfg['format']}-{self.scale['name']}"
                 cfg["root"] = str(self.data_dir / name)
+        if cfg.get("split_protocol") == AUTO_SPLIT:
+            cfg["split_protocol"] = self._auto_split(role, cfg["synthetic"])
         pairs = cfg.get("pairs") or {}
         if cfg["format"] == "matr_pkl" and "overlap_threshold" in pairs:
             from oca_bench.data.formats.matr_pkl import overlap_threshold
@@ -110,6 +125,14 @@ class DataRoles:
         if node.get("dataset") is None:
             raise UsageError(f"{role_key(role)}.dataset: missing (one of {', '.join(DATASETS)})")
         return str(node["dataset"])
+
+    def _auto_split(self, role: str, synthetic: bool) -> str:
+        """What ``split_protocol: auto`` stands for: ``all`` for a real target of a zero-shot
+        experiment (it is never trained on), else ``official`` (a source; a synthetic target
+        keeps its fixed test split; a fine-tuning target's split is ``finetune`` whatever its
+        config says, :meth:`split_protocol`)."""
+        zero_shot_target = self.protocol == "zero_shot" and role != "source"
+        return "all" if zero_shot_target and not synthetic else "official"
 
     def split_protocol(self, role: str) -> str:
         if self.protocol == "fine_tuning" and role != "source":
@@ -193,8 +216,55 @@ class DataRoles:
             sizes = {s: len(d) for s, d in ds.items()}
             log.info("data %s (%s): %s", role, split_protocol, sizes)
             if not sizes.get("test") and not sizes.get("train"):
-                raise ValueError(f"data {role}: no pairs at all in {self.config(role)['root']}")
+                raise UsageError(self._pairs_problem(role, split_protocol, None, 1, ""))
         return self._datasets[key]
+
+    def check_pairs(self, need: dict[tuple[str, str], int], min_key: str) -> dict:
+        """Builds (or loads from the pair cache) the pairs of every ``(role, split)`` of
+        ``need`` (in its order), each with the role's :meth:`split_protocol`; a split holding
+        fewer pairs than its minimum, or data that cannot be read, is a one-line
+        :class:`UsageError` naming the role's data key, what it found and the fix (``min_key``:
+        the setting a minimum above one comes from). Returns ``"role:split" -> pairs``."""
+        from oca_bench.data.errors import DatasetError
+
+        out = {}
+        for (role, split), minimum in need.items():
+            protocol = self.split_protocol(role)
+            try:
+                n = len(self.datasets(role, protocol)[split])
+            except DatasetError as e:
+                raise UsageError(f"{self._where(role)}: {e}") from None
+            if n < minimum:
+                raise UsageError(self._pairs_problem(role, protocol, split, minimum, min_key))
+            out[f"{role}:{split}"] = n
+        return out
+
+    def _where(self, role: str) -> str:
+        """The data key of a role's pairs: ``<key>.root=DIR``, or its synthetic data's."""
+        cfg, key = self.config(role), role_key(role)
+        if cfg["synthetic"]:
+            return f"{key} (synthetic {cfg['domain']} data in {cfg['root']})"
+        return f"{key}.root={cfg['root']}"
+
+    def _pairs_problem(
+        self, role: str, protocol: str, split: str | None, minimum: int, min_key: str
+    ) -> str:
+        """The one line for a role whose ``split`` (None: every split) holds too few pairs."""
+        from oca_bench.data.build import describe_pairs
+
+        cfg, key = self.config(role), role_key(role)
+        ds = self._datasets.get(f"{role}:{protocol}") or {}
+        sizes = {s: len(d) for s, d in ds.items()}
+        skips = dict(getattr(getattr(ds.get("train"), "skips", None), "counts", {}) or {})
+        found, fix = describe_pairs(cfg["format"], cfg["root"], sizes, skips, key, split)
+        if split is None:
+            head = f"no pairs at all (split_protocol={protocol})"
+        else:
+            need = f"; needs >= {minimum}" + (f" ({min_key})" if min_key and minimum > 1 else "")
+            head = f"{sizes.get(split, 0)} {split} pairs (split_protocol={protocol}{need})"
+            if split == "test" and minimum > 1 and min_key:
+                fix = f"{fix}, or lower {min_key}"
+        return f"{self._where(role)}: {head}: {found}; {fix}"
 
     def collate(self):
         from oca_bench.data.collate import PyramidCollate, calibrate_neighbors

@@ -38,7 +38,7 @@ from omegaconf import DictConfig
 
 from oca_bench.config.options import load_option, plain
 from oca_bench.config.trainer import trainer_kwargs
-from oca_bench.data.names import dataset_name
+from oca_bench.data.names import AUTO_SPLIT, dataset_name
 from oca_bench.run.chain import Cell, Plan, stage_config
 from oca_bench.run.checkpoints import LoadedCheckpoint, load_checkpoint
 from oca_bench.run.data_roles import DataRoles
@@ -287,7 +287,9 @@ def trained_on(stage_cfg: dict) -> dict | None:
 def data_roles(cfg: DictConfig, stage_cfg: dict, scale: dict) -> tuple[DataRoles, str, str]:
     """``(DataRoles, the role tested, protocol)``: the checkpoint's own data (role ``source``,
     protocol standard) or ``target`` (role = its dataset; zero_shot where that is another
-    dataset than the one the checkpoint trained on). The point pyramid's neighbour limits are
+    dataset than the one the checkpoint trained on: a real target is then tested on all its
+    pairs unless its ``split_protocol`` says otherwise, as in an experiment,
+    :meth:`DataRoles.split_protocol`). The point pyramid's neighbour limits are
     calibrated on the training data where it is synthetic (the experiment's), else on the
     target's."""
     own = trained_on(stage_cfg)
@@ -310,6 +312,9 @@ def data_roles(cfg: DictConfig, stage_cfg: dict, scale: dict) -> tuple[DataRoles
     else:
         name = dataset_name(target)
         source = own if own is not None and own.get("synthetic") else target
+        if source is target and target.get("split_protocol") == "all":
+            # the neighbour limits calibrate on a training split, which all leaves empty
+            source = {**target, "split_protocol": AUTO_SPLIT}
         targets, role = {name: target}, name
         trained = dataset_name(own) if own is not None else cfg.get("trained_on")
         protocol = "standard" if trained == name else "zero_shot"

@@ -141,6 +141,21 @@ class Experiment:
         overlays = int(self.cfg.tracking.overlay_pairs)
         return make_module(stage_cfg, oca, self.scale["eval"], overlays)
 
+    def check_pairs(self) -> dict:
+        """Builds (or loads from the pair cache) the pairs every cell tests and trains on, the
+        targets' first: each target's test split needs ``experiment.min_test_pairs`` (default
+        1), each training split one pair; otherwise a one-line :class:`UsageError` naming the
+        data key (:meth:`DataRoles.check_pairs`). The pairs stay built for the stages and
+        evaluations. Returns ``"role:split" -> pairs``."""
+        minimum = self.cfg.experiment.get("min_test_pairs")
+        need = {
+            (cell.target, "test"): int(1 if minimum is None else minimum) for cell in self.cells
+        }
+        for cell in self.cells:
+            for stage in self.plan.chain(cell).chain():
+                need.setdefault((stage.config["train"]["role"], "train"), 1)
+        return self.data.check_pairs(need, "experiment.min_test_pairs")
+
     def run(self) -> dict:
         """Every cell, then the table, under one parent run that always ends: FINISHED, FAILED
         (any exception, with the reason) or KILLED (Ctrl-C, SIGTERM)."""
@@ -190,6 +205,7 @@ class Experiment:
             data=self.data,
         )
         evals = EvalCache(self.cache_dir / "evals")
+        self.check_pairs()  # before anything trains: a target without pairs fails here
         sources = self.data.sources()
         t = self.tracker
         t.log_dict(parent, sources, f"data/sources_{content_key(sources)}.json")

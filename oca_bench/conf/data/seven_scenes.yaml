@@ -6,7 +6,9 @@ format: seven_scenes
 dataset: seven_scenes       # which dataset (the runs' oca_bench.target tag); format: its reader
 synthetic: false
 root: ???                   # e.g. source.root=/data/7scenes
-split_protocol: official    # official: TrainSplit / TestSplit (none, as in 3DMatch copies: by
+split_protocol: auto        # auto: official, but all (every pair in test) for a target of a
+                            # zero_shot experiment, never trained on.
+                            # official: TrainSplit / TestSplit (none, as in 3DMatch copies: by
                             # sequence); temporal: each sequence cut in time, train 0.7 / test
                             # 0.3 (pairs.temporal_train_fraction / _test_fraction), e.g. for a
                             # flat folder of frames (tsdf-fusion-python's data/)

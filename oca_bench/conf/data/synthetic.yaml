@@ -11,8 +11,12 @@ scenes: ${scale.data.synthetic_scenes}
 sequences_per_scene: ${scale.data.synthetic_sequences}
 frames: ${scale.data.synthetic_frames}   # per sequence
 seed: 0                     # generator seed (the scenes); the run's seed drives sampling
-split_protocol: official    # official (7-Scenes split files / by sequence) | temporal (each sequence
-                            # cut in time, 0.7 / 0.3) | finetune (1:10)
+split_protocol: auto        # auto: official, also for a zero_shot target: generated data keeps
+                            # its fixed test split (the default tables' numbers, keys and time
+                            # rest on it); with a root (real data) a zero_shot target is all.
+                            # official (7-Scenes split files / by sequence) | temporal (each
+                            # sequence cut in time, 0.7 / 0.3) | finetune (1:10) | all (every
+                            # pair in test)
 on_bad_frame: skip          # skip (counted, logged, reported) | raise
 # Overrides of oca_bench.data.pair_dataset.build_pair_datasets arguments; the defaults come from the
 # scale's data section (fragment_frames, fragment_voxel_m, image_stride, max_image_offset,

@@ -4,7 +4,9 @@ format: tum
 dataset: tum                # which dataset (the runs' oca_bench.target tag); format: its reader
 synthetic: false
 root: ???                   # e.g. targets.tum.root=/data/tum
-split_protocol: official    # no official split: by sequence (oca_bench.data.pairs); or temporal
+split_protocol: auto        # auto: official (no official split: by sequence, see
+                            # oca_bench.data.pairs), but all (every pair in test) for a target
+                            # of a zero_shot experiment, never trained on; or temporal
 on_bad_frame: skip
 # K of the sequences (a sequence's camera-intrinsics.txt wins): by_camera = TUM's advice, the ROS
 # default 525/525/319.5/239.5 for fr1/fr2 (depth registered by OpenNI's factory calibration,

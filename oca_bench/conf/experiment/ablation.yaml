@@ -15,4 +15,5 @@ experiment:
   targets: [source]
   tables: []
   seeds: null              # training seeds, one chain each (e.g. [0,1,2]); null = the run's seed
+  min_test_pairs: 1        # each target's test pairs at least, checked before anything trains
   sweep_params: [oca.T, oca.tau, oca.gamma, oca.omega]

@@ -25,3 +25,4 @@ experiment:
   targets: [rgbd_v2, tum, scannet]
   tables: [fine_tuning_rgbd_v2, fine_tuning_tum, fine_tuning_scannet]
   seeds: null              # training seeds, one chain each (e.g. [0,1,2]); null = the run's seed
+  min_test_pairs: 1        # each target's test pairs at least, checked before anything trains

@@ -22,3 +22,4 @@ experiment:
   targets: [tum]
   tables: [propagation_methods]
   seeds: null              # training seeds, one chain each (e.g. [0,1,2]); null = the run's seed
+  min_test_pairs: 1        # each target's test pairs at least, checked before anything trains

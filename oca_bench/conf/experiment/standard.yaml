@@ -8,3 +8,4 @@ experiment:
   targets: [source]
   tables: [standard]
   seeds: null              # training seeds, one chain each (e.g. [0,1,2]); null = the run's seed
+  min_test_pairs: 1        # each target's test pairs at least, checked before anything trains

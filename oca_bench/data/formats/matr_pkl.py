@@ -239,13 +239,19 @@ def read_splits(
     overlap_threshold: float | None = None,
     finetune_ratio: int = 10,
 ) -> dict[str, list[dict]]:
-    """``{"train", "val", "test"}`` records: the metadata's own splits (``official``) or, for
-    ``finetune``, each scene's test pairs cut 1 : ``finetune_ratio`` in file order."""
+    """``{"train", "val", "test"}`` records: the metadata's own splits (``official``), for
+    ``all`` every pair of the three in test (train and val empty: a zero-shot target), or for
+    ``finetune`` each scene's test pairs cut 1 : ``finetune_ratio`` in file order."""
     kw = dict(on_bad_frame=on_bad_frame, skips=skips, overlap_threshold=overlap_threshold)
     if split_protocol == "official":
         return {s: read_records(root, s, **kw) for s in ("train", "val", "test")}
+    if split_protocol == "all":
+        recs = [r for s in ("train", "val", "test") for r in read_records(root, s, **kw)]
+        return {"train": [], "val": [], "test": [{**r, "split": "test"} for r in recs]}
     if split_protocol != "finetune":
-        raise ValueError(f"split protocol must be official or finetune, got {split_protocol!r}")
+        raise ValueError(
+            f"split protocol must be official, finetune or all, got {split_protocol!r}"
+        )
     test = read_records(root, "test", **kw)
     by_scene: dict[str, list[dict]] = {}
     for r in test:

@@ -107,6 +107,13 @@ def list_sequences(root: Path) -> list[str]:
     return sorted(p.name for p in Path(root).iterdir() if (p / "rgb.txt").is_file())
 
 
+def sequence_folder_parent(root: Path) -> Path | None:
+    """The folder to give as root where ``root`` is one sequence folder itself (it holds an
+    ``rgb.txt``): its parent; None otherwise."""
+    root = Path(root)
+    return root.resolve().parent if (root / "rgb.txt").is_file() else None
+
+
 def scene_of(sequence: str) -> str:
     return sequence
 

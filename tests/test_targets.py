@@ -267,3 +267,42 @@ def test_too_few_test_pairs_are_exit_2_before_any_stage(tum_root, tmp_path):
     assert not list((out / "cache").glob("stages/**/*.ckpt"))
     assert not (out / "cache" / "stages").exists() or not any((out / "cache" / "stages").iterdir())
     assert not (out / "data").exists() or not any((out / "data").iterdir())
+
+
+def _evaluate_cfg(overrides):
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from oca_bench import CONF_DIR
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose("evaluate", overrides=["ckpt_path=unused", "scale=smoke", *overrides])
+
+
+def test_evaluate_tests_a_zero_shot_real_target_on_every_pair(tum_root, tmp_path):
+    """python -m oca_bench.evaluate's data roles (oca_bench/run/evaluate.py data_roles): a
+    checkpoint of the synthetic source on a real TUM target is zero_shot on all its pairs; an
+    explicit split is kept; a foreign checkpoint's target given as all still calibrates on a
+    training split (its source copy's official)."""
+    from oca_bench.run.evaluate import data_roles
+
+    exp = Experiment(
+        compose_cfg([*TUM, f"targets.tum.root={tum_root}", f"paths.outputs={tmp_path}", *FAST])
+    )
+    stage_cfg = exp.plan.chain(exp.cells[0]).config  # trained on the synthetic source
+    target = ["data@target=tum", f"target.root={tum_root}", f"paths.outputs={tmp_path}"]
+    cfg = _evaluate_cfg(target)
+    scale = OmegaConf.to_container(cfg.scale, resolve=True)
+    roles, role, protocol = data_roles(cfg, stage_cfg, scale)
+    assert (role, protocol, roles.split_protocol(role)) == ("tum", "zero_shot", "all")
+    cfg = _evaluate_cfg([*target, "target.split_protocol=official"])
+    roles, role, _ = data_roles(cfg, stage_cfg, scale)
+    assert roles.split_protocol(role) == "official"
+    cfg = _evaluate_cfg([*target, "target.split_protocol=all"])
+    roles, role, protocol = data_roles(cfg, {"data": {}}, scale)  # no data of ours: foreign
+    assert (protocol, roles.split_protocol(role), roles.split_protocol("source")) == (
+        "zero_shot",
+        "all",
+        "official",
+    )

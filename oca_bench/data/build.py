@@ -297,12 +297,13 @@ def describe_pairs(
     skips: Mapping[str, int],
     key: str,
     split: str | None = None,
+    split_protocol: str = "official",
 ) -> tuple[str, str]:
     """``(what was found, the fix)`` for a root whose ``split`` (None: every split) came out
     too small: ``sizes`` the pairs per split, ``skips`` the frames skipped per reason, ``key``
-    the data config's key (``targets.tum``). A root that holds no sequences says so, and where
-    the format recognises it as one sequence folder itself (TUM: it holds ``rgb.txt``), names
-    its parent as the root to use."""
+    the data config's key (``targets.tum``), ``split_protocol`` the split that was made. A
+    root that holds no sequences says so, and where the format recognises it as one sequence
+    folder itself (TUM: it holds ``rgb.txt``), names its parent as the root to use."""
     from oca_bench.data.errors import DatasetError
 
     counts = ", ".join(f"{s} {n}" for s, n in sizes.items()) or "none"
@@ -322,10 +323,10 @@ def describe_pairs(
         return str(e), f"point {key}.root at a {fmt} dataset"
     found = f"{len(seqs)} sequence(s) under {root} gave pairs {counts}{skipped}"
     if split is not None and any(sizes.values()):
-        return found, (
-            f"a split that gives {split} more pairs ({key}.split_protocol=temporal, or all for "
-            "a target never trained on) or more sequences"
-        )
+        if split_protocol == "finetune":  # the fine-tuning protocol's, whatever the config says
+            return found, "more frames or sequences (finetune cuts each sequence's pairs 1:10)"
+        other = "temporal" if key == "source" else "temporal, or all for a target never trained on"
+        return found, f"a split that gives {split} more pairs ({key}.split_protocol={other})"
     return found, (
         f"check the frames (docs/faults.md) or lower {key}.pairs.overlap_threshold / "
         "scale.data.fragment_frames"

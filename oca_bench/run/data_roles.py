@@ -256,7 +256,7 @@ class DataRoles:
         ds = self._datasets.get(f"{role}:{protocol}") or {}
         sizes = {s: len(d) for s, d in ds.items()}
         skips = dict(getattr(getattr(ds.get("train"), "skips", None), "counts", {}) or {})
-        found, fix = describe_pairs(cfg["format"], cfg["root"], sizes, skips, key, split)
+        found, fix = describe_pairs(cfg["format"], cfg["root"], sizes, skips, key, split, protocol)
         if split is None:
             head = f"no pairs at all (split_protocol={protocol})"
         else:

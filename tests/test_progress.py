@@ -117,16 +117,15 @@ def test_progress_keys_change_no_stage_key_and_are_checked(tmp_path):
 
 
 def test_stage_logs_progress_and_times_its_data_apart(tmp_path, monkeypatch, caplog):
-    from oca_bench.data import build
+    from oca_bench.data import collate
 
-    real = build.build_source_datasets
+    real = collate.calibrate_neighbors
 
-    def slow(*a, **kw):  # a slow pair build of the training data
-        if kw.get("name") == "source":
-            time.sleep(1.0)
+    def slow(*a, **kw):  # a slow data part of the stage (the experiment's pair check before
+        time.sleep(1.0)  # any training builds the pairs themselves)
         return real(*a, **kw)
 
-    monkeypatch.setattr(build, "build_source_datasets", slow)
+    monkeypatch.setattr(collate, "calibrate_neighbors", slow)
     caplog.set_level(logging.INFO, logger="oca_bench")
     cfg = compose_cfg([*ARGS, f"paths.outputs={tmp_path}", "tracking.progress_every_n_steps=1"])
     summary = run_experiment(cfg)

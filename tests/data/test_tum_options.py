@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import HW
+from conftest import HW, random_frames
 
 from oca_bench.data.errors import SkipCounter
 from oca_bench.data.formats import tum
@@ -100,8 +100,6 @@ def test_an_unknown_intrinsics_value_is_a_one_line_error(tmp_path):
 def test_the_writer_matches_the_reader_for_each_choice(tmp_path):
     """write_sequence writes a camera-intrinsics.txt only where the reader (with the same
     ``intrinsics``) would not give the frames' K: the synthetic TUM data read back right."""
-    from conftest import random_frames
-
     calibrated = tuple(tum.CALIBRATED["1"][[0, 1, 0, 1], [0, 1, 2, 2]])
     times = 100.0 + np.arange(2) / 30.0
     for which, K640, file_expected in (

@@ -138,8 +138,9 @@ class StageRunner:
     was gone although a run had trained them); :meth:`resolve` maps a stage key to the key
     whose checkpoint stands for it, :meth:`weights_sha256` gives that checkpoint's weights.
     A trained stage's ``meta.json`` holds ``data_time_s`` (its data part: loaders, neighbour
-    calibration, and pairs where the experiment's check before training has not built them) and ``train_time_s`` (Lightning's fit only); its train run
-    has them as ``train/data_time_s`` and ``train/stage_time_s``.
+    calibration, and pairs where the experiment's check before training has not built them) and
+    ``train_time_s`` (Lightning's fit only); its train run has them as ``train/data_time_s`` and
+    ``train/stage_time_s``.
     """
 
     cache: StageCache

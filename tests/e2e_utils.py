@@ -46,3 +46,23 @@ def default_signals() -> None:
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, signal.SIG_DFL)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT, signal.SIGTERM])
+
+
+def data_roles(cfg, tmp_path: Path, protocol: str | None = None):
+    """The composed ``cfg``'s DataRoles (source and targets; its experiment's protocol unless
+    given), data and caches under ``tmp_path``: what an experiment builds, without running it."""
+    from omegaconf import OmegaConf
+
+    from oca_bench.run.data_roles import DataRoles
+
+    plain = lambda node: OmegaConf.to_container(node, resolve=True)  # noqa: E731
+    return DataRoles(
+        plain(cfg.source),
+        plain(cfg.targets) if cfg.get("targets") else {},
+        plain(cfg.scale),
+        protocol=protocol or str(cfg.experiment.protocol),
+        data_dir=str(tmp_path / "data"),
+        cache_dir=str(tmp_path / "cache"),
+        seed=0,
+        num_workers=0,
+    )

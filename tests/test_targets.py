@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from e2e_utils import ENV, FAST, compose_cfg, runs_of
+from e2e_utils import ENV, FAST, compose_cfg, data_roles, runs_of
 from omegaconf import OmegaConf
 
 from oca_bench import REPO_ROOT
@@ -43,18 +43,7 @@ def tum_root(tmp_path_factory):
 
 
 def _roles(overrides, tmp_path) -> DataRoles:
-    cfg = compose_cfg([*overrides, "scale=smoke"])
-    plain = lambda node: OmegaConf.to_container(node, resolve=True)  # noqa: E731
-    return DataRoles(
-        plain(cfg.source),
-        plain(cfg.targets),
-        plain(cfg.scale),
-        protocol=str(cfg.experiment.protocol),
-        data_dir=str(tmp_path / "data"),
-        cache_dir=str(tmp_path / "cache"),
-        seed=0,
-        num_workers=0,
-    )
+    return data_roles(compose_cfg([*overrides, "scale=smoke"]), tmp_path)
 
 
 # ---------------------------------------------------------------------------- item 4: splits

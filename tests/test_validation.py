@@ -4,8 +4,7 @@ command-line preflight (Hydra's composition errors, sweeps) and the CLI's one-li
 import copy
 
 import pytest
-from e2e_utils import cli, compose_cfg
-from omegaconf import OmegaConf
+from e2e_utils import cli, compose_cfg, data_roles
 
 from oca_bench.config import schema as V
 from oca_bench.config.preflight import check_command_line
@@ -107,26 +106,11 @@ def test_experiment_rules(override, expected):
 
 
 def test_neighbor_limits_set_the_collate_instead_of_calibrating(tmp_path):
-    from oca_bench.run.data_roles import DataRoles
-
-    cfg = compose_cfg(
-        ["+experiment=standard", "scale=smoke", "scale.data.neighbor_limits=[9,8,7,6]"]
-    )
-    _ok(["+experiment=standard", "scale=smoke", "scale.data.neighbor_limits=[9,8,7,6]"])
-    scale = OmegaConf.to_container(cfg.scale, resolve=True)
-    source = OmegaConf.to_container(cfg.source, resolve=True)
-    roles = DataRoles(
-        source,
-        {},
-        scale,
-        protocol="standard",
-        data_dir=str(tmp_path),
-        cache_dir=str(tmp_path),
-        seed=0,
-        num_workers=0,
-    )
+    over = ["+experiment=standard", "scale=smoke", "scale.data.neighbor_limits=[9,8,7,6]"]
+    _ok(over)
+    roles = data_roles(compose_cfg(over), tmp_path)
     assert roles.collate().neighbor_limits == [9, 8, 7, 6]  # no data read, nothing calibrated
-    assert not (tmp_path / "neighbors").exists()
+    assert not (tmp_path / "cache" / "neighbors").exists()
 
 
 def test_targets_are_source_or_data_configs():

@@ -94,26 +94,13 @@ def test_same_length_pose_edit_changes_the_data_identity(root, tmp_path):
     """The identity that enters every stage and evaluation key of a run on this root follows
     the same edit (so its stages retrain and its cells re-evaluate)."""
     sys.path.insert(0, str(Path(__file__).parents[1]))
-    from e2e_utils import FAST, compose_cfg
-
-    from oca_bench.config.options import plain
-    from oca_bench.run.data_roles import DataRoles
+    from e2e_utils import FAST, compose_cfg, data_roles
 
     overrides = ["+experiment=standard", *FAST, "experiment.baselines=[matr]"]
-    cfg = plain(compose_cfg([*overrides, "data@source=seven_scenes", f"source.root={root}"]))
+    cfg = compose_cfg([*overrides, "data@source=seven_scenes", f"source.root={root}"])
 
     def identity() -> dict:
-        roles = DataRoles(
-            cfg["source"],
-            {},
-            cfg["scale"],
-            protocol="standard",
-            data_dir=tmp_path / "data",
-            cache_dir=tmp_path / "cache",
-            seed=0,
-            num_workers=0,
-        )
-        return roles.identity("source")
+        return data_roles(cfg, tmp_path).identity("source")
 
     a = identity()
     edit_pose_in_place(root / "scene00" / "seq-01" / "frame-000003.pose.txt")

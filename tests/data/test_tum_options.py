@@ -248,26 +248,14 @@ def test_the_pair_index_refuses_an_option_its_reader_lacks(fr1_root, tmp_path):
 
 
 def test_the_key_enters_the_data_identity_and_so_the_stage_keys(fr1_root, tmp_path):
-    from e2e_utils import FAST, compose_cfg
+    from e2e_utils import FAST, compose_cfg, data_roles
 
-    from oca_bench.config.options import plain
-    from oca_bench.run.data_roles import DataRoles
     from oca_bench.util.keys import content_key
 
     def identity(which: str) -> dict:
         over = ["+experiment=standard", *FAST, "experiment.baselines=[matr]", "data@source=tum"]
-        cfg = plain(compose_cfg([*over, f"source.root={fr1_root}", f"source.intrinsics={which}"]))
-        roles = DataRoles(
-            cfg["source"],
-            {},
-            cfg["scale"],
-            protocol="standard",
-            data_dir=tmp_path / "data",
-            cache_dir=tmp_path / "cache",
-            seed=0,
-            num_workers=0,
-        )
-        return roles.identity("source")
+        cfg = compose_cfg([*over, f"source.root={fr1_root}", f"source.intrinsics={which}"])
+        return data_roles(cfg, tmp_path).identity("source")
 
     a, b = identity("by_camera"), identity("calibrated")
     assert a["data"]["intrinsics"] == "by_camera" and b["data"]["intrinsics"] == "calibrated"

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 # ----------------------------------------------------------------------------- transforms
 
@@ -51,17 +50,23 @@ def is_rigid(T: np.ndarray, atol: float = 1e-3) -> bool:
 
 def quat_to_R(q_xyzw: np.ndarray) -> np.ndarray:
     """Quaternion ``(qx, qy, qz, qw)`` (normalised here; ValueError if zero) -> (3, 3) rotation."""
+    from scipy.spatial.transform import Rotation  # scipy.spatial: 0.3-0.6 s, only when used
+
     return Rotation.from_quat(np.asarray(q_xyzw, dtype=np.float64)).as_matrix()
 
 
 def R_to_quat(R: np.ndarray) -> np.ndarray:
     """(3, 3) rotation -> unit quaternion ``(qx, qy, qz, qw)`` with qw >= 0."""
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat(canonical=True)
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, alpha: float) -> np.ndarray:
     """Spherical interpolation of ``(x, y, z, w)`` quaternions along the shorter arc, alpha in
     [0, 1]; the result has the sign of ``q0``'s hemisphere."""
+    from scipy.spatial.transform import Rotation, Slerp
+
     q0 = np.asarray(q0, dtype=np.float64)
     q = Slerp([0.0, 1.0], Rotation.from_quat([q0, q1]))(float(alpha)).as_quat()
     return q if q @ q0 >= 0 else -q

@@ -56,43 +56,36 @@ def paper_cells(
     """``(values, printed gains, table)`` of the first regenerated paper table of ``key``
     that prints cells of ``baseline`` among ``variants`` (IR / FMR / RR as fractions, the
     mean over scenes), with the printed gains measured over the same reference as ``gains``."""
-    values, printed, where = [], [], None
     for name in paper_mod.list_paper_tables():
         t = paper_mod.load_paper_table(name)
         if table_key(t) != key or t.get("param") or t.get("experiment") is None:
             continue
-        if not t["values"]:
+        df = paper_mod.paper_values(name, as_fraction=True)
+        df = df[
+            (df["baseline"] == baseline)
+            & df["variant"].isin(variants)
+            & df["scene"].isna()
+            & df["metric"].isin(METRICS)
+        ]
+        if df.empty:  # none of these cells, or not these metrics (Table 11's times)
             continue
-        for r in t["values"]:
-            if r["baseline"] == baseline and r["variant"] in variants and r.get("scene") is None:
-                keep = {k: r[k] for k in ("baseline", "variant", *METRICS) if k in r}
-                if len(keep) > 2:  # a table of these metrics (not Table 11's times)
-                    values.append(_fraction(keep, t))
-        for g in t.get("printed_gains") or []:
-            ok = g["baseline"] == baseline and g["variant"] in gains
-            if ok and g["relative_to"] == gains[g["variant"]]:
-                printed.append(dict(g))
-        if values:
-            where = t
-            break
-    have = {v["variant"] for v in values}
-    printed = [
-        g
-        for g in printed
-        if {g["variant"], g["relative_to"]} <= have
-        and all(
-            g["metric"] in v for v in values if v["variant"] in (g["variant"], g["relative_to"])
-        )
-    ]
-    return (values, printed, where) if where else ([], [], None)
-
-
-def _fraction(record: dict, table: dict) -> dict:
-    out = dict(record)
-    for m in METRICS:
-        if m in out and table["units"].get(m) == "percent":
-            out[m] = float(out[m]) / 100.0
-    return out
+        values = [
+            {"baseline": baseline, "variant": v, **dict(zip(g["metric"], g["value"]))}
+            for v, g in df.groupby("variant", sort=False)
+        ]
+        have = {v["variant"]: v for v in values}
+        printed = [
+            dict(g)
+            for g in t.get("printed_gains") or []
+            if g["baseline"] == baseline
+            and gains.get(g["variant"]) == g["relative_to"]
+            and g["variant"] in have
+            and g["relative_to"] in have
+            and g["metric"] in have[g["variant"]]
+            and g["metric"] in have[g["relative_to"]]
+        ]
+        return values, printed, t
+    return [], [], None
 
 
 def own_table_spec(

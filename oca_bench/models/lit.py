@@ -21,6 +21,12 @@ config key sets it).
   aggregate) and ``test_examples`` (first ``num_examples`` pairs, ``lit_eval.overlay_example``:
   "image" (H, W, 3) uint8, "corr_uv" (C, 2), "inliers" (C,) bool, ids and poses, and
   "oca_trace" (the skeleton's ``out["oca_trace"]``) when the OCA layer traces).
+- ``test_heads`` (name -> OCA layer or None; set after construction, default None): each test
+  pair is encoded once (``skeleton.encode``) and run through one head per entry
+  (``skeleton.head(..., oca=layer)``), each from the RNG state the encoding left, so each head's
+  records equal those of a module built with that OCA layer; they land in
+  ``head_results[name]`` = {"records", "metrics", "examples"} and ``time_model_s`` counts the
+  encoding plus that head. Used to evaluate X+Ref and X+Zero-OCA (same weights) in one pass.
 - ``rng_seed`` decides every random draw (:mod:`oca_bench.util.determinism`), never process history:
   the initial weights (as after ``torch.manual_seed(rng_seed)``), each training step's draws
   (loss subsets, the baselines' dropout and noise: the step's generator and global RNG are
@@ -130,6 +136,8 @@ class I2PLitModule(L.LightningModule):
         self.test_records: list[dict] = []
         self.test_metrics: dict = {}
         self.test_examples: list[dict] = []
+        self.test_heads: dict[str, torch.nn.Module | None] | None = None
+        self.head_results: dict[str, dict] = {}
 
     @property
     def oca(self):
@@ -190,16 +198,36 @@ class I2PLitModule(L.LightningModule):
             out = self.model(batch, compute_gt=True, match=True, generator=gen)
             t1 = time.perf_counter()
             terms = self.model.loss(out, batch) if with_loss else None
+        rec, ctx = register_pair(out, batch, self._pnp_settings(), time_model_s=t1 - t0)
+        return rec, ctx, terms
+
+    def _pnp_settings(self) -> dict:
         hp = self.hparams
-        pnp = {
+        return {
             "iterations": hp.pnp_iterations,
             "reprojection_px": hp.pnp_reprojection_px,
             "confidence": hp.pnp_confidence,
             "method": hp.pnp_method,
             "refine": hp.pnp_refine,
         }
-        rec, ctx = register_pair(out, batch, pnp, time_model_s=t1 - t0)
-        return rec, ctx, terms
+
+    def _evaluate_heads(self, batch: dict) -> dict[str, tuple[dict, dict]]:
+        """One pair, seeded by its id, encoded once: name -> (record, context) per entry of
+        ``test_heads``, each head started from the RNG state the encoding left."""
+        rng, gen = self._seeded("eval", str(batch.get("pair_id", "")))
+        res = {}
+        with rng:
+            t0 = time.perf_counter()
+            enc = self.model.encode(batch, compute_gt=True, generator=gen)
+            t_enc = time.perf_counter() - t0
+            state = determinism.rng_state(gen, self.device)
+            for name, oca in self.test_heads.items():
+                determinism.set_rng_state(state, gen, self.device)
+                t1 = time.perf_counter()
+                out = self.model.head(dict(enc), match=True, oca=oca)
+                t_model = t_enc + time.perf_counter() - t1
+                res[name] = register_pair(out, batch, self._pnp_settings(), t_model)
+        return res
 
     # ------------------------------------------------------------------ reproducibility
 
@@ -222,14 +250,26 @@ class I2PLitModule(L.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         self.test_records, self.test_examples, self.test_metrics = [], [], {}
+        self.head_results = {
+            name: {"records": [], "examples": [], "metrics": {}} for name in self.test_heads or {}
+        }
 
     def test_step(self, batch: dict, batch_idx: int):
+        if self.test_heads:
+            for name, (rec, ctx) in self._evaluate_heads(batch).items():
+                r = self.head_results[name]
+                r["records"].append(rec)
+                if len(r["examples"]) < self.hparams.num_examples:
+                    r["examples"].append(overlay_example(batch, rec, ctx))
+            return
         rec, ctx, _ = self._evaluate(batch, with_loss=False)
         self.test_records.append(rec)
         if len(self.test_examples) < self.hparams.num_examples:
             self.test_examples.append(overlay_example(batch, rec, ctx))
 
     def on_test_epoch_end(self) -> None:
+        for r in self.head_results.values():
+            r["metrics"] = metrics.aggregate(r["records"]) if r["records"] else {}
         self.test_metrics = metrics.aggregate(self.test_records) if self.test_records else {}
         for k, v in self.test_metrics.items():
             if isinstance(v, int | float) and not isinstance(v, bool):

@@ -21,6 +21,9 @@ listed in ``baselines/base.py`` plus, with ``match``: "coarse_img_idx", "coarse_
 that traces, "oca_trace" (list over its steps k = 0..T of dicts "entropy", "top1", "y_sparsity",
 "y_block", "rho_block": ``oca.attention_stats``);
 "generator" (the ``torch.Generator`` given, if any: the loss and the adapters draw from it).
+``forward`` = ``head(encode(batch, compute_gt, generator), match)``: ``encode`` runs everything up
+to the OCA slot, ``head(out, match, oca=...)`` the rest with the skeleton's own OCA layer or
+another one, so evaluations that differ only in OCA share one encoding.
 ``I2PSkeleton.loss(out, batch) -> {"loss", "coarse_loss", "fine_loss", <adapter extras>}``.
 
 The OCA layer (``oca=``, e.g. ``oca_bench.oca.layer.build_oca(settings)``) is given at construction
@@ -171,13 +174,26 @@ class I2PSkeleton(nn.Module):
         match: bool | None = None,
         generator: torch.Generator | None = None,
     ) -> dict:
+        """``head(encode(batch, compute_gt, generator), match)``: the whole pipeline."""
+        if match is None:
+            match = not self.training
+        return self.head(self.encode(batch, compute_gt, generator), match)
+
+    def encode(
+        self,
+        batch: dict,
+        compute_gt: bool | None = None,
+        generator: torch.Generator | None = None,
+    ) -> dict:
+        """Everything up to the OCA slot: backbones, transformer, image pyramid, node
+        partition, GT node pairs (``compute_gt``; None: when the batch has a pose and depth)
+        and the adapter's ``coarse_features``. Independent of the OCA layer, so one encoding
+        serves evaluations that differ only in it (:meth:`head` with ``oca=``)."""
         missing = [k for k in REQUIRED_KEYS if k not in batch]
         if missing:
             raise KeyError(f"I2PSkeleton.forward: batch lacks {missing} (see the batch contract)")
         if compute_gt is None:
             compute_gt = "T_cam_cloud" in batch and "depth_m" in batch
-        if match is None:
-            match = not self.training
         image = self.prepare_image(batch["image"])
         H, W = image.shape[-2:]
         gh, gw = self.coarse_grid
@@ -221,9 +237,16 @@ class I2PSkeleton(nn.Module):
         if compute_gt:
             out.update(gt_nodes(out, batch, self.gt_radius_3d, self.gt_radius_2d))
 
-        out = self._hook("coarse_features")(out)
-        if self.oca is not None:
-            out.update(apply_oca(self.oca, out, self.oca_use_masks))
+        return self._hook("coarse_features")(out)
+
+    def head(self, out: dict, match: bool, oca: nn.Module | None | str = "own") -> dict:
+        """From the OCA slot on: OCA (the skeleton's own layer, or ``oca``: another
+        parameter-free layer, or None for none), L2 normalisation, the coarse distance
+        [adapter.coarse_distance] and, with ``match``, matching. ``out`` is :meth:`encode`'s
+        dict; it is updated and returned (pass a copy to run several heads on one encoding)."""
+        oca = self.oca if isinstance(oca, str) and oca == "own" else oca
+        if oca is not None:
+            out.update(apply_oca(oca, out, self.oca_use_masks))
         out["img_feats_c_norm"] = F.normalize(out["img_feats_c"], dim=1)
         out["pcd_feats_c_norm"] = F.normalize(out["pcd_feats_c"], dim=1)
         out["coarse_dist"] = self._hook("coarse_distance")(

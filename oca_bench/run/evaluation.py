@@ -9,7 +9,11 @@ set, tags the runs ``oca_bench.recipe``).
 
 Out (:class:`Evaluator`):
 
-- ``run_cells(cells, parent, runner, evals) -> cell name -> run_cell(...)`` (with a progress bar);
+- ``run_cells(cells, parent, runner, evals) -> cell name -> run_cell(...)`` (with a progress bar):
+  cells that differ only in OCA at test time (X+Ref and X+Zero-OCA: one stage, one target, one
+  ``scale.eval``) are evaluated in one pass where two or more lack a cached result
+  (``evaluate_shared``: each test pair encoded once, one head per cell; the records equal
+  separate evaluations');
 - ``run_cell(cell, parent, runner, evals) -> {run_id, status: reused | finished | failed[,
   reason], weights, chain}``: train what the chain lacks (``runner.ensure``), then, under the
   lock of the cell's evaluation key (:class:`oca_bench.run.eval_cache.EvalCache`; the key holds the
@@ -31,12 +35,14 @@ Every eval run it opens ends FINISHED, FAILED (with the reason) or KILLED (inter
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import statistics
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from types import SimpleNamespace
 
 from oca_bench.report.paper import paper_metrics
 from oca_bench.run.chain import Cell, Plan, StageSpec
@@ -88,39 +94,99 @@ class Evaluator:
     ) -> tuple[str, dict]:
         """Evaluate ``cell`` (its chain ends in ``last``; ``ident`` = its eval identity) in a
         new MLflow run; returns the run id and the result (metrics, params, records)."""
-        import lightning as L
-
         plan = self.plan
         run_id = self.tracker.create_run(
             plan.eval_run_name(cell), self.eval_tags(cell, last, ident), parent
         )
         with self.tracker.lifecycle(run_id, failure="evaluation failed: "):
-            eval_oca = plan.variants[cell.variant]["eval_oca"]
-            module = self.make_module(
-                last.config,
-                plan.oca_settings(trace=True, variant=cell.variant) if eval_oca else None,
-            )
+            module = self.make_module(last.config, self.test_oca(cell))
             module.load_state_dict(runner.cache.load(runner.resolve(last.key))["state_dict"])
-            role = cell.target
-            split = self.data.split_protocol(role)
-            limit = ident["eval"]["max_test_pairs"]
-            loader = self.data.loader(role, split, "test", False, limit)
-            trainer = L.Trainer(
-                logger=False,
-                enable_checkpointing=False,
-                enable_model_summary=False,
-                default_root_dir=str(self.data.cache_dir / "eval"),
-                # evaluation runs in this process (its records are read here), on one device
-                **{**self.trainer_kwargs, "devices": 1, "strategy": "auto"},
-            )
-            trainer.test(module, loader, verbose=False)
-            result = self.eval_result(cell, ident, module)
-            threads = train_threads(runner, last)
-            if threads is not None:
-                result["params"]["train.torch_threads"] = threads
-            self.log_eval(run_id, cell, ident, result)
-            self.log_examples(run_id, cell, module)
+            self.test(module, cell, ident)
+            result = self.finish_eval(run_id, cell, last, ident, module, runner)
         return run_id, result
+
+    def evaluate_shared(
+        self,
+        cells: list[Cell],
+        last: StageSpec,
+        idents: dict[str, dict],
+        parent: str,
+        runner: StageRunner,
+    ) -> dict[str, tuple[str, dict]]:
+        """Evaluate ``cells`` (one chain, differing only in OCA at test time; ``idents``:
+        cell name -> eval identity) in one pass over the test pairs: each pair is encoded once
+        and run through one head per cell (``I2PLitModule.test_heads``), with the records a
+        separate evaluation of each cell gives (tests/test_shared_encoding.py). One MLflow run
+        per cell, as :meth:`evaluate`; any failure fails them all. Returns cell name ->
+        (run id, result)."""
+        from oca_bench.oca.layer import build_oca
+
+        plan = self.plan
+        names = [plan.cell_name(c) for c in cells]
+        runs = {
+            n: self.tracker.create_run(
+                plan.eval_run_name(c), self.eval_tags(c, last, idents[n]), parent
+            )
+            for n, c in zip(names, cells, strict=True)
+        }
+        done = {}
+        with contextlib.ExitStack() as stack:
+            for run_id in runs.values():
+                stack.enter_context(self.tracker.lifecycle(run_id, failure="evaluation failed: "))
+            module = self.make_module(last.config, None)
+            module.load_state_dict(runner.cache.load(runner.resolve(last.key))["state_dict"])
+            module.test_heads = {
+                n: (build_oca(oca) if (oca := self.test_oca(c)) is not None else None)
+                for n, c in zip(names, cells, strict=True)
+            }
+            self.test(module, cells[0], idents[names[0]])
+            for n, c in zip(names, cells, strict=True):
+                head = module.head_results[n]
+                view = SimpleNamespace(
+                    test_records=head["records"],
+                    test_metrics=head["metrics"],
+                    test_examples=head["examples"],
+                )
+                result = self.finish_eval(runs[n], c, last, idents[n], view, runner)
+                done[n] = (runs[n], result)
+        return done
+
+    def test_oca(self, cell: Cell) -> dict | None:
+        """The OCA settings ``cell`` is tested with (``trace``: the attention is plotted), or
+        None where its variant tests without OCA."""
+        if not self.plan.variants[cell.variant]["eval_oca"]:
+            return None
+        return self.plan.oca_settings(trace=True, variant=cell.variant)
+
+    def test(self, module, cell: Cell, ident: dict) -> None:
+        """``trainer.test`` of ``module`` on ``cell``'s test pairs (this process, one device)."""
+        import lightning as L
+
+        role = cell.target
+        split = self.data.split_protocol(role)
+        loader = self.data.loader(role, split, "test", False, ident["eval"]["max_test_pairs"])
+        trainer = L.Trainer(
+            logger=False,
+            enable_checkpointing=False,
+            enable_model_summary=False,
+            default_root_dir=str(self.data.cache_dir / "eval"),
+            # evaluation runs in this process (its records are read here), on one device
+            **{**self.trainer_kwargs, "devices": 1, "strategy": "auto"},
+        )
+        trainer.test(module, loader, verbose=False)
+
+    def finish_eval(
+        self, run_id: str, cell: Cell, last: StageSpec, ident: dict, module, runner: StageRunner
+    ) -> dict:
+        """The result of a tested ``module`` (or a view with its ``test_records``,
+        ``test_metrics``, ``test_examples``), logged with its plots to ``run_id``."""
+        result = self.eval_result(cell, ident, module)
+        threads = train_threads(runner, last)
+        if threads is not None:
+            result["params"]["train.torch_threads"] = threads
+        self.log_eval(run_id, cell, ident, result)
+        self.log_examples(run_id, cell, module)
+        return result
 
     def eval_result(self, cell: Cell, ident: dict, module) -> dict:
         """What an evaluation produced, as plain JSON: metrics, params, per-pair records."""
@@ -257,66 +323,146 @@ class Evaluator:
     def run_cells(
         self, cells: list[Cell], parent: str, runner: StageRunner, evals: EvalCache
     ) -> dict[str, dict]:
+        """Every cell, in order. Cells that test the same weights on the same pairs with the
+        same settings, differing only in OCA at test time (X+Ref and X+Zero-OCA; an ablation's
+        OCA settings), are evaluated together where two or more lack a cached result: one
+        encoding per pair, one head each (:meth:`evaluate_shared`)."""
         from tqdm.auto import tqdm
 
         results: dict[str, dict] = {}
+        names = [self.plan.cell_name(c) for c in cells]
+        encoding = {n: self.encoding_key(c) for n, c in zip(names, cells, strict=True)}
         bar = tqdm(cells, desc=f"{self.plan.name} cells", unit="cell", disable=None)
-        for cell in bar:
-            bar.set_postfix_str(self.plan.cell_name(cell))
-            results[self.plan.cell_name(cell)] = self.run_cell(cell, parent, runner, evals)
+        for cell, name in zip(bar, names, strict=True):
+            bar.set_postfix_str(name)
+            if name in results:  # evaluated with an earlier cell's encoding
+                continue
+            group = [cell] + [
+                c
+                for c, n in zip(cells, names, strict=True)
+                if n != name and n not in results and encoding[n] == encoding[name]
+            ]
+            results.update(self.run_group(group, parent, runner, evals))
         check_shared_weights(results)
         return results
 
+    def encoding_key(self, cell: Cell) -> str:
+        """The cell's evaluation identity without its OCA settings: cells with equal keys test
+        one stage on one target with one ``scale.eval`` and evaluating code, so they differ
+        at most in the OCA layer at test time and can share one encoding per pair."""
+        ident = self.plan.eval_identity(cell, self.plan.chain(cell))
+        return content_key({k: v for k, v in ident.items() if k != "oca"})
+
     def run_cell(self, cell: Cell, parent: str, runner: StageRunner, evals: EvalCache) -> dict:
-        """One cell: train what its chain lacks, then, under its evaluation's lock, reuse the
-        cached result (and its MLflow run) or evaluate."""
-        name = self.plan.cell_name(cell)
-        last = self.plan.chain(cell)
+        """One cell: :meth:`run_group` of that cell alone."""
+        return self.run_group([cell], parent, runner, evals)[self.plan.cell_name(cell)]
+
+    def run_group(
+        self, cells: list[Cell], parent: str, runner: StageRunner, evals: EvalCache
+    ) -> dict[str, dict]:
+        """Cells of one chain (:meth:`shares_encoding`): train what the chain lacks, then,
+        under the locks of their evaluation keys, reuse each cached result (and its MLflow
+        run) and evaluate the rest, together where more than one is left."""
+        last = self.plan.chain(cells[0])
         try:
             runner.ensure(last)
         except StageFailed as e:
-            log.error("cell %s: %s", name, e)
-            ident = self.plan.eval_identity(cell, last)
-            run_id = self.tracker.create_run(
-                self.plan.eval_run_name(cell), self.eval_tags(cell, last, ident), parent
-            )
-            self.tracker.end_run(run_id, "FAILED", str(e))
-            return {"run_id": run_id, "status": "failed", "reason": str(e)}
+            failed = {}
+            for cell in cells:
+                log.error("cell %s: %s", self.plan.cell_name(cell), e)
+                ident = self.plan.eval_identity(cell, last)
+                run_id = self.tracker.create_run(
+                    self.plan.eval_run_name(cell), self.eval_tags(cell, last, ident), parent
+                )
+                self.tracker.end_run(run_id, "FAILED", str(e))
+                failed[self.plan.cell_name(cell)] = {
+                    "run_id": run_id,
+                    "status": "failed",
+                    "reason": str(e),
+                }
+            return failed
         chain = [[s.key, runner.weights_sha256(s.key)] for s in last.chain()]
-        ident = {**self.plan.eval_identity(cell, last), "weights": chain[-1][1]}
         out = {"weights": chain[-1][1], "chain": chain}
-        key = content_key(ident)
-        with evals.lock(key):
-            cached, lookup = evals.get(key), key
-            if cached is None and runner.reuse_across_code:
-                other = evals.find(ident, ignore=("stage", "code"))
-                cached = evals.get(other) if other is not None else None
-                if cached is not None:
-                    log.warning(
-                        "cell %s: reusing evaluation %s of the same weights by other code "
-                        "(cache.code_identity=false)",
-                        name,
-                        other,
-                    )
-                    self.across_code.append({"cell": name, "key": key, "used": other})
-                    lookup = other
-            done = self.tracker.find_finished(TAG + "eval_key", lookup)
+        idents = {
+            self.plan.cell_name(c): {**self.plan.eval_identity(c, last), "weights": chain[-1][1]}
+            for c in cells
+        }
+        keys = {name: content_key(ident) for name, ident in idents.items()}
+        results: dict[str, dict] = {}
+        with contextlib.ExitStack() as locks:
+            for key in sorted(set(keys.values())):
+                locks.enter_context(evals.lock(key))
+            todo = []
+            for cell in cells:
+                name = self.plan.cell_name(cell)
+                found = self.cached(cell, last, idents[name], keys[name], parent, runner, evals)
+                if found is not None:
+                    results[name] = {**out, **found}
+                else:
+                    todo.append(cell)
+            if not todo:
+                return results
+            names = [self.plan.cell_name(c) for c in todo]
+            for name in names:
+                killed = self.tracker.kill_stale(
+                    {TAG + "kind": "eval", TAG + "eval_key": keys[name]}
+                )
+                if killed:
+                    log.warning("cell %s: %d interrupted evaluation(s) marked KILLED", name, killed)
+            if len(todo) == 1:
+                done = {names[0]: self.evaluate(todo[0], last, idents[names[0]], parent, runner)}
+            else:
+                done = self.evaluate_shared(todo, last, idents, parent, runner)
+            for name, (run_id, result) in done.items():
+                evals.put(
+                    keys[name],
+                    {
+                        **result,
+                        "identity": idents[name],
+                        "run_id": run_id,
+                        "experiment": self.plan.name,
+                    },
+                )
+                results[name] = {**out, "run_id": run_id, "status": "finished"}
+        return results
+
+    def cached(
+        self,
+        cell: Cell,
+        last: StageSpec,
+        ident: dict,
+        key: str,
+        parent: str,
+        runner: StageRunner,
+        evals: EvalCache,
+    ) -> dict | None:
+        """``{run_id, status: "reused"}`` where the evaluation ``key`` (its lock held) has a
+        cached result (logged again as a restored run where its MLflow run is gone), or,
+        with ``cache.code_identity=false``, one of the same weights by other code, or a
+        FINISHED run of a store from before the cache; else None."""
+        name = self.plan.cell_name(cell)
+        cached, lookup = evals.get(key), key
+        if cached is None and runner.reuse_across_code:
+            other = evals.find(ident, ignore=("stage", "code"))
+            cached = evals.get(other) if other is not None else None
             if cached is not None:
-                if done is None:
-                    run_id = self.restore_eval(cell, last, ident, parent, cached)
-                    return {**out, "run_id": run_id, "status": "reused"}
-                return {**out, "run_id": done.info.run_id, "status": "reused"}
-            if done is not None:  # a store from before the evaluation cache
-                return {**out, "run_id": done.info.run_id, "status": "reused"}
-            killed = self.tracker.kill_stale({TAG + "kind": "eval", TAG + "eval_key": key})
-            if killed:
-                log.warning("cell %s: %d interrupted evaluation(s) marked KILLED", name, killed)
-            run_id, result = self.evaluate(cell, last, ident, parent, runner)
-            experiment = self.plan.name
-            evals.put(
-                key, {**result, "identity": ident, "run_id": run_id, "experiment": experiment}
-            )
-            return {**out, "run_id": run_id, "status": "finished"}
+                log.warning(
+                    "cell %s: reusing evaluation %s of the same weights by other code "
+                    "(cache.code_identity=false)",
+                    name,
+                    other,
+                )
+                self.across_code.append({"cell": name, "key": key, "used": other})
+                lookup = other
+        done = self.tracker.find_finished(TAG + "eval_key", lookup)
+        if cached is not None:
+            if done is None:
+                run_id = self.restore_eval(cell, last, ident, parent, cached)
+                return {"run_id": run_id, "status": "reused"}
+            return {"run_id": done.info.run_id, "status": "reused"}
+        if done is not None:  # a store from before the evaluation cache
+            return {"run_id": done.info.run_id, "status": "reused"}
+        return None
 
 
 def train_threads(runner: StageRunner, last: StageSpec) -> str | None:

@@ -66,6 +66,24 @@ def forked_rng(seed: int, device=None) -> Iterator[None]:
         yield
 
 
+def rng_state(generator: torch.Generator | None, device=None) -> tuple:
+    """The global RNG states (CPU, and ``device``'s when it is a GPU) and ``generator``'s: what
+    :func:`set_rng_state` puts back, so that two computations start from the same draws."""
+    devs = _devices(device)
+    gpu = [torch.cuda.get_rng_state(d) for d in devs]
+    return torch.get_rng_state(), gpu, None if generator is None else generator.get_state()
+
+
+def set_rng_state(state: tuple, generator: torch.Generator | None, device=None) -> None:
+    """Restore a :func:`rng_state` (the same ``generator`` and ``device``)."""
+    cpu, gpu, gen = state
+    torch.set_rng_state(cpu)
+    for d, s in zip(_devices(device), gpu, strict=True):
+        torch.cuda.set_rng_state(s, d)
+    if generator is not None:
+        generator.set_state(gen)
+
+
 def seed_all(seed: int) -> None:
     """Seed Python's, numpy's, torch's (all devices) and OpenCV's global RNGs."""
     seed = int(seed)

@@ -5,6 +5,9 @@ STAMP   := .venv/.installed
 TORCH   ?= torch==2.13.0
 OUT     ?= $(CURDIR)/outputs
 PYTEST_ARGS ?=
+# pip's configured find-links (a folder of wheels on disk, e.g. the CPU torch), passed to uv
+FIND_LINKS := $(shell python3 -m pip config get global.find-links 2>/dev/null)
+UVPIP    = .venv/bin/uv pip install -q --python $(PY) $(if $(FIND_LINKS),--find-links $(FIND_LINKS))
 # pytest-xdist workers (auto: one per core); WORKERS=0 runs the tests in one process
 WORKERS ?= auto
 
@@ -21,10 +24,17 @@ $(STAMP): pyproject.toml oca_bench/data/_radius.cpp
 	  else echo "warning: libusb-1.0 missing; install libusb-1.0-0 (needed by open3d)"; fi; \
 	fi
 	test -x $(PY) || python3 -m venv .venv
-	$(PIP) install -q --upgrade pip
-	@# torch first: $(TORCH) is the CPU build lying on disk here; GPU users: make install TORCH=torch
-	$(PIP) install -q "$(TORCH)"
-	$(PIP) install -q -e ".[dev,launchers]"
+	@# torch first: $(TORCH) is the CPU build lying on disk here; GPU users: make install TORCH=torch.
+	@# uv installs from its cache in parallel (about 25 s here against pip's 3 min), told where
+	@# pip finds wheels on disk; pip does it all where uv cannot be installed.
+	@if $(PIP) install -q --disable-pip-version-check uv >/dev/null 2>&1; then \
+	  echo "installing with uv"; \
+	  $(UVPIP) "$(TORCH)" && $(UVPIP) -e ".[dev,launchers]"; \
+	else \
+	  echo "installing with pip (uv not available)"; \
+	  $(PIP) install -q --upgrade pip && $(PIP) install -q "$(TORCH)" && \
+	    $(PIP) install -q -e ".[dev,launchers]"; \
+	fi
 	touch $(STAMP)
 
 test: install
@@ -42,7 +52,7 @@ format: install
 	.venv/bin/ruff format oca_bench tests
 
 run: install
-	$(PY) -m oca_bench +experiment=zero_shot paths.outputs=$(OUT)
+	$(PY) -m oca_bench +experiment=zero_shot trainer.processes=2 trainer.num_threads=1 paths.outputs=$(OUT)
 
 ui: install
 	.venv/bin/mlflow server --backend-store-uri sqlite:///$(OUT)/mlflow.db \

@@ -352,6 +352,7 @@ class TrainerModel(Open):
     precision: str | int
     num_workers: Int(ge=0)
     num_threads: Int(ge=1) | None
+    processes: Int(ge=1) = 1
     log_every_n_steps: Int(ge=1)
     enable_progress_bar: bool | None
     gradient_clip_val: Num(gt=0) | None
@@ -447,6 +448,7 @@ class TrainModel(Open):
     max_train_pairs: Int(ge=1) | None
     max_continue_pairs: Int(ge=1) | None
     max_second_stage_pairs: Int(ge=1) | None
+    seeds: Items(Int(ge=0), min_items=1) | None = None
     lr: Num(gt=0)
     lr_decay: Num(gt=0, le=1)
     weight_decay: Num(ge=0)

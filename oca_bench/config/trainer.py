@@ -13,7 +13,7 @@ from typing import Any
 from oca_bench.util.errors import UsageError
 
 # conf/trainer keys that are oca_bench's own, not Trainer arguments
-OWN_KEYS = ("num_threads", "num_workers")
+OWN_KEYS = ("num_threads", "num_workers", "processes")
 
 
 # Trainer arguments that oca_bench sets for every stage / evaluation (not settable)

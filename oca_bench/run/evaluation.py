@@ -330,21 +330,23 @@ class Evaluator:
         from tqdm.auto import tqdm
 
         results: dict[str, dict] = {}
-        names = [self.plan.cell_name(c) for c in cells]
-        encoding = {n: self.encoding_key(c) for n, c in zip(names, cells, strict=True)}
-        bar = tqdm(cells, desc=f"{self.plan.name} cells", unit="cell", disable=None)
-        for cell, name in zip(bar, names, strict=True):
-            bar.set_postfix_str(name)
-            if name in results:  # evaluated with an earlier cell's encoding
-                continue
-            group = [cell] + [
-                c
-                for c, n in zip(cells, names, strict=True)
-                if n != name and n not in results and encoding[n] == encoding[name]
-            ]
+        bar = tqdm(total=len(cells), desc=f"{self.plan.name} cells", unit="cell", disable=None)
+        for group in self.groups(cells):
+            bar.set_postfix_str(self.plan.cell_name(group[0]))
             results.update(self.run_group(group, parent, runner, evals))
+            bar.update(len(group))
+        bar.close()
+        results = {self.plan.cell_name(c): results[self.plan.cell_name(c)] for c in cells}
         check_shared_weights(results)
         return results
+
+    def groups(self, cells: list[Cell]) -> list[list[Cell]]:
+        """``cells`` in groups of equal :meth:`encoding_key` (in order of their first cell):
+        what :meth:`run_group` evaluates together."""
+        by_key: dict[str, list[Cell]] = {}
+        for cell in cells:
+            by_key.setdefault(self.encoding_key(cell), []).append(cell)
+        return list(by_key.values())
 
     def encoding_key(self, cell: Cell) -> str:
         """The cell's evaluation identity without its OCA settings: cells with equal keys test

@@ -78,7 +78,15 @@ RUN_COUNTS = (  # run/<k> metrics
 class Experiment:
     """A resolved experiment: its plan, data roles, evaluator and tracker."""
 
-    def __init__(self, cfg: DictConfig):
+    def __init__(self, cfg: DictConfig, invocation: dict | None = None):
+        """``invocation``: ``{"overrides": [...], "sweep_keys": [...], "sweep_parent": run id
+        or None}`` of the command (default: read from Hydra and the environment); a worker
+        process (:mod:`oca_bench.run.parallel`) gets its parent's."""
+        self.invocation = invocation or {
+            "overrides": job_overrides(),
+            "sweep_keys": sweep_keys(),
+            "sweep_parent": sweep_parent_run(),
+        }
         exp = cfg.experiment
         if exp is None:
             raise UsageError(no_experiment_message())
@@ -118,14 +126,18 @@ class Experiment:
             datasets={role: self.data.dataset(role) for role in self.data.roles},
             data_identity=self.data.identity,
             two_stage=two_stage,
-            swept=swept_values(cfg, parse_overrides(job_overrides()), sweep_keys()),
+            swept=swept_values(
+                cfg,
+                parse_overrides(self.invocation["overrides"]),
+                self.invocation["sweep_keys"],
+            ),
             # experiment.cells ("baseline/variant"): the cells to run where not the whole grid
             only=tuple(tuple(str(c).split("/", 1)) for c in exp.get("cells") or []),
             trainer=trainer,  # Lightning arguments that change training enter the stage keys
         )
         self.cells = self.plan.cells
         # a sweep's experiment is described once, by the sweep (it knows the whole grid)
-        description = None if sweep_parent_run() else experiment_description(cfg)
+        description = None if self.invocation["sweep_parent"] else experiment_description(cfg)
         self.tracker = Tracker(
             cfg.tracking.uri, cfg.tracking.artifact_root, self.name, description=description
         )
@@ -190,9 +202,10 @@ class Experiment:
                 self.tracker.log_new_params(parent, {**params, **parent_settings(self.cfg)})
             return self._run(parent, sweep_parent is not None, t0)
 
-    def _run(self, parent: str, in_sweep: bool, t0: float) -> dict:
+    def make_runner(self, parent: str) -> StageRunner:
+        """The stage runner of this experiment, its train runs under ``parent``."""
         nan = self.cfg.debug.nan_stage  # test hook: stage name(s) whose weights turn NaN
-        runner = StageRunner(
+        return StageRunner(
             cache=StageCache(self.cache_dir / "stages"),
             tracker=self.tracker,
             parent_run_id=parent,
@@ -204,6 +217,40 @@ class Experiment:
             tracking=self.config.get("tracking"),
             data=self.data,
         )
+
+    def run_cells(self, parent: str, runner: StageRunner, evals: EvalCache) -> dict:
+        """Every cell (:meth:`Evaluator.run_cells`), in ``trainer.processes`` worker processes
+        where more than one (:mod:`oca_bench.run.parallel`; their stage bookkeeping joins
+        ``runner``'s)."""
+        processes = int(self.cfg.trainer.get("processes") or 1)
+        groups = self.evaluator.groups(self.cells)
+        if processes <= 1 or len(groups) <= 1:
+            return self.evaluator.run_cells(self.cells, parent, runner, evals)
+        from omegaconf import OmegaConf
+
+        from oca_bench.run import parallel
+        from oca_bench.run.evaluation import check_shared_weights
+
+        name = self.plan.cell_name
+        order = parallel.interleave(groups, lambda g: self.plan.cell_seed(g[0]))
+        results, counts = parallel.run_groups(
+            Experiment,
+            OmegaConf.to_container(self.cfg, resolve=True),
+            self.invocation,
+            [[name(c) for c in g] for g in order],
+            parent,
+            min(processes, len(groups)),
+            int(self.cfg.trainer.get("num_threads") or 1),
+        )
+        for k in parallel.COUNTS:
+            getattr(runner, k).extend(counts[k])
+        self.evaluator.across_code.extend(counts["eval_across_code"])
+        results = {name(c): results[name(c)] for c in self.cells}
+        check_shared_weights(results)
+        return results
+
+    def _run(self, parent: str, in_sweep: bool, t0: float) -> dict:
+        runner = self.make_runner(parent)
         evals = EvalCache(self.cache_dir / "evals")
         self.check_pairs()  # before anything trains: a target without pairs fails here
         sources = self.data.sources()
@@ -211,7 +258,7 @@ class Experiment:
         t.log_dict(parent, sources, f"data/sources_{content_key(sources)}.json")
         fps = {f"data.{r}.fingerprint": d.get("sha256", "synthetic") for r, d in sources.items()}
         t.log_new_params(parent, fps)  # a sweep's parent: the first job's (each eval has its own)
-        results = self.evaluator.run_cells(self.cells, parent, runner, evals)
+        results = self.run_cells(parent, runner, evals)
         across = runner.across_code + self.evaluator.across_code
         if across:  # cache.code_identity=false reused something: the tables say so
             n_stages, n_evals = len(runner.across_code), len(self.evaluator.across_code)

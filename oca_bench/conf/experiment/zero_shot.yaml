@@ -17,5 +17,7 @@ experiment:
   variants: [ref, oca, zero_oca]
   targets: [scannet]
   tables: [zero_shot]
-  seeds: null              # training seeds, one chain each (e.g. [0,1,2]); null = the run's seed
+  # training seeds, one chain each; null = the run's seed. The scale's: scale=cpu [0,1,2]
+  # (`make run`), smoke / paper / cpu_real null
+  seeds: ${scale.train.seeds}
   min_test_pairs: 1        # each target's test pairs at least, checked before anything trains

@@ -28,6 +28,7 @@ data:                       # oca_bench.data (the data layer)
   corr_radius_3d_m: 0.0375    # GT pixel-point pairs (docs/reference.md M1.3)
   corr_radius_2d_px: 4.0      # 8 px at 640 wide, scaled (x2 for the coarser pixel grid)
 train:
+  seeds: [0, 1, 2]            # zero_shot's experiment.seeds: make run's table rests on 3
   epochs_pretrain: 2          # E1 (paper: 25)
   epochs_continue: 1          # E2 (paper: 7)
   epochs_finetune: 1

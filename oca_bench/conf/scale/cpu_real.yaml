@@ -10,5 +10,6 @@ defaults:
 
 name: cpu_real
 train:
+  seeds: null                 # zero_shot's experiment.seeds (null: one chain, the run's seed)
   epochs_pretrain: 4          # E1
   max_train_pairs: null       # every training pair

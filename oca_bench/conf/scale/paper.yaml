@@ -27,6 +27,7 @@ data:                       # oca_bench.data (the data layer); 2D3D-MATR's setti
   corr_radius_3d_m: 0.0375    # GT pixel-point pairs (docs/reference.md M1.3)
   corr_radius_2d_px: 8.0
 train:
+  seeds: null                 # zero_shot's experiment.seeds (null: one chain, the run's seed)
   epochs_pretrain: 25         # E1
   epochs_continue: 7          # E2
   epochs_finetune: 7

@@ -27,6 +27,7 @@ data:                       # oca_bench.data (the data layer)
   corr_radius_3d_m: 0.075     # GT pixel-point pairs (docs/reference.md M1.3), coarser for 1024 points
   corr_radius_2d_px: 2.0
 train:
+  seeds: null                 # zero_shot's experiment.seeds (null: one chain, the run's seed)
   epochs_pretrain: 1
   epochs_continue: 1
   epochs_finetune: 1

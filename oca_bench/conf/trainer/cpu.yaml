@@ -6,6 +6,9 @@ precision: 32-true
 num_threads: null          # torch.set_num_threads; null = torch's default (recorded as the
                            # train runs' env/torch_threads param: results depend on it)
 num_workers: 0             # DataLoader workers
+processes: 1               # cell groups (one chain each) run in this many processes at once, each
+                           # with num_threads torch threads (null: 1); 1 = in this process.
+                           # Changes the wall time and the threads stages train with, no key
 log_every_n_steps: 10
 enable_progress_bar: null  # one bar per stage and evaluation; null = on when stdout is a terminal
 gradient_clip_val: null

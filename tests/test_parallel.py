@@ -1,0 +1,56 @@
+"""trainer.processes: an experiment's cell groups in worker processes give the serial run's
+stages and records, and every run under one parent."""
+
+import json
+
+import pytest
+from e2e_utils import cli, runs_of
+
+from oca_bench.run.parallel import interleave
+
+
+def test_interleave_alternates_seeds_and_keeps_each_seeds_order():
+    groups = [["a0", 0], ["b0", 0], ["c0", 0], ["a1", 1], ["b1", 1], ["a2", 2]]
+    got = interleave(groups, lambda g: g[1])
+    assert [g[0] for g in got] == ["a0", "a1", "a2", "b0", "b1", "c0"]
+    assert interleave([], lambda g: g) == []
+
+
+def _records(out):
+    got = {}
+    for p in (out / "cache" / "evals").glob("*/result.json"):
+        r = json.loads(p.read_text())
+        key = (r["params"]["baseline"], r["params"]["variant"], r["params"]["seed"])
+        got[key] = [{k: v for k, v in x.items() if not k.startswith("time_")} for x in r["records"]]
+    return got
+
+
+def _weights(out):
+    metas = (out / "cache" / "stages").glob("*/meta.json")
+    return sorted(json.loads(p.read_text())["weights_sha256"] for p in metas)
+
+
+@pytest.mark.slow
+def test_two_processes_give_the_serial_runs_stages_and_records(tmp_path):
+    args = [
+        "+experiment=zero_shot",
+        "experiment.baselines=[matr]",
+        "experiment.seeds=[0,1]",
+        "trainer.num_threads=1",
+    ]
+    par = cli([*args, "trainer.processes=2"], tmp_path / "par")
+    assert par.returncode == 0, par.stderr[-3000:]
+    ser = cli(args, tmp_path / "ser")
+    assert ser.returncode == 0, ser.stderr[-3000:]
+    recs = _records(tmp_path / "par")
+    assert len(recs) == 6 and recs == _records(tmp_path / "ser")
+    assert len(_weights(tmp_path / "par")) == 6  # per seed: pretraining, +Ref and +OCA continue
+    assert _weights(tmp_path / "par") == _weights(tmp_path / "ser")
+    _, runs = runs_of(tmp_path / "par", "zero_shot")
+    parents = [r for r in runs if r.data.tags.get("oca_bench.kind") == "table"]
+    assert len(parents) == 1 and all(r.info.status == "FINISHED" for r in runs)
+    kinds = sorted(r.data.tags.get("oca_bench.kind") for r in runs)
+    assert kinds.count("eval") == 6
+    pid = parents[0].info.run_id
+    assert all(r.data.tags.get("mlflow.parentRunId") == pid for r in runs if r is not parents[0])
+    assert "Matr+Zero-OCA" in par.stdout

@@ -54,3 +54,43 @@ def test_two_processes_give_the_serial_runs_stages_and_records(tmp_path):
     pid = parents[0].info.run_id
     assert all(r.data.tags.get("mlflow.parentRunId") == pid for r in runs if r is not parents[0])
     assert "Matr+Zero-OCA" in par.stdout
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_workers_and_ends_every_run(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from e2e_utils import ENV, FAST, default_signals
+
+    from oca_bench import REPO_ROOT
+
+    args = ["+experiment=zero_shot", "experiment.baselines=[matr]", "experiment.seeds=[0,1]"]
+    cmd = [sys.executable, "-m", "oca_bench", *args, "trainer.processes=2", *FAST]
+    p = subprocess.Popen(
+        [*cmd, f"paths.outputs={tmp_path}"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+        cwd=REPO_ROOT,
+        preexec_fn=default_signals,
+    )
+    deadline = time.time() + 300
+    try:  # until a worker trains a stage (its lock file appears)
+        while time.time() < deadline and p.poll() is None:
+            if list((tmp_path / "cache" / "stages").glob("*.lock")):
+                break
+            time.sleep(0.1)
+        assert p.poll() is None, "the run ended before it could be stopped"
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 1 and "interrupted (SIGTERM)" in err, err[-2000:]
+    _, runs = runs_of(tmp_path, "zero_shot")
+    status = {r.info.status for r in runs}
+    assert "RUNNING" not in status and "KILLED" in status, status

@@ -4,6 +4,8 @@ PIP     := .venv/bin/pip
 STAMP   := .venv/.installed
 TORCH   ?= torch==2.13.0
 OUT     ?= $(CURDIR)/outputs
+# the dashboard's port; the links runs print follow the same variable when exported
+UI_PORT ?= $(or $(OCA_BENCH_UI_PORT),5000)
 PYTEST_ARGS ?=
 # pip's configured find-links (a folder of wheels on disk, e.g. the CPU torch), passed to uv
 FIND_LINKS := $(shell python3 -m pip config get global.find-links 2>/dev/null)
@@ -56,7 +58,7 @@ run: install
 
 ui: install
 	.venv/bin/mlflow server --backend-store-uri sqlite:///$(OUT)/mlflow.db \
-	  --default-artifact-root $(OUT)/mlartifacts --host 127.0.0.1 --port 5000
+	  --default-artifact-root $(OUT)/mlartifacts --host 127.0.0.1 --port $(UI_PORT)
 
 bench: install
 	$(PY) -m oca_bench.bench oca

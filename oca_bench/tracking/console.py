@@ -56,7 +56,9 @@ def quiet_libraries() -> None:
         warnings.filterwarnings("ignore", message=pattern)
 
 
-UI = "http://127.0.0.1:5000"  # `make ui`
+# the dashboard `make ui` serves: port OCA_BENCH_UI_PORT (default 5000; `make ui` reads it too)
+UI_PORT = os.environ.get("OCA_BENCH_UI_PORT") or "5000"
+UI = f"http://127.0.0.1:{UI_PORT}"
 WORKFLOW = {"workflowType": "machine_learning"}
 EVAL_FILTER = "tags.\"oca_bench.kind\" = 'eval'"
 EVAL_ORDER = "metrics.`test/RR`"

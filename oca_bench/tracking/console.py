@@ -45,6 +45,8 @@ _WARNINGS = (
     r"The number of training batches \(\d+\) is smaller than the logging interval.*",
     r".*does not have many workers which may be a bottleneck.*",
     r"You requested to overfit but enabled train dataloader shuffling.*",  # debug=overfit
+    # a data root (a local path) is also a valid URI of other sources; ours are local
+    r"The specified dataset source can be interpreted in multiple ways.*",
 )
 
 

@@ -54,6 +54,11 @@ def test_two_processes_give_the_serial_runs_stages_and_records(tmp_path):
     pid = parents[0].info.run_id
     assert all(r.data.tags.get("mlflow.parentRunId") == pid for r in runs if r is not parents[0])
     assert "Matr+Zero-OCA" in par.stdout
+    last = par.stdout.strip().splitlines()[-3]  # then the parent run, where to look
+    assert (
+        last.startswith("zero_shot: 6 cells (3 x 2 seed(s)); 6 stages trained")
+        and "2 process" in last
+    )
 
 
 @pytest.mark.slow
@@ -94,3 +99,27 @@ def test_sigterm_stops_the_workers_and_ends_every_run(tmp_path):
     _, runs = runs_of(tmp_path, "zero_shot")
     status = {r.info.status for r in runs}
     assert "RUNNING" not in status and "KILLED" in status, status
+
+
+def test_summary_line_states_cells_seeds_work_and_time():
+    from types import SimpleNamespace
+
+    from oca_bench.run.experiment import Experiment
+
+    fake = SimpleNamespace(
+        name="zero_shot",
+        cfg=SimpleNamespace(trainer={"processes": 2}),
+        plan=SimpleNamespace(seeds=(0, 1, 2)),
+    )
+    summary = {
+        "cells": {f"c{i}": {} for i in range(36)},
+        "stages_trained": ["a"] * 30,
+        "stages_reused": [],
+        "evaluations_computed": ["e"] * 36,
+        "evaluations_reused": [],
+    }
+    line = Experiment.summary_line(fake, summary, 725.4)
+    assert line == (
+        "zero_shot: 36 cells (12 x 3 seed(s)); 30 stages trained, 0 reused; "
+        "36 evaluations computed, 0 reused; 2 process(es); 12 min 5 s"
+    )

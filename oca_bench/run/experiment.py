@@ -290,12 +290,31 @@ class Experiment:
         t.log_metrics(parent, {**counts, "run/wall_time_s": summary["wall_time_s"], **skipped})
         if not in_sweep:
             summary["table"] = publish_tables(
-                t, parent, self.cfg.experiment.tables, **table_options(self.cfg)
+                t,
+                parent,
+                self.cfg.experiment.tables,
+                **table_options(self.cfg),
+                summary=lambda: self.summary_line(summary, time.time() - t0),
             )
             failed = [n for n, r in results.items() if r["status"] == "failed"]
             if failed:
                 log.warning("%d cell(s) failed: %s", len(failed), ", ".join(failed))
         return summary
+
+    def summary_line(self, summary: dict, seconds: float) -> str:
+        """The run's last line: cells, seeds, stages and evaluations computed or reused, the
+        processes, and the wall time of the whole command (tables included)."""
+        m, s = divmod(round(seconds), 60)
+        processes = int(self.cfg.trainer.get("processes") or 1)
+        cells, seeds = len(summary["cells"]), len(self.plan.seeds)
+        return (
+            f"{self.name}: {cells} cells ({cells // seeds} x {seeds} seed(s)); "
+            f"{len(summary['stages_trained'])} stages trained, "
+            f"{len(summary['stages_reused'])} reused; "
+            f"{len(summary['evaluations_computed'])} evaluations computed, "
+            f"{len(summary['evaluations_reused'])} reused; {processes} process(es); "
+            f"{m} min {s} s"
+        )
 
 
 def _baseline_options(cfg: DictConfig, scale: dict) -> tuple[dict, frozenset]:

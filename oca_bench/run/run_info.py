@@ -91,19 +91,30 @@ def table_options(cfg: DictConfig) -> dict:
 
 
 def publish_tables(
-    tracker: Tracker, parent: str, tables, end: bool = True, metrics=(), p_values: bool = False
+    tracker: Tracker,
+    parent: str,
+    tables,
+    end: bool = True,
+    metrics=(),
+    p_values: bool = False,
+    summary=None,
 ) -> str:
     """The end of a parent run, for the experiment, the sweep and the evaluate command alike:
     regenerate ``tables`` from its runs' records, print them, then :func:`finish_parent`
     (``end``: the run ends FINISHED) and print where to look. Returns the tables' markdown
     ("" when none was regenerated). ``metrics`` / ``p_values``: the printed extras
-    (:func:`oca_bench.report.render.to_markdown`; :func:`table_options`)."""
+    (:func:`oca_bench.report.render.to_markdown`; :func:`table_options`). ``summary``: a
+    callable returning a line printed just before where to look (the command's summary with
+    its wall time, measured then)."""
     from oca_bench.report.tables import regenerate  # the report layer: only when tables are built
 
     text = regenerate(tracker, parent, list(tables), metrics=metrics, p_values=p_values)
     if text:
         print(text)
-    print(finish_parent(tracker, parent, text, end=end))
+    where = finish_parent(tracker, parent, text, end=end)
+    if summary is not None:
+        print(summary())
+    print(where)
     return text
 
 

@@ -27,6 +27,7 @@ A user's own configs (a sixth baseline's ``baseline/<name>.yaml``, an experiment
 
 from __future__ import annotations
 
+import difflib
 import logging
 import sys
 from typing import NoReturn
@@ -56,7 +57,9 @@ def _check_experiment_arg(argv: list[str]) -> None:
                     continue
                 known = known or available("experiment")
                 if name not in known:
-                    _fail(f"unknown experiment {name!r}; known: {', '.join(known)}")
+                    close = difflib.get_close_matches(name, known, n=1)
+                    hint = f"did you mean {close[0]!r}? " if close else ""
+                    _fail(f"unknown experiment {name!r}; {hint}known: {', '.join(known)}")
 
 
 def _config_dir(argv: list[str]) -> str | None:

@@ -297,7 +297,11 @@ def test_the_experiment_name_check_takes_both_spellings(spelling, capsys):
     with pytest.raises(SystemExit) as info:
         _check_experiment_arg([f"{spelling}=zeroshot"])
     assert info.value.code == 2
-    assert capsys.readouterr().err.startswith("error: unknown experiment 'zeroshot'; known: ")
+    err = capsys.readouterr().err
+    assert err.startswith("error: unknown experiment 'zeroshot'; did you mean 'zero_shot'? known: ")
+    with pytest.raises(SystemExit):
+        _check_experiment_arg([f"{spelling}=qqq"])  # nothing close: no suggestion
+    assert capsys.readouterr().err.startswith("error: unknown experiment 'qqq'; known: ")
 
 
 def test_cfg_job_without_plus_shows_no_lone_baseline():

@@ -245,6 +245,18 @@ def paper_tables_for(experiment: str, root: str | Path | None = None) -> list[st
     ]
 
 
+def tables_sweeping(keys, root: str | Path | None = None) -> list[str]:
+    """Names of the ablation tables whose swept parameter (``param.config_key``, e.g.
+    ``oca.T`` -> ``ablation_T``) is one of ``keys``: the tables a sweep by hand over those keys
+    regenerates."""
+    keys = set(keys)
+    return [
+        name
+        for name in list_paper_tables(root)
+        if ((load_paper_table(name, root).get("param") or {}).get("config_key")) in keys
+    ]
+
+
 def baseline_label(baseline: str, default: str | None = None) -> str:
     """A baseline's label, from its adapter class ("ldf_i2p" -> "LDF-I2P (proxy)"); for a name
     no adapter is registered under, ``default`` or the name itself."""

@@ -201,18 +201,22 @@ class MultirunCallback(Callback):
 
     def on_multirun_end(self, config, **kwargs) -> None:
         parent = os.environ.pop(PARENT_ENV, None)
-        os.environ.pop(SWEPT_ENV, None)
+        swept = json.loads(os.environ.pop(SWEPT_ENV, None) or "[]")
         if not parent or config.get("experiment") is None:
             return
+        from oca_bench.report.paper import tables_sweeping
         from oca_bench.run.run_info import publish_tables, table_options
 
+        # an experiment without tables of its own (ablation) swept by hand: the ablation
+        # tables of the parameters it swept (-m oca.T=1,3 -> ablation_T)
+        tables = list(config.experiment.tables) or tables_sweeping(swept)
         tracker = _tracker(config)
         with tracker.lifecycle(parent, failure="table regeneration failed: ", finish=False):
             running = tracker.status(parent) == "RUNNING"  # a failed job already ended it
             publish_tables(
                 tracker,
                 parent,
-                config.experiment.tables,
+                tables,
                 end=running,
                 **table_options(config),
             )

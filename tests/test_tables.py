@@ -143,7 +143,10 @@ def test_cells_intervals_gains_and_verdicts_from_records():
     assert by["matr", "oca", "RR"]["p_holm"] == pytest.approx(oca["RR_gain_p_holm"])
     assert by["matr", "oca", "IR"]["paper_gain"] == pytest.approx(-0.006)
     text = claims_markdown(claims)
-    counts = "1 reproduced, 2 smaller than printed, 1 contradicted, 12 inconclusive"
+    # the 12 claims of the baselines this store lacks are "not run": the counts add up to 16
+    counts = (
+        "1 reproduced, 2 smaller than printed, 1 contradicted, 0 inconclusive, 12 not run of 16"
+    )
     assert counts in text
     assert "**reproduced** (one trained model: training variance not included)" in text
 

@@ -34,7 +34,13 @@ import pandas as pd
 from oca_bench.report import paper as paper_mod
 from oca_bench.report import stats
 from oca_bench.report import verdicts as verdicts_mod
-from oca_bench.tracking.store import ExperimentReader, open_store, store_experiments
+from oca_bench.tracking.store import (
+    ExperimentReader,
+    check_run,
+    open_store,
+    prefer_measurements,
+    store_experiments,
+)
 from oca_bench.tracking.tracker import TAG
 
 VERDICTS = verdicts_mod.VERDICTS  # reproduced, smaller than printed, contradicted, inconclusive
@@ -117,8 +123,12 @@ def _ratio_claims(name: str, spec: dict, df: pd.DataFrame) -> list[dict]:
     return out
 
 
+NOT_RUN = "not run"  # a claim whose cell the run did not evaluate (no verdict can be read)
+COUNTED = (*verdicts_mod.VERDICTS, NOT_RUN)
+
+
 def _item(name: str, spec: dict, b: str, v: str, m: str, paper_gain: float) -> dict:
-    """A claim before it is measured: missing, inconclusive."""
+    """A claim before it is measured: missing, not run."""
     return {
         "table": name,
         "paper_label": spec["paper_label"],
@@ -141,7 +151,7 @@ def _item(name: str, spec: dict, b: str, v: str, m: str, paper_gain: float) -> d
         "pairs": 0,
         "seeds": 0,
         "status": "missing",
-        "verdict": "inconclusive",
+        "verdict": NOT_RUN,
         "note": None,
     }
 
@@ -168,10 +178,19 @@ def _measured(item: dict, r: pd.Series, m: str, kind: str = "_gain") -> None:
     if isinstance(test, str) and test:
         item["test"] = test
     verdict = r.get(f"{m}_verdict")  # None or NaN (pandas' missing string) without one
-    item["verdict"] = verdict if isinstance(verdict, str) and verdict else "inconclusive"
+    item["verdict"] = verdict_of(item["status"], verdict)
     note = r.get("verdict_note")
     item["note"] = note if isinstance(note, str) and note else None
     item["resolves"] = verdicts_mod.resolves(item["mde"], item["paper_gain"])
+
+
+def verdict_of(status, verdict) -> str:
+    """A claim's verdict: ``verdict`` where it is one of :data:`COUNTED`; otherwise "not run"
+    for a cell the run did not evaluate (status "missing"), else "inconclusive" (no verdict
+    could be read: a store from before the verdicts held NaN there)."""
+    if isinstance(verdict, str) and verdict in COUNTED:
+        return verdict
+    return NOT_RUN if status == "missing" else "inconclusive"
 
 
 def _float(v) -> float:
@@ -218,7 +237,7 @@ def claims_markdown(items: list[dict], title: str = "Claims") -> str:
     lines = [
         f"### {title}",
         "",
-        ", ".join(f"{counts.get(v, 0)} {v}" for v in VERDICTS)
+        ", ".join(f"{counts.get(v, 0)} {v}" for v in COUNTED if v != NOT_RUN or counts.get(v))
         + f" of {_claim_count(items)}"
         + (f"; {unresolved} where the test {verdicts_mod.CANNOT_RESOLVE}." if unresolved else "."),
         "",
@@ -247,6 +266,8 @@ def _claim_cells(i: dict, with_q: bool) -> list[str]:
         paper = f"at most {x('paper_gain')}"
     table = i["paper_label"] + (f" ({i['job']})" if i.get("job") else "")  # a sweep's job
     verdict = f"**{i['verdict']}**" + (f" ({i['note']})" if i.get("note") else "")
+    if i.get("check_run"):  # the claim rests on a pipeline check, not a measurement
+        verdict += f" [{i['check_run']} run: checks the pipeline only]"
     cells = [table, i["method"], i["metric"], paper, ours]
     cells += ["—" if math.isnan(p) else f"{p:.3g} ({i['test']})", _p(i.get("p_holm"))]
     cells += [_p(i.get("q"))] if with_q else []
@@ -296,6 +317,14 @@ def summary_text(items: list[dict], sources: list[str]) -> str:
         return "no finished table run with claims in this store\n"
     tested = add_q_values(items)
     text = multiplicity_line(items, tested) + "\n\n"
+    scales = sorted({i["scale"] for i in items if i.get("scale")})
+    if len(scales) > 1:  # never mixed silently
+        text += f"**The experiments ran at different scales ({', '.join(scales)})**: "
+        text += "each claim's run and scale are in the sources below.\n\n"
+    checks = sum(1 for i in items if i.get("check_run"))
+    if checks:
+        text += f"**{checks} of {len(items)} claims rest on pipeline checks** (debug or smoke "
+        text += "runs, marked in their verdict): no finished measurement of their experiment.\n\n"
     text += claims_markdown(items, "The paper's claims, measured")
     return text + "\nFrom " + "; ".join(sources) + ".\n"
 
@@ -308,10 +337,19 @@ def store_claims(uri: str) -> tuple[list[dict], list[str]]:
     sources = []
     for name in store_experiments(client):
         reader = ExperimentReader(client, uri, client.get_experiment_by_name(name))
-        for r in reader.search({TAG + "kind": "table"}, statuses=("FINISHED",)):
+        parents = reader.search({TAG + "kind": "table"}, statuses=("FINISHED",))
+        for r in prefer_measurements(parents):
             got = reader.load_dict(r.info.run_id, "claims.json")
             if got is not None:
+                check = check_run(r)
+                scale = r.data.tags.get(TAG + "scale") or r.data.params.get("scale") or "?"
+                for i in got:
+                    i["verdict"] = verdict_of(i.get("status"), i.get("verdict"))
+                    i["scale"], i["run_id"] = scale, r.info.run_id
+                    if check:
+                        i["check_run"] = check
                 items += got
-                sources.append(f"{name}: run {r.info.run_id}")
+                what = f", a pipeline check ({check})" if check else ""
+                sources.append(f"{name}: run {r.info.run_id} (scale={scale}{what})")
                 break
     return items, sources

@@ -47,6 +47,7 @@ from oca_bench.report.tables import (
 from oca_bench.tracking.store import (
     ExperimentReader,
     StoreError,
+    check_run,
     open_experiment,
     open_store,
     pick_parent,
@@ -140,10 +141,18 @@ def _describe(run, reader: ExperimentReader, tables: list[str]) -> str:
 
     started = dt.datetime.fromtimestamp(run.info.start_time / 1000).strftime("%Y-%m-%d %H:%M")
     name = run.data.tags.get(NAME_TAG, "")
+    check = check_run(run)
+    note = (
+        f"\nnote: run {run.info.run_id} is a pipeline check ({check}): its numbers measure "
+        "nothing; the experiment has no finished measurement (pick one with --run-id)"
+        if check
+        else ""
+    )
     return (
         f"reading parent run {run.info.run_id} ({name!r}, {run.info.status}, started {started}) "
         f"of experiment {reader.experiment_name!r} in {reader.uri}; tables: "
         + (", ".join(tables) or "none")
+        + note
     )
 
 

@@ -944,7 +944,10 @@ def _plots(
                     "hi": r[f"{m}_gain_hi"],
                     "p": r[f"{m}_gain_p"],
                     "paper": printed[0]["paper_gain"] if printed else r[f"{m}_gain_paper"],
-                    "verdict": printed[0]["verdict"] if printed else None,
+                    # "not run" (no cell): no verdict to colour the row by
+                    "verdict": printed[0]["verdict"]
+                    if printed and printed[0]["verdict"] in claims_mod.VERDICTS
+                    else None,
                 }
             )
     if rows:

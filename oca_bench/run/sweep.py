@@ -153,6 +153,7 @@ class MultirunCallback(Callback):
                 TAG + "overrides": " ".join(overrides)[:5000],
                 TAG + "command": " ".join(["python -m oca_bench -m", *overrides])[:5000],
                 TAG + "git": git_revision(),
+                TAG + "scale": str(config.scale.name),
                 TAG + "recipe": config.get("recipe"),  # None: no tag
                 TAG + "debug": config.debug.get("name"),
                 TAG + "debug_note": config.debug.get("note"),

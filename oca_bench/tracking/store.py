@@ -67,13 +67,34 @@ def open_experiment(client, uri: str, name: str) -> ExperimentReader:
     return ExperimentReader(client, uri, exp)
 
 
+def check_run(run) -> str | None:
+    """What makes a parent run a pipeline check rather than a measurement: ``"debug=<name>"``
+    (a ``debug=`` run: shortened training) or ``"scale=smoke"`` (tiny models); None for a
+    measurement. Read from its ``oca_bench.debug`` / ``oca_bench.scale`` tags (a sweep's parent:
+    its ``scale`` param)."""
+    tags, params = run.data.tags, run.data.params
+    if tags.get(TAG + "debug"):
+        return f"debug={tags[TAG + 'debug']}"
+    if (tags.get(TAG + "scale") or params.get("scale")) == "smoke":
+        return "scale=smoke"
+    return None
+
+
+def prefer_measurements(runs: list) -> list:
+    """``runs`` (newest first) with the measurements first and the pipeline checks
+    (:func:`check_run`) after them, each group in its order."""
+    return [r for r in runs if check_run(r) is None] + [r for r in runs if check_run(r)]
+
+
 def pick_parent(reader: ExperimentReader):
     """The newest FINISHED parent (table) run of the experiment that has at least one evaluation
     (a ``kind=eval`` child, or reused evaluations listed in its ``cells/*.json``): a newer
-    parent still RUNNING, FAILED or KILLED, or one without evaluations, is passed over."""
+    parent still RUNNING, FAILED or KILLED, or one without evaluations, is passed over; a
+    measurement is taken before any newer pipeline check (a ``debug=`` or ``scale=smoke`` run,
+    :func:`check_run`), which is picked only where the experiment has nothing else."""
     parents = reader.search({TAG + "kind": "table"})
     with_evals = {r.data.tags.get(PARENT_TAG) for r in reader.search({TAG + "kind": "eval"})}
-    for r in parents:
+    for r in prefer_measurements(parents):
         if r.info.status != "FINISHED":
             continue
         if r.info.run_id in with_evals or reader.list_artifacts(r.info.run_id, "cells"):

@@ -67,3 +67,32 @@ def test_only_a_debug_run_is_used_and_said_on_every_claim(tmp_path, capsys):
     assert "**nan**" not in stdout and "**not run**" in stdout
     assert "not run" in next(x for x in stdout.splitlines() if "reproduced" in x)
     _counts_add_up(stdout)
+
+
+def test_table_and_claims_use_one_paper_gain(tmp_path, capsys):
+    """The paper's gain of a claim is the difference of its printed cells wherever both are
+    printed (Matr+OCA's RR: 0.217 - 0.184 = +0.033, superscript +3 %), in the table's column,
+    the verdict and the claims alike."""
+    from oca_bench.report.claims import printed_gains
+    from oca_bench.report.paper import load_paper_table
+
+    out = tmp_path / "out"
+    t, parent = store(out)
+    tables.regenerate(t, parent, ["zero_shot"], n_boot=100)
+    code, stdout, _ = cli(capsys, "--claims", "--outputs", str(out), "--out", str(tmp_path))
+    assert code == 0
+    import pandas as pd
+
+    got = pd.read_csv(tmp_path / "claims.csv")
+    rr = got[(got["variant"] == "oca") & (got["metric"] == "RR") & (got["baseline"] == "matr")]
+    assert (
+        rr["paper_gain"].iloc[0] == round(0.217 - 0.184, 12)
+        or abs(rr["paper_gain"].iloc[0] - 0.033) < 1e-9
+    )
+    assert printed_gains(load_paper_table("zero_shot"))["matr", "oca", "RR"] == 0.03
+    csv = t.client.download_artifacts(parent, "tables/zero_shot.csv", str(tmp_path / "dl"))
+    table = pd.read_csv(csv)
+    row = table[(table["baseline"] == "matr") & (table["variant"] == "oca")]
+    assert abs(row["RR_gain_paper"].iloc[0] - 0.033) < 1e-9
+    # a claim whose cells are not both printed keeps the superscript (none in Table 5: all are)
+    assert "| Table 5 | Matr+OCA | RR | +0.033 |" in stdout

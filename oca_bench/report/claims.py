@@ -77,6 +77,9 @@ def table_claims(name: str, df: pd.DataFrame) -> list[dict]:
     claims += [(k, math.nan, "+" if g > 0 else "-") for k, g in argued_gains(spec).items()]
     for (b, v, m), paper_gain, sign in claims:
         row = df[(df.get("baseline") == b) & (df.get("variant") == v)]
+        diff = row[f"{m}_gain_paper"].iloc[0] if len(row) and f"{m}_gain_paper" in row else None
+        if sign is None and diff is not None and not stats.is_missing(diff):
+            paper_gain = float(diff)  # tables.paper_gain: the printed cells' difference
         item = _item(name, spec, b, v, m, paper_gain)
         item["paper_sign"] = sign
         if len(row):

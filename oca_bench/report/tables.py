@@ -452,9 +452,25 @@ def _gains(df: pd.DataFrame, stacks: list, metrics, spec: dict, n_boot: int) -> 
         df[c] = v
     argued = set(claims_mod.argued_gains(spec)) - set(claims_mod.printed_gains(spec))
     key = lambda i, m: (df.at[i, "baseline"], df.at[i, "variant"], m)  # noqa: E731
-    claims = {(i, m): printed[key(i, m)] for i, m in found if key(i, m) in printed}
+    # the paper's gain P of a claim: the difference of its two printed cells (the column
+    # M_gain_paper) where both are printed; the printed superscript (rounded) otherwise
+    claims = {
+        (i, m): paper_gain(printed[key(i, m)], df.at[i, f"{m}_gain_paper"], key(i, m) in argued)
+        for i, m in found
+        if key(i, m) in printed
+    }
     signs = {(i, m) for i, m in claims if key(i, m) in argued}
     _set_verdicts(df, _judge(df, found, claims, signs, metrics), metrics)
+
+
+def paper_gain(printed: float, cells_diff: float, argued: bool) -> float:
+    """The one definition of a claim's paper gain, for the tables and the claims alike: the
+    difference of the two printed cells (``cells_diff``, e.g. Matr+OCA's RR 0.217 - Matr+Ref's
+    0.184 = +0.033) where both are printed, else the ``printed`` superscript (+3 % = 0.030: the
+    same difference rounded); an argued claim keeps its sign (+1 / -1)."""
+    if argued or stats.is_missing(cells_diff):
+        return float(printed)
+    return float(cells_diff)
 
 
 def _set_verdicts(df: pd.DataFrame, verdicts: dict, metrics) -> None:

@@ -85,14 +85,10 @@ def test_table_and_claims_use_one_paper_gain(tmp_path, capsys):
 
     got = pd.read_csv(tmp_path / "claims.csv")
     rr = got[(got["variant"] == "oca") & (got["metric"] == "RR") & (got["baseline"] == "matr")]
-    assert (
-        rr["paper_gain"].iloc[0] == round(0.217 - 0.184, 12)
-        or abs(rr["paper_gain"].iloc[0] - 0.033) < 1e-9
-    )
+    assert abs(rr["paper_gain"].iloc[0] - 0.033) < 1e-9  # not the superscript 0.030
     assert printed_gains(load_paper_table("zero_shot"))["matr", "oca", "RR"] == 0.03
     csv = t.client.download_artifacts(parent, "tables/zero_shot.csv", str(tmp_path / "dl"))
     table = pd.read_csv(csv)
     row = table[(table["baseline"] == "matr") & (table["variant"] == "oca")]
     assert abs(row["RR_gain_paper"].iloc[0] - 0.033) < 1e-9
-    # a claim whose cells are not both printed keeps the superscript (none in Table 5: all are)
     assert "| Table 5 | Matr+OCA | RR | +0.033 |" in stdout

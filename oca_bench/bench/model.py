@@ -2,7 +2,10 @@
 
 ``python -m oca_bench.bench model [--steps 20] [--pairs 4] [--threads 1,2] [--paper-pairs 2]
 [--no-paper] [--scale cpu] [--pnp-methods ransac,usac+lm] [--breakdown-reps 3] [--ckpt MODEL.pt]
-[--real-from OUTPUTS]``
+[--real-from OUTPUTS] [--quick]``
+
+``--quick``: the training step and inference only, on 1 thread, no paper part, no evaluation
+breakdown, no OCA share (``--steps 10`` unless given): the model's speed in about a minute.
 
 - scale=cpu, per torch thread count: one training step (forward with GT, losses, backward, the
   LightningModule's optimiser step), median over ``--steps`` steps on two pairs; one
@@ -25,6 +28,16 @@
   on that pair's coarse features; share = OCA layer / forward with OCA. At scale=cpu and at
   scale=paper (480x640, 30k points, 1008 nodes; a few pairs, the last thread count). The OCA
   paper reports 0.132 s (Matr) vs 0.138 s (Matr+OCA) on an RTX 3080.
+- The machine's yardstick, per thread count: a 1024^3 float32 GEMM (``gemm_1024``), timed once
+  before every timed training step and every timed inference (interleaved, so the load of a
+  shared machine hits both alike): its median ms and GFLOP/s. The model's FLOPs per phase
+  (``torch.utils.flop_counter.FlopCounterMode``, one call on the first pair): ``flops`` =
+  {"train_step_gflop" (forward with GT + loss + backward; the optimiser step counts none),
+  "inference_gflop" (``model(batch, compute_gt=False, match=True)``)}; ``gemm_units`` =
+  {"train_step_gemm_ratio" (training step median / GEMM median), "inference_gemm_ratio"
+  (inference + matching median / GEMM median), "train_gflops" / "inference_gflops" (achieved
+  GFLOP/s), "fraction_of_gemm_rate" (the training step's GFLOP/s / the GEMM's),
+  "inference_fraction_of_gemm_rate"}.
 - Times are wall-clock medians; ``*_cpu_ms`` is the process CPU time, which shows how much
   other jobs on a shared machine inflated the wall time (see ``load_avg``).
 
@@ -70,20 +83,97 @@ def _stats(walls: list[float], cpus: list[float]) -> dict:
     }
 
 
-def bench_train(module: I2PLitModule, batches: list[dict], steps: int, warmup: int = 3) -> dict:
+GEMM_N = 1024
+GEMM_GFLOP = 2 * GEMM_N**3 / 1e9
+
+
+class Gemm:
+    """The yardstick: a GEMM_N^3 float32 matrix product, timed on demand (``tick``)."""
+
+    def __init__(self, seed: int = 0):
+        g = torch.Generator().manual_seed(seed)
+        self.a = torch.randn(GEMM_N, GEMM_N, generator=g)
+        self.b = torch.randn(GEMM_N, GEMM_N, generator=g)
+        self.out = torch.empty(GEMM_N, GEMM_N)
+        self.walls: list[float] = []
+        torch.mm(self.a, self.b, out=self.out)  # warm-up
+
+    def tick(self) -> None:
+        _, w, _ = _timed(lambda: torch.mm(self.a, self.b, out=self.out))
+        self.walls.append(w)
+
+    def stats(self) -> dict:
+        ms = median(self.walls)
+        return {
+            "median_ms": round(ms, 3),
+            "min_ms": round(min(self.walls), 3),
+            "gflops": round(GEMM_GFLOP / (ms / 1e3), 2),
+            "n": len(self.walls),
+        }
+
+
+def _train_step(module: I2PLitModule, opt, b: dict) -> None:
+    out = module.model(b, compute_gt=True, match=False)
+    loss = module.model.loss(out, b)["loss"]
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+
+
+def count_flops(module: I2PLitModule, batch: dict) -> dict:
+    """GFLOP of one training step (forward with GT + loss + backward) and of one inference with
+    matching, by ``FlopCounterMode`` (matrix products and convolutions), on ``batch``. The
+    weights are left as they were (the step's gradients are dropped, no optimiser step)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    was_training = module.training
+    module.train()
+    with FlopCounterMode(display=False) as fc:
+        out = module.model(batch, compute_gt=True, match=False)
+        module.model.loss(out, batch)["loss"].backward()
+    train = fc.get_total_flops()
+    module.zero_grad(set_to_none=True)
+    module.eval()
+    with torch.no_grad(), FlopCounterMode(display=False) as fc:
+        module.model(batch, compute_gt=False, match=True)
+    module.train(was_training)
+    return {
+        "train_step_gflop": round(train / 1e9, 4),
+        "inference_gflop": round(fc.get_total_flops() / 1e9, 4),
+    }
+
+
+def gemm_units(train: dict, infer: dict, flops: dict, gemm: dict) -> dict:
+    """The model's phases in units of the GEMM measured alongside (module doc)."""
+    g = gemm["median_ms"]
+    train_gflops = flops["train_step_gflop"] / (train["median_ms"] / 1e3)
+    infer_gflops = flops["inference_gflop"] / (infer["median_ms"] / 1e3)
+    return {
+        "train_step_gemm_ratio": round(train["median_ms"] / g, 3),
+        "inference_gemm_ratio": round(infer["median_ms"] / g, 3),
+        "train_gflops": round(train_gflops, 2),
+        "inference_gflops": round(infer_gflops, 2),
+        "fraction_of_gemm_rate": round(train_gflops / gemm["gflops"], 4),
+        "inference_fraction_of_gemm_rate": round(infer_gflops / gemm["gflops"], 4),
+    }
+
+
+def bench_train(
+    module: I2PLitModule,
+    batches: list[dict],
+    steps: int,
+    warmup: int = 3,
+    gemm: Gemm | None = None,
+) -> dict:
+    """Median training step (forward with GT, loss, backward, optimiser step) over ``steps``
+    steps cycling through ``batches``; ``gemm``: its GEMM is timed before each timed step."""
     opt = module.configure_optimizers()["optimizer"]
     module.train()
-
-    def step(b):
-        out = module.model(b, compute_gt=True, match=False)
-        loss = module.model.loss(out, b)["loss"]
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
     walls, cpus = [], []
     for i in range(warmup + steps):
-        _, w, c = _timed(lambda i=i: step(batches[i % len(batches)]))
+        if gemm is not None and i >= warmup:
+            gemm.tick()
+        _, w, c = _timed(lambda i=i: _train_step(module, opt, batches[i % len(batches)]))
         if i >= warmup:
             walls.append(w)
             cpus.append(c)
@@ -92,13 +182,22 @@ def bench_train(module: I2PLitModule, batches: list[dict], steps: int, warmup: i
 
 @torch.no_grad()
 def bench_inference(
-    module: I2PLitModule, batches: list[dict], iterations: int, reprojection_px: float = 8.0
+    module: I2PLitModule,
+    batches: list[dict],
+    iterations: int,
+    reprojection_px: float = 8.0,
+    gemm: Gemm | None = None,
+    reps: int = 1,
 ) -> dict:
+    """Per pair (``reps`` passes): inference with matching ("model") + PnP-RANSAC ("pnp");
+    ``gemm``: its GEMM is timed before each pair's inference."""
     module.eval()
     module.model(batches[0], compute_gt=False, match=True)  # warm-up
     res = {"model": ([], []), "pnp": ([], []), "total": ([], [])}
     n_corr = []
-    for b in batches:
+    for b in [b for _ in range(reps) for b in batches]:
+        if gemm is not None:
+            gemm.tick()
         out, wm, cm = _timed(lambda b=b: module.model(b, compute_gt=False, match=True))
         pts, uv = out["corr_points"].cpu().numpy(), out["corr_uv"].cpu().numpy()
         K = b["K"].cpu().double().numpy()
@@ -306,9 +405,11 @@ def with_oca(module: I2PLitModule, oca: dict | None) -> I2PLitModule:
 
 def main(argv: list[str]) -> dict:
     ap = argparse.ArgumentParser(prog="python -m oca_bench.bench model")
-    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--steps", type=int, default=None, help="timed training steps (20; quick 10)")
     ap.add_argument("--pairs", type=int, default=4)
-    ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts")
+    ap.add_argument(
+        "--threads", default=None, help="comma-separated torch thread counts (1,2; quick 1)"
+    )
     ap.add_argument("--paper-pairs", type=int, default=2)
     ap.add_argument("--no-paper", action="store_true")
     ap.add_argument("--scale", default="cpu", help="the scale of the training/inference part")
@@ -330,7 +431,18 @@ def main(argv: list[str]) -> dict:
     ap.add_argument("--real-role", default="source", choices=("source", "target"))
     ap.add_argument("--real-variant", default="ref")
     ap.add_argument("--real-pairs", type=int, default=20)
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="training step + inference only (GEMM units, FLOPs), 1 thread, no paper part",
+    )
     args = ap.parse_args(argv)
+    if args.steps is None:
+        args.steps = 10 if args.quick else 20
+    if args.threads is None:
+        args.threads = "1" if args.quick else "1,2"
+    if args.quick:
+        args.no_paper = True
     pnp_methods = [m for m in args.pnp_methods.split(",") if m]
     threads = [int(t) for t in args.threads.split(",") if t]
     torch.manual_seed(0)
@@ -349,21 +461,34 @@ def main(argv: list[str]) -> dict:
             state = torch.load(args.ckpt, map_location="cpu", weights_only=True)
             module.load_state_dict(state.get("state_dict", state))
         ev = cpu_cfg["eval"]
-        results["cpu"][f"threads={t}"] = {
-            "eval_breakdown": bench_eval_breakdown(
+        res: dict = {}
+        if not args.quick:
+            res["eval_breakdown"] = bench_eval_breakdown(
                 module,
                 batches[: args.pairs],
                 ev["pnp_iterations"],
                 ev["pnp_reprojection_px"],
                 pnp_methods,
                 reps=args.breakdown_reps,
-            ),
-            "train_step": bench_train(module, batches[:2], args.steps),
-            "inference_pnp": bench_inference(
-                module, batches[: args.pairs], ev["pnp_iterations"], ev["pnp_reprojection_px"]
-            ),
-            "oca": bench_oca_share(module, with_oca(module, OCA_ON), batches[: args.pairs]),
-        }
+            )
+        res["flops"] = count_flops(module, batches[0])
+        gemm = Gemm()
+        res["train_step"] = bench_train(module, batches[:2], args.steps, gemm=gemm)
+        res["inference_pnp"] = bench_inference(
+            module,
+            batches[: args.pairs],
+            ev["pnp_iterations"],
+            ev["pnp_reprojection_px"],
+            gemm=gemm,
+            reps=max(1, -(-args.steps // args.pairs)),  # about as many as training steps
+        )
+        res["gemm_1024"] = gemm.stats()
+        res["gemm_units"] = gemm_units(
+            res["train_step"], res["inference_pnp"]["model"], res["flops"], res["gemm_1024"]
+        )
+        if not args.quick:
+            res["oca"] = bench_oca_share(module, with_oca(module, OCA_ON), batches[: args.pairs])
+        results["cpu"][f"threads={t}"] = res
     if args.real_from:
         from oca_bench.bench.pnp import load_trained
 
@@ -407,15 +532,29 @@ def main(argv: list[str]) -> dict:
         f"scale={args.scale} ({cpu_cfg['data']['image_hw']}, <= "
         f"{cpu_cfg['data']['max_points']} points)"
     )
-    print(f"{'threads':>8} {'train step ms':>22} {'infer+PnP ms':>22} {'OCA share':>10}")
+    print(
+        f"{'threads':>8} {'train step ms':>22} {'infer+PnP ms':>22} {'OCA share':>10}"
+        f" {'GEMM ms':>8} {'train/GEMM':>10} {'infer/GEMM':>10} {'of GEMM rate':>12}"
+    )
     for key, r in results["cpu"].items():
-        tr, inf, oca = r["train_step"], r["inference_pnp"]["total"], r["oca"]
+        tr, inf, u = r["train_step"], r["inference_pnp"]["total"], r["gemm_units"]
+        oca = f"{r['oca']['oca_share_pct']:>9.2f}%" if "oca" in r else f"{'-':>10}"
         print(
             f"{key.split('=')[1]:>8} {tr['median_ms']:>9.1f} (cpu {tr['median_cpu_ms']:6.1f})"
-            f" {inf['median_ms']:>9.1f} (cpu {inf['median_cpu_ms']:6.1f})"
-            f" {oca['oca_share_pct']:>9.2f}%"
+            f" {inf['median_ms']:>9.1f} (cpu {inf['median_cpu_ms']:6.1f}) {oca}"
+            f" {r['gemm_1024']['median_ms']:>8.1f} {u['train_step_gemm_ratio']:>10.2f}"
+            f" {u['inference_gemm_ratio']:>10.2f} {100 * u['fraction_of_gemm_rate']:>11.1f}%"
         )
-    breakdowns = [(f"synthetic {k}", r["eval_breakdown"]) for k, r in results["cpu"].items()]
+        print(
+            f"{'':>8} GFLOP: train step {r['flops']['train_step_gflop']:.3f}, inference "
+            f"{r['flops']['inference_gflop']:.3f}; achieved {u['train_gflops']:.1f} / "
+            f"{u['inference_gflops']:.1f} GFLOP/s vs GEMM {r['gemm_1024']['gflops']:.1f}"
+        )
+    breakdowns = [
+        (f"synthetic {k}", r["eval_breakdown"])
+        for k, r in results["cpu"].items()
+        if "eval_breakdown" in r
+    ]
     if "real" in results:
         breakdowns += [
             (f"real {results['real']['role']} {k}", r)

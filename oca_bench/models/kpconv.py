@@ -183,9 +183,32 @@ class KPConvBlock(nn.Module):
         return self.act(self.norm(out))
 
 
+class _MaxPool(torch.autograd.Function):
+    """Max over gathered neighbours whose backward scatters (Nq, C) gradients straight to the
+    winning support rows: the same gradient as autograd's max + gather backward (each output
+    entry's gradient goes to its argmax neighbour, summed in the same query order), without
+    the (Nq, H, C) zero-filled intermediate and its scatter."""
+
+    @staticmethod
+    def forward(ctx, s_feats: torch.Tensor, neighbor_indices: torch.Tensor) -> torch.Tensor:
+        values, arg = gather_rows(pad_rows(s_feats, 0.0), neighbor_indices).max(dim=1)
+        ctx.save_for_backward(neighbor_indices.gather(1, arg))  # (Nq, C) winning rows
+        ctx.num_rows = s_feats.shape[0]
+        return values
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        (rows,) = ctx.saved_tensors
+        out = grad.new_zeros(ctx.num_rows + 1, grad.shape[1])
+        out.scatter_add_(0, rows, grad)
+        return out[: ctx.num_rows], None
+
+
 def max_pool(s_feats: torch.Tensor, neighbor_indices: torch.Tensor) -> torch.Tensor:
     """(Ns, C), (Nq, H) padded with Ns -> (Nq, C) max over the neighbours (padding = 0)."""
-    return gather_rows(pad_rows(s_feats, 0.0), neighbor_indices).max(dim=1).values
+    if not (torch.is_grad_enabled() and s_feats.requires_grad):
+        return gather_rows(pad_rows(s_feats, 0.0), neighbor_indices).max(dim=1).values
+    return _MaxPool.apply(s_feats, neighbor_indices)
 
 
 class KPResidualBlock(nn.Module):

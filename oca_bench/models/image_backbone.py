@@ -71,6 +71,17 @@ def _up(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(x, size=size, mode="bilinear", align_corners=True)
 
 
+def conv1x1(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
+    """``conv(x)`` for a 1x1 ``conv`` as a matrix product over the channels of a channels-last
+    ``x`` (a view, no copy), without the convolution backward's slow path when the incoming
+    gradient is not channels-last (the fine map's, read back as (C, H * W) by the losses): ~1.3x
+    faster image backbone forward + backward at scale=cpu. The same sums in another order
+    (GEMM vs oneDNN): the golden's correspondence scores move by <= 3.2e-7 relative. Used for
+    the full-resolution out_proj only: on the lateral 1x1s it moved a gradient norm by 1.6e-5."""
+    w = conv.weight.view(conv.out_channels, conv.in_channels)
+    return F.linear(x.permute(0, 2, 3, 1), w, conv.bias).permute(0, 3, 1, 2)
+
+
 class ImageBackbone(nn.Module):
     """ResNet-FPN with a fine full-resolution output and a coarse 1/8 output."""
 
@@ -118,5 +129,5 @@ class ImageBackbone(nn.Module):
         l3 = self.dec3(self.lat3(e3) + _up(l4, e3.shape[-2:]))
         l2 = self.dec2(self.lat2(e2) + _up(l3, e2.shape[-2:]))
         l1 = self.lat1(e1) + l2
-        fine = self.out_proj(self.dec1(_up(l1, (H, W))))
+        fine = conv1x1(self.out_proj, self.dec1(_up(l1, (H, W))))
         return {"fine": fine, "coarse": l4}

@@ -26,3 +26,19 @@ def test_max_pool_gradient_is_autograds(ties):
     assert torch.equal(out, ref) and torch.equal(g_out, g_ref)
     with torch.no_grad():
         assert torch.equal(max_pool(x, idx), ref)
+
+
+def test_conv1x1_is_the_convolution():
+    from oca_bench.models.image_backbone import conv1x1
+
+    g = torch.Generator().manual_seed(0)
+    conv = torch.nn.Conv2d(16, 32, 1)
+    x = torch.randn(1, 16, 24, 32, generator=g).contiguous(memory_format=torch.channels_last)
+    x.requires_grad_(True)
+    go = torch.randn(1, 32, 24, 32, generator=g)  # a contiguous incoming gradient
+    ref, out = conv(x), conv1x1(conv, x)
+    assert out.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(out, ref, rtol=1e-6, atol=1e-6)
+    params = [x, conv.weight, conv.bias]
+    for a, b in zip(torch.autograd.grad(out, params, go), torch.autograd.grad(ref, params, go)):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)

@@ -70,6 +70,13 @@ def pad_rows(x: torch.Tensor, value: float) -> torch.Tensor:
     return torch.cat([x, x.new_full((1, x.shape[1]), value)], dim=0)
 
 
+def sq_norm3(x: torch.Tensor) -> torch.Tensor:
+    """(..., 3) -> (...) squared norms, ``(x * x).sum(-1)`` with the same sums (x0 + x1) + x2
+    written out: ~5x faster than a reduction over a last dimension of 3."""
+    y = x * x
+    return y[..., 0] + y[..., 1] + y[..., 2]
+
+
 def gather_rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """``x[index]`` for (N, C) x and (Q, H) int64 index -> (Q, H, C); index_select is much
     faster than advanced indexing on CPU, forward and backward."""
@@ -134,7 +141,7 @@ class KPConv(nn.Module):
         rel = rel.reshape(Nq * H, 3)
         # ||rel - k||^2 = |rel|^2 + |k|^2 - 2 rel.k, without an (Nq, H, K, 3) tensor
         sq = rel @ (-2.0 * kp.t())  # (Nq H, K)
-        sq.add_((rel * rel).sum(-1, keepdim=True)).add_((kp * kp).sum(-1))
+        sq.add_(sq_norm3(rel).unsqueeze(-1)).add_((kp * kp).sum(-1))
         w = sq.clamp_(min=0.0).sqrt_().mul_(-1.0 / self.sigma).add_(1.0).clamp_(min=0.0)
         return w.view(Nq, H, -1)
 

@@ -30,6 +30,7 @@ from oca_bench.models.kpconv import (
     UnaryBlock,
     gather_rows,
     pad_rows,
+    sq_norm3,
 )
 
 NUM_STAGES = 4
@@ -51,7 +52,7 @@ def knn_interpolate(
     Nq, Ns = neighbor_indices.shape[0], s_points.shape[0]
     with torch.no_grad():
         nb_points = gather_rows(pad_rows(s_points, PAD_COORD), neighbor_indices)  # (Nq, k, 3)
-        w = 1.0 / (((nb_points - q_points[:, None, :]) ** 2).sum(-1) + eps)  # (Nq, k)
+        w = 1.0 / (sq_norm3(nb_points - q_points[:, None, :]) + eps)  # (Nq, k)
         w = w / w.sum(-1, keepdim=True)
         cols, order = neighbor_indices.sort(dim=1)  # CSR wants sorted columns; padding last
         w = w.gather(1, order)

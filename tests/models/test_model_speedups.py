@@ -42,3 +42,11 @@ def test_conv1x1_is_the_convolution():
     params = [x, conv.weight, conv.bias]
     for a, b in zip(torch.autograd.grad(out, params, go), torch.autograd.grad(ref, params, go)):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_sq_norm3_is_the_reduction():
+    from oca_bench.models.kpconv import sq_norm3
+
+    x = torch.randn(300, 7, 3, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(sq_norm3(x), (x * x).sum(-1))
+    assert torch.equal(sq_norm3(x), (x**2).sum(-1))

@@ -71,6 +71,12 @@ def _up(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(x, size=size, mode="bilinear", align_corners=True)
 
 
+def pixel_rows(feats: torch.Tensor) -> torch.Tensor:
+    """(1, C, H, W) map -> (H W, C) pixel-major rows (row v * W + u): a view, contiguous when
+    the map is channels-last (the image backbone's), so gathering rows copies no map."""
+    return feats[0].permute(1, 2, 0).reshape(-1, feats.shape[1])
+
+
 def conv1x1(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
     """``conv(x)`` for a 1x1 ``conv`` as a matrix product over the channels of a channels-last
     ``x`` (a view, no copy), without the convolution backward's slow path when the incoming

@@ -39,6 +39,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from oca_bench.models.image_backbone import pixel_rows
+from oca_bench.models.kpconv import gather_rows
 from oca_bench.util.determinism import randperm
 
 
@@ -327,8 +329,10 @@ class FinePatchLoss(_FineContrast):
         pts = out["pcd_patch_idx"][gp]  # (M, k), padding N
         pmask = out["pcd_patch_mask"][gp]
         ptc = pts.clamp(max=N - 1)
-        f_img = F.normalize(img_feats_f[0].reshape(C, H * W).t()[pix], dim=-1)  # (M, P, C)
-        f_pcd = F.normalize(pcd_feats_f[ptc], dim=-1)  # (M, k, C)
+        # rows gathered by index_select (backward: index_add, not index_put's accumulate) from
+        # the (H W, C) pixel-major view of the map (a view of a channels-last map, no copy)
+        f_img = F.normalize(gather_rows(pixel_rows(img_feats_f), pix), dim=-1)  # (M, P, C)
+        f_pcd = F.normalize(gather_rows(pcd_feats_f, ptc), dim=-1)  # (M, k, C)
         cos = f_img @ f_pcd.transpose(1, 2)  # (M, P, k)
         with torch.no_grad():
             u, v = (pix % W).to(points.dtype), (pix // W).to(points.dtype)

@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from oca_bench.models.image_backbone import pixel_rows
+
 
 def mutual_topk_mask(score: torch.Tensor, k: int, largest: bool) -> torch.Tensor:
     """(..., R, C) -> bool mask of entries in the top-k of their row AND of their column."""
@@ -83,7 +85,7 @@ def fine_matching(
     """
     C_f, H, W = img_feats_f.shape[1:]
     N = pcd_feats_f.shape[0]
-    img_f = F.normalize(img_feats_f[0].reshape(C_f, H * W).t(), dim=1)  # (HW, C)
+    img_f = F.normalize(pixel_rows(img_feats_f), dim=1)  # (HW, C)
     pcd_f = F.normalize(pcd_feats_f, dim=1)
     pcd_f_pad = torch.cat([pcd_f, pcd_f.new_zeros(1, C_f)], dim=0)
     pix_all, pt_all = [], []

@@ -50,3 +50,16 @@ def test_sq_norm3_is_the_reduction():
     x = torch.randn(300, 7, 3, generator=torch.Generator().manual_seed(1))
     assert torch.equal(sq_norm3(x), (x * x).sum(-1))
     assert torch.equal(sq_norm3(x), (x**2).sum(-1))
+
+
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_pixel_rows_are_the_flattened_map(channels_last):
+    from oca_bench.models.image_backbone import pixel_rows
+
+    x = torch.randn(1, 5, 6, 7, generator=torch.Generator().manual_seed(2))
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    rows = pixel_rows(x)
+    assert torch.equal(rows, x[0].reshape(5, 42).t())
+    assert rows.data_ptr() == x.data_ptr()  # a view, no copy
+    assert rows.is_contiguous() == channels_last

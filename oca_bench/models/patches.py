@@ -177,6 +177,12 @@ def gt_node_correspondences(
     if len(pi_all) == 0:
         return empty
     d2_all = np.linalg.norm(pix_uv[pi_all] - q_uv[qi_all], axis=1)
+    pcd_node_all = node_rows[qi_all]
+    # pixel side, the same at every level: the nearest point of each point patch for every
+    # pixel (a level keeps a pixel or not, so its first entry per key is the level's too)
+    first = _first_per_key(pi_all * Nc + pcd_node_all)
+    first = first[d2_all[first] < radius_2d]
+    ok_pixel, ok_pcd_node = pi_all[first], pcd_node_all[first]
     for level, pl in enumerate(patches_np):
         n_l, p_l = pl.shape
         node_lookup = np.full(H * W, -1, dtype=np.int64)
@@ -185,24 +191,24 @@ def gt_node_correspondences(
         valid_pixels_per_node = np.bincount(node_of_pix[node_of_pix >= 0], minlength=n_l)
         img_node_all = node_of_pix[pi_all]
         at_level = img_node_all >= 0
-        pi, qi, d2 = pi_all[at_level], qi_all[at_level], d2_all[at_level]
-        img_node, pcd_node = img_node_all[at_level], node_rows[qi]
-        if len(pi) == 0:
+        if not at_level.any():
             continue
-        # pixel side: nearest point of each point patch for every pixel
-        sel = _first_per_key(pi * Nc + pcd_node)
-        sel = sel[d2[sel] < radius_2d]
-        keys_i, cnt_i = np.unique(img_node[sel] * Nc + pcd_node[sel], return_counts=True)
+        # per (image node, point node) pair: counts on a dense n_l x Nc grid, row-major
+        a_ok = node_of_pix[ok_pixel]
+        m = a_ok >= 0
+        cnt_i = np.bincount(a_ok[m] * Nc + ok_pcd_node[m], minlength=n_l * Nc)
         # point side: nearest pixel of each image patch for every point
+        qi, d2 = qi_all[at_level], d2_all[at_level]
+        img_node, pcd_node = img_node_all[at_level], pcd_node_all[at_level]
         sel = _first_per_key(qi * n_l + img_node)
         sel = sel[d2[sel] < radius_2d]
-        keys_p, cnt_p = np.unique(img_node[sel] * Nc + pcd_node[sel], return_counts=True)
-        keys, ii, ip = np.intersect1d(keys_i, keys_p, assume_unique=True, return_indices=True)
+        cnt_p = np.bincount(img_node[sel] * Nc + pcd_node[sel], minlength=n_l * Nc)
+        keys = np.flatnonzero((cnt_i > 0) & (cnt_p > 0))  # ascending, as intersect1d's
         a, b = keys // Nc, keys % Nc
         out_img.append(offsets[level] + a)
         out_pcd.append(b)
-        out_oi.append(cnt_i[ii] / valid_pixels_per_node[a])
-        out_op.append(cnt_p[ip] / valid_points_per_node[b])
+        out_oi.append(cnt_i[keys] / valid_pixels_per_node[a])
+        out_op.append(cnt_p[keys] / valid_points_per_node[b])
     if not out_img or sum(len(x) for x in out_img) == 0:
         return empty
     oi = torch.from_numpy(np.concatenate(out_oi)).float().to(device)

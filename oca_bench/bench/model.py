@@ -35,7 +35,8 @@ breakdown, no OCA share (``--steps 10`` unless given): the model's speed in abou
   {"train_step_gflop" (forward with GT + loss + backward; the optimiser step counts none),
   "inference_gflop" (``model(batch, compute_gt=False, match=True)``)}; ``gemm_units`` =
   {"train_step_gemm_ratio" (training step median / GEMM median), "inference_gemm_ratio"
-  (inference + matching median / GEMM median), "train_gflops" / "inference_gflops" (achieved
+  (inference + matching median / GEMM median), the same two in process CPU time
+  ("..._cpu": less inflated on a shared machine), "train_gflops" / "inference_gflops" (achieved
   GFLOP/s), "fraction_of_gemm_rate" (the training step's GFLOP/s / the GEMM's),
   "inference_fraction_of_gemm_rate"}.
 - Times are wall-clock medians; ``*_cpu_ms`` is the process CPU time, which shows how much
@@ -96,17 +97,20 @@ class Gemm:
         self.b = torch.randn(GEMM_N, GEMM_N, generator=g)
         self.out = torch.empty(GEMM_N, GEMM_N)
         self.walls: list[float] = []
+        self.cpus: list[float] = []
         torch.mm(self.a, self.b, out=self.out)  # warm-up
 
     def tick(self) -> None:
-        _, w, _ = _timed(lambda: torch.mm(self.a, self.b, out=self.out))
+        _, w, c = _timed(lambda: torch.mm(self.a, self.b, out=self.out))
         self.walls.append(w)
+        self.cpus.append(c)
 
     def stats(self) -> dict:
         ms = median(self.walls)
         return {
             "median_ms": round(ms, 3),
             "min_ms": round(min(self.walls), 3),
+            "median_cpu_ms": round(median(self.cpus), 3),
             "gflops": round(GEMM_GFLOP / (ms / 1e3), 2),
             "n": len(self.walls),
         }
@@ -151,6 +155,9 @@ def gemm_units(train: dict, infer: dict, flops: dict, gemm: dict) -> dict:
     return {
         "train_step_gemm_ratio": round(train["median_ms"] / g, 3),
         "inference_gemm_ratio": round(infer["median_ms"] / g, 3),
+        # the same in process CPU time: less inflated by other jobs on a shared machine
+        "train_step_gemm_ratio_cpu": round(train["median_cpu_ms"] / gemm["median_cpu_ms"], 3),
+        "inference_gemm_ratio_cpu": round(infer["median_cpu_ms"] / gemm["median_cpu_ms"], 3),
         "train_gflops": round(train_gflops, 2),
         "inference_gflops": round(infer_gflops, 2),
         "fraction_of_gemm_rate": round(train_gflops / gemm["gflops"], 4),

@@ -40,6 +40,8 @@ def test_bench_model_quick_gemm_units(tmp_path, monkeypatch):
         "train_step_gemm_ratio",
         "inference_gemm_ratio",
         "fraction_of_gemm_rate",
+        "train_step_gemm_ratio_cpu",
+        "inference_gemm_ratio_cpu",
         "train_gflops",
         "inference_gflops",
     }

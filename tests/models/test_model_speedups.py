@@ -63,3 +63,40 @@ def test_pixel_rows_are_the_flattened_map(channels_last):
     assert torch.equal(rows, x[0].reshape(5, 42).t())
     assert rows.data_ptr() == x.data_ptr()  # a view, no copy
     assert rows.is_contiguous() == channels_last
+
+
+def _knn_interpolate_masked(s_feats, q_points, s_points, idx, eps=1e-8):
+    """knn_interpolate as it was: the padding entries masked out of the CSR matrix."""
+    from oca_bench.models.kpconv import PAD_COORD
+
+    Nq, Ns = idx.shape[0], s_points.shape[0]
+    with torch.no_grad():
+        nb = gather_rows(pad_rows(s_points, PAD_COORD), idx)
+        w = 1.0 / (((nb - q_points[:, None, :]) ** 2).sum(-1) + eps)
+        w = w / w.sum(-1, keepdim=True)
+        cols, order = idx.sort(dim=1)
+        w = w.gather(1, order)
+        valid = cols < Ns
+        crow = torch.zeros(Nq + 1, dtype=torch.int64)
+        crow[1:] = valid.sum(1).cumsum(0)
+        A = torch.sparse_csr_tensor(crow, cols[valid], w[valid], (Nq, Ns))
+    return A @ s_feats
+
+
+@pytest.mark.filterwarnings("ignore:.*[Ss]parse")
+def test_knn_interpolate_is_the_masked_product():
+    from oca_bench.models.point_backbone import knn_interpolate
+
+    g = torch.Generator().manual_seed(3)
+    Ns, Nq, k, C = 120, 300, 6, 16
+    s_points, q_points = torch.rand(Ns, 3, generator=g), torch.rand(Nq, 3, generator=g)
+    idx = torch.randint(0, Ns, (Nq, k), generator=g)
+    idx[::3, -2:] = Ns  # padding, some rows with two
+    x = torch.randn(Ns, C, generator=g, requires_grad=True)
+    go = torch.randn(Nq, C, generator=g)
+    ref = _knn_interpolate_masked(x, q_points, s_points, idx)
+    out = knn_interpolate(x, q_points, s_points, idx)
+    assert torch.equal(out, ref)
+    (g_ref,) = torch.autograd.grad(ref, x, go)
+    (g_out,) = torch.autograd.grad(out, x, go)
+    assert torch.equal(g_out, g_ref)

@@ -76,6 +76,39 @@ def circle_loss(
     return (terms[0] + terms[1]) / 2 + total
 
 
+EXP_FLOOR = -87.0  # exp() of anything below is < 1.7e-38: denormal or 0, and ~5-10x slower
+
+
+class _MaskedLogSumExp(torch.autograd.Function):
+    """``torch.logsumexp`` (the same steps: amax, infinite maxes set to 0, sum of exp, log, add)
+    with the exponent clamped at ``EXP_FLOOR``: masked (-inf) entries then cost a fast exp of
+    1.6e-38 instead of a slow exp of 0. A row with a finite max sums at least exp(0) = 1, so
+    the clamped terms vanish in its rounding (the same result); a row of -inf only gets ~-84
+    instead of -inf (info_nce leaves such rows out). Backward as torch's: grad * exp(x -
+    result), clamped the same way: entries far below the row's sum get 1.6e-38 * grad instead
+    of 0 (masked entries, whose gradient masked_fill zeroes anyway)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, dim: int) -> torch.Tensor:
+        maxes = x.amax(dim, keepdim=True)
+        maxes.masked_fill_(maxes.abs() == float("inf"), 0.0)
+        out = (x - maxes).clamp_(min=EXP_FLOOR).exp_().sum(dim, keepdim=True)
+        out = out.log_().add_(maxes)
+        ctx.save_for_backward(x, out)
+        ctx.dim = dim
+        return out.squeeze(dim)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        x, out = ctx.saved_tensors
+        return grad.unsqueeze(ctx.dim) * (x - out).clamp_(min=EXP_FLOOR).exp_(), None
+
+
+def masked_logsumexp(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """logsumexp over ``dim`` of logits with -inf for masked entries (``_MaskedLogSumExp``)."""
+    return _MaskedLogSumExp.apply(x, dim)
+
+
 def info_nce(logits: torch.Tensor, pos_mask: torch.Tensor, neg_mask: torch.Tensor) -> torch.Tensor:
     """Symmetric multi-positive InfoNCE on (..., N, M) logits: per row (and per column) with >= 1
     positive, -log(sum_pos exp / sum_(pos | neg) exp); entries neither positive nor negative are
@@ -88,7 +121,7 @@ def info_nce(logits: torch.Tensor, pos_mask: torch.Tensor, neg_mask: torch.Tenso
     for dim in (-1, -2):  # rows, then columns (of every matrix of a batch)
         valid = pos_mask.any(dim) & neg_mask.any(dim)
         if bool(valid.any()):
-            row = torch.logsumexp(masked, dim=dim) - torch.logsumexp(pos_only, dim=dim)
+            row = masked_logsumexp(masked, dim) - masked_logsumexp(pos_only, dim)
             terms.append(row[valid].mean())
         else:
             terms.append(total)

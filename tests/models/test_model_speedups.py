@@ -100,3 +100,41 @@ def test_knn_interpolate_is_the_masked_product():
     (g_ref,) = torch.autograd.grad(ref, x, go)
     (g_out,) = torch.autograd.grad(out, x, go)
     assert torch.equal(g_out, g_ref)
+
+
+def _info_nce_torch(logits, pos_mask, neg_mask):
+    """info_nce as it was, on torch.logsumexp."""
+    keep = pos_mask | neg_mask
+    masked = logits.masked_fill(~keep, float("-inf"))
+    pos_only = logits.masked_fill(~pos_mask, float("-inf"))
+    terms = []
+    for dim in (-1, -2):
+        valid = pos_mask.any(dim) & neg_mask.any(dim)
+        row = torch.logsumexp(masked, dim=dim) - torch.logsumexp(pos_only, dim=dim)
+        terms.append(row[valid].mean())
+    return (terms[0] + terms[1]) / 2 + logits.sum() * 0.0
+
+
+@pytest.mark.parametrize("temperature", [0.05, 0.01])
+def test_info_nce_is_torch_logsumexps(temperature):
+    from oca_bench.models.losses import info_nce, masked_logsumexp
+
+    g = torch.Generator().manual_seed(4)
+    cos = (torch.rand(16, 25, 32, generator=g) * 2 - 1).requires_grad_(True)
+    pos = torch.rand(16, 25, 32, generator=g) < 0.05
+    neg = (torch.rand(16, 25, 32, generator=g) < 0.6) & ~pos
+    pos[0], neg[0] = False, False  # a matrix without positives or negatives: rows of -inf
+    ref = _info_nce_torch(cos / temperature, pos, neg)
+    out = info_nce(cos / temperature, pos, neg)
+    assert torch.equal(out, ref)
+    (g_ref,) = torch.autograd.grad(ref, cos)
+    (g_out,) = torch.autograd.grad(out, cos)
+    torch.testing.assert_close(g_out, g_ref, rtol=0, atol=1e-30)  # equal up to ~1e-38 terms
+    x = torch.randn(5, 7, generator=g)
+    x[1] = float("-inf")
+    x[2, :3] = float("-inf")
+    for dim in (0, 1):
+        want = torch.logsumexp(x, dim)
+        got = masked_logsumexp(x, dim)
+        finite = torch.isfinite(want)
+        assert torch.equal(got[finite], want[finite]) and (got[~finite] < -80).all()

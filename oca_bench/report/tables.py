@@ -40,6 +40,7 @@ from oca_bench.report import derived, stats
 from oca_bench.report import paper as paper_mod
 from oca_bench.report import verdicts as verdicts_mod
 from oca_bench.tracking.names import parse_overrides, swept_label
+from oca_bench.tracking.store import check_of
 from oca_bench.tracking.tracker import PARENT_TAG, TAG, Tracker
 
 log = logging.getLogger(__name__)
@@ -775,7 +776,8 @@ def build_tables(
         (dest / "tables" / f"{name}.md").write_text(md)
         csv = render.csv_frame(name, df)
         (dest / "tables" / f"{name}.csv").write_text(csv.to_csv(index=False))
-        (dest / "tables" / f"{name}.tex").write_text(render.to_latex(name, df))
+        tex = render.to_latex(name, df, check=check_of(parent_tags))
+        (dest / "tables" / f"{name}.tex").write_text(tex)
         _table_json(csv, dest / "tables" / f"{name}.json")
         if not pairs.empty:
             sel = pairs[derived.holds(spec, pairs)] if spec.get("target") else pairs

@@ -72,10 +72,14 @@ def check_run(run) -> str | None:
     (a ``debug=`` run: shortened training) or ``"scale=smoke"`` (tiny models); None for a
     measurement. Read from its ``oca_bench.debug`` / ``oca_bench.scale`` tags (a sweep's parent:
     its ``scale`` param)."""
-    tags, params = run.data.tags, run.data.params
+    return check_of(run.data.tags, run.data.params)
+
+
+def check_of(tags: dict, params: dict | None = None) -> str | None:
+    """:func:`check_run` from a parent run's ``tags`` (and ``params``)."""
     if tags.get(TAG + "debug"):
         return f"debug={tags[TAG + 'debug']}"
-    if (tags.get(TAG + "scale") or params.get("scale")) == "smoke":
+    if (tags.get(TAG + "scale") or (params or {}).get("scale")) == "smoke":
         return "scale=smoke"
     return None
 

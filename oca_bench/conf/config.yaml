@@ -17,6 +17,9 @@ defaults:
   - debug: none             # debug=fdr | limit | overfit shorten the training (conf/debug/)
 
 seed: 7351
+# labels of this command's runs (tags=[dev,first_try]): every run it opens gets the MLflow tag
+# oca_bench.tags = "dev,first_try"; they change no key, run name or param
+tags: []
 # Set by the experiment files (conf/experiment/); `python -m oca_bench` without one exits with a
 # clear message. `targets` (name -> data config) are added by the experiments that test on other
 # datasets; `source` is the training dataset (synthetic 7-Scenes-like scenes by default).

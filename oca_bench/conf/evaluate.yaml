@@ -15,6 +15,9 @@ defaults:
   - _self_
 
 seed: 7351
+# labels of this command's runs (tags=[dev,first_try]): every run it opens gets the MLflow tag
+# oca_bench.tags = "dev,first_try"; they change no key, run name or param
+tags: []
 # What to evaluate: a stage key of <paths.cache>/stages, an MLflow train run id (its
 # oca_bench.checkpoint tag) or a path to a model.pt (a stage's, or a foreign checkpoint's).
 ckpt_path: ???

@@ -653,6 +653,7 @@ class RunModel(Open):
     sections it reads are :meth:`data_nodes`'s."""
 
     seed: Int(ge=0) = Field(description="the run's seed")
+    tags: Items(str) = Field(default=[], description="labels of the command's runs")
     paths: PathsModel
     cache: CacheModel
     tracking: TrackingModel

@@ -431,6 +431,7 @@ def run_evaluate(cfg: DictConfig) -> dict:
         "nothing trained: one parent run per call with the table, one eval run per variant "
         "and target.",
     )
+    tracker.label_runs(cfg.get("tags"))
     overlays = int(cfg.tracking.overlay_pairs)
     tags = {
         TAG + "ckpt_path": ref,
@@ -479,7 +480,7 @@ def _run(cfg, plan, data, tracker, evaluator, stage, checkpoint, tags, t0) -> di
     tracker.close_stale_runs()
     parent = tracker.parent_for_invocation(name, key, parent_tags)
     with sigterm_interrupts(), tracker.lifecycle(parent, finish=False, name_interrupt=True):
-        params = {f"override.{param_key(k)}": v for k, v in overrides}
+        params = {f"override.{param_key(k)}": v for k, v in overrides if k.lstrip("+~") != "tags"}
         settings = {
             "scale": plan.scale["name"],
             "protocol": plan.protocol,

@@ -145,6 +145,7 @@ class Experiment:
         self.evaluator = Evaluator(
             self.plan, self.data, self.tracker, self.make_module, self.trainer_kwargs, self.config
         )
+        self.tracker.label_runs(cfg.get("tags"))
         apply_trainer_settings(trainer)
 
     def make_module(self, stage_cfg: dict, oca: dict | None):
@@ -183,7 +184,7 @@ class Experiment:
             TAG + "debug": self.cfg.debug.get("name"),  # debug=fdr|limit|overfit; None: no tag
             TAG + "debug_note": self.cfg.debug.get("note"),
         }
-        c = {k: v for k, v in self.config.items() if k != "hydra"}
+        c = {k: v for k, v in self.config.items() if k not in ("hydra", "tags")}
         key = content_key({"cfg": c, "cells": [str(x) for x in self.cells]})  # this invocation's
         self.tracker.close_stale_runs()  # what a killed earlier command left RUNNING
         sweep_parent = sweep_parent_run()
@@ -198,7 +199,11 @@ class Experiment:
             self.tracker.lifecycle(parent, finish=False, name_interrupt=True),
         ):
             if not sweep_parent:
-                params = {f"override.{param_key(k)}": v for k, v in overrides}
+                params = {
+                    f"override.{param_key(k)}": v
+                    for k, v in overrides
+                    if k.lstrip("+~") != "tags"  # labels: tags, not params
+                }
                 self.tracker.log_new_params(parent, {**params, **parent_settings(self.cfg)})
             return self._run(parent, sweep_parent is not None, t0)
 

@@ -108,12 +108,14 @@ def command_line(module: str = "oca_bench") -> str | None:
 
 
 def _tracker(config, description: str | None = None) -> Tracker:
-    return Tracker(
+    tracker = Tracker(
         config.tracking.uri,
         config.tracking.artifact_root,
         str(config.experiment.name),
         description=description,
     )
+    tracker.label_runs(config.get("tags"))
+    return tracker
 
 
 def param_key(key: str) -> str:
@@ -165,7 +167,7 @@ class MultirunCallback(Callback):
         (sweep_dir / PARENT_FILE).write_text(
             json.dumps({"run_id": parent, "uri": tracker.uri, "swept": list(swept)})
         )
-        params = {f"override.{param_key(k)}": v for k, v, _ in given}
+        params = {f"override.{param_key(k)}": v for k, v, _ in given if k.lstrip("+~") != "tags"}
         params.update({f"sweep.{param_key(k)}": v for k, v, _ in from_file})
         settings = parent_settings(config)
         settings.update({k: v for k, v in swept.items() if k in settings})  # the grid, not 3

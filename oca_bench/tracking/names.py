@@ -9,6 +9,7 @@ from __future__ import annotations
 # not what it computes (the Trainer arguments that change training or testing are named)
 _UNNAMED = (
     "experiment",
+    "tags",
     "scale",
     "seed",
     "experiment.seeds",

@@ -270,6 +270,7 @@ class Tracker:
                 "(MLflow >= 3.13 refuses the file store)"
             )
         self.uri = uri
+        self.extra_tags: dict[str, str] = {}  # on every run this tracker creates (tags=[...])
         self.artifact_root = Path(artifact_root).resolve()
         self.experiment_name = experiment_name
         db = sqlite_path(uri)
@@ -305,11 +306,17 @@ class Tracker:
 
     # ------------------------------------------------------------------ runs
 
+    def label_runs(self, labels) -> None:
+        """Every run this tracker creates from now on gets ``oca_bench.tags`` = the
+        comma-joined ``labels`` (the config's ``tags``; none: no tag)."""
+        labels = [str(x) for x in labels or []]
+        self.extra_tags = {TAG + "tags": ",".join(labels)} if labels else {}
+
     def create_run(self, name: str, tags: dict[str, Any], parent_id: str | None = None) -> str:
         """A new run named ``name`` with ``tags`` (None values dropped), MLflow's source fields
         (:func:`source_tags`), the short aliases of its long tags (:data:`SHORT_TAGS`), this
         process's host and pid, and ``mlflow.parentRunId`` where ``parent_id`` is given."""
-        tags = {k: str(v) for k, v in tags.items() if v is not None}
+        tags = {k: str(v) for k, v in {**self.extra_tags, **tags}.items() if v is not None}
         tags = {**source_tags(), **short_aliases(tags), **tags}
         tags[NAME_TAG] = name
         tags[HOST_TAG], tags[PID_TAG] = HOST, str(os.getpid())

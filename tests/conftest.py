@@ -37,3 +37,197 @@ def _signal_handlers_restored():
             signal.signal(s, handler)
     if signal.pthread_sigmask(signal.SIG_BLOCK, []) != mask:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+# ---------------------------------------------------------------------------- shared set-up
+# Two costs every end-to-end test paid again, cut once per process (each xdist worker); neither
+# changes a byte a test reads.
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _new_mlflow_stores_from_a_template(tmp_path_factory):
+    """A new SQLite MLflow store gets its tables by copying a store made once per process by
+    MLflow's own initialisation (create_all + every Alembic migration, 3-6 s a store on this
+    machine) instead of migrating again (0.1 s). Only an empty database is copied over (no
+    table at all); anything else (an old schema, a corrupt file) meets MLflow's own code. The
+    default experiment is still made by MLflow afterwards, in each store."""
+    import sqlite3
+
+    import mlflow.store.db.utils as dbu
+    import sqlalchemy
+
+    original = dbu._initialize_tables
+    template: list[Path] = []
+
+    def initialize(engine):
+        db = engine.url.database
+        if engine.url.get_backend_name() != "sqlite" or not db or db == ":memory:":
+            return original(engine)
+        if sqlalchemy.inspect(engine).get_table_names():
+            return original(engine)
+        if not template:
+            path = tmp_path_factory.mktemp("mlflow_template") / "mlflow.db"
+            made = sqlalchemy.create_engine(f"sqlite:///{path}")
+            original(made)
+            made.dispose()
+            template.append(path)
+        engine.dispose()
+        src, dst = sqlite3.connect(template[0]), sqlite3.connect(db)
+        try:
+            src.backup(dst)
+        finally:
+            src.close()
+            dst.close()
+
+    dbu._initialize_tables = initialize
+    yield
+    dbu._initialize_tables = original
+
+
+class _GeneratedOnce:
+    """``oca_bench.data.synthetic.cache``'s view of the generator module: ``generate`` with
+    the same parameters writes a copy of what the first such call of this process wrote (the
+    generator is deterministic: tests/data/test_synthetic.py checks that by calling the module
+    itself, which stays untouched); everything else is the module's. A test that replaced
+    ``generator.generate`` (monkeypatch) gets its replacement, uncached."""
+
+    def __init__(self, module, store: Path):
+        self._module, self._store = module, store
+        self._original = module.generate
+        self._done: dict[str, tuple[Path, dict]] = {}
+
+    def __getattr__(self, name):
+        return getattr(self._module, name)
+
+    def generate(self, root, fmt, *args, **kwargs):
+        import copy
+        import inspect
+        import json
+        import shutil
+
+        real = self._module.generate
+        if real is not self._original:
+            return real(root, fmt, *args, **kwargs)
+        bound = inspect.signature(real).bind(root, fmt, *args, **kwargs)
+        bound.apply_defaults()
+        params = {k: v for k, v in bound.arguments.items() if k != "root"}
+        domain = params["domain"]
+        key = json.dumps(
+            [self._module.generator_identity(domain), params], sort_keys=True, default=list
+        )
+        if key in self._done:
+            first, summary = self._done[key]
+            shutil.copytree(first, root, symlinks=True)
+            return copy.deepcopy(summary)
+        summary = real(root, fmt, *args, **kwargs)
+        first = self._store / str(len(self._done))
+        shutil.copytree(root, first, symlinks=True)
+        self._done[key] = (first, copy.deepcopy(summary))
+        return summary
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _synthetic_datasets_generated_once(tmp_path_factory):
+    """The experiments' generated datasets (``ensure_synthetic``, into each test's outputs
+    folder) are generated once per parameter set and process, then copied: see
+    :class:`_GeneratedOnce`."""
+    from oca_bench.data.synthetic import cache, generator
+
+    cache.generator = _GeneratedOnce(generator, tmp_path_factory.mktemp("generated_once"))
+    yield
+    cache.generator = generator
+
+
+@pytest.fixture(scope="session")
+def ablation_sweep(tmp_path_factory):
+    """``python -m oca_bench +experiment=ablation -m oca.T=1,2 experiment.tables=[ablation_T]``
+    at scale=smoke (in this process), once: (outputs folder, its CompletedProcess). Shared
+    read-only by tests/test_experiment.py (training) and tests/test_dashboard.py (what the UI
+    shows), which run on one xdist worker for it (:data:`_SHARED`)."""
+    from e2e_utils import cli_inproc
+
+    out = tmp_path_factory.mktemp("ablation_sweep")
+    args = ["+experiment=ablation", "-m", "oca.T=1,2", "experiment.tables=[ablation_T]"]
+    r = cli_inproc(args, out)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return out, r
+
+
+@pytest.fixture(scope="session")
+def standard_matr_base(tmp_path_factory):
+    """``+experiment=standard experiment.baselines=[matr] experiment.variants=[base]`` at
+    scale=smoke (run_experiment in this process), once: (outputs folder, summary). Never
+    written into: tests/test_integrity.py and tests/test_evaluate.py each work on a copy of the
+    folder (a copied outputs folder reuses everything, tests/test_history.py), and run on one
+    xdist worker for it (:data:`_SHARED`)."""
+    from e2e_utils import FAST, compose_cfg
+
+    from oca_bench.run.experiment import run_experiment
+
+    out = tmp_path_factory.mktemp("standard_matr_base") / "out"
+    args = ["+experiment=standard", "experiment.baselines=[matr]", "experiment.variants=[base]"]
+    summary = run_experiment(compose_cfg([*args, f"paths.outputs={out}", *FAST]))
+    assert summary["cells"]["matr@seven_scenes"]["status"] == "finished", summary["cells"]
+    return out, summary
+
+
+# ---------------------------------------------------------------------------- xdist order
+# `make test` runs pytest-xdist with --dist loadgroup (pyproject.toml): the tests of a module
+# that share a module-scoped fixture (a smoke experiment trained once, a store) go to one worker
+# as one group, so the fixture is built once, not once per worker; every other test is sent on
+# its own. Groups and tests start longest first (the estimates below) so that no long one starts
+# last while the other worker idles.
+
+# seconds a module's default tests took (2 workers, loaded 2-core machine, commit 4840ba6): only
+# their order matters; a module not named here is short and keeps its place after these
+_COST = {
+    "test_experiment.py": 490,
+    "test_integrity.py": 200,
+    "test_dashboard.py": 150,
+    "test_reproducible.py": 130,
+    "test_tables_cli.py": 125,
+    "test_evaluate.py": 125,
+    "test_code_identity.py": 100,
+    "test_wheel.py": 91,
+    "test_conventions.py": 90,
+    "test_validation.py": 85,
+    "test_extending.py": 82,
+    "test_targets.py": 80,
+    "test_propagation_methods.py": 77,
+    "test_mlflow_fields.py": 66,
+    "test_stats_calibration.py": 53,
+    "test_matr_pkl_table.py": 52,
+    "test_bad_input.py": 50,
+    "test_derived_tables.py": 48,
+    "test_seeds.py": 47,
+    "test_learning.py": 35,
+    "test_render_metrics.py": 35,
+    "test_point_pyramid.py": 26,
+    "test_sweep_tables.py": 21,
+    "test_progress.py": 21,
+    "test_failure_textureless.py": 20,
+    "test_history.py": 16,
+}
+
+
+# session fixtures that tests of several modules share: their tests form one group
+_SHARED = ("ablation_sweep", "standard_matr_base")
+
+
+def _shares_a_module_fixture(item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    return info is not None and any(
+        d.scope in ("module", "class", "package")
+        for defs in info.name2fixturedefs.values()
+        for d in defs
+    )
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        shared = [f for f in _SHARED if f in getattr(item, "fixturenames", ())]
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(shared[0]))
+        elif _shares_a_module_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
+    items.sort(key=lambda item: -_COST.get(Path(str(item.fspath)).name, 0))  # stable

@@ -1,9 +1,15 @@
 """Helpers for the end-to-end tests: compose a config, run the CLI, read the MLflow store."""
 
+import contextlib
+import io
+import logging
 import os
+import runpy
 import signal
 import subprocess
 import sys
+import traceback
+import warnings
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
@@ -36,6 +42,70 @@ def cli(args, out, timeout=900, **kw):
     cmd = [sys.executable, "-m", "oca_bench", *args, f"paths.outputs={out}", *FAST]
     return subprocess.run(
         cmd, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=REPO_ROOT, **kw
+    )
+
+
+def cli_inproc(args, out, module: str = "oca_bench", fast: bool = True):
+    """``cli`` in this process: ``python -m <module> *args paths.outputs=out *FAST`` through
+    the same entry (:func:`runpy.run_module` of the module as ``__main__``, as ``-m`` does),
+    its stdout and stderr captured and its exit status returned, as a
+    :class:`subprocess.CompletedProcess`. It saves the several seconds each new interpreter
+    spends importing torch, Lightning and MLflow; keep :func:`cli` where the process boundary
+    is what a test checks (signals, exit within seconds, a wheel, another directory).
+
+    Hydra's global state is cleared before and after; the recorded interrupts of
+    :mod:`oca_bench.util.interrupts` are cleared before (a fresh process has none); warnings
+    are ignored (``PYTHONWARNINGS=ignore`` of :data:`ENV`); log handlers made before the call
+    that write to this process's stdout / stderr (Lightning's, made at import) write into the
+    captured streams meanwhile, so the console a test reads is the command's whole console.
+    ``fast=False`` leaves out :data:`FAST` and ``paths.outputs`` (``out=None``: no outputs)."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    from oca_bench.util import interrupts
+
+    argv = [*args, *([f"paths.outputs={out}"] if out is not None else []), *(FAST if fast else [])]
+    stdout, stderr = io.StringIO(), io.StringIO()
+    swap = {id(s): t for s, t in ((sys.stdout, stdout), (sys.stderr, stderr))}
+    swap.update({id(sys.__stdout__): stdout, id(sys.__stderr__): stderr})
+    handlers = [
+        h
+        for lg in [logging.getLogger(), *logging.Logger.manager.loggerDict.values()]
+        for h in getattr(lg, "handlers", [])
+        if type(h) is logging.StreamHandler and id(h.stream) in swap
+    ]
+    before = {h: h.stream for h in handlers}
+    saved_argv, cwd = sys.argv[:], os.getcwd()
+    GlobalHydra.instance().clear()
+    interrupts._received.clear()
+    code = 0
+    try:
+        for h in handlers:
+            h.setStream(swap[id(h.stream)])
+        sys.argv = [module, *argv]
+        os.chdir(REPO_ROOT)
+        with (
+            contextlib.redirect_stdout(stdout),
+            contextlib.redirect_stderr(stderr),
+            warnings.catch_warnings(),
+        ):
+            warnings.simplefilter("ignore")
+            try:
+                runpy.run_module(module, run_name="__main__", alter_sys=True)
+            except SystemExit as e:
+                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+                if e.code is not None and not isinstance(e.code, int):
+                    print(e.code, file=sys.stderr)
+            except Exception:  # what the interpreter does with an uncaught exception
+                traceback.print_exc()
+                code = 1
+    finally:
+        for h, s in before.items():
+            h.setStream(s)
+        sys.argv = saved_argv
+        os.chdir(cwd)
+        GlobalHydra.instance().clear()
+    return subprocess.CompletedProcess(
+        [sys.executable, "-m", module, *argv], code, stdout.getvalue(), stderr.getvalue()
     )
 
 

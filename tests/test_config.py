@@ -1,14 +1,12 @@
 """Every experiment config composes (Hydra compose API), and the CLI's guard rails work."""
 
-import subprocess
-import sys
-
 import pytest
+from e2e_utils import cli_inproc
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
-from oca_bench import CONF_DIR, PAPER_DIR, REPO_ROOT
+from oca_bench import CONF_DIR, PAPER_DIR
 from oca_bench.config.options import available
 from oca_bench.run.experiment import Experiment
 
@@ -185,20 +183,14 @@ def test_fine_tuning_chain_appends_a_target_stage(tmp_path):
 
 
 def test_cli_without_or_with_unknown_experiment_exits_clearly(tmp_path):
-    run = [sys.executable, "-m", "oca_bench", f"paths.outputs={tmp_path}"]
-    r = subprocess.run(run, capture_output=True, text=True, cwd=REPO_ROOT, timeout=120)
+    r = cli_inproc([], tmp_path, fast=False)
     assert r.returncode == 2 and "no experiment given" in r.stderr and "zero_shot" in r.stderr
-    r = subprocess.run(run + ["+experiment=zeroshot"], capture_output=True, text=True, timeout=120)
+    r = cli_inproc(["+experiment=zeroshot"], tmp_path, fast=False)
     assert r.returncode == 2 and "unknown experiment 'zeroshot'" in r.stderr
 
 
 def test_cli_prints_the_config():
-    r = subprocess.run(
-        [sys.executable, "-m", "oca_bench", "+experiment=zero_shot", "--cfg", "job"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    r = cli_inproc(["+experiment=zero_shot", "--cfg", "job"], None, fast=False)
     assert r.returncode == 0, r.stderr
     assert "name: zero_shot" in r.stdout and "scannet_like" in r.stdout
 
@@ -335,10 +327,8 @@ def test_no_oc_select_fallback_in_the_configs():
     [("cpu", "matr", "0.0001", "0.75"), ("paper", "cpu_fast", "0.0006", "0.6")],
 )
 def test_cli_overrides_the_scales_recipe(scale, recipe, lr, fine_threshold):
-    cmd = [sys.executable, "-m", "oca_bench", "+experiment=standard", f"scale={scale}"]
-    r = subprocess.run(
-        [*cmd, f"recipe={recipe}", "--cfg", "job"], capture_output=True, text=True, timeout=120
-    )
+    args = ["+experiment=standard", f"scale={scale}", f"recipe={recipe}", "--cfg", "job"]
+    r = cli_inproc(args, None, fast=False)
     assert r.returncode == 0, r.stderr
     assert f"recipe: {recipe}\n" in r.stdout and f"  name: {scale}\n" in r.stdout
     assert f"    lr: {lr}\n" in r.stdout and f"    fine_threshold: {fine_threshold}\n" in r.stdout

@@ -5,18 +5,17 @@ pass through (and enter the stage keys where they change the training), the debu
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import sys
 import time
 
 import pytest
 import yaml
+from e2e_utils import cli_inproc
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
-from oca_bench import CONF_DIR, REPO_ROOT
+from oca_bench import CONF_DIR
 from oca_bench.config.options import UsageError, available, plain
 from oca_bench.config.preflight import check_command_line, experiment_spelling
 from oca_bench.config.schema import validate
@@ -29,7 +28,6 @@ from oca_bench.config.trainer import (
 from oca_bench.run.chain import EVAL_TRAINER_ARGS, STAGE_TRAINER_ARGS, without_code
 from oca_bench.util.keys import content_key
 
-CLI = [sys.executable, "-m", "oca_bench"]
 SMOKE = ["+experiment=standard", "scale=smoke"]
 # every stage key of `+experiment=standard scale=smoke` before the Trainer arguments passed
 # through (computed at commit 0aa6393 with this test's _stage_digest): no override, no new key
@@ -74,10 +72,9 @@ def _stage_digest(keys) -> str:
     return content_key(sorted((c, stages) for c, (stages, _) in keys.items()))
 
 
-def _run(args, timeout=120, **kw):
-    return subprocess.run(
-        [*CLI, *args], capture_output=True, text=True, cwd=REPO_ROOT, timeout=timeout, **kw
-    )
+def _run(args):
+    """``python -m oca_bench *args`` in this process (:func:`e2e_utils.cli_inproc`)."""
+    return cli_inproc(args, None, fast=False)
 
 
 # ---------------------------------------------------------------------------- Trainer arguments
@@ -252,9 +249,7 @@ def test_debug_fdr_runs_one_baseline_in_seconds(tmp_path):
             "experiment.baselines=[matr]",
             "experiment.variants=[base]",
             f"paths.outputs={tmp_path}",
-        ],
-        timeout=300,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        ]
     )
     assert r.returncode == 0, r.stderr[-3000:]
     assert time.time() - t0 < 120

@@ -8,7 +8,7 @@ import subprocess
 from urllib.parse import parse_qs, urlsplit
 
 import pytest
-from e2e_utils import FAST, cli, compose_cfg, runs_of
+from e2e_utils import FAST, compose_cfg, runs_of
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
@@ -48,11 +48,10 @@ def _view(client, experiment_id: str, url: str) -> dict:
 
 
 @pytest.fixture(scope="module")
-def sweep(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sweep")
-    r = cli(["+experiment=ablation", "-m", "oca.T=1,2", "experiment.tables=[ablation_T]"], out)
-    assert r.returncode == 0, r.stderr[-3000:]
-    return out, r
+def sweep(ablation_sweep):
+    """``+experiment=ablation -m oca.T=1,2 experiment.tables=[ablation_T]`` (conftest.py),
+    shared with tests/test_experiment.py."""
+    return ablation_sweep
 
 
 def test_sweep_experiment_parent_and_names(sweep):

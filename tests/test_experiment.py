@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from e2e_utils import ENV, FAST, cli, compose_cfg, runs_of
+from e2e_utils import ENV, FAST, cli_inproc, compose_cfg, runs_of
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
@@ -105,30 +105,12 @@ def test_rerun_reuses_everything_and_tables_cli_rebuilds(zero_shot):
     assert all(r["status"] == "reused" for r in again["cells"].values())
     _, evals = runs_of(out, "zero_shot", "eval")
     assert len(evals) == 12  # nothing duplicated
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oca_bench.tables",
-            "--experiment",
-            "zero_shot",
-            "--outputs",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=ENV,
-    )
+    tables = ["--experiment", "zero_shot", "--outputs", str(out)]
+    r = cli_inproc(tables, None, module="oca_bench.tables", fast=False)
     assert r.returncode == 0, r.stderr
     assert "Table 5" in r.stdout and "Matr+OCA" in r.stdout and "missing" not in r.stdout
-    c = subprocess.run(
-        [sys.executable, "-m", "oca_bench.tables", "--claims", "--outputs", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=ENV,
-    )
+    claims = ["--claims", "--outputs", str(out)]
+    c = cli_inproc(claims, None, module="oca_bench.tables", fast=False)
     assert c.returncode == 0, c.stderr
     assert "of 16 printed gains" in c.stdout and "Matr+Zero-OCA" in c.stdout  # Table 5's
 
@@ -159,9 +141,9 @@ def test_nan_in_one_stage_fails_that_cell_only(tmp_path):
     assert "failed" in row
 
 
-def test_ablation_multirun_trains_the_shared_pretraining_once(tmp_path):
-    r = cli(["+experiment=ablation", "-m", "oca.T=1,2", "experiment.tables=[ablation_T]"], tmp_path)
-    assert r.returncode == 0, r.stderr[-3000:]
+def test_ablation_multirun_trains_the_shared_pretraining_once(ablation_sweep):
+    # `+experiment=ablation -m oca.T=1,2 experiment.tables=[ablation_T]` (conftest.py)
+    tmp_path, r = ablation_sweep
     client, trains = runs_of(tmp_path, "ablation", "train")
     kinds = sorted(x.data.tags["oca_bench.stage_kind"] for x in trains)
     assert kinds == ["continue", "continue", "pretrain"], kinds
@@ -197,7 +179,8 @@ def test_resume_after_kill_finishes_without_duplicates(tmp_path):
         p.send_signal(signal.SIGKILL)
     finally:
         p.wait(timeout=60)
-    r = cli(["+experiment=zero_shot", "experiment.baselines=[matr]"], tmp_path)
+    # the rerun in this process (the kill above is what needs a process of its own)
+    r = cli_inproc(["+experiment=zero_shot", "experiment.baselines=[matr]"], tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     # a quiet console: no per-Trainer boilerplate; the table, then where the results are
     console = r.stdout + r.stderr

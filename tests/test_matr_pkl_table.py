@@ -8,8 +8,6 @@ from __future__ import annotations
 import json
 import pickle
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,9 +15,8 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
-from e2e_utils import ENV, FAST, compose_cfg, runs_of
+from e2e_utils import FAST, cli_inproc, compose_cfg, runs_of
 
-from oca_bench import REPO_ROOT
 from oca_bench.config.options import UsageError, plain
 from oca_bench.config.schema import validate
 from oca_bench.data.build import build_source_datasets
@@ -235,14 +232,7 @@ def test_targets_read_the_dataset_they_are_named_after():
 
 def test_a_bad_dataset_exits_2_with_one_line(tmp_path):
     args = ["+experiment=standard", "source.dataset=kitti", f"paths.outputs={tmp_path}"]
-    r = subprocess.run(
-        [sys.executable, "-m", "oca_bench", *args],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        cwd=REPO_ROOT,
-        timeout=120,
-    )
+    r = cli_inproc(args, None, fast=False)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: source.dataset='kitti': expected one")

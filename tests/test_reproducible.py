@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import torch
-from e2e_utils import cli, runs_of
+from e2e_utils import cli, cli_inproc, runs_of
 from toy_batch import skeleton_kwargs
 
 from oca_bench.data.collate import calibrate_neighbors
@@ -53,9 +53,11 @@ def table_rows(out, tmp) -> list[dict]:
 
 def test_same_seed_twice_gives_the_same_weights_records_and_table(tmp_path):
     results = []
-    for name in ("a", "b"):
+    # once in a process of its own, once in this one (after whatever this process ran before):
+    # the numbers depend on neither
+    for name, run in (("a", cli), ("b", cli_inproc)):
         out = tmp_path / name
-        res = cli(CHAIN, out, timeout=300)
+        res = run(CHAIN, out, timeout=300) if run is cli else run(CHAIN, out)
         assert res.returncode == 0, res.stderr[-3000:]
         dl = tmp_path / f"dl_{name}"
         dl.mkdir()

@@ -4,16 +4,13 @@ and every cell's pairs are built and checked before anything trains (a target ro
 no pairs is one line, exit 2, before any stage)."""
 
 import pickle
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
-from e2e_utils import ENV, FAST, compose_cfg, data_roles, runs_of
+from e2e_utils import FAST, cli_inproc, compose_cfg, data_roles, runs_of
 from omegaconf import OmegaConf
 
-from oca_bench import REPO_ROOT
 from oca_bench.data.formats.matr_pkl import read_splits
 from oca_bench.data.pairs import split_segments
 from oca_bench.data.synthetic import generator as synthetic
@@ -196,15 +193,9 @@ def test_a_source_without_training_pairs_is_named(tmp_path):
 
 
 def _cli(args, out):
+    """``python -m oca_bench`` (in this process) expected to fail: its one error line."""
     t0 = time.time()
-    p = subprocess.run(
-        [sys.executable, "-m", "oca_bench", *TUM, *args, f"paths.outputs={out}", *FAST],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env={**ENV, "PYTHONPATH": str(REPO_ROOT)},
-        cwd=REPO_ROOT,
-    )
+    p = cli_inproc([*TUM, *args], out)
     assert p.returncode == 2, p.stderr
     lines = [s for s in p.stderr.splitlines() if s.startswith("error:")]
     assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr

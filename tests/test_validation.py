@@ -4,7 +4,7 @@ command-line preflight (Hydra's composition errors, sweeps) and the CLI's one-li
 import copy
 
 import pytest
-from e2e_utils import cli, compose_cfg, data_roles
+from e2e_utils import cli_inproc, compose_cfg, data_roles
 
 from oca_bench.config import schema as V
 from oca_bench.config.preflight import check_command_line
@@ -382,7 +382,7 @@ def test_command_line_errors_are_usage_errors(overrides, multirun, expected):
 )
 def test_cli_usage_error_is_one_line_exit_2_and_nothing_is_made(args, key, tmp_path):
     out = tmp_path / "out"
-    r = cli(args, out, timeout=120)
+    r = cli_inproc(args, out)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: {key}"), r.stderr

@@ -48,6 +48,7 @@ def test_wheel_runs_from_another_directory(tmp_path):
     work.mkdir()
     env = {**os.environ, "PYTHONPATH": str(target), "OMP_NUM_THREADS": "1"}
     env.pop("OCA_BENCH_ROOT", None)
+    # one cell (Matr+OCA: pretrain + continue, one evaluation) is enough to run every layer
     probe = subprocess.run(
         [sys.executable, "-c", "import oca_bench; print(oca_bench.__file__)"],
         capture_output=True, text=True, cwd=work, env=env, timeout=120,
@@ -55,7 +56,7 @@ def test_wheel_runs_from_another_directory(tmp_path):
     assert Path(probe.stdout.strip()).is_relative_to(target), probe.stdout + probe.stderr
     run = subprocess.run(
         [sys.executable, "-m", "oca_bench", "+experiment=zero_shot", "scale=smoke",
-         "experiment.baselines=[matr]"],
+         "experiment.baselines=[matr]", "experiment.variants=[oca]"],
         capture_output=True, text=True, cwd=work, env=env, timeout=600,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-3000:]

@@ -11,6 +11,7 @@ if HERE not in sys.path:
 # A developer's exported MLflow server must not receive the suite's runs, and the configs
 # composed here must see the default SQLite store: clear it for the whole session (subprocesses
 # inherit the cleaned environment).
+import inspect  # noqa: E402
 import os  # noqa: E402
 
 os.environ.pop("MLFLOW_TRACKING_URI", None)
@@ -94,6 +95,7 @@ class _GeneratedOnce:
     def __init__(self, module, store: Path):
         self._module, self._store = module, store
         self._original = module.generate
+        self._signature = inspect.signature(module.generate)
         self._done: dict[str, tuple[Path, dict]] = {}
 
     def __getattr__(self, name):
@@ -101,14 +103,13 @@ class _GeneratedOnce:
 
     def generate(self, root, fmt, *args, **kwargs):
         import copy
-        import inspect
         import json
         import shutil
 
         real = self._module.generate
         if real is not self._original:
             return real(root, fmt, *args, **kwargs)
-        bound = inspect.signature(real).bind(root, fmt, *args, **kwargs)
+        bound = self._signature.bind(root, fmt, *args, **kwargs)
         bound.apply_defaults()
         params = {k: v for k, v in bound.arguments.items() if k != "root"}
         domain = params["domain"]

@@ -1,31 +1,29 @@
 """``python -m oca_bench.evaluate``: one smoke stage trained once (in-process), then evaluated
-by stage key, by train run id and by path (subprocesses): records, tags, the evaluation cache,
-the paired gain of ``variants=[base,zero_oca]``, and one-line usage errors (exit 2)."""
+by stage key, by train run id and by path (the command line, run in this process): records,
+tags, the evaluation cache, the paired gain of ``variants=[base,zero_oca]``, and one-line usage
+errors (exit 2)."""
 
 import json
-import subprocess
-import sys
+import shutil
 
 import pytest
-from e2e_utils import ENV, FAST, compose_cfg, runs_of
-
-from oca_bench import REPO_ROOT
-from oca_bench.run.experiment import run_experiment
+from e2e_utils import FAST, cli_inproc, runs_of
 
 
 @pytest.fixture(scope="module")
-def stage(tmp_path_factory):
-    out = tmp_path_factory.mktemp("evaluate")
-    args = ["+experiment=standard", "experiment.baselines=[matr]", "experiment.variants=[base]"]
-    summary = run_experiment(compose_cfg([*args, f"paths.outputs={out}", *FAST]))
+def stage(tmp_path_factory, standard_matr_base):
+    """A copy of the session's ``+experiment=standard experiment.baselines=[matr]
+    experiment.variants=[base]`` outputs (conftest.py), this module's own to change."""
+    trained, summary = standard_matr_base
+    out = shutil.copytree(trained, tmp_path_factory.mktemp("evaluate") / "out", symlinks=True)
     client, trains = runs_of(out, "standard", "train")
     (train,) = trains
     return out, train, summary
 
 
 def evaluate(out, *args):
-    cmd = [sys.executable, "-m", "oca_bench.evaluate", *args, f"paths.outputs={out}", *FAST]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=ENV, cwd=REPO_ROOT)
+    """``python -m oca_bench.evaluate *args paths.outputs=out *FAST``, in this process."""
+    return cli_inproc(list(args), out, module="oca_bench.evaluate")
 
 
 def test_evaluate_by_key_run_id_and_path(stage):
@@ -80,10 +78,10 @@ def test_evaluate_usage_errors(stage, args, says):
     out, train, _ = stage
     key = train.data.tags["oca_bench.stage_key"]
     args = [a.replace("KEY", key) for a in args]
-    cmd = [sys.executable, "-m", "oca_bench.evaluate", *args, f"paths.outputs={out}"]
+    argv = [*args, f"paths.outputs={out}"]
     if "scale=cpu" not in args:
-        cmd.append("scale=smoke")
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=ENV, cwd=REPO_ROOT)
+        argv.append("scale=smoke")
+    r = cli_inproc(argv, None, module="oca_bench.evaluate", fast=False)
     assert r.returncode == 2, r.stderr[-3000:]
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and says in lines[0], r.stderr

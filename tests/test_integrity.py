@@ -2,9 +2,11 @@
 cell, MLflow history never rewritten, every run ended, safe checkpoints. Smoke scale, tiny
 synthetic data; each test reproduces a fault that main had."""
 
+import copy
 import json
 import os
 import pickle
+import shutil
 import signal
 import subprocess
 import sys
@@ -98,13 +100,13 @@ def test_model_settings_enter_stage_keys(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    out = tmp_path_factory.mktemp("store")
-    summary = run_experiment(
-        compose_cfg([*TINY, "experiment.variants=[base]", f"paths.outputs={out}"])
-    )
+def store(tmp_path_factory, standard_matr_base):
+    """A copy of the session's ``[*TINY, "experiment.variants=[base]"]`` outputs (conftest.py),
+    this module's own to change."""
+    trained, summary = standard_matr_base
+    out = shutil.copytree(trained, tmp_path_factory.mktemp("store") / "out", symlinks=True)
     assert summary["cells"]["matr@seven_scenes"]["status"] == "finished"
-    return out, summary
+    return out, copy.deepcopy(summary)
 
 
 def rerun(out, *extra):

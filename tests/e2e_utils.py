@@ -57,8 +57,10 @@ def cli_inproc(args, out, module: str = "oca_bench", fast: bool = True):
     :mod:`oca_bench.util.interrupts` are cleared before (a fresh process has none); warnings
     are ignored (``PYTHONWARNINGS=ignore`` of :data:`ENV`); log handlers made before the call
     that write to this process's stdout / stderr (Lightning's, made at import) write into the
-    captured streams meanwhile, so the console a test reads is the command's whole console.
-    ``fast=False`` leaves out :data:`FAST` and ``paths.outputs`` (``out=None``: no outputs)."""
+    captured streams meanwhile, so the console a test reads is the command's whole console;
+    the root logger's level and handlers are put back afterwards (the job's file handler
+    closed), as a process that ended leaves nothing behind. ``fast=False`` leaves out
+    :data:`FAST`; ``out=None`` leaves out ``paths.outputs``."""
     from hydra.core.global_hydra import GlobalHydra
 
     from oca_bench.util import interrupts
@@ -74,6 +76,8 @@ def cli_inproc(args, out, module: str = "oca_bench", fast: bool = True):
         if type(h) is logging.StreamHandler and id(h.stream) in swap
     ]
     before = {h: h.stream for h in handlers}
+    root = logging.getLogger()
+    root_level, root_handlers = root.level, root.handlers[:]
     saved_argv, cwd = sys.argv[:], os.getcwd()
     GlobalHydra.instance().clear()
     interrupts._received.clear()
@@ -99,6 +103,11 @@ def cli_inproc(args, out, module: str = "oca_bench", fast: bool = True):
                 traceback.print_exc()
                 code = 1
     finally:
+        for h in root.handlers:  # the job's logging (Hydra's console and file handlers)
+            if h not in root_handlers:
+                h.close()
+        root.handlers[:] = root_handlers
+        root.setLevel(root_level)
         for h, s in before.items():
             h.setStream(s)
         sys.argv = saved_argv

@@ -19,6 +19,18 @@ def test_cli_inproc_answers_as_the_process_does(tmp_path):
     assert cli_inproc(["+experiment=nope"], None).returncode == 2  # sys.exit(2) caught
 
 
+def test_cli_inproc_leaves_the_logging_of_this_process_as_it_was(tmp_path):
+    import logging
+
+    root = logging.getLogger()
+    level, handlers = root.level, root.handlers[:]
+    args = ["+experiment=standard", "debug=fdr", "experiment.baselines=[matr]"]
+    r = cli_inproc([*args, "experiment.variants=[base]"], tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "| Matr | ok | 1 x 1 |" in r.stdout  # the job ran, with Hydra's job logging
+    assert (root.level, root.handlers) == (level, handlers)
+
+
 def _tables(db) -> set[str]:
     con = sqlite3.connect(db)
     try:
@@ -31,7 +43,7 @@ def test_a_new_store_has_mlflow_schema_and_only_empty_files_are_copied_over(tmp_
     import mlflow.store.db.utils as dbu
     from mlflow.tracking import MlflowClient
 
-    assert dbu._initialize_tables.__module__ == "conftest"  # the template is in use here
+    assert dbu._initialize_tables.__qualname__.endswith("<locals>.initialize")  # the template
     db = tmp_path / "new" / "mlflow.db"
     db.parent.mkdir()
     client = MlflowClient(tracking_uri=f"sqlite:///{db}")
@@ -63,12 +75,10 @@ def _tree(root) -> dict[str, bytes]:
 
 
 def test_a_dataset_generated_once_and_copied_is_the_generated_bytes(tmp_path, monkeypatch):
-    from conftest import _GeneratedOnce
-
     from oca_bench.data.synthetic import cache, generator
 
-    once = cache.generator
-    assert isinstance(once, _GeneratedOnce)  # the experiments' view of the generator
+    once = cache.generator  # tests/conftest.py's (another conftest module may be "conftest")
+    assert type(once).__name__ == "_GeneratedOnce"  # the experiments' view of the generator
     assert generator.generate is once._original  # whoever calls the module gets the real one
     kw = dict(domain="tum_like", scenes=1, frames=4, seed=11, image_hw=(24, 32))
     first = cache.ensure_synthetic(tmp_path / "a", "tum", **kw)

@@ -7,7 +7,6 @@ from __future__ import annotations
 import csv
 import io
 import re
-import subprocess
 import sys
 import textwrap
 import time
@@ -15,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from e2e_utils import ENV, runs_of
+from e2e_utils import cli_inproc, runs_of
 
 from oca_bench.config import options
 from oca_bench.config.preflight import check_command_line
@@ -147,26 +146,19 @@ def _table_rows(markdown: str, label: str) -> list[list[str]]:
     return [[c.strip() for c in r] for r in rows if r[0].strip().startswith(label)]
 
 
-def test_sixth_baseline_runs_end_to_end(tmp_path):
-    """``python -m oca_bench`` with the plugin on PYTHONPATH and its conf on the search path:
-    the standard table has Toy-6 rows with our numbers and empty paper columns."""
-    conf = write_plugin(tmp_path)
+def test_sixth_baseline_runs_end_to_end(plugin, tmp_path):
+    """``python -m oca_bench`` (in this process) with the plugin on the path (``plugin``: as on
+    PYTHONPATH) and its conf on the search path: the standard table has Toy-6 rows with our
+    numbers and empty paper columns."""
     out = tmp_path / "out"
-    cmd = [
-        sys.executable,
-        "-m",
-        "oca_bench",
+    args = [
         "+experiment=standard",
-        "scale=smoke",
         "experiment.baselines=[matr,toy_six]",
         "experiment.variants=[base,ref,oca]",
-        f"hydra.searchpath=[file://{conf}]",
-        f"paths.outputs={out}",
-        "trainer.enable_progress_bar=false",
+        f"hydra.searchpath=[file://{plugin}]",
     ]
-    env = {**ENV, "PYTHONPATH": str(tmp_path)}
     start = time.monotonic()
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    r = cli_inproc(args, out)
     assert r.returncode == 0, r.stderr[-3000:]
     assert time.monotonic() - start < 120
 

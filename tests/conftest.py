@@ -141,14 +141,14 @@ def _synthetic_datasets_generated_once(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def ablation_sweep(tmp_path_factory):
-    """``python -m oca_bench +experiment=ablation -m oca.T=1,2 experiment.tables=[ablation_T]``
+    """``python -m oca_bench +experiment=ablation -m oca.T=1,2`` (a sweep by hand: Table 7)
     at scale=smoke (in this process), once: (outputs folder, its CompletedProcess). Shared
     read-only by tests/test_experiment.py (training) and tests/test_dashboard.py (what the UI
     shows), which run on one xdist worker for it (:data:`_SHARED`)."""
     from e2e_utils import cli_inproc
 
     out = tmp_path_factory.mktemp("ablation_sweep")
-    args = ["+experiment=ablation", "-m", "oca.T=1,2", "experiment.tables=[ablation_T]"]
+    args = ["+experiment=ablation", "-m", "oca.T=1,2"]  # no tables given: the swept T's
     r = cli_inproc(args, out)
     assert r.returncode == 0, r.stderr[-3000:]
     return out, r

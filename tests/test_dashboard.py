@@ -49,7 +49,7 @@ def _view(client, experiment_id: str, url: str) -> dict:
 
 @pytest.fixture(scope="module")
 def sweep(ablation_sweep):
-    """``+experiment=ablation -m oca.T=1,2 experiment.tables=[ablation_T]`` (conftest.py),
+    """``+experiment=ablation -m oca.T=1,2`` (conftest.py),
     shared with tests/test_experiment.py."""
     return ablation_sweep
 
@@ -68,7 +68,7 @@ def test_sweep_experiment_parent_and_names(sweep):
     table = parent.data.tags[NOTE_TAG]
     assert "Table 7" in table and table.strip() in r.stdout  # the printed markdown
     p = parent.data.params
-    assert p["override.oca.T"] == "1,2" and p["override.experiment.tables"] == "[ablation_T]"
+    assert p["override.oca.T"] == "1,2" and "override.experiment.tables" not in p  # not given
     assert p["override.scale"] == "smoke" and p["scale"] == "smoke"
     assert p["oca.T"] == "1,2" and p["oca.tau"] == "0.1" and p["protocol"] == "standard"
     assert p["baselines"] == "matr" and p["variants"] == "oca" and p["recipe"] == "matr_usac"

@@ -142,7 +142,7 @@ def test_nan_in_one_stage_fails_that_cell_only(tmp_path):
 
 
 def test_ablation_multirun_trains_the_shared_pretraining_once(ablation_sweep):
-    # `+experiment=ablation -m oca.T=1,2 experiment.tables=[ablation_T]` (conftest.py)
+    # `+experiment=ablation -m oca.T=1,2` (conftest.py): a sweep by hand gets Table 7
     tmp_path, r = ablation_sweep
     client, trains = runs_of(tmp_path, "ablation", "train")
     kinds = sorted(x.data.tags["oca_bench.stage_kind"] for x in trains)

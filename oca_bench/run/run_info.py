@@ -169,8 +169,13 @@ def experiment_description(cfg: DictConfig, sweep: dict | None = None) -> str:
 
     exp = cfg.experiment
     name = str(exp.name)
+    if sweep is None:
+        hydra = cfg.get("hydra") if "hydra" in cfg else None
+        grid = (hydra.get("sweeper") or {}).get("params") if hydra is not None else None
+        sweep = {str(k): str(v) for k, v in (grid or {}).items()}
     lines = []
-    for t in exp.get("tables") or []:
+    # a sweep by hand of an experiment without tables: those of the parameters it sweeps
+    for t in exp.get("tables") or paper.tables_sweeping(sweep):
         spec = paper.load_paper_table(str(t))
         lines.append(f"**{spec['paper_label']}** ({t}): {spec['caption']}")
     if not lines:
@@ -183,10 +188,6 @@ def experiment_description(cfg: DictConfig, sweep: dict | None = None) -> str:
     ]
     labels = ", ".join(paper.baseline_label(str(b), str(b)) for b in exp.get("baselines") or [])
     variants = ", ".join("X" + paper.variant_suffix(str(v)) for v in exp.variants)
-    if sweep is None:
-        hydra = cfg.get("hydra") if "hydra" in cfg else None
-        grid = (hydra.get("sweeper") or {}).get("params") if hydra is not None else None
-        sweep = {str(k): str(v) for k, v in (grid or {}).items()}
     lines += [
         "",
         f"- protocol: {exp.protocol}; trained on {source}, tested on {', '.join(targets)}",

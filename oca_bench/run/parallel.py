@@ -40,7 +40,9 @@ def _start(experiment: type, cfg: dict, invocation: dict, parent: str, threads: 
     from omegaconf import OmegaConf
 
     from oca_bench.run.eval_cache import EvalCache
+    from oca_bench.tracking.console import quiet_libraries
 
+    quiet_libraries()  # as the parent process: no per-Trainer boilerplate from the workers
     torch.set_num_threads(threads)
     exp = experiment(OmegaConf.create(cfg), invocation=invocation)
     _WORKER.update(

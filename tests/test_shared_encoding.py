@@ -4,10 +4,9 @@ experiment's evaluator end to end (slow)."""
 
 import json
 
-import lightning as L
 import pytest
 import torch
-from test_lit import LIT, OCA_ON, loader
+from test_lit import LIT, OCA_ON, loader, trainer
 from toy_batch import scale_config, toy_batch_for_scale
 
 from oca_bench.models.lit import I2PLitModule
@@ -23,13 +22,7 @@ def batches():
 
 
 def _test(module, batches):
-    L.Trainer(
-        accelerator="cpu",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-    ).test(module, loader(batches), verbose=False)
+    trainer().test(module, loader(batches), verbose=False)
 
 
 def _module(baseline, oca, state=None):
@@ -48,14 +41,7 @@ def test_heads_give_the_records_of_separate_modules(batches, baseline):
     torch.manual_seed(0)
     base = _module(baseline, None)
     # a little training so that the heads match something (a random net's fine pairs are few)
-    L.Trainer(
-        accelerator="cpu",
-        max_epochs=2,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-    ).fit(base, loader(batches))
+    trainer(max_epochs=2).fit(base, loader(batches))
     state = base.state_dict()
     zero = _module(baseline, {**OCA_ON, "trace": True}, state)
     _test(base, batches)

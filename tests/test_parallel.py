@@ -108,7 +108,7 @@ def test_summary_line_states_cells_seeds_work_and_time():
 
     fake = SimpleNamespace(
         name="zero_shot",
-        cfg=SimpleNamespace(trainer={"processes": 2}),
+        processes=2,
         plan=SimpleNamespace(seeds=(0, 1, 2)),
     )
     summary = {

@@ -39,6 +39,7 @@ from oca_bench.tracking.store import (
     check_run,
     open_store,
     prefer_measurements,
+    scale_of,
     store_experiments,
 )
 from oca_bench.tracking.tracker import TAG
@@ -345,7 +346,7 @@ def store_claims(uri: str) -> tuple[list[dict], list[str]]:
             got = reader.load_dict(r.info.run_id, "claims.json")
             if got is not None:
                 check = check_run(r)
-                scale = r.data.tags.get(TAG + "scale") or r.data.params.get("scale") or "?"
+                scale = scale_of(r.data.tags, r.data.params) or "?"
                 for i in got:
                     i["verdict"] = verdict_of(i.get("status"), i.get("verdict"))
                     i["scale"], i["run_id"] = scale, r.info.run_id

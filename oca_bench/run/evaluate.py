@@ -46,7 +46,7 @@ from oca_bench.run.eval_cache import EvalCache
 from oca_bench.run.evaluation import Evaluator
 from oca_bench.run.experiment import code_identity_on
 from oca_bench.run.runtime import EVAL_MODEL_KEYS, apply_trainer_settings, make_module
-from oca_bench.run.sweep import command_line, job_overrides, param_key
+from oca_bench.run.sweep import command_line, job_overrides, override_params
 from oca_bench.tracking.console import quiet_libraries
 from oca_bench.tracking.names import parse_overrides
 from oca_bench.tracking.tracker import TAG, Tracker, git_revision
@@ -480,7 +480,7 @@ def _run(cfg, plan, data, tracker, evaluator, stage, checkpoint, tags, t0) -> di
     tracker.close_stale_runs()
     parent = tracker.parent_for_invocation(name, key, parent_tags)
     with sigterm_interrupts(), tracker.lifecycle(parent, finish=False, name_interrupt=True):
-        params = {f"override.{param_key(k)}": v for k, v in overrides if k.lstrip("+~") != "tags"}
+        params = override_params(overrides)
         settings = {
             "scale": plan.scale["name"],
             "protocol": plan.protocol,

@@ -336,6 +336,11 @@ class Evaluator:
             results.update(self.run_group(group, parent, runner, evals))
             bar.update(len(group))
         bar.close()
+        return self.in_order(results, cells)
+
+    def in_order(self, results: dict[str, dict], cells: list[Cell]) -> dict[str, dict]:
+        """``results`` (cell name -> :meth:`run_cell`'s dict) in the order of ``cells``, once
+        :func:`check_shared_weights` has proved that cells sharing a stage saw its weights."""
         results = {self.plan.cell_name(c): results[self.plan.cell_name(c)] for c in cells}
         check_shared_weights(results)
         return results
@@ -362,7 +367,7 @@ class Evaluator:
     def run_group(
         self, cells: list[Cell], parent: str, runner: StageRunner, evals: EvalCache
     ) -> dict[str, dict]:
-        """Cells of one chain (:meth:`shares_encoding`): train what the chain lacks, then,
+        """Cells of one chain and one :meth:`encoding_key`: train what the chain lacks, then,
         under the locks of their evaluation keys, reuse each cached result (and its MLflow
         run) and evaluate the rest, together where more than one is left."""
         last = self.plan.chain(cells[0])

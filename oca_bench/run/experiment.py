@@ -53,7 +53,13 @@ from oca_bench.run.run_info import (
 from oca_bench.run.runtime import EVAL_MODEL_KEYS, apply_trainer_settings, make_module
 from oca_bench.run.stage_cache import StageCache
 from oca_bench.run.stages import StageRunner
-from oca_bench.run.sweep import command_line, job_overrides, param_key, sweep_keys, sweep_parent_run
+from oca_bench.run.sweep import (
+    command_line,
+    job_overrides,
+    override_params,
+    sweep_keys,
+    sweep_parent_run,
+)
 from oca_bench.tracking.console import (
     quiet_libraries,
 )
@@ -100,6 +106,7 @@ class Experiment:
         baselines, two_stage = _baseline_options(cfg, self.scale)
         self.variants = {v: load_option("variant", v, cfg.variant) for v in exp.variants}
         paths, trainer = plain(cfg.paths), plain(cfg.trainer)
+        self.processes = int(trainer.get("processes") or 1)  # trainer.processes: cell groups
         self.cache_dir = Path(paths["cache"])
         self.data = DataRoles(
             source,
@@ -187,8 +194,8 @@ class Experiment:
         c = {k: v for k, v in self.config.items() if k not in ("hydra", "tags")}
         key = content_key({"cfg": c, "cells": [str(x) for x in self.cells]})  # this invocation's
         self.tracker.close_stale_runs()  # what a killed earlier command left RUNNING
-        sweep_parent = sweep_parent_run()
-        overrides = [(k, v) for k, v, _ in parse_overrides(job_overrides())]
+        sweep_parent = self.invocation["sweep_parent"]
+        overrides = [(k, v) for k, v, _ in parse_overrides(self.invocation["overrides"])]
         if sweep_parent:
             parent = sweep_parent  # named and given its params by the sweep
         else:
@@ -199,12 +206,8 @@ class Experiment:
             self.tracker.lifecycle(parent, finish=False, name_interrupt=True),
         ):
             if not sweep_parent:
-                params = {
-                    f"override.{param_key(k)}": v
-                    for k, v in overrides
-                    if k.lstrip("+~") != "tags"  # labels: tags, not params
-                }
-                self.tracker.log_new_params(parent, {**params, **parent_settings(self.cfg)})
+                params = {**override_params(overrides), **parent_settings(self.cfg)}
+                self.tracker.log_new_params(parent, params)
             return self._run(parent, sweep_parent is not None, t0)
 
     def make_runner(self, parent: str) -> StageRunner:
@@ -227,14 +230,13 @@ class Experiment:
         """Every cell (:meth:`Evaluator.run_cells`), in ``trainer.processes`` worker processes
         where more than one (:mod:`oca_bench.run.parallel`; their stage bookkeeping joins
         ``runner``'s)."""
-        processes = int(self.cfg.trainer.get("processes") or 1)
+        processes = self.processes
         groups = self.evaluator.groups(self.cells)
         if processes <= 1 or len(groups) <= 1:
             return self.evaluator.run_cells(self.cells, parent, runner, evals)
         from omegaconf import OmegaConf
 
         from oca_bench.run import parallel
-        from oca_bench.run.evaluation import check_shared_weights
 
         name = self.plan.cell_name
         order = parallel.interleave(groups, lambda g: self.plan.cell_seed(g[0]))
@@ -250,9 +252,7 @@ class Experiment:
         for k in parallel.COUNTS:
             getattr(runner, k).extend(counts[k])
         self.evaluator.across_code.extend(counts["eval_across_code"])
-        results = {name(c): results[name(c)] for c in self.cells}
-        check_shared_weights(results)
-        return results
+        return self.evaluator.in_order(results, self.cells)
 
     def _run(self, parent: str, in_sweep: bool, t0: float) -> dict:
         runner = self.make_runner(parent)
@@ -273,7 +273,7 @@ class Experiment:
         # this job's record (oca_bench.report.tables.cell_runs): label, swept values,
         # overrides, cells
         job = {"label": self.plan.run_label(True), "swept": dict(self.plan.swept)}
-        record = {"job": {**job, "overrides": job_overrides()}, "cells": results}
+        record = {"job": {**job, "overrides": self.invocation["overrides"]}, "cells": results}
         t.log_dict(parent, record, f"cells/{content_key(record)}.json")  # one per sweep job
         t.log_dict(parent, skips, "data/skips.json")
         skipped = {f"data/skipped/{k.replace(':', '_')}": sum(v.values()) for k, v in skips.items()}
@@ -310,7 +310,7 @@ class Experiment:
         """The run's last line: cells, seeds, stages and evaluations computed or reused, the
         processes, and the wall time of the whole command (tables included)."""
         m, s = divmod(round(seconds), 60)
-        processes = int(self.cfg.trainer.get("processes") or 1)
+        processes = self.processes
         cells, seeds = len(summary["cells"]), len(self.plan.seeds)
         return (
             f"{self.name}: {cells} cells ({cells // seeds} x {seeds} seed(s)); "

@@ -123,6 +123,12 @@ def param_key(key: str) -> str:
     return "".join(c if c.isalnum() or c in "_-. /:" else "_" for c in key)
 
 
+def override_params(overrides) -> dict:
+    """``override.<key>`` params of command-line ``(key, value)`` overrides, without ``tags``
+    (the runs' labels: a tag, never a param)."""
+    return {f"override.{param_key(k)}": v for k, v in overrides if k.lstrip("+~") != "tags"}
+
+
 class MultirunCallback(Callback):
     """Creates the store, the experiment and the sweep's parent run once, in the launching
     process, before any job starts; regenerates the sweep's tables when it ends."""
@@ -167,7 +173,7 @@ class MultirunCallback(Callback):
         (sweep_dir / PARENT_FILE).write_text(
             json.dumps({"run_id": parent, "uri": tracker.uri, "swept": list(swept)})
         )
-        params = {f"override.{param_key(k)}": v for k, v, _ in given if k.lstrip("+~") != "tags"}
+        params = override_params((k, v) for k, v, _ in given)
         params.update({f"sweep.{param_key(k)}": v for k, v, _ in from_file})
         settings = parent_settings(config)
         settings.update({k: v for k, v in swept.items() if k in settings})  # the grid, not 3
@@ -232,6 +238,7 @@ __all__ = [
     "MultirunCallback",
     "command_line",
     "job_overrides",
+    "override_params",
     "parse_overrides",
     "sweep_keys",
     "sweep_parent_run",

@@ -79,9 +79,15 @@ def check_of(tags: dict, params: dict | None = None) -> str | None:
     """:func:`check_run` from a parent run's ``tags`` (and ``params``)."""
     if tags.get(TAG + "debug"):
         return f"debug={tags[TAG + 'debug']}"
-    if (tags.get(TAG + "scale") or (params or {}).get("scale")) == "smoke":
+    if scale_of(tags, params) == "smoke":
         return "scale=smoke"
     return None
+
+
+def scale_of(tags: dict, params: dict | None = None) -> str | None:
+    """A parent run's scale: its ``oca_bench.scale`` tag, else its ``scale`` param (sweep
+    parents before they were tagged); None where it has neither."""
+    return tags.get(TAG + "scale") or (params or {}).get("scale")
 
 
 def prefer_measurements(runs: list) -> list:

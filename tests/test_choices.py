@@ -28,6 +28,8 @@ GROUP_FIELDS = {
 # name what to run (no_experiment_message lists them)
 HYDRA_SELECTED = {"data", "debug", "experiment", "hydra", "oca", "paths", "scale", "tracking"}
 HYDRA_SELECTED |= {"trainer"}
+# lightning-hydra-template's groups (issue 29.7): extra loggers, searches, this machine's settings
+HYDRA_SELECTED |= {"logger", "hparams_search", "local"}
 
 
 def _choices(model, name: str) -> list:

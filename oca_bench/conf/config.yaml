@@ -15,6 +15,11 @@ defaults:
   - trainer: cpu
   - tracking: mlflow
   - debug: none             # debug=fdr | limit | overfit shorten the training (conf/debug/)
+  - logger: mlflow          # logger=csv | tensorboard | many_loggers: Lightning loggers beside
+                            # MLflow (always on); they change no number, key or run name
+  - hparams_search: null    # hparams_search=oca_zero_shot: an Optuna search on validation pairs
+  - optional local: default # conf/local/default.yaml (git-ignored): this machine's paths and
+                            # threads; absent: nothing (docs/usage.md "Machine settings")
 
 seed: 7351
 # labels of this command's runs (tags=[dev,first_try]): every run it opens gets the MLflow tag

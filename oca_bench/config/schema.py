@@ -78,6 +78,12 @@ ACCELERATORS = ("cpu", "gpu", "cuda", "mps", "auto")
 GRADIENT_CLIP_ALGORITHMS = ("norm", "value")
 PROFILERS = ("simple", "advanced", "pytorch", "xla")
 CONFIG_GROUPS = ("baseline", "variant", "recipe")  # the groups whose options the models read
+# scale.eval.split: the pairs the cells are evaluated on (oca_bench.data.pairs.SPLITS but train);
+# their metrics are named <split>/<M> (test/RR, val/RR)
+EVAL_SPLITS = ("test", "val")
+# optimized_metric (conf/hparams_search/): what a search returns to its sweeper, a validation
+# metric only (a search never reads test pairs)
+SEARCH_METRICS = tuple(f"val/{m}" for m in ("IR", "RR", "FMR", "PIR", "RRE", "RTE"))
 
 
 def choice(options: Sequence[Any]) -> Any:
@@ -468,6 +474,8 @@ class EvalModel(Closed):
     max_test_pairs: Int(ge=1) | None
     pnp_method: Annotated[str, one_of(_pnp_methods)]
     pnp_refine: bool
+    # the split evaluated; absent = test (conf/hparams_search/ sets val: tuning never reads test)
+    split: choice(EVAL_SPLITS) = Field(None, description="absent: test")
 
 
 ImageHW = Items(Int(ge=1), min_items=2, max_items=2)
@@ -648,6 +656,48 @@ class CacheModel(Open):
     code_identity: bool = Field(description="false: reuse across code changes known to be cosmetic")
 
 
+class LoggerModel(Open):
+    """One entry of ``logger`` (conf/logger/*.yaml: ``logger=csv | tensorboard | many_loggers``):
+    a Lightning logger every train run gets beside its MLflow logger; the other keys are the
+    class's arguments (``save_dir``, ``prefix``, ...)."""
+
+    target: str = Field(
+        alias="_target_",
+        description="a Lightning logger class, e.g. lightning.pytorch.loggers.CSVLogger",
+    )
+    save_dir: OwnFolder = Field(None, description="where the logger writes")
+
+
+def logger_problem(name: str, target: str) -> str | None:
+    """What is wrong with ``logger.<name>._target_ = target``: not importable, not a Lightning
+    logger, MLflow's own (always on), TensorBoard's without the ``tensorboard`` package; None
+    when usable."""
+    import importlib
+    import importlib.util
+
+    module, _, attr = target.rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module), attr) if module else None
+    except (ImportError, AttributeError) as e:
+        return f"logger.{name}._target_={target!r}: cannot be imported ({e})"
+    from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
+
+    if not (isinstance(cls, type) and issubclass(cls, Logger)):
+        return (
+            f"logger.{name}._target_={target!r}: not a Lightning logger class (a subclass of "
+            "lightning.pytorch.loggers.Logger)"
+        )
+    if issubclass(cls, MLFlowLogger):
+        return f"logger.{name}: every train run logs to its MLflow run already; leave it out"
+    tb = any(importlib.util.find_spec(m) is not None for m in ("tensorboard", "tensorboardX"))
+    if issubclass(cls, TensorBoardLogger) and not tb:
+        return (
+            f"logger=tensorboard (logger.{name}): the tensorboard package is not installed; "
+            "pip install -e '.[tensorboard]' (or pip install tensorboard)"
+        )
+    return None
+
+
 class RunModel(Open):
     """What every command's config holds (conf/config.yaml, conf/evaluate.yaml); the data
     sections it reads are :meth:`data_nodes`'s."""
@@ -736,6 +786,35 @@ class ConfigModel(RunModel):
     experiment: ExperimentModel
     source: DataModel = Field(description="the source dataset is chosen with data@source=OPTION")
     targets: dict[str, DataModel]
+    # conf/logger/: Lightning loggers beside MLflow (none: logger=mlflow, the default)
+    logger: dict[str, LoggerModel] | None = Field(
+        None, description="name -> {_target_: a Lightning logger class, its arguments}"
+    )
+    # conf/hparams_search/: the validation metric a search returns to its sweeper
+    optimized_metric: choice(SEARCH_METRICS) | None = Field(
+        None, description="a search tunes on validation pairs only"
+    )
+
+    @model_validator(mode="after")
+    def _loggers(self) -> "ConfigModel":
+        for name, entry in (self.logger or {}).items():
+            text = logger_problem(name, entry.target)
+            if text:
+                raise UsageError(text)
+        return self
+
+    @model_validator(mode="after")
+    def _search_on_validation(self) -> "ConfigModel":
+        """A search (``optimized_metric`` set, conf/hparams_search/) evaluates on the
+        validation pairs: it never reads a test pair."""
+        split = self.scale.eval.split or "test"
+        if self.optimized_metric is not None and split != "val":
+            raise UsageError(
+                f"scale.eval.split={split}: a search (optimized_metric={self.optimized_metric}) "
+                "tunes on validation pairs only and never reads test pairs; set "
+                "scale.eval.split=val (conf/hparams_search/ does)"
+            )
+        return self
 
     @classmethod
     def data_nodes(cls, root: dict) -> list[tuple[str, Any]]:

@@ -18,7 +18,7 @@ OWN_KEYS = ("num_threads", "num_workers", "processes")
 
 # Trainer arguments that oca_bench sets for every stage / evaluation (not settable)
 SET_BY_OCA_BENCH = {
-    "logger": "every stage logs to its MLflow run",
+    "logger": "every stage logs to its MLflow run; logger=csv | tensorboard adds others",
     "callbacks": "oca_bench adds its own (epoch clock, loss guard, learning-rate monitor)",
     "enable_checkpointing": "stages are cached by content key, not by Lightning checkpoints",
     "default_root_dir": "each stage writes into its cache folder",

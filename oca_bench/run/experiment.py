@@ -168,9 +168,8 @@ class Experiment:
         data key (:meth:`DataRoles.check_pairs`). The pairs stay built for the stages and
         evaluations. Returns ``"role:split" -> pairs``."""
         minimum = self.cfg.experiment.get("min_test_pairs")
-        need = {
-            (cell.target, "test"): int(1 if minimum is None else minimum) for cell in self.cells
-        }
+        split = self.scale["eval"].get("split") or "test"  # val: a search (conf/hparams_search)
+        need = {(cell.target, split): int(1 if minimum is None else minimum) for cell in self.cells}
         for cell in self.cells:
             for stage in self.plan.chain(cell).chain():
                 need.setdefault((stage.config["train"]["role"], "train"), 1)
@@ -191,7 +190,7 @@ class Experiment:
             TAG + "debug": self.cfg.debug.get("name"),  # debug=fdr|limit|overfit; None: no tag
             TAG + "debug_note": self.cfg.debug.get("note"),
         }
-        c = {k: v for k, v in self.config.items() if k not in ("hydra", "tags")}
+        c = {k: v for k, v in self.config.items() if k not in ("hydra", "tags", "logger")}
         key = content_key({"cfg": c, "cells": [str(x) for x in self.cells]})  # this invocation's
         self.tracker.close_stale_runs()  # what a killed earlier command left RUNNING
         sweep_parent = self.invocation["sweep_parent"]
@@ -224,6 +223,7 @@ class Experiment:
             reuse_across_code=not code_identity_on(self.cfg),
             tracking=self.config.get("tracking"),
             data=self.data,
+            loggers=self.config.get("logger") or {},  # conf/logger/: beside MLflow, no key
         )
 
     def run_cells(self, parent: str, runner: StageRunner, evals: EvalCache) -> dict:

@@ -110,6 +110,26 @@ def flatten(d: dict) -> dict[str, Any]:
     return {str(k): v for k, v in pd.json_normalize(d, sep=".").to_dict("records")[0].items()}
 
 
+def extra_loggers(entries: dict | None, stage: str, run_id: str) -> dict[str, Any]:
+    """The Lightning loggers of the ``logger`` node ``entries`` (name -> ``{_target_, ...its
+    arguments}``) for one train run, by name: each gets ``name`` = the stage (``/`` as ``-``)
+    and ``version`` = the MLflow run id where its class takes them and the entry leaves them
+    out, so that a CSV / TensorBoard log sits in ``<save_dir>/<stage>/<run id>/``."""
+    import importlib
+    import inspect
+
+    out: dict[str, Any] = {}
+    for name, entry in (entries or {}).items():
+        kwargs = dict(entry)
+        module, _, attr = str(kwargs.pop("_target_")).rpartition(".")
+        cls = getattr(importlib.import_module(module), attr)
+        takes = inspect.signature(cls.__init__).parameters
+        defaults = {"name": stage.replace("/", "-"), "version": run_id}
+        kwargs.update({k: v for k, v in defaults.items() if k in takes and k not in kwargs})
+        out[str(name)] = cls(**kwargs)
+    return out
+
+
 @dataclass
 class StageRunner:
     """Trains stages on demand.
@@ -128,6 +148,9 @@ class StageRunner:
             epoch ends only.
         data: the :class:`oca_bench.run.data_roles.DataRoles` the stages read (their roots for the
             dataset inputs); None: the inputs name no root.
+        loggers: the ``logger`` node (conf/logger/: name -> ``{_target_: a Lightning logger
+            class, its arguments}``): loggers each train run gets beside its MLflow logger
+            (:func:`extra_loggers`); they change no key and no number.
         reuse_across_code: ``cache.code_identity=false``: a stage whose key (it holds the
             code's digest) has no checkpoint reuses the newest checkpoint of the same stage
             trained by other code (:attr:`StageSpec.base_key`), listed in
@@ -153,6 +176,7 @@ class StageRunner:
     max_loss: float = 1e6
     tracking: dict | None = None
     data: Any = None
+    loggers: dict = field(default_factory=dict)
     trained: list[str] = field(default_factory=list)
     reused: list[str] = field(default_factory=list)
     quarantined: list[str] = field(default_factory=list)
@@ -358,12 +382,17 @@ class StageRunner:
                     tracking_uri=self.tracker.uri,
                     run_id=run_id,
                 )
+                others = extra_loggers(self.loggers, spec.name, run_id)
+                for name, other in others.items():
+                    folder = getattr(other, "log_dir", None) or getattr(other, "save_dir", None)
+                    if folder:
+                        self.tracker.client.set_tag(run_id, f"{TAG}logger.{name}", str(folder))
                 stage_dir = self.cache.dir(spec.key)
                 stage_dir.mkdir(parents=True, exist_ok=True)
                 nan_at = 1 if spec.name in self.nan_stages else None
                 trainer = L.Trainer(
                     max_epochs=int(cfg["train"]["epochs"]),
-                    logger=logger,
+                    logger=[logger, *others.values()],
                     callbacks=_callbacks(nan_at, self.max_loss, self.progress(spec)),
                     enable_checkpointing=False,
                     default_root_dir=str(stage_dir),

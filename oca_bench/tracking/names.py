@@ -10,6 +10,8 @@ from __future__ import annotations
 _UNNAMED = (
     "experiment",
     "tags",
+    "logger",  # conf/logger/: where else a train run logs
+    "hparams_search",  # conf/hparams_search/: the search's swept values name its runs
     "scale",
     "seed",
     "experiment.seeds",
@@ -22,7 +24,7 @@ _UNNAMED = (
     "trainer.enable_progress_bar",
     "trainer.log_every_n_steps",
 )
-_UNNAMED_PREFIXES = ("paths.", "hydra.", "hydra/", "tracking.")
+_UNNAMED_PREFIXES = ("paths.", "hydra.", "hydra/", "tracking.", "logger.")
 _SHORT_PREFIXES = ("experiment.", "oca.", "scale.train.", "scale.", "trainer.")
 
 

@@ -173,12 +173,23 @@ def run_command(main, config_name: str = "config", spelling=lambda argv: argv) -
 def _experiment(cfg: DictConfig) -> dict:
     from oca_bench.run.experiment import run_experiment
 
-    return run_experiment(cfg)
+    summary = run_experiment(cfg)
+    if cfg.get("optimized_metric") is not None:  # a trial of a search (conf/hparams_search/)
+        from oca_bench.run.sweep import trial_objective
+
+        summary["objective"] = trial_objective(cfg, summary)
+    return summary
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig):
+    """One job. A trial of a search (``optimized_metric`` set, ``hparams_search=NAME``)
+    returns its objective, the float Hydra's Optuna sweeper maximises
+    (:func:`oca_bench.run.sweep.trial_objective`); any other job its failed cells and parent
+    run."""
     summary = run_job(cfg, _experiment)
+    if "objective" in summary:
+        return summary["objective"]
     failed = [n for n, r in summary["cells"].items() if r["status"] == "failed"]
     return {"failed": failed, "parent_run_id": summary["parent_run_id"]}
 

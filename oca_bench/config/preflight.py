@@ -61,6 +61,7 @@ def check_command_line(
     from omegaconf.errors import OmegaConfBaseException
 
     overrides = experiment_spelling(list(overrides))
+    check_search_plugin(overrides)
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3", job_name="oca_bench"):
         parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
 
@@ -100,6 +101,8 @@ def _check_jobs(parser, cfg, parsed, sweeps, overrides, multirun, composed) -> i
         check_data_roots(cfg)
         return 1
     jobs = _sweep_jobs(parser, cfg, overrides)
+    if jobs is None:
+        jobs = _search_jobs(parser, cfg, overrides)
     if jobs is None:  # another sweeper: only what does not depend on the sweep
         jobs = [[o.input_line for o in parsed if not o.is_sweep_override()]]
     fixed = set(jobs[0]).intersection(*jobs)
@@ -113,6 +116,40 @@ def _check_jobs(parser, cfg, parsed, sweeps, overrides, multirun, composed) -> i
             where = f" (sweep job #{n} of {len(jobs)}: {swept})" if swept else ""
             raise UsageError(f"{e}{where}") from None
     return len(jobs)
+
+
+SEARCH_PLUGIN = ("hydra_plugins.hydra_optuna_sweeper", "optuna")  # the extra "search"
+
+
+def search_plugin_missing() -> list[str]:
+    """The modules of Hydra's Optuna sweeper that are not installed (none: [])."""
+    import importlib.util
+
+    missing = []
+    for name in SEARCH_PLUGIN:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            missing.append(name)
+    return missing
+
+
+def check_search_plugin(overrides: list[str]) -> None:
+    """``hparams_search=NAME`` of a search on Hydra's Optuna sweeper (conf/hparams_search/) where
+    the sweeper is not installed: one line naming the fix (Hydra's own error names a missing
+    ``hydra/sweeper/optuna`` config)."""
+    for line in overrides:
+        key, _, name = line.partition("=")
+        if key.lstrip("+") != "hparams_search" or name in ("", "null"):
+            continue
+        path = CONF / "hparams_search" / f"{name}.yaml"
+        if path.is_file() and "optuna" in path.read_text() and search_plugin_missing():
+            raise UsageError(
+                f"{line}: needs Hydra's Optuna sweeper ({', '.join(search_plugin_missing())} not "
+                "installed): pip install -e '.[search]'"
+            )
 
 
 def data_roots(cfg: DictConfig) -> dict[str, tuple[str, str]]:
@@ -195,6 +232,40 @@ def _sweep_jobs(parser, cfg: DictConfig, overrides: list[str]) -> list[list[str]
                 picked.add(tuple(base[:i] + [v] + base[i + 1 :]))
         jobs = [list(j) for j in sorted(picked)]
     return jobs
+
+
+def _search_jobs(parser, cfg: DictConfig, overrides: list[str]) -> list[list[str]] | None:
+    """A search's jobs to validate (Hydra's Optuna sweeper, conf/hparams_search/): its trials
+    are drawn while it runs, so each swept key is checked at the ends of its interval or
+    range and at each of its choices, the other keys at their first value (``oca.gamma:
+    interval(0, 4)`` fails before the search: gamma > 0). None for another sweeper."""
+    from hydra.errors import HydraException
+
+    sweeper = cfg.hydra.get("sweeper") or {}
+    if not str(sweeper.get("_target_", "")).endswith("OptunaSweeper"):
+        return None
+    params = [f"{k}={v}" for k, v in (sweeper.get("params") or {}).items()]
+    try:
+        parsed = parser.parse_overrides(params + list(overrides))
+    except HydraException as e:
+        raise UsageError(_first_line(e)) from None
+    dims: dict[str, list[str]] = {}
+    for o in parsed:
+        key = o.get_key_element()
+        if o.is_interval_sweep():
+            value = o.value()
+            dims[key] = [f"{key}={value.start}", f"{key}={value.end}"]
+        elif o.is_sweep_override():
+            values = list(o.sweep_string_iterator())
+            dims[key] = [f"{key}={v}" for v in dict.fromkeys([values[0], values[-1], *values])]
+        else:
+            dims[key] = [o.input_line]
+    base = [d[0] for d in dims.values()]
+    jobs = {tuple(base)}
+    for i, d in enumerate(dims.values()):
+        for v in d[1:MAX_SWEEP_CHECKS]:
+            jobs.add(tuple(base[:i] + [v] + base[i + 1 :]))
+    return [list(j) for j in sorted(jobs)]
 
 
 def _dims(parsed) -> dict[str, list[str]]:

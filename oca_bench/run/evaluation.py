@@ -162,9 +162,9 @@ class Evaluator:
         """``trainer.test`` of ``module`` on ``cell``'s test pairs (this process, one device)."""
         import lightning as L
 
-        role = cell.target
+        role, pairs = cell.target, eval_split(ident)
         split = self.data.split_protocol(role)
-        loader = self.data.loader(role, split, "test", False, ident["eval"]["max_test_pairs"])
+        loader = self.data.loader(role, split, pairs, False, ident["eval"]["max_test_pairs"])
         trainer = L.Trainer(
             logger=False,
             enable_checkpointing=False,
@@ -190,12 +190,12 @@ class Evaluator:
 
     def eval_result(self, cell: Cell, ident: dict, module) -> dict:
         """What an evaluation produced, as plain JSON: metrics, params, per-pair records."""
-        plan = self.plan
-        m = {f"test/{k}": float(v) for k, v in module.test_metrics.items() if _is_number(v)}
+        plan, split = self.plan, eval_split(ident)  # metrics test/<M>, or val/<M> (a search)
+        m = {f"{split}/{k}": float(v) for k, v in module.test_metrics.items() if _is_number(v)}
         recs = [_jsonable(r) for r in module.test_records]
         if recs:
-            m["test/time_s"] = statistics.median(r["time_model_s"] for r in recs)
-            m["test/time_pnp_s"] = statistics.median(r["time_pnp_s"] for r in recs)
+            m[f"{split}/time_s"] = statistics.median(r["time_model_s"] for r in recs)
+            m[f"{split}/time_pnp_s"] = statistics.median(r["time_pnp_s"] for r in recs)
         params = {
             "baseline": cell.baseline,
             "variant": cell.variant,
@@ -229,15 +229,16 @@ class Evaluator:
         (``paper``: the cell's ``paper/<metric>`` values)."""
         m = result["metrics"]
         p = result["params"]
+        split = p.get("eval.split") or "test"
         rows = [
-            f"| {k} | {m[f'test/{k}']:.3f} | "
+            f"| {k} | {m[f'{split}/{k}']:.3f} | "
             + (f"{paper[f'paper/{k}']:.3f}" if f"paper/{k}" in paper else "—")
             + " |"
             for k in ("IR", "FMR", "RR")
-            if f"test/{k}" in m
+            if f"{split}/{k}" in m
         ]
         head = (
-            f"**{self.plan.cell_name(cell)}**: {p.get('num_test_pairs')} test pairs of "
+            f"**{self.plan.cell_name(cell)}**: {p.get('num_test_pairs')} {split} pairs of "
             f"{p.get('target')}, protocol {p.get('protocol')}, scale {p.get('scale')}, "
             f"training seed {p.get('seed')}; per-pair records in `records/pairs.json`."
         )
@@ -253,7 +254,7 @@ class Evaluator:
             extra = {"files": fp.get("files"), "bytes": fp.get("bytes")}
         return dataset_input(
             self.plan.target_name(cell),
-            "test",
+            eval_split(ident),
             ident["test"],
             TESTING,
             root=root,
@@ -500,6 +501,12 @@ def check_shared_weights(results: dict[str, dict]) -> None:
                     f"other weights of it ({first[0][:12]} vs {weights[:12]}): their gains "
                     "would compare different training"
                 )
+
+
+def eval_split(ident: dict) -> str:
+    """The split an evaluation reads: ``scale.eval.split`` of its identity, absent = ``test``
+    (``val``: a search, conf/hparams_search/, which never reads test pairs)."""
+    return str(ident["eval"].get("split") or "test")
 
 
 def _is_number(v) -> bool:

@@ -21,6 +21,13 @@
   overrides (``override.<key>``), the sweeper's grid (``sweep.<key>``) and the main settings as
   params, and, when the sweep ends, the regenerated tables as its description.
 
+- A search (``hparams_search=NAME``, conf/hparams_search/: Hydra's Optuna sweeper and the config's
+  ``optimized_metric``): each trial is a job of the sweep; :func:`trial_objective` is what the
+  job returns to the sweeper (the mean of ``optimized_metric`` over the job's eval runs, also
+  logged on them as ``search/objective`` with the tag ``oca_bench.trial``), and at the end
+  :meth:`MultirunCallback.on_multirun_end` gives the parent the best trial instead of tables
+  (:func:`publish_search`).
+
 In: the composed config (a DictConfig with its ``hydra`` node, as Hydra hands it to callbacks).
 """
 
@@ -129,6 +136,80 @@ def override_params(overrides) -> dict:
     return {f"override.{param_key(k)}": v for k, v in overrides if k.lstrip("+~") != "tags"}
 
 
+OBJECTIVE = "search/objective"  # each trial's eval runs and, by trial, the search's parent
+BEST = "search/best_value"  # the parent's: the best trial's objective
+TRIAL_TAG = TAG + "trial"  # the trial (the Hydra job number) of an eval run
+
+
+def _job_number() -> int:
+    hc = _hydra_config()
+    return int(hc.job.num) if hc is not None and hc.job.get("num") is not None else 0
+
+
+def trial_objective(config, summary: dict) -> float:
+    """What one trial of a search returns to the sweeper: the mean of ``optimized_metric``
+    (``val/RR``) over the eval runs of the job's cells (``summary``: the experiment's), nan
+    where none has it (a failed cell; the sweeper counts the trial failed). Each eval run gets
+    it as :data:`OBJECTIVE` and the tag :data:`TRIAL_TAG`; the sweep's parent gets it at the
+    trial's step."""
+    import math
+
+    metric, trial = str(config.optimized_metric), _job_number()
+    tracker = _tracker(config)
+    values = []
+    for name, cell in summary["cells"].items():
+        run_id = cell.get("run_id")
+        value = tracker.client.get_run(run_id).data.metrics.get(metric) if run_id else None
+        if value is None:
+            log.warning("trial %d: cell %s has no %s (%s)", trial, name, metric, cell["status"])
+            continue
+        values.append(float(value))
+        tracker.client.set_tag(run_id, TRIAL_TAG, str(trial))
+        tracker.log_metrics(run_id, {OBJECTIVE: float(value)})
+    objective = sum(values) / len(values) if values else math.nan
+    if values:
+        tracker.log_metrics(summary["parent_run_id"], {OBJECTIVE: objective}, step=trial)
+    log.info("trial %d: %s = %s", trial, metric, objective)
+    return objective
+
+
+def publish_search(tracker: Tracker, parent: str, sweep_dir: Path, metric: str) -> str:
+    """The end of a search's parent run: the sweeper's best trial
+    (``optimization_results.yaml`` of ``sweep_dir``) as params ``best.<key>`` and the metric
+    :data:`BEST`, a markdown table of the trials (their eval runs: trial, swept values,
+    objective) as its description, printed with the best parameters; returns that text."""
+    from omegaconf import OmegaConf
+
+    results = sweep_dir / "optimization_results.yaml"
+    best = OmegaConf.to_container(OmegaConf.load(results)) if results.is_file() else {}
+    params = best.get("best_params") or {}
+    runs = [
+        r
+        for r in tracker.search({TAG + "kind": "eval", "mlflow.parentRunId": parent})
+        if TRIAL_TAG in r.data.tags
+    ]
+    runs.sort(key=lambda r: int(r.data.tags[TRIAL_TAG]))
+    keys = list(params) or sorted({k for r in runs for k in r.data.params if k.startswith("oca.")})
+    rows = [
+        f"| {r.data.tags[TRIAL_TAG]} | "
+        + " | ".join(str(r.data.params.get(k, "")) for k in keys)
+        + f" | {r.data.metrics.get(OBJECTIVE, float('nan')):.4f} |"
+        for r in runs
+    ]
+    head = f"| trial | {' | '.join(keys)} | {metric} |"
+    table = "\n".join([head, "|" + "---|" * (len(keys) + 2), *rows])
+    line = f"best parameters: {params} ({metric} = {best.get('best_value')})"
+    if params:
+        tracker.log_new_params(parent, {f"best.{param_key(k)}": v for k, v in params.items()})
+    if best.get("best_value") is not None:
+        tracker.log_metrics(parent, {BEST: float(best["best_value"])})
+        tracker.log_dict(parent, best, "search/optimization_results.json")
+    text = f"**Search**: {len(runs)} trial(s), maximising {metric}; {line}\n\n{table}"
+    log.info("search: %s", line)
+    print(text)
+    return text
+
+
 class MultirunCallback(Callback):
     """Creates the store, the experiment and the sweep's parent run once, in the launching
     process, before any job starts; regenerates the sweep's tables when it ends."""
@@ -214,8 +295,17 @@ class MultirunCallback(Callback):
         if not parent or config.get("experiment") is None:
             return
         from oca_bench.report.paper import tables_sweeping
-        from oca_bench.run.run_info import publish_tables, table_options
+        from oca_bench.run.run_info import finish_parent, publish_tables, table_options
 
+        if config.get("optimized_metric") is not None:  # a search: its best trial, no table
+            tracker = _tracker(config)
+            with tracker.lifecycle(parent, failure="search summary failed: ", finish=False):
+                running = tracker.status(parent) == "RUNNING"  # a failed job already ended it
+                text = publish_search(
+                    tracker, parent, Path(config.hydra.sweep.dir), str(config.optimized_metric)
+                )
+                print(finish_parent(tracker, parent, text, end=running))
+            return
         # an experiment without tables of its own (ablation) swept by hand: the ablation
         # tables of the parameters it swept (-m oca.T=1,3 -> ablation_T)
         tables = list(config.experiment.tables) or tables_sweeping(swept)
@@ -234,6 +324,8 @@ class MultirunCallback(Callback):
 __all__ = [
     "PARENT_ENV",
     "PARENT_FILE",
+    "publish_search",
+    "trial_objective",
     "SWEPT_ENV",
     "MultirunCallback",
     "command_line",

@@ -141,3 +141,25 @@ def test_three_trials_are_child_runs_of_one_sweep_parent_and_never_read_test_pai
         assert p[f"best.{k}"] == best[0].data.params[k]
     assert parent.info.status == "FINISHED" and "hparams_search" not in parent.info.run_name
     assert "best parameters: {'oca.tau'" in r.stdout
+
+
+def test_the_evaluated_split_enters_the_evaluation_key_only(tmp_path):
+    """scale.eval.split=val gives other evaluation keys (a validation result never stands for
+    a test one) and the same stage keys; absent, the keys are those of before."""
+    from e2e_utils import compose_cfg
+
+    from oca_bench.run.experiment import Experiment
+    from oca_bench.util.keys import content_key
+
+    def keys(*extra):
+        cfg = compose_cfg(
+            ["+experiment=ablation", "scale=smoke", f"paths.outputs={tmp_path}", *extra]
+        )
+        exp = Experiment(cfg, {"overrides": [], "sweep_keys": [], "sweep_parent": None})
+        (cell,) = exp.cells
+        last = exp.plan.chain(cell)
+        return last.key, content_key(exp.plan.eval_identity(cell, last))
+
+    stage, test = keys()
+    stage_val, val = keys("+scale.eval.split=val")
+    assert stage == stage_val and test != val

@@ -623,3 +623,15 @@ def test_the_ablation_trends_and_the_runtime_claim_are_the_tex_s(tex):
         "at_most",
     )
     assert r["ratio"] == 1.045  # 0.138 / 0.132 s (Table 11), to 3 decimals
+
+
+def test_a_table_file_is_read_again_when_it_changes_and_copies_are_independent(fake_root):
+    """load_paper_table caches each file version; an edit (same path, new content) is read
+    again, and a caller mutating what it got never changes what the next caller gets."""
+    first = load_paper_table("zero_shot", root=fake_root)
+    first["caption"] = "mutated by a caller"
+    assert load_paper_table("zero_shot", root=fake_root)["caption"] != "mutated by a caller"
+    caption = load_paper_table("zero_shot", root=fake_root)["caption"]
+    _edit(fake_root, "caption:", "caption: 'Edited.' #")
+    assert load_paper_table("zero_shot", root=fake_root)["caption"] == "Edited."
+    assert caption != "Edited."

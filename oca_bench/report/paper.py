@@ -227,11 +227,20 @@ def load_paper_table(name: str, root: str | Path | None = None) -> dict:
     if root is None and name in _EXTRA_TABLES:
         return copy.deepcopy(_EXTRA_TABLES[name])
     path = table_path(name, root)
+    stat = path.stat()
+    return copy.deepcopy(_read_paper_table(str(path), stat.st_mtime_ns, stat.st_size))
+
+
+@functools.lru_cache(maxsize=256)
+def _read_paper_table(path: str, mtime_ns: int, size: int) -> dict:
+    """The validated content of the table file ``path``; cached per file version (path, mtime,
+    size), so an edited file is read again. Callers get a deep copy: the cache is never mutated."""
+    del mtime_ns, size  # the cache key only
     try:
-        table = yaml.safe_load(path.read_text())
+        table = yaml.safe_load(Path(path).read_text())
     except yaml.YAMLError as err:
         raise PaperTableError(f"{path}: malformed YAML: {err}") from err
-    return validate_paper_table(table, where=str(path), stem=path.stem)
+    return validate_paper_table(table, where=path, stem=Path(path).stem)
 
 
 def paper_tables_for(experiment: str, root: str | Path | None = None) -> list[str]:

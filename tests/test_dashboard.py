@@ -15,7 +15,16 @@ from hydra.core.hydra_config import HydraConfig
 
 from oca_bench import CONF_DIR, REPO_ROOT
 from oca_bench.run.experiment import run_experiment
-from oca_bench.tracking.console import EVAL_FILTER, EVAL_VIEW_ID, runs_view_url, where_to_look
+from oca_bench.tracking.console import (
+    EVAL_FILTER,
+    EVAL_VIEW_ID,
+    LEAD_METRICS,
+    eval_view_state,
+    glance,
+    parent_description,
+    runs_view_url,
+    where_to_look,
+)
 from oca_bench.tracking.names import parent_run_name, short_key, swept_label
 from oca_bench.tracking.tracker import NOTE_TAG, VIEW_TAG, Tracker, note
 
@@ -66,7 +75,9 @@ def test_sweep_experiment_parent_and_names(sweep):
     name = parent.data.tags["mlflow.runName"]
     assert re.fullmatch(r"ablation sweep scale=smoke seed=\d+ T=1,2", name), name
     table = parent.data.tags[NOTE_TAG]
-    assert "Table 7" in table and table.strip() in r.stdout  # the printed markdown
+    first, _, printed = table.partition("\n\n")  # the glance, then the printed markdown
+    assert first.startswith("| Table 7 (ablation_T): T | IR | IR change |") and "Table 7" in printed
+    assert printed.strip() in r.stdout and first not in r.stdout  # the glance: dashboard only
     p = parent.data.params
     assert p["override.oca.T"] == "1,2" and "override.experiment.tables" not in p  # not given
     assert p["override.scale"] == "smoke" and p["scale"] == "smoke"
@@ -139,7 +150,8 @@ def test_invocation_parent_name_params_and_description(tmp_path, capsys):
     parent = client.get_run(summary["parent_run_id"])
     name = parent.data.tags["mlflow.runName"]
     assert re.fullmatch(r"zero_shot scale=smoke seed=\d+ baselines=\[matr\] variants=\[ref\]", name)
-    assert parent.data.tags[NOTE_TAG] == summary["table"] and "Table 5" in summary["table"]
+    assert parent.data.tags[NOTE_TAG] == parent_description(summary["table"])
+    assert parent.data.tags[NOTE_TAG].startswith("| Table 5 (zero_shot): method |")
     p = parent.data.params
     assert p["override.experiment.baselines"] == "[matr]" and p["override.scale"] == "smoke"
     assert p["override.experiment"] == "zero_shot"  # +experiment=zero_shot
@@ -212,3 +224,96 @@ def test_tracker_experiment_tags_source_fields_and_view(tmp_path):
     lines = where_to_look(uri, "demo", t.experiment_id, rid, url).splitlines()
     assert lines[0].endswith(f"/runs/{rid}?workflowType=machine_learning")
     assert lines[1].startswith("results:") and f" -> {url} " in lines[1]
+
+
+# ------------------------------------------------------------------ the dashboard's view (no store)
+
+FIRST_EIGHT = [
+    "tags.`method`",
+    "tags.`target`",
+    "tags.`seed`",
+    "metrics.`test/RR`",
+    "metrics.`paper/RR`",
+    "metrics.`test/IR`",
+    "metrics.`paper/IR`",
+    "metrics.`test/FMR`",
+]
+
+
+def test_view_columns_in_order_all_runs_charted():
+    """Item 2: method, target, seed, test/RR, paper/RR, test/IR, paper/IR, test/FMR lead, in
+    that order, in what is shown and in the order applied; dataset and commit last, and they
+    fit 1600 px at the widths set; item 3: no run hidden from the charts."""
+    state = eval_view_state()
+    name = "attributes.`Run Name`"
+    assert state["selectedColumns"][:8] == FIRST_EIGHT
+    assert state["columnOrder"][:9] == [name, *FIRST_EIGHT]
+    assert set(state["selectedColumns"]) <= set(state["columnOrder"])
+    order = state["columnOrder"]
+    for late in ("attributes.`Dataset`", "attributes.`Version`", "duration"):
+        assert order.index(late) > order.index("metrics.`test/FMR`"), late
+    assert {"metrics.`test/PIR`", "tags.`swept`"} <= set(state["selectedColumns"][8:])
+    # the UI's px: sidebar 222, checkbox column 73, "Created" 150, 100 a column unless set
+    widths = state["columnWidths"]
+    assert set(widths) <= set(order)
+    right = 222 + 73 + 150 + sum(widths.get(c, 100) for c in [name, *FIRST_EIGHT])
+    assert right <= 1570, right  # the table's right edge at 1600 px
+    assert state["runsHiddenMode"] == "SHOW_ALL"  # the UI's default: FIRST_10_RUNS
+    assert state["orderByKey"] == "metrics.`test/RR`" and state["orderByAsc"] is False
+
+
+TABLE_MD = """### Table 1 (standard): Standard evaluation, five baselines.
+
+| method | status | pairs x seeds | IR | IR seeds | IR paper | IR gain vs Ref | IR gain (paper) \
+| IR MDE | RR | RR p | RR p (Holm) | verdict |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|
+| Matr | ok | 3 x 2 | 0.100 ± 0.050 | 0.1–0.2 | 0.453 |  |  |  | 0.200 ± 0.100 |  |  |  |
+| Matr+Ref | ok | 3 x 2 | 0.110 ± 0.050 | 0.1–0.2 | 0.475 |  |  |  | 0.300 ± 0.100 |  |  |  |
+| Matr+OCA | ok | 3 x 2 | 0.120 ± 0.050 | 0.1–0.2 | 0.501 | +0.010 [−0.020, +0.040] | +0.026 \
+| 0.071 | 0.400 ± 0.100 | 0.5 | 0.6 | IR: inconclusive |
+| Flow-I2P | missing | — | — | — | 0.469 |  |  |  | — |  |  |  |
+
+Cells rest on 3 test pairs.
+
+### Table 6 (another): more
+
+| method | status | IR |
+|---|---|---|
+| X | ok | 0.5 |
+"""  # a line ending in \ goes on on the next
+
+
+def test_glance_leads_with_the_verdict_rows_of_the_first_table():
+    """Item 4: the measured rows with their intervals and verdicts in a few columns: verdict rows
+    first, rows not run left out, the paper's numbers, pairs, seed ranges, MDE and p left to the
+    full table; only the first table; nothing without a table."""
+    got = glance(TABLE_MD).splitlines()
+    assert got == [
+        "| Table 1 (standard): method | IR | IR gain vs Ref | RR | verdict |",
+        "|---|---|---|---|---|",
+        "| Matr+OCA | 0.120 ± 0.050 | +0.010 [−0.020, +0.040] | 0.400 ± 0.100 | IR: inconclusive |",
+        "| Matr | 0.100 ± 0.050 |  | 0.200 ± 0.100 |  |",
+        "| Matr+Ref | 0.110 ± 0.050 |  | 0.300 ± 0.100 |  |",
+    ]
+    assert glance("No paper table regenerated") == "" and glance("### T (x): y\n\nno rows") == ""
+    both = parent_description(TABLE_MD)
+    assert both.startswith(got[0]) and both.endswith(TABLE_MD)
+    assert parent_description("plain") == "plain"
+    # an ablation: its parameter heads the rows, no status column
+    abl = "### Table 7 (ablation): T\n\n| T | IR |\n|---|---|\n| 1 | 0.5 |\n"
+    assert glance(abl).splitlines()[0] == "| Table 7 (ablation): T | IR |"
+
+
+def test_lead_metrics_are_logged_first(tmp_path):
+    """Item 5: the compare page plots first the first metric the runs share, in the order
+    logged: test/RR, then paper/RR, test/IR, paper/IR, test/FMR, then the rest as given."""
+    t = Tracker(f"sqlite:///{tmp_path}/mlflow.db", tmp_path / "art", "demo")
+    rid = t.create_run("eval x", {"oca_bench.kind": "eval"})
+    given = {"test/scene00/IR": 0.1, "test/IR": 0.2, "test/FMR": 0.3, "test/RR": 0.4}
+    t.log_metrics(rid, {**given, "paper/IR": 0.5, "paper/RR": 0.6, "x": float("nan"), "y": None})
+    got = list(t.client.get_run(rid).data.metrics)  # the order the REST API lists them in
+    assert (
+        got[:5] == list(LEAD_METRICS) == ["test/RR", "paper/RR", "test/IR", "paper/IR", "test/FMR"]
+    )
+    assert got[5:] == ["test/scene00/IR"]  # NaN and None left out
+    assert t.client.get_run(rid).data.metrics["test/RR"] == 0.4

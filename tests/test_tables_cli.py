@@ -187,7 +187,8 @@ def test_read_only_by_default_out_writes_files_log_writes_the_parent(tmp_path, c
     assert "claims.md" in arts
     tags = t.client.get_run(parent).data.tags
     assert tags[TAG + "tables"] == "zero_shot"
-    assert tags["mlflow.note.content"].startswith("### Table 5")  # the parent's description
+    desc = tags["mlflow.note.content"]  # the parent's description: the glance, then the tables
+    assert desc.startswith("| Table 5 (zero_shot): method |") and "\n### Table 5" in desc
     assert len(snapshot(out)[1]) == len(before[1])  # into the parent it read: no new run
 
 

@@ -44,6 +44,7 @@ from oca_bench.report.tables import (
     cell_runs,
     log_tables,
 )
+from oca_bench.tracking.console import parent_description
 from oca_bench.tracking.store import (
     ExperimentReader,
     StoreError,
@@ -319,7 +320,8 @@ def _print_tables(args, run, reader, names: list[str], runs: pd.DataFrame, notes
             print(f"wrote the tables into {Path(args.out).resolve()}", file=sys.stderr)
         if args.log:
             log_tables(reader, parent, tmp, names)
-            reader.set_description(parent, "\n".join(texts))  # as the main command leaves it
+            text = parent_description("\n".join(texts))  # as the main command leaves it
+            reader.set_description(parent, text)
             print(f"logged the tables on parent run {parent}", file=sys.stderr)
     print("\n".join(texts + list(notes)))
     return 0

@@ -26,6 +26,7 @@ from oca_bench.tracking.console import (
     EVAL_VIEW_ID,
     EVAL_VIEW_NAME,
     eval_view_state,
+    parent_description,
     runs_view_url,
     where_to_look,
 )
@@ -58,10 +59,12 @@ def missing_records(tracker: Tracker, parent: str) -> str:
 
 def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True) -> str:
     """Close a parent run once its tables are built: its description is their markdown
-    (``text``, what the run prints), the experiment's view of the evaluation runs is saved and
-    its URL tagged ``oca_bench.runs_url``; ``end``: the run ends FINISHED. Returns what the run
-    prints last (:func:`oca_bench.tracking.console.where_to_look`), after a warning naming the
-    evaluation runs whose records are missing (:func:`missing_records`; also logged and in the
+    (``text``, what the run prints) after its measured rows at a glance
+    (:func:`oca_bench.tracking.console.parent_description`), the experiment's view of the
+    evaluation runs is saved and its URL tagged ``oca_bench.runs_url``; ``end``: the run ends
+    FINISHED. Returns what the run prints last
+    (:func:`oca_bench.tracking.console.where_to_look`), after a warning naming the evaluation
+    runs whose records are missing (:func:`missing_records`; also logged and in the
     description): a table whose cells lost their records never prints silently."""
     if not text:
         text = "No paper table regenerated (`experiment.tables` is empty): see the evaluation runs."
@@ -69,7 +72,7 @@ def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True) ->
     if lost:
         log.warning("parent run %s: %s", parent, lost)
         text = f"{text}\n\n**{lost}**"
-    tracker.set_description(parent, text)
+    tracker.set_description(parent, parent_description(text))  # the measured rows first
     tracker.save_view(EVAL_VIEW_ID, EVAL_VIEW_NAME, eval_view_state())
     url = runs_view_url(tracker.experiment_id)
     tracker.client.set_tag(parent, TAG + "runs_url", url)

@@ -18,11 +18,15 @@ killed processes left RUNNING in every experiment of its store (:meth:`Tracker.c
 What the MLflow UI reads (checked against the bundled 3.18 UI):
 
 - experiment tags: ``mlflow.experimentKind = custom_model_development`` (the experiment holds
-  training runs, not GenAI traces) and ``mlflow.note.content`` (its description), set when the
-  experiment is created or found with a ``description`` (:class:`Tracker`). MLflow 3.18's UI
-  lets its GenAI / "Model training" switch (``?workflowType=machine_learning``, else the
-  browser's last choice, GenAI at first) decide an experiment's page over that tag, so the URLs
-  we print carry the parameter (:mod:`oca_bench.tracking.console`);
+  training runs, not GenAI traces; MLflow's API and UIs before 3.18 read it) and
+  ``mlflow.note.content`` (its description), set when the experiment is created or found with
+  a ``description`` (:class:`Tracker`). MLflow 3.18's UI never reads the kind tag: its GenAI /
+  "Model training" switch decides (``?workflowType=machine_learning``, else the browser's last
+  choice, GenAI at first), and nothing a server or a store holds sets it, so the URLs we print
+  carry the parameter and the README names the one click (:mod:`oca_bench.tracking.console`);
+- a run's metrics are listed, and compared, in the order they were logged:
+  :meth:`Tracker.log_metrics` logs :data:`oca_bench.tracking.console.LEAD_METRICS` (test/RR,
+  paper/RR, ...) first, so the compare page opens on test/RR;
 - every run created here carries MLflow's source fields (:func:`source_tags`:
   ``mlflow.source.type = LOCAL``, ``mlflow.source.name = oca_bench``,
   ``mlflow.source.git.commit``, ``mlflow.user``) and short column aliases of its long tags
@@ -56,6 +60,7 @@ from filelock import FileLock
 from mlflow.tracking import MlflowClient
 
 from oca_bench import REPO_ROOT
+from oca_bench.tracking.console import LEAD_METRICS
 
 log = logging.getLogger(__name__)
 
@@ -481,15 +486,21 @@ class Tracker:
         )
 
     def log_metrics(self, run_id: str, metrics: dict[str, float], step: int = 0) -> None:
+        """Log ``metrics`` (None and NaN values left out), the keys of :data:`LEAD_METRICS`
+        first, in that order, then the others in the order given: the UI lists a run's metrics,
+        and its compare page picks its first plotted metric, in the order they were logged."""
         import math
 
         from mlflow.entities import Metric
 
         ts = int(time.time() * 1000)
+        order = [k for k in LEAD_METRICS if k in metrics]
+        order += [k for k in metrics if k not in LEAD_METRICS]
         items = [
-            Metric(k, float(v), ts, step)
-            for k, v in metrics.items()
-            if v is not None and not (isinstance(v, float) and math.isnan(v))
+            Metric(k, float(metrics[k]), ts, step)
+            for k in order
+            if metrics[k] is not None
+            and not (isinstance(metrics[k], float) and math.isnan(metrics[k]))
         ]
         for i in range(0, len(items), 1000):
             self.client.log_batch(run_id, metrics=items[i : i + 1000])

@@ -18,9 +18,9 @@ killed processes left RUNNING in every experiment of its store (:meth:`Tracker.c
 What the MLflow UI reads (checked against the bundled 3.18 UI):
 
 - experiment tags: ``mlflow.experimentKind = custom_model_development`` (the experiment holds
-  training runs, not GenAI traces; MLflow's API and UIs before 3.18 read it) and
+  training runs, not GenAI traces; 3.18's bundle reads it only with its workflow switch off) and
   ``mlflow.note.content`` (its description), set when the experiment is created or found with
-  a ``description`` (:class:`Tracker`). MLflow 3.18's UI never reads the kind tag: its GenAI /
+  a ``description`` (:class:`Tracker`). MLflow 3.18 has that switch always on, so its GenAI /
   "Model training" switch decides (``?workflowType=machine_learning``, else the browser's last
   choice, GenAI at first), and nothing a server or a store holds sets it, so the URLs we print
   carry the parameter and the README names the one click (:mod:`oca_bench.tracking.console`);

@@ -22,12 +22,23 @@ from oca_bench import CONF_DIR, REPO_ROOT
 # (joblib) would oversubscribe the cores
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
 FAST = ["scale=smoke", "trainer.enable_progress_bar=false"]
+# Put before a fast run's own overrides (so a test that checks plots passes
+# tracking.overlay_pairs=N after it): no correspondence overlays and so no attention plots,
+# about a quarter of a smoke experiment's time; nothing a key or a number depends on
+NO_OVERLAYS = ["tracking.overlay_pairs=0"]
+
+
+def _fast_run(overrides) -> list:
+    """``overrides`` of a fast end-to-end run (all of :data:`FAST` in it) after
+    :data:`NO_OVERLAYS`; other overrides as they are."""
+    overrides = list(overrides)
+    return [*NO_OVERLAYS, *overrides] if all(f in overrides for f in FAST) else overrides
 
 
 def compose_cfg(overrides):
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose("config", overrides=overrides)
+        return compose("config", overrides=_fast_run(overrides))
 
 
 def runs_of(out: Path, experiment: str, kind: str | None = None):
@@ -39,7 +50,7 @@ def runs_of(out: Path, experiment: str, kind: str | None = None):
 
 
 def cli(args, out, timeout=900, **kw):
-    cmd = [sys.executable, "-m", "oca_bench", *args, f"paths.outputs={out}", *FAST]
+    cmd = [sys.executable, "-m", "oca_bench", *_fast_run([*args, f"paths.outputs={out}", *FAST])]
     return subprocess.run(
         cmd, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=REPO_ROOT, **kw
     )
@@ -65,7 +76,9 @@ def cli_inproc(args, out, module: str = "oca_bench", fast: bool = True):
 
     from oca_bench.util import interrupts
 
-    argv = [*args, *([f"paths.outputs={out}"] if out is not None else []), *(FAST if fast else [])]
+    argv = _fast_run(
+        [*args, *([f"paths.outputs={out}"] if out is not None else []), *(FAST if fast else [])]
+    )
     stdout, stderr = io.StringIO(), io.StringIO()
     swap = {id(s): t for s, t in ((sys.stdout, stdout), (sys.stderr, stderr))}
     swap.update({id(sys.__stdout__): stdout, id(sys.__stderr__): stderr})

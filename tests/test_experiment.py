@@ -17,12 +17,17 @@ from hydra.core.global_hydra import GlobalHydra
 from oca_bench import CONF_DIR, REPO_ROOT
 from oca_bench.run.experiment import run_experiment
 
+ONE_OVERLAY = ["tracking.overlay_pairs=1"]
+
 
 @pytest.fixture(scope="module")
 def zero_shot(tmp_path_factory):
+    # the one default end-to-end run that draws its plots (e2e_utils.NO_OVERLAYS)
     out = tmp_path_factory.mktemp("zero_shot")
     t0 = time.time()
-    summary = run_experiment(compose_cfg(["+experiment=zero_shot", f"paths.outputs={out}", *FAST]))
+    summary = run_experiment(
+        compose_cfg(["+experiment=zero_shot", f"paths.outputs={out}", *FAST, *ONE_OVERLAY])
+    )
     summary["elapsed_s"] = time.time() - t0
     return out, summary
 

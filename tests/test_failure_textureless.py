@@ -46,7 +46,9 @@ def test_paper_value_matches_the_caption():
 
 def test_failure_textureless_end_to_end(tmp_path):
     summary = run_experiment(
-        compose_cfg([f"+experiment={NAME}", f"paths.outputs={tmp_path}", *FAST])
+        compose_cfg(
+            [f"+experiment={NAME}", f"paths.outputs={tmp_path}", *FAST, "tracking.overlay_pairs=4"]
+        )
     )
     assert set(summary["cells"]) == CELLS
     assert all(r["status"] == "finished" for r in summary["cells"].values()), summary["cells"]

@@ -210,7 +210,14 @@ def _table(out, name: str, summary: dict) -> pd.DataFrame:
 
 def test_propagation_methods_end_to_end(tmp_path):
     summary = run_experiment(
-        compose_cfg(["+experiment=propagation_methods", f"paths.outputs={tmp_path}", *FAST])
+        compose_cfg(
+            [
+                "+experiment=propagation_methods",
+                f"paths.outputs={tmp_path}",
+                *FAST,
+                "tracking.overlay_pairs=1",  # the attention maps are checked
+            ]
+        )
     )
     assert all(r["status"] == "finished" for r in summary["cells"].values()), summary["cells"]
     df = _table(tmp_path, "propagation_methods", summary)

@@ -99,3 +99,14 @@ def test_a_dataset_generated_once_and_copied_is_the_generated_bytes(tmp_path, mo
     monkeypatch.setattr(generator, "generate", counted)
     cache.ensure_synthetic(tmp_path / "d", "tum", **kw)
     assert len(calls) == 1
+
+
+def test_fast_runs_draw_no_overlays_unless_asked():
+    """A fast end-to-end run's config has no overlays (e2e_utils.NO_OVERLAYS); a test that
+    checks plots asks for them after FAST, and that wins; other configs are as composed."""
+    from e2e_utils import FAST, compose_cfg
+
+    assert compose_cfg(["+experiment=zero_shot", *FAST]).tracking.overlay_pairs == 0
+    asked = compose_cfg(["+experiment=zero_shot", *FAST, "tracking.overlay_pairs=2"])
+    assert asked.tracking.overlay_pairs == 2
+    assert compose_cfg(["+experiment=failure_textureless"]).tracking.overlay_pairs == 4

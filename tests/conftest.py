@@ -38,6 +38,11 @@ def _signal_handlers_restored():
             signal.signal(s, handler)
     if signal.pthread_sigmask(signal.SIG_BLOCK, []) != mask:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    # nor a recorded interrupt: the next run in this process would end KILLED
+    # (oca_bench.util.interrupts.raise_if_swallowed)
+    from oca_bench.util import interrupts
+
+    interrupts._received.clear()
 
 
 # ---------------------------------------------------------------------------- shared set-up

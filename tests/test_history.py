@@ -321,3 +321,22 @@ def test_an_interrupted_fit_ends_its_train_run_killed(tmp_path, monkeypatch):
     assert run.data.tags["oca_bench.failure_reason"] == "interrupted"
     _, parents_ = runs_of(out, "standard", "table")
     assert [p.info.status for p in parents_] == ["KILLED"]
+
+
+def test_a_swallowed_signal_still_ends_the_run_killed(tmp_path, monkeypatch):
+    """A SIGTERM recorded by sigterm_interrupts whose exception some code swallowed (an
+    ``__del__``: "Exception ignored") does not let the run end FINISHED: the lifecycle raises
+    Terminated again, the run ends KILLED, the command would exit 1."""
+    from oca_bench.util import interrupts
+
+    t = tracker(tmp_path / "out")
+    done = t.create_run("train x", {TAG + "kind": "train"})
+    with t.lifecycle(done):
+        pass
+    monkeypatch.setattr(interrupts, "_received", ["SIGTERM"])
+    run_id = t.create_run("train y", {TAG + "kind": "train"})
+    with pytest.raises(interrupts.Terminated), t.lifecycle(run_id):
+        pass  # the body ran to its end: the signal's exception never came out of it
+    assert t.client.get_run(run_id).info.status == "KILLED"
+    assert t.client.get_run(run_id).data.tags[REASON] == "interrupted"
+    assert t.client.get_run(done).info.status == "FINISHED"

@@ -61,6 +61,7 @@ from mlflow.tracking import MlflowClient
 
 from oca_bench import REPO_ROOT
 from oca_bench.tracking.console import LEAD_METRICS
+from oca_bench.util import interrupts
 
 log = logging.getLogger(__name__)
 
@@ -377,6 +378,7 @@ class Tracker:
         interrupted; our end replaces that one (:meth:`end_run`'s ``unexplained_failure``)."""
         try:
             yield run_id
+            interrupts.raise_if_swallowed()
         except Exception as e:
             own = getattr(e, "reason", None)
             reason = own if isinstance(own, str) and own else f"{failure}{type(e).__name__}: {e}"

@@ -36,6 +36,17 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+def raise_if_swallowed() -> None:
+    """Raise :class:`Terminated` again where a signal of a :func:`sigterm_interrupts` block
+    was recorded but its exception did not end the work: code it landed in swallowed it (a
+    ``__del__`` or a weakref callback prints "Exception ignored" and goes on). Called where a
+    run would end FINISHED (:meth:`oca_bench.tracking.tracker.Tracker.lifecycle`), so such a
+    run ends KILLED and the command exits 1 instead of carrying on as if no signal came; an
+    exception that did propagate never reaches this point."""
+    if _received:
+        raise Terminated(f"received signal {_received[-1]}")
+
+
 def received() -> str | None:
     """The name of the last signal (``SIGTERM``, ``SIGINT``) that interrupted a
     :func:`sigterm_interrupts` block of this process, or None."""

@@ -258,7 +258,7 @@ def test_debug_fdr_runs_one_baseline_in_seconds(tmp_path):
     ]
     assert meta["config"]["trainer"] == {"fast_dev_run": True}
     assert meta["base_key"] != MATR_PRETRAIN_KEY
-    assert "| Matr | ok | 1 x 1 |" in r.stdout  # one batch = one test pair
+    assert any(x.split()[:4] == ["Matr", "1", "x", "1"] for x in r.stdout.splitlines())  # 1 pair
     assert "debug=fdr: a debug run" in r.stdout  # the table says so
 
 

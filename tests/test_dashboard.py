@@ -77,7 +77,7 @@ def test_sweep_experiment_parent_and_names(sweep):
     table = parent.data.tags[NOTE_TAG]
     first, _, printed = table.partition("\n\n")  # the glance, then the printed markdown
     assert first.startswith("| Table 7 (ablation_T): T | IR | IR change |") and "Table 7" in printed
-    assert printed.strip() in r.stdout and first not in r.stdout  # the glance: dashboard only
+    assert "Table 7 (ablation_T)" in r.stdout and first not in r.stdout  # the console's short form
     p = parent.data.params
     assert p["override.oca.T"] == "1,2" and "override.experiment.tables" not in p  # not given
     assert p["override.scale"] == "smoke" and p["scale"] == "smoke"

@@ -162,17 +162,19 @@ def test_sixth_baseline_runs_end_to_end(plugin, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     assert time.monotonic() - start < 120
 
-    rows = _table_rows(r.stdout, "Toy-6")
-    assert [row[0] for row in rows] == ["Toy-6", "Toy-6+Ref", "Toy-6+OCA"], r.stdout
+    client, [table_run] = runs_of(out, "standard", kind="table")
+    md = table_run.data.tags["mlflow.note.content"]  # the markdown (the console prints it short)
+    assert any(x.startswith("Toy-6+OCA ") for x in r.stdout.splitlines()), r.stdout
+    rows = _table_rows(md, "Toy-6")
+    assert [row[0] for row in rows] == ["Toy-6", "Toy-6+Ref", "Toy-6+OCA"], md
     number = re.compile(r"^\d\.\d{3}")
     for row in rows:
         assert row[1] == "ok" and number.match(row[3]), row  # IR: ours
         assert row[4] == "—", row  # IR: the paper printed no Toy-6 row
     # the table's regenerate command carries the search path it needs
-    regen = next(line for line in r.stdout.splitlines() if line.startswith("Regenerate:"))
+    regen = next(line for line in md.splitlines() if line.startswith("Regenerate:"))
     assert "hydra.searchpath=" in regen, regen
 
-    client, [table_run] = runs_of(out, "standard", kind="table")
     text = Path(
         client.download_artifacts(table_run.info.run_id, "tables/standard.csv", str(tmp_path))
     ).read_text()

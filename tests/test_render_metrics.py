@@ -241,7 +241,10 @@ def test_the_experiment_prints_what_tracking_asks(tmp_path, capsys):
     capsys.readouterr()
     text = publish_tables(t, parent, ["zero_shot"], **opts)
     printed = capsys.readouterr().out
-    assert text in printed and "Other metrics" in text and "RR p (Holm)" in text
+    assert "Other metrics" in text and "RR p (Holm)" in text  # the markdown (logged)
+    # the console: the narrow form with the extra metrics' short table (p values: in the .md)
+    assert "Other metrics:" in printed and text not in printed
+    assert max(len(x) for x in printed.split("\nparent run")[0].splitlines()) <= 100
     assert "RRE (deg) \u2193" in _rows(text, "Other metrics")["Matr+OCA"]
     desc = t.client.get_run(parent).data.tags["mlflow.note.content"]
     assert "Other metrics" in desc  # the parent's description is the printed text
@@ -261,9 +264,13 @@ def test_smoke_experiment_prints_other_metrics(tmp_path):
         tmp_path / "out",
     )
     assert r.returncode == 0, r.stderr[-3000:]
-    other = _rows(r.stdout, "Other metrics")
+    assert "Other metrics:" in r.stdout and "RRE deg" in r.stdout  # the console's short form
+    from e2e_utils import runs_of
+
+    _, [parent] = runs_of(tmp_path / "out", "standard", kind="table")
+    md = parent.data.tags["mlflow.note.content"]  # the markdown, as tables/standard.md
+    other = _rows(md, "Other metrics")
     assert {"Matr+Ref", "Matr+OCA"} <= set(other)
     assert (
-        "RRE (deg) \u2193" in other["Matr+OCA"]
-        and "RR p" in _rows(r.stdout, "### Table 1")["Matr+OCA"]
+        "RRE (deg) \u2193" in other["Matr+OCA"] and "RR p" in _rows(md, "### Table 1")["Matr+OCA"]
     )

@@ -57,4 +57,4 @@ def test_two_seeds_table_rests_on_both(tmp_path):
     assert sorted(r.data.params["seed"] for r in evals) == ["0", "1"]
     row = [x for x in summary["table"].splitlines() if x.startswith("| Matr |")][0]
     assert "| 3 x 2 |" in row  # 3 test pairs, 2 seeds
-    assert "2 training seed(s)" in summary["table"]
+    assert "2 training seeds" in summary["table"]

@@ -27,7 +27,8 @@ def test_cli_inproc_leaves_the_logging_of_this_process_as_it_was(tmp_path):
     args = ["+experiment=standard", "debug=fdr", "experiment.baselines=[matr]"]
     r = cli_inproc([*args, "experiment.variants=[base]"], tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "| Matr | ok | 1 x 1 |" in r.stdout  # the job ran, with Hydra's job logging
+    # the job ran (its console row: 1 test pair x 1 seed), with Hydra's job logging
+    assert any(x.split()[:4] == ["Matr", "1", "x", "1"] for x in r.stdout.splitlines())
     assert (root.level, root.handlers) == (level, handlers)
 
 

@@ -63,4 +63,4 @@ def test_wheel_runs_from_another_directory(tmp_path):
     # outputs land under the working directory, not inside site-packages
     assert (work / "outputs" / "mlflow.db").is_file()
     assert not (target / "outputs").exists()
-    assert "| Matr+OCA |" in run.stdout
+    assert any(x.startswith("Matr+OCA ") for x in run.stdout.splitlines())  # its console row

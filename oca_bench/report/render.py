@@ -162,7 +162,8 @@ def display_frame(name: str, df: pd.DataFrame, p_values: bool = False) -> pd.Dat
                 _p_columns(out, df, m)
             if f"{m}_gain_mde" in df and df[f"{m}_gain_mde"].notna().any():
                 out[f"{m} MDE"] = _mde_cells(df, m)
-        if param and f"{m}_gain_over" in df:  # an ablation's trends (trend_claims)
+        over = df.get(f"{m}_gain_over", pd.Series(dtype=object))
+        if param and any(isinstance(o, str) for o in over):  # an ablation's trends on its rows
             out[f"{m} change"] = [
                 f"{stats.format_gain(g, lo, hi, p)} vs {o}" if isinstance(o, str) else ""
                 for g, lo, hi, p, o in zip(
@@ -220,20 +221,51 @@ def several_jobs(df: pd.DataFrame) -> bool:
     return "job" in df and df["job"].nunique() > 1
 
 
-def footer(df: pd.DataFrame, command: str | None = None, n_boot: int = 2000) -> list[str]:
-    """What the numbers rest on, as markdown lines."""
+def counted(values, word: str) -> str:
+    """``3 test pairs``, ``1 test pair``, ``3–5 test pairs``, ``— test pairs`` (none): the
+    span of ``values`` (ints) with ``word`` in the singular only for exactly one."""
+    xs = sorted(set(values))
+    if not xs:
+        return f"{stats.DASH} {word}s"
+    span = str(xs[0]) if len(xs) == 1 else f"{xs[0]}–{xs[-1]}"
+    return f"{span} {word}" + ("" if xs == [1] else "s")
+
+
+def _has_columns(shown, *suffixes: str) -> bool:
+    """Whether the printed columns ``shown`` (None: unknown, assume yes) hold one ending in
+    any of ``suffixes`` or containing `` gain vs ``."""
+    if shown is None:
+        return True
+    return any(str(c).endswith(suffixes) or " gain vs " in str(c) for c in shown)
+
+
+def footer(
+    df: pd.DataFrame, command: str | None = None, n_boot: int = 2000, shown=None
+) -> list[str]:
+    """What the numbers rest on, as markdown lines; ``shown``: the printed columns (of
+    :func:`display_frame`): the gains' sentence only where the table prints a gain or an
+    ablation's change, the MDE's only where it prints one (None: as if it printed all)."""
     ok = df[df["status"] == "ok"]
-    pairs = sorted({int(p) for p in ok["pairs"] if p}) if len(ok) else []
-    seeds = sorted({int(s) for s in ok["seeds"] if s}) if len(ok) else []
-    span = lambda xs: "—" if not xs else (str(xs[0]) if len(xs) == 1 else f"{xs[0]}–{xs[-1]}")  # noqa: E731
+    pairs = [int(p) for p in ok["pairs"] if p] if len(ok) else []
+    seeds = [int(s) for s in ok["seeds"] if s] if len(ok) else []
+    several = bool(seeds) and max(seeds) > 1
+    gains = ""
+    if _has_columns(shown, " gain (paper)"):
+        gains = (
+            " Gains vs X+Ref (or what a gain column names): the same pairs for both, "
+            f"{_tests_phrase(df)}; * = p < 0.05 (two-sided, unadjusted)."
+        )
+    elif _has_columns(shown, " change"):
+        gains = (
+            " Changes (M change): a row's gain over the row it names (T=1), the same pairs "
+            f"for both, {_tests_phrase(df)}; * = p < 0.05 (two-sided, unadjusted)."
+        )
     return [
-        f"Cells rest on {span(pairs)} test pairs and {span(seeds)} training seed(s) each. "
-        "± = 95% interval (t interval of the seed x fragment-cluster model, oca_bench/stats.py"
-        f"{'; seeds are a random effect' if seeds and seeds[-1] > 1 else ''}"
-        f"{_bounds_phrase(df)}; "
-        "larger half-width shown). Gains vs X+Ref (or what a gain column names): the "
-        f"same pairs for both, {_tests_phrase(df)}; * = p < 0.05 (two-sided, unadjusted).",
-        _verdict_line(df),
+        f"Cells rest on {counted(pairs, 'test pair')} and {counted(seeds, 'training seed')} "
+        "each. ± = 95% interval (t interval of the seed x fragment-cluster model, "
+        f"oca_bench/stats.py{'; seeds are a random effect' if several else ''}"
+        f"{_bounds_phrase(df)}; larger half-width shown).{gains}",
+        _verdict_line(df, mde=_has_columns(shown, " MDE")),
         _one_seed_line(df),
         _jobs_line(df),
         f"Regenerate: `{command}`." if command else "",
@@ -278,8 +310,9 @@ def _tests_phrase(df: pd.DataFrame) -> str:
     return f"interval and p from one model (oca_bench/stats.py; {tests})"
 
 
-def _verdict_line(df: pd.DataFrame) -> str:
-    """The verdict rules and the multiplicity control, where the table judges claims."""
+def _verdict_line(df: pd.DataFrame, mde: bool = True) -> str:
+    """The verdict rules and the multiplicity control, where the table judges claims; ``mde``:
+    with what "MDE (cannot resolve)" means (where the table prints an MDE column)."""
     if "verdict" not in df or not df["verdict"].notna().any():
         return ""
     extra = ""
@@ -293,8 +326,12 @@ def _verdict_line(df: pd.DataFrame) -> str:
         + " Holm's family: every claim of this table (printed or argued gains; trends; cost "
         "ratios: each kind its own family)"
         + (" within one job" if several_jobs(df) else "")
-        + " (CSV: M_gain_p_one_sided, M_gain_p_holm, M_gain_mde). MDE (cannot resolve): the "
-        "minimum detectable effect exceeds the printed gain."
+        + " (CSV: M_gain_p_one_sided, M_gain_p_holm, M_gain_mde)."
+        + (
+            " MDE (cannot resolve): the minimum detectable effect exceeds the printed gain."
+            if mde
+            else ""
+        )
     )
 
 
@@ -405,7 +442,7 @@ def to_markdown(
         lines.append("")
         lines += _md_rows(other_frame(name, df, others, p_values=p_values))
         lines.append("")
-    lines += [x for x in footer(df, command or spec["command"], n_boot=n_boot) if x]
+    lines += [x for x in footer(df, command or spec["command"], n_boot, shown.columns) if x]
     if p_values:
         lines.append(_P_LINE)
     lines.append("'—' = no value; paper: the published number.")
@@ -433,6 +470,202 @@ def baseline_notes(df: pd.DataFrame) -> list[tuple[str, str]]:
         if cls.note:
             out.append((cls.label, cls.note))
     return out
+
+
+# ---------------------------------------------------------------------------- the console
+CONSOLE_WIDTH = 100  # the console table and its lines fit this many columns
+_GAP = "  "  # between two console columns
+
+
+def _pct(unit: str) -> bool:
+    return unit == "fraction"
+
+
+def _short(v, unit: str, plus: bool = False) -> str:
+    """A console number: a fraction in percent with one decimal (as the paper prints it), any
+    other unit with three significant digits; "—" where missing."""
+    if stats.is_missing(v):
+        return stats.DASH
+    if _pct(unit):
+        return stats.format_number(100.0 * float(v), 1, plus=plus)
+    s = f"{float(v):.3g}"
+    return ("+" + s if plus and float(v) >= 0 else s).replace("-", stats.MINUS)
+
+
+def _short_interval(v, lo, hi, unit: str, plus: bool = False, p=None) -> str:
+    """``55.3±4.1`` (the interval's larger half-width, as the markdown's cells), a gain
+    ``+3.4±4.6*`` (``*``: p < 0.05); the value alone without an interval; "" without a value
+    where ``plus`` (a gain), "—" otherwise."""
+    if stats.is_missing(v):
+        return "" if plus else stats.DASH
+    s = _short(v, unit, plus=plus)
+    if not (stats.is_missing(lo) or stats.is_missing(hi)):
+        half = max(0.0, float(v) - float(lo), float(hi) - float(v))
+        s += "±" + (f"{100.0 * half:.1f}" if _pct(unit) else f"{half:.2g}")
+    if p is not None and not stats.is_missing(p) and p < 0.05:
+        s += "*"
+    return s
+
+
+def _console_columns(name: str, df: pd.DataFrame) -> list[tuple[str, list[str]]]:
+    """The console table's columns ``(header, cells)``: the row label (and ``job`` with several
+    jobs), ``n`` (test pairs x training seeds), per printed metric ours, the paper's and, where
+    the table has them, the gain (an ablation's change, a cost ratio), then the verdict marks
+    (:data:`VERDICT_MARKS`)."""
+    spec = paper_mod.load_paper_table(name)
+    param = spec.get("param")
+    head = param["name"] if param else "method"
+    cols: list[tuple[str, list[str]]] = []
+    if several_jobs(df):
+        cols.append(("job", [str(j) if j else stats.DASH for j in df["job"]]))
+    cols.append((head, [_num(v) for v in df[head]]))
+    cols.append(
+        (
+            "n",
+            [f"{int(p)} x {int(s)}" if s else stats.DASH for p, s in zip(df["pairs"], df["seeds"])],
+        )
+    )
+    nan = pd.Series([float("nan")] * len(df), index=df.index)
+    col = lambda c: df[c] if c in df else nan  # noqa: E731
+    for m in _metrics(spec):
+        unit = TABLE_METRICS.get(m, ("fraction", ""))[0]
+        cols.append(
+            (
+                f"{m} %" if _pct(unit) else f"{m} {unit}",
+                [
+                    _short_interval(v, lo, hi, unit)
+                    for v, lo, hi in zip(col(m), col(f"{m}_lo"), col(f"{m}_hi"))
+                ],
+            )
+        )
+        cols.append(("paper", [_short(v, unit) for v in col(f"{m}_paper")]))
+        gain = col(f"{m}_gain")
+        if gain.notna().any():
+            label = "change" if param else "gain"
+            cols.append(
+                (
+                    label,
+                    [
+                        _short_interval(g, lo, hi, unit, plus=True, p=p)
+                        for g, lo, hi, p in zip(
+                            gain, col(f"{m}_gain_lo"), col(f"{m}_gain_hi"), col(f"{m}_gain_p")
+                        )
+                    ],
+                )
+            )
+        ratio = col(f"{m}_ratio")
+        if ratio.notna().any():
+            x = lambda r, lo, hi: (  # noqa: E731
+                ""
+                if stats.is_missing(r)
+                else f"\u00d7{r:.2f}"
+                + ("" if stats.is_missing(lo) else f"±{max(r - lo, hi - r):.2f}")
+            )
+            cols.append(
+                ("ratio", [x(*t) for t in zip(ratio, col(f"{m}_ratio_lo"), col(f"{m}_ratio_hi"))])
+            )
+    if "verdict" in df and df["verdict"].notna().any():
+        cols.append(
+            ("verdict", [_verdict_marks(v) if isinstance(v, str) else "" for v in df["verdict"]])
+        )
+    return cols
+
+
+def _console_lines(
+    cols: list[tuple[str, list[str]]], status: list[str], first: int, width: int
+) -> list[str]:
+    """The aligned rows of ``cols``; a row whose ``status`` is not "ok" shows it from column
+    ``first`` on instead of its cells, cut to end within ``width``."""
+    ok = [s == "ok" for s in status]
+    widths = [
+        max([len(h)] + [len(c) for c, good in zip(cells, ok) if good or i < first])
+        for i, (h, cells) in enumerate(cols)
+    ]
+    lead = sum(w + len(_GAP) for w in widths[:first])
+    out = [_GAP.join(h.ljust(w) for (h, _), w in zip(cols, widths)).rstrip()]
+    for i, st in enumerate(status):
+        head = _GAP.join(cols[k][1][i].ljust(widths[k]) for k in range(first))
+        if st == "ok":
+            tail = _GAP.join(cols[k][1][i].ljust(widths[k]) for k in range(first, len(cols)))
+        else:
+            room = max(width - lead, 20)
+            tail = st if len(st) <= room else st[: room - 1] + "…"
+        out.append((head.ljust(lead - len(_GAP)) + _GAP + tail).rstrip())
+    return out
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width, break_on_hyphens=False, break_long_words=False) or [""]
+
+
+def to_console(
+    name: str,
+    df: pd.DataFrame,
+    notes=(),
+    metrics=(),
+    where: str | None = None,
+    width: int = CONSOLE_WIDTH,
+) -> str:
+    """The table as a console prints it, every line within ``width`` columns: the heading,
+    aligned rows of short columns (:func:`_console_columns`: fractions in percent, ``±`` the
+    95% interval's larger half-width, gains with ``*`` at p < 0.05, the verdicts as marks), the
+    row's status in place of its cells where it did not run or failed, the requested extra
+    ``metrics`` it does not print in a second short table, a short legend, ``notes`` (the
+    smoke / debug notes) and ``where`` the full table is (the markdown: intervals, the paper's
+    gains, MDE, p-values, the verdict rules). Where the rows would be wider than ``width``,
+    ``n`` (when every row has the same) moves into the legend, then labels lose " (proxy)"."""
+    spec = paper_mod.load_paper_table(name)
+    status = [str(s) for s in df["status"]]
+    cols = _console_columns(name, df)
+    first = 2 if several_jobs(df) else 1
+    lines = _console_lines(cols, status, first, width)
+    legend_n = "n = test pairs x training seeds"
+    if max(map(len, lines)) > width:
+        ns = {c for c, s in zip(cols[first][1], status) if s == "ok"}
+        if len(ns) <= 1:
+            legend_n = f"every row: {next(iter(ns), stats.DASH)} (test pairs x training seeds)"
+            cols = cols[:first] + cols[first + 1 :]
+            lines = _console_lines(cols, status, first, width)
+    if max(map(len, lines)) > width:
+        h, cells = cols[first - 1]
+        cols[first - 1] = (h, [c.replace(" (proxy)", "") for c in cells])
+        lines = _console_lines(cols, status, first, width)
+    out = _wrap(f"{spec['paper_label']} ({name}): {spec['caption']}", width) + [""] + lines
+    others = other_metrics(name, metrics)
+    if others:
+        extra = [(cols[k][0], cols[k][1]) for k in range(first)]
+        nan = pd.Series([float("nan")] * len(df), index=df.index)
+        for m in others:
+            unit = TABLE_METRICS[m][0]
+            v, lo, hi = (df.get(c, nan) for c in (m, f"{m}_lo", f"{m}_hi"))
+            head = f"{m} %" if _pct(unit) else f"{m} {unit}"
+            extra.append((head, [_short_interval(*t, unit) for t in zip(v, lo, hi)]))
+        out += ["", "Other metrics:"] + _console_lines(extra, status, first, width)
+    has = {h for h, _ in cols}
+    legend = [
+        f"{legend_n}; % = ours, ± the 95% interval's larger half-width; paper: the published number"
+    ]
+    ref = " / ".join(
+        paper_mod.reference_label(v) for v in dict.fromkeys(paper_mod.gains_over(spec).values())
+    )
+    if "gain" in has:
+        legend.append(f"gain: vs X+{ref} on the same pairs, * p < 0.05")
+    if "change" in has:
+        legend.append("change: vs the row its claim starts from, * p < 0.05")
+    if "ratio" in has:
+        legend.append(f"ratio: cost vs {ref_cost(spec)}")
+    if "verdict" in has:
+        marks = ", ".join(f"{m} {v}" for v, m in VERDICT_MARKS.items() if v != "not run")
+        one = "verdict_note" in df and (df["verdict_note"] == verdicts_mod.ONE_SEED).any()
+        legend.append(f"verdict: {marks}" + (f" ({verdicts_mod.ONE_SEED})" if one else ""))
+    out += [""] + _wrap("; ".join(legend) + ".", width)
+    for note in [*notes, *(f"{label}: {note}" for label, note in baseline_notes(df))]:
+        out += _wrap(note, width)
+    if where:
+        out += _wrap(where, width)
+    return "\n".join(out) + "\n"
 
 
 LATEX_DROP = ("status", "pairs x seeds")  # in the caption instead

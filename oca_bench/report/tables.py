@@ -684,6 +684,73 @@ def pair_frame(runs: pd.DataFrame, records: dict[str, pd.DataFrame]) -> pd.DataF
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
+def asked_for(params: dict) -> dict | None:
+    """What a parent run's command asked for, from its params (:func:`oca_bench.run.run_info.
+    parent_settings` and the overrides): ``{"baselines", "variants": sets of names, "cells":
+    set of (baseline, variant) or None (the whole grid: ``override.experiment.cells`` unset),
+    "params": params}``; None where the parent names no baselines (older stores, a run of
+    another command): then every row of a table is shown."""
+    names = lambda v: {x.strip() for x in str(v).strip("[]").split(",") if x.strip()}  # noqa: E731
+    if not params.get("baselines") or not params.get("variants"):
+        return None
+    cells = params.get("override.experiment.cells")
+    return {
+        "baselines": names(params["baselines"]),
+        "variants": names(params["variants"]),
+        "cells": {tuple(c.split("/", 1)) for c in names(cells) if "/" in c} if cells else None,
+        "params": params,
+    }
+
+
+def _values(text) -> set[float] | None:
+    """A swept param's values (``"1,2"``, ``"3"``) as floats; None where one is not a number."""
+    try:
+        return {float(x) for x in str(text).strip("[]").split(",") if x.strip()}
+    except ValueError:
+        return None
+
+
+def not_run_reason(run) -> str:
+    """The status of a row the command asked for that has no evaluation run: why, from its
+    parent run's status (interrupted, failed with its reason, still running)."""
+    status = run.info.status
+    if status == "KILLED":
+        return "not run: the command was interrupted (parent run KILLED)"
+    if status == "FAILED":
+        reason = run.data.tags.get(TAG + "failure_reason", "")
+        return "not run: the command failed" + (f" ({reason[:60]})" if reason else "")
+    if status == "RUNNING":
+        return "not run (yet: the parent run is RUNNING)"
+    return "not run: no evaluation run of this parent holds it"
+
+
+def requested_rows(name: str, df: pd.DataFrame, asked: dict | None, why: str) -> pd.DataFrame:
+    """The rows of a built table that its command asked for (``asked``: :func:`asked_for`;
+    None: all of them): every row with runs (ok, failed), and the paper's rows of the baselines
+    x variants asked for (an ablation's: of the values asked for, ``oca.T=1,2``), those without
+    runs with the status ``why`` (:func:`not_run_reason`). The paper's other rows stay in the
+    CSV, the JSON table, the claims and the plots; ``python -m oca_bench.tables --all-rows``
+    prints them."""
+    if asked is None or df.empty:
+        return df
+    param = paper_mod.load_paper_table(name).get("param")
+    measured = df["status"] != "missing"
+    if param:
+        values = _values(asked["params"].get(param["config_key"], ""))
+        if values is None:
+            return df
+        wanted = [_values(v) is not None and float(v) in values for v in df[param["name"]]]
+    else:
+        cells = asked["cells"]
+        wanted = [
+            b in asked["baselines"] and v in asked["variants"] and (not cells or (b, v) in cells)
+            for b, v in zip(df["baseline"], df["variant"])
+        ]
+    out = df[measured | pd.Series(wanted, index=df.index)].copy()
+    out.loc[out["status"] == "missing", "status"] = why
+    return out.reset_index(drop=True)
+
+
 def provenance_notes(parent_tags: dict, runs: pd.DataFrame) -> list[str]:
     """Footer lines on what else made the numbers: evaluations or stages reused from other code
     (``cache.code_identity=false``, the parent's ``oca_bench.reused_across_code`` tag) and the
@@ -723,6 +790,8 @@ def build_tables(
     runs: pd.DataFrame | None = None,
     metrics=(),
     p_values: bool = False,
+    consoles: list[str] | None = None,
+    all_rows: bool = False,
 ) -> list[str]:
     """Build every table from the per-pair records of the parent's evaluation runs and write it
     into the folder ``dest``, in the layout it has on the parent run: ``tables/<name>.md|.csv|
@@ -731,7 +800,10 @@ def build_tables(
     ``claims.json``. Only reads the store. Returns the markdown of each table. ``metrics`` /
     ``p_values``: the printed extras of :func:`oca_bench.report.render.to_markdown` (the
     "Other metrics" table, p columns), in the markdown only: the CSV, JSON and plots are the
-    same either way."""
+    same either way. The markdown (and LaTeX) list the rows the parent's command asked for
+    (:func:`requested_rows`; ``all_rows``: every row of the paper's table); the CSV, JSON,
+    claims and plots every row. ``consoles``: where given, each table's console form is
+    appended to it (:func:`oca_bench.report.render.to_console`: narrow, within 100 columns)."""
     from oca_bench.report import plots as plots_mod
     from oca_bench.report import render
 
@@ -749,8 +821,11 @@ def build_tables(
                 len(lost),
                 ", ".join(lost),
             )
-    parent_tags = tracker.client.get_run(parent_run_id).data.tags
+    parent_run = tracker.client.get_run(parent_run_id)
+    parent_tags = parent_run.data.tags
     command = parent_tags.get(TAG + "command")
+    asked = None if all_rows else asked_for(parent_run.data.params)
+    why = not_run_reason(parent_run)
     texts, all_claims, built = [], [], []
     for name in table_names:
         groups = table_jobs(name, runs)
@@ -764,19 +839,26 @@ def build_tables(
         spec = paper_mod.load_paper_table(name)
         add_q_columns(df, items, spec)
         pairs = pair_frame(pd.concat([g for _, g in groups], ignore_index=True), records)
+        shown = requested_rows(name, df, asked, why)
         md = render.to_markdown(
-            name, df, command=command, n_boot=n_boot, metrics=metrics, p_values=p_values
+            name, shown, command=command, n_boot=n_boot, metrics=metrics, p_values=p_values
         )
-        if parent_tags.get(TAG + "scale") == "smoke":
-            md += SMOKE_NOTE + "\n"
+        notes = [SMOKE_NOTE] if parent_tags.get(TAG + "scale") == "smoke" else []
         if parent_tags.get(TAG + "debug_note"):  # debug=fdr|limit|overfit
-            md += parent_tags[TAG + "debug_note"] + "\n"
-        md += "".join(line + "\n" for line in provenance_notes(parent_tags, runs))
+            notes.append(parent_tags[TAG + "debug_note"])
+        notes += provenance_notes(parent_tags, runs)
+        md += "".join(line + "\n" for line in notes)
         texts.append(md)
+        if consoles is not None:
+            where = (
+                f"The full table (intervals, the paper's gains, MDE, the rules): tables/{name}.md "
+                f"of parent run {parent_run_id}."
+            )
+            consoles.append(render.to_console(name, shown, notes, metrics, where=where))
         (dest / "tables" / f"{name}.md").write_text(md)
         csv = render.csv_frame(name, df)
         (dest / "tables" / f"{name}.csv").write_text(csv.to_csv(index=False))
-        tex = render.to_latex(name, df, check=check_of(parent_tags))
+        tex = render.to_latex(name, shown, check=check_of(parent_tags))
         (dest / "tables" / f"{name}.tex").write_text(tex)
         _table_json(csv, dest / "tables" / f"{name}.json")
         if not pairs.empty:
@@ -870,6 +952,7 @@ def regenerate(
     n_boot: int = 2000,
     metrics=(),
     p_values: bool = False,
+    consoles: list[str] | None = None,
 ) -> str:
     """Build every table from the per-pair records of the parent's evaluation runs, log it on
     the parent run (``tables/<name>.md|.csv|.tex|.json``, ``tables/<name>_pairs.csv``, plots,
@@ -877,7 +960,8 @@ def regenerate(
     of them; ``metrics`` / ``p_values``: :func:`build_tables`'s. The tables are
     ``table_names`` and a table of its own for the cells of each protocol, source and target
     none of them holds (:func:`oca_bench.report.derived.resolve_tables`); a listed table
-    holding none of the run's cells is left out with a note."""
+    holding none of the run's cells is left out with a note. ``consoles``: where given, each
+    table's console form is appended to it, then the notes (:func:`build_tables`)."""
     runs = cell_runs(tracker, parent_run_id)
     names, specs, notes = derived.resolve_tables(list(table_names), runs)
     with paper_mod.extra_tables(specs), tempfile.TemporaryDirectory() as tmp:
@@ -890,8 +974,11 @@ def regenerate(
             runs=runs,
             metrics=metrics,
             p_values=p_values,
+            consoles=consoles,
         )
         log_tables(tracker, parent_run_id, tmp, names)
+    if consoles is not None:
+        consoles.extend(notes)
     if runs.empty:
         log.warning("parent run %s has no evaluation runs", parent_run_id)
     return "\n".join(texts + notes)

@@ -4,12 +4,17 @@ In (plain dicts): ``source`` and ``targets`` (name -> node), each a ``conf/data/
 (``format``, ``dataset``, ``synthetic``, ``root``, ``split_protocol``, ``domain`` for synthetic
 data, ``pairs``, ...); the ``scale`` node (its ``name``, ``data`` and ``model.loss`` sections); the
 ``protocol``; ``data_dir`` (where synthetic data is generated), ``cache_dir`` (pair index,
-neighbour limits), the run's ``seed`` and the loaders' ``num_workers``.
+neighbour limits), the run's ``seed``, the loaders' ``num_workers`` and ``synthetic_cap``
+(``{scenes, sequences_per_scene, frames}`` or None: a debug run's cap on the size of the
+synthetic data it generates, ``debug.synthetic``).
 
 Out (:class:`DataRoles`, every result computed once per run):
 
 - ``config(role) -> dict``: the role's data config with its root decided (synthetic data:
-  ``<data_dir>/<domain>-<format>-<scale>``; a root given by the user is real data) and
+  ``<data_dir>/<domain>-<format>-<scale>``, or with a ``synthetic_cap`` that makes it smaller
+  its sizes capped and ``-<scenes>x<sequences>x<frames>`` appended: a debug run never
+  generates, replaces or reads the scale's full-size data; a root given by the user is real
+  data) and
   2D3D-MATR's ``pairs.overlap_threshold: auto`` replaced by its value for the role's dataset
   (:func:`oca_bench.data.formats.matr_pkl.overlap_threshold`);
 - ``dataset(role) -> str``: WHICH dataset the role reads (its config's ``dataset``: the name
@@ -29,8 +34,10 @@ Out (:class:`DataRoles`, every result computed once per run):
   out where it equals ``format`` (raw readers, synthetic data: implied by the format);
 - ``fingerprint(role)``: ``{root, sha256, files, ...}`` of a real data root;
   ``sources() -> role -> {root, synthetic, domain} | fingerprint``, for the logs;
-- ``datasets(role, split_protocol) -> split -> PairDataset``; ``skips``: ``"role:split" ->
-  reason -> count`` of the frames the readers skipped;
+- ``datasets(role, split_protocol) -> split -> PairDataset`` (a synthetic role's data
+  generated first where its root lacks it, timed apart from the pairs: ``generated``, role ->
+  seconds, and a log line); ``skips``: ``"role:split" -> reason -> count`` of the frames the
+  readers skipped;
 - ``collate() -> PyramidCollate``: the point pyramid of ``scale.data`` with neighbour limits
   calibrated once on the source's training split (cached by the source's identity);
 - ``loader(role, split_protocol, split, shuffle, limit, seed=None) -> DataLoader`` (batch
@@ -44,6 +51,7 @@ from __future__ import annotations
 import copy
 import json
 import logging
+import time
 from pathlib import Path
 
 from oca_bench.data.names import AUTO_SPLIT, DATASETS, implied_dataset
@@ -54,6 +62,9 @@ from oca_bench.util.errors import UsageError
 from oca_bench.util.keys import content_key
 
 log = logging.getLogger(__name__)
+
+
+SYNTHETIC_SIZES = ("scenes", "sequences_per_scene", "frames")  # what synthetic_cap caps
 
 
 def role_key(role: str) -> str:
@@ -76,10 +87,18 @@ class DataRoles:
         cache_dir: str | Path,
         seed: int,
         num_workers: int,
+        synthetic_cap: dict | None = None,
     ):
         from oca_bench.data.build import check_data_settings
 
         self.source, self.targets, self.scale = source, targets, scale
+        self.synthetic_cap = {k: int(v) for k, v in (synthetic_cap or {}).items() if v}
+        bad = sorted(set(self.synthetic_cap) - set(SYNTHETIC_SIZES))
+        if bad:
+            raise UsageError(
+                f"debug.synthetic: unknown key(s) {', '.join(bad)} (known: "
+                f"{', '.join(SYNTHETIC_SIZES)})"
+            )
         self.protocol, self.seed, self.num_workers = protocol, int(seed), int(num_workers)
         self.data_dir, self.cache_dir = Path(data_dir), Path(cache_dir)
         self.roles = ["source", *sorted(targets)]  # the data roles it reads
@@ -97,6 +116,7 @@ class DataRoles:
         self._fingerprints: dict[str, dict] = {}
         self._neighbor_limits: list[int] | None = None
         self.skips: dict[str, dict] = {}
+        self.generated: dict[str, float] = {}  # role -> seconds its synthetic data took
 
     def _node(self, role: str) -> dict:
         return self.source if role == "source" else self.targets[role]
@@ -108,6 +128,10 @@ class DataRoles:
                 cfg["synthetic"] = False  # a root given by the user is real data: never generate
             else:
                 name = f"{cfg['domain']}-{cfg['format']}-{self.scale['name']}"
+                capped = {k: min(int(cfg[k]), n) for k, n in self.synthetic_cap.items() if k in cfg}
+                if any(capped[k] != int(cfg[k]) for k in capped):  # smaller: a folder of its own
+                    cfg.update(capped)
+                    name += "-" + "x".join(str(int(cfg[k])) for k in SYNTHETIC_SIZES)
                 cfg["root"] = str(self.data_dir / name)
         if cfg.get("split_protocol") == AUTO_SPLIT:
             cfg["split_protocol"] = self._auto_split(role, cfg["synthetic"])
@@ -200,6 +224,7 @@ class DataRoles:
             from oca_bench.models.losses import MatrLoss
 
             fine_patches = self.scale["model"]["loss"].get("fine_patches")  # None: MATR's loss
+            self.generate(role)  # timed apart from the pairs
             ds = build_source_datasets(
                 self.config(role),
                 self.scale["data"],
@@ -218,6 +243,45 @@ class DataRoles:
             if not sizes.get("test") and not sizes.get("train"):
                 raise UsageError(self._pairs_problem(role, split_protocol, None, 1, ""))
         return self._datasets[key]
+
+    def generate(self, role: str) -> float | None:
+        """Generates a synthetic role's data where its root does not hold it yet (the same
+        call :func:`oca_bench.data.build.build_source_datasets` makes, which then finds it
+        done); returns the seconds it took and records them in :attr:`generated` (None: real
+        data, or already there)."""
+        cfg = self.config(role)
+        if not cfg["synthetic"] or role in self.generated:
+            return self.generated.get(role)
+        from oca_bench.data.synthetic.cache import MARKER, ensure_synthetic
+
+        marker = Path(cfg["root"]) / MARKER
+        before = marker.read_bytes() if marker.is_file() else None
+        t0 = time.perf_counter()
+        ensure_synthetic(
+            cfg["root"],
+            cfg["format"],
+            domain=cfg["domain"],
+            scenes=int(cfg["scenes"]),
+            frames=int(cfg["frames"]),
+            seed=int(cfg["seed"]),
+            image_hw=tuple(int(v) for v in self.scale["data"]["image_hw"]),
+            sequences_per_scene=int(cfg["sequences_per_scene"]),
+        )
+        seconds = time.perf_counter() - t0
+        if (marker.read_bytes() if marker.is_file() else None) == before:
+            return None  # there already
+        self.generated[role] = seconds
+        log.info(
+            "data %s: generated %d scenes x %d sequences x %d frames of synthetic %s data in "
+            "%.1f s",
+            role,
+            int(cfg["scenes"]),
+            int(cfg["sequences_per_scene"]),
+            int(cfg["frames"]),
+            cfg["domain"],
+            seconds,
+        )
+        return seconds
 
     def check_pairs(self, need: dict[tuple[str, str], int], min_key: str) -> dict:
         """Builds (or loads from the pair cache) the pairs of every ``(role, split)`` of

@@ -117,6 +117,8 @@ class Experiment:
             cache_dir=self.cache_dir,
             seed=int(cfg.seed),
             num_workers=int(trainer["num_workers"]),
+            # a debug run generates small synthetic data (conf/debug/*.yaml), never the scale's
+            synthetic_cap=plain(cfg.debug.get("synthetic")),
         )
         self.plan = Plan(
             name=self.name,
@@ -260,6 +262,10 @@ class Experiment:
         self.check_pairs()  # before anything trains: a target without pairs fails here
         sources = self.data.sources()
         t = self.tracker
+        # the data this command generated, timed apart from every stage's training
+        made = {f"data/generation_time_s/{r}": s for r, s in self.data.generated.items()}
+        if made:
+            t.log_metrics(parent, {"data/generation_time_s": sum(made.values()), **made})
         t.log_dict(parent, sources, f"data/sources_{content_key(sources)}.json")
         fps = {f"data.{r}.fingerprint": d.get("sha256", "synthetic") for r, d in sources.items()}
         t.log_new_params(parent, fps)  # a sweep's parent: the first job's (each eval has its own)

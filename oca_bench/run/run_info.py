@@ -111,9 +111,12 @@ def publish_tables(
     its wall time, measured then)."""
     from oca_bench.report.tables import regenerate  # the report layer: only when tables are built
 
-    text = regenerate(tracker, parent, list(tables), metrics=metrics, p_values=p_values)
+    shown: list[str] = []  # the console form of each table (narrow); the markdown is logged
+    text = regenerate(
+        tracker, parent, list(tables), metrics=metrics, p_values=p_values, consoles=shown
+    )
     if text:
-        print(text)
+        print("\n".join(shown))
     where = finish_parent(tracker, parent, text, end=end)
     if summary is not None:
         print(summary())

@@ -10,6 +10,8 @@ debug:
   note: >-
     debug=fdr: a debug run (Lightning's fast_dev_run: one batch per stage and per evaluation);
     these numbers check the pipeline only, they measure nothing.
+  # smoke-size synthetic data (conf/debug/none.yaml): all the debug run reads is a few pairs
+  synthetic: {scenes: 2, sequences_per_scene: 2, frames: 40}
 
 trainer:
   fast_dev_run: true

@@ -10,6 +10,8 @@ debug:
   note: >-
     debug=limit: a debug run (3 training batches per epoch, 3 test pairs); these numbers check
     the pipeline only, they measure nothing.
+  # smoke-size synthetic data (conf/debug/none.yaml): all the debug run reads is a few pairs
+  synthetic: {scenes: 2, sequences_per_scene: 2, frames: 40}
 
 trainer:
   limit_train_batches: 3

@@ -11,6 +11,8 @@ debug:
   note: >-
     debug=overfit: a debug run (20 epochs on the same 3 batches, 3 test pairs); these numbers
     check the pipeline only, they measure nothing.
+  # smoke-size synthetic data (conf/debug/none.yaml): all the debug run reads is a few pairs
+  synthetic: {scenes: 2, sequences_per_scene: 2, frames: 40}
 
 trainer:
   max_epochs: 20

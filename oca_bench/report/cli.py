@@ -2,8 +2,8 @@
 
 In: ``--experiment NAME`` (any experiment of the main command, ``+experiment=NAME``, mapped to
 its MLflow experiment and tables through the composed config, or an MLflow experiment name),
-optionally ``--run-id``, ``--tables``, ``--metrics``, ``--p-values``, ``--out DIR``, ``--log``,
-``--outputs``, ``--uri``; the
+optionally ``--run-id``, ``--tables``, ``--metrics``, ``--p-values``, ``--all-rows``,
+``--markdown``, ``--out DIR``, ``--log``, ``--outputs``, ``--uri``; the
 store is the main command's (``paths.outputs``, ``$OCA_BENCH_ROOT``, ``$MLFLOW_TRACKING_URI``).
 Out: the tables of the experiment's newest FINISHED parent run with evaluations printed
 (``--run-id`` picks any), written into ``--out DIR`` and logged on that parent only with
@@ -11,6 +11,11 @@ Out: the tables of the experiment's newest FINISHED parent run with evaluations 
 :func:`~oca_bench.report.tables.log_tables`). ``--metrics IR,RR,FMR,RRE,RTE``: the listed
 metrics a table does not print go into a second table "Other metrics" under it; ``--p-values``:
 p columns beside the gains (:func:`oca_bench.report.render.to_markdown`; the CSV is the same).
+The tables list the rows the parent's command asked for (:func:`oca_bench.report.tables.
+requested_rows`); ``--all-rows``: every row of the paper's tables, the paper's numbers of the
+rows not run too. On a terminal it prints each table's narrow console form (as the main
+command does, :func:`oca_bench.report.render.to_console`), else (or with ``--markdown``) the
+markdown the parent logs.
 ``--claims`` summarises the verdicts on the paper's claims over every experiment in the store,
 with Benjamini-Hochberg q-values across all of them (``--out DIR``: also ``claims.md|json|csv``).
 ``--power`` (with ``--experiment`` or ``--run-id``) reads the same parent run and prints, for
@@ -165,6 +170,7 @@ examples:
   python -m oca_bench.tables --run-id RUN_ID                 # any parent run, any status
   python -m oca_bench.tables --experiment standard --metrics FMR,RRE,RTE --p-values
                                       # + an "Other metrics" table, p columns beside the gains
+  python -m oca_bench.tables --experiment standard --all-rows # every paper row, run or not
   python -m oca_bench.tables --claims                        # the paper's claims, every table
   python -m oca_bench.tables --power --experiment zero_shot  # seeds x pairs for 80% power
 """
@@ -206,6 +212,17 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="print p columns beside the gains (two-sided, unadjusted; Holm-adjusted one-sided "
         "where the table judges claims)",
+    )
+    ap.add_argument(
+        "--all-rows",
+        action="store_true",
+        help="every row of the paper's tables (default: the rows the parent's command asked "
+        "for, and every row with runs)",
+    )
+    ap.add_argument(
+        "--markdown",
+        action="store_true",
+        help="print the markdown the parent logs (default on a terminal: the narrow console form)",
     )
     ap.add_argument(
         "--outputs",
@@ -302,6 +319,8 @@ def _print_tables(args, run, reader, names: list[str], runs: pd.DataFrame, notes
     if args.power:
         print(power_text(reader, parent, names, runs), end="")
         return 0
+    # a terminal gets the narrow console form; a pipe or file (or --markdown) the markdown
+    consoles = [] if sys.stdout.isatty() and not args.markdown else None
     with tempfile.TemporaryDirectory() as tmp:
         plots = bool(args.out or args.log)
         texts = build_tables(
@@ -314,6 +333,8 @@ def _print_tables(args, run, reader, names: list[str], runs: pd.DataFrame, notes
             runs=runs,
             metrics=args.metrics,
             p_values=args.p_values,
+            consoles=consoles,
+            all_rows=args.all_rows,
         )
         if args.out:
             shutil.copytree(tmp, args.out, dirs_exist_ok=True)
@@ -323,7 +344,7 @@ def _print_tables(args, run, reader, names: list[str], runs: pd.DataFrame, notes
             text = parent_description("\n".join(texts))  # as the main command leaves it
             reader.set_description(parent, text)
             print(f"logged the tables on parent run {parent}", file=sys.stderr)
-    print("\n".join(texts + list(notes)))
+    print("\n".join((texts if consoles is None else consoles) + list(notes)))
     return 0
 
 

@@ -850,10 +850,7 @@ def build_tables(
         md += "".join(line + "\n" for line in notes)
         texts.append(md)
         if consoles is not None:
-            where = (
-                f"The full table (intervals, the paper's gains, MDE, the rules): tables/{name}.md "
-                f"of parent run {parent_run_id}."
-            )
+            where = f"Every column and the rules: tables/{name}.md of parent run {parent_run_id}."
             consoles.append(render.to_console(name, shown, notes, metrics, where=where))
         (dest / "tables" / f"{name}.md").write_text(md)
         csv = render.csv_frame(name, df)

@@ -1,7 +1,10 @@
 """The Lightning callbacks every training stage runs with: the epoch clock
 (``train/epoch_time_s``), the loss guard (a non-finite or exploding loss fails the stage), the
 progress lines that stand in for the progress bar where it is off (:class:`ProgressLog`) and
-the weight poisoning that tests of failure handling ask for (``debug.nan_stage``)."""
+the weight poisoning that tests of failure handling ask for (``debug.nan_stage``); and the
+progress bar of an evaluation where the Trainer shows one (:func:`progress_bars`): Lightning's
+own, but one that leaves no line behind when its test ends (Lightning's test bar stays: one
+"Testing DataLoader 0: 100%" / "Testing ━━━ 3/3" line per evaluation)."""
 
 from __future__ import annotations
 
@@ -173,3 +176,33 @@ def _callbacks(nan_at_step: int | None, max_loss: float, progress: ProgressLog |
     if nan_at_step is not None:
         cbs.append(PoisonWeights(nan_at_step))
     return cbs
+
+
+def progress_bars(trainer_kwargs: dict) -> list:
+    """``[bar]`` for a Trainer that shows a progress bar (``enable_progress_bar`` true in
+    ``trainer_kwargs``, :func:`oca_bench.config.trainer.trainer_kwargs`): the bar Lightning
+    would pick (Rich's where ``rich`` is installed, else tqdm's), made to clear itself when it
+    stops, its test bar included; ``[]`` where the bar is off (Lightning refuses a bar callback
+    then)."""
+    if not trainer_kwargs.get("enable_progress_bar"):
+        return []
+    from lightning.pytorch.callbacks import RichProgressBar, TQDMProgressBar
+    from lightning.pytorch.callbacks.progress.rich_progress import _RICH_AVAILABLE
+
+    if _RICH_AVAILABLE:
+
+        class TransientRich(RichProgressBar):
+            def _init_progress(self, trainer):
+                super()._init_progress(trainer)
+                if self.progress is not None:  # rich's Live: cleared, not left, when it stops
+                    self.progress.live.transient = True
+
+        return [TransientRich()]
+
+    class TransientTQDM(TQDMProgressBar):
+        def init_test_tqdm(self):
+            bar = super().init_test_tqdm()
+            bar.leave = False  # Lightning's: leave=True, one line per evaluation left behind
+            return bar
+
+    return [TransientTQDM()]

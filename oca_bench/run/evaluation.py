@@ -165,10 +165,13 @@ class Evaluator:
         role, pairs = cell.target, eval_split(ident)
         split = self.data.split_protocol(role)
         loader = self.data.loader(role, split, pairs, False, ident["eval"]["max_test_pairs"])
+        from oca_bench.run.callbacks import progress_bars
+
         trainer = L.Trainer(
             logger=False,
             enable_checkpointing=False,
             enable_model_summary=False,
+            callbacks=progress_bars(self.trainer_kwargs),  # a bar that leaves no line behind
             default_root_dir=str(self.data.cache_dir / "eval"),
             # evaluation runs in this process (its records are read here), on one device
             **{**self.trainer_kwargs, "devices": 1, "strategy": "auto"},

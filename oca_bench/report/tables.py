@@ -736,7 +736,8 @@ def requested_rows(name: str, df: pd.DataFrame, asked: dict | None, why: str) ->
     param = paper_mod.load_paper_table(name).get("param")
     measured = df["status"] != "missing"
     if param:
-        values = _values(asked["params"].get(param["config_key"], ""))
+        given = asked["params"].get(param["config_key"])  # unlogged: what was asked is unknown
+        values = None if given is None else _values(given)
         if values is None:
             return df
         wanted = [_values(v) is not None and float(v) in values for v in df[param["name"]]]

@@ -191,7 +191,7 @@ def test_resume_after_kill_finishes_without_duplicates(tmp_path):
     console = r.stdout + r.stderr
     for noise in ("GPU available", "litlogger", "LeafSpec", "Downloading artifacts"):
         assert noise not in console, noise
-    assert "check the pipeline only" in r.stdout
+    assert "check the pipeline only" in " ".join(r.stdout.split())  # the console wraps its notes
     assert r.stdout.strip().splitlines()[-1].startswith("results: MLflow sqlite:///")
     client, trains = runs_of(tmp_path, "zero_shot", "train")
     finished = [x.data.tags["oca_bench.stage_key"] for x in trains if x.info.status == "FINISHED"]

@@ -647,11 +647,12 @@ def to_console(
     legend = [
         f"{legend_n}; % = ours, ± the 95% interval's larger half-width; paper: the published number"
     ]
-    ref = " / ".join(
-        paper_mod.reference_label(v) for v in dict.fromkeys(paper_mod.gains_over(spec).values())
+    over = " / ".join(  # a variant ("X+Ref") or a cell by its row label ("Matr+OCA")
+        paper_mod.reference_label(v) if "/" in v else f"X+{paper_mod.reference_label(v)}"
+        for v in dict.fromkeys(paper_mod.gains_over(spec).values())
     )
     if "gain" in has:
-        legend.append(f"gain: vs X+{ref} on the same pairs, * p < 0.05")
+        legend.append(f"gain: vs {over} on the same pairs, * p < 0.05")
     if "change" in has:
         legend.append("change: vs the row its claim starts from, * p < 0.05")
     if "ratio" in has:

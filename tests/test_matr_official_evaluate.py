@@ -120,4 +120,4 @@ def test_zero_oca_records_and_the_paired_gain(evaluated):
     row = df[df["variant"] == "zero_oca"].iloc[0]
     assert pd.notna(row["RR_gain"]) and pd.notna(row["RR_gain_lo"]) and pd.notna(row["IR_gain"])
     assert base["IR_paper"] == pytest.approx(0.453) and base["RR_paper"] == pytest.approx(0.472)
-    assert "paper numbers of Table 1" in stdout
+    assert "paper numbers of Table 1" in " ".join(stdout.split())  # the console wraps at 100

@@ -246,7 +246,7 @@ def test_debug_run_console_generation_and_small_data_end_to_end(tmp_path):
     for noise in ("Testing", "DataLoader 0", "Tip:", "LeafSpec", "litlogger", "GPU available"):
         assert noise not in console, noise
     table = r.stdout.split("\nTable 1 (standard)")[1].split("\nstandard: ")[0]  # the console table
-    assert _width(table) <= WIDTH
+    assert _width(table) <= WIDTH and "debug=fdr: a debug run" in table  # its note too
     markers = [json.loads(p.read_text())["params"] for p in (out / "data").glob(f"*/{MARKER}")]
     assert [(m["scenes"], m["sequences_per_scene"], m["frames"]) for m in markers] == [(2, 2, 20)]
     lines = console.splitlines()

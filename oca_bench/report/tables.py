@@ -781,6 +781,15 @@ def provenance_notes(parent_tags: dict, runs: pd.DataFrame) -> list[str]:
     return out
 
 
+def console_notes(parent_tags: dict, runs: pd.DataFrame) -> list[str]:
+    """The notes under a table's console form: the smoke / debug notes the markdown ends with,
+    and its :func:`provenance_notes`."""
+    notes = [SMOKE_NOTE] if parent_tags.get(TAG + "scale") == "smoke" else []
+    if parent_tags.get(TAG + "debug_note"):  # debug=fdr|limit|overfit
+        notes.append(parent_tags[TAG + "debug_note"])
+    return notes + provenance_notes(parent_tags, runs)
+
+
 def build_tables(
     tracker: Tracker,
     parent_run_id: str,
@@ -844,13 +853,14 @@ def build_tables(
         md = render.to_markdown(
             name, shown, command=command, n_boot=n_boot, metrics=metrics, p_values=p_values
         )
-        notes = [SMOKE_NOTE] if parent_tags.get(TAG + "scale") == "smoke" else []
+        if parent_tags.get(TAG + "scale") == "smoke":
+            md += SMOKE_NOTE + "\n"
         if parent_tags.get(TAG + "debug_note"):  # debug=fdr|limit|overfit
-            notes.append(parent_tags[TAG + "debug_note"])
-        notes += provenance_notes(parent_tags, runs)
-        md += "".join(line + "\n" for line in notes)
+            md += parent_tags[TAG + "debug_note"] + "\n"
+        md += "".join(line + "\n" for line in provenance_notes(parent_tags, runs))
         texts.append(md)
         if consoles is not None:
+            notes = console_notes(parent_tags, runs)
             where = f"Every column and the rules: tables/{name}.md of parent run {parent_run_id}."
             consoles.append(render.to_console(name, shown, notes, metrics, where=where))
         (dest / "tables" / f"{name}.md").write_text(md)

@@ -73,7 +73,7 @@ def _rows(console: str) -> dict[str, str]:
 # ---------------------------------------------------------------------------- 1, 2: rows, width
 
 
-def test_tables_list_the_requested_rows_and_say_why_one_did_not_run(tmp_path, capsys):
+def test_tables_list_the_requested_rows_and_say_why_one_did_not_run(tmp_path, capsys, monkeypatch):
     """``experiment.baselines=[matr]``: Matr's three rows, not the nine of the baselines it
     left out; the Zero-OCA cell it asked for but never evaluated says why. The CSV / JSON keep
     every paper row, ``--all-rows`` prints them."""
@@ -100,6 +100,13 @@ def test_tables_list_the_requested_rows_and_say_why_one_did_not_run(tmp_path, ca
     assert "| Flow-I2P+Ref | missing |" in capsys.readouterr().out
     assert tables_cli.main(argv) == 0
     assert "Flow-I2P+Ref" not in capsys.readouterr().out
+    import sys
+
+    monkeypatch.setattr(sys.stdout, "isatty", lambda: True)  # a terminal: the console form
+    assert tables_cli.main(argv) == 0
+    assert _rows(capsys.readouterr().out) == rows
+    assert tables_cli.main([*argv, "--markdown"]) == 0
+    assert "| Matr+Zero-OCA | not run" in capsys.readouterr().out
 
 
 def test_an_interrupted_command_names_its_rows_not_run(tmp_path):

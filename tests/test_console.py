@@ -250,7 +250,8 @@ def test_debug_run_console_generation_and_small_data_end_to_end(tmp_path):
     r = cli_inproc(args, out, fast=False)
     assert r.returncode == 0, r.stderr[-3000:]
     console = r.stdout + r.stderr
-    for noise in ("Testing", "DataLoader 0", "Tip:", "LeafSpec", "litlogger", "GPU available"):
+    noises = ("Testing", "DataLoader 0", "Epoch 0/0", "Tip:", "LeafSpec", "litlogger", "GPU avail")
+    for noise in noises:
         assert noise not in console, noise
     table = r.stdout.split("\nTable 1 (standard)")[1].split("\nstandard: ")[0]  # the console table
     assert _width(table) <= WIDTH and "debug=fdr: a debug run" in table  # its note too

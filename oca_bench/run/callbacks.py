@@ -2,9 +2,10 @@
 (``train/epoch_time_s``), the loss guard (a non-finite or exploding loss fails the stage), the
 progress lines that stand in for the progress bar where it is off (:class:`ProgressLog`) and
 the weight poisoning that tests of failure handling ask for (``debug.nan_stage``); and the
-progress bar of an evaluation where the Trainer shows one (:func:`progress_bars`): Lightning's
-own, but one that leaves no line behind when its test ends (Lightning's test bar stays: one
-"Testing DataLoader 0: 100%" / "Testing ━━━ 3/3" line per evaluation)."""
+progress bar of a stage or an evaluation where the Trainer shows one (:func:`progress_bars`):
+Lightning's own, but one that leaves no line behind when it ends (Lightning's test bar stays:
+one "Testing DataLoader 0: 100%" / "Testing ━━━ 3/3" line per evaluation; Rich's training bar
+its last frame, the epoch and losses, per stage; the stage's "trained in" line is its record)."""
 
 from __future__ import annotations
 

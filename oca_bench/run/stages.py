@@ -39,7 +39,7 @@ import torch
 
 from oca_bench.data.names import dataset_name
 from oca_bench.models.lit import NonFiniteLossError
-from oca_bench.run.callbacks import ProgressLog, _callbacks
+from oca_bench.run.callbacks import ProgressLog, _callbacks, progress_bars
 from oca_bench.run.chain import StageSpec
 from oca_bench.run.stage_cache import (
     CHECKPOINT_SHA_TAG,
@@ -393,7 +393,8 @@ class StageRunner:
                 trainer = L.Trainer(
                     max_epochs=int(cfg["train"]["epochs"]),
                     logger=[logger, *others.values()],
-                    callbacks=_callbacks(nan_at, self.max_loss, self.progress(spec)),
+                    callbacks=_callbacks(nan_at, self.max_loss, self.progress(spec))
+                    + progress_bars(self.trainer_kwargs),  # a bar that leaves no line behind
                     enable_checkpointing=False,
                     default_root_dir=str(stage_dir),
                     num_sanity_val_steps=0,

@@ -305,7 +305,7 @@ def test_cfg_job_without_plus_shows_no_lone_baseline():
     cfg = yaml.safe_load(r.stdout)
     assert cfg["experiment"]["name"] == "standard"
     assert cfg["baseline"] is None and cfg["variant"] is None  # it runs five and three
-    assert cfg["debug"] == {"name": None, "note": None, "nan_stage": None}
+    assert cfg["debug"] == {"name": None, "note": None, "synthetic": None, "nan_stage": None}
 
 
 def test_single_baseline_experiments_select_their_baseline(experiment):

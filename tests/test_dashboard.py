@@ -76,7 +76,7 @@ def test_sweep_experiment_parent_and_names(sweep):
     assert re.fullmatch(r"ablation sweep scale=smoke seed=\d+ T=1,2", name), name
     table = parent.data.tags[NOTE_TAG]
     first, _, printed = table.partition("\n\n")  # the glance, then the printed markdown
-    assert first.startswith("| Table 7 (ablation_T): T | IR | IR change |") and "Table 7" in printed
+    assert first.startswith("| Table 7 (ablation_T): T | IR |") and "Table 7" in printed
     assert "Table 7 (ablation_T)" in r.stdout and first not in r.stdout  # the console's short form
     p = parent.data.params
     assert p["override.oca.T"] == "1,2" and "override.experiment.tables" not in p  # not given

@@ -163,7 +163,8 @@ def test_sixth_baseline_runs_end_to_end(plugin, tmp_path):
     assert time.monotonic() - start < 120
 
     client, [table_run] = runs_of(out, "standard", kind="table")
-    md = table_run.data.tags["mlflow.note.content"]  # the markdown (the console prints it short)
+    note = table_run.data.tags["mlflow.note.content"]  # the glance, then the markdown
+    md = "### " + note.split("\n### ", 1)[1]  # the markdown (the console prints it short)
     assert any(x.startswith("Toy-6+OCA ") for x in r.stdout.splitlines()), r.stdout
     rows = _table_rows(md, "Toy-6")
     assert [row[0] for row in rows] == ["Toy-6", "Toy-6+Ref", "Toy-6+OCA"], md

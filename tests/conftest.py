@@ -90,6 +90,17 @@ def _new_mlflow_stores_from_a_template(tmp_path_factory):
     dbu._initialize_tables = original
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _shared_data_folder(tmp_path_factory):
+    """The folder runs in processes of their own share their generated data in
+    (e2e_utils.shared_data)."""
+    import e2e_utils
+
+    e2e_utils.SHARED_DATA[:] = [tmp_path_factory.mktemp("shared_data")]
+    yield
+    e2e_utils.SHARED_DATA.clear()
+
+
 class _GeneratedOnce:
     """``oca_bench.data.synthetic.cache``'s view of the generator module: ``generate`` with
     the same parameters writes a copy of what the first such call of this process wrote (the

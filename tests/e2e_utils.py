@@ -35,6 +35,34 @@ def _fast_run(overrides) -> list:
     return [*NO_OVERLAYS, *overrides] if all(f in overrides for f in FAST) else overrides
 
 
+_BLANK: list[Path] = []  # an empty migrated store, made once per process
+SHARED_DATA: list[Path] = []  # this process's folder of generated data (tests/conftest.py)
+
+
+def blank_store(out: Path) -> None:
+    """``out/mlflow.db``, where there is none yet, a copy of an empty store migrated once per
+    process (MLflow migrates a new SQLite store in 3-6 s): for a run in a process of its own,
+    which the in-process template of tests/conftest.py does not reach."""
+    import shutil
+    import tempfile
+
+    if (out / "mlflow.db").exists():
+        return
+    if not _BLANK:
+        db = Path(tempfile.mkdtemp(prefix="oca_blank_store_")) / "mlflow.db"
+        MlflowClient(f"sqlite:///{db}").search_experiments()
+        _BLANK.append(db)
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(_BLANK[0], out / "mlflow.db")
+
+
+def shared_data() -> list[str]:
+    """``paths.data`` at this process's shared folder of generated data, for runs in processes
+    of their own that test nothing about generation: the first generates (under the
+    generator's file lock), the others read it; keys follow data content, not paths."""
+    return [f"paths.data={SHARED_DATA[0]}"] if SHARED_DATA else []
+
+
 def compose_cfg(overrides):
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
@@ -50,6 +78,7 @@ def runs_of(out: Path, experiment: str, kind: str | None = None):
 
 
 def cli(args, out, timeout=900, **kw):
+    blank_store(Path(out))
     cmd = [sys.executable, "-m", "oca_bench", *_fast_run([*args, f"paths.outputs={out}", *FAST])]
     return subprocess.run(
         cmd, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=REPO_ROOT, **kw

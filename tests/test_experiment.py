@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from e2e_utils import ENV, FAST, NO_OVERLAYS, cli_inproc, compose_cfg, runs_of
+from e2e_utils import ENV, FAST, NO_OVERLAYS, blank_store, cli_inproc, compose_cfg, runs_of
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
@@ -170,6 +170,7 @@ def test_resume_after_kill_finishes_without_duplicates(tmp_path):
         *FAST,
     ]
     cmd = [sys.executable, "-m", "oca_bench", *NO_OVERLAYS, *args]  # as cli_inproc's rerun
+    blank_store(tmp_path)
     p = subprocess.Popen(
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV, cwd=REPO_ROOT
     )

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from e2e_utils import ENV, FAST, compose_cfg, default_signals, runs_of
+from e2e_utils import ENV, FAST, blank_store, compose_cfg, default_signals, runs_of, shared_data
 
 from oca_bench import REPO_ROOT
 from oca_bench.run.evaluation import Evaluator
@@ -238,12 +238,14 @@ def _cmd(out, *extra):
         *TINY,
         "experiment.variants=[base]",
         f"paths.outputs={out}",
+        *shared_data(),
         *extra,
     ]
 
 
 def _start(tmp_path, **popen) -> subprocess.Popen:
     """The standard smoke command of these tests, started (stderr piped)."""
+    blank_store(tmp_path)
     return subprocess.Popen(
         _cmd(tmp_path),
         stdout=subprocess.DEVNULL,

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import torch
-from e2e_utils import cli, cli_inproc, runs_of
+from e2e_utils import cli, cli_inproc, runs_of, shared_data
 from toy_batch import skeleton_kwargs
 
 from oca_bench.data.collate import calibrate_neighbors
@@ -57,7 +57,7 @@ def test_same_seed_twice_gives_the_same_weights_records_and_table(tmp_path):
     # the numbers depend on neither
     for name, run in (("a", cli), ("b", cli_inproc)):
         out = tmp_path / name
-        res = run(CHAIN, out, timeout=300) if run is cli else run(CHAIN, out)
+        res = run([*CHAIN, *shared_data()], out, timeout=300) if run is cli else run(CHAIN, out)
         assert res.returncode == 0, res.stderr[-3000:]
         dl = tmp_path / f"dl_{name}"
         dl.mkdir()

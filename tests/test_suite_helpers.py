@@ -111,3 +111,18 @@ def test_fast_runs_draw_no_overlays_unless_asked():
     asked = compose_cfg(["+experiment=zero_shot", *FAST, "tracking.overlay_pairs=2"])
     assert asked.tracking.overlay_pairs == 2
     assert compose_cfg(["+experiment=failure_textureless"]).tracking.overlay_pairs == 4
+
+
+def test_blank_store_copies_a_migrated_empty_store_once_and_never_over_one(tmp_path):
+    """e2e_utils.blank_store: a store MLflow opens without migrating, with no run; an existing
+    store is left as it is."""
+    from e2e_utils import blank_store
+    from mlflow.tracking import MlflowClient
+
+    out = tmp_path / "out"
+    blank_store(out)
+    client = MlflowClient(f"sqlite:///{out}/mlflow.db")
+    exp = client.create_experiment("x", artifact_location=str(tmp_path / "art"))
+    client.create_run(exp)
+    blank_store(out)  # a store is there: untouched
+    assert len(client.search_runs([exp])) == 1

@@ -243,11 +243,12 @@ def _cmd(out, *extra):
     ]
 
 
-def _start(tmp_path, **popen) -> subprocess.Popen:
-    """The standard smoke command of these tests, started (stderr piped)."""
+def _start(tmp_path, *extra, **popen) -> subprocess.Popen:
+    """The standard smoke command of these tests (with ``extra`` overrides), started (stderr
+    piped)."""
     blank_store(tmp_path)
     return subprocess.Popen(
-        _cmd(tmp_path),
+        _cmd(tmp_path, *extra),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         env=ENV,
@@ -279,7 +280,9 @@ def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
 
 
 def test_sigterm_ends_every_run(tmp_path):
-    p = _start(tmp_path, preexec_fn=default_signals)
+    # a pretraining of 200 epochs (a smoke one takes well under the second waited below), so
+    # that the signal lands inside it however fast the machine
+    p = _start(tmp_path, "scale.train.epochs_pretrain=200", preexec_fn=default_signals)
     stages = tmp_path / "cache" / "stages"
     deadline = time.time() + 300
     try:

@@ -212,10 +212,9 @@ def _sweep_jobs(parser, cfg: DictConfig, overrides: list[str]) -> list[list[str]
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.errors import HydraException
 
-    sweeper = cfg.hydra.get("sweeper") or {}
-    if not str(sweeper.get("_target_", "")).endswith("BasicSweeper"):
+    params = _sweeper_params(cfg, "BasicSweeper")
+    if params is None:
         return None
-    params = [f"{k}={v}" for k, v in (sweeper.get("params") or {}).items()]
     try:
         parsed = parser.parse_overrides(params + list(overrides))
         for o in filter(_interval, parsed):
@@ -225,12 +224,7 @@ def _sweep_jobs(parser, cfg: DictConfig, overrides: list[str]) -> list[list[str]
     except HydraException as e:
         raise UsageError(_first_line(e)) from None
     if len(jobs) > MAX_SWEEP_CHECKS:  # each value once, the other keys at their first value
-        base = [d[0] for d in dims]
-        picked = {tuple(base)}
-        for i, d in enumerate(dims):
-            for v in d[1:]:
-                picked.add(tuple(base[:i] + [v] + base[i + 1 :]))
-        jobs = [list(j) for j in sorted(picked)]
+        jobs = _one_at_a_time(dims)
     return jobs
 
 
@@ -241,10 +235,9 @@ def _search_jobs(parser, cfg: DictConfig, overrides: list[str]) -> list[list[str
     interval(0, 4)`` fails before the search: gamma > 0). None for another sweeper."""
     from hydra.errors import HydraException
 
-    sweeper = cfg.hydra.get("sweeper") or {}
-    if not str(sweeper.get("_target_", "")).endswith("OptunaSweeper"):
+    params = _sweeper_params(cfg, "OptunaSweeper")
+    if params is None:
         return None
-    params = [f"{k}={v}" for k, v in (sweeper.get("params") or {}).items()]
     try:
         parsed = parser.parse_overrides(params + list(overrides))
     except HydraException as e:
@@ -260,10 +253,25 @@ def _search_jobs(parser, cfg: DictConfig, overrides: list[str]) -> list[list[str
             dims[key] = [f"{key}={v}" for v in dict.fromkeys([values[0], values[-1], *values])]
         else:
             dims[key] = [o.input_line]
-    base = [d[0] for d in dims.values()]
+    return _one_at_a_time(list(dims.values()), per_key=MAX_SWEEP_CHECKS)
+
+
+def _sweeper_params(cfg: DictConfig, sweeper_class: str) -> list[str] | None:
+    """The overrides of ``hydra.sweeper.params`` where the config's sweeper is
+    ``sweeper_class`` (its ``_target_``'s last name), else None."""
+    sweeper = cfg.hydra.get("sweeper") or {}
+    if not str(sweeper.get("_target_", "")).endswith(sweeper_class):
+        return None
+    return [f"{k}={v}" for k, v in (sweeper.get("params") or {}).items()]
+
+
+def _one_at_a_time(dims: list[list[str]], per_key: int | None = None) -> list[list[str]]:
+    """The jobs that take each key's values (one override each, at most ``per_key`` of them)
+    once, the other keys at their first value; sorted, without repeats."""
+    base = [d[0] for d in dims]
     jobs = {tuple(base)}
-    for i, d in enumerate(dims.values()):
-        for v in d[1:MAX_SWEEP_CHECKS]:
+    for i, d in enumerate(dims):
+        for v in d[1:per_key]:
             jobs.add(tuple(base[:i] + [v] + base[i + 1 :]))
     return [list(j) for j in sorted(jobs)]
 

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from e2e_utils import FAST, compose_cfg, runs_of
+from e2e_utils import FAST, blank_store, compose_cfg, runs_of
 
 from oca_bench.run.evaluation import Evaluator
 from oca_bench.run.experiment import run_experiment
@@ -31,25 +31,10 @@ REASON = TAG + "failure_reason"
 RECORDS = "records/pairs.json"
 
 
-_BLANK: list[Path] = []  # an empty, migrated store (schema creation takes seconds)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def blank_store(tmp_path_factory):
-    from mlflow.tracking import MlflowClient
-
-    db = tmp_path_factory.mktemp("blank") / "mlflow.db"
-    MlflowClient(f"sqlite:///{db}").search_experiments()
-    _BLANK[:] = [db]
-    yield
-    _BLANK.clear()
-
-
 def blank_copy(out: Path) -> str:
-    """The URI of ``out/mlflow.db``, a copy of the blank store where there is none yet."""
-    if _BLANK and not (out / "mlflow.db").exists():
-        out.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(_BLANK[0], out / "mlflow.db")
+    """The URI of ``out/mlflow.db``, a copy of the blank store where there is none yet
+    (e2e_utils.blank_store)."""
+    blank_store(out)
     return f"sqlite:///{out}/mlflow.db"
 
 

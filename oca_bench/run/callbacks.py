@@ -183,7 +183,7 @@ def progress_bars(trainer_kwargs: dict) -> list:
     """``[bar]`` for a Trainer that shows a progress bar (``enable_progress_bar`` true in
     ``trainer_kwargs``, :func:`oca_bench.config.trainer.trainer_kwargs`): the bar Lightning
     would pick (Rich's where ``rich`` is installed, else tqdm's), made to clear itself when it
-    stops, its test bar included; a disabled bar where stderr is not a terminal; ``[]`` where
+    stops, its test bar included; a disabled bar where stdout is not a terminal; ``[]`` where
     the bar is off (Lightning refuses a bar callback then)."""
     if not trainer_kwargs.get("enable_progress_bar"):
         return []
@@ -192,9 +192,10 @@ def progress_bars(trainer_kwargs: dict) -> list:
     from lightning.pytorch.callbacks import RichProgressBar, TQDMProgressBar
     from lightning.pytorch.callbacks.progress.rich_progress import _RICH_AVAILABLE
 
-    if not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()):
-        # not a terminal (a log file, a pipe): tqdm would write every frame into it; a
-        # disabled bar writes nothing (Rich draws nothing there either)
+    if not (hasattr(sys.stdout, "isatty") and sys.stdout.isatty()):
+        # the bars write to stdout; not a terminal there (a log file, a pipe): tqdm would write
+        # every frame into it; a disabled bar writes nothing (Rich draws nothing there either).
+        # The same test as trainer.enable_progress_bar: null (config/trainer.py)
         return [TQDMProgressBar(refresh_rate=0)]
 
     if _RICH_AVAILABLE:

@@ -1,4 +1,4 @@
-"""Rigid KPConv in plain PyTorch (gather + einsum; docs/reference.md M2.3, M7).
+"""Rigid KPConv (docs/reference.md M2.3, M7); its neighbour operations: models/point_ops.py.
 
 For a query q with support neighbours s_h (index ``N_s`` = padding, placed at 1e6):
     w_hk = max(0, 1 - ||(s_h - q) - k_k|| / sigma)
@@ -20,9 +20,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from oca_bench.models import point_ops
 from oca_bench.models.image_backbone import LEAKY_SLOPE, num_groups
-
-PAD_COORD = 1e6
+from oca_bench.models.point_ops import gather_rows as gather_rows  # re-exported (losses.py)
+from oca_bench.models.point_ops import max_pool
 
 
 @lru_cache(maxsize=8)
@@ -65,24 +66,6 @@ def make_kernel_points(
     return (pts + noise) * radius
 
 
-def pad_rows(x: torch.Tensor, value: float) -> torch.Tensor:
-    """Append one row filled with ``value`` (the padding index N points at it)."""
-    return torch.cat([x, x.new_full((1, x.shape[1]), value)], dim=0)
-
-
-def sq_norm3(x: torch.Tensor) -> torch.Tensor:
-    """(..., 3) -> (...) squared norms, ``(x * x).sum(-1)`` with the same sums (x0 + x1) + x2
-    written out: ~5x faster than a reduction over a last dimension of 3."""
-    y = x * x
-    return y[..., 0] + y[..., 1] + y[..., 2]
-
-
-def gather_rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """``x[index]`` for (N, C) x and (Q, H) int64 index -> (Q, H, C); index_select is much
-    faster than advanced indexing on CPU, forward and backward."""
-    return x.index_select(0, index.reshape(-1)).view(*index.shape, x.shape[1])
-
-
 class KPConv(nn.Module):
     """Rigid kernel point convolution.
 
@@ -123,8 +106,7 @@ class KPConv(nn.Module):
             # neighbours counted in the normalisation: feature sum > 0 (padding never)
             active = torch.cat([s_feats.sum(-1) > 0, s_feats.new_zeros(1, dtype=torch.bool)])
             count = active[neighbor_indices].sum(-1).clamp(min=1).to(s_feats.dtype)  # (Nq,)
-        nb_feats = gather_rows(pad_rows(s_feats, 0.0), neighbor_indices)  # (Nq, H, Cin)
-        wf = torch.bmm(w.transpose(1, 2), nb_feats)  # (Nq, K, Cin)
+        wf = point_ops.aggregate(s_feats, neighbor_indices, w)  # (Nq, K, Cin)
         out = wf.reshape(wf.shape[0], -1) @ self.weights.reshape(-1, self.out_channels)
         out = out / count[:, None]
         if self.bias is not None:
@@ -135,15 +117,9 @@ class KPConv(nn.Module):
         self, q_points: torch.Tensor, s_points: torch.Tensor, neighbor_indices: torch.Tensor
     ) -> torch.Tensor:
         """(Nq, H, K) kernel influences max(0, 1 - ||(s_h - q) - k_k|| / sigma)."""
-        rel = gather_rows(pad_rows(s_points, PAD_COORD), neighbor_indices) - q_points[:, None, :]
-        kp = self.kernel_points.to(rel.dtype)  # (K, 3)
-        Nq, H = neighbor_indices.shape
-        rel = rel.reshape(Nq * H, 3)
-        # ||rel - k||^2 = |rel|^2 + |k|^2 - 2 rel.k, without an (Nq, H, K, 3) tensor
-        sq = rel @ (-2.0 * kp.t())  # (Nq H, K)
-        sq.add_(sq_norm3(rel).unsqueeze(-1)).add_((kp * kp).sum(-1))
-        w = sq.clamp_(min=0.0).sqrt_().mul_(-1.0 / self.sigma).add_(1.0).clamp_(min=0.0)
-        return w.view(Nq, H, -1)
+        return point_ops.influence(
+            q_points, s_points, neighbor_indices, self.kernel_points, self.sigma
+        )
 
     def extra_repr(self) -> str:
         return (
@@ -188,35 +164,6 @@ class KPConvBlock(nn.Module):
     def forward(self, s_feats, q_points, s_points, neighbor_indices, influence=None):
         out = self.conv(s_feats, q_points, s_points, neighbor_indices, influence)
         return self.act(self.norm(out))
-
-
-class _MaxPool(torch.autograd.Function):
-    """Max over gathered neighbours whose backward scatters (Nq, C) gradients straight to the
-    winning support rows: the same gradient as autograd's max + gather backward (each output
-    entry's gradient goes to its argmax neighbour, summed in the same query order), without
-    the (Nq, H, C) zero-filled intermediate and its scatter."""
-
-    @staticmethod
-    def forward(ctx, s_feats: torch.Tensor, neighbor_indices: torch.Tensor) -> torch.Tensor:
-        values, arg = gather_rows(pad_rows(s_feats, 0.0), neighbor_indices).max(dim=1)
-        ctx.save_for_backward(neighbor_indices.gather(1, arg))  # (Nq, C) winning rows
-        ctx.num_rows = s_feats.shape[0]
-        return values
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor):
-        (rows,) = ctx.saved_tensors
-        out = grad.new_zeros(ctx.num_rows + 1, grad.shape[1])
-        out.scatter_add_(0, rows, grad)
-        return out[: ctx.num_rows], None
-
-
-def max_pool(s_feats: torch.Tensor, neighbor_indices: torch.Tensor) -> torch.Tensor:
-    """(Ns, C), (Nq, H) padded with Ns -> (Nq, C) max over the neighbours (padding = 0)."""
-    if not (torch.is_grad_enabled() and s_feats.requires_grad):
-        # amax: the same values, ~20x faster than max(dim=1) over this middle dimension
-        return gather_rows(pad_rows(s_feats, 0.0), neighbor_indices).amax(dim=1)
-    return _MaxPool.apply(s_feats, neighbor_indices)
 
 
 class KPResidualBlock(nn.Module):

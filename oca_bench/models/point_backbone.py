@@ -17,62 +17,13 @@ forward(feats (N, C_in), points_list, neighbors_list, subsampling_list, upsampli
 
 from __future__ import annotations
 
-import warnings
-
 import torch
 from torch import nn
 
-from oca_bench.models.kpconv import (
-    PAD_COORD,
-    KPConv,
-    KPConvBlock,
-    KPResidualBlock,
-    UnaryBlock,
-    gather_rows,
-    pad_rows,
-    sq_norm3,
-)
+from oca_bench.models.kpconv import KPConv, KPConvBlock, KPResidualBlock, UnaryBlock
+from oca_bench.models.point_ops import knn_interpolate
 
 NUM_STAGES = 4
-
-
-def knn_interpolate(
-    s_feats: torch.Tensor,
-    q_points: torch.Tensor,
-    s_points: torch.Tensor,
-    neighbor_indices: torch.Tensor,
-    eps: float = 1e-8,
-) -> torch.Tensor:
-    """Inverse squared-distance interpolation of (Ns, C) features at (Nq, 3) queries.
-
-    ``neighbor_indices`` (Nq, k) padded with Ns: weights 1 / (d^2 + eps) over every listed
-    neighbour, normalised (padding sits at 1e6 and gets a ~0 weight and zero features). The
-    weighted sum is a sparse (Nq, Ns + 1) CSR matrix product with the features padded by a zero
-    row (much cheaper than gathering (Nq, k, C)); every row keeps all k entries, its padding
-    columns (Ns, sorted last) adding exact zeros, so no entry is masked out: the same sums as
-    leaving them out, bit for bit, at half the no-gradient cost.
-    """
-    Nq, k = neighbor_indices.shape
-    Ns = s_points.shape[0]
-    with torch.no_grad():
-        nb_points = gather_rows(pad_rows(s_points, PAD_COORD), neighbor_indices)  # (Nq, k, 3)
-        w = 1.0 / (sq_norm3(nb_points - q_points[:, None, :]) + eps)  # (Nq, k)
-        w = w / w.sum(-1, keepdim=True)
-        cols, order = neighbor_indices.sort(dim=1)  # CSR wants sorted columns; padding last
-        w = w.gather(1, order)
-        crow = torch.arange(0, Nq * k + 1, k, dtype=torch.int64, device=cols.device)
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=".*[Ss]parse.*")
-            A = torch.sparse_csr_tensor(
-                crow,
-                cols.reshape(-1),
-                w.reshape(-1).to(s_feats.dtype),
-                (Nq, Ns + 1),
-                device=cols.device,
-            )
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*[Ss]parse.*")
-        return A @ pad_rows(s_feats, 0.0)
 
 
 class PointBackbone(nn.Module):

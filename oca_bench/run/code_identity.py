@@ -8,7 +8,9 @@ re-evaluates, instead of reusing the numbers the old code made.
 - ``train``: SHA-256 (16 hex digits) over the relative path and bytes of every ``.py`` / ``.cpp``
   file of the package except :data:`REPORTING` (files that only read, report, validate or track:
   they change no stage's weights and no evaluation's records) and :data:`EVAL_ONLY`, plus the
-  versions of the libraries that compute (:data:`LIBRARIES`, Python's minor version);
+  versions of the libraries that compute (:data:`LIBRARIES`, Python's minor version) and which
+  form of the point backbone's neighbour operations runs (``point_ops``: the compiled kernels or
+  their torch formulations, equal up to float rounding: oca_bench/models/point_ops.py);
 - ``eval``: the same over the training files and :data:`EVAL_ONLY` (an evaluation depends on both).
 
 Config files are not hashed: their values reach the keys as settings. A new module is hashed by
@@ -72,10 +74,23 @@ def source_files(root: Path = PACKAGE_ROOT) -> list[tuple[str, Path]]:
     return sorted(out)
 
 
+def point_ops_backend() -> str:
+    """``"compiled"`` where the point backbone's kernels are built and not turned off
+    (``OCA_BENCH_POINT_OPS=torch``), else ``"torch"``: what ``models.point_ops.compiled()`` says,
+    found without importing torch."""
+    import importlib.util
+    import os
+
+    if os.environ.get("OCA_BENCH_POINT_OPS", "") == "torch":
+        return "torch"
+    return "compiled" if importlib.util.find_spec("oca_bench.models._point_ops") else "torch"
+
+
 def library_versions() -> dict[str, str]:
-    """Versions of :data:`LIBRARIES` (``"absent"`` where one is not installed) and Python's
-    ``major.minor``."""
+    """Versions of :data:`LIBRARIES` (``"absent"`` where one is not installed), Python's
+    ``major.minor`` and the neighbour operations' form (``point_ops``)."""
     out = {"python": ".".join(platform.python_version_tuple()[:2])}
+    out["point_ops"] = point_ops_backend()
     for name in LIBRARIES:
         try:
             out[name] = importlib.metadata.version(name)

@@ -5,8 +5,9 @@ import math
 import numpy as np
 import torch
 
-from oca_bench.models.kpconv import KPConv, KPResidualBlock, kernel_disposition, max_pool
-from oca_bench.models.point_backbone import PointBackbone, knn_interpolate
+from oca_bench.models.kpconv import KPConv, KPResidualBlock, kernel_disposition
+from oca_bench.models.point_backbone import PointBackbone
+from oca_bench.models.point_ops import knn_interpolate, max_pool
 
 
 def _random_graph(nq=7, ns=11, h=5, seed=0):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from oca_bench.models.kpconv import gather_rows, max_pool, pad_rows
+from oca_bench.models.point_ops import gather_rows, max_pool, pad_rows
 
 
 @pytest.mark.parametrize("ties", [False, True])
@@ -45,7 +45,7 @@ def test_conv1x1_is_the_convolution():
 
 
 def test_sq_norm3_is_the_reduction():
-    from oca_bench.models.kpconv import sq_norm3
+    from oca_bench.models.point_ops import sq_norm3
 
     x = torch.randn(300, 7, 3, generator=torch.Generator().manual_seed(1))
     assert torch.equal(sq_norm3(x), (x * x).sum(-1))
@@ -67,7 +67,7 @@ def test_pixel_rows_are_the_flattened_map(channels_last):
 
 def _knn_interpolate_masked(s_feats, q_points, s_points, idx, eps=1e-8):
     """knn_interpolate as it was: the padding entries masked out of the CSR matrix."""
-    from oca_bench.models.kpconv import PAD_COORD
+    from oca_bench.models.point_ops import PAD_COORD
 
     Nq, Ns = idx.shape[0], s_points.shape[0]
     with torch.no_grad():
@@ -85,7 +85,8 @@ def _knn_interpolate_masked(s_feats, q_points, s_points, idx, eps=1e-8):
 
 @pytest.mark.filterwarnings("ignore:.*[Ss]parse")
 def test_knn_interpolate_is_the_masked_product():
-    from oca_bench.models.point_backbone import knn_interpolate
+    """The torch form (tests/models/test_point_ops.py compares the compiled one with it)."""
+    from oca_bench.models.point_ops import torch_knn_interpolate as knn_interpolate
 
     g = torch.Generator().manual_seed(3)
     Ns, Nq, k, C = 120, 300, 6, 16

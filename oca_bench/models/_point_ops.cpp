@@ -1,0 +1,440 @@
+// The point backbone's neighbour operations on one CPU thread: the compiled kernels of
+// oca_bench.models.point_ops, which holds their torch formulations too (the path without a
+// compiler, and the reference the tests compare these with). Built by `pip install`
+// (pyproject.toml, [[tool.setuptools.ext-modules]]; optional).
+//
+// Every array is passed as (address, sizes): C-contiguous, of the dtype `dbl` names (0: float32,
+// 1: float64; indices int64), checked by point_ops.py before the call. Neighbour lists are
+// (Q, H) rows of support indices padded with the support size S: a padding entry reads as a zero
+// feature row at the padding coordinate (1e6) and is skipped, which is what the torch formulation
+// computes (its padding adds exact zeros or, for the interpolation weights, ~1e-12 relative).
+//
+//   influence(q (Q, 3), s (S, 3), idx (Q, H), kp (K, 3), sigma, out (Q, H, K))
+//     out = max(0, 1 - ||(s_h - q) - k|| / sigma)                             (KPConv)
+//   aggregate(f (S, C), idx, w (Q, H, K), out (Q, K, C))   out[q,k] = sum_h w[q,h,k] f[idx[q,h]]
+//   aggregate_grad(g (Q, K, C), idx, w, out (S, C))        out[idx[q,h]] += sum_k w[q,h,k] g[q,k]
+//   max_pool(f (S, C), idx, out (Q, C), rows (Q, C))       max over the neighbours (padding = 0)
+//     and the row that gave it (the first maximal neighbour, S for padding)
+//   scatter_rows(g (Q, C), rows (Q, C), out (S + 1, C))    out[rows[q,c], c] += g[q,c], q in order
+//   interpolate(f (S, C), q (Q, 3), s (S, 3), idx (Q, H), eps, out (Q, C), w (Q, H))
+//     w = 1 / (||s_h - q||^2 + eps) normalised over the real neighbours; out = sum_h w f[idx]
+//   interpolate_grad(g (Q, C), idx, w, out (S, C))         out[idx[q,h]] += w[q,h] g[q]
+// `out` arrays are written whole (zero-filled first where the kernel accumulates).
+
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+
+// x86-64 builds get an AVX2+FMA copy of each kernel beside the baseline one, picked at load
+// time by the CPU (GCC/Clang function multiversioning); elsewhere the one portable copy.
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__)) && !defined(__APPLE__)
+#define OCA_SIMD __attribute__((target_clones("avx2,fma", "default")))
+#else
+#define OCA_SIMD
+#endif
+
+namespace {
+
+constexpr int64_t kMaxKernel = 64;  // kernel points per layer (point_ops.py checks)
+
+template <typename T>
+OCA_SIMD void influence(const T* q, const T* s, const int64_t* idx, const T* kp, int64_t nq, int64_t ns,
+               int64_t h, int64_t k, double sigma, T* out) {
+  const T neg_inv_sigma = static_cast<T>(-1.0 / sigma);
+  T kx[kMaxKernel], ky[kMaxKernel], kz[kMaxKernel], d2[kMaxKernel];
+  for (int64_t c = 0; c < k; ++c) kx[c] = kp[3 * c], ky[c] = kp[3 * c + 1], kz[c] = kp[3 * c + 2];
+  for (int64_t n = 0; n < nq; ++n) {
+    const T qx = q[3 * n], qy = q[3 * n + 1], qz = q[3 * n + 2];
+    for (int64_t j = 0; j < h; ++j) {
+      T* o = out + (n * h + j) * k;
+      const int64_t i = idx[n * h + j];
+      if (i < 0 || i >= ns) {
+        std::memset(o, 0, sizeof(T) * k);
+        continue;
+      }
+      const T rx = s[3 * i] - qx, ry = s[3 * i + 1] - qy, rz = s[3 * i + 2] - qz;
+      for (int64_t c = 0; c < k; ++c) {  // vectorised over the kernel points
+        const T dx = rx - kx[c], dy = ry - ky[c], dz = rz - kz[c];
+        d2[c] = dx * dx + dy * dy + dz * dz;
+      }
+      for (int64_t c = 0; c < k; ++c) {
+        const T w = std::sqrt(d2[c]) * neg_inv_sigma + T(1);
+        o[c] = w > T(0) ? w : T(0);
+      }
+    }
+  }
+}
+
+// Skipping a zero influence saves C multiply-adds but costs a branch that is taken at random
+// (about 1 in 5 influences is non-zero): it pays from 32 channels on, not below.
+template <int64_t C>
+constexpr bool kSkipZeros = C == 0 || C >= 32;
+
+// out (K, C) = sum over one query's neighbours of w[h, k] f[idx[h]]: C fixed at compile time
+// where it is one of the model's widths, so the channel loop is unrolled and vectorised; one
+// kernel point at a time, its C sums held in registers across the neighbours; zero influences
+// (most of them: a neighbour is near few kernel points) are skipped where it pays.
+template <typename T, int64_t C>
+OCA_SIMD void aggregate_c(const T* __restrict__ f, const int64_t* __restrict__ idx_all,
+                          const T* __restrict__ w_all, int64_t nq, int64_t ns, int64_t h, int64_t k,
+                          int64_t c_rt, T* __restrict__ out_all) {
+  for (int64_t n = 0; n < nq; ++n) {
+    const int64_t* __restrict__ idx = idx_all + n * h;
+    const T* __restrict__ w = w_all + n * h * k;
+    T* __restrict__ out = out_all + n * k * (C > 0 ? C : c_rt);
+    const int64_t c = C > 0 ? C : c_rt;
+    constexpr int64_t kMaxNeighbors = 256;
+    const T* rows[kMaxNeighbors];
+    int64_t js[kMaxNeighbors];
+    int64_t m = 0;
+    for (int64_t j = 0; j < h && m < kMaxNeighbors; ++j) {
+      const int64_t i = idx[j];
+      if (i < 0 || i >= ns) continue;
+      rows[m] = f + i * c;
+      js[m++] = j;
+    }
+    constexpr int64_t L = 32 / sizeof(T), NV = C > 0 ? C / L : 1;
+    typedef T V __attribute__((vector_size(32)));
+    for (int64_t kk = 0; kk < k; ++kk) {
+      T* __restrict__ ok = out + kk * c;
+      if constexpr (C > 0) {
+        V acc[NV];  // this kernel point's C sums in vector registers
+        for (int64_t v = 0; v < NV; ++v) acc[v] = V{};
+        for (int64_t t = 0; t < m; ++t) {
+          const T a = w[js[t] * k + kk];
+          if (kSkipZeros<C> && a == T(0)) continue;
+          const T* __restrict__ fr = rows[t];
+          for (int64_t v = 0; v < NV; ++v) {
+            V x;
+            std::memcpy(&x, fr + v * L, sizeof(V));
+            acc[v] += a * x;
+          }
+        }
+        std::memcpy(ok, acc, sizeof(T) * C);
+      } else {
+        for (int64_t cc = 0; cc < c; ++cc) ok[cc] = T(0);
+        for (int64_t t = 0; t < m; ++t) {
+          const T a = w[js[t] * k + kk];
+          if (a == T(0)) continue;
+          const T* __restrict__ fr = rows[t];
+          for (int64_t cc = 0; cc < c; ++cc) ok[cc] += a * fr[cc];
+        }
+      }
+    }
+  }
+}
+
+// One input channel (the first layer's constant feature): out[k] = sum_h w[h, k] f[idx[h]],
+// vectorised over the kernel points.
+template <typename T>
+OCA_SIMD void aggregate_1(const T* __restrict__ f, const int64_t* __restrict__ idx, const T* __restrict__ w,
+                 int64_t nq, int64_t ns, int64_t h, int64_t k, T* __restrict__ out) {
+  for (int64_t n = 0; n < nq; ++n) {
+    T* __restrict__ o = out + n * k;
+    for (int64_t kk = 0; kk < k; ++kk) o[kk] = T(0);
+    for (int64_t j = 0; j < h; ++j) {
+      const int64_t i = idx[n * h + j];
+      if (i < 0 || i >= ns) continue;
+      const T a = f[i];
+      const T* __restrict__ wr = w + (n * h + j) * k;
+      for (int64_t kk = 0; kk < k; ++kk) o[kk] += wr[kk] * a;
+    }
+  }
+}
+
+template <typename T>
+OCA_SIMD void aggregate_grad_1(const T* __restrict__ g, const int64_t* __restrict__ idx,
+                      const T* __restrict__ w, int64_t nq, int64_t ns, int64_t h, int64_t k,
+                      T* __restrict__ out) {
+  std::memset(out, 0, sizeof(T) * ns);
+  for (int64_t n = 0; n < nq; ++n) {
+    const T* __restrict__ gn = g + n * k;
+    for (int64_t j = 0; j < h; ++j) {
+      const int64_t i = idx[n * h + j];
+      if (i < 0 || i >= ns) continue;
+      const T* __restrict__ wr = w + (n * h + j) * k;
+      T acc = T(0);
+      for (int64_t kk = 0; kk < k; ++kk) acc += wr[kk] * gn[kk];
+      out[i] += acc;
+    }
+  }
+}
+
+template <typename T>
+void aggregate(const T* f, const int64_t* idx, const T* w, int64_t nq, int64_t ns, int64_t h,
+               int64_t k, int64_t c, T* out) {
+  switch (c) {
+    case 1: return aggregate_1(f, idx, w, nq, ns, h, k, out);
+    case 8: return aggregate_c<T, 8>(f, idx, w, nq, ns, h, k, c, out);
+    case 16: return aggregate_c<T, 16>(f, idx, w, nq, ns, h, k, c, out);
+    case 32: return aggregate_c<T, 32>(f, idx, w, nq, ns, h, k, c, out);
+    case 64: return aggregate_c<T, 64>(f, idx, w, nq, ns, h, k, c, out);
+    default: return aggregate_c<T, 0>(f, idx, w, nq, ns, h, k, c, out);
+  }
+}
+
+// out[idx[h]] += sum_k w[h, k] g[k] for one query's neighbours (g: its (K, C) gradient)
+template <typename T, int64_t C>
+OCA_SIMD void aggregate_grad_c(const T* __restrict__ g, const int64_t* __restrict__ idx,
+                      const T* __restrict__ w, int64_t nq, int64_t ns, int64_t h, int64_t k,
+                      int64_t c_rt, T* __restrict__ out) {
+  const int64_t c = C > 0 ? C : c_rt;
+  std::memset(out, 0, sizeof(T) * ns * c);
+  for (int64_t n = 0; n < nq; ++n) {
+    const T* __restrict__ gn = g + n * k * c;
+    for (int64_t j = 0; j < h; ++j) {
+      const int64_t i = idx[n * h + j];
+      if (i < 0 || i >= ns) continue;
+      const T* __restrict__ wr = w + (n * h + j) * k;
+      T* __restrict__ orow = out + i * c;
+      if constexpr (C > 0) {
+        // this neighbour's gradient row in C / L vector registers (GCC/Clang vector types)
+        constexpr int64_t L = 32 / sizeof(T), NV = C / L;
+        typedef T V __attribute__((vector_size(32)));
+        V acc[NV];
+        for (int64_t v = 0; v < NV; ++v) acc[v] = V{};
+        for (int64_t kk = 0; kk < k; ++kk) {
+          const T a = wr[kk];
+          if (kSkipZeros<C> && a == T(0)) continue;
+          const T* __restrict__ gk = gn + kk * C;
+          for (int64_t v = 0; v < NV; ++v) {
+            V x;
+            std::memcpy(&x, gk + v * L, sizeof(V));
+            acc[v] += a * x;
+          }
+        }
+        for (int64_t v = 0; v < NV; ++v) {
+          V y;
+          std::memcpy(&y, orow + v * L, sizeof(V));
+          y += acc[v];
+          std::memcpy(orow + v * L, &y, sizeof(V));
+        }
+      } else {
+        for (int64_t kk = 0; kk < k; ++kk) {
+          const T a = wr[kk];
+          if (a == T(0)) continue;
+          const T* __restrict__ gk = gn + kk * c;
+          for (int64_t cc = 0; cc < c; ++cc) orow[cc] += a * gk[cc];
+        }
+      }
+    }
+  }
+}
+
+template <typename T>
+void aggregate_grad(const T* g, const int64_t* idx, const T* w, int64_t nq, int64_t ns, int64_t h,
+                    int64_t k, int64_t c, T* out) {
+  switch (c) {
+    case 1: return aggregate_grad_1(g, idx, w, nq, ns, h, k, out);
+    case 8: return aggregate_grad_c<T, 8>(g, idx, w, nq, ns, h, k, c, out);
+    case 16: return aggregate_grad_c<T, 16>(g, idx, w, nq, ns, h, k, c, out);
+    case 32: return aggregate_grad_c<T, 32>(g, idx, w, nq, ns, h, k, c, out);
+    case 64: return aggregate_grad_c<T, 64>(g, idx, w, nq, ns, h, k, c, out);
+    default: return aggregate_grad_c<T, 0>(g, idx, w, nq, ns, h, k, c, out);
+  }
+}
+
+template <typename T>
+OCA_SIMD void max_pool(const T* f, const int64_t* idx, int64_t nq, int64_t ns, int64_t h, int64_t c,
+              T* out, int64_t* rows) {
+  for (int64_t n = 0; n < nq; ++n) {
+    T* o = out + n * c;
+    int64_t* r = rows + n * c;
+    for (int64_t j = 0; j < h; ++j) {
+      const int64_t i = idx[n * h + j];
+      const bool pad = i < 0 || i >= ns;
+      const T* fr = pad ? nullptr : f + i * c;
+      for (int64_t cc = 0; cc < c; ++cc) {
+        const T v = pad ? T(0) : fr[cc];
+        // strictly greater: the first maximal neighbour wins, as torch's max(dim); NaN wins
+        if (j == 0 || v > o[cc] || (std::isnan(v) && !std::isnan(o[cc]))) {
+          o[cc] = v;
+          r[cc] = pad ? ns : i;
+        }
+      }
+    }
+  }
+}
+
+template <typename T>
+OCA_SIMD void scatter_rows(const T* g, const int64_t* rows, int64_t nq, int64_t ns, int64_t c, T* out) {
+  std::memset(out, 0, sizeof(T) * (ns + 1) * c);
+  for (int64_t n = 0; n < nq; ++n)
+    for (int64_t cc = 0; cc < c; ++cc) out[rows[n * c + cc] * c + cc] += g[n * c + cc];
+}
+
+template <typename T>
+OCA_SIMD void interpolate(const T* f, const T* q, const T* s, const int64_t* idx, int64_t nq, int64_t ns,
+                 int64_t h, int64_t c, double eps, T* out, T* w) {
+  std::memset(out, 0, sizeof(T) * nq * c);
+  for (int64_t n = 0; n < nq; ++n) {
+    T* wr = w + n * h;
+    T total = 0;
+    for (int64_t j = 0; j < h; ++j) {
+      const int64_t i = idx[n * h + j];
+      if (i < 0 || i >= ns) {
+        wr[j] = 0;
+        continue;
+      }
+      const T dx = s[3 * i] - q[3 * n], dy = s[3 * i + 1] - q[3 * n + 1],
+              dz = s[3 * i + 2] - q[3 * n + 2];
+      wr[j] = T(1) / (dx * dx + dy * dy + dz * dz + static_cast<T>(eps));
+      total += wr[j];
+    }
+    T* o = out + n * c;
+    for (int64_t j = 0; j < h; ++j) {
+      if (wr[j] == T(0)) continue;
+      wr[j] /= total;
+      const T a = wr[j];
+      const T* fr = f + idx[n * h + j] * c;
+      for (int64_t cc = 0; cc < c; ++cc) o[cc] += a * fr[cc];
+    }
+  }
+}
+
+template <typename T>
+OCA_SIMD void interpolate_grad(const T* g, const int64_t* idx, const T* w, int64_t nq, int64_t ns,
+                      int64_t h, int64_t c, T* out) {
+  std::memset(out, 0, sizeof(T) * ns * c);
+  for (int64_t n = 0; n < nq; ++n) {
+    const T* gn = g + n * c;
+    for (int64_t j = 0; j < h; ++j) {
+      const T a = w[n * h + j];
+      if (a == T(0)) continue;
+      T* orow = out + idx[n * h + j] * c;
+      for (int64_t cc = 0; cc < c; ++cc) orow[cc] += a * gn[cc];
+    }
+  }
+}
+
+template <typename T>
+T* P(unsigned long long a) {
+  return reinterpret_cast<T*>(static_cast<uintptr_t>(a));
+}
+
+using ull = unsigned long long;
+
+PyObject* py_influence(PyObject*, PyObject* args) {
+  ull q, s, idx, kp, out;
+  long long nq, ns, h, k;
+  double sigma;
+  int dbl;
+  if (!PyArg_ParseTuple(args, "pKKKKLLLLdK", &dbl, &q, &s, &idx, &kp, &nq, &ns, &h, &k, &sigma,
+                        &out))
+    return nullptr;
+  Py_BEGIN_ALLOW_THREADS
+  if (dbl)
+    influence(P<double>(q), P<double>(s), P<int64_t>(idx),
+                                            P<double>(kp), nq, ns, h, k, sigma, P<double>(out));
+  else
+    influence(P<float>(q), P<float>(s), P<int64_t>(idx), P<float>(kp), nq, ns, h, k, sigma,
+                 P<float>(out));
+  Py_END_ALLOW_THREADS
+  Py_RETURN_NONE;
+}
+
+PyObject* py_aggregate(PyObject*, PyObject* args) {
+  ull f, idx, w, out;
+  long long nq, ns, h, k, c;
+  int dbl, grad;
+  if (!PyArg_ParseTuple(args, "ppKKKLLLLLK", &dbl, &grad, &f, &idx, &w, &nq, &ns, &h, &k, &c,
+                        &out))
+    return nullptr;
+  Py_BEGIN_ALLOW_THREADS
+  if (grad) {
+    if (dbl)
+      aggregate_grad(P<double>(f), P<int64_t>(idx), P<double>(w), nq, ns, h, k, c, P<double>(out));
+    else
+      aggregate_grad(P<float>(f), P<int64_t>(idx), P<float>(w), nq, ns, h, k, c, P<float>(out));
+  } else {
+    if (dbl)
+      aggregate(P<double>(f), P<int64_t>(idx), P<double>(w), nq, ns, h, k, c, P<double>(out));
+    else
+      aggregate(P<float>(f), P<int64_t>(idx), P<float>(w), nq, ns, h, k, c, P<float>(out));
+  }
+  Py_END_ALLOW_THREADS
+  Py_RETURN_NONE;
+}
+
+PyObject* py_max_pool(PyObject*, PyObject* args) {
+  ull f, idx, out, rows;
+  long long nq, ns, h, c;
+  int dbl;
+  if (!PyArg_ParseTuple(args, "pKKLLLLKK", &dbl, &f, &idx, &nq, &ns, &h, &c, &out, &rows))
+    return nullptr;
+  Py_BEGIN_ALLOW_THREADS
+  if (dbl)
+      max_pool(P<double>(f), P<int64_t>(idx), nq, ns, h, c, P<double>(out), P<int64_t>(rows));
+  else
+    max_pool(P<float>(f), P<int64_t>(idx), nq, ns, h, c, P<float>(out), P<int64_t>(rows));
+  Py_END_ALLOW_THREADS
+  Py_RETURN_NONE;
+}
+
+PyObject* py_scatter_rows(PyObject*, PyObject* args) {
+  ull g, rows, out;
+  long long nq, ns, c;
+  int dbl;
+  if (!PyArg_ParseTuple(args, "pKKLLLK", &dbl, &g, &rows, &nq, &ns, &c, &out)) return nullptr;
+  Py_BEGIN_ALLOW_THREADS
+  if (dbl)
+      scatter_rows(P<double>(g), P<int64_t>(rows), nq, ns, c, P<double>(out));
+  else
+    scatter_rows(P<float>(g), P<int64_t>(rows), nq, ns, c, P<float>(out));
+  Py_END_ALLOW_THREADS
+  Py_RETURN_NONE;
+}
+
+PyObject* py_interpolate(PyObject*, PyObject* args) {
+  ull f, q, s, idx, out, w;
+  long long nq, ns, h, c;
+  double eps;
+  int dbl;
+  if (!PyArg_ParseTuple(args, "pKKKKLLLLdKK", &dbl, &f, &q, &s, &idx, &nq, &ns, &h, &c, &eps,
+                        &out, &w))
+    return nullptr;
+  Py_BEGIN_ALLOW_THREADS
+  if (dbl)
+      interpolate(P<double>(f), P<double>(q), P<double>(s), P<int64_t>(idx), nq, ns, h, c, eps,
+                  P<double>(out), P<double>(w));
+  else
+    interpolate(P<float>(f), P<float>(q), P<float>(s), P<int64_t>(idx), nq, ns, h, c, eps,
+                   P<float>(out), P<float>(w));
+  Py_END_ALLOW_THREADS
+  Py_RETURN_NONE;
+}
+
+PyObject* py_interpolate_grad(PyObject*, PyObject* args) {
+  ull g, idx, w, out;
+  long long nq, ns, h, c;
+  int dbl;
+  if (!PyArg_ParseTuple(args, "pKKKLLLLK", &dbl, &g, &idx, &w, &nq, &ns, &h, &c, &out))
+    return nullptr;
+  Py_BEGIN_ALLOW_THREADS
+  if (dbl)
+      interpolate_grad(P<double>(g), P<int64_t>(idx), P<double>(w), nq, ns, h, c, P<double>(out));
+  else
+    interpolate_grad(P<float>(g), P<int64_t>(idx), P<float>(w), nq, ns, h, c, P<float>(out));
+  Py_END_ALLOW_THREADS
+  Py_RETURN_NONE;
+}
+
+PyMethodDef methods[] = {
+    {"influence", py_influence, METH_VARARGS, "KPConv kernel influences (see the file's head)."},
+    {"aggregate", py_aggregate, METH_VARARGS, "Influence-weighted neighbour sums, or their grad."},
+    {"max_pool", py_max_pool, METH_VARARGS, "Max over the neighbours and its rows."},
+    {"scatter_rows", py_scatter_rows, METH_VARARGS, "Max-pool gradient to the winning rows."},
+    {"interpolate", py_interpolate, METH_VARARGS, "Inverse squared-distance interpolation."},
+    {"interpolate_grad", py_interpolate_grad, METH_VARARGS, "Its gradient to the features."},
+    {nullptr, nullptr, 0, nullptr}};
+
+PyModuleDef module = {PyModuleDef_HEAD_INIT, "_point_ops",
+                      "The point backbone's neighbour operations (C++).", -1, methods};
+
+}  // namespace
+
+PyMODINIT_FUNC PyInit__point_ops(void) { return PyModule_Create(&module); }

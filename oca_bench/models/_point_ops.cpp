@@ -13,6 +13,7 @@
 //     out = max(0, 1 - ||(s_h - q) - k|| / sigma)                             (KPConv)
 //   aggregate(f (S, C), idx, w (Q, H, K), out (Q, K, C))   out[q,k] = sum_h w[q,h,k] f[idx[q,h]]
 //   aggregate_grad(g (Q, K, C), idx, w, out (S, C))        out[idx[q,h]] += sum_k w[q,h,k] g[q,k]
+//   active_count(f (S, C), idx, count (Q,))  count = max(1, #{h : sum_c f[idx[q,h], c] > 0})
 //   max_pool(f (S, C), idx, out (Q, C), rows (Q, C))       max over the neighbours (padding = 0)
 //     and the row that gave it (the first maximal neighbour, S for padding)
 //   scatter_rows(g (Q, C), rows (Q, C), out (S + 1, C))    out[rows[q,c], c] += g[q,c], q in order
@@ -28,6 +29,8 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <type_traits>
+#include <vector>
 
 // x86-64 builds get an AVX2+FMA copy of each kernel beside the baseline one, picked at load
 // time by the CPU (GCC/Clang function multiversioning); elsewhere the one portable copy.
@@ -239,24 +242,54 @@ void aggregate_grad(const T* g, const int64_t* idx, const T* w, int64_t nq, int6
 }
 
 template <typename T>
-OCA_SIMD void max_pool(const T* f, const int64_t* idx, int64_t nq, int64_t ns, int64_t h, int64_t c,
-              T* out, int64_t* rows) {
+OCA_SIMD void max_pool(const T* __restrict__ f, const int64_t* __restrict__ idx, int64_t nq,
+                       int64_t ns, int64_t h, int64_t c, T* __restrict__ out,
+                       int64_t* __restrict__ rows) {
+  // the winning rows in an integer of T's width, so the compare-and-select loop vectorises
+  using I = std::conditional_t<sizeof(T) == 4, int32_t, int64_t>;
+  std::vector<T> zeros(c, T(0));  // the padding row
+  std::vector<I> win(c);
   for (int64_t n = 0; n < nq; ++n) {
-    T* o = out + n * c;
-    int64_t* r = rows + n * c;
+    T* __restrict__ o = out + n * c;
+    I* __restrict__ r = win.data();
     for (int64_t j = 0; j < h; ++j) {
       const int64_t i = idx[n * h + j];
       const bool pad = i < 0 || i >= ns;
-      const T* fr = pad ? nullptr : f + i * c;
+      const T* __restrict__ fr = pad ? zeros.data() : f + i * c;
+      const I row = static_cast<I>(pad ? ns : i);
+      if (j == 0) {
+        for (int64_t cc = 0; cc < c; ++cc) o[cc] = fr[cc], r[cc] = row;
+        continue;
+      }
       for (int64_t cc = 0; cc < c; ++cc) {
-        const T v = pad ? T(0) : fr[cc];
-        // strictly greater: the first maximal neighbour wins, as torch's max(dim); NaN wins
-        if (j == 0 || v > o[cc] || (std::isnan(v) && !std::isnan(o[cc]))) {
-          o[cc] = v;
-          r[cc] = pad ? ns : i;
-        }
+        const T v = fr[cc], m = o[cc];
+        // strictly greater: the first maximal neighbour wins, as torch's max(dim); a NaN wins
+        const bool take = (v > m) | ((v != v) & (m == m));
+        o[cc] = take ? v : m;
+        r[cc] = take ? row : r[cc];
       }
     }
+    for (int64_t cc = 0; cc < c; ++cc) rows[n * c + cc] = r[cc];
+  }
+}
+
+// count[q] = max(1, #{h : idx[q, h] real, sum_c f[idx[q, h], c] > 0}) (KPConv's normalisation)
+template <typename T>
+void active_count(const T* f, const int64_t* idx, int64_t nq, int64_t ns, int64_t h, int64_t c,
+                  T* count) {
+  std::vector<char> active(ns);
+  for (int64_t i = 0; i < ns; ++i) {
+    T sum = T(0);
+    for (int64_t cc = 0; cc < c; ++cc) sum += f[i * c + cc];
+    active[i] = sum > T(0);
+  }
+  for (int64_t n = 0; n < nq; ++n) {
+    int64_t m = 0;
+    for (int64_t j = 0; j < h; ++j) {
+      const int64_t i = idx[n * h + j];
+      m += (i >= 0 && i < ns) ? active[i] : 0;
+    }
+    count[n] = static_cast<T>(m > 0 ? m : 1);
   }
 }
 
@@ -375,6 +408,20 @@ PyObject* py_max_pool(PyObject*, PyObject* args) {
   Py_RETURN_NONE;
 }
 
+PyObject* py_active_count(PyObject*, PyObject* args) {
+  ull f, idx, count;
+  long long nq, ns, h, c;
+  int dbl;
+  if (!PyArg_ParseTuple(args, "pKKLLLLK", &dbl, &f, &idx, &nq, &ns, &h, &c, &count)) return nullptr;
+  Py_BEGIN_ALLOW_THREADS
+  if (dbl)
+    active_count(P<double>(f), P<int64_t>(idx), nq, ns, h, c, P<double>(count));
+  else
+    active_count(P<float>(f), P<int64_t>(idx), nq, ns, h, c, P<float>(count));
+  Py_END_ALLOW_THREADS
+  Py_RETURN_NONE;
+}
+
 PyObject* py_scatter_rows(PyObject*, PyObject* args) {
   ull g, rows, out;
   long long nq, ns, c;
@@ -427,6 +474,7 @@ PyMethodDef methods[] = {
     {"influence", py_influence, METH_VARARGS, "KPConv kernel influences (see the file's head)."},
     {"aggregate", py_aggregate, METH_VARARGS, "Influence-weighted neighbour sums, or their grad."},
     {"max_pool", py_max_pool, METH_VARARGS, "Max over the neighbours and its rows."},
+    {"active_count", py_active_count, METH_VARARGS, "KPConv's neighbour counts."},
     {"scatter_rows", py_scatter_rows, METH_VARARGS, "Max-pool gradient to the winning rows."},
     {"interpolate", py_interpolate, METH_VARARGS, "Inverse squared-distance interpolation."},
     {"interpolate_grad", py_interpolate_grad, METH_VARARGS, "Its gradient to the features."},

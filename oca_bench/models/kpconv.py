@@ -104,8 +104,7 @@ class KPConv(nn.Module):
                 influence = self.influence(q_points, s_points, neighbor_indices)
             w = influence  # (Nq, H, K)
             # neighbours counted in the normalisation: feature sum > 0 (padding never)
-            active = torch.cat([s_feats.sum(-1) > 0, s_feats.new_zeros(1, dtype=torch.bool)])
-            count = active[neighbor_indices].sum(-1).clamp(min=1).to(s_feats.dtype)  # (Nq,)
+            count = point_ops.active_count(s_feats, neighbor_indices)  # (Nq,)
         wf = point_ops.aggregate(s_feats, neighbor_indices, w)  # (Nq, K, Cin)
         out = wf.reshape(wf.shape[0], -1) @ self.weights.reshape(-1, self.out_channels)
         out = out / count[:, None]

@@ -151,6 +151,27 @@ def aggregate(s_feats, neighbor_indices, influence_w):
     return _Aggregate.apply(f, idx, w)
 
 
+@torch.no_grad()
+def torch_active_count(s_feats, neighbor_indices):
+    active = torch.cat([s_feats.sum(-1) > 0, s_feats.new_zeros(1, dtype=torch.bool)])
+    return active[neighbor_indices].sum(-1).clamp(min=1).to(s_feats.dtype)
+
+
+@torch.no_grad()
+def active_count(s_feats, neighbor_indices):
+    """KPConv's (Nq,) normalisation: max(1, the neighbours whose feature sum is > 0); padding
+    never counts."""
+    f, idx = s_feats.contiguous(), neighbor_indices.contiguous()
+    if not _ready(f, idx):
+        return torch_active_count(s_feats, neighbor_indices)
+    (Nq, H), C = idx.shape, f.shape[1]
+    count = f.new_empty(Nq)
+    _point_ops.active_count(
+        f.dtype == torch.float64, *_args(f, idx), Nq, len(f), H, C, *_args(count)
+    )
+    return count
+
+
 # --- max-pool over the neighbours (the strided blocks' shortcut) --------------------------
 
 

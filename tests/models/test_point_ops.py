@@ -72,6 +72,20 @@ def test_aggregate_is_the_gather_and_product(dtype, channels):
 
 @needs_kernels
 @pytest.mark.parametrize("dtype", DTYPES)
+def test_active_count_is_the_torch_form(dtype):
+    q, s, idx, g = _graph(200, 150, 11, 5, dtype)
+    f = torch.randn(len(s), 8, generator=g, dtype=dtype)
+    f[::3] = -f[::3].abs()  # rows whose sum is <= 0 do not count
+    count = po.active_count(f, idx)
+    assert torch.equal(count, po.torch_active_count(f, idx))
+    assert count.min() >= 1 and count.max() <= 11
+    n = 2
+    want = sum(1 for i in idx[n].tolist() if i < len(s) and float(f[i].sum()) > 0)
+    assert float(count[n]) == max(1, want)
+
+
+@needs_kernels
+@pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("ties", [False, True])
 def test_max_pool_values_winners_and_gradient_are_torchs(dtype, ties):
     q, s, idx, g = _graph(150, 120, 13, 2, dtype)

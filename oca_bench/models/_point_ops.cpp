@@ -20,6 +20,8 @@
 //   interpolate(f (S, C), q (Q, 3), s (S, 3), idx (Q, H), eps, out (Q, C), w (Q, H))
 //     w = 1 / (||s_h - q||^2 + eps) normalised over the real neighbours; out = sum_h w f[idx]
 //   interpolate_grad(g (Q, C), idx, w, out (S, C))         out[idx[q,h]] += w[q,h] g[q]
+//   group_norm(x (N, C), gamma, beta (C,), groups, eps, y (N, C), mean, rstd (G,)) and
+//   group_norm_grad(dy, x, gamma, mean, rstd, dx (N, C), dgamma, dbeta (C,))   (PointGroupNorm)
 // `out` arrays are written whole (zero-filled first where the kernel accumulates).
 
 #define PY_SSIZE_T_CLEAN
@@ -351,6 +353,118 @@ T* P(unsigned long long a) {
 
 using ull = unsigned long long;
 
+// GroupNorm over all N points of (N, C) row-major features, G groups of C / G channels:
+// y = (x - mean_g) * rstd_g * gamma + beta, rstd = 1 / sqrt(var + eps) (biased variance);
+// moments in double. Saves mean and rstd (G each) for the backward.
+template <typename T>
+void group_norm(const T* x, const T* gamma, const T* beta, int64_t n, int64_t c, int64_t g,
+                double eps, T* y, T* mean_out, T* rstd_out) {
+  const int64_t cg = c / g;
+  std::vector<double> s1(g, 0.0), s2(g, 0.0), mean(g), rstd(g);
+  for (int64_t i = 0; i < n; ++i)
+    for (int64_t gi = 0; gi < g; ++gi) {
+      double a = 0.0, b = 0.0;
+      for (int64_t k = 0; k < cg; ++k) {
+        const double v = x[i * c + gi * cg + k];
+        a += v;
+        b += v * v;
+      }
+      s1[gi] += a;
+      s2[gi] += b;
+    }
+  const double m = static_cast<double>(n * cg);
+  for (int64_t gi = 0; gi < g; ++gi) {
+    mean[gi] = s1[gi] / m;
+    const double var = s2[gi] / m - mean[gi] * mean[gi];
+    rstd[gi] = 1.0 / std::sqrt((var > 0 ? var : 0.0) + eps);
+    mean_out[gi] = static_cast<T>(mean[gi]);
+    rstd_out[gi] = static_cast<T>(rstd[gi]);
+  }
+  std::vector<T> scale(c), shift(c);  // y = x * scale + shift per channel
+  for (int64_t cc = 0; cc < c; ++cc) {
+    const int64_t gi = cc / cg;
+    scale[cc] = static_cast<T>(rstd[gi] * gamma[cc]);
+    shift[cc] = static_cast<T>(beta[cc] - mean[gi] * rstd[gi] * gamma[cc]);
+  }
+  for (int64_t i = 0; i < n; ++i)
+    for (int64_t cc = 0; cc < c; ++cc) y[i * c + cc] = x[i * c + cc] * scale[cc] + shift[cc];
+}
+
+// Its gradient: dgamma = sum_n dy xhat, dbeta = sum_n dy, and per group (M = N C / G)
+// dx = rstd (dy gamma - mean_M(dy gamma) - xhat mean_M(dy gamma xhat)), xhat = (x - mean) rstd.
+template <typename T>
+void group_norm_grad(const T* dy, const T* x, const T* gamma, const T* mean, const T* rstd,
+                     int64_t n, int64_t c, int64_t g, T* dx, T* dgamma, T* dbeta) {
+  const int64_t cg = c / g;
+  std::vector<double> sdy(c, 0.0), sdyx(c, 0.0);  // per channel: sum dy, sum dy * xhat
+  for (int64_t i = 0; i < n; ++i)
+    for (int64_t cc = 0; cc < c; ++cc) {
+      const int64_t gi = cc / cg;
+      const double d = dy[i * c + cc];
+      const double xh = (static_cast<double>(x[i * c + cc]) - mean[gi]) * rstd[gi];
+      sdy[cc] += d;
+      sdyx[cc] += d * xh;
+    }
+  std::vector<double> a(g, 0.0), b(g, 0.0);  // per group: mean of dy gamma, of dy gamma xhat
+  for (int64_t cc = 0; cc < c; ++cc) {
+    dbeta[cc] = static_cast<T>(sdy[cc]);
+    dgamma[cc] = static_cast<T>(sdyx[cc]);
+    a[cc / cg] += sdy[cc] * gamma[cc];
+    b[cc / cg] += sdyx[cc] * gamma[cc];
+  }
+  const double m = static_cast<double>(n * cg);
+  for (int64_t gi = 0; gi < g; ++gi) a[gi] /= m, b[gi] /= m;
+  // dx = dy * p + x * q + r per channel, with p = rstd gamma, q = -rstd^2 b, r = rstd (mean rstd b - a)
+  std::vector<T> p(c), q(c), r(c);
+  for (int64_t cc = 0; cc < c; ++cc) {
+    const int64_t gi = cc / cg;
+    const double rs = rstd[gi];
+    p[cc] = static_cast<T>(rs * gamma[cc]);
+    q[cc] = static_cast<T>(-rs * rs * b[gi]);
+    r[cc] = static_cast<T>(rs * (mean[gi] * rs * b[gi] - a[gi]));
+  }
+  for (int64_t i = 0; i < n; ++i)
+    for (int64_t cc = 0; cc < c; ++cc)
+      dx[i * c + cc] = dy[i * c + cc] * p[cc] + x[i * c + cc] * q[cc] + r[cc];
+}
+
+PyObject* py_group_norm(PyObject*, PyObject* args) {
+  ull x, gamma, beta, y, mean, rstd;
+  long long n, c, g;
+  double eps;
+  int dbl;
+  if (!PyArg_ParseTuple(args, "pKKKLLLdKKK", &dbl, &x, &gamma, &beta, &n, &c, &g, &eps, &y,
+                        &mean, &rstd))
+    return nullptr;
+  Py_BEGIN_ALLOW_THREADS
+  if (dbl)
+    group_norm(P<double>(x), P<double>(gamma), P<double>(beta), n, c, g, eps, P<double>(y),
+               P<double>(mean), P<double>(rstd));
+  else
+    group_norm(P<float>(x), P<float>(gamma), P<float>(beta), n, c, g, eps, P<float>(y),
+               P<float>(mean), P<float>(rstd));
+  Py_END_ALLOW_THREADS
+  Py_RETURN_NONE;
+}
+
+PyObject* py_group_norm_grad(PyObject*, PyObject* args) {
+  ull dy, x, gamma, mean, rstd, dx, dgamma, dbeta;
+  long long n, c, g;
+  int dbl;
+  if (!PyArg_ParseTuple(args, "pKKKKKLLLKKK", &dbl, &dy, &x, &gamma, &mean, &rstd, &n, &c, &g,
+                        &dx, &dgamma, &dbeta))
+    return nullptr;
+  Py_BEGIN_ALLOW_THREADS
+  if (dbl)
+    group_norm_grad(P<double>(dy), P<double>(x), P<double>(gamma), P<double>(mean),
+                    P<double>(rstd), n, c, g, P<double>(dx), P<double>(dgamma), P<double>(dbeta));
+  else
+    group_norm_grad(P<float>(dy), P<float>(x), P<float>(gamma), P<float>(mean), P<float>(rstd), n,
+                    c, g, P<float>(dx), P<float>(dgamma), P<float>(dbeta));
+  Py_END_ALLOW_THREADS
+  Py_RETURN_NONE;
+}
+
 PyObject* py_influence(PyObject*, PyObject* args) {
   ull q, s, idx, kp, out;
   long long nq, ns, h, k;
@@ -474,6 +588,8 @@ PyMethodDef methods[] = {
     {"influence", py_influence, METH_VARARGS, "KPConv kernel influences (see the file's head)."},
     {"aggregate", py_aggregate, METH_VARARGS, "Influence-weighted neighbour sums, or their grad."},
     {"max_pool", py_max_pool, METH_VARARGS, "Max over the neighbours and its rows."},
+    {"group_norm", py_group_norm, METH_VARARGS, "GroupNorm over the points of (N, C)."},
+    {"group_norm_grad", py_group_norm_grad, METH_VARARGS, "Its gradient."},
     {"active_count", py_active_count, METH_VARARGS, "KPConv's neighbour counts."},
     {"scatter_rows", py_scatter_rows, METH_VARARGS, "Max-pool gradient to the winning rows."},
     {"interpolate", py_interpolate, METH_VARARGS, "Inverse squared-distance interpolation."},

@@ -135,7 +135,8 @@ class PointGroupNorm(nn.Module):
         self.norm = nn.GroupNorm(num_groups(channels), channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.norm(x.t().unsqueeze(0)).squeeze(0).t()
+        n = self.norm  # an nn.GroupNorm: its parameters and state-dict keys
+        return point_ops.group_norm(x, n.num_groups, n.weight, n.bias, n.eps)
 
 
 class UnaryBlock(nn.Module):

@@ -22,6 +22,7 @@ import os
 import warnings
 
 import torch
+import torch.nn.functional as F
 
 try:  # the compiled kernels (_point_ops.cpp), built by `pip install`; optional
     from oca_bench.models import _point_ops
@@ -301,3 +302,47 @@ def knn_interpolate(s_feats, q_points, s_points, neighbor_indices, eps: float = 
     if not _ready(f, q, s, idx) or q.requires_grad or s.requires_grad:
         return torch_knn_interpolate(s_feats, q_points, s_points, neighbor_indices, eps)
     return _Interpolate.apply(f, q, s, idx, eps)
+
+
+# --- GroupNorm over the points (PointGroupNorm) ----------------------------------------------
+
+
+def torch_group_norm(x, num_groups: int, weight, bias, eps: float):
+    """GroupNorm of (N, C) point features, all N points the 'spatial' dimension: as
+    ``F.group_norm`` on the (1, C, N) transpose."""
+    return F.group_norm(x.t().unsqueeze(0), num_groups, weight, bias, eps).squeeze(0).t()
+
+
+class _GroupNorm(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, weight, bias, num_groups, eps):
+        N, C = x.shape
+        y = torch.empty_like(x)
+        mean, rstd = x.new_empty(num_groups), x.new_empty(num_groups)
+        dbl = x.dtype == torch.float64
+        args = _args(x, weight, bias)
+        _point_ops.group_norm(dbl, *args, N, C, num_groups, float(eps), *_args(y, mean, rstd))
+        ctx.save_for_backward(x, weight, mean, rstd)
+        ctx.num_groups = num_groups
+        return y
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight, mean, rstd = ctx.saved_tensors
+        grad = grad.contiguous()
+        N, C = x.shape
+        dx, dw, db = torch.empty_like(x), torch.empty_like(weight), torch.empty_like(weight)
+        dbl = x.dtype == torch.float64
+        args = _args(grad, x, weight, mean, rstd)
+        _point_ops.group_norm_grad(dbl, *args, N, C, ctx.num_groups, *_args(dx, dw, db))
+        return dx, dw, db, None, None
+
+
+def group_norm(x, num_groups: int, weight, bias, eps: float = 1e-5):
+    """(N, C) -> (N, C) GroupNorm over all points (``num_groups`` groups of C / G channels,
+    biased variance, affine ``weight``/``bias``), without the (1, C, N) transposed copies."""
+    f = x.contiguous()
+    w, b = weight.contiguous(), bias.contiguous()
+    if not _ready(f, w, b) or x.shape[1] % num_groups:
+        return torch_group_norm(x, num_groups, weight, bias, eps)
+    return _GroupNorm.apply(f, w, b, int(num_groups), float(eps))

@@ -141,6 +141,28 @@ def test_the_environment_turns_them_off_and_odd_inputs_go_the_torch_way(monkeypa
     _close(out, po.torch_aggregate(f, many, w_many), torch.float32)
 
 
+@needs_kernels
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("channels,groups", [(8, 1), (32, 4), (64, 8), (48, 3)])
+def test_group_norm_is_torchs_over_the_points(dtype, channels, groups):
+    g = torch.Generator().manual_seed(6)
+    x = (torch.randn(500, channels, generator=g, dtype=dtype) * 3 + 1).requires_grad_(True)
+    w = torch.randn(channels, generator=g, dtype=dtype).requires_grad_(True)
+    b = torch.randn(channels, generator=g, dtype=dtype).requires_grad_(True)
+    go = torch.randn(500, channels, generator=g, dtype=dtype)
+    out = po.group_norm(x, groups, w, b, 1e-5)
+    assert "GroupNorm" in type(out.grad_fn).__name__ and "Native" not in type(out.grad_fn).__name__
+    ref = torch.nn.functional.group_norm(x.t().unsqueeze(0), groups, w, b, 1e-5).squeeze(0).t()
+    _close(out, ref, dtype)
+    for a, r in zip(
+        torch.autograd.grad(out, (x, w, b), go), torch.autograd.grad(ref, (x, w, b), go)
+    ):
+        tol = (
+            {"rtol": 1e-4, "atol": 1e-4} if dtype == torch.float32 else {"rtol": 1e-9, "atol": 1e-9}
+        )
+        torch.testing.assert_close(a, r, **tol)
+
+
 def test_the_point_backbone_gives_the_same_features_either_way(monkeypatch, smoke_batch):
     """The whole point backbone with the kernels and with the torch forms (both where built)."""
     from oca_bench.models.point_backbone import PointBackbone

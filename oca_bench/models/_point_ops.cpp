@@ -79,48 +79,67 @@ OCA_SIMD void influence(const T* q, const T* s, const int64_t* idx, const T* kp,
 template <int64_t C>
 constexpr bool kSkipZeros = C == 0 || C >= 32;
 
-// out (K, C) = sum over one query's neighbours of w[h, k] f[idx[h]]: C fixed at compile time
-// where it is one of the model's widths, so the channel loop is unrolled and vectorised; one
-// kernel point at a time, its C sums held in registers across the neighbours; zero influences
-// (most of them: a neighbour is near few kernel points) are skipped where it pays.
+// out (K, C) = sum over one query's neighbours of w[h, k] f[idx[h]], for a fixed C (one of the
+// model's widths): KB kernel points at a time, their KB x C sums held in vector registers while
+// each neighbour's row is loaded once for all KB; zero influences (most of them: a neighbour is
+// near few kernel points) are skipped where it pays (kSkipZeros).
+template <typename T, int64_t C, int64_t KB>
+inline void aggregate_block(const T* const* __restrict__ rows, const int64_t* __restrict__ js,
+                            int64_t m, const T* __restrict__ w, int64_t k, int64_t kb,
+                            T* __restrict__ out) {
+  constexpr int64_t L = 32 / sizeof(T), NV = C / L;
+  typedef T V __attribute__((vector_size(32)));
+  V acc[KB][NV];
+  for (int64_t b = 0; b < KB; ++b)
+    for (int64_t v = 0; v < NV; ++v) acc[b][v] = V{};
+  for (int64_t t = 0; t < m; ++t) {
+    const T* __restrict__ wr = w + js[t] * k + kb;
+    V x[NV];
+    for (int64_t v = 0; v < NV; ++v) std::memcpy(&x[v], rows[t] + v * L, sizeof(V));
+    for (int64_t b = 0; b < KB; ++b) {
+      const T a = wr[b];
+      if (kSkipZeros<C> && a == T(0)) continue;
+      for (int64_t v = 0; v < NV; ++v) acc[b][v] += a * x[v];
+    }
+  }
+  for (int64_t b = 0; b < KB; ++b) std::memcpy(out + (kb + b) * C, acc[b], sizeof(T) * C);
+}
+
+// kernel points per block: sums and the row in at most about 16 registers of 32 bytes (the best
+// of 1..5 at scale=cpu's widths: 8, 16 -> 5; 32 -> 3; 64 -> 2)
+template <typename T, int64_t C>
+constexpr int64_t kBlock = (C * static_cast<int64_t>(sizeof(T))) / 32 <= 1   ? 5
+                           : (C * static_cast<int64_t>(sizeof(T))) / 32 <= 2 ? 5
+                           : (C * static_cast<int64_t>(sizeof(T))) / 32 <= 4 ? 3
+                                                                               : 2;
+
 template <typename T, int64_t C>
 OCA_SIMD void aggregate_c(const T* __restrict__ f, const int64_t* __restrict__ idx_all,
                           const T* __restrict__ w_all, int64_t nq, int64_t ns, int64_t h, int64_t k,
                           int64_t c_rt, T* __restrict__ out_all) {
+  const int64_t c = C > 0 ? C : c_rt;
+  constexpr int64_t kMaxNeighbors = 256;
+  const T* rows[kMaxNeighbors];
+  int64_t js[kMaxNeighbors];
   for (int64_t n = 0; n < nq; ++n) {
     const int64_t* __restrict__ idx = idx_all + n * h;
     const T* __restrict__ w = w_all + n * h * k;
-    T* __restrict__ out = out_all + n * k * (C > 0 ? C : c_rt);
-    const int64_t c = C > 0 ? C : c_rt;
-    constexpr int64_t kMaxNeighbors = 256;
-    const T* rows[kMaxNeighbors];
-    int64_t js[kMaxNeighbors];
-    int64_t m = 0;
+    T* __restrict__ out = out_all + n * k * c;
+    int64_t m = 0;  // the real neighbours (padding skipped)
     for (int64_t j = 0; j < h && m < kMaxNeighbors; ++j) {
       const int64_t i = idx[j];
       if (i < 0 || i >= ns) continue;
       rows[m] = f + i * c;
       js[m++] = j;
     }
-    constexpr int64_t L = 32 / sizeof(T), NV = C > 0 ? C / L : 1;
-    typedef T V __attribute__((vector_size(32)));
-    for (int64_t kk = 0; kk < k; ++kk) {
-      T* __restrict__ ok = out + kk * c;
-      if constexpr (C > 0) {
-        V acc[NV];  // this kernel point's C sums in vector registers
-        for (int64_t v = 0; v < NV; ++v) acc[v] = V{};
-        for (int64_t t = 0; t < m; ++t) {
-          const T a = w[js[t] * k + kk];
-          if (kSkipZeros<C> && a == T(0)) continue;
-          const T* __restrict__ fr = rows[t];
-          for (int64_t v = 0; v < NV; ++v) {
-            V x;
-            std::memcpy(&x, fr + v * L, sizeof(V));
-            acc[v] += a * x;
-          }
-        }
-        std::memcpy(ok, acc, sizeof(T) * C);
-      } else {
+    if constexpr (C > 0 && C % (32 / sizeof(T)) == 0) {
+      constexpr int64_t KB = kBlock<T, C>;
+      int64_t kb = 0;
+      for (; kb + KB <= k; kb += KB) aggregate_block<T, C, KB>(rows, js, m, w, k, kb, out);
+      for (; kb < k; ++kb) aggregate_block<T, C, 1>(rows, js, m, w, k, kb, out);
+    } else {
+      for (int64_t kk = 0; kk < k; ++kk) {
+        T* __restrict__ ok = out + kk * c;
         for (int64_t cc = 0; cc < c; ++cc) ok[cc] = T(0);
         for (int64_t t = 0; t < m; ++t) {
           const T a = w[js[t] * k + kk];

@@ -376,64 +376,77 @@ using ull = unsigned long long;
 // y = (x - mean_g) * rstd_g * gamma + beta, rstd = 1 / sqrt(var + eps) (biased variance);
 // moments in double. Saves mean and rstd (G each) for the backward.
 template <typename T>
-void group_norm(const T* x, const T* gamma, const T* beta, int64_t n, int64_t c, int64_t g,
-                double eps, T* y, T* mean_out, T* rstd_out) {
+OCA_SIMD void group_norm(const T* __restrict__ x, const T* __restrict__ gamma,
+                         const T* __restrict__ beta, int64_t n, int64_t c, int64_t g, double eps,
+                         T* __restrict__ y, T* __restrict__ mean_out, T* __restrict__ rstd_out) {
   const int64_t cg = c / g;
-  std::vector<double> s1(g, 0.0), s2(g, 0.0), mean(g), rstd(g);
-  for (int64_t i = 0; i < n; ++i)
-    for (int64_t gi = 0; gi < g; ++gi) {
-      double a = 0.0, b = 0.0;
-      for (int64_t k = 0; k < cg; ++k) {
-        const double v = x[i * c + gi * cg + k];
-        a += v;
-        b += v * v;
-      }
-      s1[gi] += a;
-      s2[gi] += b;
+  std::vector<double> s1(c, 0.0), s2(c, 0.0);  // per channel, vectorised over the channels
+  double* __restrict__ a1 = s1.data();
+  double* __restrict__ a2 = s2.data();
+  for (int64_t i = 0; i < n; ++i) {
+    const T* __restrict__ xr = x + i * c;
+    for (int64_t cc = 0; cc < c; ++cc) {
+      const double v = xr[cc];
+      a1[cc] += v;
+      a2[cc] += v * v;
     }
+  }
   const double m = static_cast<double>(n * cg);
-  for (int64_t gi = 0; gi < g; ++gi) {
-    mean[gi] = s1[gi] / m;
-    const double var = s2[gi] / m - mean[gi] * mean[gi];
-    rstd[gi] = 1.0 / std::sqrt((var > 0 ? var : 0.0) + eps);
-    mean_out[gi] = static_cast<T>(mean[gi]);
-    rstd_out[gi] = static_cast<T>(rstd[gi]);
-  }
   std::vector<T> scale(c), shift(c);  // y = x * scale + shift per channel
-  for (int64_t cc = 0; cc < c; ++cc) {
-    const int64_t gi = cc / cg;
-    scale[cc] = static_cast<T>(rstd[gi] * gamma[cc]);
-    shift[cc] = static_cast<T>(beta[cc] - mean[gi] * rstd[gi] * gamma[cc]);
+  for (int64_t gi = 0; gi < g; ++gi) {
+    double t1 = 0.0, t2 = 0.0;
+    for (int64_t k = 0; k < cg; ++k) t1 += a1[gi * cg + k], t2 += a2[gi * cg + k];
+    const double mean = t1 / m, var = t2 / m - mean * mean;
+    const double rstd = 1.0 / std::sqrt((var > 0 ? var : 0.0) + eps);
+    mean_out[gi] = static_cast<T>(mean);
+    rstd_out[gi] = static_cast<T>(rstd);
+    for (int64_t k = 0; k < cg; ++k) {
+      const int64_t cc = gi * cg + k;
+      scale[cc] = static_cast<T>(rstd * gamma[cc]);
+      shift[cc] = static_cast<T>(beta[cc] - mean * rstd * gamma[cc]);
+    }
   }
+  const T* __restrict__ sc = scale.data();
+  const T* __restrict__ sh = shift.data();
   for (int64_t i = 0; i < n; ++i)
-    for (int64_t cc = 0; cc < c; ++cc) y[i * c + cc] = x[i * c + cc] * scale[cc] + shift[cc];
+    for (int64_t cc = 0; cc < c; ++cc) y[i * c + cc] = x[i * c + cc] * sc[cc] + sh[cc];
 }
 
 // Its gradient: dgamma = sum_n dy xhat, dbeta = sum_n dy, and per group (M = N C / G)
-// dx = rstd (dy gamma - mean_M(dy gamma) - xhat mean_M(dy gamma xhat)), xhat = (x - mean) rstd.
+// dx = rstd (dy gamma - mean_M(dy gamma) - xhat mean_M(dy gamma xhat)), xhat = (x - mean) rstd;
+// sums over the points per channel (sum dy x rather than dy xhat: xhat's mean and scale applied
+// after), in double.
 template <typename T>
-void group_norm_grad(const T* dy, const T* x, const T* gamma, const T* mean, const T* rstd,
-                     int64_t n, int64_t c, int64_t g, T* dx, T* dgamma, T* dbeta) {
+OCA_SIMD void group_norm_grad(const T* __restrict__ dy, const T* __restrict__ x,
+                              const T* __restrict__ gamma, const T* __restrict__ mean,
+                              const T* __restrict__ rstd, int64_t n, int64_t c, int64_t g,
+                              T* __restrict__ dx, T* __restrict__ dgamma, T* __restrict__ dbeta) {
   const int64_t cg = c / g;
-  std::vector<double> sdy(c, 0.0), sdyx(c, 0.0);  // per channel: sum dy, sum dy * xhat
-  for (int64_t i = 0; i < n; ++i)
+  std::vector<double> s_dy(c, 0.0), s_dyx(c, 0.0);
+  double* __restrict__ a1 = s_dy.data();
+  double* __restrict__ a2 = s_dyx.data();
+  for (int64_t i = 0; i < n; ++i) {
+    const T* __restrict__ dr = dy + i * c;
+    const T* __restrict__ xr = x + i * c;
     for (int64_t cc = 0; cc < c; ++cc) {
-      const int64_t gi = cc / cg;
-      const double d = dy[i * c + cc];
-      const double xh = (static_cast<double>(x[i * c + cc]) - mean[gi]) * rstd[gi];
-      sdy[cc] += d;
-      sdyx[cc] += d * xh;
+      const double d = dr[cc];
+      a1[cc] += d;
+      a2[cc] += d * static_cast<double>(xr[cc]);
     }
+  }
   std::vector<double> a(g, 0.0), b(g, 0.0);  // per group: mean of dy gamma, of dy gamma xhat
   for (int64_t cc = 0; cc < c; ++cc) {
-    dbeta[cc] = static_cast<T>(sdy[cc]);
-    dgamma[cc] = static_cast<T>(sdyx[cc]);
-    a[cc / cg] += sdy[cc] * gamma[cc];
-    b[cc / cg] += sdyx[cc] * gamma[cc];
+    const int64_t gi = cc / cg;
+    const double mu = mean[gi], rs = rstd[gi];
+    const double sdyx = (a2[cc] - mu * a1[cc]) * rs;  // sum dy xhat
+    dbeta[cc] = static_cast<T>(a1[cc]);
+    dgamma[cc] = static_cast<T>(sdyx);
+    a[gi] += a1[cc] * gamma[cc];
+    b[gi] += sdyx * gamma[cc];
   }
   const double m = static_cast<double>(n * cg);
   for (int64_t gi = 0; gi < g; ++gi) a[gi] /= m, b[gi] /= m;
-  // dx = dy * p + x * q + r per channel, with p = rstd gamma, q = -rstd^2 b, r = rstd (mean rstd b - a)
+  // dx = dy * p + x * q + r per channel, p = rstd gamma, q = -rstd^2 b, r = rstd (mean rstd b - a)
   std::vector<T> p(c), q(c), r(c);
   for (int64_t cc = 0; cc < c; ++cc) {
     const int64_t gi = cc / cg;
@@ -442,9 +455,12 @@ void group_norm_grad(const T* dy, const T* x, const T* gamma, const T* mean, con
     q[cc] = static_cast<T>(-rs * rs * b[gi]);
     r[cc] = static_cast<T>(rs * (mean[gi] * rs * b[gi] - a[gi]));
   }
+  const T* __restrict__ pp = p.data();
+  const T* __restrict__ qq = q.data();
+  const T* __restrict__ rr = r.data();
   for (int64_t i = 0; i < n; ++i)
     for (int64_t cc = 0; cc < c; ++cc)
-      dx[i * c + cc] = dy[i * c + cc] * p[cc] + x[i * c + cc] * q[cc] + r[cc];
+      dx[i * c + cc] = dy[i * c + cc] * pp[cc] + x[i * c + cc] * qq[cc] + rr[cc];
 }
 
 PyObject* py_group_norm(PyObject*, PyObject* args) {

@@ -321,12 +321,43 @@ OCA_SIMD void scatter_rows(const T* g, const int64_t* rows, int64_t nq, int64_t 
     for (int64_t cc = 0; cc < c; ++cc) out[rows[n * c + cc] * c + cc] += g[n * c + cc];
 }
 
+// acc (chunk of up to 8 vectors of the C channels) = sum_t a_t f_t[chunk], held in registers
 template <typename T>
-OCA_SIMD void interpolate(const T* f, const T* q, const T* s, const int64_t* idx, int64_t nq, int64_t ns,
-                 int64_t h, int64_t c, double eps, T* out, T* w) {
-  std::memset(out, 0, sizeof(T) * nq * c);
+inline void weighted_rows(const T* const* __restrict__ rows, const T* __restrict__ wts, int64_t m,
+                          int64_t c, T* __restrict__ out) {
+  constexpr int64_t L = 32 / sizeof(T), CH = 8;
+  typedef T V __attribute__((vector_size(32)));
+  int64_t c0 = 0;
+  if (c % L == 0) {
+    for (; c0 + CH * L <= c; c0 += CH * L) {
+      V acc[CH];
+      for (int64_t v = 0; v < CH; ++v) acc[v] = V{};
+      for (int64_t t = 0; t < m; ++t)
+        for (int64_t v = 0; v < CH; ++v) {
+          V x;
+          std::memcpy(&x, rows[t] + c0 + v * L, sizeof(V));
+          acc[v] += wts[t] * x;
+        }
+      std::memcpy(out + c0, acc, sizeof(V) * CH);
+    }
+  }
+  for (int64_t cc = c0; cc < c; ++cc) {
+    T acc = T(0);
+    for (int64_t t = 0; t < m; ++t) acc += wts[t] * rows[t][cc];
+    out[cc] = acc;
+  }
+}
+
+template <typename T>
+OCA_SIMD void interpolate(const T* __restrict__ f, const T* __restrict__ q,
+                          const T* __restrict__ s, const int64_t* __restrict__ idx, int64_t nq,
+                          int64_t ns, int64_t h, int64_t c, double eps, T* __restrict__ out,
+                          T* __restrict__ w) {
+  constexpr int64_t kMaxNeighbors = 256;
+  const T* rows[kMaxNeighbors];
+  T wts[kMaxNeighbors];
   for (int64_t n = 0; n < nq; ++n) {
-    T* wr = w + n * h;
+    T* __restrict__ wr = w + n * h;
     T total = 0;
     for (int64_t j = 0; j < h; ++j) {
       const int64_t i = idx[n * h + j];
@@ -339,27 +370,28 @@ OCA_SIMD void interpolate(const T* f, const T* q, const T* s, const int64_t* idx
       wr[j] = T(1) / (dx * dx + dy * dy + dz * dz + static_cast<T>(eps));
       total += wr[j];
     }
-    T* o = out + n * c;
-    for (int64_t j = 0; j < h; ++j) {
+    int64_t m = 0;  // the real neighbours, their normalised weights
+    for (int64_t j = 0; j < h && m < kMaxNeighbors; ++j) {
       if (wr[j] == T(0)) continue;
       wr[j] /= total;
-      const T a = wr[j];
-      const T* fr = f + idx[n * h + j] * c;
-      for (int64_t cc = 0; cc < c; ++cc) o[cc] += a * fr[cc];
+      rows[m] = f + idx[n * h + j] * c;
+      wts[m++] = wr[j];
     }
+    weighted_rows(rows, wts, m, c, out + n * c);
   }
 }
 
 template <typename T>
-OCA_SIMD void interpolate_grad(const T* g, const int64_t* idx, const T* w, int64_t nq, int64_t ns,
-                      int64_t h, int64_t c, T* out) {
+OCA_SIMD void interpolate_grad(const T* __restrict__ g, const int64_t* __restrict__ idx,
+                               const T* __restrict__ w, int64_t nq, int64_t ns, int64_t h,
+                               int64_t c, T* __restrict__ out) {
   std::memset(out, 0, sizeof(T) * ns * c);
   for (int64_t n = 0; n < nq; ++n) {
-    const T* gn = g + n * c;
+    const T* __restrict__ gn = g + n * c;
     for (int64_t j = 0; j < h; ++j) {
       const T a = w[n * h + j];
       if (a == T(0)) continue;
-      T* orow = out + idx[n * h + j] * c;
+      T* __restrict__ orow = out + idx[n * h + j] * c;
       for (int64_t cc = 0; cc < c; ++cc) orow[cc] += a * gn[cc];
     }
   }

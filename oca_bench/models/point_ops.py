@@ -299,7 +299,12 @@ def knn_interpolate(s_feats, q_points, s_points, neighbor_indices, eps: float = 
     (Nq, k) neighbour lists padded with Ns: weights 1 / (d^2 + eps), normalised."""
     f, q, s = s_feats.contiguous(), q_points.contiguous(), s_points.contiguous()
     idx = neighbor_indices.contiguous()
-    if not _ready(f, q, s, idx) or q.requires_grad or s.requires_grad:
+    if (
+        not _ready(f, q, s, idx)
+        or q.requires_grad
+        or s.requires_grad
+        or idx.shape[1] > MAX_NEIGHBORS
+    ):
         return torch_knn_interpolate(s_feats, q_points, s_points, neighbor_indices, eps)
     return _Interpolate.apply(f, q, s, idx, eps)
 

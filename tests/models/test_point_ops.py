@@ -139,6 +139,9 @@ def test_the_environment_turns_them_off_and_odd_inputs_go_the_torch_way(monkeypa
     out = po.aggregate(f, many, w_many)
     assert type(out.grad_fn).__name__ == "BmmBackward0"
     _close(out, po.torch_aggregate(f, many, w_many), torch.float32)
+    out = po.knn_interpolate(f, q[:3], s, many)
+    assert "Interpolate" not in type(out.grad_fn).__name__
+    _close(out, po.torch_knn_interpolate(f, q[:3], s, many), torch.float32)
 
 
 @needs_kernels

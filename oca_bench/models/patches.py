@@ -99,10 +99,33 @@ def point_to_node_partition(
     }
 
 
-def _first_per_key(keys: np.ndarray) -> np.ndarray:
-    """Index of the first occurrence of each distinct key (entries are sorted by distance)."""
-    _, first = np.unique(keys, return_index=True)
-    return first
+_SCRATCH: dict[torch.dtype, torch.Tensor] = {}  # per-key slots kept between calls
+
+
+def _slots(n: int, dtype: torch.dtype) -> torch.Tensor:
+    """``n`` uninitialised slots of a buffer kept between calls: a fresh (n,) tensor per call
+    costs the page faults of its first touch, ~1 ms for the ~700k keys of a scale=cpu pair."""
+    buf = _SCRATCH.get(dtype)
+    if buf is None or buf.numel() < n:
+        buf = _SCRATCH[dtype] = torch.empty(n, dtype=dtype)
+    return buf[:n]
+
+
+def _nearest_per_key(keys: np.ndarray, dist: np.ndarray, num_keys: int) -> np.ndarray:
+    """Per distinct key (ints in [0, num_keys)), the index of its entry with the smallest
+    ``dist``, ties to the lowest index: what the first entry per key of a stable sort by
+    distance is, in O(n) scatter-min passes instead of sorts. Ascending indices."""
+    if len(keys) == 0:
+        return np.zeros(0, dtype=np.int64)
+    k, d = torch.from_numpy(keys), torch.from_numpy(dist)
+    # one slot per key, only the keys present initialised (every slot read is one written)
+    dmin = _slots(num_keys, d.dtype).index_fill_(0, k, float("inf"))
+    dmin.scatter_reduce_(0, k, d, "amin")
+    pos = torch.arange(len(k))
+    cand = d == dmin[k]
+    first = _slots(num_keys, torch.int64).index_fill_(0, k, len(k))
+    first.scatter_reduce_(0, k[cand], pos[cand], "amin")
+    return torch.nonzero(first[k] == pos)[:, 0].numpy()
 
 
 def gt_node_correspondences(
@@ -172,15 +195,15 @@ def gt_node_correspondences(
     )
     pi_all, qi_all, d_all = pairs["i"], pairs["j"], pairs["v"]
     keep = d_all < radius_3d
-    order = np.argsort(d_all[keep], kind="stable")  # nearest first, for _first_per_key
-    pi_all, qi_all, d_all = pi_all[keep][order], qi_all[keep][order], d_all[keep][order]
+    pi_all, qi_all, d_all = pi_all[keep], qi_all[keep], d_all[keep]
     if len(pi_all) == 0:
         return empty
-    d2_all = np.linalg.norm(pix_uv[pi_all] - q_uv[qi_all], axis=1)
+    diff = pix_uv[pi_all] - q_uv[qi_all]
+    d2_all = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])  # = linalg.norm's
     pcd_node_all = node_rows[qi_all]
     # pixel side, the same at every level: the nearest point of each point patch for every
-    # pixel (a level keeps a pixel or not, so its first entry per key is the level's too)
-    first = _first_per_key(pi_all * Nc + pcd_node_all)
+    # pixel (a level keeps a pixel or not, so its nearest entry per key is the level's too)
+    first = _nearest_per_key(pi_all * Nc + pcd_node_all, d_all, len(flat) * Nc)
     first = first[d2_all[first] < radius_2d]
     ok_pixel, ok_pcd_node = pi_all[first], pcd_node_all[first]
     for level, pl in enumerate(patches_np):
@@ -198,9 +221,9 @@ def gt_node_correspondences(
         m = a_ok >= 0
         cnt_i = np.bincount(a_ok[m] * Nc + ok_pcd_node[m], minlength=n_l * Nc)
         # point side: nearest pixel of each image patch for every point
-        qi, d2 = qi_all[at_level], d2_all[at_level]
+        qi, d, d2 = qi_all[at_level], d_all[at_level], d2_all[at_level]
         img_node, pcd_node = img_node_all[at_level], pcd_node_all[at_level]
-        sel = _first_per_key(qi * n_l + img_node)
+        sel = _nearest_per_key(qi * n_l + img_node, d, len(q_ids) * n_l)
         sel = sel[d2[sel] < radius_2d]
         cnt_p = np.bincount(img_node[sel] * Nc + pcd_node[sel], minlength=n_l * Nc)
         keys = np.flatnonzero((cnt_i > 0) & (cnt_p > 0))  # ascending, as intersect1d's

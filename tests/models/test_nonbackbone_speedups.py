@@ -1,0 +1,193 @@
+"""The speed-ups of the skeleton's non-backbone parts (GT node pairs, losses) compute what the
+code they replaced computed (issue 28): each is compared with that code, kept here as it was."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from oca_bench.models.patches import (
+    _nearest_per_key,
+    gt_node_correspondences,
+    image_patches,
+    point_to_node_partition,
+)
+
+
+def _first_per_key(keys: np.ndarray) -> np.ndarray:
+    """Index of the first occurrence of each distinct key (entries are sorted by distance)."""
+    _, first = np.unique(keys, return_index=True)
+    return first
+
+
+def _gt_sorted(
+    patches: list[torch.Tensor],
+    depth_m: torch.Tensor,
+    K: torch.Tensor,
+    points: torch.Tensor,
+    patch_idx: torch.Tensor,
+    patch_mask: torch.Tensor,
+    pcd_node_mask: torch.Tensor,
+    T_cam_cloud: torch.Tensor,
+    radius_3d: float = 0.0375,
+    radius_2d: float = 8.0,
+) -> dict[str, torch.Tensor]:
+    """gt_node_correspondences as it was: a stable sort by distance, then the first entry
+    per key by np.unique."""
+    device = points.device
+    H, W = depth_m.shape[-2:]
+    depth = depth_m.detach().reshape(-1).cpu().double().numpy()
+    Kn = K.detach().cpu().double().numpy()
+    T = T_cam_cloud.detach().cpu().double().numpy()
+    pts = points.detach().cpu().double().numpy()
+    pidx = patch_idx.detach().cpu().numpy()
+    pmask = patch_mask.detach().cpu().numpy() & pcd_node_mask.detach().cpu().numpy()[:, None]
+    Nc = pidx.shape[0]
+
+    # valid patch points in the camera frame with their node and projection
+    node_rows, slot = np.nonzero(pmask)
+    q_ids = pidx[node_rows, slot]
+    q_cam = pts[q_ids] @ T[:3, :3].T + T[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q_uv = q_cam[:, :2] / q_cam[:, 2:3] * Kn[[0, 1], [0, 1]] + Kn[[0, 1], [2, 2]]
+    q_uv[q_cam[:, 2] <= 0] = np.inf
+    valid_points_per_node = np.bincount(node_rows, minlength=Nc)
+
+    empty = {
+        k: torch.zeros(0, dtype=torch.int64 if k.endswith("idx") else torch.float32, device=device)
+        for k in ("img_idx", "pcd_idx", "overlap_img", "overlap_pcd", "overlap_min", "overlap_max")
+    }
+    if len(q_ids) == 0:
+        return empty
+
+    patches_np = [p.detach().cpu().numpy() for p in patches]
+    offsets = np.cumsum([0] + [len(p) for p in patches_np])
+    out_img, out_pcd, out_oi, out_op = [], [], [], []
+    # every kept pixel with depth (levels usually keep the same pixels), searched once
+    flat = np.unique(np.concatenate([p.reshape(-1) for p in patches_np]))
+    z = depth[flat]
+    flat, z = flat[z > 0], z[z > 0]
+    if len(flat) == 0:
+        return empty
+    u, v = (flat % W).astype(np.float64), (flat // W).astype(np.float64)
+    pix_cam = np.stack([(u - Kn[0, 2]) * z / Kn[0, 0], (v - Kn[1, 2]) * z / Kn[1, 1], z], axis=1)
+    pix_uv = np.stack([u, v], axis=1)
+    pairs = cKDTree(pix_cam).sparse_distance_matrix(
+        cKDTree(q_cam), radius_3d, output_type="ndarray"
+    )
+    pi_all, qi_all, d_all = pairs["i"], pairs["j"], pairs["v"]
+    keep = d_all < radius_3d
+    order = np.argsort(d_all[keep], kind="stable")  # nearest first, for _first_per_key
+    pi_all, qi_all, d_all = pi_all[keep][order], qi_all[keep][order], d_all[keep][order]
+    if len(pi_all) == 0:
+        return empty
+    d2_all = np.linalg.norm(pix_uv[pi_all] - q_uv[qi_all], axis=1)
+    pcd_node_all = node_rows[qi_all]
+    # pixel side, the same at every level: the nearest point of each point patch for every
+    # pixel (a level keeps a pixel or not, so its first entry per key is the level's too)
+    first = _first_per_key(pi_all * Nc + pcd_node_all)
+    first = first[d2_all[first] < radius_2d]
+    ok_pixel, ok_pcd_node = pi_all[first], pcd_node_all[first]
+    for level, pl in enumerate(patches_np):
+        n_l, p_l = pl.shape
+        node_lookup = np.full(H * W, -1, dtype=np.int64)
+        node_lookup[pl.reshape(-1)] = np.repeat(np.arange(n_l), p_l)
+        node_of_pix = node_lookup[flat]  # (P_valid,) -1 = not kept at this level
+        valid_pixels_per_node = np.bincount(node_of_pix[node_of_pix >= 0], minlength=n_l)
+        img_node_all = node_of_pix[pi_all]
+        at_level = img_node_all >= 0
+        if not at_level.any():
+            continue
+        # per (image node, point node) pair: counts on a dense n_l x Nc grid, row-major
+        a_ok = node_of_pix[ok_pixel]
+        m = a_ok >= 0
+        cnt_i = np.bincount(a_ok[m] * Nc + ok_pcd_node[m], minlength=n_l * Nc)
+        # point side: nearest pixel of each image patch for every point
+        qi, d2 = qi_all[at_level], d2_all[at_level]
+        img_node, pcd_node = img_node_all[at_level], pcd_node_all[at_level]
+        sel = _first_per_key(qi * n_l + img_node)
+        sel = sel[d2[sel] < radius_2d]
+        cnt_p = np.bincount(img_node[sel] * Nc + pcd_node[sel], minlength=n_l * Nc)
+        keys = np.flatnonzero((cnt_i > 0) & (cnt_p > 0))  # ascending, as intersect1d's
+        a, b = keys // Nc, keys % Nc
+        out_img.append(offsets[level] + a)
+        out_pcd.append(b)
+        out_oi.append(cnt_i[keys] / valid_pixels_per_node[a])
+        out_op.append(cnt_p[keys] / valid_points_per_node[b])
+    if not out_img or sum(len(x) for x in out_img) == 0:
+        return empty
+    oi = torch.from_numpy(np.concatenate(out_oi)).float().to(device)
+    op = torch.from_numpy(np.concatenate(out_op)).float().to(device)
+    return {
+        "img_idx": torch.from_numpy(np.concatenate(out_img).astype(np.int64)).to(device),
+        "pcd_idx": torch.from_numpy(np.concatenate(out_pcd).astype(np.int64)).to(device),
+        "overlap_img": oi,
+        "overlap_pcd": op,
+        "overlap_min": torch.minimum(oi, op),
+        "overlap_max": torch.maximum(oi, op),
+    }
+
+
+def _same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].dtype == b[k].dtype, k
+        assert torch.equal(a[k], b[k]), k
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_gt_nodes_are_the_sorted_versions(seed):
+    from toy_batch import toy_batch
+
+    b = toy_batch(seed, image_hw=(48, 64), max_points=1024, base_voxel_m=0.05, radius_2d=2.0)
+    patches = image_patches((48, 64), (12, 16), num_levels=3, stride=2)
+    part = point_to_node_partition(b["points"], b["points_list"][3], 32)
+    args = (
+        patches,
+        b["depth_m"][0],
+        b["K"],
+        b["points"],
+        part["patch_idx"],
+        part["patch_mask"],
+        part["node_size"] > 5,
+        b["T_cam_cloud"],
+    )
+    for r3, r2 in [(0.0375, 2.0), (0.1, 8.0), (0.02, 0.7)]:
+        new = gt_node_correspondences(*args, radius_3d=r3, radius_2d=r2)
+        assert len(new["img_idx"]) > 0
+        _same(new, _gt_sorted(*args, radius_3d=r3, radius_2d=r2))
+
+
+def test_gt_nodes_ties_as_the_stable_sort():
+    """Exact distance ties (a pixel equidistant in 3D to two points of one patch, one near its
+    projection and one far): the nearest entry is the one the stable sort put first."""
+    W = H = 8
+    K = torch.tensor(
+        [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    )  # pixel (u, v) = (u, v, 1)
+    depth = torch.ones(H, W)
+    pts = []
+    for u in range(0, W, 2):
+        for v in range(0, H, 2):  # two points 0.25 from pixel (u, v) in 3D, 0.25 / 1.0 px in 2D
+            pts += [[u + 0.25, v, 1.0], [u, v, 1.25]]
+    pts = torch.tensor(pts, dtype=torch.float64).float()
+    n = len(pts)
+    patch_idx = torch.arange(n).reshape(4, -1)
+    mask = torch.ones_like(patch_idx, dtype=torch.bool)
+    patches = image_patches((H, W), (2, 2), num_levels=2, stride=1)
+    args = (patches, depth, K, pts, patch_idx, mask, torch.ones(4, dtype=torch.bool), torch.eye(4))
+    for r2 in (0.5, 2.0):
+        new = gt_node_correspondences(*args, radius_3d=0.3, radius_2d=r2)
+        _same(new, _gt_sorted(*args, radius_3d=0.3, radius_2d=r2))
+
+
+def test_nearest_per_key_is_the_first_after_a_stable_sort():
+    g = np.random.default_rng(0)
+    keys = g.integers(0, 50, 2000)
+    dist = g.integers(0, 20, 2000).astype(np.float64)  # many exact ties
+    order = np.argsort(dist, kind="stable")
+    _, first = np.unique(keys[order], return_index=True)
+    assert np.array_equal(_nearest_per_key(keys, dist, 50), np.sort(order[first]))
+    assert len(_nearest_per_key(keys[:0], dist[:0], 50)) == 0

@@ -39,7 +39,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from oca_bench.models.image_backbone import pixel_rows
 from oca_bench.models.kpconv import gather_rows
 from oca_bench.util.determinism import randperm
 
@@ -109,17 +108,33 @@ def masked_logsumexp(x: torch.Tensor, dim: int) -> torch.Tensor:
     return _MaskedLogSumExp.apply(x, dim)
 
 
+def map_rows(feats: torch.Tensor) -> torch.Tensor:
+    """(1, C, H, W) map -> (H W, C) rows (row v * W + u), as ``image_backbone.pixel_rows``
+    but without its ``[0]``: a view whose backward is a view too, where ``[0]``'s backward
+    zero-fills and copies a whole (1, C, H, W) gradient (~2-3 ms a scale=cpu step)."""
+    if feats.shape[0] != 1:
+        raise ValueError(f"map_rows: a (1, C, H, W) map, got {tuple(feats.shape)}")
+    return feats.permute(0, 2, 3, 1).reshape(-1, feats.shape[1])
+
+
+def any_along(mask: torch.Tensor, dim: int) -> torch.Tensor:
+    """``mask.any(dim)`` of a bool tensor as a byte max (~2.5x faster on CPU, the same result)."""
+    if mask.shape[dim] == 0:  # amax refuses an empty reduction; any of nothing is False
+        return mask.any(dim)
+    return mask.view(torch.uint8).amax(dim) > 0
+
+
 def info_nce(logits: torch.Tensor, pos_mask: torch.Tensor, neg_mask: torch.Tensor) -> torch.Tensor:
     """Symmetric multi-positive InfoNCE on (..., N, M) logits: per row (and per column) with >= 1
     positive, -log(sum_pos exp / sum_(pos | neg) exp); entries neither positive nor negative are
     left out. The mean over rows and the mean over columns are averaged -> scalar."""
-    keep = pos_mask | neg_mask
-    masked = logits.masked_fill(~keep, float("-inf"))
-    pos_only = logits.masked_fill(~pos_mask, float("-inf"))
+    inf = torch.tensor(float("-inf"), dtype=logits.dtype, device=logits.device)
+    masked = torch.where(pos_mask | neg_mask, logits, inf)  # = masked_fill(~keep, -inf)
+    pos_only = torch.where(pos_mask, logits, inf)
     total = logits.sum() * 0.0
     terms = []
     for dim in (-1, -2):  # rows, then columns (of every matrix of a batch)
-        valid = pos_mask.any(dim) & neg_mask.any(dim)
+        valid = any_along(pos_mask, dim) & any_along(neg_mask, dim)
         if bool(valid.any()):
             row = masked_logsumexp(masked, dim) - masked_logsumexp(pos_only, dim)
             terms.append(row[valid].mean())
@@ -350,8 +365,8 @@ class FinePatchLoss(_FineContrast):
         gi, gp = out["gt_node_img"], out["gt_node_pcd"]
         sel = (gi < patches0.shape[0]) & (out["gt_node_overlap_min"] > self.min_overlap)
         gi, gp = gi[sel], gp[sel]
-        zero = img_feats_f.sum() * 0.0 + pcd_feats_f.sum() * 0.0
-        if len(gi) == 0:
+        if len(gi) == 0:  # a zero that still reaches both feature maps
+            zero = img_feats_f.sum() * 0.0 + pcd_feats_f.sum() * 0.0
             return zero, zero.detach()
         if len(gi) > self.max_patches:
             pick = randperm(len(gi), gi.device, out.get("generator"))[: self.max_patches]
@@ -364,7 +379,7 @@ class FinePatchLoss(_FineContrast):
         ptc = pts.clamp(max=N - 1)
         # rows gathered by index_select (backward: index_add, not index_put's accumulate) from
         # the (H W, C) pixel-major view of the map (a view of a channels-last map, no copy)
-        f_img = F.normalize(gather_rows(pixel_rows(img_feats_f), pix), dim=-1)  # (M, P, C)
+        f_img = F.normalize(gather_rows(map_rows(img_feats_f), pix), dim=-1)  # (M, P, C)
         f_pcd = F.normalize(gather_rows(pcd_feats_f, ptc), dim=-1)  # (M, k, C)
         cos = f_img @ f_pcd.transpose(1, 2)  # (M, P, k)
         with torch.no_grad():
@@ -376,11 +391,12 @@ class FinePatchLoss(_FineContrast):
             pos, neg = pos & pm, neg & pm
         loss = self.contrast(cos, pos, neg)
         with torch.no_grad():
-            has_pos = pos.any(1)  # (M, k) points with a positive pixel
-            best = cos.masked_fill(~pm, -2.0).argmax(1)  # (M, k) most similar pixel
+            has_pos = any_along(pos, 1)  # (M, k) points with a positive pixel
+            # (M, k) most similar pixel (padding points have no positive: not counted)
+            best = cos.detach().transpose(1, 2).contiguous().argmax(2)
             hit = torch.gather(pos, 1, best[:, None, :])[:, 0]
-            recall = hit[has_pos].float().mean() if bool(has_pos.any()) else zero.detach()
-        return loss + zero, recall
+            recall = hit[has_pos].float().mean() if bool(has_pos.any()) else loss.new_zeros(())
+        return loss, recall
 
 
 class MatrLoss(nn.Module):

@@ -191,3 +191,135 @@ def test_nearest_per_key_is_the_first_after_a_stable_sort():
     _, first = np.unique(keys[order], return_index=True)
     assert np.array_equal(_nearest_per_key(keys, dist, 50), np.sort(order[first]))
     assert len(_nearest_per_key(keys[:0], dist[:0], 50)) == 0
+
+
+# ---------------------------------------------------------------- the patch fine loss
+
+
+def _info_nce_masked_fill(logits, pos_mask, neg_mask):
+    """losses.info_nce as it was: masked_fill and bool any."""
+    from oca_bench.models.losses import masked_logsumexp
+
+    keep = pos_mask | neg_mask
+    masked = logits.masked_fill(~keep, float("-inf"))
+    pos_only = logits.masked_fill(~pos_mask, float("-inf"))
+    total = logits.sum() * 0.0
+    terms = []
+    for dim in (-1, -2):  # rows, then columns (of every matrix of a batch)
+        valid = pos_mask.any(dim) & neg_mask.any(dim)
+        if bool(valid.any()):
+            row = masked_logsumexp(masked, dim) - masked_logsumexp(pos_only, dim)
+            terms.append(row[valid].mean())
+        else:
+            terms.append(total)
+    return (terms[0] + terms[1]) / 2 + total
+
+
+def _fine_patch_loss_as_it_was(self, out, batch):
+    """FinePatchLoss.forward as it was: a zero added through both whole feature maps, the
+    recall's argmax over a masked copy."""
+    import torch.nn.functional as F
+
+    from oca_bench.models.image_backbone import pixel_rows
+    from oca_bench.models.kpconv import gather_rows
+    from oca_bench.util.determinism import randperm
+
+    img_feats_f, pcd_feats_f = out["img_feats_f"], out["pcd_feats_f"]
+    depth_m, K, points, T = batch["depth_m"], batch["K"], batch["points"], batch["T_cam_cloud"]
+    patches0 = out["img_patches"][0]
+    gi, gp = out["gt_node_img"], out["gt_node_pcd"]
+    sel = (gi < patches0.shape[0]) & (out["gt_node_overlap_min"] > self.min_overlap)
+    gi, gp = gi[sel], gp[sel]
+    zero = img_feats_f.sum() * 0.0 + pcd_feats_f.sum() * 0.0
+    if len(gi) == 0:
+        return zero, zero.detach()
+    if len(gi) > self.max_patches:
+        pick = randperm(len(gi), gi.device, out.get("generator"))[: self.max_patches]
+        gi, gp = gi[pick], gp[pick]
+    C, H, W = img_feats_f.shape[1:]
+    N = pcd_feats_f.shape[0]
+    pix = patches0[gi]
+    pts = out["pcd_patch_idx"][gp]
+    pmask = out["pcd_patch_mask"][gp]
+    ptc = pts.clamp(max=N - 1)
+    f_img = F.normalize(gather_rows(pixel_rows(img_feats_f), pix), dim=-1)
+    f_pcd = F.normalize(gather_rows(pcd_feats_f, ptc), dim=-1)
+    cos = f_img @ f_pcd.transpose(1, 2)
+    with torch.no_grad():
+        u, v = (pix % W).to(points.dtype), (pix // W).to(points.dtype)
+        z = depth_m.reshape(H * W)[pix].to(points.dtype)
+        q = points[ptc] @ T[:3, :3].t() + T[:3, 3]
+        pos, neg = self.masks(u, v, z, q, K, has_z=z > 0)
+        pm = pmask[:, None, :]
+        pos, neg = pos & pm, neg & pm
+    if self.kind == "infonce":
+        loss = _info_nce_masked_fill(cos / self.temperature, pos, neg)
+    else:
+        loss = self.contrast(cos, pos, neg)
+    with torch.no_grad():
+        has_pos = pos.any(1)
+        best = cos.masked_fill(~pm, -2.0).argmax(1)
+        hit = torch.gather(pos, 1, best[:, None, :])[:, 0]
+        recall = hit[has_pos].float().mean() if bool(has_pos.any()) else zero.detach()
+    return loss + zero, recall
+
+
+@pytest.fixture(scope="module")
+def patch_loss_case():
+    """A scale=cpu toy pair through the seeded skeleton: its output with leaf fine features."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from model_golden_lib import build
+
+    module, batches = build()
+    module.train()
+    b = batches[0]
+    with torch.no_grad():
+        out = module.model(b, compute_gt=True, match=False)
+    return out, b
+
+
+@pytest.mark.parametrize("kind", ["infonce", "circle"])
+@pytest.mark.parametrize("max_patches", [128, 3])
+def test_fine_patch_loss_is_the_old_one(patch_loss_case, kind, max_patches):
+    from oca_bench.models.losses import FinePatchLoss
+    from oca_bench.util.determinism import generator
+
+    out, b = patch_loss_case
+    loss_fn = FinePatchLoss(max_patches=max_patches, kind=kind, temperature=0.05)
+    res = []
+    for fn in (FinePatchLoss.forward, _fine_patch_loss_as_it_was):
+        o = dict(out, generator=generator(7))
+        for k in ("img_feats_f", "pcd_feats_f"):
+            o[k] = out[k].detach().clone().requires_grad_(True)
+        loss, recall = fn(loss_fn, o, b)
+        loss.backward()
+        res.append((loss, recall, o["img_feats_f"].grad, o["pcd_feats_f"].grad))
+    (l1, r1, gi1, gp1), (l0, r0, gi0, gp0) = res
+    assert float(r1) > 0 and float(l1.detach()) > 0
+    assert torch.equal(l1, l0) and torch.equal(r1, r0)
+    assert torch.equal(gi1, gi0) and torch.equal(gp1, gp0)
+
+
+def test_fine_patch_loss_without_pairs_reaches_both_maps(patch_loss_case):
+    from oca_bench.models.losses import FinePatchLoss
+
+    out, b = patch_loss_case
+    o = dict(out, gt_node_overlap_min=out["gt_node_overlap_min"] * 0.0)  # none above 0.3
+    for k in ("img_feats_f", "pcd_feats_f"):
+        o[k] = out[k].detach().clone().requires_grad_(True)
+    loss, recall = FinePatchLoss()(o, b)
+    loss.backward()
+    assert float(loss) == 0.0 and float(recall) == 0.0
+    assert o["img_feats_f"].grad is not None and o["pcd_feats_f"].grad is not None
+
+
+@pytest.mark.parametrize("dim", [-1, -2, 0])
+def test_any_along_is_any(dim):
+    from oca_bench.models.losses import any_along
+
+    m = torch.rand(5, 7, 9, generator=torch.Generator().manual_seed(3)) < 0.1
+    assert torch.equal(any_along(m, dim), m.any(dim))
+    assert torch.equal(any_along(m[:0], dim), m[:0].any(dim))

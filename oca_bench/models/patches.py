@@ -107,7 +107,10 @@ def _slots(n: int, dtype: torch.dtype) -> torch.Tensor:
     costs the page faults of its first touch, ~1 ms for the ~700k keys of a scale=cpu pair."""
     buf = _SCRATCH.get(dtype)
     if buf is None or buf.numel() < n:
-        buf = _SCRATCH[dtype] = torch.empty(n, dtype=dtype)
+        # a normal tensor even when made under inference mode (Lightning's test loop), so
+        # that training may write into it afterwards
+        with torch.inference_mode(False):
+            buf = _SCRATCH[dtype] = torch.empty(n, dtype=dtype)
     return buf[:n]
 
 

@@ -183,6 +183,17 @@ def test_gt_nodes_ties_as_the_stable_sort():
         _same(new, _gt_sorted(*args, radius_3d=0.3, radius_2d=r2))
 
 
+def test_nearest_per_key_slots_made_in_inference_mode_serve_training():
+    """Its kept slots, first made under inference mode (a test pass), stay writable outside."""
+    from oca_bench.models import patches
+
+    patches._SCRATCH.clear()
+    keys, dist = np.array([3, 1, 3]), np.array([0.5, 0.2, 0.1])
+    with torch.inference_mode():
+        assert _nearest_per_key(keys, dist, 10).tolist() == [1, 2]
+    assert _nearest_per_key(keys, dist, 10).tolist() == [1, 2]
+
+
 def test_nearest_per_key_is_the_first_after_a_stable_sort():
     g = np.random.default_rng(0)
     keys = g.integers(0, 50, 2000)

@@ -52,7 +52,7 @@ REPORTING = (
     "viz/",
 )
 # files that act only at test time: they enter evaluation keys, not stage keys
-EVAL_ONLY = ("metrics.py", "models/lit_eval.py", "run/evaluation.py")
+EVAL_ONLY = ("metrics.py", "models/lit_eval.py", "run/batch_cache.py", "run/evaluation.py")
 LIBRARIES = ("torch", "numpy", "scipy", "lightning", "opencv-python-headless", "open3d")
 
 

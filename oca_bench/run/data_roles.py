@@ -42,6 +42,9 @@ Out (:class:`DataRoles`, every result computed once per run):
   calibrated once on the source's training split (cached by the source's identity);
 - ``loader(role, split_protocol, split, shuffle, limit, seed=None) -> DataLoader`` (batch
   size 1; ``limit`` evenly spaced pairs; ``seed`` orders the shuffle, default the run's);
+  ``eval_loader(role, split_protocol, split, limit)``: the same pairs in order, their
+  collated batches kept across this process's evaluation passes (``batch_cache``, at most
+  ``batch_cache_bytes``, keyed by ``eval_batches_key``: :mod:`oca_bench.run.batch_cache`);
   ``stage_loaders(stage_cfg) -> (train loader, None)``: a stage's training data (its role,
   split and pair cap, shuffled by :func:`oca_bench.run.chain.stage_seed`).
 """
@@ -55,6 +58,7 @@ import time
 from pathlib import Path
 
 from oca_bench.data.names import AUTO_SPLIT, DATASETS, implied_dataset
+from oca_bench.run.batch_cache import DEFAULT_MAX_BYTES, BatchCache
 from oca_bench.run.chain import stage_seed
 from oca_bench.util.atomic import atomic_write_text
 from oca_bench.util.determinism import seed_worker
@@ -88,6 +92,7 @@ class DataRoles:
         seed: int,
         num_workers: int,
         synthetic_cap: dict | None = None,
+        batch_cache_bytes: int = DEFAULT_MAX_BYTES,
     ):
         from oca_bench.data.build import check_data_settings
 
@@ -117,6 +122,7 @@ class DataRoles:
         self._neighbor_limits: list[int] | None = None
         self.skips: dict[str, dict] = {}
         self.generated: dict[str, float] = {}  # role -> seconds its synthetic data took
+        self.batch_cache = BatchCache(batch_cache_bytes)  # evaluation batches (eval_loader)
 
     def _node(self, role: str) -> dict:
         return self.source if role == "source" else self.targets[role]
@@ -352,6 +358,18 @@ class DataRoles:
                 atomic_write_text(path, json.dumps(self._neighbor_limits))
         return PyramidCollate(neighbor_limits=self._neighbor_limits, **kw)
 
+    def _split(self, role: str, split_protocol: str, split: str, limit: int | None):
+        """The pairs of one split, ``limit`` evenly spaced ones where it holds more."""
+        from torch.utils.data import Subset
+
+        ds = self.datasets(role, split_protocol)[split]
+        if limit is not None and len(ds) > limit:
+            step = len(ds) / limit
+            ds = Subset(ds, [int(i * step) for i in range(limit)])
+        if len(ds) == 0:
+            raise ValueError(f"data {role} ({split_protocol}): the {split} split is empty")
+        return ds
+
     def loader(
         self,
         role: str,
@@ -363,14 +381,9 @@ class DataRoles:
     ):
         """A DataLoader of one split; ``seed`` (default: the run's) orders the shuffle."""
         import torch
-        from torch.utils.data import DataLoader, Subset
+        from torch.utils.data import DataLoader
 
-        ds = self.datasets(role, split_protocol)[split]
-        if limit is not None and len(ds) > limit:
-            step = len(ds) / limit
-            ds = Subset(ds, [int(i * step) for i in range(limit)])
-        if len(ds) == 0:
-            raise ValueError(f"data {role} ({split_protocol}): the {split} split is empty")
+        ds = self._split(role, split_protocol, split, limit)
         g = torch.Generator().manual_seed(self.seed if seed is None else seed)
         return DataLoader(
             ds,
@@ -380,6 +393,57 @@ class DataRoles:
             num_workers=self.num_workers,
             worker_init_fn=seed_worker,
             generator=g,
+        )
+
+    def eval_batches_key(self, role: str, split_protocol: str, split: str, limit) -> str:
+        """What makes an evaluation's collated batches (:meth:`eval_loader`): the role's data
+        identity, split protocol, split, pair cap, data seed, whether the pairs carry GT
+        pixel-point pairs, the collate's settings (neighbour limits included) and the
+        training code's identity (the data pipeline's files among it)."""
+        from oca_bench.models.losses import MatrLoss
+        from oca_bench.run.code_identity import code_identity
+
+        collate = self.collate()
+        fine_patches = self.scale["model"]["loss"].get("fine_patches")
+        return content_key(
+            {
+                "data": self.identity(role),
+                "split_protocol": split_protocol,
+                "split": split,
+                "limit": limit,
+                "seed": self.seed,
+                "gt_correspondences": MatrLoss.uses_gt_correspondences(fine_patches),
+                "collate": {
+                    "num_stages": collate.num_stages,
+                    "base_voxel_m": collate.base_voxel_m,
+                    "radius_factor": collate.radius_factor,
+                    "neighbor_limits": collate.neighbor_limits,
+                },
+                "code": code_identity()["train"],
+            }
+        )
+
+    def eval_loader(self, role: str, split_protocol: str, split: str, limit: int | None):
+        """:meth:`loader` of one split in order (no shuffle) for an evaluation pass, its
+        collated batches kept in :attr:`batch_cache` under :meth:`eval_batches_key`, so the
+        next pass of this process over the same pairs reads no file and builds no pyramid
+        (:mod:`oca_bench.run.batch_cache`). The same batches in the same order as
+        ``loader(role, split_protocol, split, False, limit)``."""
+        from torch.utils.data import DataLoader
+
+        from oca_bench.run.batch_cache import identity
+
+        key = self.eval_batches_key(role, split_protocol, split, limit)
+        ds = self.batch_cache.dataset(
+            key, self._split(role, split_protocol, split, limit), self.collate()
+        )
+        return DataLoader(
+            ds,
+            batch_size=None,
+            shuffle=False,
+            collate_fn=identity,
+            num_workers=self.num_workers,
+            worker_init_fn=seed_worker,
         )
 
     def stage_loaders(self, stage_cfg: dict) -> tuple:

@@ -164,7 +164,8 @@ class Evaluator:
 
         role, pairs = cell.target, eval_split(ident)
         split = self.data.split_protocol(role)
-        loader = self.data.loader(role, split, pairs, False, ident["eval"]["max_test_pairs"])
+        # the collated batches kept across this process's passes (run.batch_cache)
+        loader = self.data.eval_loader(role, split, pairs, ident["eval"]["max_test_pairs"])
         from oca_bench.run.callbacks import progress_bars
 
         trainer = L.Trainer(

@@ -185,7 +185,10 @@ def gt_node_correspondences(
     offsets = np.cumsum([0] + [len(p) for p in patches_np])
     out_img, out_pcd, out_oi, out_op = [], [], [], []
     # every kept pixel with depth (levels usually keep the same pixels), searched once
-    flat = np.unique(np.concatenate([p.reshape(-1) for p in patches_np]))
+    kept = np.zeros(H * W, dtype=bool)  # np.unique of the kept ids, by a mask of the image
+    for p in patches_np:
+        kept[p.reshape(-1)] = True
+    flat = np.flatnonzero(kept)
     z = depth[flat]
     flat, z = flat[z > 0], z[z > 0]
     if len(flat) == 0:

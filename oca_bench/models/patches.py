@@ -131,6 +131,17 @@ def _nearest_per_key(keys: np.ndarray, dist: np.ndarray, num_keys: int) -> np.nd
     return torch.nonzero(first[k] == pos)[:, 0].numpy()
 
 
+def _coarsens(fine: np.ndarray, coarse: np.ndarray) -> bool:
+    """Whether the level with node ``coarse`` per pixel keeps exactly the pixels of the level
+    with ``fine`` (-1 = not kept) and puts all pixels of one fine node into one coarse node."""
+    kept = fine >= 0
+    if not np.array_equal(kept, coarse >= 0):
+        return False
+    parent = np.full(int(fine.max(initial=-1)) + 1, -1, dtype=np.int64)
+    parent[fine[kept]] = coarse[kept]
+    return bool(np.array_equal(parent[fine[kept]], coarse[kept]))
+
+
 def gt_node_correspondences(
     patches: list[torch.Tensor],
     depth_m: torch.Tensor,
@@ -212,6 +223,7 @@ def gt_node_correspondences(
     first = _nearest_per_key(pi_all * Nc + pcd_node_all, d_all, len(flat) * Nc)
     first = first[d2_all[first] < radius_2d]
     ok_pixel, ok_pcd_node = pi_all[first], pcd_node_all[first]
+    prev = None  # the previous level's node of every valid pixel and its nearest entries
     for level, pl in enumerate(patches_np):
         n_l, p_l = pl.shape
         node_lookup = np.full(H * W, -1, dtype=np.int64)
@@ -221,17 +233,27 @@ def gt_node_correspondences(
         img_node_all = node_of_pix[pi_all]
         at_level = img_node_all >= 0
         if not at_level.any():
+            prev = None
             continue
         # per (image node, point node) pair: counts on a dense n_l x Nc grid, row-major
         a_ok = node_of_pix[ok_pixel]
         m = a_ok >= 0
         cnt_i = np.bincount(a_ok[m] * Nc + ok_pcd_node[m], minlength=n_l * Nc)
-        # point side: nearest pixel of each image patch for every point
-        qi, d, d2 = qi_all[at_level], d_all[at_level], d2_all[at_level]
-        img_node, pcd_node = img_node_all[at_level], pcd_node_all[at_level]
-        sel = _nearest_per_key(qi * n_l + img_node, d, len(q_ids) * n_l)
-        sel = sel[d2[sel] < radius_2d]
-        cnt_p = np.bincount(img_node[sel] * Nc + pcd_node[sel], minlength=n_l * Nc)
+        # point side: nearest pixel of each image patch for every point. Where this level
+        # keeps the previous one's pixels and each of its nodes is a union of previous nodes
+        # (the usual pyramid), a point's nearest pixel in a node is the nearest among its
+        # nearest pixels in those nodes: only the previous level's winners are candidates
+        # (entry indices ascending, so ties still go to the lowest entry)
+        if prev is not None and _coarsens(prev[0], node_of_pix):
+            cand = prev[1]
+        else:
+            cand = np.flatnonzero(at_level)
+        nearest = cand[
+            _nearest_per_key(qi_all[cand] * n_l + img_node_all[cand], d_all[cand], len(q_ids) * n_l)
+        ]
+        prev = (node_of_pix, nearest)
+        sel = nearest[d2_all[nearest] < radius_2d]
+        cnt_p = np.bincount(img_node_all[sel] * Nc + pcd_node_all[sel], minlength=n_l * Nc)
         keys = np.flatnonzero((cnt_i > 0) & (cnt_p > 0))  # ascending, as intersect1d's
         a, b = keys // Nc, keys % Nc
         out_img.append(offsets[level] + a)

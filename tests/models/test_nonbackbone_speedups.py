@@ -138,11 +138,17 @@ def _same(a: dict, b: dict) -> None:
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_gt_nodes_are_the_sorted_versions(seed):
+@pytest.mark.parametrize("stride", [2, 3])  # 3: the levels keep other pixels (not nested)
+def test_gt_nodes_are_the_sorted_versions(seed, stride, monkeypatch):
     from toy_batch import toy_batch
 
+    from oca_bench.models import patches as P
+
+    nested = []
+    coarsens = P._coarsens
+    monkeypatch.setattr(P, "_coarsens", lambda *a: nested.append(coarsens(*a)) or nested[-1])
     b = toy_batch(seed, image_hw=(48, 64), max_points=1024, base_voxel_m=0.05, radius_2d=2.0)
-    patches = image_patches((48, 64), (12, 16), num_levels=3, stride=2)
+    patches = image_patches((48, 64), (12, 16), num_levels=3, stride=stride)
     part = point_to_node_partition(b["points"], b["points_list"][3], 32)
     args = (
         patches,
@@ -158,6 +164,7 @@ def test_gt_nodes_are_the_sorted_versions(seed):
         new = gt_node_correspondences(*args, radius_3d=r3, radius_2d=r2)
         assert len(new["img_idx"]) > 0
         _same(new, _gt_sorted(*args, radius_3d=r3, radius_2d=r2))
+    assert set(nested) == {stride == 2}  # the winners-of-the-finer-level path, or not
 
 
 def test_gt_nodes_ties_as_the_stable_sort():

@@ -124,52 +124,22 @@ def any_along(mask: torch.Tensor, dim: int) -> torch.Tensor:
     return mask.view(torch.uint8).amax(dim) > 0
 
 
-class _InfoNCEGaps(torch.autograd.Function):
-    """Both directions of InfoNCE's per-row term at once: for dim -1 (rows) and -2 (columns),
-    ``masked_logsumexp(where(keep, x, -inf), dim) - masked_logsumexp(where(pos, x, -inf), dim)``
-    with the very forward steps of :class:`_MaskedLogSumExp` (the same values). Backward from
-    the exponentials the forward kept: d gap / d x = keep * e_keep / s_keep - pos * e_pos /
-    s_pos per direction (softmax over keep minus softmax over pos), where the four separate
-    backwards recomputed four exponentials and masked four gradients (~1e-7 relative apart)."""
-
-    @staticmethod
-    def forward(ctx, x: torch.Tensor, keep: torch.Tensor, pos: torch.Tensor):
-        inf = torch.tensor(float("-inf"), dtype=x.dtype, device=x.device)
-        masked, pos_only = torch.where(keep, x, inf), torch.where(pos, x, inf)
-        gaps, saved = [], []
-        for dim in (-1, -2):
-            lse = []
-            for src in (masked, pos_only):
-                maxes = src.amax(dim, keepdim=True)
-                maxes.masked_fill_(maxes.abs() == float("inf"), 0.0)
-                e = (src - maxes).clamp_(min=EXP_FLOOR).exp_()
-                total = e.sum(dim, keepdim=True)
-                lse.append(total.log().add_(maxes).squeeze(dim))
-                saved += [e, total]
-            gaps.append(lse[0] - lse[1])
-        ctx.save_for_backward(keep, pos, *saved)
-        return gaps[0], gaps[1]
-
-    @staticmethod
-    def backward(ctx, g_rows: torch.Tensor, g_cols: torch.Tensor):
-        keep, pos, ek1, sk1, ep1, sp1, ek2, sk2, ep2, sp2 = ctx.saved_tensors
-        g1, g2 = g_rows.unsqueeze(-1), g_cols.unsqueeze(-2)
-        on_keep = ek1 * (g1 / sk1) + ek2 * (g2 / sk2)
-        on_pos = ep1 * (g1 / sp1) + ep2 * (g2 / sp2)
-        zero = on_keep.new_zeros(())
-        return torch.where(keep, on_keep, zero) - torch.where(pos, on_pos, zero), None, None
-
-
 def info_nce(logits: torch.Tensor, pos_mask: torch.Tensor, neg_mask: torch.Tensor) -> torch.Tensor:
     """Symmetric multi-positive InfoNCE on (..., N, M) logits: per row (and per column) with >= 1
     positive, -log(sum_pos exp / sum_(pos | neg) exp); entries neither positive nor negative are
     left out. The mean over rows and the mean over columns are averaged -> scalar."""
+    inf = torch.tensor(float("-inf"), dtype=logits.dtype, device=logits.device)
+    masked = torch.where(pos_mask | neg_mask, logits, inf)  # = masked_fill(~keep, -inf)
+    pos_only = torch.where(pos_mask, logits, inf)
     total = logits.sum() * 0.0
-    gaps = _InfoNCEGaps.apply(logits, pos_mask | neg_mask, pos_mask)
     terms = []
-    for dim, row in zip((-1, -2), gaps, strict=True):  # rows, then columns
+    for dim in (-1, -2):  # rows, then columns (of every matrix of a batch)
         valid = any_along(pos_mask, dim) & any_along(neg_mask, dim)
-        terms.append(row[valid].mean() if bool(valid.any()) else total)
+        if bool(valid.any()):
+            row = masked_logsumexp(masked, dim) - masked_logsumexp(pos_only, dim)
+            terms.append(row[valid].mean())
+        else:
+            terms.append(total)
     return (terms[0] + terms[1]) / 2 + total
 
 

@@ -317,13 +317,8 @@ def test_fine_patch_loss_is_the_old_one(patch_loss_case, kind, max_patches):
         res.append((loss, recall, o["img_feats_f"].grad, o["pcd_feats_f"].grad))
     (l1, r1, gi1, gp1), (l0, r0, gi0, gp0) = res
     assert float(r1) > 0 and float(l1.detach()) > 0
-    assert torch.equal(l1, l0) and torch.equal(r1, r0)  # the forward's very steps
-    if kind == "circle":
-        assert torch.equal(gi1, gi0) and torch.equal(gp1, gp0)
-    else:  # info_nce's backward from the kept exponentials: float32 rounding apart
-        for a, b in ((gi1, gi0), (gp1, gp0)):
-            assert float((a - b).abs().max()) <= 1e-6 * float(b.abs().max())
-            assert abs(float(a.double().norm() / b.double().norm()) - 1) < 1e-6
+    assert torch.equal(l1, l0) and torch.equal(r1, r0)
+    assert torch.equal(gi1, gi0) and torch.equal(gp1, gp0)
 
 
 def test_fine_patch_loss_without_pairs_reaches_both_maps(patch_loss_case):
@@ -346,24 +341,3 @@ def test_any_along_is_any(dim):
     m = torch.rand(5, 7, 9, generator=torch.Generator().manual_seed(3)) < 0.1
     assert torch.equal(any_along(m, dim), m.any(dim))
     assert torch.equal(any_along(m[:0], dim), m[:0].any(dim))
-
-
-@pytest.mark.parametrize("shape", [(6, 9), (3, 5, 7)])
-def test_info_nce_gradient_is_the_four_logsumexp_backwards(shape):
-    """The fused backward against the old composition of four masked logsumexps, on logits
-    with rows and columns that have no positive, no negative or nothing at all."""
-    from oca_bench.models.losses import info_nce
-
-    g = torch.Generator().manual_seed(4)
-    x = (torch.randn(*shape, generator=g, dtype=torch.float64) * 5).requires_grad_(True)
-    pos = torch.rand(*shape, generator=g) < 0.2
-    neg = (torch.rand(*shape, generator=g) < 0.6) & ~pos
-    pos[..., 0, :], neg[..., 0, :] = False, False  # an empty row
-    neg[..., :, 1] = False  # columns without negatives
-    new, old = info_nce(x, pos, neg), _info_nce_masked_fill(x, pos, neg)
-    assert torch.equal(new, old)
-    (g_new,) = torch.autograd.grad(new, x)
-    (g_old,) = torch.autograd.grad(old, x)
-    torch.testing.assert_close(g_new, g_old, rtol=1e-12, atol=1e-14)
-    assert torch.all(g_new[~(pos | neg)] == 0)
-    assert torch.autograd.gradcheck(lambda t: info_nce(t, pos, neg), (x.detach().requires_grad_(),))

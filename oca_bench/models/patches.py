@@ -100,6 +100,9 @@ def point_to_node_partition(
 
 
 _SCRATCH: dict[torch.dtype, torch.Tensor] = {}  # per-key slots kept between calls
+# the largest key range given one slot per key (8 MB per dtype); larger ranges (scale=paper's
+# pixel x node keys run to ~1e8) are numbered by np.unique first
+DENSE_KEYS_MAX = 1 << 20
 
 
 def _slots(n: int, dtype: torch.dtype) -> torch.Tensor:
@@ -120,6 +123,9 @@ def _nearest_per_key(keys: np.ndarray, dist: np.ndarray, num_keys: int) -> np.nd
     distance is, in O(n) scatter-min passes instead of sorts. Ascending indices."""
     if len(keys) == 0:
         return np.zeros(0, dtype=np.int64)
+    if num_keys > DENSE_KEYS_MAX:  # a large range (scale=paper): its distinct keys numbered
+        keys = np.unique(keys, return_inverse=True)[1].reshape(-1)
+        num_keys = int(keys.max()) + 1
     k, d = torch.from_numpy(keys), torch.from_numpy(dist)
     # one slot per key, only the keys present initialised (every slot read is one written)
     dmin = _slots(num_keys, d.dtype).index_fill_(0, k, float("inf"))

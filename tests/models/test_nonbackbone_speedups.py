@@ -201,14 +201,21 @@ def test_nearest_per_key_slots_made_in_inference_mode_serve_training():
     assert _nearest_per_key(keys, dist, 10).tolist() == [1, 2]
 
 
-def test_nearest_per_key_is_the_first_after_a_stable_sort():
+@pytest.mark.parametrize("dense_max", [1 << 20, 40])  # 40: the keys numbered by np.unique
+def test_nearest_per_key_is_the_first_after_a_stable_sort(dense_max, monkeypatch):
+    from oca_bench.models import patches
+
+    monkeypatch.setattr(patches, "DENSE_KEYS_MAX", dense_max)
+    monkeypatch.setattr(patches, "_SCRATCH", {})
     g = np.random.default_rng(0)
-    keys = g.integers(0, 50, 2000)
+    keys = g.integers(0, 50, 2000) * 7
     dist = g.integers(0, 20, 2000).astype(np.float64)  # many exact ties
     order = np.argsort(dist, kind="stable")
     _, first = np.unique(keys[order], return_index=True)
-    assert np.array_equal(_nearest_per_key(keys, dist, 50), np.sort(order[first]))
-    assert len(_nearest_per_key(keys[:0], dist[:0], 50)) == 0
+    assert np.array_equal(_nearest_per_key(keys, dist, 350), np.sort(order[first]))
+    assert len(_nearest_per_key(keys[:0], dist[:0], 350)) == 0
+    slots = {t.numel() for t in patches._SCRATCH.values()}
+    assert slots == ({350} if dense_max > 350 else {50})  # 50 distinct keys
 
 
 # ---------------------------------------------------------------- the patch fine loss

@@ -85,7 +85,7 @@ def cli(args, out, timeout=900, **kw):
     )
 
 
-def cli_inproc(args, out, module: str = "oca_bench", fast: bool = True):
+def cli_inproc(args, out, module: str = "oca_bench", fast: bool = True, workdir: Path = REPO_ROOT):
     """``cli`` in this process: ``python -m <module> *args paths.outputs=out *FAST`` through
     the same entry (:func:`runpy.run_module` of the module as ``__main__``, as ``-m`` does),
     its stdout and stderr captured and its exit status returned, as a
@@ -100,7 +100,8 @@ def cli_inproc(args, out, module: str = "oca_bench", fast: bool = True):
     captured streams meanwhile, so the console a test reads is the command's whole console;
     the root logger's level and handlers are put back afterwards (the job's file handler
     closed), as a process that ended leaves nothing behind. ``fast=False`` leaves out
-    :data:`FAST`; ``out=None`` leaves out ``paths.outputs``."""
+    :data:`FAST`; ``out=None`` leaves out ``paths.outputs``; ``workdir``: the working directory it
+    runs in (the checkout's root, as :func:`cli`), restored afterwards."""
     from hydra.core.global_hydra import GlobalHydra
 
     from oca_bench.util import interrupts
@@ -128,7 +129,7 @@ def cli_inproc(args, out, module: str = "oca_bench", fast: bool = True):
         for h in handlers:
             h.setStream(swap[id(h.stream)])
         sys.argv = [module, *argv]
-        os.chdir(REPO_ROOT)
+        os.chdir(workdir)
         with (
             contextlib.redirect_stdout(stdout),
             contextlib.redirect_stderr(stderr),

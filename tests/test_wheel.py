@@ -1,5 +1,11 @@
-"""A plain (non-editable) install runs: the configs and the paper's tables ship in the wheel."""
+"""A plain (non-editable) install runs: the configs and the paper's tables ship in the wheel.
 
+The wheel itself (build with the compiled kernel, install, a run from another folder: about
+50 s) is ``slow`` (``make test-full``); by default the same two claims are checked below it:
+the package-data globs that decide what the wheel ships take every config and paper table, and
+a run outside a checkout writes under the working directory (in this process)."""
+
+import fnmatch
 import os
 import shutil
 import subprocess
@@ -7,7 +13,66 @@ import sys
 import zipfile
 from pathlib import Path
 
-from oca_bench import REPO_ROOT
+import pytest
+import tomllib
+from e2e_utils import cli_inproc
+
+import oca_bench
+from oca_bench import PACKAGE_DIR, REPO_ROOT
+
+# what the slow test reads in the built wheel
+SHIPPED = [
+    "conf/config.yaml",
+    "conf/experiment/zero_shot.yaml",
+    "experiments/zero_shot.yaml",
+    "conf/recipe/cpu_fast.yaml",
+]
+
+
+def _package_data() -> list[str]:
+    """The ``[tool.setuptools.package-data]`` globs of the ``oca_bench`` package."""
+    meta = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())
+    return meta["tool"]["setuptools"]["package-data"]["oca_bench"]
+
+
+def _ships(rel: str, globs: list[str]) -> bool:
+    """setuptools' reading of a package-data glob: ``*`` never crosses a ``/``."""
+    parts = rel.split("/")
+    return any(
+        len(g.split("/")) == len(parts)
+        and all(fnmatch.fnmatchcase(p, q) for p, q in zip(parts, g.split("/")))
+        for g in globs
+    )
+
+
+def test_the_package_data_globs_ship_every_config_and_paper_table():
+    globs = _package_data()
+    files = [
+        p.relative_to(PACKAGE_DIR).as_posix()
+        for top in ("conf", "experiments")
+        for p in (PACKAGE_DIR / top).rglob("*.yaml")
+    ]
+    assert len(files) > 50 and set(SHIPPED) <= set(files)
+    assert [f for f in files if not _ships(f, globs)] == []
+    assert not _ships("conf/a/b/c.yaml", globs)  # the reading is strict: deeper is not shipped
+    meta = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())
+    include = meta["tool"]["setuptools"]["packages"]["find"]["include"]
+    assert not any(fnmatch.fnmatchcase("tests", g) for g in include)  # no tests in the wheel
+
+
+def test_outside_a_checkout_a_run_writes_under_the_working_directory(tmp_path, monkeypatch):
+    """As the installed wheel (no checkout around the package, no OCA_BENCH_ROOT), in this
+    process: the outputs land under the working directory."""
+    monkeypatch.setattr(oca_bench, "IN_CHECKOUT", False)
+    monkeypatch.delenv("OCA_BENCH_ROOT", raising=False)
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    args = ["+experiment=zero_shot", "experiment.baselines=[matr]", "experiment.variants=[oca]"]
+    run = cli_inproc(args, None, workdir=work)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert (work / "outputs" / "mlflow.db").is_file()
+    assert list((work / "outputs" / "cache" / "stages").glob("*/model.pt"))  # its stages too
+    assert any(x.startswith("Matr+OCA ") for x in run.stdout.splitlines())  # its console row
 
 
 def _source_copy(dest: Path) -> Path:
@@ -19,6 +84,7 @@ def _source_copy(dest: Path) -> Path:
     return dest
 
 
+@pytest.mark.slow  # about 50 s; by default: the two tests above
 def test_wheel_runs_from_another_directory(tmp_path):
     wheels = tmp_path / "wheels"
     source = _source_copy(tmp_path / "src")
@@ -30,10 +96,7 @@ def test_wheel_runs_from_another_directory(tmp_path):
     assert build.returncode == 0, build.stderr[-2000:]
     (wheel,) = wheels.glob("oca_bench-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    assert "oca_bench/conf/config.yaml" in names
-    assert "oca_bench/conf/experiment/zero_shot.yaml" in names
-    assert "oca_bench/experiments/zero_shot.yaml" in names
-    assert "oca_bench/conf/recipe/cpu_fast.yaml" in names
+    assert {f"oca_bench/{f}" for f in SHIPPED} <= names
     assert not any(n.startswith("tests/") for n in names)
 
     target = tmp_path / "site"

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from e2e_utils import ENV, FAST, compose_cfg, default_signals, runs_of
+from e2e_utils import ENV, FAST, blank_store, compose_cfg, default_signals, runs_of
 
 from oca_bench import REPO_ROOT
 from oca_bench.config.preflight import check_command_line
@@ -255,6 +255,7 @@ def test_a_locked_or_absent_store_is_not_called_corrupt(tmp_path):
 
 
 def _start(out: Path, cwd: Path) -> subprocess.Popen:
+    blank_store(out)  # MLflow's migration of a new store: 3-6 s the signal tests need not wait
     return subprocess.Popen(
         [
             sys.executable,

@@ -10,7 +10,16 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from e2e_utils import ENV, FAST, NO_OVERLAYS, blank_store, cli_inproc, compose_cfg, runs_of
+from e2e_utils import (
+    ENV,
+    FAST,
+    NO_OVERLAYS,
+    blank_store,
+    cli_inproc,
+    compose_cfg,
+    runs_of,
+    shared_data,
+)
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
@@ -166,6 +175,7 @@ def test_resume_after_kill_finishes_without_duplicates(tmp_path):
     args = [
         "+experiment=zero_shot",
         "experiment.baselines=[matr]",
+        *shared_data(),  # the session's generated data: the kill is what this test is about
         f"paths.outputs={tmp_path}",
         *FAST,
     ]
@@ -186,7 +196,9 @@ def test_resume_after_kill_finishes_without_duplicates(tmp_path):
     finally:
         p.wait(timeout=60)
     # the rerun in this process (the kill above is what needs a process of its own)
-    r = cli_inproc(["+experiment=zero_shot", "experiment.baselines=[matr]"], tmp_path)
+    r = cli_inproc(
+        ["+experiment=zero_shot", "experiment.baselines=[matr]", *shared_data()], tmp_path
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     # a quiet console: no per-Trainer boilerplate; the table, then where the results are
     console = r.stdout + r.stderr

@@ -14,7 +14,16 @@ import time
 from pathlib import Path
 
 import pytest
-from e2e_utils import ENV, FAST, blank_store, compose_cfg, default_signals, runs_of, shared_data
+from e2e_utils import (
+    ENV,
+    FAST,
+    blank_store,
+    cli_inproc,
+    compose_cfg,
+    default_signals,
+    runs_of,
+    shared_data,
+)
 
 from oca_bench import REPO_ROOT
 from oca_bench.run.evaluation import Evaluator
@@ -279,6 +288,35 @@ def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
         assert got["matr@seven_scenes"]["run_id"] == evals[0].info.run_id
 
 
+def test_sigterm_inside_training_ends_every_run_in_process(tmp_path, monkeypatch):
+    """The command line (in this process) gets a real SIGTERM from inside its first training
+    step: the handler's exception ends the train run and the parent KILLED, one line, exit 1.
+    The same in a process of its own: test_sigterm_ends_every_run (slow)."""
+    import lightning as L
+
+    from oca_bench.run import stages
+
+    class Sigterm(L.Callback):
+        def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)  # the handler raises here, at once
+
+    real = stages._callbacks
+    monkeypatch.setattr(stages, "_callbacks", lambda *a: [*real(*a), Sigterm()])
+    r = cli_inproc([*TINY, "experiment.variants=[base]"], tmp_path)
+    assert r.returncode == 1, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr, r.stderr[-3000:]
+    assert [x for x in r.stderr.splitlines() if "interrupted" in x] == [
+        "interrupted (SIGTERM): the runs in progress are marked KILLED; rerun the same command "
+        "to resume"
+    ], r.stderr[-3000:]
+    _, runs = runs_of(tmp_path, "standard")
+    status = {x.data.tags.get("oca_bench.kind"): x.info.status for x in runs}
+    assert status == {"table": "KILLED", "train": "KILLED"}, status
+    assert all(x.data.tags.get("oca_bench.host") == HOST for x in runs)
+
+
+@pytest.mark.slow  # a process of its own (about 25 s); by default: the in-process test above
 def test_sigterm_ends_every_run(tmp_path):
     # a pretraining of 200 epochs (a smoke one takes well under the second waited below), so
     # that the signal lands inside it however fast the machine

@@ -5,6 +5,7 @@ import csv
 import json
 
 import numpy as np
+import pytest
 import torch
 from e2e_utils import cli, cli_inproc, runs_of, shared_data
 from toy_batch import skeleton_kwargs
@@ -51,11 +52,11 @@ def table_rows(out, tmp) -> list[dict]:
         return [{k: v for k, v in row.items() if k != "run_id"} for row in csv.DictReader(f)]
 
 
-def test_same_seed_twice_gives_the_same_weights_records_and_table(tmp_path):
+def _twice(tmp_path, runs) -> None:
+    """The chain run by each of ``runs`` (two of ``cli`` / ``cli_inproc``): the same weights,
+    bit for bit, the same per-pair records and the same table."""
     results = []
-    # once in a process of its own, once in this one (after whatever this process ran before):
-    # the numbers depend on neither
-    for name, run in (("a", cli), ("b", cli_inproc)):
+    for name, run in zip("ab", runs):
         out = tmp_path / name
         res = run([*CHAIN, *shared_data()], out, timeout=300) if run is cli else run(CHAIN, out)
         assert res.returncode == 0, res.stderr[-3000:]
@@ -68,6 +69,19 @@ def test_same_seed_twice_gives_the_same_weights_records_and_table(tmp_path):
     assert rec_a and rec_a == rec_b
     assert all(len(r) > 0 for r in rec_a.values())
     assert tab_a and tab_a == tab_b
+
+
+def test_same_seed_twice_in_this_process_gives_the_same_weights_records_and_table(tmp_path):
+    # both after whatever this process ran before, the second after the first as well (global
+    # RNGs, caches, Lightning's state all moved on): the numbers depend on none of it
+    _twice(tmp_path, (cli_inproc, cli_inproc))
+
+
+@pytest.mark.slow  # a process of its own (about 50 s in all); by default: the test above
+def test_same_seed_twice_gives_the_same_weights_records_and_table(tmp_path):
+    # once in a process of its own, once in this one (after whatever this process ran before):
+    # the numbers depend on neither
+    _twice(tmp_path, (cli, cli_inproc))
 
 
 def _dataset(n: int = 3, augment: bool = True) -> PairDataset:

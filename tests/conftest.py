@@ -195,17 +195,18 @@ def standard_matr_base(tmp_path_factory):
 # its own. Groups and tests start longest first (the estimates below) so that no long one starts
 # last while the other worker idles.
 
-# seconds a module's default tests took (2 workers, loaded 2-core machine, commit 4840ba6): only
-# their order matters; a module not named here is short and keeps its place after these
+# seconds a module's default tests took (2 workers, loaded 2-core machine, commit 4840ba6; the
+# wheel's and same-seed-twice's after their subprocess runs became slow): only their order
+# matters; a module not named here is short and keeps its place after these
 _COST = {
     "test_experiment.py": 490,
     "test_integrity.py": 200,
     "test_dashboard.py": 150,
-    "test_reproducible.py": 130,
+    "test_reproducible.py": 60,
     "test_tables_cli.py": 125,
     "test_evaluate.py": 125,
     "test_code_identity.py": 100,
-    "test_wheel.py": 91,
+    "test_wheel.py": 15,
     "test_conventions.py": 90,
     "test_validation.py": 85,
     "test_extending.py": 82,

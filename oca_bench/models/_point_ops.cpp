@@ -47,8 +47,8 @@ namespace {
 constexpr int64_t kMaxKernel = 64;  // kernel points per layer (point_ops.py checks)
 
 template <typename T>
-OCA_SIMD void influence(const T* q, const T* s, const int64_t* idx, const T* kp, int64_t nq, int64_t ns,
-               int64_t h, int64_t k, double sigma, T* out) {
+OCA_SIMD void influence(const T* q, const T* s, const int64_t* idx, const T* kp, int64_t nq,
+                        int64_t ns, int64_t h, int64_t k, double sigma, T* out) {
   const T neg_inv_sigma = static_cast<T>(-1.0 / sigma);
   T kx[kMaxKernel], ky[kMaxKernel], kz[kMaxKernel], d2[kMaxKernel];
   for (int64_t c = 0; c < k; ++c) kx[c] = kp[3 * c], ky[c] = kp[3 * c + 1], kz[c] = kp[3 * c + 2];
@@ -155,8 +155,9 @@ OCA_SIMD void aggregate_c(const T* __restrict__ f, const int64_t* __restrict__ i
 // One input channel (the first layer's constant feature): out[k] = sum_h w[h, k] f[idx[h]],
 // vectorised over the kernel points.
 template <typename T>
-OCA_SIMD void aggregate_1(const T* __restrict__ f, const int64_t* __restrict__ idx, const T* __restrict__ w,
-                 int64_t nq, int64_t ns, int64_t h, int64_t k, T* __restrict__ out) {
+OCA_SIMD void aggregate_1(const T* __restrict__ f, const int64_t* __restrict__ idx,
+                          const T* __restrict__ w, int64_t nq, int64_t ns, int64_t h, int64_t k,
+                          T* __restrict__ out) {
   for (int64_t n = 0; n < nq; ++n) {
     T* __restrict__ o = out + n * k;
     for (int64_t kk = 0; kk < k; ++kk) o[kk] = T(0);
@@ -172,8 +173,8 @@ OCA_SIMD void aggregate_1(const T* __restrict__ f, const int64_t* __restrict__ i
 
 template <typename T>
 OCA_SIMD void aggregate_grad_1(const T* __restrict__ g, const int64_t* __restrict__ idx,
-                      const T* __restrict__ w, int64_t nq, int64_t ns, int64_t h, int64_t k,
-                      T* __restrict__ out) {
+                               const T* __restrict__ w, int64_t nq, int64_t ns, int64_t h,
+                               int64_t k, T* __restrict__ out) {
   std::memset(out, 0, sizeof(T) * ns);
   for (int64_t n = 0; n < nq; ++n) {
     const T* __restrict__ gn = g + n * k;
@@ -204,8 +205,8 @@ void aggregate(const T* f, const int64_t* idx, const T* w, int64_t nq, int64_t n
 // out[idx[h]] += sum_k w[h, k] g[k] for one query's neighbours (g: its (K, C) gradient)
 template <typename T, int64_t C>
 OCA_SIMD void aggregate_grad_c(const T* __restrict__ g, const int64_t* __restrict__ idx,
-                      const T* __restrict__ w, int64_t nq, int64_t ns, int64_t h, int64_t k,
-                      int64_t c_rt, T* __restrict__ out) {
+                               const T* __restrict__ w, int64_t nq, int64_t ns, int64_t h,
+                               int64_t k, int64_t c_rt, T* __restrict__ out) {
   const int64_t c = C > 0 ? C : c_rt;
   std::memset(out, 0, sizeof(T) * ns * c);
   for (int64_t n = 0; n < nq; ++n) {
@@ -315,7 +316,8 @@ void active_count(const T* f, const int64_t* idx, int64_t nq, int64_t ns, int64_
 }
 
 template <typename T>
-OCA_SIMD void scatter_rows(const T* g, const int64_t* rows, int64_t nq, int64_t ns, int64_t c, T* out) {
+OCA_SIMD void scatter_rows(const T* g, const int64_t* rows, int64_t nq, int64_t ns, int64_t c,
+                           T* out) {
   std::memset(out, 0, sizeof(T) * (ns + 1) * c);
   for (int64_t n = 0; n < nq; ++n)
     for (int64_t cc = 0; cc < c; ++cc) out[rows[n * c + cc] * c + cc] += g[n * c + cc];
@@ -495,6 +497,19 @@ OCA_SIMD void group_norm_grad(const T* __restrict__ dy, const T* __restrict__ x,
       dx[i * c + cc] = dy[i * c + cc] * pp[cc] + x[i * c + cc] * qq[cc] + rr[cc];
 }
 
+// The Python side: each function parses (dtype flag, addresses, sizes), releases the GIL and
+// runs its kernel for float (dbl = 0) or double (dbl = 1).
+template <typename Body>
+PyObject* run(int dbl, Body body) {
+  Py_BEGIN_ALLOW_THREADS
+  if (dbl)
+    body(double{});
+  else
+    body(float{});
+  Py_END_ALLOW_THREADS
+  Py_RETURN_NONE;
+}
+
 PyObject* py_group_norm(PyObject*, PyObject* args) {
   ull x, gamma, beta, y, mean, rstd;
   long long n, c, g;
@@ -503,15 +518,10 @@ PyObject* py_group_norm(PyObject*, PyObject* args) {
   if (!PyArg_ParseTuple(args, "pKKKLLLdKKK", &dbl, &x, &gamma, &beta, &n, &c, &g, &eps, &y,
                         &mean, &rstd))
     return nullptr;
-  Py_BEGIN_ALLOW_THREADS
-  if (dbl)
-    group_norm(P<double>(x), P<double>(gamma), P<double>(beta), n, c, g, eps, P<double>(y),
-               P<double>(mean), P<double>(rstd));
-  else
-    group_norm(P<float>(x), P<float>(gamma), P<float>(beta), n, c, g, eps, P<float>(y),
-               P<float>(mean), P<float>(rstd));
-  Py_END_ALLOW_THREADS
-  Py_RETURN_NONE;
+  return run(dbl, [&](auto t) {
+    using T = decltype(t);
+    group_norm(P<T>(x), P<T>(gamma), P<T>(beta), n, c, g, eps, P<T>(y), P<T>(mean), P<T>(rstd));
+  });
 }
 
 PyObject* py_group_norm_grad(PyObject*, PyObject* args) {
@@ -521,15 +531,11 @@ PyObject* py_group_norm_grad(PyObject*, PyObject* args) {
   if (!PyArg_ParseTuple(args, "pKKKKKLLLKKK", &dbl, &dy, &x, &gamma, &mean, &rstd, &n, &c, &g,
                         &dx, &dgamma, &dbeta))
     return nullptr;
-  Py_BEGIN_ALLOW_THREADS
-  if (dbl)
-    group_norm_grad(P<double>(dy), P<double>(x), P<double>(gamma), P<double>(mean),
-                    P<double>(rstd), n, c, g, P<double>(dx), P<double>(dgamma), P<double>(dbeta));
-  else
-    group_norm_grad(P<float>(dy), P<float>(x), P<float>(gamma), P<float>(mean), P<float>(rstd), n,
-                    c, g, P<float>(dx), P<float>(dgamma), P<float>(dbeta));
-  Py_END_ALLOW_THREADS
-  Py_RETURN_NONE;
+  return run(dbl, [&](auto t) {
+    using T = decltype(t);
+    group_norm_grad(P<T>(dy), P<T>(x), P<T>(gamma), P<T>(mean), P<T>(rstd), n, c, g, P<T>(dx),
+                    P<T>(dgamma), P<T>(dbeta));
+  });
 }
 
 PyObject* py_influence(PyObject*, PyObject* args) {
@@ -540,15 +546,10 @@ PyObject* py_influence(PyObject*, PyObject* args) {
   if (!PyArg_ParseTuple(args, "pKKKKLLLLdK", &dbl, &q, &s, &idx, &kp, &nq, &ns, &h, &k, &sigma,
                         &out))
     return nullptr;
-  Py_BEGIN_ALLOW_THREADS
-  if (dbl)
-    influence(P<double>(q), P<double>(s), P<int64_t>(idx),
-                                            P<double>(kp), nq, ns, h, k, sigma, P<double>(out));
-  else
-    influence(P<float>(q), P<float>(s), P<int64_t>(idx), P<float>(kp), nq, ns, h, k, sigma,
-                 P<float>(out));
-  Py_END_ALLOW_THREADS
-  Py_RETURN_NONE;
+  return run(dbl, [&](auto t) {
+    using T = decltype(t);
+    influence(P<T>(q), P<T>(s), P<int64_t>(idx), P<T>(kp), nq, ns, h, k, sigma, P<T>(out));
+  });
 }
 
 PyObject* py_aggregate(PyObject*, PyObject* args) {
@@ -558,20 +559,13 @@ PyObject* py_aggregate(PyObject*, PyObject* args) {
   if (!PyArg_ParseTuple(args, "ppKKKLLLLLK", &dbl, &grad, &f, &idx, &w, &nq, &ns, &h, &k, &c,
                         &out))
     return nullptr;
-  Py_BEGIN_ALLOW_THREADS
-  if (grad) {
-    if (dbl)
-      aggregate_grad(P<double>(f), P<int64_t>(idx), P<double>(w), nq, ns, h, k, c, P<double>(out));
+  return run(dbl, [&](auto t) {
+    using T = decltype(t);
+    if (grad)  // f is then the (Q, K, C) gradient, out the (S, C) one
+      aggregate_grad(P<T>(f), P<int64_t>(idx), P<T>(w), nq, ns, h, k, c, P<T>(out));
     else
-      aggregate_grad(P<float>(f), P<int64_t>(idx), P<float>(w), nq, ns, h, k, c, P<float>(out));
-  } else {
-    if (dbl)
-      aggregate(P<double>(f), P<int64_t>(idx), P<double>(w), nq, ns, h, k, c, P<double>(out));
-    else
-      aggregate(P<float>(f), P<int64_t>(idx), P<float>(w), nq, ns, h, k, c, P<float>(out));
-  }
-  Py_END_ALLOW_THREADS
-  Py_RETURN_NONE;
+      aggregate(P<T>(f), P<int64_t>(idx), P<T>(w), nq, ns, h, k, c, P<T>(out));
+  });
 }
 
 PyObject* py_max_pool(PyObject*, PyObject* args) {
@@ -580,27 +574,22 @@ PyObject* py_max_pool(PyObject*, PyObject* args) {
   int dbl;
   if (!PyArg_ParseTuple(args, "pKKLLLLKK", &dbl, &f, &idx, &nq, &ns, &h, &c, &out, &rows))
     return nullptr;
-  Py_BEGIN_ALLOW_THREADS
-  if (dbl)
-      max_pool(P<double>(f), P<int64_t>(idx), nq, ns, h, c, P<double>(out), P<int64_t>(rows));
-  else
-    max_pool(P<float>(f), P<int64_t>(idx), nq, ns, h, c, P<float>(out), P<int64_t>(rows));
-  Py_END_ALLOW_THREADS
-  Py_RETURN_NONE;
+  return run(dbl, [&](auto t) {
+    using T = decltype(t);
+    max_pool(P<T>(f), P<int64_t>(idx), nq, ns, h, c, P<T>(out), P<int64_t>(rows));
+  });
 }
 
 PyObject* py_active_count(PyObject*, PyObject* args) {
   ull f, idx, count;
   long long nq, ns, h, c;
   int dbl;
-  if (!PyArg_ParseTuple(args, "pKKLLLLK", &dbl, &f, &idx, &nq, &ns, &h, &c, &count)) return nullptr;
-  Py_BEGIN_ALLOW_THREADS
-  if (dbl)
-    active_count(P<double>(f), P<int64_t>(idx), nq, ns, h, c, P<double>(count));
-  else
-    active_count(P<float>(f), P<int64_t>(idx), nq, ns, h, c, P<float>(count));
-  Py_END_ALLOW_THREADS
-  Py_RETURN_NONE;
+  if (!PyArg_ParseTuple(args, "pKKLLLLK", &dbl, &f, &idx, &nq, &ns, &h, &c, &count))
+    return nullptr;
+  return run(dbl, [&](auto t) {
+    using T = decltype(t);
+    active_count(P<T>(f), P<int64_t>(idx), nq, ns, h, c, P<T>(count));
+  });
 }
 
 PyObject* py_scatter_rows(PyObject*, PyObject* args) {
@@ -608,13 +597,10 @@ PyObject* py_scatter_rows(PyObject*, PyObject* args) {
   long long nq, ns, c;
   int dbl;
   if (!PyArg_ParseTuple(args, "pKKLLLK", &dbl, &g, &rows, &nq, &ns, &c, &out)) return nullptr;
-  Py_BEGIN_ALLOW_THREADS
-  if (dbl)
-      scatter_rows(P<double>(g), P<int64_t>(rows), nq, ns, c, P<double>(out));
-  else
-    scatter_rows(P<float>(g), P<int64_t>(rows), nq, ns, c, P<float>(out));
-  Py_END_ALLOW_THREADS
-  Py_RETURN_NONE;
+  return run(dbl, [&](auto t) {
+    using T = decltype(t);
+    scatter_rows(P<T>(g), P<int64_t>(rows), nq, ns, c, P<T>(out));
+  });
 }
 
 PyObject* py_interpolate(PyObject*, PyObject* args) {
@@ -625,15 +611,11 @@ PyObject* py_interpolate(PyObject*, PyObject* args) {
   if (!PyArg_ParseTuple(args, "pKKKKLLLLdKK", &dbl, &f, &q, &s, &idx, &nq, &ns, &h, &c, &eps,
                         &out, &w))
     return nullptr;
-  Py_BEGIN_ALLOW_THREADS
-  if (dbl)
-      interpolate(P<double>(f), P<double>(q), P<double>(s), P<int64_t>(idx), nq, ns, h, c, eps,
-                  P<double>(out), P<double>(w));
-  else
-    interpolate(P<float>(f), P<float>(q), P<float>(s), P<int64_t>(idx), nq, ns, h, c, eps,
-                   P<float>(out), P<float>(w));
-  Py_END_ALLOW_THREADS
-  Py_RETURN_NONE;
+  return run(dbl, [&](auto t) {
+    using T = decltype(t);
+    interpolate(P<T>(f), P<T>(q), P<T>(s), P<int64_t>(idx), nq, ns, h, c, eps, P<T>(out),
+                P<T>(w));
+  });
 }
 
 PyObject* py_interpolate_grad(PyObject*, PyObject* args) {
@@ -642,13 +624,10 @@ PyObject* py_interpolate_grad(PyObject*, PyObject* args) {
   int dbl;
   if (!PyArg_ParseTuple(args, "pKKKLLLLK", &dbl, &g, &idx, &w, &nq, &ns, &h, &c, &out))
     return nullptr;
-  Py_BEGIN_ALLOW_THREADS
-  if (dbl)
-      interpolate_grad(P<double>(g), P<int64_t>(idx), P<double>(w), nq, ns, h, c, P<double>(out));
-  else
-    interpolate_grad(P<float>(g), P<int64_t>(idx), P<float>(w), nq, ns, h, c, P<float>(out));
-  Py_END_ALLOW_THREADS
-  Py_RETURN_NONE;
+  return run(dbl, [&](auto t) {
+    using T = decltype(t);
+    interpolate_grad(P<T>(g), P<int64_t>(idx), P<T>(w), nq, ns, h, c, P<T>(out));
+  });
 }
 
 PyMethodDef methods[] = {

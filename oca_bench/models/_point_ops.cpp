@@ -44,7 +44,23 @@
 
 namespace {
 
-constexpr int64_t kMaxKernel = 64;  // kernel points per layer (point_ops.py checks)
+// the stack buffers' sizes; point_ops.py sends larger inputs the torch way (MAX_KERNEL_POINTS,
+// MAX_NEIGHBORS)
+constexpr int64_t kMaxKernel = 64;      // kernel points per layer
+constexpr int64_t kMaxNeighbors = 256;  // neighbours per query
+
+// body(std::integral_constant<int64_t, C>{}) for the channel widths compiled apart (the model's:
+// 8, 16, 32, 64), C = 0 (the generic loops) for any other
+template <typename Body>
+void by_width(int64_t c, Body body) {
+  switch (c) {
+    case 8: return body(std::integral_constant<int64_t, 8>{});
+    case 16: return body(std::integral_constant<int64_t, 16>{});
+    case 32: return body(std::integral_constant<int64_t, 32>{});
+    case 64: return body(std::integral_constant<int64_t, 64>{});
+    default: return body(std::integral_constant<int64_t, 0>{});
+  }
+}
 
 template <typename T>
 OCA_SIMD void influence(const T* q, const T* s, const int64_t* idx, const T* kp, int64_t nq,
@@ -118,7 +134,6 @@ OCA_SIMD void aggregate_c(const T* __restrict__ f, const int64_t* __restrict__ i
                           const T* __restrict__ w_all, int64_t nq, int64_t ns, int64_t h, int64_t k,
                           int64_t c_rt, T* __restrict__ out_all) {
   const int64_t c = C > 0 ? C : c_rt;
-  constexpr int64_t kMaxNeighbors = 256;
   const T* rows[kMaxNeighbors];
   int64_t js[kMaxNeighbors];
   for (int64_t n = 0; n < nq; ++n) {
@@ -192,14 +207,8 @@ OCA_SIMD void aggregate_grad_1(const T* __restrict__ g, const int64_t* __restric
 template <typename T>
 void aggregate(const T* f, const int64_t* idx, const T* w, int64_t nq, int64_t ns, int64_t h,
                int64_t k, int64_t c, T* out) {
-  switch (c) {
-    case 1: return aggregate_1(f, idx, w, nq, ns, h, k, out);
-    case 8: return aggregate_c<T, 8>(f, idx, w, nq, ns, h, k, c, out);
-    case 16: return aggregate_c<T, 16>(f, idx, w, nq, ns, h, k, c, out);
-    case 32: return aggregate_c<T, 32>(f, idx, w, nq, ns, h, k, c, out);
-    case 64: return aggregate_c<T, 64>(f, idx, w, nq, ns, h, k, c, out);
-    default: return aggregate_c<T, 0>(f, idx, w, nq, ns, h, k, c, out);
-  }
+  if (c == 1) return aggregate_1(f, idx, w, nq, ns, h, k, out);
+  by_width(c, [&](auto width) { aggregate_c<T, width()>(f, idx, w, nq, ns, h, k, c, out); });
 }
 
 // out[idx[h]] += sum_k w[h, k] g[k] for one query's neighbours (g: its (K, C) gradient)
@@ -253,14 +262,8 @@ OCA_SIMD void aggregate_grad_c(const T* __restrict__ g, const int64_t* __restric
 template <typename T>
 void aggregate_grad(const T* g, const int64_t* idx, const T* w, int64_t nq, int64_t ns, int64_t h,
                     int64_t k, int64_t c, T* out) {
-  switch (c) {
-    case 1: return aggregate_grad_1(g, idx, w, nq, ns, h, k, out);
-    case 8: return aggregate_grad_c<T, 8>(g, idx, w, nq, ns, h, k, c, out);
-    case 16: return aggregate_grad_c<T, 16>(g, idx, w, nq, ns, h, k, c, out);
-    case 32: return aggregate_grad_c<T, 32>(g, idx, w, nq, ns, h, k, c, out);
-    case 64: return aggregate_grad_c<T, 64>(g, idx, w, nq, ns, h, k, c, out);
-    default: return aggregate_grad_c<T, 0>(g, idx, w, nq, ns, h, k, c, out);
-  }
+  if (c == 1) return aggregate_grad_1(g, idx, w, nq, ns, h, k, out);
+  by_width(c, [&](auto width) { aggregate_grad_c<T, width()>(g, idx, w, nq, ns, h, k, c, out); });
 }
 
 template <typename T>
@@ -355,7 +358,6 @@ OCA_SIMD void interpolate(const T* __restrict__ f, const T* __restrict__ q,
                           const T* __restrict__ s, const int64_t* __restrict__ idx, int64_t nq,
                           int64_t ns, int64_t h, int64_t c, double eps, T* __restrict__ out,
                           T* __restrict__ w) {
-  constexpr int64_t kMaxNeighbors = 256;
   const T* rows[kMaxNeighbors];
   T wts[kMaxNeighbors];
   for (int64_t n = 0; n < nq; ++n) {

@@ -77,13 +77,18 @@ def source_files(root: Path = PACKAGE_ROOT) -> list[tuple[str, Path]]:
 def point_ops_backend() -> str:
     """``"compiled"`` where the point backbone's kernels are built and not turned off
     (``OCA_BENCH_POINT_OPS=torch``), else ``"torch"``: what ``models.point_ops.compiled()`` says,
-    found without importing torch."""
-    import importlib.util
+    by the same import of the extension (it loads no torch), so a built file that does not load
+    counts as the torch form it falls back to."""
+    import importlib
     import os
 
     if os.environ.get("OCA_BENCH_POINT_OPS", "") == "torch":
         return "torch"
-    return "compiled" if importlib.util.find_spec("oca_bench.models._point_ops") else "torch"
+    try:
+        importlib.import_module("oca_bench.models._point_ops")
+    except ImportError:
+        return "torch"
+    return "compiled"
 
 
 def library_versions() -> dict[str, str]:

@@ -3,6 +3,8 @@ formulations and literal loops, forward and backward, float32 and float64."""
 
 from __future__ import annotations
 
+import sys
+
 import pytest
 import torch
 
@@ -194,3 +196,7 @@ def test_the_code_identity_names_the_form_that_runs(monkeypatch):
     assert libs["point_ops"] == "torch"
     other = {**libs, "point_ops": "compiled"}
     assert ci.digests(libraries=libs) != ci.digests(libraries=other)
+    # a built extension that does not load is the torch form point_ops falls back to
+    monkeypatch.delenv("OCA_BENCH_POINT_OPS")
+    monkeypatch.setitem(sys.modules, "oca_bench.models._point_ops", None)  # import fails
+    assert ci.library_versions()["point_ops"] == "torch"

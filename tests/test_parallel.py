@@ -123,3 +123,20 @@ def test_summary_line_states_cells_seeds_work_and_time():
         "zero_shot: 36 cells (12 x 3 seed(s)); 30 stages trained, 0 reused; "
         "36 evaluations computed, 0 reused; 2 process(es); 12 min 5 s"
     )
+
+
+def test_pick_starts_no_group_that_would_wait_on_a_running_groups_stage():
+    """A free worker takes the first group whose chain shares no unfinished stage with a
+    running group's chain; where every group would wait, the first (it waits on the lock)."""
+    from oca_bench.run.parallel import pick
+
+    needs = [["p0", "r0"], ["p0", "o0"], ["p1", "r1"], ["q0", "x"]]
+    done: set[str] = set()
+    # group 0 trains p0: group 1 would wait on it, group 2 needs nothing running
+    assert pick([1, 2, 3], needs, [0], done.__contains__) == 2
+    assert pick([1, 3], needs, [0, 2], done.__contains__) == 3
+    done.add("p0")  # p0 trained: group 1 needs only its own stage now
+    assert pick([1, 3], needs, [0], done.__contains__) == 1
+    done.discard("p0")
+    assert pick([1], needs, [0], done.__contains__) == 1  # nothing else left: the first
+    assert pick([2, 1], needs, [], done.__contains__) == 2  # nothing running: the order

@@ -250,6 +250,8 @@ class Experiment:
             parent,
             min(processes, len(groups)),
             int(self.cfg.trainer.get("num_threads") or 1),
+            needs=[[s.key for s in self.plan.chain(g[0]).chain()] for g in order],
+            done=runner.cache.done,
         )
         for k in parallel.COUNTS:
             getattr(runner, k).extend(counts[k])

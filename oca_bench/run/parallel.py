@@ -11,8 +11,15 @@ parent run in the same MLflow store. What changes with ``processes``: the wall t
 torch thread count stages train with (recorded as each train run's ``env/torch_threads``;
 stage keys do not hold it, evaluation keys hold the weights' SHA-256), nothing else.
 
-``run_groups(experiment, cfg, invocation, groups, parent, processes, threads) -> (results,
-counts)`` (``experiment``: the class each worker builds, ``Experiment``):
+Groups start one at a time as workers free up (:func:`pick`): a group whose chain holds a stage
+that a running group's chain is still to train waits while any other can start, so that no
+worker sits on another's stage lock while work is left that needs no lock (the order decides
+which process trains what, never a key or a number).
+
+``run_groups(experiment, cfg, invocation, groups, parent, processes, threads, needs, done) ->
+(results, counts)`` (``experiment``: the class each worker builds, ``Experiment``; ``needs``:
+per group, the stage keys of its chain; ``done(key)``: whether that stage's checkpoint is
+there):
 ``results`` as :meth:`Evaluator.run_cells` (cell name -> run_cell's dict), ``counts`` the
 workers' stage bookkeeping merged ("trained", "reused", "quarantined", "missing",
 "across_code", "eval_across_code"). Interrupted (Ctrl-C, SIGTERM), the workers get SIGTERM and
@@ -84,6 +91,18 @@ def interleave(groups: list[list], seed_of) -> list[list]:
     return out
 
 
+def pick(pending: list[int], needs: list[list[str]], running: list[int], done) -> int:
+    """The group of ``pending`` (indices into ``needs``, in their order) to start next: the
+    first whose chain holds no stage that is not ``done`` and is in the chain of a ``running``
+    group (which trains it, or waits for it); where every pending group holds one, the first
+    (it waits on that stage's lock, then reuses it)."""
+    busy = {k for i in running for k in needs[i] if not done(k)}
+    for i in pending:
+        if busy.isdisjoint(needs[i]):
+            return i
+    return pending[0]
+
+
 def run_groups(
     experiment: type,
     cfg: dict,
@@ -92,6 +111,8 @@ def run_groups(
     parent: str,
     processes: int,
     threads: int,
+    needs: list[list[str]] | None = None,
+    done=None,
 ) -> tuple[dict, dict]:
     from tqdm.auto import tqdm
 
@@ -104,15 +125,29 @@ def run_groups(
         initializer=_start,
         initargs=(experiment, cfg, invocation, parent, threads),
     )
-    futures = {pool.submit(_run, g): g for g in groups}
+    needs = needs if needs is not None else [[] for _ in groups]
+    done = done if done is not None else (lambda key: False)
+    pending, running = list(range(len(groups))), {}
+
+    def start() -> None:
+        while pending and len(running) < processes:
+            i = pick(pending, needs, list(running.values()), done)
+            pending.remove(i)
+            running[pool.submit(_run, groups[i])] = i
+
     bar = tqdm(total=sum(len(g) for g in groups), desc="cells", unit="cell", disable=None)
     try:
-        for fut in cf.as_completed(futures):
-            res, c = fut.result()
-            results.update(res)
-            for k, v in c.items():
-                counts[k].extend(v)
-            bar.update(len(res))
+        start()
+        while running:
+            finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+            for fut in finished:
+                del running[fut]
+                res, c = fut.result()
+                results.update(res)
+                for k, v in c.items():
+                    counts[k].extend(v)
+                bar.update(len(res))
+            start()
     except BaseException:
         for p in list((getattr(pool, "_processes", None) or {}).values()):
             if p.is_alive():
@@ -126,4 +161,4 @@ def run_groups(
     return {n: results[n] for n in order}, counts
 
 
-__all__ = ["interleave", "run_groups"]
+__all__ = ["interleave", "pick", "run_groups"]

@@ -94,7 +94,7 @@ def test_eval_loader_is_the_plain_loader_and_served_the_second_time(smoke_roles)
     second = list(roles.eval_loader(*args))
     assert roles.batch_cache.made == made + len(plain)  # nothing collated again
     for p, a, b in zip(plain, first, second, strict=True):
-        assert p.keys() == a.keys() and b is a
+        assert a.keys() == {*p.keys(), "memo"} and b is a  # memo: the model's (below)
         for k, v in p.items():
             if isinstance(v, list):
                 assert all(torch.equal(x, y) for x, y in zip(v, a[k], strict=True)), k
@@ -151,8 +151,45 @@ def test_records_are_the_same_with_and_without_the_cache(smoke_roles):
     plain = records(roles.loader(*args[:3], False, args[3]))
     first = records(roles.eval_loader(*args))
     served = roles.batch_cache.served
+    memos = [b["memo"] for b in roles.eval_loader(*args)]
+    assert all(m.hits == 0 for m in memos)
     second = records(roles.eval_loader(*args))
-    assert roles.batch_cache.served == served + 4
+    assert roles.batch_cache.served == served + 8
+    # the second pass took the node partition and GT node pairs the first kept in each memo
+    assert all(m.hits == 1 for m in memos)
     recs = json.loads(plain)
     assert len(recs) == 4 and all(r["n_corr"] > 10 for r in recs)
     assert plain == first == second
+
+
+def test_the_memo_gives_what_the_pair_gives_and_only_for_the_same_settings(smoke_roles):
+    """A batch's memo serves the node partition and GT node pairs its first encoding derived
+    (the same tensors, equal to a memo-less encoding's) and nothing to a skeleton with other
+    sizes or radii, which derives and keeps its own."""
+    from oca_bench.bench import scale_config
+    from oca_bench.bench.model import _module
+
+    roles, _ = smoke_roles
+    from oca_bench.models.skeleton_nodes import PairMemo
+
+    served = next(iter(roles.eval_loader(*_eval_args(roles))))
+    assert isinstance(served["memo"], PairMemo)
+    bare = {k: v for k, v in served.items() if k != "memo"}
+    batch = {**bare, "memo": PairMemo()}  # one no other test has filled
+    model = _module(scale_config("smoke")).model.eval()
+    keys = ("img_patches", "pcd_patch_idx", "pcd_node_mask", "gt_node_img", "gt_node_pcd")
+    with torch.no_grad():
+        want = model.encode(bare, compute_gt=True)
+        first = model.encode(batch, compute_gt=True)
+        again = model.encode(batch, compute_gt=True)
+        assert batch["memo"].hits == 1
+        for k in keys:
+            assert again[k] is first[k], k
+            a, b = (want[k], again[k]) if k != "img_patches" else (want[k][0], again[k][0])
+            assert torch.equal(a, b), k
+        model.gt_radius_3d *= 2  # other radii: derived again, kept apart
+        wider = model.encode(batch, compute_gt=True)
+        assert batch["memo"].hits == 1 and wider["gt_node_img"] is not first["gt_node_img"]
+        assert len(wider["gt_node_img"]) >= len(first["gt_node_img"])
+        model.encode(batch, compute_gt=False)  # no GT: a key of its own too
+        assert batch["memo"].hits == 1

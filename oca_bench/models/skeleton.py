@@ -46,7 +46,7 @@ from oca_bench.models.losses import MatrLoss
 from oca_bench.models.matching import coarse_mutual_topk, fine_matching
 from oca_bench.models.patches import image_patches
 from oca_bench.models.point_backbone import PointBackbone
-from oca_bench.models.skeleton_nodes import apply_oca, gt_nodes, node_partition
+from oca_bench.models.skeleton_nodes import PairMemo, apply_oca, gt_nodes, node_partition
 from oca_bench.models.transformer import FusionTransformer
 
 LUMINANCE = (0.2125, 0.7154, 0.0721)  # skimage rgb2gray, as 2D3D-MATR's loader
@@ -228,16 +228,49 @@ class I2PSkeleton(nn.Module):
         out.update(self.pyramid(fused["img_tokens"], (gh, gw)))
         out["pcd_feats_c"] = fused["pcd_tokens"]
 
-        out["img_patches"] = image_patches(
-            (H, W), (gh, gw), self.num_levels, self.patch_stride, points.device
-        )
-        out.update(
-            node_partition(out, batch.get("depth_m"), self.points_per_patch, self.min_node_size)
-        )
-        if compute_gt:
-            out.update(gt_nodes(out, batch, self.gt_radius_3d, self.gt_radius_2d))
-
+        out.update(self.pair_nodes(out, batch, compute_gt))
         return self._hook("coarse_features")(out)
+
+    def pair_nodes(self, out: dict, batch: dict, compute_gt: bool) -> dict:
+        """The image patches, node partition and (``compute_gt``) GT node pairs of ``out``'s
+        pair: functions of the pair and of this skeleton's sizes and radii, not of the
+        weights. Kept in the batch's ``memo`` (:class:`~oca_bench.models.skeleton_nodes.
+        PairMemo`, where it has one) under those settings and reused from there."""
+        memo = batch.get("memo")
+        if not isinstance(memo, PairMemo):
+            return self._pair_nodes(out, batch, compute_gt)
+        key = (
+            tuple(out["image"].shape[-2:]),
+            self.coarse_grid,
+            self.num_levels,
+            self.patch_stride,
+            self.points_per_patch,
+            self.min_node_size,
+            (self.gt_radius_3d, self.gt_radius_2d) if compute_gt else None,
+            batch.get("depth_m") is not None,
+            str(out["points_f"].device),
+        )
+        kept = memo.get(key)
+        if kept is None:
+            # plain tensors even in a test loop's inference mode: a later pass may run
+            # without it (trainer.inference_mode=false)
+            with torch.inference_mode(False):
+                kept = self._pair_nodes(out, batch, compute_gt)
+            memo.put(key, kept)
+        return kept
+
+    def _pair_nodes(self, out: dict, batch: dict, compute_gt: bool) -> dict:
+        points, depth = out["points_f"], batch.get("depth_m")
+        H, W = out["image"].shape[-2:]
+        got = {
+            "img_patches": image_patches(
+                (H, W), self.coarse_grid, self.num_levels, self.patch_stride, points.device
+            )
+        }
+        got.update(node_partition({**out, **got}, depth, self.points_per_patch, self.min_node_size))
+        if compute_gt:
+            got.update(gt_nodes({**out, **got}, batch, self.gt_radius_3d, self.gt_radius_2d))
+        return got
 
     def head(self, out: dict, match: bool, oca: nn.Module | None | str = "own") -> dict:
         """From the OCA slot on: OCA (the skeleton's own layer, or ``oca``: another

@@ -16,6 +16,35 @@ from oca_bench.models.patches import (
 )
 
 
+class PairMemo:
+    """What the skeleton derives from one pair alone, kept for the later passes over that
+    pair: :meth:`I2PSkeleton.encode <oca_bench.models.skeleton.I2PSkeleton.encode>` stores its
+    image patches, node partition and GT node pairs here under the sizes and radii that made
+    them (never anything the weights decide), and a later encoding with the same settings
+    reuses them. The evaluation batch cache (``oca_bench.run.batch_cache``) puts one into each
+    batch it keeps; a batch without one (training, a plain loader) derives them every time.
+
+    A plain object, neither a mapping nor a sequence nor a dataclass, and without ``to``:
+    Lightning's batch transfer passes it on as it is instead of copying it, so what one pass
+    stores the next one finds."""
+
+    def __init__(self):
+        self._kept: dict[tuple, dict] = {}
+        self.hits = 0  # lookups served, for tests
+
+    def get(self, key: tuple) -> dict | None:
+        got = self._kept.get(key)
+        if got is not None:
+            self.hits += 1
+        return got
+
+    def put(self, key: tuple, value: dict) -> None:
+        self._kept[key] = value
+
+    def __repr__(self) -> str:
+        return f"PairMemo({len(self._kept)} kept, {self.hits} hits)"
+
+
 def node_partition(
     out: dict,
     depth_m: torch.Tensor | None,

@@ -14,8 +14,11 @@ keys are dropped first to make room; a batch that does not fit is made again eac
 eval_loader` hashes the role's data identity, split protocol, split, pair cap, data seed, the
 collate's settings and the data code's identity, so a changed setting never meets a stale
 batch. Served batches are the very dicts stored: their consumers (Lightning's test loop, the
-model, ``lit_eval``) read them and never write (tests/test_batch_cache.py checks the records
-of cached passes against uncached ones).
+model, ``lit_eval``) read them and never write, except into the ``memo``
+(:class:`~oca_bench.models.skeleton_nodes.PairMemo`) each kept batch carries, where the model
+keeps the node partition and GT node pairs it derived from the pair (not from the weights:
+~20 ms a scale=cpu pair; a few hundred KB, not counted in ``max_bytes``).
+tests/test_batch_cache.py checks the records of cached passes against uncached ones.
 
 Loaded in the DataLoader's worker processes (``num_workers`` > 0), batches are stored in the
 worker's copy and lost with it: the cache then saves nothing and changes nothing.
@@ -25,6 +28,8 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Callable
+
+from oca_bench.models.skeleton_nodes import PairMemo
 
 DEFAULT_MAX_BYTES = 3 << 29  # 1.5 GiB: scale=cpu's 240 test pairs (~3.3 MB each) fit
 
@@ -109,6 +114,9 @@ class CachedBatches:
             # be served where that mode is off (trainer.inference_mode=false)
             with torch.inference_mode(False):
                 batch = self.collate([self.base[index]])
+            # where the model keeps what it derives from the pair alone (node partition, GT
+            # node pairs) for the later passes over this batch
+            batch["memo"] = PairMemo()
             self.cache.made += 1
             self.cache.put(self.key, index, batch)
         return batch

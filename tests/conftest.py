@@ -164,7 +164,8 @@ def ablation_sweep(tmp_path_factory):
     from e2e_utils import cli_inproc
 
     out = tmp_path_factory.mktemp("ablation_sweep")
-    args = ["+experiment=ablation", "-m", "oca.T=1,2"]  # no tables given: the swept T's
+    # no tables given: the swept T's; with their plots (tests/test_experiment.py reads one)
+    args = ["+experiment=ablation", "-m", "oca.T=1,2", "tracking.table_plots=true"]
     r = cli_inproc(args, out)
     assert r.returncode == 0, r.stderr[-3000:]
     return out, r

@@ -23,9 +23,10 @@ from oca_bench import CONF_DIR, REPO_ROOT
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
 FAST = ["scale=smoke", "trainer.enable_progress_bar=false"]
 # Put before a fast run's own overrides (so a test that checks plots passes
-# tracking.overlay_pairs=N after it): no correspondence overlays and so no attention plots,
-# about a quarter of a smoke experiment's time; nothing a key or a number depends on
-NO_OVERLAYS = ["tracking.overlay_pairs=0"]
+# tracking.overlay_pairs=N or tracking.table_plots=true after it): no correspondence overlays
+# and so no attention plots, about a quarter of a smoke experiment's time, and no table plots
+# (~1 s a run); nothing a key or a number depends on
+NO_OVERLAYS = ["tracking.overlay_pairs=0", "tracking.table_plots=false"]
 
 
 def _fast_run(overrides) -> list:

@@ -26,7 +26,7 @@ from hydra.core.global_hydra import GlobalHydra
 from oca_bench import CONF_DIR, REPO_ROOT
 from oca_bench.run.experiment import run_experiment
 
-ONE_OVERLAY = ["tracking.overlay_pairs=1"]
+ONE_OVERLAY = ["tracking.overlay_pairs=1", "tracking.table_plots=true"]
 
 
 @pytest.fixture(scope="module")
@@ -117,8 +117,15 @@ def test_rerun_reuses_everything_and_tables_cli_rebuilds(zero_shot):
     again = run_experiment(compose_cfg(["+experiment=zero_shot", f"paths.outputs={out}", *FAST]))
     assert again["stages_trained"] == []
     assert all(r["status"] == "reused" for r in again["cells"].values())
-    _, evals = runs_of(out, "zero_shot", "eval")
+    client, evals = runs_of(out, "zero_shot", "eval")
     assert len(evals) == 12  # nothing duplicated
+    # the first parent drew the tables' plots (tracking.table_plots=true); this rerun has the
+    # tables without them (FAST: tracking.table_plots=false)
+    plots = {a.path for a in client.list_artifacts(first["parent_run_id"], "plots")}
+    assert {"plots/zero_shot_summary.png", "plots/zero_shot_gains.png"} <= plots, plots
+    assert client.list_artifacts(again["parent_run_id"], "plots") == []
+    tabs = {a.path for a in client.list_artifacts(again["parent_run_id"], "tables")}
+    assert "tables/zero_shot.md" in tabs, tabs
     tables = ["--experiment", "zero_shot", "--outputs", str(out)]
     r = cli_inproc(tables, None, module="oca_bench.tables", fast=False)
     assert r.returncode == 0, r.stderr

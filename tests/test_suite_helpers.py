@@ -107,10 +107,14 @@ def test_fast_runs_draw_no_overlays_unless_asked():
     checks plots asks for them after FAST, and that wins; other configs are as composed."""
     from e2e_utils import FAST, compose_cfg
 
-    assert compose_cfg(["+experiment=zero_shot", *FAST]).tracking.overlay_pairs == 0
-    asked = compose_cfg(["+experiment=zero_shot", *FAST, "tracking.overlay_pairs=2"])
-    assert asked.tracking.overlay_pairs == 2
-    assert compose_cfg(["+experiment=failure_textureless"]).tracking.overlay_pairs == 4
+    fast = compose_cfg(["+experiment=zero_shot", *FAST]).tracking
+    assert fast.overlay_pairs == 0 and fast.table_plots is False
+    asked = compose_cfg(
+        ["+experiment=zero_shot", *FAST, "tracking.overlay_pairs=2", "tracking.table_plots=true"]
+    )
+    assert asked.tracking.overlay_pairs == 2 and asked.tracking.table_plots is True
+    plain = compose_cfg(["+experiment=failure_textureless"]).tracking
+    assert plain.overlay_pairs == 4 and plain.table_plots is True
 
 
 def test_blank_store_copies_a_migrated_empty_store_once_and_never_over_one(tmp_path):

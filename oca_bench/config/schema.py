@@ -636,6 +636,7 @@ class TrackingModel(Open):
     # the printed tables' extras (oca_bench.report.render.TABLE_METRICS, kept equal by a test)
     table_metrics: Items(choice(("IR", "RR", "FMR", "PIR", "RRE", "RTE", "time_s"))) = []
     table_p_values: bool = False
+    table_plots: bool = True
 
 
 OwnFolder = Annotated[str, problem(_own_folder)]

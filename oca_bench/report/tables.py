@@ -961,6 +961,7 @@ def regenerate(
     metrics=(),
     p_values: bool = False,
     consoles: list[str] | None = None,
+    plots: bool = True,
 ) -> str:
     """Build every table from the per-pair records of the parent's evaluation runs, log it on
     the parent run (``tables/<name>.md|.csv|.tex|.json``, ``tables/<name>_pairs.csv``, plots,
@@ -969,7 +970,8 @@ def regenerate(
     ``table_names`` and a table of its own for the cells of each protocol, source and target
     none of them holds (:func:`oca_bench.report.derived.resolve_tables`); a listed table
     holding none of the run's cells is left out with a note. ``consoles``: where given, each
-    table's console form is appended to it, then the notes (:func:`build_tables`)."""
+    table's console form is appended to it, then the notes (:func:`build_tables`).
+    ``plots``: the plots too (:func:`build_tables`)."""
     runs = cell_runs(tracker, parent_run_id)
     names, specs, notes = derived.resolve_tables(list(table_names), runs)
     with paper_mod.extra_tables(specs), tempfile.TemporaryDirectory() as tmp:
@@ -979,6 +981,7 @@ def regenerate(
             names,
             tmp,
             n_boot=n_boot,
+            plots=plots,
             runs=runs,
             metrics=metrics,
             p_values=p_values,

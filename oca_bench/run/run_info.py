@@ -83,14 +83,16 @@ def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True) ->
 
 
 def table_options(cfg: DictConfig) -> dict:
-    """``publish_tables``' printed extras from the config: ``metrics`` (``tracking.
-    table_metrics``, the "Other metrics" table) and ``p_values`` (``tracking.table_p_values``);
-    none where the config has no such keys."""
+    """``publish_tables``' options from the config: the printed extras ``metrics``
+    (``tracking.table_metrics``, the "Other metrics" table) and ``p_values``
+    (``tracking.table_p_values``), and ``plots`` (``tracking.table_plots``); the defaults
+    where the config has no such keys."""
     from omegaconf import OmegaConf
 
     metrics = OmegaConf.select(cfg, "tracking.table_metrics", default=None) or []
     p_values = OmegaConf.select(cfg, "tracking.table_p_values", default=False)
-    return {"metrics": [str(m) for m in metrics], "p_values": bool(p_values)}
+    plots = OmegaConf.select(cfg, "tracking.table_plots", default=True)
+    return {"metrics": [str(m) for m in metrics], "p_values": bool(p_values), "plots": bool(plots)}
 
 
 def publish_tables(
@@ -101,6 +103,7 @@ def publish_tables(
     metrics=(),
     p_values: bool = False,
     summary=None,
+    plots: bool = True,
 ) -> str:
     """The end of a parent run, for the experiment, the sweep and the evaluate command alike:
     regenerate ``tables`` from its runs' records, print them, then :func:`finish_parent`
@@ -108,12 +111,18 @@ def publish_tables(
     ("" when none was regenerated). ``metrics`` / ``p_values``: the printed extras
     (:func:`oca_bench.report.render.to_markdown`; :func:`table_options`). ``summary``: a
     callable returning a line printed just before where to look (the command's summary with
-    its wall time, measured then)."""
+    its wall time, measured then). ``plots``: the tables' plots too."""
     from oca_bench.report.tables import regenerate  # the report layer: only when tables are built
 
     shown: list[str] = []  # the console form of each table (narrow); the markdown is logged
     text = regenerate(
-        tracker, parent, list(tables), metrics=metrics, p_values=p_values, consoles=shown
+        tracker,
+        parent,
+        list(tables),
+        metrics=metrics,
+        p_values=p_values,
+        consoles=shown,
+        plots=plots,
     )
     if text:
         print("\n".join(shown))

@@ -30,3 +30,6 @@ progress_every_s: 60
 # alone, as before. table_p_values: p columns beside the gains. Neither changes a number or key.
 table_metrics: []
 table_p_values: false
+# the tables' plots on the parent run (plots/<table>_summary.png, _gains.png, an ablation's
+# curves); false: the tables without their plots (the suite's end-to-end runs). No number or key
+table_plots: true

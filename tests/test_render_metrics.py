@@ -227,16 +227,17 @@ def test_the_experiment_prints_what_tracking_asks(tmp_path, capsys):
     config: ``tracking.table_metrics`` / ``tracking.table_p_values``; the defaults print the
     table alone."""
     cfg = compose_cfg(["+experiment=zero_shot"])
-    assert table_options(cfg) == {"metrics": [], "p_values": False}
+    assert table_options(cfg) == {"metrics": [], "p_values": False, "plots": True}
     cfg = compose_cfg(
         [
             "+experiment=zero_shot",
             "tracking.table_metrics=[RRE,RTE]",
             "tracking.table_p_values=true",
+            "tracking.table_plots=false",
         ]
     )
     opts = table_options(cfg)
-    assert opts == {"metrics": ["RRE", "RTE"], "p_values": True}
+    assert opts == {"metrics": ["RRE", "RTE"], "p_values": True, "plots": False}
     t, parent = _store(tmp_path / "out")
     capsys.readouterr()
     text = publish_tables(t, parent, ["zero_shot"], **opts)
@@ -248,6 +249,9 @@ def test_the_experiment_prints_what_tracking_asks(tmp_path, capsys):
     assert "RRE (deg) \u2193" in _rows(text, "Other metrics")["Matr+OCA"]
     desc = t.client.get_run(parent).data.tags["mlflow.note.content"]
     assert "Other metrics" in desc  # the parent's description is the printed text
+    # tracking.table_plots=false: the tables are logged, their plots are not
+    assert t.client.list_artifacts(parent, "plots") == []
+    assert "tables/zero_shot.md" in {a.path for a in t.client.list_artifacts(parent, "tables")}
 
 
 @pytest.mark.slow

@@ -325,3 +325,59 @@ def test_a_swallowed_signal_still_ends_the_run_killed(tmp_path, monkeypatch):
     assert t.client.get_run(run_id).info.status == "KILLED"
     assert t.client.get_run(run_id).data.tags[REASON] == "interrupted"
     assert t.client.get_run(done).info.status == "FINISHED"
+
+
+def test_a_second_sigterm_while_the_end_is_written_still_ends_the_run_killed(tmp_path):
+    """Interrupted, the lifecycle writes KILLED; a second SIGTERM arriving while it writes (a
+    worker pool terminating its processes) waits until the end is written, then raises, so
+    the run never stays RUNNING."""
+    import os
+    import signal
+
+    from oca_bench.util import interrupts
+
+    t = tracker(tmp_path / "out")
+    run_id = t.create_run("train z", {TAG + "kind": "train"})
+    real_end = t.end_run
+    seen = []
+
+    def end_with_a_signal(rid, status, *a, **k):
+        os.kill(os.getpid(), signal.SIGTERM)  # held: nothing is raised here
+        seen.append(status)
+        return real_end(rid, status, *a, **k)
+
+    t.end_run = end_with_a_signal
+    with interrupts.sigterm_interrupts(), pytest.raises(interrupts.Terminated):
+        with t.lifecycle(run_id):
+            raise interrupts.Terminated("received signal SIGTERM")
+    assert seen == ["KILLED"]
+    assert t.client.get_run(run_id).info.status == "KILLED"
+    interrupts._received.clear()  # a new command: no signal recorded
+    # a body that ended: the run is FINISHED first, the signal comes after
+    done = t.create_run("train w", {TAG + "kind": "train"})
+    with interrupts.sigterm_interrupts(), pytest.raises(interrupts.Terminated):
+        with t.lifecycle(done):
+            pass
+    assert t.client.get_run(done).info.status == "FINISHED"
+    interrupts._received.clear()
+
+
+def test_deferred_delivers_each_held_signal_once_to_the_handler_it_found():
+    import os
+    import signal
+
+    from oca_bench.util import interrupts
+
+    got = []
+    previous = signal.signal(signal.SIGTERM, lambda s, f: got.append(s))
+    try:
+        with interrupts.deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGTERM)
+            assert got == []
+        assert got == [signal.SIGTERM]
+        with interrupts.deferred():
+            pass
+        assert got == [signal.SIGTERM]  # nothing held, nothing delivered
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -95,10 +95,12 @@ class Evaluator:
         """Evaluate ``cell`` (its chain ends in ``last``; ``ident`` = its eval identity) in a
         new MLflow run; returns the run id and the result (metrics, params, records)."""
         plan = self.plan
-        run_id = self.tracker.create_run(
-            plan.eval_run_name(cell), self.eval_tags(cell, last, ident), parent
-        )
-        with self.tracker.lifecycle(run_id, failure="evaluation failed: "):
+        with self.tracker.started(
+            plan.eval_run_name(cell),
+            self.eval_tags(cell, last, ident),
+            parent,
+            failure="evaluation failed: ",
+        ) as run_id:
             module = self.make_module(last.config, self.test_oca(cell))
             module.load_state_dict(runner.cache.load(runner.resolve(last.key))["state_dict"])
             self.test(module, cell, ident)
@@ -123,16 +125,17 @@ class Evaluator:
 
         plan = self.plan
         names = [plan.cell_name(c) for c in cells]
-        runs = {
-            n: self.tracker.create_run(
-                plan.eval_run_name(c), self.eval_tags(c, last, idents[n]), parent
-            )
-            for n, c in zip(names, cells, strict=True)
-        }
-        done = {}
+        runs, done = {}, {}
         with contextlib.ExitStack() as stack:
-            for run_id in runs.values():
-                stack.enter_context(self.tracker.lifecycle(run_id, failure="evaluation failed: "))
+            for n, c in zip(names, cells, strict=True):
+                runs[n] = stack.enter_context(
+                    self.tracker.started(
+                        plan.eval_run_name(c),
+                        self.eval_tags(c, last, idents[n]),
+                        parent,
+                        failure="evaluation failed: ",
+                    )
+                )
             module = self.make_module(last.config, None)
             module.load_state_dict(runner.cache.load(runner.resolve(last.key))["state_dict"])
             module.test_heads = {

@@ -357,10 +357,11 @@ class StageRunner:
             TAG + "parent_stage_key": spec.parent.key if spec.parent else "",
             **{TAG + k: v for k, v in spec.tags.items()},
         }
-        run_id = self.tracker.create_run(train_run_name(spec), tags, self.parent_run_id)
-        self.tracker.log_params(run_id, flatten(cfg))
         try:
-            with self.tracker.lifecycle(run_id, logger_ends=True):
+            with self.tracker.started(
+                train_run_name(spec), tags, self.parent_run_id, logger_ends=True
+            ) as run_id:
+                self.tracker.log_params(run_id, flatten(cfg))
                 seed_all(int(cfg.get("seed", 0)))
                 module = self.make_module(cfg)
                 n_params = sum(p.numel() for p in module.parameters())

@@ -38,6 +38,7 @@ What the MLflow UI reads (checked against the bundled 3.18 UI):
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import getpass
 import json
@@ -375,21 +376,40 @@ class Tracker:
         Interrupted (Ctrl-C, SIGTERM): KILLED, reason ``interrupted`` (``interrupted (<Type>)``
         with ``name_interrupt``). The exception goes on either way. ``logger_ends``: Lightning's
         MLflow logger may end the run itself, FAILED without a reason of ours when a fit is
-        interrupted; our end replaces that one (:meth:`end_run`'s ``unexplained_failure``)."""
+        interrupted; our end replaces that one (:meth:`end_run`'s ``unexplained_failure``).
+        A SIGTERM or Ctrl-C while the end is written is held until it is
+        (:func:`oca_bench.util.interrupts.deferred`)."""
         try:
             yield run_id
             interrupts.raise_if_swallowed()
         except Exception as e:
             own = getattr(e, "reason", None)
             reason = own if isinstance(own, str) and own else f"{failure}{type(e).__name__}: {e}"
-            self.end_run(run_id, "FAILED", reason, unexplained_failure=logger_ends)
+            with interrupts.deferred():  # a signal now comes after the run's end is written
+                self.end_run(run_id, "FAILED", reason, unexplained_failure=logger_ends)
             raise
         except BaseException as e:
             reason = f"interrupted ({type(e).__name__})" if name_interrupt else "interrupted"
-            self.end_run(run_id, "KILLED", reason, unexplained_failure=logger_ends)
+            with interrupts.deferred():
+                self.end_run(run_id, "KILLED", reason, unexplained_failure=logger_ends)
             raise
         if finish:
-            self.end_run(run_id, "FINISHED")
+            with interrupts.deferred():
+                self.end_run(run_id, "FINISHED")
+
+    @contextmanager
+    def started(
+        self, name: str, tags: dict[str, Any], parent_id: str | None = None, **lifecycle
+    ) -> Iterator[str]:
+        """:meth:`create_run` and then its :meth:`lifecycle` (``lifecycle``: its keyword
+        arguments), with no signal between the two: a SIGTERM or Ctrl-C while the run is being
+        created waits (:func:`oca_bench.util.interrupts.deferred`) until the lifecycle holds
+        the run, which it then ends KILLED, instead of leaving a RUNNING run no one ends."""
+        with contextlib.ExitStack() as stack:
+            with interrupts.deferred():
+                run_id = self.create_run(name, tags, parent_id)
+                stack.enter_context(self.lifecycle(run_id, **lifecycle))
+            yield run_id
 
     def search(self, filters: dict[str, str], statuses: tuple[str, ...] | None = None) -> list:
         """Runs of this experiment whose tags equal ``filters`` (newest first)."""

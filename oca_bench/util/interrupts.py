@@ -64,6 +64,35 @@ def interrupted_message(exc: BaseException | None = None) -> str:
     )
 
 
+_HELD = (signal.SIGTERM, signal.SIGINT)
+
+
+@contextmanager
+def deferred() -> Iterator[None]:
+    """SIGTERM and SIGINT held back while the block runs and delivered when it ends, each once,
+    to the handlers the block found (a Python handler then raises as ever; the default action
+    ends the process): for the write that ends a run, which a second signal would cut off
+    and leave RUNNING. A worker pool does send one: when one of its processes dies of the
+    first SIGTERM, ``concurrent.futures`` terminates the others, which are writing their runs'
+    KILLED. A signal whose handler was not set from Python is not held. Outside the main thread
+    (where Python runs no handler) the block runs unchanged."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    before = {}
+    for s in _HELD:
+        if signal.getsignal(s) is not None:
+            before[s] = signal.signal(s, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
+        for s in dict.fromkeys(held):
+            signal.raise_signal(s)
+
+
 @contextmanager
 def sigterm_interrupts() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():

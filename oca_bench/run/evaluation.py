@@ -52,6 +52,7 @@ from oca_bench.run.stage_cache import StageFailed
 from oca_bench.run.stages import StageRunner
 from oca_bench.tracking.fields import TESTING, dataset_input, log_datasets
 from oca_bench.tracking.tracker import TAG, Tracker, git_revision
+from oca_bench.util import interrupts
 from oca_bench.util.determinism import environment
 from oca_bench.util.keys import content_key
 
@@ -323,8 +324,12 @@ class Evaluator:
         """A FINISHED eval run logged from a cached result (its MLflow run is gone, e.g. a new
         store): metrics and records are read back, not recomputed; plots are not redrawn."""
         tags = {**self.eval_tags(cell, last, ident), TAG + "restored_from": result.get("run_id")}
-        run_id = self.tracker.create_run(self.plan.eval_run_name(cell), tags, parent)
-        with self.tracker.lifecycle(run_id, failure="restoring a cached evaluation failed: "):
+        with self.tracker.started(
+            self.plan.eval_run_name(cell),
+            tags,
+            parent,
+            failure="restoring a cached evaluation failed: ",
+        ) as run_id:
             self.log_eval(run_id, cell, ident, result)
         return run_id
 
@@ -386,10 +391,11 @@ class Evaluator:
             for cell in cells:
                 log.error("cell %s: %s", self.plan.cell_name(cell), e)
                 ident = self.plan.eval_identity(cell, last)
-                run_id = self.tracker.create_run(
-                    self.plan.eval_run_name(cell), self.eval_tags(cell, last, ident), parent
-                )
-                self.tracker.end_run(run_id, "FAILED", str(e))
+                with interrupts.deferred():  # a signal comes after the run's FAILED end
+                    run_id = self.tracker.create_run(
+                        self.plan.eval_run_name(cell), self.eval_tags(cell, last, ident), parent
+                    )
+                    self.tracker.end_run(run_id, "FAILED", str(e))
                 failed[self.plan.cell_name(cell)] = {
                     "run_id": run_id,
                     "status": "failed",

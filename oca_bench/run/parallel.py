@@ -111,8 +111,8 @@ def run_groups(
     parent: str,
     processes: int,
     threads: int,
-    needs: list[list[str]] | None = None,
-    done=None,
+    needs: list[list[str]],
+    done,
 ) -> tuple[dict, dict]:
     from tqdm.auto import tqdm
 
@@ -125,8 +125,6 @@ def run_groups(
         initializer=_start,
         initargs=(experiment, cfg, invocation, parent, threads),
     )
-    needs = needs if needs is not None else [[] for _ in groups]
-    done = done if done is not None else (lambda key: False)
     pending, running = list(range(len(groups))), {}
 
     def start() -> None:

@@ -67,6 +67,19 @@ class BasicBlock(nn.Module):
         return self.act(self.conv2(self.conv1(x)) + self.shortcut(x))
 
 
+def channels_last(x: torch.Tensor) -> torch.Tensor:
+    """(N, C, H, W) ``x`` copied into channels-last strides (N: H W C, C: 1, H: W C, W: C), also
+    for C = 1, where ``x.contiguous(memory_format=torch.channels_last)`` keeps the plain strides
+    and every convolution after it then runs on plain maps, reordered to oneDNN's blocked form
+    and back at each call (about 5 ms of a scale=cpu image backbone forward + backward)."""
+    n, c, h, w = x.shape
+    if x.stride()[1] == 1 and x.is_contiguous(memory_format=torch.channels_last):
+        return x
+    return torch.empty_strided(
+        x.shape, (h * w * c, 1, w * c, c), dtype=x.dtype, device=x.device
+    ).copy_(x)
+
+
 def _up(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(x, size=size, mode="bilinear", align_corners=True)
 
@@ -125,8 +138,8 @@ class ImageBackbone(nn.Module):
         H, W = image.shape[-2:]
         if H % 8 or W % 8:
             raise ValueError(f"ImageBackbone: image size {H}x{W} must be divisible by 8")
-        # channels-last activations: ~1.5x faster convolutions on CPU (oneDNN), same numbers
-        image = image.contiguous(memory_format=torch.channels_last)
+        # channels-last activations: faster convolutions on CPU (oneDNN, no reorders)
+        image = channels_last(image)
         e1 = self.enc1(image)  # (1, c0, H/2, W/2)
         e2 = self.enc2(e1)  # (1, c0, H/2, W/2)
         e3 = self.enc3(e2)  # (1, c1, H/4, W/4)

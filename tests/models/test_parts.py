@@ -25,6 +25,24 @@ def test_image_backbone_shapes(hw, ch):
         net(torch.randn(1, 3, 50, 64))
 
 
+@pytest.mark.parametrize("cin", [1, 3])
+def test_image_backbone_maps_are_channels_last_for_grey_and_rgb(cin):
+    """A grey (C = 1) image's plain strides also count as channels-last to torch, and its
+    convolutions then ran on plain maps; every map the backbone computes is channels-last (and
+    the same numbers as on a plain-strided input)."""
+    net = ImageBackbone(cin, (8, 16, 32), fine_dim=8).eval()
+    seen = []
+    for mod in net.modules():
+        if isinstance(mod, torch.nn.Conv2d):
+            mod.register_forward_hook(lambda m, i, o: seen.append(o))
+    image = torch.rand(1, cin, 32, 48)
+    with torch.no_grad():
+        out = net(image)
+        ref = net(image.contiguous(memory_format=torch.channels_last))
+    assert seen and all(o.stride()[1] == 1 for o in seen)
+    assert torch.allclose(out["fine"], ref["fine"], rtol=1e-5, atol=1e-6)
+
+
 def test_fourier_embedding_formula():
     emb = FourierEmbedding(10)
     x = torch.tensor([[0.3, -0.7]], dtype=torch.float64)

@@ -35,6 +35,7 @@ from typing import NoReturn
 import hydra
 from omegaconf import DictConfig
 
+from oca_bench.config import compose_cache
 from oca_bench.config.options import command_line_search_path, searching
 from oca_bench.config.preflight import experiment_spelling, preflight
 from oca_bench.config.schema import UsageError, available, validate
@@ -152,6 +153,7 @@ def run_command(main, config_name: str = "config", spelling=lambda argv: argv) -
     """A command line: ``spelling`` of its arguments, preflight (one line, exit 2, for a usage
     error), then the Hydra app ``main``; Ctrl-C or SIGTERM anywhere in it is one line and exit
     1 (:func:`_interrupted`)."""
+    compose_cache.install()  # preflight and Hydra compose the same defaults tree again
     try:
         with sigterm_interrupts():
             sys.argv[1:] = spelling(sys.argv[1:])

@@ -155,6 +155,18 @@ def _synthetic_datasets_generated_once(tmp_path_factory):
     cache.generator = generator
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _hydra_defaults_trees_kept():
+    """The tests compose with Hydra's compose API directly too (``e2e_utils.compose_cfg`` and
+    others), not only through the package's entry points, which keep Hydra's defaults trees
+    (:mod:`oca_bench.config.compose_cache`): the same for those. tests/test_compose_cache.py
+    checks that a kept compose is Hydra's own."""
+    from oca_bench.config import compose_cache
+
+    compose_cache.install()
+    yield
+
+
 @pytest.fixture(scope="session")
 def ablation_sweep(tmp_path_factory):
     """``python -m oca_bench +experiment=ablation -m oca.T=1,2`` (a sweep by hand: Table 7)

@@ -7,6 +7,7 @@ from collections.abc import Iterable
 from omegaconf import DictConfig
 
 from oca_bench import CONF_DIR
+from oca_bench.config import compose_cache
 
 
 def compose(
@@ -21,6 +22,7 @@ def compose(
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
+    compose_cache.install()
     overrides = list(overrides)
     if app_search_path and GlobalHydra.instance().is_initialized():
         return hydra_compose(config_name, overrides=overrides)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from omegaconf import DictConfig, OmegaConf
 
+from oca_bench.config import compose_cache
 from oca_bench.config.options import searching, sources_of
 from oca_bench.config.schema import CONF, UsageError, validate
 
@@ -60,6 +61,7 @@ def check_command_line(
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
+    compose_cache.install()  # every job of a sweep: the same defaults tree, other values
     overrides = experiment_spelling(list(overrides))
     check_search_plugin(overrides)
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3", job_name="oca_bench"):

@@ -9,7 +9,11 @@ UI_PORT ?= $(or $(OCA_BENCH_UI_PORT),5000)
 PYTEST_ARGS ?=
 # pip's configured find-links (a folder of wheels on disk, e.g. the CPU torch), passed to uv
 FIND_LINKS := $(shell python3 -m pip config get global.find-links 2>/dev/null)
-UVPIP    = .venv/bin/uv pip install -q --compile-bytecode --python $(PY) $(if $(FIND_LINKS),--find-links $(FIND_LINKS))
+UVPIP    = .venv/bin/uv pip install -q --python $(PY) $(if $(FIND_LINKS),--find-links $(FIND_LINKS))
+# Python writes the bytecode of what a command imports, once (into .venv and the package), also
+# where PYTHONDONTWRITEBYTECODE is set: else every process compiles torch, Lightning and MLflow
+# again. On first import rather than at install: the suite imports a quarter of the modules.
+unexport PYTHONDONTWRITEBYTECODE
 # pytest-xdist workers (auto: one per core); WORKERS=0 runs the tests in one process
 WORKERS ?= auto
 
@@ -27,11 +31,9 @@ $(STAMP): pyproject.toml oca_bench/data/_radius.cpp oca_bench/models/_point_ops.
 	fi
 	test -x $(PY) || python3 -m venv .venv
 	@# torch first: $(TORCH) is the CPU build lying on disk here; GPU users: make install TORCH=torch.
-	@# uv installs from its cache in parallel (about 55 s here against pip's 3 min), told where
-	@# pip finds wheels on disk; pip does it all where uv cannot be installed. Both write the
-	@# bytecode at install (uv: --compile-bytecode; our package: compileall): where
-	@# PYTHONDONTWRITEBYTECODE is set (as here), Python never writes it, and every process
-	@# would compile torch, Lightning and MLflow again (27 s an import against 11 s).
+	@# uv installs from its cache in parallel (about 30 s here against pip's 3 min), told where
+	@# pip finds wheels on disk; pip does it all where uv cannot be installed. Our package's
+	@# bytecode is written here (compileall), the dependencies' on first import (above).
 	@if $(PIP) install -q --disable-pip-version-check uv >/dev/null 2>&1; then \
 	  echo "installing with uv"; \
 	  $(UVPIP) "$(TORCH)" && $(UVPIP) -e ".[dev,launchers]"; \

@@ -91,7 +91,8 @@ def test_a_failing_composition_fails_every_time_and_is_not_kept():
     assert compose_cache.stats()["entries"] == entries
 
 
-def test_another_form_of_hydra_s_functions_is_left_alone(monkeypatch, plain_hydra):
+def test_another_form_of_hydra_s_functions_is_left_alone(plain_hydra, monkeypatch):
+    # plain_hydra first: torn down after monkeypatch has put Hydra's function back
     from hydra._internal import config_loader_impl as cli
 
     def create_defaults_list(repo, config_name, overrides_list, prepend_hydra):  # other form
@@ -100,3 +101,20 @@ def test_another_form_of_hydra_s_functions_is_left_alone(monkeypatch, plain_hydr
     monkeypatch.setattr(cli, "create_defaults_list", create_defaults_list)
     assert compose_cache.install() is False
     assert cli.create_defaults_list is create_defaults_list
+
+
+def test_the_cache_is_installed_after_the_tests_that_remove_it():
+    """The session's cache (tests/conftest.py) is back after the tests above remove it."""
+    assert compose_cache._ORIG, "a test above left Hydra without the cache"
+
+
+def test_a_search_path_folder_too_large_to_watch_is_composed_and_not_kept(tmp_path, monkeypatch):
+    search = _search_dir(tmp_path, 5)
+    for i in range(3):
+        (search / f"other{i}.txt").write_text("x")
+    monkeypatch.setattr(compose_cache, "MAX_FILES", 3)  # the folder holds 4 files
+    before = compose_cache.stats()
+    ov = [f"hydra.searchpath=[file://{search}]", "scale=mine"]
+    assert _compose(ov)["scale"]["name"] == "mine5"
+    after = compose_cache.stats()
+    assert after["unkept"] == before["unkept"] + 1 and after["entries"] == before["entries"]

@@ -12,12 +12,13 @@ and on the config files; here they are computed once per process for each
 and the value overrides, and everything after them, run as Hydra runs them on a deep copy of the
 merged config. A value override is what Hydra's ``Overrides`` takes as one: not a sweep, and a
 dict value or a key that is no config group of the repository. A failing composition is never
-kept. About 0.2 s of a compose of this package's config (defaults tree ~0.12 s, merge ~0.08 s)
-becomes a deep copy (~0.01 s); sweeps validate each job (``config.preflight``) and the basic
-launcher composes each job, and those differ in value overrides only.
+kept, nor one whose search path has a folder of more than :data:`MAX_FILES` files (it would be
+walked at every compose). Preflight validates each job of a sweep and the basic launcher
+composes each job: those differ in value overrides only (docs/benchmarks.md: the suite's
+composes, before and after).
 
 :func:`install` patches Hydra's two functions (idempotent, process-wide); :func:`uninstall`
-restores them; :func:`stats` counts hits and misses.
+restores them; :func:`stats` counts hits, misses and composes not kept.
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ _LOCK = threading.Lock()
 _DEFAULTS: dict[tuple, object] = {}  # key -> DefaultsList (its config_overrides replaced per call)
 _MERGED: dict[int, tuple[object, object]] = {}  # id(defaults) -> (defaults, pristine merged cfg)
 _ORIG: dict[str, object] = {}
-_STATS = {"hits": 0, "misses": 0}
+_STATS = {"hits": 0, "misses": 0, "unkept": 0}
 MAX_ENTRIES = 256  # distinct group-override sets kept; the oldest go first
+MAX_FILES = 4096  # a search-path folder with more files is never kept (walked at every compose)
 
 
 def _is_value_override(repo, override) -> bool:
@@ -43,15 +45,22 @@ def _is_value_override(repo, override) -> bool:
     )
 
 
-def _files_signature(path: str) -> tuple:
-    """(relative name, size, mtime_ns) of every file under a file source's folder."""
+def _files_signature(path: str) -> tuple | None:
+    """(relative name, size, mtime_ns) of every config file (``*.yaml``, ``*.yml``) under a file
+    source's folder; None (keep nothing) for a folder of more than :data:`MAX_FILES` files, which
+    would be walked again at every compose."""
     root = Path(path)
     if not root.is_dir():
         return ()
-    out = []
+    out, seen = [], 0
     for dirpath, dirnames, filenames in os.walk(root):
         dirnames.sort()
+        seen += len(filenames)
+        if seen > MAX_FILES:
+            return None
         for name in sorted(filenames):
+            if not name.endswith((".yaml", ".yml")):
+                continue
             p = os.path.join(dirpath, name)
             try:
                 st = os.stat(p)
@@ -79,11 +88,14 @@ def _store_signature() -> tuple:
     return tuple(sorted(out))
 
 
-def _sources_key(repo) -> tuple:
+def _sources_key(repo) -> tuple | None:
+    """What the search path's sources hold; None where a folder is too large to watch."""
     key = []
     for src in repo.get_sources():
         if src.scheme() == "file":
             content = _files_signature(src.path)
+            if content is None:
+                return None
         elif src.scheme() == "structured":
             content = _store_signature()
         else:  # pkg://: files of an installed package
@@ -94,9 +106,19 @@ def _sources_key(repo) -> tuple:
 
 def _create_defaults_list(repo, config_name, overrides_list, prepend_hydra, skip_missing):
     orig = _ORIG["create_defaults_list"]
+    sources = _sources_key(repo)
+    if sources is None:
+        _STATS["unkept"] += 1
+        return orig(
+            repo=repo,
+            config_name=config_name,
+            overrides_list=overrides_list,
+            prepend_hydra=prepend_hydra,
+            skip_missing=skip_missing,
+        )
     values = [o for o in overrides_list if _is_value_override(repo, o)]
     rest = tuple(o.input_line for o in overrides_list if not _is_value_override(repo, o))
-    key = (_sources_key(repo), config_name, bool(prepend_hydra), bool(skip_missing), rest)
+    key = (sources, config_name, bool(prepend_hydra), bool(skip_missing), rest)
     with _LOCK:
         kept = _DEFAULTS.get(key)
     if kept is None:

@@ -31,7 +31,8 @@ from pathlib import Path
 
 _LOCK = threading.Lock()
 _DEFAULTS: dict[tuple, object] = {}  # key -> DefaultsList (its config_overrides replaced per call)
-_MERGED: dict[int, tuple[object, object]] = {}  # id(defaults) -> (defaults, pristine merged cfg)
+# id(defaults) of each kept list -> (defaults, its pristine merged cfg, None until first merged)
+_MERGED: dict[int, tuple[object, object]] = {}
 _ORIG: dict[str, object] = {}
 _STATS = {"hits": 0, "misses": 0, "unkept": 0}
 MAX_ENTRIES = 256  # distinct group-override sets kept; the oldest go first
@@ -105,50 +106,50 @@ def _sources_key(repo) -> tuple | None:
 
 
 def _create_defaults_list(repo, config_name, overrides_list, prepend_hydra, skip_missing):
-    orig = _ORIG["create_defaults_list"]
-    sources = _sources_key(repo)
-    if sources is None:
-        _STATS["unkept"] += 1
-        return orig(
+    def build():
+        return _ORIG["create_defaults_list"](
             repo=repo,
             config_name=config_name,
             overrides_list=overrides_list,
             prepend_hydra=prepend_hydra,
             skip_missing=skip_missing,
         )
-    values = [o for o in overrides_list if _is_value_override(repo, o)]
-    rest = tuple(o.input_line for o in overrides_list if not _is_value_override(repo, o))
-    key = (sources, config_name, bool(prepend_hydra), bool(skip_missing), rest)
+
+    sources = _sources_key(repo)
+    if sources is None:
+        _STATS["unkept"] += 1
+        return build()
+    values, rest = [], []
+    for o in overrides_list:
+        (values if _is_value_override(repo, o) else rest).append(o)
+    groups = tuple(o.input_line for o in rest)
+    key = (sources, config_name, bool(prepend_hydra), bool(skip_missing), groups)
     with _LOCK:
         kept = _DEFAULTS.get(key)
     if kept is None:
         _STATS["misses"] += 1
-        kept = orig(
-            repo=repo,
-            config_name=config_name,
-            overrides_list=overrides_list,
-            prepend_hydra=prepend_hydra,
-            skip_missing=skip_missing,
-        )
+        kept = build()
         with _LOCK:
             while len(_DEFAULTS) >= MAX_ENTRIES:
                 old = _DEFAULTS.pop(next(iter(_DEFAULTS)))
                 _MERGED.pop(id(old.defaults), None)
             _DEFAULTS[key] = kept
+            _MERGED[id(kept.defaults)] = (kept.defaults, None)  # merged at its first compose
     else:
         _STATS["hits"] += 1
     return dataclasses.replace(kept, config_overrides=values)
 
 
 def _compose_config_from_defaults_list(self, defaults, repo):
-    orig = _ORIG["compose"]
     with _LOCK:
         kept = _MERGED.get(id(defaults))
-    if kept is not None and kept[0] is defaults:
+    if kept is None or kept[0] is not defaults:  # a defaults list not kept here
+        return _ORIG["compose"](self, defaults=defaults, repo=repo)
+    if kept[1] is not None:
         return copy.deepcopy(kept[1])
-    cfg = orig(self, defaults=defaults, repo=repo)
+    cfg = _ORIG["compose"](self, defaults=defaults, repo=repo)
     with _LOCK:
-        if any(dl.defaults is defaults for dl in _DEFAULTS.values()):
+        if id(defaults) in _MERGED:  # not dropped meanwhile
             _MERGED[id(defaults)] = (defaults, copy.deepcopy(cfg))
     return cfg
 

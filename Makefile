@@ -21,7 +21,8 @@ WORKERS ?= auto
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml oca_bench/data/_radius.cpp oca_bench/models/_point_ops.cpp
+$(STAMP): pyproject.toml oca_bench/data/_radius.cpp oca_bench/models/_point_ops.cpp \
+  oca_bench/models/_gt_nodes.cpp
 	@# open3d needs the system library libusb-1.0; install it when missing and we are root.
 	@if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then \
 	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \

@@ -22,6 +22,7 @@
 //   interpolate_grad(g (Q, C), idx, w, out (S, C))         out[idx[q,h]] += w[q,h] g[q]
 //   group_norm(x (N, C), gamma, beta (C,), groups, eps, y (N, C), mean, rstd (G,)) and
 //   group_norm_grad(dy, x, gamma, mean, rstd, dx (N, C), dgamma, dbeta (C,))   (PointGroupNorm)
+//   gt_node_counts(...)   the GT node pairs' overlap counts: _gt_nodes.cpp, in this extension
 // `out` arrays are written whole (zero-filled first where the kernel accumulates).
 
 #define PY_SSIZE_T_CLEAN
@@ -499,6 +500,12 @@ OCA_SIMD void group_norm_grad(const T* __restrict__ dy, const T* __restrict__ x,
       dx[i * c + cc] = dy[i * c + cc] * pp[cc] + x[i * c + cc] * qq[cc] + rr[cc];
 }
 
+}  // namespace
+
+PyObject* py_gt_node_counts(PyObject*, PyObject* args);  // _gt_nodes.cpp
+
+namespace {
+
 // The Python side: each function parses (dtype flag, addresses, sizes), releases the GIL and
 // runs its kernel for float (dbl = 0) or double (dbl = 1).
 template <typename Body>
@@ -633,6 +640,8 @@ PyObject* py_interpolate_grad(PyObject*, PyObject* args) {
 }
 
 PyMethodDef methods[] = {
+    {"gt_node_counts", py_gt_node_counts, METH_VARARGS,
+     "GT node pairs' overlap counts (_gt_nodes.cpp)."},
     {"influence", py_influence, METH_VARARGS, "KPConv kernel influences (see the file's head)."},
     {"aggregate", py_aggregate, METH_VARARGS, "Influence-weighted neighbour sums, or their grad."},
     {"max_pool", py_max_pool, METH_VARARGS, "Max over the neighbours and its rows."},

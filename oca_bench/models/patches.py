@@ -12,7 +12,11 @@
   patch when the patch point nearest to it in 3D is closer than ``radius_3d`` and its projection
   is closer than ``radius_2d`` px; symmetrically for points. Exactly MATR's per-pair test, but
   computed from the sparse set of pixel-point pairs closer than ``radius_3d`` (a pair of patches
-  cannot overlap without such a pair), so no dense (pairs x P x 128) tensor is built.
+  cannot overlap without such a pair), so no dense (pairs x P x 128) tensor is built. The
+  counts per (image node, point node) run compiled (``_gt_nodes.cpp``, in the point backbone's
+  extension, on and off with it: ``OCA_BENCH_POINT_OPS=torch``) or in numpy (KD-tree pairs);
+  the same pairs and overlaps, except that at exact 3D distance ties the compiled form takes
+  the patch's first entry / pixel (MATR's argmin) and numpy the KD-tree's pair order.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from oca_bench.models import point_ops
 from oca_bench.models.image_pyramid import level_grids
 
 
@@ -148,6 +153,103 @@ def _coarsens(fine: np.ndarray, coarse: np.ndarray) -> bool:
     return bool(np.array_equal(parent[fine[kept]], coarse[kept]))
 
 
+def _use_kernel() -> bool:
+    """Whether the compiled overlap counts run: built into the point backbone's extension and
+    not turned off with it (``OCA_BENCH_POINT_OPS=torch``: ``point_ops.compiled``)."""
+    return point_ops.compiled() and hasattr(point_ops._point_ops, "gt_node_counts")
+
+
+def _counts_compiled(
+    pix_cam, pix_uv, q_cam, q_uv, q_node, Nc, level_nodes, sizes, radius_3d, radius_2d
+):
+    """:func:`_counts_numpy` by the compiled kernel (``_gt_nodes.cpp``): the same counts, with
+    exact 3D distance ties going to the lower entry / pixel index (MATR's argmin over a patch)
+    where the numpy form takes the KD-tree's pair order."""
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (pix_cam, pix_uv, q_cam, q_uv)]
+    q_node = np.ascontiguousarray(q_node, dtype=np.int64)
+    nodes = np.ascontiguousarray(np.stack(level_nodes), dtype=np.int64)  # (L, P)
+    n_l = np.array(sizes, dtype=np.int64)
+    total = int(n_l.sum()) * Nc
+    cnt_i, cnt_p = np.empty(total, np.int64), np.empty(total, np.int64)
+    ptr = [a.ctypes.data for a in f64]
+    point_ops._point_ops.gt_node_counts(
+        ptr[0],
+        ptr[1],
+        len(pix_cam),
+        ptr[2],
+        ptr[3],
+        q_node.ctypes.data,
+        len(q_cam),
+        Nc,
+        len(level_nodes),
+        nodes.ctypes.data,
+        n_l.ctypes.data,
+        float(radius_3d),
+        float(radius_2d),
+        cnt_i.ctypes.data,
+        cnt_p.ctypes.data,
+    )
+    bounds = np.concatenate([[0], np.cumsum(n_l * Nc)])
+    return [(cnt_i[a:b], cnt_p[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def _counts_numpy(
+    pix_cam, pix_uv, q_cam, q_uv, q_node, Nc, level_nodes, sizes, radius_3d, radius_2d
+):
+    """Per level, the dense (n_l * Nc,) overlap counts cnt_i (pixels of image node a whose
+    nearest entry of point node b passes both radii) and cnt_p (entries of point node b whose
+    nearest pixel of image node a passes both), row-major (a, b); ``level_nodes``: per level the
+    image node of each pixel (-1 = not kept), ``sizes`` the levels' node counts n_l. From the
+    sparse pixel-entry pairs closer than ``radius_3d`` (a KD-tree), nearest entries by
+    :func:`_nearest_per_key`."""
+    zeros = [(np.zeros(n * Nc, np.int64), np.zeros(n * Nc, np.int64)) for n in sizes]
+    pairs = cKDTree(pix_cam).sparse_distance_matrix(
+        cKDTree(q_cam), radius_3d, output_type="ndarray"
+    )
+    pi_all, qi_all, d_all = pairs["i"], pairs["j"], pairs["v"]
+    keep = d_all < radius_3d
+    pi_all, qi_all, d_all = pi_all[keep], qi_all[keep], d_all[keep]
+    if len(pi_all) == 0:
+        return zeros
+    diff = pix_uv[pi_all] - q_uv[qi_all]
+    d2_all = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])  # = linalg.norm's
+    pcd_node_all = q_node[qi_all]
+    # pixel side, the same at every level: the nearest point of each point patch for every
+    # pixel (a level keeps a pixel or not, so its nearest entry per key is the level's too)
+    first = _nearest_per_key(pi_all * Nc + pcd_node_all, d_all, len(pix_cam) * Nc)
+    first = first[d2_all[first] < radius_2d]
+    ok_pixel, ok_pcd_node = pi_all[first], pcd_node_all[first]
+    out = []
+    prev = None  # the previous level's node of every valid pixel and its nearest entries
+    for node_of_pix, n_l, zero in zip(level_nodes, sizes, zeros):
+        img_node_all = node_of_pix[pi_all]
+        at_level = img_node_all >= 0
+        if not at_level.any():
+            prev = None
+            out.append(zero)
+            continue
+        a_ok = node_of_pix[ok_pixel]
+        m = a_ok >= 0
+        cnt_i = np.bincount(a_ok[m] * Nc + ok_pcd_node[m], minlength=n_l * Nc)
+        # point side: nearest pixel of each image patch for every point. Where this level
+        # keeps the previous one's pixels and each of its nodes is a union of previous nodes
+        # (the usual pyramid), a point's nearest pixel in a node is the nearest among its
+        # nearest pixels in those nodes: only the previous level's winners are candidates
+        # (entry indices ascending, so ties still go to the lowest entry)
+        if prev is not None and _coarsens(prev[0], node_of_pix):
+            cand = prev[1]
+        else:
+            cand = np.flatnonzero(at_level)
+        nearest = cand[
+            _nearest_per_key(qi_all[cand] * n_l + img_node_all[cand], d_all[cand], len(q_cam) * n_l)
+        ]
+        prev = (node_of_pix, nearest)
+        sel = nearest[d2_all[nearest] < radius_2d]
+        cnt_p = np.bincount(img_node_all[sel] * Nc + pcd_node_all[sel], minlength=n_l * Nc)
+        out.append((cnt_i, cnt_p))
+    return out
+
+
 def gt_node_correspondences(
     patches: list[torch.Tensor],
     depth_m: torch.Tensor,
@@ -200,7 +302,6 @@ def gt_node_correspondences(
 
     patches_np = [p.detach().cpu().numpy() for p in patches]
     offsets = np.cumsum([0] + [len(p) for p in patches_np])
-    out_img, out_pcd, out_oi, out_op = [], [], [], []
     # every kept pixel with depth (levels usually keep the same pixels), searched once
     kept = np.zeros(H * W, dtype=bool)  # np.unique of the kept ids, by a mask of the image
     for p in patches_np:
@@ -213,53 +314,20 @@ def gt_node_correspondences(
     u, v = (flat % W).astype(np.float64), (flat // W).astype(np.float64)
     pix_cam = np.stack([(u - Kn[0, 2]) * z / Kn[0, 0], (v - Kn[1, 2]) * z / Kn[1, 1], z], axis=1)
     pix_uv = np.stack([u, v], axis=1)
-    pairs = cKDTree(pix_cam).sparse_distance_matrix(
-        cKDTree(q_cam), radius_3d, output_type="ndarray"
-    )
-    pi_all, qi_all, d_all = pairs["i"], pairs["j"], pairs["v"]
-    keep = d_all < radius_3d
-    pi_all, qi_all, d_all = pi_all[keep], qi_all[keep], d_all[keep]
-    if len(pi_all) == 0:
-        return empty
-    diff = pix_uv[pi_all] - q_uv[qi_all]
-    d2_all = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])  # = linalg.norm's
-    pcd_node_all = node_rows[qi_all]
-    # pixel side, the same at every level: the nearest point of each point patch for every
-    # pixel (a level keeps a pixel or not, so its nearest entry per key is the level's too)
-    first = _nearest_per_key(pi_all * Nc + pcd_node_all, d_all, len(flat) * Nc)
-    first = first[d2_all[first] < radius_2d]
-    ok_pixel, ok_pcd_node = pi_all[first], pcd_node_all[first]
-    prev = None  # the previous level's node of every valid pixel and its nearest entries
-    for level, pl in enumerate(patches_np):
-        n_l, p_l = pl.shape
+    level_nodes = []  # per level: the image node of every valid pixel (-1 = not kept there)
+    for pl in patches_np:
         node_lookup = np.full(H * W, -1, dtype=np.int64)
-        node_lookup[pl.reshape(-1)] = np.repeat(np.arange(n_l), p_l)
-        node_of_pix = node_lookup[flat]  # (P_valid,) -1 = not kept at this level
-        valid_pixels_per_node = np.bincount(node_of_pix[node_of_pix >= 0], minlength=n_l)
-        img_node_all = node_of_pix[pi_all]
-        at_level = img_node_all >= 0
-        if not at_level.any():
-            prev = None
-            continue
-        # per (image node, point node) pair: counts on a dense n_l x Nc grid, row-major
-        a_ok = node_of_pix[ok_pixel]
-        m = a_ok >= 0
-        cnt_i = np.bincount(a_ok[m] * Nc + ok_pcd_node[m], minlength=n_l * Nc)
-        # point side: nearest pixel of each image patch for every point. Where this level
-        # keeps the previous one's pixels and each of its nodes is a union of previous nodes
-        # (the usual pyramid), a point's nearest pixel in a node is the nearest among its
-        # nearest pixels in those nodes: only the previous level's winners are candidates
-        # (entry indices ascending, so ties still go to the lowest entry)
-        if prev is not None and _coarsens(prev[0], node_of_pix):
-            cand = prev[1]
-        else:
-            cand = np.flatnonzero(at_level)
-        nearest = cand[
-            _nearest_per_key(qi_all[cand] * n_l + img_node_all[cand], d_all[cand], len(q_ids) * n_l)
-        ]
-        prev = (node_of_pix, nearest)
-        sel = nearest[d2_all[nearest] < radius_2d]
-        cnt_p = np.bincount(img_node_all[sel] * Nc + pcd_node_all[sel], minlength=n_l * Nc)
+        node_lookup[pl.reshape(-1)] = np.repeat(np.arange(pl.shape[0]), pl.shape[1])
+        level_nodes.append(node_lookup[flat])
+    count = _counts_compiled if _use_kernel() else _counts_numpy
+    sizes = [len(p) for p in patches_np]
+    counts = count(
+        pix_cam, pix_uv, q_cam, q_uv, node_rows, Nc, level_nodes, sizes, radius_3d, radius_2d
+    )
+    out_img, out_pcd, out_oi, out_op = [], [], [], []
+    for level, (node_of_pix, (cnt_i, cnt_p)) in enumerate(zip(level_nodes, counts)):
+        valid = node_of_pix[node_of_pix >= 0]
+        valid_pixels_per_node = np.bincount(valid, minlength=sizes[level])
         keys = np.flatnonzero((cnt_i > 0) & (cnt_p > 0))  # ascending, as intersect1d's
         a, b = keys // Nc, keys % Nc
         out_img.append(offsets[level] + a)

@@ -1,9 +1,11 @@
-"""Ground-truth node correspondences: a hand-made case and MATR's literal per-pair test."""
+"""Ground-truth node correspondences: a hand-made case and MATR's literal per-pair test, for both
+forms of the overlap counts (the compiled kernel, _gt_nodes.cpp, and the numpy one)."""
 
 import numpy as np
 import pytest
 import torch
 
+from oca_bench.models import patches as P
 from oca_bench.models.patches import (
     gt_node_correspondences,
     image_node_mask,
@@ -12,6 +14,15 @@ from oca_bench.models.patches import (
 )
 
 K = torch.tensor([[8.0, 0.0, 3.5], [0.0, 8.0, 3.5], [0.0, 0.0, 1.0]])
+
+
+@pytest.fixture(params=["compiled", "numpy"], autouse=True)
+def counts(request, monkeypatch):
+    """Every test here runs with each form of the overlap counts (compiled: where built)."""
+    if request.param == "compiled" and not P._use_kernel():
+        pytest.skip("the compiled kernels are not built")
+    monkeypatch.setattr(P, "_use_kernel", lambda: request.param == "compiled")
+    return request.param
 
 
 def _pix_to_cam(u, v, z=1.0):
@@ -151,3 +162,36 @@ def test_matches_literal_dense_version(seed):
     assert set(got) == set(ref)
     for key, (oi, op) in ref.items():
         assert got[key] == pytest.approx((oi, op), abs=1e-6)
+
+
+def test_exact_ties_go_to_the_patch_s_first_entry_and_pixel_as_matr_s_argmin(counts):
+    """A pixel equidistant in 3D to two entries of one patch (the first near its projection, the
+    second far), and entries equidistant to two pixels: the compiled counts take the first of
+    each, as MATR's argmin over the patch (the literal test); the numpy form takes the KD-tree's
+    pair order, which agrees here only by chance (tests/models/test_nonbackbone_speedups.py)."""
+    W = H = 8
+    Kt = torch.eye(3)  # pixel (u, v) -> ray (u, v, 1)
+    depth = torch.ones(H, W)
+    pts = []
+    for u in range(0, W, 2):
+        for v in range(0, H, 2):  # entries 0.25 from pixel (u, v) in 3D, 0.25 / 1.0 px in 2D
+            pts += [[u + 0.25, v, 1.0], [u, v, 1.25]]
+    pts = torch.tensor(pts, dtype=torch.float64).float()
+    patch_idx = torch.arange(len(pts)).reshape(4, -1)
+    mask = torch.ones_like(patch_idx, dtype=torch.bool)
+    nodes = torch.ones(4, dtype=torch.bool)
+    patches = image_patches((H, W), (2, 2), num_levels=2, stride=1)
+    for r2 in (0.5, 2.0):
+        args = (patches, depth, Kt, pts, patch_idx, mask, nodes, torch.eye(4))
+        out = gt_node_correspondences(*args, radius_3d=0.3, radius_2d=r2)
+        got = {
+            (int(a), int(c)): (float(oi), float(op))
+            for a, c, oi, op in zip(
+                out["img_idx"], out["pcd_idx"], out["overlap_img"], out["overlap_pcd"]
+            )
+        }
+        ref = literal_overlaps(*args, 0.3, r2)
+        if counts == "compiled":
+            assert set(got) == set(ref) and len(ref) > 0
+            for key, (oi, op) in ref.items():
+                assert got[key] == pytest.approx((oi, op), abs=1e-6)

@@ -144,6 +144,7 @@ def test_gt_nodes_are_the_sorted_versions(seed, stride, monkeypatch):
 
     from oca_bench.models import patches as P
 
+    monkeypatch.setattr(P, "_use_kernel", lambda: False)  # the numpy form (compiled: below)
     nested = []
     coarsens = P._coarsens
     monkeypatch.setattr(P, "_coarsens", lambda *a: nested.append(coarsens(*a)) or nested[-1])
@@ -167,9 +168,46 @@ def test_gt_nodes_are_the_sorted_versions(seed, stride, monkeypatch):
     assert set(nested) == {stride == 2}  # the winners-of-the-finer-level path, or not
 
 
-def test_gt_nodes_ties_as_the_stable_sort():
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("stride", [2, 3])
+def test_compiled_gt_counts_are_the_numpy_ones(seed, stride, monkeypatch):
+    """The compiled overlap counts (_gt_nodes.cpp) give the numpy form's node pairs and overlaps
+    on random clouds (no exact distance ties), 3 pyramid levels, three radius pairs."""
+    from toy_batch import toy_batch
+
+    from oca_bench.models import patches as P
+
+    if not P._use_kernel():
+        pytest.skip("the compiled kernels are not built")
+    b = toy_batch(seed, image_hw=(48, 64), max_points=1024, base_voxel_m=0.05, radius_2d=2.0)
+    patches = image_patches((48, 64), (12, 16), num_levels=3, stride=stride)
+    part = point_to_node_partition(b["points"], b["points_list"][3], 32)
+    args = (
+        patches,
+        b["depth_m"][0],
+        b["K"],
+        b["points"],
+        part["patch_idx"],
+        part["patch_mask"],
+        part["node_size"] > 5,
+        b["T_cam_cloud"],
+    )
+    for r3, r2 in [(0.0375, 2.0), (0.1, 8.0), (0.02, 0.7)]:
+        compiled = gt_node_correspondences(*args, radius_3d=r3, radius_2d=r2)
+        with monkeypatch.context() as m:
+            m.setattr(P, "_use_kernel", lambda: False)
+            numpy = gt_node_correspondences(*args, radius_3d=r3, radius_2d=r2)
+        assert len(numpy["img_idx"]) > 0
+        _same(compiled, numpy)
+
+
+def test_gt_nodes_ties_as_the_stable_sort(monkeypatch):
     """Exact distance ties (a pixel equidistant in 3D to two points of one patch, one near its
-    projection and one far): the nearest entry is the one the stable sort put first."""
+    projection and one far): the nearest entry is the one the stable sort put first (the numpy
+    form; the compiled one takes MATR's argmin: tests/models/test_gt_nodes.py)."""
+    from oca_bench.models import patches as P
+
+    monkeypatch.setattr(P, "_use_kernel", lambda: False)
     W = H = 8
     K = torch.tensor(
         [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
@@ -348,3 +386,30 @@ def test_any_along_is_any(dim):
     m = torch.rand(5, 7, 9, generator=torch.Generator().manual_seed(3)) < 0.1
     assert torch.equal(any_along(m, dim), m.any(dim))
     assert torch.equal(any_along(m[:0], dim), m[:0].any(dim))
+
+
+def test_compiled_gt_counts_with_a_grid_coarser_than_the_radius(monkeypatch):
+    """A tiny 3D radius over a wide cloud: the kernel's grid of at most 2^22 cells then has
+    cells wider than the radius (still exact); the numpy form's pairs and overlaps again."""
+    from oca_bench.models import patches as P
+
+    if not P._use_kernel():
+        pytest.skip("the compiled kernels are not built")
+    g = torch.Generator().manual_seed(0)
+    H, W = 48, 64
+    Kt = torch.tensor([[8.0, 0.0, 32.0], [0.0, 8.0, 24.0], [0.0, 0.0, 1.0]])
+    depth = 1.0 + 3.0 * torch.rand(H, W, generator=g)  # up to 4 m: ~12 m wide at the back
+    v, u = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    z = depth
+    pix = torch.stack([(u - 32.0) * z / 8.0, (v - 24.0) * z / 8.0, z], -1).reshape(-1, 3)
+    pts = (pix[::3] + 4e-4 * torch.randn(pix[::3].shape, generator=g)).float()
+    nodes = pts[torch.randperm(len(pts), generator=g)[:40]]
+    part = point_to_node_partition(pts, nodes, 64)
+    patches = image_patches((H, W), (6, 8), num_levels=2, stride=1)
+    args = (patches, depth, Kt, pts, part["patch_idx"], part["patch_mask"])
+    args = (*args, part["node_size"] > 0, torch.eye(4))
+    compiled = gt_node_correspondences(*args, radius_3d=1e-3, radius_2d=2.0)
+    monkeypatch.setattr(P, "_use_kernel", lambda: False)
+    numpy = gt_node_correspondences(*args, radius_3d=1e-3, radius_2d=2.0)
+    assert len(numpy["img_idx"]) > 10
+    _same(compiled, numpy)

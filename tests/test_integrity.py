@@ -267,10 +267,23 @@ def _start(tmp_path, *extra, **popen) -> subprocess.Popen:
 
 
 def test_two_identical_experiments_evaluate_each_cell_once(tmp_path):
-    procs = [_start(tmp_path, text=True) for _ in range(2)]
-    for p in procs:
-        _, err = p.communicate(timeout=600)
-        assert p.returncode == 0, err[-3000:]
+    """Two invocations of one command at once: a process of its own and this process, which
+    starts once the other holds its stage's lock (or has trained it), so both race for the
+    stage and the evaluation. (Two processes of their own: about twice the time, for the same
+    locks and the same store.)"""
+    longer = "scale.train.epochs_pretrain=5"  # a few seconds inside the stage's lock
+    p = _start(tmp_path, longer, text=True)
+    stages = tmp_path / "cache" / "stages"
+    deadline = time.time() + 300
+    while time.time() < deadline and p.poll() is None:
+        if list(stages.glob("*.lock")) or list(stages.glob("*/model.pt")):
+            break
+        time.sleep(0.05)
+    # the same arguments, less the overlays (nothing a key depends on)
+    mine = cli_inproc(_cmd(tmp_path, longer)[3:], None, fast=False)
+    _, err = p.communicate(timeout=600)
+    assert p.returncode == 0, err[-3000:]
+    assert mine.returncode == 0, mine.stderr[-3000:]
     _, evals = runs_of(tmp_path, "standard", "eval")
     assert [r.data.tags["mlflow.runName"] for r in evals] == ["eval matr@seven_scenes"]
     _, trains = runs_of(tmp_path, "standard", "train")

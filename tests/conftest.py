@@ -127,7 +127,8 @@ class _GeneratedOnce:
             return real(root, fmt, *args, **kwargs)
         bound = self._signature.bind(root, fmt, *args, **kwargs)
         bound.apply_defaults()
-        params = {k: v for k, v in bound.arguments.items() if k != "root"}
+        # how many processes write it changes no byte (tests/data/test_synthetic.py)
+        params = {k: v for k, v in bound.arguments.items() if k not in ("root", "processes")}
         domain = params["domain"]
         key = json.dumps(
             [self._module.generator_identity(domain), params], sort_keys=True, default=list

@@ -4,7 +4,8 @@ In (plain dicts): ``source`` and ``targets`` (name -> node), each a ``conf/data/
 (``format``, ``dataset``, ``synthetic``, ``root``, ``split_protocol``, ``domain`` for synthetic
 data, ``pairs``, ...); the ``scale`` node (its ``name``, ``data`` and ``model.loss`` sections); the
 ``protocol``; ``data_dir`` (where synthetic data is generated), ``cache_dir`` (pair index,
-neighbour limits), the run's ``seed``, the loaders' ``num_workers`` and ``synthetic_cap``
+neighbour limits), the run's ``seed``, the loaders' ``num_workers``, ``processes`` (that may write
+a synthetic role's scenes at once) and ``synthetic_cap``
 (``{scenes, sequences_per_scene, frames}`` or None: a debug run's cap on the size of the
 synthetic data it generates, ``debug.synthetic``).
 
@@ -91,6 +92,7 @@ class DataRoles:
         cache_dir: str | Path,
         seed: int,
         num_workers: int,
+        processes: int = 1,
         synthetic_cap: dict | None = None,
         batch_cache_bytes: int = DEFAULT_MAX_BYTES,
     ):
@@ -105,6 +107,7 @@ class DataRoles:
                 f"{', '.join(SYNTHETIC_SIZES)})"
             )
         self.protocol, self.seed, self.num_workers = protocol, int(seed), int(num_workers)
+        self.processes = max(1, int(processes))  # processes that may generate synthetic scenes
         self.data_dir, self.cache_dir = Path(data_dir), Path(cache_dir)
         self.roles = ["source", *sorted(targets)]  # the data roles it reads
         for role in self.roles:
@@ -272,6 +275,7 @@ class DataRoles:
             seed=int(cfg["seed"]),
             image_hw=tuple(int(v) for v in self.scale["data"]["image_hw"]),
             sequences_per_scene=int(cfg["sequences_per_scene"]),
+            processes=self.processes,
         )
         seconds = time.perf_counter() - t0
         if (marker.read_bytes() if marker.is_file() else None) == before:

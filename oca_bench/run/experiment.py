@@ -117,6 +117,7 @@ class Experiment:
             cache_dir=self.cache_dir,
             seed=int(cfg.seed),
             num_workers=int(trainer["num_workers"]),
+            processes=self.processes,  # the cores the cell groups will use write the scenes
             # a debug run generates small synthetic data (conf/debug/*.yaml), never the scale's
             synthetic_cap=plain(cfg.debug.get("synthetic")),
         )

@@ -37,6 +37,20 @@ def test_generate_is_deterministic_per_seed(tmp_path):
     assert tree_hash(tmp_path / "a") != tree_hash(tmp_path / "c")
 
 
+def test_scenes_written_by_two_processes_are_the_same_files(tmp_path):
+    """``processes=2``: scene 0 here, scene 1 in a spawned process; the same tree (names and
+    bytes) as one process writes, and the same summary."""
+    kw = dict(scenes=2, frames=3, image_hw=(24, 32), sequences_per_scene=2, seed=3)
+    one = generate(tmp_path / "one", "seven_scenes", **kw)
+    two = generate(tmp_path / "two", "seven_scenes", processes=2, **kw)
+    assert tree_hash(tmp_path / "one") == tree_hash(tmp_path / "two")
+    assert (
+        one["sequences"]
+        == two["sequences"]
+        == ["scene00/seq-01", "scene00/seq-02", "scene01/seq-01", "scene01/seq-02"]
+    )
+
+
 def test_ensure_synthetic_once_then_regenerates_on_new_parameters(tmp_path, monkeypatch):
     root = tmp_path / "ds"
     kw = dict(

@@ -27,10 +27,12 @@ def ensure_synthetic(
     seed: int = 0,
     image_hw: tuple[int, int] = (120, 160),
     sequences_per_scene: int = 2,
+    processes: int = 1,
 ) -> Path:
     """Generate the dataset at ``root`` unless a completion marker with the same parameters is
     there. Generation goes to a temporary sibling folder, renamed into place when complete; a
-    dataset with other parameters at ``root`` is replaced (under a file lock). Returns ``root``."""
+    dataset with other parameters at ``root`` is replaced (under a file lock). ``processes``:
+    how many processes write its scenes (the same files either way). Returns ``root``."""
     from filelock import FileLock
 
     root = Path(root)
@@ -61,7 +63,7 @@ def ensure_synthetic(
         shutil.rmtree(tmp, ignore_errors=True)
         log.info("generating synthetic %s data (%s) at %s", domain, fmt, root)
         summary = generator.generate(
-            tmp, fmt, domain, scenes, frames, seed, image_hw, sequences_per_scene
+            tmp, fmt, domain, scenes, frames, seed, image_hw, sequences_per_scene, processes
         )
         (tmp / MARKER).write_text(json.dumps({"params": params, "seconds": summary["seconds"]}))
         if root.exists():

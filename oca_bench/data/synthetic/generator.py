@@ -64,6 +64,30 @@ def _seed(*parts) -> list[int]:
     ]
 
 
+def _write_scene(
+    root: Path, fmt: str, domain: str, sc: int, frames: int, seed: int, hw, sequences_per_scene: int
+) -> list[str]:
+    """Scene ``sc`` of :func:`generate` built, rendered and written; returns its sequence names.
+    A function of its arguments alone (its draws are seeded by them), so scenes may be written
+    in any order or in other processes with the same bytes."""
+    dom = DOMAINS[domain]
+    K = nominal_K(make_K(*dom.K640), hw)
+    # a twin domain (extra["twin_of"]) builds its rooms and trajectories from the draws of the
+    # domain it twins, then repaints them: same geometry, poses and depth, other appearance
+    geo = str(dom.extra.get("twin_of") or domain)
+    rng = np.random.default_rng(_seed(seed, sc, geo, "scene"))
+    scene = Scene(DOMAINS[geo], rng)
+    # an arbitrary world frame per scene, as real datasets have
+    G = make_T(quat_to_R(rng.normal(size=4) * [0.05, 0.05, 1, 1]), rng.uniform(-2, 2, 3))
+    if geo != domain:
+        plain_paint(scene, dom, np.random.default_rng(_seed(seed, sc, domain, "paint")))
+    sequences = [
+        _sequence(scene, frames, K, hw, G, np.random.default_rng(_seed(seed, sc, q, geo, "seq")))
+        for q in range(sequences_per_scene)
+    ]
+    return WRITERS[fmt](root, sc, sequences)
+
+
 def generate(
     root: str | Path,
     fmt: str,
@@ -73,38 +97,33 @@ def generate(
     seed: int = 0,
     image_hw: tuple[int, int] = (120, 160),
     sequences_per_scene: int = 2,
+    processes: int = 1,
 ) -> dict:
     """Write ``scenes`` x ``sequences_per_scene`` sequences of ``frames`` frames in format
-    ``fmt`` under ``root``. Returns a summary dict (sequence names, frame count, seconds)."""
+    ``fmt`` under ``root``. Returns a summary dict (sequence names, frame count, seconds).
+    ``processes`` > 1: the scenes are written by up to that many processes at once (this one
+    and fresh interpreters: ``spawn``), the same files as one process writes."""
     if domain not in DOMAINS:
         raise ValueError(f"unknown synthetic domain {domain!r}; expected one of {sorted(DOMAINS)}")
     if fmt not in WRITERS:
         raise ValueError(f"unknown raw format {fmt!r}; expected one of {tuple(WRITERS)}")
-    dom = DOMAINS[domain]
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     hw = (int(image_hw[0]), int(image_hw[1]))
-    K = nominal_K(make_K(*dom.K640), hw)
-    write = WRITERS[fmt]
     t_start = time.perf_counter()
-    names = []
-    # a twin domain (extra["twin_of"]) builds its rooms and trajectories from the draws of the
-    # domain it twins, then repaints them: same geometry, poses and depth, other appearance
-    geo = str(dom.extra.get("twin_of") or domain)
-    for sc in range(scenes):
-        rng = np.random.default_rng(_seed(seed, sc, geo, "scene"))
-        scene = Scene(DOMAINS[geo], rng)
-        # an arbitrary world frame per scene, as real datasets have
-        G = make_T(quat_to_R(rng.normal(size=4) * [0.05, 0.05, 1, 1]), rng.uniform(-2, 2, 3))
-        if geo != domain:
-            plain_paint(scene, dom, np.random.default_rng(_seed(seed, sc, domain, "paint")))
-        sequences = [
-            _sequence(
-                scene, frames, K, hw, G, np.random.default_rng(_seed(seed, sc, q, geo, "seq"))
-            )
-            for q in range(sequences_per_scene)
-        ]
-        names += write(root, sc, sequences)
+    args = [(root, fmt, domain, sc, frames, seed, hw, sequences_per_scene) for sc in range(scenes)]
+    helpers = min(int(processes), scenes) - 1
+    if helpers < 1:
+        names = [n for a in args for n in _write_scene(*a)]
+    else:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        # scene 0 here while helpers write the others, in scene order
+        with cf.ProcessPoolExecutor(helpers, mp_context=mp.get_context("spawn")) as pool:
+            later = [pool.submit(_write_scene, *a) for a in args[1:]]
+            first = _write_scene(*args[0])
+            names = first + [n for f in later for n in f.result()]
     return {
         "sequences": names,
         "frames": scenes * sequences_per_scene * frames,

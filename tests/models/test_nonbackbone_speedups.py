@@ -137,21 +137,15 @@ def _same(a: dict, b: dict) -> None:
         assert torch.equal(a[k], b[k]), k
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-@pytest.mark.parametrize("stride", [2, 3])  # 3: the levels keep other pixels (not nested)
-def test_gt_nodes_are_the_sorted_versions(seed, stride, monkeypatch):
+def _toy_gt_args(seed: int, stride: int) -> tuple:
+    """gt_node_correspondences' positional arguments for a toy pair: 3 image levels of a 12 x 16
+    grid at ``stride``, 1024 points, patches of 32."""
     from toy_batch import toy_batch
 
-    from oca_bench.models import patches as P
-
-    monkeypatch.setattr(P, "_use_kernel", lambda: False)  # the numpy form (compiled: below)
-    nested = []
-    coarsens = P._coarsens
-    monkeypatch.setattr(P, "_coarsens", lambda *a: nested.append(coarsens(*a)) or nested[-1])
     b = toy_batch(seed, image_hw=(48, 64), max_points=1024, base_voxel_m=0.05, radius_2d=2.0)
     patches = image_patches((48, 64), (12, 16), num_levels=3, stride=stride)
     part = point_to_node_partition(b["points"], b["points_list"][3], 32)
-    args = (
+    return (
         patches,
         b["depth_m"][0],
         b["K"],
@@ -161,6 +155,18 @@ def test_gt_nodes_are_the_sorted_versions(seed, stride, monkeypatch):
         part["node_size"] > 5,
         b["T_cam_cloud"],
     )
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("stride", [2, 3])  # 3: the levels keep other pixels (not nested)
+def test_gt_nodes_are_the_sorted_versions(seed, stride, monkeypatch):
+    from oca_bench.models import patches as P
+
+    monkeypatch.setattr(P, "_use_kernel", lambda: False)  # the numpy form (compiled: below)
+    nested = []
+    coarsens = P._coarsens
+    monkeypatch.setattr(P, "_coarsens", lambda *a: nested.append(coarsens(*a)) or nested[-1])
+    args = _toy_gt_args(seed, stride)
     for r3, r2 in [(0.0375, 2.0), (0.1, 8.0), (0.02, 0.7)]:
         new = gt_node_correspondences(*args, radius_3d=r3, radius_2d=r2)
         assert len(new["img_idx"]) > 0
@@ -173,25 +179,11 @@ def test_gt_nodes_are_the_sorted_versions(seed, stride, monkeypatch):
 def test_compiled_gt_counts_are_the_numpy_ones(seed, stride, monkeypatch):
     """The compiled overlap counts (_gt_nodes.cpp) give the numpy form's node pairs and overlaps
     on random clouds (no exact distance ties), 3 pyramid levels, three radius pairs."""
-    from toy_batch import toy_batch
-
     from oca_bench.models import patches as P
 
     if not P._use_kernel():
         pytest.skip("the compiled kernels are not built")
-    b = toy_batch(seed, image_hw=(48, 64), max_points=1024, base_voxel_m=0.05, radius_2d=2.0)
-    patches = image_patches((48, 64), (12, 16), num_levels=3, stride=stride)
-    part = point_to_node_partition(b["points"], b["points_list"][3], 32)
-    args = (
-        patches,
-        b["depth_m"][0],
-        b["K"],
-        b["points"],
-        part["patch_idx"],
-        part["patch_mask"],
-        part["node_size"] > 5,
-        b["T_cam_cloud"],
-    )
+    args = _toy_gt_args(seed, stride)
     for r3, r2 in [(0.0375, 2.0), (0.1, 8.0), (0.02, 0.7)]:
         compiled = gt_node_correspondences(*args, radius_3d=r3, radius_2d=r2)
         with monkeypatch.context() as m:

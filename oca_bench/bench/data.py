@@ -145,6 +145,17 @@ def _time_samples(ds, collate, n: int) -> dict:
     }
 
 
+def _need_pairs(ap: argparse.ArgumentParser, ds: dict, label: str, frames: int) -> None:
+    """A one-line usage error (exit 2) where the generated data gave the ``label`` settings no
+    training or test pair to time (too few ``--frames`` for their fragments)."""
+    empty = [split for split in ("train", "test") if not len(ds[split])]
+    if empty:
+        ap.error(
+            f"--frames {frames}: the {label}-scale settings found no {' or '.join(empty)} "
+            "pairs in the generated data; use more frames (the default is 1000)"
+        )
+
+
 def main(argv: list[str]) -> dict:
     ap = argparse.ArgumentParser(prog="python -m oca_bench.bench data")
     ap.add_argument("--frames", type=int, default=1000)
@@ -196,6 +207,7 @@ def main(argv: list[str]) -> dict:
             corr_radius_2d_px=8.0 * w / 640,
         )
         pairs_s = time.perf_counter() - t0
+        _need_pairs(ap, paper, "paper", args.frames)
         kw = dict(num_stages=4, base_voxel_m=0.025, radius_factor=2.5)
         lim = calibrate_neighbors(paper["train"], kw, max_samples=20)
         paper_t = _time_samples(
@@ -216,6 +228,7 @@ def main(argv: list[str]) -> dict:
             corr_radius_3d_m=0.075,
             corr_radius_2d_px=4.0,
         )
+        _need_pairs(ap, cpu, "cpu", args.frames)
         kw_cpu = dict(num_stages=4, base_voxel_m=0.05, radius_factor=2.5)
         lim_cpu = calibrate_neighbors(cpu["train"], kw_cpu, max_samples=40)
         cpu_t = _time_samples(

@@ -202,7 +202,10 @@ def _counts_numpy(
     image node of each pixel (-1 = not kept), ``sizes`` the levels' node counts n_l. From the
     sparse pixel-entry pairs closer than ``radius_3d`` (a KD-tree), nearest entries by
     :func:`_nearest_per_key`."""
-    zeros = [(np.zeros(n * Nc, np.int64), np.zeros(n * Nc, np.int64)) for n in sizes]
+
+    def zeros(n_l: int) -> tuple[np.ndarray, np.ndarray]:  # a level without pairs
+        return np.zeros(n_l * Nc, np.int64), np.zeros(n_l * Nc, np.int64)
+
     pairs = cKDTree(pix_cam).sparse_distance_matrix(
         cKDTree(q_cam), radius_3d, output_type="ndarray"
     )
@@ -210,7 +213,7 @@ def _counts_numpy(
     keep = d_all < radius_3d
     pi_all, qi_all, d_all = pi_all[keep], qi_all[keep], d_all[keep]
     if len(pi_all) == 0:
-        return zeros
+        return [zeros(n_l) for n_l in sizes]
     diff = pix_uv[pi_all] - q_uv[qi_all]
     d2_all = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])  # = linalg.norm's
     pcd_node_all = q_node[qi_all]
@@ -221,12 +224,12 @@ def _counts_numpy(
     ok_pixel, ok_pcd_node = pi_all[first], pcd_node_all[first]
     out = []
     prev = None  # the previous level's node of every valid pixel and its nearest entries
-    for node_of_pix, n_l, zero in zip(level_nodes, sizes, zeros):
+    for node_of_pix, n_l in zip(level_nodes, sizes):
         img_node_all = node_of_pix[pi_all]
         at_level = img_node_all >= 0
         if not at_level.any():
             prev = None
-            out.append(zero)
+            out.append(zeros(n_l))
             continue
         a_ok = node_of_pix[ok_pixel]
         m = a_ok >= 0

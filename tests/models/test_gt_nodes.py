@@ -168,7 +168,9 @@ def test_exact_ties_go_to_the_patch_s_first_entry_and_pixel_as_matr_s_argmin(cou
     """A pixel equidistant in 3D to two entries of one patch (the first near its projection, the
     second far), and entries equidistant to two pixels: the compiled counts take the first of
     each, as MATR's argmin over the patch (the literal test); the numpy form takes the KD-tree's
-    pair order, which agrees here only by chance (tests/models/test_nonbackbone_speedups.py)."""
+    pair order (tests/models/test_nonbackbone_speedups.py checks that one)."""
+    if counts != "compiled":
+        pytest.skip("the numpy form breaks ties by the KD-tree's pair order, not MATR's argmin")
     W = H = 8
     Kt = torch.eye(3)  # pixel (u, v) -> ray (u, v, 1)
     depth = torch.ones(H, W)
@@ -191,7 +193,6 @@ def test_exact_ties_go_to_the_patch_s_first_entry_and_pixel_as_matr_s_argmin(cou
             )
         }
         ref = literal_overlaps(*args, 0.3, r2)
-        if counts == "compiled":
-            assert set(got) == set(ref) and len(ref) > 0
-            for key, (oi, op) in ref.items():
-                assert got[key] == pytest.approx((oi, op), abs=1e-6)
+        assert set(got) == set(ref) and len(ref) > 0
+        for key, (oi, op) in ref.items():
+            assert got[key] == pytest.approx((oi, op), abs=1e-6)

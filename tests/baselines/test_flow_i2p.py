@@ -83,3 +83,48 @@ def test_adapter_stacks_layers_and_backprops():
     (out["img_feats_f"].square().mean() + out["pcd_feats_f"].square().mean()).backward()
     assert img.grad is not None and pcd.grad is not None
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in ad.parameters())
+
+
+def test_channel_cov_backward_is_autograd_s_of_torch_cov():
+    from oca_bench.models.baselines.common import channel_cov
+
+    torch.manual_seed(3)
+    z = torch.randn(5, 40, dtype=torch.float64, requires_grad=True)
+    torch.testing.assert_close(channel_cov(z), torch.cov(z))
+    g = torch.randn(5, 5, dtype=torch.float64)  # not symmetric: both halves of G count
+    (got,) = torch.autograd.grad(channel_cov(z), z, g)
+    (want,) = torch.autograd.grad(torch.cov(z), z, g)
+    torch.testing.assert_close(got, want)
+    assert torch.autograd.gradcheck(channel_cov, (z,))
+
+
+@pytest.mark.parametrize("self_term", [True, False])
+def test_cflow_gradients_match_the_literal_update(self_term):
+    """Training mode (batch statistics): the layer's input and parameter gradients against
+    autograd through the literal update in float64, on a float64 copy of the layer."""
+    import copy
+
+    torch.manual_seed(4)
+    c, h, w, n = 8, 6, 7, 50
+    layer = CFlowLayer(c, tau=0.2, eps=1e-4, self_term=self_term).train()
+    twin = copy.deepcopy(layer).double()
+    img = torch.randn(1, c, h, w, requires_grad=True)
+    pcd = torch.randn(n, c, requires_grad=True)
+    out_img, out_pcd = layer(img, pcd)
+    g_img, g_pcd = torch.randn_like(out_img), torch.randn_like(out_pcd)
+    torch.autograd.backward((out_img, out_pcd), (g_img, g_pcd))
+
+    img_d = img.detach().double().requires_grad_()
+    pcd_d = pcd.detach().double().requires_grad_()
+    z_img = twin.img_proj(img_d).flatten(2)[0]
+    z_pcd = twin.pcd_proj(pcd_d).T
+    ref_img, ref_pcd = literal_cflow(
+        img_d.flatten(2)[0], pcd_d.T, z_img, z_pcd, 0.2, 1e-4, self_term
+    )
+    torch.autograd.backward((ref_img, ref_pcd), (g_img.double().flatten(2)[0], g_pcd.double().T))
+
+    torch.testing.assert_close(img.grad.double(), img_d.grad, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(pcd.grad.double(), pcd_d.grad, rtol=1e-4, atol=1e-5)
+    for (name, p), q in zip(layer.named_parameters(), twin.parameters()):
+        # the conv bias before BN has a zero gradient up to rounding (BN removes it)
+        torch.testing.assert_close(p.grad.double(), q.grad, rtol=1e-4, atol=1e-5, msg=name)

@@ -11,7 +11,8 @@ features X_P (C x N):
 3. Cross term: A_I = softmax_row(Sigma_P (Sigma_I + eps I)^-1 / C),
    A_P = softmax_row(Sigma_I (Sigma_P + eps I)^-1 / C); Y^x = A Z.
 4. Self term: Y^s = softmax_row(Sigma Sigma^T / C) Z (per modality).
-5. Euler update: X <- (1 - tau) X + tau (Y^x + Y^s) / 2, tau = 0.2.
+5. Euler update: X <- (1 - tau) X + tau (Y^x + Y^s) / 2, tau = 0.2; computed as one product,
+   (Y^x + Y^s) / 2 = ((A^x + A^s) / 2) Z, and ``torch.lerp``.
 
 The adapter stacks 4 layers with their own weights right after the backbones
 (``fine_features`` hook); the coarse path is untouched, so C-flow changes fine matching only.
@@ -71,18 +72,21 @@ class CFlowLayer(nn.Module):
     def attention(
         self, z_img: torch.Tensor, z_pcd: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(C, HW), (C, N) projected features -> the aggregated (C, HW), (C, N) updates Y."""
+        """(C, HW), (C, N) projected features -> the aggregated (C, HW), (C, N) updates Y.
+
+        Y = M Z with the (C, C) mix M = (A^x + A^s) / 2 of the cross and self attention (with
+        ``self_term``; else M = A^x): one product over the pixels (points) instead of two and
+        their sum, the same update up to float rounding."""
         c = self.channels
         with torch.autocast(device_type=z_img.device.type, enabled=False):
             zi, zp = z_img.float(), z_pcd.float()
             s_i, s_p = channel_cov(zi), channel_cov(zp)
-            a_i = torch.softmax(_sym_solve_right(s_p, s_i, self.eps) / c, dim=1).float()
-            a_p = torch.softmax(_sym_solve_right(s_i, s_p, self.eps) / c, dim=1).float()
-            y_i, y_p = a_i @ zi, a_p @ zp
+            m_i = torch.softmax(_sym_solve_right(s_p, s_i, self.eps) / c, dim=1).float()
+            m_p = torch.softmax(_sym_solve_right(s_i, s_p, self.eps) / c, dim=1).float()
             if self.self_term:
-                y_i = 0.5 * (y_i + torch.softmax(s_i @ s_i.t() / c, dim=1) @ zi)
-                y_p = 0.5 * (y_p + torch.softmax(s_p @ s_p.t() / c, dim=1) @ zp)
-        return y_i, y_p
+                m_i = 0.5 * (m_i + torch.softmax(s_i @ s_i.t() / c, dim=1))
+                m_p = 0.5 * (m_p + torch.softmax(s_p @ s_p.t() / c, dim=1))
+        return m_i @ zi, m_p @ zp
 
     def forward(
         self, img_f: torch.Tensor, pcd_f: torch.Tensor
@@ -99,8 +103,9 @@ class CFlowLayer(nn.Module):
         z_img = self.img_proj(img_f).flatten(2)[0]  # (C, HW)
         z_pcd = self.pcd_proj(pcd_f).t()  # (C, N)
         y_i, y_p = self.attention(z_img, z_pcd)
-        img_out = (1.0 - self.tau) * img_f + self.tau * y_i.to(img_f.dtype).reshape(1, c, h, w)
-        pcd_out = (1.0 - self.tau) * pcd_f + self.tau * y_p.to(pcd_f.dtype).t()
+        # X + tau (Y - X) = (1 - tau) X + tau Y, one kernel (forward and backward)
+        img_out = torch.lerp(img_f, y_i.to(img_f.dtype).reshape(1, c, h, w), self.tau)
+        pcd_out = torch.lerp(pcd_f, y_p.to(pcd_f.dtype).t(), self.tau)
         return img_out, pcd_out
 
 

@@ -69,6 +69,25 @@ def test_keypoint_scores_literal():
     )
 
 
+def test_keypoint_scores_gradient_is_the_literal_s():
+    """Through the normalisation the adapter applies (the scores assume unit features): the
+    gradients of the raw features equal autograd's through the literal cdist / amax form."""
+    torch.manual_seed(1)
+    p0, q0 = torch.randn(60, 8, dtype=torch.float64), torch.randn(9, 8, dtype=torch.float64)
+    g = torch.rand(60, dtype=torch.float64)
+    unit = torch.nn.functional.normalize
+    grads = []
+    for f in (
+        lambda p, q: keypoint_scores(unit(p, dim=1), unit(q, dim=1), alpha=1.5, chunk=7),
+        lambda p, q: torch.exp(-1.5 * torch.cdist(unit(p, dim=1), unit(q, dim=1))).amax(dim=1),
+    ):
+        p, q = p0.clone().requires_grad_(), q0.clone().requires_grad_()
+        f(p, q).backward(g)
+        grads.append((p.grad, q.grad))
+    torch.testing.assert_close(grads[0][0], grads[1][0])
+    torch.testing.assert_close(grads[0][1], grads[1][1])
+
+
 def _scene(seed=0, h=32, w=40, c=8):
     """A fronto-parallel plane 2 m away; one point per pixel; point features = pixel features."""
     g = torch.Generator().manual_seed(seed)

@@ -95,12 +95,20 @@ def keypoint_labels(
 def keypoint_scores(
     pcd_f_norm: torch.Tensor, kp_f_norm: torch.Tensor, alpha: float = 1.0, chunk: int = 8192
 ) -> torch.Tensor:
-    """(N, C), (K, C) unit features -> (N,) s_p = max_q exp(-alpha ||f_q - f_p||)."""
-    mins = []
-    for part in torch.split(pcd_f_norm, chunk):
-        sq = torch.clamp(2.0 - 2.0 * part @ kp_f_norm.t(), min=0.0).amin(dim=1)
-        mins.append(torch.sqrt(sq + 1e-12))
-    return torch.exp(-alpha * torch.cat(mins))
+    """(N, C), (K, C) unit features -> (N,) s_p = max_q exp(-alpha ||f_q - f_p||).
+
+    For unit features ||f_q - f_p||^2 = 2 - 2 f_q . f_p, so the nearest corner is the one of
+    largest dot product. It is found without autograd over the (N, K) products (in ``chunk``
+    rows); then the distance to it is recomputed with autograd. The gradient is the minimum's
+    own, which reaches only the nearest corner (on an exact tie the first one, where
+    ``amin``'s backward would split it), without the (N, K) matrices autograd would keep.
+    """
+    with torch.no_grad():
+        nearest = torch.cat(
+            [(part @ kp_f_norm.t()).argmax(dim=1) for part in torch.split(pcd_f_norm, chunk)]
+        )
+    dot = (pcd_f_norm * kp_f_norm[nearest]).sum(dim=1)
+    return torch.exp(-alpha * torch.sqrt(torch.clamp(2.0 - 2.0 * dot, min=0.0) + 1e-12))
 
 
 @register_adapter

@@ -1,4 +1,5 @@
-"""Benchmark one training step (forward + loss + backward + Adam step) of every baseline.
+"""Benchmark one training step (forward + loss + backward + fused Adam step, as the stages train) of
+every baseline.
 
 ``python -m oca_bench.bench baselines [--scale cpu] [--steps 5] [--warmup 1] [--threads 1]
 [--baselines matr,flow_i2p,...] [--device cpu|cuda] [--oca] [--grid 12x16]``
@@ -93,8 +94,10 @@ def main(argv: list[str]) -> dict:
         else sorted(available_adapters(), key=lambda n: n != "matr")
     )
     models = {n: _build(n, model_kw, args.device, args.oca) for n in names}
+    # the training stages' optimiser (I2PLitModule.configure_optimizers: fused Adam)
     opts = {
-        n: torch.optim.Adam(m.parameters(), lr=1e-4, weight_decay=1e-6) for n, m in models.items()
+        n: torch.optim.Adam(m.parameters(), lr=1e-4, weight_decay=1e-6, fused=True)
+        for n, m in models.items()
     }
     times: dict[str, list[float]] = {n: [] for n in names}
     last: dict[str, dict] = {}

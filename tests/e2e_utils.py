@@ -50,7 +50,11 @@ def blank_store(out: Path) -> None:
     if (out / "mlflow.db").exists():
         return
     if not _BLANK:
-        db = Path(tempfile.mkdtemp(prefix="oca_blank_store_")) / "mlflow.db"
+        import atexit
+
+        folder = tempfile.mkdtemp(prefix="oca_blank_store_")
+        atexit.register(shutil.rmtree, folder, ignore_errors=True)  # not left in /tmp
+        db = Path(folder) / "mlflow.db"
         MlflowClient(f"sqlite:///{db}").search_experiments()
         _BLANK.append(db)
     out.mkdir(parents=True, exist_ok=True)

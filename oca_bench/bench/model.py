@@ -39,6 +39,8 @@ breakdown, no OCA share (``--steps 10`` unless given): the model's speed in abou
   ("..._cpu": less inflated on a shared machine), "train_gflops" / "inference_gflops" (achieved
   GFLOP/s), "fraction_of_gemm_rate" (the training step's GFLOP/s / the GEMM's),
   "inference_fraction_of_gemm_rate"}.
+- Inference, the evaluation breakdown and OCA's share run under ``torch.inference_mode``, as
+  Lightning's test loop runs every evaluation (at scale=cpu within noise of ``no_grad``).
 - Times are wall-clock medians; ``*_cpu_ms`` is the process CPU time, which shows how much
   other jobs on a shared machine inflated the wall time (see ``load_avg``).
 
@@ -187,7 +189,7 @@ def bench_train(
     return _stats(walls, cpus)
 
 
-@torch.no_grad()
+@torch.inference_mode()  # as the evaluation runs (Lightning's test loop)
 def bench_inference(
     module: I2PLitModule,
     batches: list[dict],
@@ -222,7 +224,7 @@ def bench_inference(
     return stats
 
 
-@torch.no_grad()
+@torch.inference_mode()  # as the evaluation runs (Lightning's test loop)
 def bench_eval_breakdown(
     module: I2PLitModule,
     batches: list[dict],
@@ -351,7 +353,7 @@ def bench_eval_breakdown(
     }
 
 
-@torch.no_grad()
+@torch.inference_mode()  # as the evaluation runs (Lightning's test loop)
 def bench_oca_share(
     module: I2PLitModule, module_oca: I2PLitModule, batches: list[dict], oca_reps: int = 5
 ) -> dict:

@@ -30,6 +30,7 @@ from oca_bench.config.options import load_option
 from oca_bench.data.sample import sample_batch
 from oca_bench.models.baselines import available_adapters
 from oca_bench.models.baselines.common import count_parameters
+from oca_bench.models.lit import stage_adam
 from oca_bench.models.skeleton import I2PSkeleton
 from oca_bench.oca.layer import OCA
 
@@ -94,11 +95,8 @@ def main(argv: list[str]) -> dict:
         else sorted(available_adapters(), key=lambda n: n != "matr")
     )
     models = {n: _build(n, model_kw, args.device, args.oca) for n in names}
-    # the training stages' optimiser (I2PLitModule.configure_optimizers: fused Adam)
-    opts = {
-        n: torch.optim.Adam(m.parameters(), lr=1e-4, weight_decay=1e-6, fused=True)
-        for n, m in models.items()
-    }
+    # the training stages' optimiser (fused Adam where the device has it)
+    opts = {n: stage_adam(m.parameters(), lr=1e-4, weight_decay=1e-6) for n, m in models.items()}
     times: dict[str, list[float]] = {n: [] for n in names}
     last: dict[str, dict] = {}
     for i in range(args.warmup + args.steps):

@@ -62,7 +62,7 @@ from oca_bench.models.skeleton import I2PSkeleton
 from oca_bench.oca.layer import build_oca
 from oca_bench.util import determinism
 
-__all__ = ["I2PLitModule", "NonFiniteLossError"]
+__all__ = ["I2PLitModule", "NonFiniteLossError", "stage_adam"]
 
 
 def _plain(x):
@@ -74,6 +74,16 @@ def _plain(x):
     except ImportError:  # pragma: no cover
         pass
     return x
+
+
+def stage_adam(params, lr: float, weight_decay: float) -> torch.optim.Adam:
+    """The stages' optimiser: Adam with the fused kernel (the same update, ~5x less optimiser
+    time on CPU), the plain one where this device or build has no fused kernel."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
 
 
 class I2PLitModule(L.LightningModule):
@@ -145,11 +155,7 @@ class I2PLitModule(L.LightningModule):
         return self.model.oca
 
     def configure_optimizers(self):
-        kw = {"lr": self.hparams.lr, "weight_decay": self.hparams.weight_decay}
-        try:  # the fused kernel: same update, ~5x less optimiser time on CPU
-            opt = torch.optim.Adam(self.parameters(), fused=True, **kw)
-        except (RuntimeError, TypeError, ValueError):
-            opt = torch.optim.Adam(self.parameters(), **kw)
+        opt = stage_adam(self.parameters(), self.hparams.lr, self.hparams.weight_decay)
         sched = torch.optim.lr_scheduler.StepLR(opt, step_size=1, gamma=self.hparams.lr_decay)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
 

@@ -282,9 +282,10 @@ def build_table(
     else:
         pairs = paper_mod.table_cells(spec)  # the grid, or the table's own cells
         pairs += _unprinted_cells(sel, spec, pairs)
+        mine_of, paper_of = _by_cell(sel), _by_cell(paper)
         for b, v in pairs:
-            mine = sel[(sel["baseline"] == b) & (sel["variant"] == v)] if not sel.empty else sel
-            pv = paper[(paper["baseline"] == b) & (paper["variant"] == v)]
+            mine = mine_of.get((b, v), sel.iloc[0:0]) if not sel.empty else sel
+            pv = paper_of.get((b, v), paper.iloc[0:0])
             label = paper_mod.method_label(b, v, default=_logged_label(mine))
             cells.append(({"method": label, "baseline": b, "variant": v}, mine, pv))
     rows, stacks = [], []
@@ -299,6 +300,15 @@ def build_table(
         _gains(df, stacks, metrics, spec, n_boot)
         _ratios(df, stacks, metrics, spec)
     return df
+
+
+def _by_cell(df: pd.DataFrame) -> dict[tuple, pd.DataFrame]:
+    """``df``'s rows by (baseline, variant), each group in ``df``'s order with its index: what
+    ``df[(df["baseline"] == b) & (df["variant"] == v)]`` selects, in one pass instead of a
+    pass per cell (rows with a missing baseline or variant are in no group)."""
+    if df.empty or "baseline" not in df or "variant" not in df:
+        return {}
+    return dict(tuple(df.groupby(["baseline", "variant"], sort=False, dropna=True)))
 
 
 def _unprinted_cells(sel: pd.DataFrame, spec: dict, printed: list) -> list[tuple[str, str]]:
@@ -348,9 +358,11 @@ def _cell(head, mine, paper, metrics, records, n_boot) -> tuple[dict, dict | Non
             row["run_id"] = ",".join(ok["run_id"])
             row["seeds"] = len(ok)
             stack = _stack(ok, records, metrics)
+    published: dict = {}  # metric -> the paper's first value of it for this cell
+    for metric, value in zip(paper["metric"], paper["value"], strict=True):
+        published.setdefault(metric, value)
     for m in metrics:
-        pv = paper[paper["metric"] == m]["value"]
-        ref = float(pv.iloc[0]) if len(pv) else math.nan
+        ref = float(published[m]) if m in published else math.nan
         ours = lo = hi = math.nan
         method = None  # what made the interval: the model's t, or the boundary rule's bound
         if row["status"] == "ok":
@@ -364,7 +376,7 @@ def _cell(head, mine, paper, metrics, records, n_boot) -> tuple[dict, dict | Non
                     row[f"{m}_seed_min"], row[f"{m}_seed_max"] = spread["min"], spread["max"]
                     row[f"{m}_seed_sd"] = spread["sd"]
             elif m in mine:
-                ours = float(mine[mine["status"] == "FINISHED"][m].astype(float).mean())
+                ours = float(ok[m].astype(float).mean())
         row[m], row[f"{m}_lo"], row[f"{m}_hi"] = ours, lo, hi
         row[f"{m}_ci_method"] = method if not stats.is_missing(lo) else None
         row[f"{m}_paper"], row[f"{m}_delta"] = ref, ours - ref
@@ -962,6 +974,7 @@ def regenerate(
     p_values: bool = False,
     consoles: list[str] | None = None,
     plots: bool = True,
+    runs: pd.DataFrame | None = None,
 ) -> str:
     """Build every table from the per-pair records of the parent's evaluation runs, log it on
     the parent run (``tables/<name>.md|.csv|.tex|.json``, ``tables/<name>_pairs.csv``, plots,
@@ -971,8 +984,10 @@ def regenerate(
     none of them holds (:func:`oca_bench.report.derived.resolve_tables`); a listed table
     holding none of the run's cells is left out with a note. ``consoles``: where given, each
     table's console form is appended to it, then the notes (:func:`build_tables`).
-    ``plots``: the plots too (:func:`build_tables`)."""
-    runs = cell_runs(tracker, parent_run_id)
+    ``plots``: the plots too (:func:`build_tables`). ``runs``: the parent's
+    :func:`cell_runs`, where the caller has just read them."""
+    if runs is None:
+        runs = cell_runs(tracker, parent_run_id)
     names, specs, notes = derived.resolve_tables(list(table_names), runs)
     with paper_mod.extra_tables(specs), tempfile.TemporaryDirectory() as tmp:
         texts = build_tables(

@@ -38,13 +38,15 @@ log = logging.getLogger(__name__)
 RECORDS = "records/pairs.json"  # an evaluation run's per-pair records, every table number's source
 
 
-def missing_records(tracker: Tracker, parent: str) -> str:
+def missing_records(tracker: Tracker, parent: str, runs=None) -> str:
     """A warning naming the parent's FINISHED evaluation runs that have no
     ``records/pairs.json`` (lost, or at a place the store no longer reaches): their cells have
-    no pairs, intervals or verdicts. "" when every one has its records."""
+    no pairs, intervals or verdicts. "" when every one has its records. ``runs``: the parent's
+    :func:`~oca_bench.report.tables.cell_runs`, where the caller has just read them."""
     from oca_bench.report.tables import cell_runs
 
-    runs = cell_runs(tracker, parent)
+    if runs is None:
+        runs = cell_runs(tracker, parent)
     if runs.empty:
         return ""
     done = list(runs.loc[runs["status"] == "FINISHED", "run_id"])
@@ -57,7 +59,7 @@ def missing_records(tracker: Tracker, parent: str) -> str:
     )
 
 
-def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True) -> str:
+def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True, runs=None) -> str:
     """Close a parent run once its tables are built: its description is their markdown
     (``text``, what the run prints) after its measured rows at a glance
     (:func:`oca_bench.tracking.console.parent_description`), the experiment's view of the
@@ -65,10 +67,11 @@ def finish_parent(tracker: Tracker, parent: str, text: str, end: bool = True) ->
     FINISHED. Returns what the run prints last
     (:func:`oca_bench.tracking.console.where_to_look`), after a warning naming the evaluation
     runs whose records are missing (:func:`missing_records`; also logged and in the
-    description): a table whose cells lost their records never prints silently."""
+    description): a table whose cells lost their records never prints silently. ``runs``:
+    :func:`missing_records`'."""
     if not text:
         text = "No paper table regenerated (`experiment.tables` is empty): see the evaluation runs."
-    lost = missing_records(tracker, parent)
+    lost = missing_records(tracker, parent, runs)
     if lost:
         log.warning("parent run %s: %s", parent, lost)
         text = f"{text}\n\n**{lost}**"
@@ -112,9 +115,11 @@ def publish_tables(
     (:func:`oca_bench.report.render.to_markdown`; :func:`table_options`). ``summary``: a
     callable returning a line printed just before where to look (the command's summary with
     its wall time, measured then). ``plots``: the tables' plots too."""
-    from oca_bench.report.tables import regenerate  # the report layer: only when tables are built
+    # the report layer: only when tables are built
+    from oca_bench.report.tables import cell_runs, regenerate
 
     shown: list[str] = []  # the console form of each table (narrow); the markdown is logged
+    runs = cell_runs(tracker, parent)  # read once: the tables and the records check use them
     text = regenerate(
         tracker,
         parent,
@@ -123,10 +128,11 @@ def publish_tables(
         p_values=p_values,
         consoles=shown,
         plots=plots,
+        runs=runs,
     )
     if text:
         print("\n".join(shown))
-    where = finish_parent(tracker, parent, text, end=end)
+    where = finish_parent(tracker, parent, text, end=end, runs=runs)
     if summary is not None:
         print(summary())
     print(where)

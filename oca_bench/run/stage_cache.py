@@ -55,7 +55,7 @@ class StageCache:
     def save(self, key: str, state_dict: dict, meta: dict) -> Path:
         d = self.dir(key)
         d.mkdir(parents=True, exist_ok=True)
-        atomic_torch_save({"state_dict": state_dict, "meta": meta}, self.ckpt(key))
+        atomic_torch_save({"state_dict": packed(state_dict), "meta": meta}, self.ckpt(key))
         meta = {**meta, "sha256": file_sha256(self.ckpt(key))}
         atomic_write_text(d / "meta.json", json.dumps(meta, indent=2, default=str))
         return self.ckpt(key)
@@ -129,6 +129,28 @@ class StageCache:
         dest = move_aside(self.dir(key), self.root / "quarantine", reason)
         log.warning("stage %s: %s; moved to %s, retraining", key, reason, dest)
         return dest
+
+
+def packed(state_dict: dict) -> dict:
+    """``state_dict`` with its tensors as views of one contiguous buffer per (dtype, device), in
+    the same order, names, shapes and values (``determinism.state_dict_sha256`` is unchanged);
+    other values as they are. ``torch.save`` writes one storage per buffer instead of one per
+    tensor, and ``torch.load(weights_only=True)``, whose unpickler is Python, rebuilds a few
+    storages instead of ~400: a scale=cpu stage loads ~2x faster. The file still loads as the
+    plain dict of tensors (the views keep their shapes; strides are the contiguous ones)."""
+    groups: dict[tuple, list[str]] = {}
+    for name, t in state_dict.items():
+        if isinstance(t, torch.Tensor) and t.layout == torch.strided:
+            groups.setdefault((t.dtype, t.device), []).append(name)
+    out = dict(state_dict)
+    for names in groups.values():
+        tensors = [state_dict[n].detach() for n in names]
+        buf = torch.cat([t.reshape(-1) for t in tensors])
+        for name, t, view in zip(
+            names, tensors, buf.split([t.numel() for t in tensors]), strict=True
+        ):
+            out[name] = view.view(t.shape)
+    return out
 
 
 def atomic_torch_save(obj: Any, path: Path) -> None:

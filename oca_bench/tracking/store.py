@@ -33,6 +33,7 @@ class ExperimentReader(Tracker):
     def __init__(self, client, uri: str, experiment):  # not Tracker.__init__: it creates
         self.client, self.uri, self.artifact_root = client, uri, None
         self.experiment_name, self.experiment_id = experiment.name, experiment.experiment_id
+        self.extra_tags, self._artifact_dirs = {}, {}  # what Tracker.__init__ starts empty
 
 
 def store_experiments(client) -> list[str]:

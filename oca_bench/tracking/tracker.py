@@ -278,6 +278,7 @@ class Tracker:
             )
         self.uri = uri
         self.extra_tags: dict[str, str] = {}  # on every run this tracker creates (tags=[...])
+        self._artifact_dirs: dict[str, Path] = {}  # run id -> its local artifact folder
         self.artifact_root = Path(artifact_root).resolve()
         self.experiment_name = experiment_name
         db = sqlite_path(uri)
@@ -537,12 +538,41 @@ class Tracker:
         self.client.log_artifact(run_id, str(path), artifact_dir)
 
     def load_dict(self, run_id: str, artifact_file: str) -> Any | None:
+        """The JSON artifact ``artifact_file`` of the run, None where it has none. A run whose
+        artifacts are a local folder (this module's stores) is read in place: MLflow's
+        download through a ``runs:/`` URI looks the run up three more times and its logged
+        models once (~30 ms a file, ~2 s of a smoke experiment's tables); else downloaded."""
+        local = self._local_artifact(run_id, artifact_file)
+        if local is not None:
+            try:
+                return json.loads(local.read_text())
+            except (FileNotFoundError, NotADirectoryError, IsADirectoryError):
+                return None
         with tempfile.TemporaryDirectory() as tmp:
             try:
                 p = self.client.download_artifacts(run_id, artifact_file, tmp)
             except Exception:  # noqa: BLE001 - missing artifact
                 return None
             return json.loads(Path(p).read_text())
+
+    def _local_artifact(self, run_id: str, artifact_file: str) -> Path | None:
+        """``artifact_file`` under the run's artifact folder when its artifact URI is a local
+        path (``file:`` or a plain path) and the name a relative path inside it; else None
+        (a server's ``mlflow-artifacts:`` URI, an unknown run, a name leaving the folder)."""
+        root = self._artifact_dirs.get(run_id)
+        if root is None:
+            try:
+                uri = self.client.get_run(run_id).info.artifact_uri or ""
+            except Exception:  # noqa: BLE001 - an unknown run: the download path says so
+                return None
+            parsed = urlparse(uri)
+            if parsed.scheme not in ("", "file") or parsed.netloc not in ("", "localhost"):
+                return None
+            root = self._artifact_dirs[run_id] = Path(url2pathname(parsed.path))
+        rel = Path(artifact_file)
+        if rel.is_absolute() or ".." in rel.parts:
+            return None
+        return root / rel
 
     def list_artifacts(self, run_id: str, path: str) -> list[str]:
         try:

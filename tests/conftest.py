@@ -144,6 +144,80 @@ class _GeneratedOnce:
         return summary
 
 
+class _PairIndexOnce:
+    """``oca_bench.data.pairs.build_pair_index`` as the experiments call it (``data/build.py``
+    imports it at each call): an index of data whose content (and settings) this process has
+    indexed before, in another test's outputs, is copied into this test's cache under the key
+    the real function computes, its paths moved to this root (and ``inputs`` / ``key`` as a
+    build here writes them), before the real function runs and finds it; everything else (the
+    key, the checks, the stale-index removal) is the real function's. An index whose paths do
+    not all move is built. Tests of the pair index import the function itself, uncached."""
+
+    def __init__(self, module, store: Path):
+        self._m, self._store = module, store
+        self._original = module.build_pair_index
+        self._signature = inspect.signature(self._original)
+        self._done: dict[str, tuple[Path, str, str]] = {}  # content -> (copy, its root, key)
+
+    def __call__(self, fmt, root, *args, **kwargs):
+        import json
+        import shutil
+
+        m = self._m
+        a = self._signature.bind(fmt, root, *args, **kwargs)
+        a.apply_defaults()
+        a = a.arguments
+        cache_dir = Path(a["cache_dir"])
+        reader = m.reader_options(fmt, a["reader"])
+        inputs = m._inputs(
+            fmt,
+            root,
+            a["split_protocol"],
+            a["params"],
+            a["on_bad_frame"],
+            a["val_fraction"],
+            a["finetune_ratio"],
+            a["temporal_fractions"],
+            reader,
+        )
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        fp = m.fingerprint(root, cache_dir)["sha256"]
+        key = m.json_sha256({**inputs, "fingerprint": fp})
+        content = m.json_sha256({**inputs, "root": None, "fingerprint": fp})
+        final = cache_dir / f"pairs-{fmt}-{key[:16]}"
+        if content in self._done and not final.exists():
+            copy, src_root, src_key = self._done[content]
+            text = (copy / "index.json").read_text()
+            src, dst = (json.dumps(r + os.sep)[1:-1] for r in (src_root, inputs["root"]))
+            meta = json.loads(text.replace(src, dst))
+            meta.update(key=key, inputs=inputs, inputs_id=m.json_sha256(inputs))
+            text = json.dumps(meta)
+            if json.dumps(src_root)[1:-1] not in text:  # every path moved
+                tmp = cache_dir / f".tmp-pairs-{fmt}-{key[:16]}-copy"
+                shutil.copytree(copy / "fragments", tmp / "fragments")
+                (tmp / "index.json").write_text(text)
+                os.rename(tmp, final)
+                m._remove_stale(cache_dir, fmt, meta["inputs_id"], keep=final)  # as a build
+        index = self._original(fmt, root, *args, **kwargs)
+        if content not in self._done and final.is_dir():
+            copy = self._store / str(len(self._done))
+            shutil.copytree(final, copy)
+            self._done[content] = (copy, inputs["root"], key)
+        return index
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _pair_indexes_built_once(tmp_path_factory):
+    """The experiments' pair indexes are built once per data content and process, then copied:
+    see :class:`_PairIndexOnce`."""
+    from oca_bench.data import pairs
+
+    original = pairs.build_pair_index
+    pairs.build_pair_index = _PairIndexOnce(pairs, tmp_path_factory.mktemp("pairs_once"))
+    yield
+    pairs.build_pair_index = original
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _synthetic_datasets_generated_once(tmp_path_factory):
     """The experiments' generated datasets (``ensure_synthetic``, into each test's outputs

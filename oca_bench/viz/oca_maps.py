@@ -71,9 +71,15 @@ def plot_attention_maps(
     ks = [s.get("k", i) for i, s in enumerate(trace)]
     rho_max = max(1e-12, max(float(r.max()) if r.size else 0.0 for r in rhos))
     n = len(trace)
-    fig = Figure(figsize=(1.9 * n + 1.4, 4.2), dpi=100, layout="constrained")
+    # fixed margins, not the constrained layout: its repeated measuring passes were about two
+    # thirds of this figure's time (untickmarked square heatmaps need no measuring)
+    width = 1.9 * n + 1.4  # inches: margins below in inches, as fractions of it
+    fig = Figure(figsize=(width, 4.2), dpi=100)
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, n, squeeze=False)
+    fig.subplots_adjust(
+        left=0.3 / width, right=1 - 0.5 / width, top=0.86, bottom=0.03, wspace=0.1, hspace=0.22
+    )
     top = bottom = None
     for j in range(n):
         top = axes[0, j].imshow(
@@ -94,7 +100,7 @@ def plot_attention_maps(
     fig.suptitle(title or "OCA: Ŷ[k] and ρ(A[k]) over the steps", fontsize=10)
     path = Path(path)
     with atomic_open(path, "wb") as f:
-        fig.savefig(f, format="png", bbox_inches="tight", pad_inches=0.1)
+        fig.savefig(f, format="png")
     return path
 
 

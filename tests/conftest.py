@@ -11,6 +11,7 @@ if HERE not in sys.path:
 # A developer's exported MLflow server must not receive the suite's runs, and the configs
 # composed here must see the default SQLite store: clear it for the whole session (subprocesses
 # inherit the cleaned environment).
+import functools  # noqa: E402
 import inspect  # noqa: E402
 import os  # noqa: E402
 
@@ -85,9 +86,14 @@ def _new_mlflow_stores_from_a_template(tmp_path_factory):
             src.close()
             dst.close()
 
+    # every new store checks its schema against the newest Alembic revision, which MLflow reads
+    # by parsing its ~80 migration scripts each time (~50 ms a store): read once per process
+    latest = dbu._get_latest_schema_revision
+    dbu._get_latest_schema_revision = functools.cache(latest)
     dbu._initialize_tables = initialize
     yield
     dbu._initialize_tables = original
+    dbu._get_latest_schema_revision = latest
 
 
 @pytest.fixture(scope="session", autouse=True)

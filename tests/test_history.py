@@ -97,6 +97,36 @@ def test_moved_store_reads_and_writes_its_own_artifacts(small_store, tmp_path, c
     assert "re-pointed" not in caplog.text
 
 
+def test_load_dict_in_place_reads_what_the_download_reads(small_store, monkeypatch):
+    """A local store's JSON artifacts are read in place (Tracker._local_artifact); the same
+    values as MLflow's download, None for a missing artifact or run, and a URI that is no local
+    folder goes through the download."""
+    a, rid = small_store
+    t = tracker(a)
+    in_place = t.load_dict(rid, RECORDS)
+    assert t._artifact_dirs[rid] == a / "mlartifacts" / "standard" / rid / "artifacts"
+    assert t.load_dict(rid, "records/none.json") is None
+    assert t.load_dict("0" * 32, RECORDS) is None
+    assert t._local_artifact(rid, "../x.json") is None  # never outside the run's folder
+    downloads = []
+
+    def download(run_id, path, dst):  # a server's download: the file copied into dst
+        downloads.append((run_id, path))
+        out = Path(dst) / "got.json"
+        out.write_text('{"from": "download"}')
+        return str(out)
+
+    monkeypatch.setattr(t.client, "download_artifacts", download)
+    t._artifact_dirs.clear()
+    info = type(t.client.get_run(rid).info)
+    monkeypatch.setattr(info, "artifact_uri", property(lambda s: "mlflow-artifacts:/1/x"))
+    assert t.load_dict(rid, RECORDS) == {"from": "download"}
+    assert downloads == [(rid, RECORDS)]
+    monkeypatch.undo()
+    t._artifact_dirs.clear()
+    assert in_place == [{"pair_id": "p0", "RR": 1.0}] == t.load_dict(rid, RECORDS)
+
+
 def test_copied_store_writes_into_the_copy(small_store, tmp_path):
     a, rid = small_store
     before = files(a)

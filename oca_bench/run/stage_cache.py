@@ -134,13 +134,14 @@ class StageCache:
 def packed(state_dict: dict) -> dict:
     """``state_dict`` with its tensors as views of one contiguous buffer per (dtype, device), in
     the same order, names, shapes and values (``determinism.state_dict_sha256`` is unchanged);
-    other values as they are. ``torch.save`` writes one storage per buffer instead of one per
-    tensor, and ``torch.load(weights_only=True)``, whose unpickler is Python, rebuilds a few
-    storages instead of ~400: a scale=cpu stage loads ~2x faster. The file still loads as the
-    plain dict of tensors (the views keep their shapes; strides are the contiguous ones)."""
+    other values, and sparse or quantized tensors, as they are. ``torch.save`` writes one
+    storage per buffer instead of one per tensor, and ``torch.load(weights_only=True)``, whose
+    unpickler is Python, rebuilds a few storages instead of ~400: a scale=cpu stage loads ~2x
+    faster. The file still loads as the plain dict of tensors (the views keep their shapes;
+    strides are the contiguous ones)."""
     groups: dict[tuple, list[str]] = {}
     for name, t in state_dict.items():
-        if isinstance(t, torch.Tensor) and t.layout == torch.strided:
+        if isinstance(t, torch.Tensor) and t.layout == torch.strided and not t.is_quantized:
             groups.setdefault((t.dtype, t.device), []).append(name)
     out = dict(state_dict)
     for names in groups.values():

@@ -163,7 +163,7 @@ class _PairIndexOnce:
         self._m, self._store = module, store
         self._original = module.build_pair_index
         self._signature = inspect.signature(self._original)
-        self._done: dict[str, tuple[Path, str, str]] = {}  # content -> (copy, its root, key)
+        self._done: dict[str, tuple[Path, str]] = {}  # content key -> (copy, its root)
 
     def __call__(self, fmt, root, *args, **kwargs):
         import json
@@ -187,12 +187,11 @@ class _PairIndexOnce:
             reader,
         )
         cache_dir.mkdir(parents=True, exist_ok=True)
-        fp = m.fingerprint(root, cache_dir)["sha256"]
-        key = m.json_sha256({**inputs, "fingerprint": fp})
-        content = m.json_sha256({**inputs, "root": None, "fingerprint": fp})
-        final = cache_dir / f"pairs-{fmt}-{key[:16]}"
+        data = m.fingerprint(root, cache_dir)["sha256"]
+        key, final = m.index_location(inputs, data, cache_dir)
+        content = m.index_location({**inputs, "root": None}, data, cache_dir)[0]
         if content in self._done and not final.exists():
-            copy, src_root, src_key = self._done[content]
+            copy, src_root = self._done[content]
             text = (copy / "index.json").read_text()
             src, dst = (json.dumps(r + os.sep)[1:-1] for r in (src_root, inputs["root"]))
             meta = json.loads(text.replace(src, dst))
@@ -208,7 +207,7 @@ class _PairIndexOnce:
         if content not in self._done and final.is_dir():
             copy = self._store / str(len(self._done))
             shutil.copytree(final, copy)
-            self._done[content] = (copy, inputs["root"], key)
+            self._done[content] = (copy, inputs["root"])
         return index
 
 

@@ -481,8 +481,7 @@ def build_pair_index(
     inputs_id = json_sha256(inputs)
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    key = json_sha256({**inputs, "fingerprint": fingerprint(root, cache_dir)["sha256"]})
-    final = cache_dir / f"pairs-{fmt}-{key[:16]}"
+    key, final = index_location(inputs, fingerprint(root, cache_dir)["sha256"], cache_dir)
     hold_pair_index(final)  # before reading it: no other run removes it while this one reads
     index = _load_index(final, key)
     if index is not None:
@@ -527,6 +526,14 @@ def build_pair_index(
     index = _load_index(final, key)
     assert index is not None
     return index
+
+
+def index_location(inputs: dict, data_sha256: str, cache_dir: str | Path) -> tuple[str, Path]:
+    """The key of the pair index of :func:`_inputs`' ``inputs`` over data whose
+    :func:`~oca_bench.data.fingerprint.fingerprint` is ``data_sha256``, and its folder under
+    ``cache_dir``."""
+    key = json_sha256({**inputs, "fingerprint": data_sha256})
+    return key, Path(cache_dir) / f"pairs-{inputs['fmt']}-{key[:16]}"
 
 
 def _load_index(d: Path, key: str) -> dict | None:

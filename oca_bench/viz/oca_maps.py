@@ -23,7 +23,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from oca_bench.util.atomic import atomic_open
+from oca_bench.viz.style import save_png
 
 BLOCK_KEYS = ("y_block", "rho_block")
 
@@ -98,10 +98,7 @@ def plot_attention_maps(
     fig.colorbar(top, ax=axes[0, :].tolist(), shrink=0.8)
     fig.colorbar(bottom, ax=axes[1, :].tolist(), shrink=0.8)
     fig.suptitle(title or "OCA: Ŷ[k] and ρ(A[k]) over the steps", fontsize=10)
-    path = Path(path)
-    with atomic_open(path, "wb") as f:
-        fig.savefig(f, format="png")
-    return path
+    return save_png(fig, path, tight=False)
 
 
 __all__ = ["BLOCK_KEYS", "has_blocks", "plot_attention_maps"]

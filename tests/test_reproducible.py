@@ -151,3 +151,16 @@ def test_derived_seeds_are_stable_across_processes_and_machines():
     y = determinism.dropout(x, 0.5, determinism.generator(3))
     assert torch.equal(y, determinism.dropout(x, 0.5, determinism.generator(3)))
     assert set(y.unique().tolist()) == {0.0, 2.0}
+
+
+def test_forked_rng_draws_as_after_torch_manual_seed_and_restores_the_state():
+    torch.manual_seed(123)
+    outer = torch.get_rng_state()
+    for seed in (0, 7, (1 << 63) - 5, (1 << 64) + 9):  # the 63-bit mask applies to both
+        with determinism.forked_rng(seed):
+            got = (torch.rand(4), torch.randperm(9), torch.randn(3))
+        assert torch.equal(torch.get_rng_state(), outer)
+        torch.manual_seed(seed & ((1 << 63) - 1))
+        want = (torch.rand(4), torch.randperm(9), torch.randn(3))
+        torch.set_rng_state(outer)
+        assert all(torch.equal(a, b) for a, b in zip(got, want, strict=True))

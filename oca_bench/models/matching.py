@@ -7,12 +7,21 @@
   s = (cos + 1) / 2 of the L2-normalised fine features, mutual top-k (k = 1 on the 7-Scenes
   config), keep s > threshold; all patch pixels count (also those without depth), padding points
   are masked; duplicates removed; score = cos.
+
+How (the same correspondences and scores as the literal form, bit for bit):
+
+- Only the gathered rows are divided by their norms. The norms are those of all pixels and
+  points, as ``F.normalize`` takes them, and an element's quotient does not depend on which
+  other elements are divided with it (~1.5 ms a pass: the (H W, C) division).
+- With k = 1, a point column's best pixel is found by ``amax`` where it is unique
+  (``column_top1``), as ``topk(1, dim=-2)`` finds it in ~5x the time (a topk along the
+  short pixel axis). Where a valid column's best value is tied or NaN, ``topk`` decides,
+  as before: its choice among equal values is its own.
 """
 
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 
 from oca_bench.models.image_backbone import pixel_rows
 
@@ -28,6 +37,17 @@ def mutual_topk_mask(score: torch.Tensor, k: int, largest: bool) -> torch.Tensor
     col = torch.zeros_like(score, dtype=torch.bool)
     col.scatter_(-2, score.topk(kc, dim=-2, largest=largest).indices, True)
     return row & col
+
+
+def column_top1(score: torch.Tensor, valid: torch.Tensor) -> torch.Tensor | None:
+    """(M, P, K) scores, (M, K) bool valid columns -> bool (M, P, K) marking the largest entry
+    of each valid column (over P) where it is unique, which is what ``score.topk(1, dim=-2)``
+    marks; None when some valid column's largest value is tied or NaN. Invalid columns are
+    marked arbitrarily: the caller masks them."""
+    hit = score == score.amax(dim=-2, keepdim=True)
+    if bool(((hit.sum(dim=-2) == 1) | ~valid).all()):
+        return hit
+    return None
 
 
 def coarse_mutual_topk(
@@ -85,9 +105,11 @@ def fine_matching(
     """
     C_f, H, W = img_feats_f.shape[1:]
     N = pcd_feats_f.shape[0]
-    img_f = F.normalize(pixel_rows(img_feats_f), dim=1)  # (HW, C)
-    pcd_f = F.normalize(pcd_feats_f, dim=1)
-    pcd_f_pad = torch.cat([pcd_f, pcd_f.new_zeros(1, C_f)], dim=0)
+    # rows and their F.normalize denominators; rows are divided once gathered (module doc)
+    img_rows = pixel_rows(img_feats_f)  # (HW, C)
+    img_den = _denominator(img_rows)
+    pcd_rows = torch.cat([pcd_feats_f, pcd_feats_f.new_zeros(1, C_f)], dim=0)  # padding row N
+    pcd_den = torch.cat([_denominator(pcd_feats_f), pcd_feats_f.new_full((1, 1), 1e-12)])
     pix_all, pt_all = [], []
     bounds = list(img_level_offsets) + [img_level_offsets[-1] + len(img_patches[-1])]
     for level, patches in enumerate(img_patches):
@@ -97,10 +119,19 @@ def fine_matching(
         pix = patches[img_idx[sel] - bounds[level]]  # (M_l, P_l)
         pts = pcd_patch_idx[pcd_idx[sel]]  # (M_l, k_p)
         pmask = pcd_patch_mask[pcd_idx[sel]]
-        cos = torch.bmm(img_f[pix], pcd_f_pad[pts].transpose(1, 2))  # (M_l, P_l, k_p)
+        img_f = img_rows[pix] / img_den[pix]  # (M_l, P_l, C)
+        pcd_f = pcd_rows[pts] / pcd_den[pts]  # (M_l, k_p, C)
+        cos = torch.bmm(img_f, pcd_f.transpose(1, 2))  # (M_l, P_l, k_p)
         sim = 0.5 * (cos + 1.0)
         sim = torch.where(pmask[:, None, :], sim, torch.full_like(sim, -1.0))
-        keep = mutual_topk_mask(sim, k, largest=True) & (sim > threshold) & pmask[:, None, :]
+        col = column_top1(sim, pmask) if k == 1 and sim.shape[-1] else None
+        if col is None:
+            mutual = mutual_topk_mask(sim, k, largest=True)
+        else:
+            mutual = torch.zeros_like(sim, dtype=torch.bool)
+            mutual.scatter_(-1, sim.topk(1, dim=-1).indices, True)
+            mutual &= col
+        keep = mutual & (sim > threshold) & pmask[:, None, :]
         m, i, j = torch.nonzero(keep, as_tuple=True)
         pix_all.append(pix[m, i])
         pt_all.append(pts[m, j])
@@ -116,10 +147,15 @@ def fine_matching(
     pix, pt = torch.cat(pix_all), torch.cat(pt_all)
     key = torch.unique(pix * (N + 1) + pt)
     pix, pt = key // (N + 1), key % (N + 1)
-    scores = (img_f[pix] * pcd_f[pt]).sum(-1)
+    scores = ((img_rows[pix] / img_den[pix]) * (pcd_rows[pt] / pcd_den[pt])).sum(-1)
     return {
         "corr_pixel": pix,
         "corr_uv": torch.stack([pix % W, pix // W], dim=1),
         "corr_point_idx": pt,
         "corr_scores": scores,
     }
+
+
+def _denominator(rows: torch.Tensor) -> torch.Tensor:
+    """(R, C) -> (R, 1): ``F.normalize(rows, dim=1)``'s divisor, max(||row||, 1e-12)."""
+    return rows.norm(2, 1, keepdim=True).clamp_min(1e-12)

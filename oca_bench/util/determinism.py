@@ -61,8 +61,16 @@ def forked_rng(seed: int, device=None) -> Iterator[None]:
     with ``seed``; the caller's RNG state is restored afterwards. Anything in the body that
     draws from the global RNG (dropout, ``randperm`` without a generator) is then a function
     of ``seed`` alone, not of what ran before in the process."""
-    with torch.random.fork_rng(devices=_devices(device)):
-        torch.manual_seed(int(seed) & _MASK63)
+    devices = _devices(device)
+    with torch.random.fork_rng(devices=devices):
+        seed = int(seed) & _MASK63
+        # the generators the body draws from, not torch.manual_seed's every backend: on a
+        # machine without them it queues a lazy call per backend with a formatted stack
+        # (~4 ms a call, once per training step and evaluated pair)
+        torch.default_generator.manual_seed(seed)
+        for d in devices:
+            with torch.cuda.device(d):
+                torch.cuda.manual_seed(seed)
         yield
 
 

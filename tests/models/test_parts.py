@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from oca_bench.models.image_backbone import ImageBackbone, num_groups
 from oca_bench.models.image_pyramid import ImagePyramid, level_grids
@@ -158,3 +159,58 @@ def test_fine_matching_recovers_planted_pairs():
     got = sorted(zip(out["corr_uv"].tolist(), out["corr_point_idx"].tolist()))
     assert got == [([1, 2], 3), ([5, 6], 7)]
     np.testing.assert_allclose(out["corr_scores"].numpy(), 1.0, atol=1e-5)
+
+
+def _fine_matching_literal(img, pts_f, patches, offsets, patch_idx, patch_mask, ii, jj, k, thr):
+    """The matching rule in its plain form: every row normalised, mutual top-k by ``topk``."""
+    W = img.shape[-1]
+    img_f = F.normalize(img[0].permute(1, 2, 0).reshape(-1, img.shape[1]), dim=1)
+    pcd_f = torch.cat([F.normalize(pts_f, dim=1), pts_f.new_zeros(1, pts_f.shape[1])])
+    bounds = list(offsets) + [offsets[-1] + len(patches[-1])]
+    pairs = set()
+    for m in range(len(ii)):
+        level = max(lv for lv in range(len(patches)) if ii[m] >= bounds[lv])
+        pix = patches[level][ii[m] - bounds[level]]
+        pts, mask = patch_idx[jj[m]], patch_mask[jj[m]]
+        sim = 0.5 * (torch.bmm(img_f[pix][None], pcd_f[pts].T[None])[0] + 1.0)
+        sim = torch.where(mask[None, :], sim, torch.full_like(sim, -1.0))
+        row = torch.zeros_like(sim, dtype=torch.bool)
+        row.scatter_(1, sim.topk(min(k, sim.shape[1]), dim=1).indices, True)
+        col = torch.zeros_like(sim, dtype=torch.bool)
+        col.scatter_(0, sim.topk(min(k, sim.shape[0]), dim=0).indices, True)
+        for a, b in torch.nonzero(row & col & (sim > thr) & mask[None, :]).tolist():
+            pairs.add((int(pix[a]), int(pts[b])))
+    pix = torch.tensor(sorted(pairs), dtype=torch.int64).reshape(-1, 2)
+    scores = (img_f[pix[:, 0]] * pcd_f[pix[:, 1]]).sum(-1)
+    return pix[:, 0] % W, pix[:, 0] // W, pix[:, 1], scores
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_fine_matching_equals_the_literal_rule(case):
+    """Bit for bit, with tied pixels (copied features), padded point slots and k = 1 / 2."""
+    g = torch.Generator().manual_seed(case)
+    H, W, C, N = 12, 16, 8, 40
+    patches = image_patches((H, W), (2, 2), 2, 1)
+    offsets = [0, len(patches[0])]
+    img = torch.randn(1, C, H, W, generator=g).contiguous(memory_format=torch.channels_last)
+    if case % 2:  # ties: pixels of a patch with the same feature, a point equal to them
+        img[0, :, 1:3, 1:4] = img[0, :, 1:2, 1:2]
+    pts_f = torch.randn(N, C, generator=g)
+    pts_f[:5] = img[0, :, 1, 1] * 3.0
+    patch_idx = torch.randint(0, N, (6, 7), generator=g)
+    patch_idx[:3, :2] = torch.arange(2)
+    patch_idx[:, -2:] = N  # padding slots
+    patch_mask = patch_idx < N
+    n_nodes = len(patches[0]) + len(patches[1])
+    ii = torch.randint(0, n_nodes, (9,), generator=g)
+    ii[0] = 0
+    jj = torch.randint(0, 6, (9,), generator=g)
+    k = 1 if case < 4 else 2
+    out = fine_matching(img, pts_f, patches, offsets, patch_idx, patch_mask, ii, jj, k, 0.5)
+    u, v, pt, scores = _fine_matching_literal(
+        img, pts_f, patches, offsets, patch_idx, patch_mask, ii, jj, k, 0.5
+    )
+    assert len(pt) > 0
+    assert torch.equal(out["corr_uv"][:, 0], u) and torch.equal(out["corr_uv"][:, 1], v)
+    assert torch.equal(out["corr_point_idx"], pt)
+    assert torch.equal(out["corr_scores"], scores)

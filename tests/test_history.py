@@ -319,14 +319,14 @@ def test_an_interrupted_fit_ends_its_train_run_killed(tmp_path, monkeypatch):
     of ours."""
     import lightning as L
 
-    from oca_bench.run import stages
+    from oca_bench.run import callbacks
 
     class Interrupt(L.Callback):
         def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
             raise KeyboardInterrupt
 
-    real = stages._callbacks
-    monkeypatch.setattr(stages, "_callbacks", lambda *a: [*real(*a), Interrupt()])
+    real = callbacks._callbacks  # stages._train imports it when a stage trains
+    monkeypatch.setattr(callbacks, "_callbacks", lambda *a: [*real(*a), Interrupt()])
     out = tmp_path / "out"
     with pytest.raises((KeyboardInterrupt, SystemExit)):
         run_experiment(compose_cfg([*TINY, f"paths.outputs={out}"]))

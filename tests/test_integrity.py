@@ -307,15 +307,15 @@ def test_sigterm_inside_training_ends_every_run_in_process(tmp_path, monkeypatch
     The same in a process of its own: test_sigterm_ends_every_run (slow)."""
     import lightning as L
 
-    from oca_bench.run import stages
+    from oca_bench.run import callbacks
 
     class Sigterm(L.Callback):
         def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(5)  # the handler raises here, at once
 
-    real = stages._callbacks
-    monkeypatch.setattr(stages, "_callbacks", lambda *a: [*real(*a), Sigterm()])
+    real = callbacks._callbacks  # stages._train imports it when a stage trains
+    monkeypatch.setattr(callbacks, "_callbacks", lambda *a: [*real(*a), Sigterm()])
     r = cli_inproc([*TINY, "experiment.variants=[base]"], tmp_path)
     assert r.returncode == 1, r.stderr[-3000:]
     assert "Traceback" not in r.stderr, r.stderr[-3000:]

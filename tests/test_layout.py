@@ -269,3 +269,73 @@ def test_module_paths_in_readme_and_docs_exist():
     for p in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]:
         bad += [f"{p.name}: {m}" for m in paths.findall(p.read_text()) if not (REPO / m).is_file()]
     assert bad == [], "names files that do not exist: " + ", ".join(sorted(set(bad)))
+
+
+def _import_time_imports(path: Path) -> tuple[set[str], set[str]]:
+    """What ``path`` imports when it is imported (module level, also inside ``if`` / ``try``
+    blocks, not under ``if TYPE_CHECKING`` nor in function bodies): (oca_bench modules, the top
+    names of the other packages)."""
+    me, is_pkg = module_name(path), path.name == "__init__.py"
+    ours, others = set(), set()
+
+    def visit(stmts):
+        for node in stmts:
+            if isinstance(node, ast.If):
+                if not (isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING"):
+                    visit(node.body)
+                visit(node.orelse)
+            elif isinstance(node, ast.Try):
+                for block in (node.body, *(h.body for h in node.handlers), node.orelse):
+                    visit(block)
+            elif isinstance(node, ast.Import):
+                for a in node.names:
+                    (ours if a.name.startswith("oca_bench") else others).add(a.name)
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    here = me.split(".") if is_pkg else me.split(".")[:-1]
+                    base = ".".join(here[: len(here) - node.level + 1] + ([base] if base else []))
+                if base.split(".")[0] != "oca_bench":
+                    others.add(base)
+                    continue
+                for a in node.names:
+                    sub = f"{base}.{a.name}"
+                    ours.add(sub if _is_module(sub) else base)
+
+    visit(ast.parse(path.read_text(), filename=str(path)).body)
+    return ours, {o.split(".")[0] for o in others}
+
+
+def _module_path(name: str) -> Path:
+    rel = REPO / Path(*name.split("."))
+    return rel / "__init__.py" if (rel / "__init__.py").is_file() else rel.with_suffix(".py")
+
+
+@pytest.mark.parametrize(
+    "entry",
+    [
+        "oca_bench.__main__",
+        "oca_bench.run.experiment",  # what python -m oca_bench loads to run an experiment
+        "oca_bench.run.evaluate",  # python -m oca_bench.evaluate
+        "oca_bench.run.parallel",
+        "oca_bench.tables",
+    ],
+)
+def test_the_commands_import_lightning_only_where_a_model_trains_or_is_tested(entry):
+    """A command's process imports Lightning (~5 s with torch._dynamo and torchmetrics) when a
+    stage trains or a model is tested, not when it loads the experiment: make run's parent
+    process, whose workers train, and commands that stop early never pay for it."""
+    seen, todo, via = set(), [entry], {}
+    while todo:
+        name = todo.pop()
+        # a package's modules run its __init__ first
+        parents = [".".join(name.split(".")[:i]) for i in range(1, name.count(".") + 1)]
+        for m in [*parents, name]:
+            if m in seen:
+                continue
+            seen.add(m)
+            ours, others = _import_time_imports(_module_path(m))
+            assert "lightning" not in others, f"{m} imports lightning (via {via.get(m, entry)})"
+            for o in ours - seen:
+                via.setdefault(o, m)
+                todo.append(o)

@@ -33,13 +33,12 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from oca_bench.data.names import dataset_name
-from oca_bench.models.lit import NonFiniteLossError
-from oca_bench.run.callbacks import ProgressLog, _callbacks, progress_bars
+from oca_bench.models.lit_eval import NonFiniteLossError
 from oca_bench.run.chain import StageSpec
 from oca_bench.run.stage_cache import (
     CHECKPOINT_SHA_TAG,
@@ -56,6 +55,9 @@ from oca_bench.tracking.names import train_run_name
 from oca_bench.tracking.tracker import TAG, Tracker
 from oca_bench.util.determinism import environment, seed_all, state_dict_sha256
 from oca_bench.util.errors import UsageError
+
+if TYPE_CHECKING:  # Lightning's callbacks: imported where a stage trains
+    from oca_bench.run.callbacks import ProgressLog
 
 log = logging.getLogger(__name__)
 
@@ -237,6 +239,8 @@ class StageRunner:
         """The stage's progress lines where its progress bar is off (:class:`ProgressLog`):
         every ``tracking.progress_every_n_steps`` steps / ``tracking.progress_every_s`` s;
         without tracking settings at each epoch's end only."""
+        from oca_bench.run.callbacks import ProgressLog
+
         return ProgressLog(
             train_run_name(spec).removeprefix("train "),
             self.setting("progress_every_n_steps"),
@@ -347,6 +351,8 @@ class StageRunner:
     def _train(self, spec: StageSpec) -> None:
         import lightning as L
         from lightning.pytorch.loggers import MLFlowLogger
+
+        from oca_bench.run.callbacks import _callbacks, progress_bars
 
         cfg = spec.config
         tags = {

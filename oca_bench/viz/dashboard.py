@@ -278,12 +278,23 @@ def plot_attention_evolution(
                 y_hats.append((steps[i], yh))
 
     n = len(keys)
-    fig = Figure(figsize=(4.0 * n, 3.4 * (2 if y_hats else 1)), dpi=100, layout="constrained")
-    if y_hats:
-        top, bottom = fig.subfigures(2, 1, height_ratios=(1.3, 1.0))
-    else:
-        top, bottom = fig, None
-    axes = top.subplots(1, n, squeeze=False)[0]
+    # fixed margins in inches, not the constrained layout and a tight box: their measuring
+    # passes were about two thirds of this figure's time
+    width, curves_h, maps_h = 4.0 * n, 3.4, 2.9 if y_hats else 0.0
+    height = curves_h + maps_h
+    fig = Figure(figsize=(width, height), dpi=100)
+    gap = 0.55  # between the curve panels: the next panel's tick labels
+    panel = (width - 0.6 - 0.2 - (n - 1) * gap) / n
+    grid = fig.add_gridspec(
+        1,
+        n,
+        left=0.6 / width,
+        right=1 - 0.2 / width,
+        top=1 - 0.62 / height,
+        bottom=(maps_h + 0.5) / height,
+        wspace=gap / panel,
+    )
+    axes = [fig.add_subplot(grid[0, j]) for j in range(n)]
     for ax, key in zip(axes, keys):
         v = vals[key]
         with warnings.catch_warnings():
@@ -320,7 +331,16 @@ def plot_attention_evolution(
         ax.set_title(TRACE_KEYS[key], fontsize=9)
         ax.grid(alpha=0.3)
     if y_hats:
-        maps = bottom.subplots(1, len(y_hats), squeeze=False)[0]
+        row = fig.add_gridspec(
+            1,
+            len(y_hats),
+            left=0.1 / width,
+            right=1 - 0.1 / width,
+            top=(maps_h - 0.3) / height,
+            bottom=0.05 / height,
+            wspace=0.05,
+        )
+        maps = [fig.add_subplot(row[0, j]) for j in range(len(y_hats))]
         for ax, (k, yh) in zip(maps, y_hats):
             ax.imshow(
                 np.abs(yh),
@@ -336,5 +356,5 @@ def plot_attention_evolution(
         head += f" (mean ± std over {len(traces)} pairs)"
     if not traces:
         head += " (empty trace)"
-    fig.suptitle(head)
-    return save_png(fig, path)
+    fig.suptitle(head, y=1 - 0.08 / height, va="top")
+    return save_png(fig, path, tight=False)

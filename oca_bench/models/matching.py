@@ -119,8 +119,8 @@ def fine_matching(
         pix = patches[img_idx[sel] - bounds[level]]  # (M_l, P_l)
         pts = pcd_patch_idx[pcd_idx[sel]]  # (M_l, k_p)
         pmask = pcd_patch_mask[pcd_idx[sel]]
-        img_f = img_rows[pix] / img_den[pix]  # (M_l, P_l, C)
-        pcd_f = pcd_rows[pts] / pcd_den[pts]  # (M_l, k_p, C)
+        img_f = _unit(img_rows, img_den, pix)  # (M_l, P_l, C)
+        pcd_f = _unit(pcd_rows, pcd_den, pts)  # (M_l, k_p, C)
         cos = torch.bmm(img_f, pcd_f.transpose(1, 2))  # (M_l, P_l, k_p)
         sim = 0.5 * (cos + 1.0)
         sim = torch.where(pmask[:, None, :], sim, torch.full_like(sim, -1.0))
@@ -147,7 +147,7 @@ def fine_matching(
     pix, pt = torch.cat(pix_all), torch.cat(pt_all)
     key = torch.unique(pix * (N + 1) + pt)
     pix, pt = key // (N + 1), key % (N + 1)
-    scores = ((img_rows[pix] / img_den[pix]) * (pcd_rows[pt] / pcd_den[pt])).sum(-1)
+    scores = (_unit(img_rows, img_den, pix) * _unit(pcd_rows, pcd_den, pt)).sum(-1)
     return {
         "corr_pixel": pix,
         "corr_uv": torch.stack([pix % W, pix // W], dim=1),
@@ -159,3 +159,8 @@ def fine_matching(
 def _denominator(rows: torch.Tensor) -> torch.Tensor:
     """(R, C) -> (R, 1): ``F.normalize(rows, dim=1)``'s divisor, max(||row||, 1e-12)."""
     return rows.norm(2, 1, keepdim=True).clamp_min(1e-12)
+
+
+def _unit(rows: torch.Tensor, den: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``F.normalize(rows, dim=1)[idx]``, only the gathered rows divided: (*idx.shape, C)."""
+    return rows[idx] / den[idx]

@@ -66,7 +66,6 @@ def forked_rng(seed: int, device=None) -> Iterator[None]:
         seed = int(seed) & _MASK63
         # the generators the body draws from, not torch.manual_seed's every backend: on a
         # machine without them it queues a lazy call per backend with a formatted stack
-        # (~4 ms a call, once per training step and evaluated pair)
         torch.default_generator.manual_seed(seed)
         for d in devices:
             with torch.cuda.device(d):

@@ -14,9 +14,9 @@ How (the same correspondences and scores as the literal form, bit for bit):
   points, as ``F.normalize`` takes them, and an element's quotient does not depend on which
   other elements are divided with it (~1.5 ms a pass: the (H W, C) division).
 - With k = 1, a point column's best pixel is found by ``amax`` where it is unique
-  (``column_top1``), as ``topk(1, dim=-2)`` finds it in ~5x the time (a topk along the
-  short pixel axis). Where a valid column's best value is tied or NaN, ``topk`` decides,
-  as before: its choice among equal values is its own.
+  (``mutual_topk_mask``'s ``valid_cols``, ``column_top1``), as ``topk(1, dim=-2)`` finds it
+  in ~5x the time (a topk along the short pixel axis). Where a valid column's best value is
+  tied or NaN, ``topk`` decides, as before: its choice among equal values is its own.
 """
 
 from __future__ import annotations
@@ -26,25 +26,36 @@ import torch
 from oca_bench.models.image_backbone import pixel_rows
 
 
-def mutual_topk_mask(score: torch.Tensor, k: int, largest: bool) -> torch.Tensor:
-    """(..., R, C) -> bool mask of entries in the top-k of their row AND of their column."""
+def mutual_topk_mask(
+    score: torch.Tensor, k: int, largest: bool, valid_cols: torch.Tensor | None = None
+) -> torch.Tensor:
+    """(..., R, C) -> bool mask of entries in the top-k of their row AND of their column.
+
+    ``valid_cols`` (..., C) bool: with k = 1, each valid column's best entry is found by
+    :func:`column_top1` where that is unique (``topk`` otherwise, as without it); the entries of
+    the columns that are not valid are then arbitrary: the caller masks them."""
     R, C = score.shape[-2:]
     if R == 0 or C == 0:
         return torch.zeros_like(score, dtype=torch.bool)
     kr, kc = min(k, C), min(k, R)
     row = torch.zeros_like(score, dtype=torch.bool)
     row.scatter_(-1, score.topk(kr, dim=-1, largest=largest).indices, True)
-    col = torch.zeros_like(score, dtype=torch.bool)
-    col.scatter_(-2, score.topk(kc, dim=-2, largest=largest).indices, True)
+    col = None
+    if valid_cols is not None and k == 1:
+        col = column_top1(score, valid_cols, largest)
+    if col is None:
+        col = torch.zeros_like(score, dtype=torch.bool)
+        col.scatter_(-2, score.topk(kc, dim=-2, largest=largest).indices, True)
     return row & col
 
 
-def column_top1(score: torch.Tensor, valid: torch.Tensor) -> torch.Tensor | None:
-    """(M, P, K) scores, (M, K) bool valid columns -> bool (M, P, K) marking the largest entry
-    of each valid column (over P) where it is unique, which is what ``score.topk(1, dim=-2)``
-    marks; None when some valid column's largest value is tied or NaN. Invalid columns are
-    marked arbitrarily: the caller masks them."""
-    hit = score == score.amax(dim=-2, keepdim=True)
+def column_top1(score: torch.Tensor, valid: torch.Tensor, largest: bool = True):
+    """(..., R, C) scores, (..., C) bool valid columns -> bool (..., R, C) marking the best
+    (largest, or smallest) entry of each valid column where it is unique, which is what
+    ``score.topk(1, dim=-2, largest=largest)`` marks; None when some valid column's best value
+    is tied or NaN. Columns that are not valid are marked arbitrarily: the caller masks them."""
+    best = score.amax(dim=-2, keepdim=True) if largest else score.amin(dim=-2, keepdim=True)
+    hit = score == best
     if bool(((hit.sum(dim=-2) == 1) | ~valid).all()):
         return hit
     return None
@@ -124,13 +135,7 @@ def fine_matching(
         cos = torch.bmm(img_f, pcd_f.transpose(1, 2))  # (M_l, P_l, k_p)
         sim = 0.5 * (cos + 1.0)
         sim = torch.where(pmask[:, None, :], sim, torch.full_like(sim, -1.0))
-        col = column_top1(sim, pmask) if k == 1 and sim.shape[-1] else None
-        if col is None:
-            mutual = mutual_topk_mask(sim, k, largest=True)
-        else:
-            mutual = torch.zeros_like(sim, dtype=torch.bool)
-            mutual.scatter_(-1, sim.topk(1, dim=-1).indices, True)
-            mutual &= col
+        mutual = mutual_topk_mask(sim, k, largest=True, valid_cols=pmask)
         keep = mutual & (sim > threshold) & pmask[:, None, :]
         m, i, j = torch.nonzero(keep, as_tuple=True)
         pix_all.append(pix[m, i])

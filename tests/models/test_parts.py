@@ -121,6 +121,26 @@ def test_mutual_topk_mask_literal():
     assert m2.tolist() == [[True, False, True], [True, True, False], [False, True, True]]
 
 
+def test_mutual_top1_with_valid_columns_equals_topk():
+    """``valid_cols``: the amax path gives ``topk``'s marks on the valid columns, both ways,
+    and falls back to ``topk`` on a tie (columns not valid are the caller's to mask)."""
+    g = torch.Generator().manual_seed(0)
+    s = torch.rand(5, 7, 9, generator=g)
+    s[1, :, 2] = 0.5  # a tied valid column: topk decides
+    valid = torch.rand(5, 9, generator=g) > 0.3
+    valid[1, 2] = True
+    for largest in (True, False):
+        want = mutual_topk_mask(s, 1, largest=largest)
+        got = mutual_topk_mask(s, 1, largest=largest, valid_cols=valid)
+        assert torch.equal(got & valid[:, None, :], want & valid[:, None, :])
+    s2 = torch.rand(4, 6, 3, generator=g)
+    all_valid = torch.ones(4, 3, dtype=torch.bool)
+    for largest in (True, False):
+        assert torch.equal(
+            mutual_topk_mask(s2, 1, largest, valid_cols=all_valid), mutual_topk_mask(s2, 1, largest)
+        )
+
+
 def test_coarse_matching_threshold_and_fallback():
     d = torch.tensor([[0.1, 1.5, 1.5], [1.5, 0.9, 1.5], [1.5, 1.5, 0.5], [0.2, 1.5, 1.5]])
     img_mask = torch.tensor([True, True, True, False])

@@ -74,24 +74,31 @@ def imports_of(path: Path, me: str | None = None) -> set[str]:
     counts as that module)."""
     tree = ast.parse(path.read_text(), filename=str(path))
     me = me or module_name(path)
-    is_pkg = path.name == "__init__.py"
     out = set()
     for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            out |= {a.name for a in node.names if a.name.split(".")[0] == "oca_bench"}
-        elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                here = me.split(".") if is_pkg else me.split(".")[:-1]
-                here = here[: len(here) - node.level + 1]
-                base = ".".join(here + ([base] if base else []))
-            if base.split(".")[0] != "oca_bench":
-                continue
-            for a in node.names:
-                sub = f"{base}.{a.name}"
-                out.add(sub if _is_module(sub) else base)
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            out |= _imported(node, me, path.name == "__init__.py")[0]
     out.discard(me)
     return out
+
+
+def _imported(node: ast.Import | ast.ImportFrom, me: str, is_pkg: bool) -> tuple[set, set]:
+    """One import statement of module ``me``: (the oca_bench modules it imports, a name
+    imported from a package that is one of its modules counting as that module; the other
+    packages' module names)."""
+    if isinstance(node, ast.Import):
+        names = {a.name for a in node.names}
+        ours = {n for n in names if n.split(".")[0] == "oca_bench"}
+        return ours, names - ours
+    base = node.module or ""
+    if node.level:
+        here = me.split(".") if is_pkg else me.split(".")[:-1]
+        here = here[: len(here) - node.level + 1]
+        base = ".".join(here + ([base] if base else []))
+    if base.split(".")[0] != "oca_bench":
+        return set(), {base}
+    subs = (f"{base}.{a.name}" for a in node.names)
+    return {sub if _is_module(sub) else base for sub in subs}, set()
 
 
 def _is_module(name: str) -> bool:
@@ -287,20 +294,10 @@ def _import_time_imports(path: Path) -> tuple[set[str], set[str]]:
             elif isinstance(node, ast.Try):
                 for block in (node.body, *(h.body for h in node.handlers), node.orelse):
                     visit(block)
-            elif isinstance(node, ast.Import):
-                for a in node.names:
-                    (ours if a.name.startswith("oca_bench") else others).add(a.name)
-            elif isinstance(node, ast.ImportFrom):
-                base = node.module or ""
-                if node.level:
-                    here = me.split(".") if is_pkg else me.split(".")[:-1]
-                    base = ".".join(here[: len(here) - node.level + 1] + ([base] if base else []))
-                if base.split(".")[0] != "oca_bench":
-                    others.add(base)
-                    continue
-                for a in node.names:
-                    sub = f"{base}.{a.name}"
-                    ours.add(sub if _is_module(sub) else base)
+            elif isinstance(node, ast.Import | ast.ImportFrom):
+                o, x = _imported(node, me, is_pkg)
+                ours.update(o)
+                others.update(x)
 
     visit(ast.parse(path.read_text(), filename=str(path)).body)
     return ours, {o.split(".")[0] for o in others}
